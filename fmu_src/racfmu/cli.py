@@ -1,0 +1,129 @@
+"""Command-line interface: ``racfmu design | build | simulate ...``.
+
+Every user error ends with one readable line on stderr and exit code 2;
+heavy imports live inside the branch that needs them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from collections.abc import Callable, Sequence
+from typing import Any
+
+from . import __version__
+from .errors import RacfmuError
+
+logger = logging.getLogger("racfmu")
+
+EXIT_USAGE = 2
+
+
+class _Parser(argparse.ArgumentParser):
+    """ArgumentParser whose errors are one line and exit code 2."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        sys.stderr.write(f"{self.prog}: error: {message}\n")
+        raise SystemExit(EXIT_USAGE)
+
+
+def _fmt_vec(v: Sequence[float], fmt: str = "{:10.4f}") -> str:
+    return "[" + ", ".join(fmt.format(x) for x in v) + "]"
+
+
+def _design_summary(d: dict[str, Any]) -> str:
+    paper = d["paper"]
+    t1 = paper["theorem1_as_printed"]
+    cert = d["certificate"]
+    lines = [
+        f"racfmu design: {d['model']}",
+        f"  Kx ({d['Kx_source']:>5})      {_fmt_vec(d['Kx'])}   (eq. 7)",
+        "  eig(A_m)          "
+        + ", ".join(f"{re:.4f}{im:+.4f}j" for re, im in d["Am_eigenvalues"]),
+        f"  Lambda range      {d['Lambda_range']}",
+        "",
+        "  robust gain K_rc (well-posed H-inf synthesis, z = [e; w_u u_rc], pole disk):",
+        f"    ours            {_fmt_vec(d['Krc'])}",
+        f"    gamma (eq. 20)  {d['gamma']:.6f}   LMI bound on ||T_we||inf over Lambda range",
+        f"    ||T_we||inf     {d['hinf_norm']:.6f}   Hamiltonian bisection "
+        f"(sweep {cert['hinf_norm_sweep']:.6f}), worst Lambda {cert['worst_Lambda']:.3g}",
+        f"    fastest pole    {cert['fastest_pole']:.1f} rad/s",
+        f"    paper           {_fmt_vec(paper['Krc'])}",
+        f"    gamma (eq. 20)  {paper['gamma']:.6f}",
+        f"    ||T_we||inf     {paper['hinf_norm']:.6f}, fastest pole "
+        f"{paper['certificate']['fastest_pole']:.1f} rad/s",
+        f"    eq. 19 with the adaptive-law P: {paper['eq19_gamma_with_adaptive_law_P']}",
+        "",
+        "  Theorem 1 as printed (eq. 21, minimize nu^-1):",
+        f"    K_rc = {_fmt_vec(t1['Krc'], '{:.2e}')}, nu = {t1['nu']:.6f}, "
+        f"gamma^-2 = nu - eps sigma^2 = {t1['gamma_inv_sq']:.6f}"
+        + ("  -> degenerate: K_rc = 0 and no gamma" if t1["degenerate"] else ""),
+    ]
+    for name, ub in d["ultimate_bound"].items():
+        if ub["valid"]:
+            lines.append(
+                f"  ultimate bound ({name}): alpha = {ub['alpha']:.4f}, beta = {ub['beta']:.4f}"
+            )
+        else:
+            lines.append(
+                f"  ultimate bound ({name}): not available, lambda_min(Q) = "
+                f"{ub['lambda_min_Q']:.4f} <= 0"
+            )
+    lines.append(f"  design time {d['timings']['total'] * 1e3:.0f} ms")
+    return "\n".join(lines)
+
+
+def cmd_design(args: argparse.Namespace) -> int:
+    """``racfmu design``: run the offline design and print or emit JSON."""
+    from .design import run_design
+    from .model import load_model
+
+    design = run_design(load_model(args.model_dir), solver=args.solver).to_dict()
+    if args.json:
+        json.dump(design, sys.stdout, indent=2)
+        sys.stdout.write("\n")
+    else:
+        sys.stdout.write(_design_summary(design) + "\n")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of the ``racfmu`` command."""
+    parser = _Parser(prog="racfmu", description=__doc__.splitlines()[0])
+    parser.add_argument("--version", action="version", version=f"racfmu {__version__}")
+    parser.add_argument("-v", "--verbose", action="store_true", help="log progress to stderr")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    p = sub.add_parser("design", help="offline design: Kx, P, K_rc and certificates")
+    p.add_argument("model_dir", nargs="?", default=None,
+                   help="model folder (default: models/gtm_m08_30kft)")
+    p.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    p.add_argument("--solver", choices=["CLARABEL", "SCS"], default=None,
+                   help="override the SDP solver of design.toml")
+    p.set_defaults(func=cmd_design)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``racfmu`` console script."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(
+        level=logging.INFO if args.verbose else logging.WARNING,
+        format="racfmu: %(message)s",
+    )
+    func: Callable[[argparse.Namespace], int] = args.func
+    try:
+        return func(args)
+    except RacfmuError as exc:
+        sys.stderr.write(f"racfmu {args.command}: error: {exc}\n")
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        sys.stderr.write("racfmu: interrupted\n")
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,28 @@
+"""Typed exceptions of racfmu.
+
+Every error a user can cause is one of these, so that the CLI can print one
+readable line and exit with code 2, and the FMU adapters can turn it into an
+fmi2Error status with a log message.
+"""
+
+from __future__ import annotations
+
+
+class RacfmuError(Exception):
+    """Base class of every error racfmu raises on bad input."""
+
+
+class ModelError(RacfmuError, ValueError):
+    """A model or parameter file is missing, malformed or inconsistent."""
+
+
+class UncontrollableError(ModelError):
+    """The (augmented) pair (A, B) is not controllable (section 2 of the paper)."""
+
+
+class DesignInfeasible(RacfmuError, RuntimeError):
+    """A semidefinite program of the design was infeasible or not solved."""
+
+
+class ParameterError(RacfmuError, ValueError):
+    """A runtime parameter or input is out of its admissible range."""
