@@ -1,0 +1,107 @@
+"""FMU adapter: NASA GTM short-period plant with uncertainties (paper eq. 1, 32-34).
+
+A thin pythonfmu facade over :mod:`racfmu.plant`. Defaults from resources/model/.
+Interface contract: DESIGN.md section 3.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from pythonfmu import Fmi2Causality
+from pythonfmu.default_experiment import DefaultExperiment
+from racfmu import __version__, plant
+from racfmu.fmu_support import (
+    RAD,
+    STATE_DIMS,
+    AdapterSlave,
+    check_package,
+    div,
+    matrix_names,
+    unit_name,
+)
+from racfmu.model import DEFAULT_MODEL_DIR, load_model
+
+PACKAGE_DIGEST = "@@PACKAGE_DIGEST@@"  # replaced by build/build_fmus.py
+
+P_IN, P_OUT = Fmi2Causality.input, Fmi2Causality.output
+PAR = Fmi2Causality.parameter
+
+
+class AircraftShortPeriod(AdapterSlave):
+    """x_p' = A_p x_p + B_p (Lambda u + theta_p^T Theta(x_p)) + d_scale d_p(t) (eq. 32)."""
+
+    description = "NASA GTM short-period dynamics, Mach 0.8, 30,000 ft, with uncertainties"
+    author = "racfmu"
+    version = __version__
+    default_experiment = DefaultExperiment(start_time=0.0, stop_time=120.0, step_size=0.001)
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        check_package(PACKAGE_DIGEST, "AircraftShortPeriod")
+        res = Path(self.resources) / "model" if self.resources else None
+        m = load_model(res if res is not None and res.is_dir() else DEFAULT_MODEL_DIR)
+        p = m.plant
+        self.data = p
+        n_p = len(p.states)
+        self.n_p = n_p
+        self.states = list(p.states)
+        self.cfg: plant.PlantConfig | None = None
+        self.xp: tuple[float, ...] = (0.0,) * n_p
+
+        self.add_real("u", P_IN, 0.0, "rad", "elevator deflection")
+        for name, unit in zip(p.states, ("rad", "rad", "rad/s")):
+            self.add_real(name, P_OUT, 0.0, unit, f"plant state {name}")
+        for i in range(n_p):
+            for j in range(n_p):
+                self.add_real(f"Ap[{i + 1},{j + 1}]", PAR, p.Ap[i, j],
+                              unit_name(div(div(STATE_DIMS[i], STATE_DIMS[j]), (0, 1))),
+                              "state matrix (eq. 33)")
+        for i in range(n_p):
+            self.add_real(f"Bp[{i + 1}]", PAR, p.Bp[i],
+                          unit_name(div(div(STATE_DIMS[i], RAD), (0, 1))), "input vector (eq. 33)")
+        self.add_real("Lambda", PAR, p.Lambda, "1", "control effectiveness (eq. 1)")
+        for k, ((i, pw), v) in enumerate(zip(p.regressor, p.theta_p)):
+            # Bp (Lambda u + theta_p . Theta(x)): theta_p[k] * x_i^pw is an angle like u
+            dim = div(RAD, (STATE_DIMS[i][0] * pw, STATE_DIMS[i][1] * pw))
+            self.add_real(f"theta_p[{k + 1}]", PAR, v, unit_name(dim),
+                          "matched uncertainty weight (eq. 34)")
+        self.add_real("d_scale", PAR, 1.0, "1", "scale of d_p(t) (eq. 34): 1 paper, 0 none")
+        for name, unit in zip(p.states, ("rad", "rad", "rad/s")):
+            self.add_real(f"{name}0", PAR, 0.0, unit, f"initial {name}")
+        self.add_real("max_step", PAR, 1e-3, "s", "largest internal RK4 step")
+        for name in p.states:
+            self.fmi_dependencies[name] = []  # states: no direct feedthrough
+
+    def input_names(self):
+        return ["u"]
+
+    def configure(self):
+        n_p, v = self.n_p, self.values
+        flat_A = self.vector(matrix_names("Ap", n_p, n_p))
+        self.cfg = plant.make_plant(
+            Ap=[flat_A[i * n_p : (i + 1) * n_p] for i in range(n_p)],
+            Bp=self.vector(matrix_names("Bp", n_p)), Lambda=v["Lambda"],
+            theta_p=self.vector(matrix_names("theta_p", len(self.data.regressor))),
+            regressor=self.data.regressor,
+            disturbance=tuple((d.kind, d.amplitude, d.omega) for d in self.data.disturbance),
+            d_scale=v["d_scale"], max_step=v["max_step"],
+        )
+        x0 = self.vector([f"{s}0" for s in self.states])
+        bad = self.check_inputs([f"{s}0" for s in self.states])
+        if bad:
+            raise plant.ParameterError(bad.replace("input ", ""))
+        self.xp = tuple(x0)
+
+    def advance(self, t, h):
+        self.xp = plant.step(self.cfg, t, self.xp, self.values["u"], h)
+
+    def compute_outputs(self):
+        for name, x in zip(self.states, self.xp):
+            self.outputs[name] = x
+
+    def internal_state(self):
+        return list(self.xp)
+
+    def restore_internal_state(self, data):
+        self.xp = tuple(float(x) for x in data)

@@ -1,0 +1,160 @@
+"""FMU adapter: robust adaptive pitch controller (paper eq. 2-11), FMI 2.0 co-simulation.
+
+A thin pythonfmu facade over :mod:`racfmu.core`: FMI variables in, core functions,
+FMI variables out. Defaults come from the model files bundled in resources/model/.
+Interface contract: DESIGN.md section 3.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from pythonfmu import Fmi2Causality
+from pythonfmu.default_experiment import DefaultExperiment
+from racfmu import __version__, core
+from racfmu.fmu_support import (
+    RAD,
+    STATE_DIMS,
+    AdapterSlave,
+    check_package,
+    div,
+    matrix_names,
+    mul,
+    unit_name,
+)
+from racfmu.model import DEFAULT_MODEL_DIR, load_model
+
+PACKAGE_DIGEST = "@@PACKAGE_DIGEST@@"  # replaced by build/build_fmus.py
+
+P_IN, P_OUT = Fmi2Causality.input, Fmi2Causality.output
+PAR = Fmi2Causality.parameter
+
+
+class RobustAdaptiveController(AdapterSlave):
+    """Robust MRAC (eq. 6): u = u_bl + u_ad + u_rc, with baseline, MRAC and CRM modes."""
+
+    description = "Robust adaptive pitch controller: LQR-PI + MRAC + H-inf compensator"
+    author = "racfmu"
+    version = __version__
+    default_experiment = DefaultExperiment(start_time=0.0, stop_time=120.0, step_size=0.001)
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        check_package(PACKAGE_DIGEST, "RobustAdaptiveController")
+        res = Path(self.resources) / "model" if self.resources else None
+        m = load_model(res if res is not None and res.is_dir() else DEFAULT_MODEL_DIR)
+        p, d = m.plant, m.design
+        n_p = len(p.states)
+        self.n_p, self.n, self.n_theta = n_p, n_p + 1, len(p.regressor)
+        self.regressor = p.regressor
+        self.cfg: core.ControllerConfig | None = None
+        self.state: tuple[float, ...] = ()
+        self.inputs = ["r", *p.states]
+
+        self.add_real("r", P_IN, 0.0, "rad", "pitch-angle command r(t)")
+        for name, unit in zip(p.states, ("rad", "rad", "rad/s")):
+            self.add_real(name, P_IN, 0.0, unit, f"measured plant state {name}")
+        self.add_real("u", P_OUT, 0.0, "rad", "elevator command u = u_bl + u_ad + u_rc (eq. 6)")
+        self.add_real("u_bl", P_OUT, 0.0, "rad", "baseline part Kx^T x (eq. 7)")
+        self.add_real("u_ad", P_OUT, 0.0, "rad", "adaptive part (eq. 8)")
+        self.add_real("u_rc", P_OUT, 0.0, "rad", "robust compensator Krc e (eq. 11)")
+        x_dims = (*STATE_DIMS[:n_p], mul(RAD, (0, 1)))  # x = [alpha, theta, q, xe]
+        self.x_dims = x_dims
+        self.add_real("xe", P_OUT, 0.0, unit_name(x_dims[-1]), "integral of r - theta (eq. 2)")
+        for vec, what in (("xm", "reference model state (eq. 5)"),
+                          ("e", "state error x - xm (eq. 14)")):
+            for name, dim in zip(matrix_names(vec, self.n), x_dims):
+                self.add_real(name, P_OUT, 0.0, unit_name(dim), what)
+        gain_units = [unit_name(div(RAD, dim)) for dim in x_dims]  # u = K . x
+        theta_units = [unit_name(div(RAD, (x_dims[i][0] * pw, x_dims[i][1] * pw)))
+                       for i, pw in p.regressor]  # u = theta_hat . Theta(x)
+        for name, unit in zip(matrix_names("lambda_hat", self.n), gain_units):
+            self.add_real(name, P_OUT, 0.0, unit, "adaptive parameter lambda_hat (eq. 10)")
+        for name, unit in zip(matrix_names("theta_hat", self.n_theta), theta_units):
+            self.add_real(name, P_OUT, 0.0, unit, "adaptive parameter theta_hat (eq. 10)")
+
+        self.add_integer("mode", core.ROBUST,
+                         "0 baseline, 1 MRAC, 2 robust MRAC (paper), 3 CRM")
+        for i in range(n_p):
+            for j in range(n_p):  # x_i' = sum_j Ap[i,j] x_j
+                self.add_real(f"Ap[{i + 1},{j + 1}]", PAR, p.Ap[i, j],
+                              unit_name(div(div(STATE_DIMS[i], STATE_DIMS[j]), (0, 1))),
+                              "nominal plant state matrix (eq. 33)")
+        for i in range(n_p):
+            self.add_real(f"Bp[{i + 1}]", PAR, p.Bp[i],
+                          unit_name(div(div(STATE_DIMS[i], RAD), (0, 1))),
+                          "nominal input vector (eq. 33)")
+        for j in range(n_p):
+            self.add_real(f"Cp[{j + 1}]", PAR, p.Cp[j], unit_name(div(RAD, STATE_DIMS[j])),
+                          "output row (y = theta)")
+        for vec, start, what in (("Kx", d.Kx_paper, "baseline gain (eq. 7)"),
+                                 ("Krc", d.Krc_paper, "robust gain (eq. 11)")):
+            for name, v, unit in zip(matrix_names(vec, self.n), start, gain_units):
+                self.add_real(name, PAR, v, unit, what)
+        self.add_reals(matrix_names("P", self.n, self.n), PAR,
+                       core.lyapunov_solve(self._default_Am(p, d)).ravel(), "1",
+                       "adaptive-law matrix (eq. 10), used when P_auto is false")
+        self.add_boolean("P_auto", True, "true: P solves Am^T P + P Am = -I at initialization")
+        self.add_real("rho_lambda", PAR, d.rho_lambda, "1", "adaptation gain of lambda_hat")
+        self.add_real("rho_theta", PAR, d.rho_theta, "1", "adaptation gain of theta_hat")
+        self.add_real("crm_gain", PAR, 0.0, "1/s", "CRM feedback l >= 0 (mode 3)")
+        self.add_real("max_step", PAR, 1e-3, "s", "largest internal RK4 step")
+        # u and e depend directly on the inputs set at the same communication point
+        deps_u = list(self.inputs)
+        for name in ("u", "u_bl", "u_ad", "u_rc"):
+            self.fmi_dependencies[name] = deps_u
+        for name in matrix_names("e", self.n):
+            self.fmi_dependencies[name] = list(p.states)
+
+    @staticmethod
+    def _default_Am(p, d):
+        cfg = core.make_controller(Ap=p.Ap, Bp=p.Bp, Cp=p.Cp, Kx=d.Kx_paper, Krc=d.Krc_paper,
+                                   rho_lambda=1.0, rho_theta=1.0)
+        import numpy as np
+
+        return np.array(cfg.Am)
+
+    def input_names(self):
+        return self.inputs
+
+    def configure(self):
+        n, n_p = self.n, self.n_p
+        v = self.values
+        P = None
+        if not v["P_auto"]:
+            flat = self.vector(matrix_names("P", n, n))
+            P = [flat[i * n : (i + 1) * n] for i in range(n)]
+        flat_A = self.vector(matrix_names("Ap", n_p, n_p))
+        self.cfg = core.make_controller(
+            Ap=[flat_A[i * n_p : (i + 1) * n_p] for i in range(n_p)],
+            Bp=self.vector(matrix_names("Bp", n_p)), Cp=self.vector(matrix_names("Cp", n_p)),
+            Kx=self.vector(matrix_names("Kx", n)), Krc=self.vector(matrix_names("Krc", n)),
+            rho_lambda=v["rho_lambda"], rho_theta=v["rho_theta"], mode=v["mode"],
+            crm_gain=v["crm_gain"], P=P, regressor=self.regressor, max_step=v["max_step"],
+        )
+        self.state = core.initial_state(self.cfg)
+
+    def _xp(self):
+        v = self.values
+        return tuple(v[name] for name in self.inputs[1:])
+
+    def advance(self, t, h):
+        self.state = core.step(self.cfg, self.state, self.values["r"], self._xp(), h)
+
+    def compute_outputs(self):
+        s, n, o = self.state, self.n, self.outputs
+        co = core.control(self.cfg, s, self._xp())
+        o["u"], o["u_bl"], o["u_ad"], o["u_rc"] = co.u, co.u_bl, co.u_ad, co.u_rc
+        o["xe"] = s[0]
+        for i in range(n):
+            o[f"xm[{i + 1}]"] = s[1 + i]
+            o[f"e[{i + 1}]"] = co.e[i]
+            o[f"lambda_hat[{i + 1}]"] = s[1 + n + i]
+        for i in range(self.n_theta):
+            o[f"theta_hat[{i + 1}]"] = s[1 + 2 * n + i]
+
+    def internal_state(self):
+        return list(self.state)
+
+    def restore_internal_state(self, data):
+        self.state = tuple(float(x) for x in data)

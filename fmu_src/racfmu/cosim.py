@@ -1,0 +1,406 @@
+"""Fixed-step Gauss-Seidel co-simulation master over fmpy (FMI 2.0 co-simulation).
+
+Reads ClosedLoop.ssp (SystemStructure.ssd, the FMUs in resources/, the
+parameter sets ``resources/<scenario>.<component>.ssv``), instantiates every
+component with :class:`fmpy.fmi2.FMU2Slave`, and at each communication point
+t_k = k h (a step count, never a running sum):
+
+1. reads the outputs of the components without direct feedthrough
+   (``command``, ``plant``: their outputs depend on their state only);
+2. sets the controller's inputs and reads its outputs (direct feedthrough: u
+   at t_k is computed from the inputs set at t_k, no extra delay);
+3. sets the plant's input u;
+4. records every connector and the controller's diagnostic outputs;
+5. calls doStep(t_k, h) on every component.
+"""
+
+from __future__ import annotations
+
+import logging
+import shutil
+import tempfile
+import zipfile
+from collections.abc import Callable
+from contextlib import ExitStack
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+from xml.etree import ElementTree as ET
+
+import numpy as np
+
+from .core import MODE_NAMES
+from .errors import RacfmuError
+from .simulate import n_steps
+
+logger = logging.getLogger(__name__)
+
+NS = {
+    "ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
+    "ssc": "http://ssp-standard.org/SSP1/SystemStructureCommon",
+    "ssv": "http://ssp-standard.org/SSP1/SystemStructureParameterValues",
+}
+
+#: Controller outputs recorded besides the connectors.
+DIAGNOSTICS = (
+    "u_bl", "u_ad", "u_rc", "xe", "xm[1]", "xm[2]", "xm[3]", "xm[4]",
+    "e[1]", "e[2]", "e[3]", "e[4]", "lambda_hat[1]", "lambda_hat[2]", "lambda_hat[3]",
+    "lambda_hat[4]", "theta_hat[1]", "theta_hat[2]",
+)
+
+MODES = {name: code for code, name in MODE_NAMES.items()}
+
+
+class CosimError(RacfmuError):
+    """A co-simulation could not be set up or an FMU call failed."""
+
+
+@dataclass(frozen=True)
+class Component:
+    name: str
+    source: str
+    connectors: dict[str, str]  # name -> kind
+    bindings: tuple[str, ...]
+
+
+@dataclass(frozen=True)
+class SystemDescription:
+    """The parts of an SSD the runner uses."""
+
+    name: str
+    components: dict[str, Component]
+    connections: tuple[tuple[str, str, str, str], ...]  # (start el, start conn, end el, end conn)
+    start_time: float
+    stop_time: float | None
+    step_size: float | None
+
+
+def read_ssd(text: bytes) -> SystemDescription:
+    """Parse SystemStructure.ssd (flat system, SSP 1.0)."""
+    try:
+        root = ET.fromstring(text)
+    except ET.ParseError as exc:
+        raise CosimError(f"SystemStructure.ssd: malformed XML ({exc})") from None
+    system = root.find("ssd:System", NS)
+    if system is None:
+        raise CosimError("SystemStructure.ssd: no ssd:System element")
+    comps = {}
+    for c in system.findall("ssd:Elements/ssd:Component", NS):
+        connectors = {k.get("name"): k.get("kind") for k in c.findall("ssd:Connectors/ssd:Connector", NS)}
+        bindings = tuple(b.get("source") for b in
+                         c.findall("ssd:ParameterBindings/ssd:ParameterBinding", NS))
+        comps[c.get("name")] = Component(c.get("name"), c.get("source"), connectors, bindings)
+    conns = tuple(
+        (k.get("startElement"), k.get("startConnector"), k.get("endElement"), k.get("endConnector"))
+        for k in system.findall("ssd:Connections/ssd:Connection", NS)
+    )
+    de = root.find("ssd:DefaultExperiment", NS)
+    start = float(de.get("startTime", 0.0)) if de is not None else 0.0
+    stop = float(de.get("stopTime")) if de is not None and de.get("stopTime") else None
+    step = None
+    if de is not None:
+        for el in de.iter():
+            if el.tag.endswith("FixedStepAlgorithm") and el.get("baseStepSize"):
+                step = float(el.get("baseStepSize"))
+    return SystemDescription(system.get("name"), comps, conns, start, stop, step)
+
+
+def read_ssv(text: bytes, where: str) -> dict[str, Any]:
+    """Parameters of an SSP 1.0 parameter set: name -> value (float, int or bool)."""
+    try:
+        root = ET.fromstring(text)
+    except ET.ParseError as exc:
+        raise CosimError(f"{where}: malformed XML ({exc})") from None
+    out: dict[str, Any] = {}
+    for p in root.findall("ssv:Parameters/ssv:Parameter", NS):
+        for child in p:
+            tag = child.tag.split("}")[-1]
+            v = child.get("value")
+            if tag == "Real":
+                out[p.get("name")] = float(v)
+            elif tag == "Integer":
+                out[p.get("name")] = int(v)
+            elif tag == "Boolean":
+                out[p.get("name")] = v in ("true", "1")
+    return out
+
+
+class SSPArchive:
+    """An extracted ClosedLoop.ssp: its SSD, FMUs and parameter sets."""
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        if not self.path.is_file():
+            raise CosimError(f"{self.path}: SSP file not found")
+        try:
+            with zipfile.ZipFile(self.path) as z:
+                self.files = {n: z.read(n) for n in z.namelist()}
+        except zipfile.BadZipFile:
+            raise CosimError(f"{self.path}: not a valid SSP (zip) archive") from None
+        if "SystemStructure.ssd" not in self.files:
+            raise CosimError(f"{self.path}: SystemStructure.ssd missing from the archive")
+        self.ssd = read_ssd(self.files["SystemStructure.ssd"])
+        for c in self.ssd.components.values():
+            if c.source not in self.files:
+                raise CosimError(f"{self.path}: component {c.name}: {c.source} not in the archive")
+
+    def scenarios(self) -> list[str]:
+        """Scenario ids: every ``resources/<id>.<component>.ssv`` in the archive."""
+        ids = set()
+        for name in self.files:
+            if name.startswith("resources/") and name.endswith(".ssv"):
+                stem = name[len("resources/"):-len(".ssv")]
+                sid, _, comp = stem.rpartition(".")
+                if comp in self.ssd.components:
+                    ids.add(sid)
+        return sorted(ids)
+
+    def parameters(self, scenario: str | None) -> dict[str, dict[str, Any]]:
+        """Parameters per component: the SSD's own bindings, or a scenario's set."""
+        out: dict[str, dict[str, Any]] = {c: {} for c in self.ssd.components}
+        if scenario is None:
+            for c in self.ssd.components.values():
+                for src in c.bindings:
+                    out[c.name].update(read_ssv(self.files[src], src))
+            return out
+        if scenario not in self.scenarios():
+            raise CosimError(
+                f"unknown scenario '{scenario}': expected one of {', '.join(self.scenarios())}"
+            )
+        for c in self.ssd.components:
+            src = f"resources/{scenario}.{c}.ssv"
+            if src in self.files:
+                out[c].update(read_ssv(self.files[src], src))
+        return out
+
+
+class _Slave:
+    """One FMU instance with cached value references and ctypes buffers."""
+
+    def __init__(self, name: str, fmu_path: Path, workdir: Path, log: list[str]) -> None:
+        from fmpy import extract, read_model_description
+        from fmpy.fmi2 import FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE
+
+        try:
+            md = read_model_description(str(fmu_path), validate=False)
+        except Exception as exc:  # noqa: BLE001 - fmpy raises plain exceptions
+            raise CosimError(f"{name}: cannot read {fmu_path.name} ({exc})") from None
+        self.name = name
+        self.vars = {v.name: v for v in md.modelVariables}
+        unzip = extract(str(fmu_path), unzipdir=str(workdir / name))
+        self._log = log
+
+        def on_log(env: Any, inst: bytes, status: int, cat: bytes, msg: bytes) -> None:
+            text = msg.decode(errors="replace") if msg else ""
+            if status >= 2:
+                log.append(f"{name}: {text}")
+                logger.warning("%s: %s", name, text)
+            else:
+                logger.debug("%s: %s", name, text)
+
+        self._cb_logger = fmi2CallbackLoggerTYPE(on_log)
+        from fmpy.fmi2 import defaultCallbacks
+
+        cb = fmi2CallbackFunctions()
+        cb.logger = self._cb_logger
+        cb.allocateMemory = defaultCallbacks.allocateMemory
+        cb.freeMemory = defaultCallbacks.freeMemory
+        self._callbacks = cb
+        self.fmu = FMU2Slave(guid=md.guid, unzipDirectory=unzip,
+                             modelIdentifier=md.coSimulation.modelIdentifier, instanceName=name)
+        self.call("instantiate", lambda: self.fmu.instantiate(callbacks=self._callbacks,
+                                                             loggingOn=True))
+
+    def call(self, what: str, fn: Callable[[], Any]) -> Any:
+        try:
+            return fn()
+        except Exception as exc:  # noqa: BLE001 - FMICallException and friends
+            detail = f"; FMU log: {self._log[-1]}" if self._log else ""
+            raise CosimError(f"{self.name}: {what} failed ({exc}){detail}") from None
+
+    def vr(self, name: str) -> int:
+        if name not in self.vars:
+            raise CosimError(f"{self.name}: no variable '{name}' in the FMU")
+        return self.vars[name].valueReference
+
+    def set_parameter(self, name: str, value: Any) -> None:
+        v = self.vars.get(name)
+        if v is None:
+            raise CosimError(f"{self.name}: parameter '{name}' does not exist in the FMU")
+        if v.type == "Real":
+            self.call(f"setReal({name})", lambda: self.fmu.setReal([v.valueReference], [float(value)]))
+        elif v.type == "Integer":
+            self.call(f"setInteger({name})",
+                      lambda: self.fmu.setInteger([v.valueReference], [int(value)]))
+        elif v.type == "Boolean":
+            self.call(f"setBoolean({name})",
+                      lambda: self.fmu.setBoolean([v.valueReference], [bool(value)]))
+
+
+@dataclass(frozen=True)
+class CosimResult:
+    """Recorded signals (structured array, time first) and run metadata."""
+
+    data: np.ndarray
+    scenario: str | None
+    mode: str
+    step_size: float
+    parameters: dict[str, dict[str, Any]]
+
+
+def run_ssp(
+    ssp: str | Path, *, scenario: str | None = None, mode: str | None = None,
+    stop_time: float | None = None, step_size: float | None = None,
+    overrides: dict[str, dict[str, Any]] | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> CosimResult:
+    """Co-simulate ClosedLoop.ssp with the Gauss-Seidel scheme of this module.
+
+    Parameters
+    ----------
+    ssp : path
+        The SSP archive (``make fmus`` writes build/ClosedLoop.ssp).
+    scenario : str, optional
+        Scenario id (DESIGN.md section 4); default: the SSD's own bindings.
+    mode : {"baseline", "mrac", "robust", "crm"}, optional
+        Overrides the controller's mode of the parameter set.
+    stop_time, step_size : float, optional
+        Default: the SSD's DefaultExperiment (120 s, 1 ms). The step must
+        divide the stop time.
+    overrides : dict, optional
+        Extra parameters per component, e.g. ``{"controller": {"Krc[1]": 9.2}}``.
+    progress : callable, optional
+        Called as ``progress(k, N)`` every 1000 steps.
+
+    Returns
+    -------
+    CosimResult
+    """
+    arch = SSPArchive(ssp)
+    ssd = arch.ssd
+    for need in ("command", "controller", "plant"):
+        if need not in ssd.components:
+            raise CosimError(f"{arch.path}: component '{need}' missing from the SSD")
+    params = arch.parameters(scenario)
+    if mode is not None:
+        if mode not in MODES:
+            raise CosimError(f"unknown mode '{mode}': expected one of {', '.join(MODES)}")
+        params["controller"]["mode"] = MODES[mode]
+    for comp, values in (overrides or {}).items():
+        params.setdefault(comp, {}).update(values)
+    stop = stop_time if stop_time is not None else (ssd.stop_time or 120.0)
+    h = step_size if step_size is not None else (ssd.step_size or 1e-3)
+    N = n_steps(stop, h)
+    t0 = ssd.start_time
+    log: list[str] = []
+    with ExitStack() as stack:
+        work = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="racfmu_cosim_")))
+        slaves: dict[str, _Slave] = {}
+        for c in ssd.components.values():
+            fmu_path = work / Path(c.source).name
+            fmu_path.write_bytes(arch.files[c.source])
+            slaves[c.name] = _Slave(c.name, fmu_path, work, log)
+        try:
+            data = _loop(ssd, slaves, params, t0, h, N, progress)
+        finally:
+            for s in slaves.values():
+                try:
+                    s.fmu.terminate()
+                    s.fmu.freeInstance()
+                except Exception:  # noqa: BLE001, S110 - best effort cleanup after a failure
+                    pass
+            shutil.rmtree(work, ignore_errors=True)
+    mode_code = params["controller"].get("mode", 2)
+    return CosimResult(data=data, scenario=scenario, mode=MODE_NAMES.get(mode_code, "?"),
+                       step_size=h, parameters=params)
+
+
+def _loop(ssd: SystemDescription, slaves: dict[str, _Slave], params: dict[str, dict[str, Any]],
+          t0: float, h: float, N: int, progress: Callable[[int, int], None] | None
+          ) -> np.ndarray:
+    from ctypes import c_double, c_uint
+
+    for name, s in slaves.items():
+        s.call("setupExperiment", lambda s=s: s.fmu.setupExperiment(startTime=t0))
+        for pname, value in params.get(name, {}).items():
+            s.set_parameter(pname, value)
+        s.call("enterInitializationMode", s.fmu.enterInitializationMode)
+        s.call("exitInitializationMode", s.fmu.exitInitializationMode)
+
+    # connections into each component, grouped: (src comp, src var) -> (dst comp, dst var)
+    conns = ssd.connections
+    ctrl, plant, command = slaves["controller"], slaves["plant"], slaves["command"]
+
+    def io(slave: _Slave, names: list[str]) -> tuple[Any, Any, int]:
+        n = len(names)
+        return (c_uint * n)(*[slave.vr(x) for x in names]), (c_double * n)(), n
+
+    ctrl_in = [dc for (_, _, de, dc) in conns if de == "controller"]
+    ctrl_src = [(se, sc) for (se, sc, de, _) in conns if de == "controller"]
+    plant_in = [dc for (_, _, de, dc) in conns if de == "plant"]
+    plant_src = [(se, sc) for (se, sc, de, _) in conns if de == "plant"]
+    cmd_out = [k for k, kind in ssd.components["command"].connectors.items() if kind == "output"]
+    plant_out = [k for k, kind in ssd.components["plant"].connectors.items() if kind == "output"]
+    ctrl_out = [k for k, kind in ssd.components["controller"].connectors.items()
+                if kind == "output"]
+    ctrl_rec = ctrl_out + [d for d in DIAGNOSTICS if d in ctrl.vars and d not in ctrl_out]
+
+    cmd_vr, cmd_buf, n_cmd = io(command, cmd_out)
+    pl_vr, pl_buf, n_pl = io(plant, plant_out)
+    ci_vr, ci_buf, n_ci = io(ctrl, ctrl_in)
+    co_vr, co_buf, n_co = io(ctrl, ctrl_rec)
+    pi_vr, pi_buf, n_pi = io(plant, plant_in)
+
+    columns = (["time"] + [f"command.{x}" for x in cmd_out] + [f"plant.{x}" for x in plant_out]
+               + [f"controller.{x}" for x in ctrl_in] + [f"controller.{x}" for x in ctrl_rec]
+               + [f"plant.{x}" for x in plant_in])
+    out = np.empty((N + 1, len(columns)))
+    value_of: dict[tuple[str, str], float] = {}
+    get, set_, step = "fmi2GetReal", "fmi2SetReal", "fmi2DoStep"
+    fm_c, fm_p, fm_k = ctrl.fmu, plant.fmu, command.fmu
+
+    def check(status: int, slave: _Slave, what: str, t: float) -> None:
+        if status > 1:  # fmi2Discard, fmi2Error, fmi2Fatal
+            detail = f": {slave._log[-1]}" if slave._log else ""
+            raise CosimError(f"{slave.name}: {what} at t = {t:.6g} returned status {status}"
+                             f"{detail}")
+
+    for k in range(N + 1):
+        t = t0 + k * h
+        check(getattr(fm_k, get)(fm_k.component, cmd_vr, n_cmd, cmd_buf), command, "getReal", t)
+        check(getattr(fm_p, get)(fm_p.component, pl_vr, n_pl, pl_buf), plant, "getReal", t)
+        for i, x in enumerate(cmd_out):
+            value_of[("command", x)] = cmd_buf[i]
+        for i, x in enumerate(plant_out):
+            value_of[("plant", x)] = pl_buf[i]
+        for i, src in enumerate(ctrl_src):
+            ci_buf[i] = value_of[src]
+        check(getattr(fm_c, set_)(fm_c.component, ci_vr, n_ci, ci_buf), ctrl, "setReal", t)
+        check(getattr(fm_c, get)(fm_c.component, co_vr, n_co, co_buf), ctrl, "getReal", t)
+        for i, x in enumerate(ctrl_rec):
+            value_of[("controller", x)] = co_buf[i]
+        for i, src in enumerate(plant_src):
+            pi_buf[i] = value_of[src]
+        check(getattr(fm_p, set_)(fm_p.component, pi_vr, n_pi, pi_buf), plant, "setReal", t)
+        out[k, 0] = t
+        j = 1
+        for buf, n in ((cmd_buf, n_cmd), (pl_buf, n_pl), (ci_buf, n_ci), (co_buf, n_co),
+                       (pi_buf, n_pi)):
+            out[k, j : j + n] = buf[:n]
+            j += n
+        if k == N:
+            break
+        for s, fm in ((command, fm_k), (ctrl, fm_c), (plant, fm_p)):
+            check(getattr(fm, step)(fm.component, t, h, 1), s, "doStep", t)
+        if progress is not None and k % 1000 == 0:
+            progress(k, N)
+    if progress is not None:
+        progress(N, N)
+    return np.rec.fromarrays(out.T, names=columns)
+
+
+def write_csv(path: str | Path, data: np.ndarray) -> None:
+    """Write a structured array as CSV with a header row (time first)."""
+    names = data.dtype.names
+    arr = np.column_stack([data[n] for n in names])
+    np.savetxt(path, arr, delimiter=",", header=",".join(names), comments="", fmt="%.17g")

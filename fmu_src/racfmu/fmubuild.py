@@ -1,0 +1,152 @@
+"""Build the three FMUs and ClosedLoop.ssp (``make fmus`` / ``racfmu build``).
+
+Steps per FMU: copy the slave script with the package digest filled in,
+let pythonfmu 0.7.0 package it with ``racfmu/`` and the model data
+(``resources/model/``), then complete its modelDescription.xml with what
+pythonfmu cannot write: unit definitions (rad, rad/s with deg, deg/s display
+units), the unit of every Real, and the output dependencies of ModelStructure
+(direct feedthrough of the controller). Finally zip ssp/ with the FMUs into
+ClosedLoop.ssp.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import shutil
+import tempfile
+import zipfile
+from pathlib import Path
+from xml.etree import ElementTree as ET
+
+from .errors import RacfmuError
+from .fmu_support import PACKAGE_DIR, package_digest, unit_dims
+
+logger = logging.getLogger(__name__)
+
+REPO_ROOT = PACKAGE_DIR.parents[1]
+FMU_SRC = REPO_ROOT / "fmu_src"
+SSP_SRC = REPO_ROOT / "ssp"
+MODEL_SRC = REPO_ROOT / "models" / "gtm_m08_30kft"
+DEFAULT_OUT = REPO_ROOT / "build"
+
+FMU_NAMES = ("RobustAdaptiveController", "AircraftShortPeriod", "PitchCommand")
+
+_DISPLAY = {"rad": ("deg", 180.0 / math.pi), "rad/s": ("deg/s", 180.0 / math.pi)}
+
+
+def _unit_definitions(units: set[str]) -> ET.Element:
+    root = ET.Element("UnitDefinitions")
+    for name in sorted(units):
+        u = ET.SubElement(root, "Unit", name=name)
+        rad, s = unit_dims(name)
+        base = {}
+        if rad:
+            base["rad"] = str(rad)
+        if s:
+            base["s"] = str(s)
+        ET.SubElement(u, "BaseUnit", base)
+        if name in _DISPLAY:
+            disp, factor = _DISPLAY[name]
+            ET.SubElement(u, "DisplayUnit", name=disp, factor=repr(factor))
+    return root
+
+
+def complete_model_description(xml_text: bytes, units: dict[str, str],
+                               dependencies: dict[str, list[str]]) -> bytes:
+    """Add UnitDefinitions, Real units and output dependencies to a modelDescription."""
+    root = ET.fromstring(xml_text)
+    variables = root.find("ModelVariables")
+    index = {}
+    for i, sv in enumerate(variables.findall("ScalarVariable")):
+        index[sv.get("name")] = i + 1
+        real = sv.find("Real")
+        if real is not None:
+            name = sv.get("name")
+            if name not in units:
+                raise RacfmuError(f"variable {name} has no declared unit")
+            real.set("unit", units[name])
+            if units[name] in _DISPLAY:
+                real.set("displayUnit", _DISPLAY[units[name]][0])
+    pos = list(root).index(root.find("CoSimulation")) + 1
+    root.insert(pos, _unit_definitions(set(units.values())))
+    outputs = root.find("ModelStructure/Outputs")
+    if outputs is not None:
+        for unk in outputs.findall("Unknown"):
+            sv = variables.findall("ScalarVariable")[int(unk.get("index")) - 1]
+            deps = dependencies.get(sv.get("name"))
+            if deps is not None:
+                unk.set("dependencies", " ".join(str(index[d]) for d in deps))
+                if deps:
+                    unk.set("dependenciesKind", " ".join("dependent" for _ in deps))
+    ET.indent(root)
+    return b'<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root, encoding="utf-8")
+
+
+def _slave_metadata(script: Path, name: str, resources: Path) -> tuple[dict, dict]:
+    import importlib.util
+    import sys
+
+    sys.path.insert(0, str(script.parent))
+    try:
+        spec = importlib.util.spec_from_file_location(f"_racfmu_meta_{name}", script)
+        mod = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(mod)
+        inst = getattr(mod, name)(instance_name="meta", resources=str(resources))
+    finally:
+        sys.path.remove(str(script.parent))
+    return inst.fmi_units, inst.fmi_dependencies
+
+
+def build_fmu(name: str, out_dir: Path) -> Path:
+    """Build ``out_dir/<name>.fmu`` from ``fmu_src/<name>.py``."""
+    from pythonfmu.builder import FmuBuilder
+
+    digest = package_digest()
+    with tempfile.TemporaryDirectory(prefix=f"racfmu_{name}_") as tmp:
+        tmp_dir = Path(tmp)
+        script = tmp_dir / f"{name}.py"
+        text = (FMU_SRC / f"{name}.py").read_text()
+        if "@@PACKAGE_DIGEST@@" not in text:
+            raise RacfmuError(f"{name}.py: PACKAGE_DIGEST placeholder missing")
+        script.write_text(text.replace("@@PACKAGE_DIGEST@@", digest))
+        pkg = tmp_dir / "racfmu"
+        shutil.copytree(PACKAGE_DIR, pkg, ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
+        model = tmp_dir / "model"
+        shutil.copytree(MODEL_SRC, model)
+        units, deps = _slave_metadata(script, name, tmp_dir)
+        fmu = FmuBuilder.build_FMU(
+            script, dest=tmp_dir / "out", project_files=[pkg, model],
+            canGetAndSetFMUstate=True, canSerializeFMUstate=True,
+        )
+        out_dir.mkdir(parents=True, exist_ok=True)
+        dest = out_dir / f"{name}.fmu"
+        with zipfile.ZipFile(fmu) as zin, zipfile.ZipFile(dest, "w", zipfile.ZIP_DEFLATED) as zout:
+            for item in zin.infolist():
+                data = zin.read(item.filename)
+                if item.filename == "modelDescription.xml":
+                    data = complete_model_description(data, units, deps)
+                zout.writestr(item, data)
+    logger.info("built %s", dest)
+    return dest
+
+
+def build_ssp(out_dir: Path) -> Path:
+    """Zip ssp/ and the built FMUs into ``out_dir/ClosedLoop.ssp``."""
+    dest = out_dir / "ClosedLoop.ssp"
+    with zipfile.ZipFile(dest, "w", zipfile.ZIP_DEFLATED) as z:
+        z.write(SSP_SRC / "SystemStructure.ssd", "SystemStructure.ssd")
+        for f in sorted((SSP_SRC / "resources").glob("*.ssv")):
+            z.write(f, f"resources/{f.name}")
+        for name in FMU_NAMES:
+            z.write(out_dir / f"{name}.fmu", f"resources/{name}.fmu")
+    logger.info("built %s", dest)
+    return dest
+
+
+def build_all(out_dir: Path | None = None) -> list[Path]:
+    """Build every FMU and the SSP together (one package digest for all)."""
+    out = Path(out_dir) if out_dir is not None else DEFAULT_OUT
+    paths = [build_fmu(name, out) for name in FMU_NAMES]
+    paths.append(build_ssp(out))
+    return paths
