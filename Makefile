@@ -13,7 +13,7 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install --quiet --disable-pip-version-check -e '.[dev]'
 	touch $(STAMP)
 
-test: venv
+test: venv fmus
 	$(BIN)/ruff check fmu_src tests
 	$(BIN)/python -m pytest -q
 
@@ -23,14 +23,19 @@ lint: venv
 demo: venv
 	$(BIN)/racfmu design
 
-fmus: venv
-	@echo "make fmus: the FMU build does not exist yet (issue 3)"; exit 1
+FMU_DEPS := $(wildcard fmu_src/*.py fmu_src/racfmu/*.py ssp/*.ssd ssp/resources/*.ssv models/gtm_m08_30kft/*)
+
+fmus: build/ClosedLoop.ssp
+
+build/ClosedLoop.ssp: $(STAMP) $(FMU_DEPS)
+	$(BIN)/racfmu build
 
 check: venv
 	@echo "make check: the compliance checks do not exist yet (issue 5)"; exit 1
 
-bench: venv
+bench: venv fmus
 	$(BIN)/python tests/bench/bench_design.py
+	$(BIN)/python tests/bench/bench_cosim.py
 
 clean:
 	rm -rf build/*.fmu build/*.ssp build/report build/cross-check

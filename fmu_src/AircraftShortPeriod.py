@@ -38,7 +38,7 @@ class AircraftShortPeriod(AdapterSlave):
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
-        check_package(PACKAGE_DIGEST, "AircraftShortPeriod")
+        check_package(PACKAGE_DIGEST, "AircraftShortPeriod", self.resources)
         res = Path(self.resources) / "model" if self.resources else None
         m = load_model(res if res is not None and res.is_dir() else DEFAULT_MODEL_DIR)
         p = m.plant

@@ -27,7 +27,7 @@ class PitchCommand(AdapterSlave):
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
-        check_package(PACKAGE_DIGEST, "PitchCommand")
+        check_package(PACKAGE_DIGEST, "PitchCommand", self.resources)
         d = command.CommandConfig()
         self.cfg: command.CommandConfig | None = None
         self.t = 0.0

@@ -40,7 +40,7 @@ class RobustAdaptiveController(AdapterSlave):
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
-        check_package(PACKAGE_DIGEST, "RobustAdaptiveController")
+        check_package(PACKAGE_DIGEST, "RobustAdaptiveController", self.resources)
         res = Path(self.resources) / "model" if self.resources else None
         m = load_model(res if res is not None and res.is_dir() else DEFAULT_MODEL_DIR)
         p, d = m.plant, m.design

@@ -89,6 +89,72 @@ def cmd_design(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_build(args: argparse.Namespace) -> int:
+    """``racfmu build``: the three FMUs and ClosedLoop.ssp (what ``make fmus`` runs)."""
+    from .fmubuild import build_all
+
+    for path in build_all(args.out_dir):
+        sys.stdout.write(f"{path}\n")
+    return 0
+
+
+class _Progress:
+    """A one-line progress bar on stderr for runs longer than a few seconds."""
+
+    def __init__(self, label: str, enabled: bool) -> None:
+        import time
+
+        self.label, self.enabled, self.t0, self.last = label, enabled, time.perf_counter(), -1
+        self._time = time.perf_counter
+
+    def __call__(self, k: int, n: int) -> None:
+        if not self.enabled:
+            return
+        elapsed = self._time() - self.t0
+        pct = int(100 * k / n)
+        if elapsed < 2.0 and k < n or pct == self.last:
+            return
+        self.last = pct
+        bar = "#" * (pct // 4)
+        end = "\n" if k >= n else ""
+        sys.stderr.write(f"\r{self.label} [{bar:<25}] {pct:3d}% {elapsed:6.1f} s{end}")
+        sys.stderr.flush()
+
+
+def _positive(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got '{text}'") from None
+    if not v > 0 or v == float("inf"):
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text}")
+    return v
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    """``racfmu simulate``: co-simulate ClosedLoop.ssp with the fmpy master."""
+    from pathlib import Path
+
+    from .cosim import run_ssp, write_csv
+
+    label = f"{args.scenario or 'default'}/{args.mode or 'ssp'}"
+    res = run_ssp(
+        args.ssp, scenario=args.scenario, mode=args.mode, stop_time=args.stop_time,
+        step_size=args.step_size, progress=_Progress(label, not args.quiet),
+    )
+    out = Path(args.out)
+    if not out.parent.is_dir():
+        raise RacfmuError(f"--out: folder {out.parent} does not exist")
+    write_csv(out, res.data)
+    logger.info("wrote %s (%d rows)", out, len(res.data))
+    if args.plot:
+        from .plots import plot_run
+
+        plot_run(res.data, Path(args.plot), title=f"{label}, h = {res.step_size:g} s")
+    sys.stdout.write(f"{out}\n")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of the ``racfmu`` command."""
     parser = _Parser(prog="racfmu", description=__doc__.splitlines()[0])
@@ -103,6 +169,25 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--solver", choices=["CLARABEL", "SCS"], default=None,
                    help="override the SDP solver of design.toml")
     p.set_defaults(func=cmd_design)
+
+    p = sub.add_parser("build", help="build the FMUs and ClosedLoop.ssp")
+    p.add_argument("--out-dir", default=None, help="output folder (default: build/)")
+    p.set_defaults(func=cmd_build)
+
+    p = sub.add_parser("simulate", help="co-simulate ClosedLoop.ssp with the fmpy master")
+    p.add_argument("ssp", nargs="?", default="build/ClosedLoop.ssp",
+                   help="SSP archive (default: build/ClosedLoop.ssp)")
+    p.add_argument("--scenario", default=None,
+                   help="scenario id, e.g. lambda0.8-rho1 (default: the SSD's own parameters)")
+    p.add_argument("--mode", choices=["baseline", "mrac", "robust", "crm"], default=None,
+                   help="controller mode (default: the parameter set's, robust)")
+    p.add_argument("--stop-time", type=_positive, default=None, help="[s], default 120")
+    p.add_argument("--step-size", type=_positive, default=None,
+                   help="communication step [s], default 0.001; must divide the stop time")
+    p.add_argument("--out", required=True, help="CSV file to write")
+    p.add_argument("--plot", default=None, help="PNG file with r, theta and u")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_simulate)
     return parser
 
 

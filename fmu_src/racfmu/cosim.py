@@ -86,7 +86,9 @@ def read_ssd(text: bytes) -> SystemDescription:
         raise CosimError("SystemStructure.ssd: no ssd:System element")
     comps = {}
     for c in system.findall("ssd:Elements/ssd:Component", NS):
-        connectors = {k.get("name"): k.get("kind") for k in c.findall("ssd:Connectors/ssd:Connector", NS)}
+        connectors = {
+            k.get("name"): k.get("kind") for k in c.findall("ssd:Connectors/ssd:Connector", NS)
+        }
         bindings = tuple(b.get("source") for b in
                          c.findall("ssd:ParameterBindings/ssd:ParameterBinding", NS))
         comps[c.get("name")] = Component(c.get("name"), c.get("source"), connectors, bindings)
@@ -228,7 +230,8 @@ class _Slave:
         if v is None:
             raise CosimError(f"{self.name}: parameter '{name}' does not exist in the FMU")
         if v.type == "Real":
-            self.call(f"setReal({name})", lambda: self.fmu.setReal([v.valueReference], [float(value)]))
+            self.call(f"setReal({name})",
+                      lambda: self.fmu.setReal([v.valueReference], [float(value)]))
         elif v.type == "Integer":
             self.call(f"setInteger({name})",
                       lambda: self.fmu.setInteger([v.valueReference], [int(value)]))

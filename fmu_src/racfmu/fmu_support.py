@@ -52,8 +52,13 @@ def package_digest(root: Path = PACKAGE_DIR) -> str:
     return h.hexdigest()
 
 
-def check_package(expected_digest: str, fmu_name: str) -> None:
+def check_package(expected_digest: str, fmu_name: str, resources: str | None = None) -> None:
     """Refuse to run with a racfmu copy other than the one the FMU was built with.
+
+    pythonfmu shares one imported slave module and one ``racfmu`` per process (the
+    first FMU loaded wins), so two checks are made: the digest this FMU's own
+    ``resources/<fmu_name>.py`` was built with must equal the digest of the slave
+    module already running, and of the ``racfmu`` package already imported.
 
     Raises
     ------
@@ -63,13 +68,23 @@ def check_package(expected_digest: str, fmu_name: str) -> None:
     """
     if expected_digest.startswith("@@"):
         return  # running from the source tree, not from a built FMU
+    own = expected_digest
+    if resources:
+        script = Path(resources) / f"{fmu_name}.py"
+        if script.is_file():
+            text = script.read_text(errors="replace")
+            key = 'PACKAGE_DIGEST = "'
+            i = text.find(key)
+            if i >= 0:
+                own = text[i + len(key) : i + len(key) + 64]
     actual = package_digest()
-    if actual != expected_digest:
+    if own != expected_digest or actual != own:
         raise RuntimeError(
-            f"{fmu_name}: racfmu package mismatch: this FMU was built with racfmu "
-            f"{__version__} digest {expected_digest[:12]}, but the process already loaded "
-            f"racfmu {__version__} digest {actual[:12]} from {PACKAGE_DIR} (another FMU "
-            "built from a different version). Rebuild all racfmu FMUs together (make fmus)."
+            f"{fmu_name}: racfmu package mismatch: this FMU was built with racfmu digest "
+            f"{own[:12]}, but the process already runs racfmu {__version__} digest "
+            f"{actual[:12]} (slave module digest {expected_digest[:12]}) loaded from "
+            f"{PACKAGE_DIR} by another FMU built from a different version. Rebuild all "
+            "racfmu FMUs together (make fmus) or run them in separate processes."
         )
 
 

@@ -1,0 +1,33 @@
+"""Figures (matplotlib, Agg backend); never imported by the FMU runtime."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+
+def plot_run(data: np.ndarray, path: Path, title: str = "") -> None:
+    """Plot r and theta, and u, in degrees, from a co-simulation result."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    deg = 180.0 / math.pi
+    t = data["time"]
+    fig, (ax1, ax2) = plt.subplots(2, 1, sharex=True, figsize=(9, 6))
+    ax1.plot(t, data["command.r"] * deg, "k--", label="r")
+    ax1.plot(t, data["plant.theta"] * deg, label="theta")
+    ax1.set_ylabel("pitch angle [deg]")
+    ax1.legend(loc="upper right")
+    ax1.set_title(title)
+    ax2.plot(t, data["controller.u"] * deg, lw=0.8)
+    ax2.set_ylabel("elevator u [deg]")
+    ax2.set_xlabel("time [s]")
+    for ax in (ax1, ax2):
+        ax.grid(True, alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

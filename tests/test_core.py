@@ -1,0 +1,180 @@
+"""Runtime core (eq. 2-11), plant (eq. 32-34), command: closed forms and an independent
+continuous-time solution of the closed loop."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import reference_ct as ref
+import scipy.linalg as sla
+from racfmu import command, core, plant, simulate
+from racfmu.design import augment, lyapunov_P
+from racfmu.errors import ParameterError
+
+
+@pytest.fixture(scope="module")
+def ctrl(model):
+    p, d = model.plant, model.design
+    base = {"Ap": p.Ap, "Bp": p.Bp, "Cp": p.Cp, "Kx": d.Kx_paper, "Krc": d.Krc_paper,
+            "rho_lambda": 1.0, "rho_theta": 1.0}
+    return lambda **kw: core.make_controller(**{**base, **kw})
+
+
+def test_numpy_lyapunov_matches_scipy(model, ctrl):
+    """P of eq. 10 in the runtime (numpy Kronecker) equals the design's (scipy)."""
+    cfg = ctrl()
+    np.testing.assert_allclose(np.array(cfg.P), lyapunov_P(np.array(cfg.Am)), rtol=1e-10)
+    aug = augment(model.plant.Ap, model.plant.Bp, model.plant.Cp)
+    np.testing.assert_allclose(np.array(cfg.Am), aug.A + aug.B @ model.design.Kx_paper[None])
+
+
+def test_control_law_parts_eq6_11(ctrl):
+    """u = Kx.x + lambda.x + theta.Theta(x) + Krc.e, with e = x - xm (eq. 6-11, 14)."""
+    cfg = ctrl(mode=core.ROBUST)
+    xe, xm, lam, th = 0.3, [0.01, 0.02, -0.03, 0.1], [0.1, -0.2, 0.3, 0.05], [0.5, -0.7]
+    state = (xe, *xm, *lam, *th)
+    xp = (0.05, 0.08, -0.02)
+    x = np.array([*xp, xe])
+    co = core.control(cfg, state, xp)
+    phi = np.array([xp[0] ** 2, xp[0] ** 3])
+    assert co.u_bl == pytest.approx(np.dot(cfg.Kx, x), abs=1e-15)
+    assert co.u_ad == pytest.approx(np.dot(lam, x) + np.dot(th, phi), abs=1e-15)
+    assert co.u_rc == pytest.approx(np.dot(cfg.Krc, x - xm), abs=1e-13)
+    assert co.u == pytest.approx(co.u_bl + co.u_ad + co.u_rc, abs=1e-15)
+    assert core.control(ctrl(mode=core.MRAC), state, xp).u_rc == 0.0
+    base = core.control(ctrl(mode=core.BASELINE), state, xp)
+    assert base.u_ad == 0.0 and base.u_rc == 0.0
+
+
+def test_adaptive_law_eq10(ctrl):
+    """lambda_hat' = -rho_l x e^T P B, theta_hat' = -rho_t Theta(x) e^T P B (eq. 10)."""
+    cfg = ctrl(rho_lambda=2.0, rho_theta=3.0, mode=core.MRAC)
+    state = (0.3, 0.01, 0.02, -0.03, 0.1, 0, 0, 0, 0, 0, 0)
+    xp = (0.05, 0.08, -0.02)
+    d = core.derivatives(cfg, state, 0.1, xp)
+    x = np.array([*xp, 0.3])
+    e = x - np.array(state[1:5])
+    s = e @ np.array(cfg.PB)
+    np.testing.assert_allclose(d[5:9], -2.0 * x * s, rtol=1e-12)
+    np.testing.assert_allclose(d[9:], -3.0 * np.array([xp[0] ** 2, xp[0] ** 3]) * s, rtol=1e-12)
+    assert d[0] == pytest.approx(0.1 - 0.08)  # eq. 2: xe' = r - theta
+    # baseline freezes adaptation
+    assert core.derivatives(ctrl(mode=core.BASELINE), state, 0.1, xp)[5:] == (0.0,) * 6
+
+
+def test_reference_model_step_closed_form(ctrl):
+    """eq. 5 with r constant from xm = 0: xm(t) = Am^-1 (e^{Am t} - I) Br r (RK4 to 1e-12)."""
+    cfg = ctrl(mode=core.BASELINE)
+    Am = np.array(cfg.Am)
+    r, t = 0.087, 0.25
+    s = core.initial_state(cfg)
+    for _ in range(25):
+        s = core.step(cfg, s, r, (0.0, 0.0, 0.0), t / 25)
+    exact = np.linalg.solve(Am, (sla.expm(Am * t) - np.eye(4)) @ np.array([0, 0, 0, r]))
+    np.testing.assert_allclose(s[1:5], exact, atol=1e-12)
+    assert s[0] == pytest.approx(r * t, rel=1e-12)  # xe with theta = 0
+
+
+def test_substeps_divide_the_step():
+    assert core.substeps(1e-3, 1e-3) == 1
+    assert core.substeps(0.01, 1e-3) == 10
+    assert core.substeps(0.0025, 1e-3) == 3
+
+
+def test_crm_reference_model(ctrl):
+    """Mode 3: xm' = Am xm + Br r + l (x - xm)."""
+    cfg = ctrl(mode=core.CRM, crm_gain=5.0)
+    state = (0.0, 0.01, 0.0, 0.0, 0.0) + (0.0,) * 6
+    xp = (0.02, 0.0, 0.0)
+    d = core.derivatives(cfg, state, 0.0, xp)
+    Am = np.array(cfg.Am)
+    e = np.array([0.02, 0, 0, 0]) - np.array(state[1:5])
+    np.testing.assert_allclose(d[1:5], Am @ np.array(state[1:5]) + 5.0 * e, atol=1e-15)
+
+
+@pytest.mark.parametrize("kw,match", [
+    ({"rho_lambda": -1.0}, "rho_lambda: expected >= 0, got -1"),
+    ({"crm_gain": -2.0}, "crm_gain: expected >= 0, got -2"),
+    ({"mode": 7}, "mode: expected one of 0, 1, 2, 3, got 7"),
+    ({"Kx": [0, 0, 0, 0]}, "Kx: expected A_m = A \\+ B Kx\\^T Hurwitz"),
+    ({"Krc": [1, float("nan"), 0, 0]}, "Krc\\[2\\]: expected a finite number, got nan"),
+    ({"P": -np.eye(4)}, "P: expected positive definite"),
+    ({"max_step": 0.0}, "max_step: expected > 0"),
+])
+def test_controller_parameter_errors_name_the_variable(ctrl, kw, match):
+    with pytest.raises(ParameterError, match=match):
+        ctrl(**kw)
+
+
+def test_plant_linear_part_closed_form(model):
+    """eq. 32 with theta_p = 0, constant d and constant u: x(t) by the matrix exponential."""
+    p = model.plant
+    cfg = plant.make_plant(Ap=p.Ap, Bp=p.Bp, Lambda=0.8, theta_p=[0.0, 0.0],
+                           regressor=p.regressor,
+                           disturbance=(("const", 0.01, 0), ("const", 0.0, 0), ("const", 0.05, 0)))
+    u, t = 0.02, 0.5
+    x = (0.0, 0.0, 0.0)
+    for k in range(50):
+        x = plant.step(cfg, k * t / 50, x, u, t / 50)
+    c = p.Bp * 0.8 * u + np.array([0.01, 0.0, 0.05])
+    M = np.zeros((4, 4))
+    M[:3, :3], M[:3, 3] = p.Ap, c
+    exact = sla.expm(M * t)[:3, 3]
+    np.testing.assert_allclose(x, exact, atol=1e-12)
+
+
+def test_plant_disturbance_eq34(model):
+    cfg = plant.plant_from_model(model.plant)
+    t = 0.37
+    np.testing.assert_allclose(plant.disturbance(cfg, t),
+                               [0.02 * math.cos(10 * t), 0.01 * math.sin(5 * t), 0.05])
+    cfg0 = plant.plant_from_model(model.plant, d_scale=0.0)
+    assert plant.disturbance(cfg0, t) == (0.0, 0.0, 0.0)
+
+
+def test_plant_parameter_errors(model):
+    p = model.plant
+    with pytest.raises(ParameterError, match="Lambda: expected > 0, got 0"):
+        plant.plant_from_model(p, Lambda=0.0)
+    with pytest.raises(ParameterError, match="d_scale: expected a finite number"):
+        plant.plant_from_model(p, d_scale=float("inf"))
+
+
+def test_square_wave_command():
+    """Section 4: 5 deg square wave, pi/30 rad/s, starting positive; switches at 30 s."""
+    cfg = command.make_command()
+    a = math.radians(5)
+    assert command.pitch_command(cfg, 0.0) == a
+    assert command.pitch_command(cfg, 29.999) == a
+    assert command.pitch_command(cfg, 30000 * 0.001) == -a
+    assert command.pitch_command(cfg, 59.999) == -a
+    assert command.pitch_command(cfg, 60000 * 0.001) == a
+    d = command.make_command(signal=command.DOUBLET, t0=1.0, width=2.0)
+    assert [command.pitch_command(d, t) for t in (0.5, 1.0, 2.9, 3.0, 4.9, 5.0)] == \
+        [0.0, a, a, -a, -a, 0.0]
+    with pytest.raises(ParameterError, match="signal: expected one of"):
+        command.make_command(signal=9)
+
+
+@pytest.mark.parametrize("Lam,rho,robust", [(0.8, 0.01, False), (0.5, 10.0, True)])
+def test_inprocess_loop_matches_continuous_time_solution(model, ctrl, Lam, rho, robust):
+    """Fixed-step loop (h = 1 ms, u held over each step) vs an independent solve_ivp of
+    the paper's closed loop (eq. 1-14, tests/reference_ct.py), over 40 s including the
+    30 s command switch. Holding u over h is a first-order error: measured max |dtheta|
+    <= 8.3e-5 rad in these cases; tolerance 2e-4 rad (0.011 deg). Halving h must halve
+    the error (first-order convergence), which a wrong equation would not do."""
+    cfg = ctrl(rho_lambda=rho, rho_theta=rho, mode=core.ROBUST if robust else core.MRAC)
+    setup = simulate.LoopSetup(cfg, plant.plant_from_model(model.plant, Lambda=Lam),
+                               command.make_command())
+    res = simulate.run(setup, 40.0, 1e-3)
+    z = ref.solve(Lam, rho, robust, res["time"])
+    err = np.max(np.abs(res["theta"] - z[:, 1]))
+    assert err < 2e-4
+    np.testing.assert_allclose(res["lambda_hat[1]"], z[:, 8], atol=2e-4)
+    res2 = simulate.run(setup, 4.0, 2e-3)
+    z2 = ref.solve(Lam, rho, robust, res2["time"])
+    err_1ms = np.max(np.abs(res["theta"][:4001] - z[:4001, 1]))
+    err_2ms = np.max(np.abs(res2["theta"] - z2[:, 1]))
+    assert 1.6 < err_2ms / err_1ms < 2.4
