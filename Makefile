@@ -20,8 +20,13 @@ test: venv fmus
 lint: venv
 	$(BIN)/ruff check fmu_src tests
 
-demo: venv
+demo: venv fmus
 	$(BIN)/racfmu design
+	$(BIN)/racfmu simulate build/ClosedLoop.ssp --scenario lambda0.8-rho1 --mode mrac \
+		--out build/demo-mrac.csv --plot build/demo-mrac.png
+	$(BIN)/racfmu simulate build/ClosedLoop.ssp --scenario lambda0.8-rho1 --mode robust \
+		--out build/demo-robust.csv --plot build/demo-robust.png
+	@echo "demo: figures in build/demo-mrac.png, build/demo-robust.png"
 
 FMU_DEPS := $(wildcard fmu_src/*.py fmu_src/racfmu/*.py ssp/*.ssd ssp/resources/*.ssv models/gtm_m08_30kft/*)
 
@@ -38,4 +43,4 @@ bench: venv fmus
 	$(BIN)/python tests/bench/bench_cosim.py
 
 clean:
-	rm -rf build/*.fmu build/*.ssp build/report build/cross-check
+	rm -rf build/*.fmu build/*.ssp build/*.csv build/*.png build/report build/cross-check
