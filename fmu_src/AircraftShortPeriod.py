@@ -6,8 +6,6 @@ Interface contract: DESIGN.md section 3.
 
 from __future__ import annotations
 
-from pathlib import Path
-
 from pythonfmu import Fmi2Causality
 from pythonfmu.default_experiment import DefaultExperiment
 from racfmu import __version__, plant
@@ -15,12 +13,12 @@ from racfmu.fmu_support import (
     RAD,
     STATE_DIMS,
     AdapterSlave,
+    bundled_model,
     check_package,
     div,
     matrix_names,
     unit_name,
 )
-from racfmu.model import DEFAULT_MODEL_DIR, load_model
 
 PACKAGE_DIGEST = "@@PACKAGE_DIGEST@@"  # replaced by build/build_fmus.py
 
@@ -39,8 +37,7 @@ class AircraftShortPeriod(AdapterSlave):
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
         check_package(PACKAGE_DIGEST, "AircraftShortPeriod", self.resources)
-        res = Path(self.resources) / "model" if self.resources else None
-        m = load_model(res if res is not None and res.is_dir() else DEFAULT_MODEL_DIR)
+        m = bundled_model(self.resources)
         p = m.plant
         self.data = p
         n_p = len(p.states)

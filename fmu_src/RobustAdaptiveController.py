@@ -7,8 +7,6 @@ Interface contract: DESIGN.md section 3.
 
 from __future__ import annotations
 
-from pathlib import Path
-
 from pythonfmu import Fmi2Causality
 from pythonfmu.default_experiment import DefaultExperiment
 from racfmu import __version__, core
@@ -16,13 +14,13 @@ from racfmu.fmu_support import (
     RAD,
     STATE_DIMS,
     AdapterSlave,
+    bundled_model,
     check_package,
     div,
     matrix_names,
     mul,
     unit_name,
 )
-from racfmu.model import DEFAULT_MODEL_DIR, load_model
 
 PACKAGE_DIGEST = "@@PACKAGE_DIGEST@@"  # replaced by build/build_fmus.py
 
@@ -41,8 +39,7 @@ class RobustAdaptiveController(AdapterSlave):
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
         check_package(PACKAGE_DIGEST, "RobustAdaptiveController", self.resources)
-        res = Path(self.resources) / "model" if self.resources else None
-        m = load_model(res if res is not None and res.is_dir() else DEFAULT_MODEL_DIR)
+        m = bundled_model(self.resources)
         p, d = m.plant, m.design
         n_p = len(p.states)
         self.n_p, self.n, self.n_theta = n_p, n_p + 1, len(p.regressor)

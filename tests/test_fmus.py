@@ -14,11 +14,10 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 from fmpy import extract, read_model_description
-from fmpy.fmi2 import FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE
-from fmpy.fmi2 import defaultCallbacks as _default_cb
+from fmpy.fmi2 import FMU2Slave
 from fmpy.validation import validate_fmu
 from racfmu import command, core, plant, simulate
-from racfmu.cosim import run_ssp
+from racfmu.cosim import logging_callbacks, run_ssp
 from racfmu.fmubuild import FMU_NAMES, build_all
 
 
@@ -41,12 +40,7 @@ class Instance:
         def on_log(env, inst, status, cat, msg):
             self.log.append((status, msg.decode()))
 
-        self._cb_log = fmi2CallbackLoggerTYPE(on_log)
-        cb = fmi2CallbackFunctions()
-        cb.logger = self._cb_log
-        cb.allocateMemory = _default_cb.allocateMemory
-        cb.freeMemory = _default_cb.freeMemory
-        self._cb = cb
+        self._cb = logging_callbacks(on_log)
         self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self.unzip,
                              modelIdentifier=self.md.coSimulation.modelIdentifier,
                              instanceName=name)

@@ -176,12 +176,27 @@ class SSPArchive:
         return out
 
 
+def logging_callbacks(on_log: Callable[[Any, bytes, int, bytes, bytes], None]) -> Any:
+    """fmi2CallbackFunctions with ``on_log`` as logger (fmpy's allocators).
+
+    The returned structure keeps the ctypes callback alive; hold on to it as
+    long as the FMU instance lives.
+    """
+    from fmpy.fmi2 import defaultCallbacks, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE
+
+    cb = fmi2CallbackFunctions()
+    cb.logger = fmi2CallbackLoggerTYPE(on_log)
+    cb.allocateMemory = defaultCallbacks.allocateMemory
+    cb.freeMemory = defaultCallbacks.freeMemory
+    return cb
+
+
 class _Slave:
     """One FMU instance with cached value references and ctypes buffers."""
 
     def __init__(self, name: str, fmu_path: Path, workdir: Path, log: list[str]) -> None:
         from fmpy import extract, read_model_description
-        from fmpy.fmi2 import FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE
+        from fmpy.fmi2 import FMU2Slave
 
         try:
             md = read_model_description(str(fmu_path), validate=False)
@@ -200,14 +215,7 @@ class _Slave:
             else:
                 logger.debug("%s: %s", name, text)
 
-        self._cb_logger = fmi2CallbackLoggerTYPE(on_log)
-        from fmpy.fmi2 import defaultCallbacks
-
-        cb = fmi2CallbackFunctions()
-        cb.logger = self._cb_logger
-        cb.allocateMemory = defaultCallbacks.allocateMemory
-        cb.freeMemory = defaultCallbacks.freeMemory
-        self._callbacks = cb
+        self._callbacks = logging_callbacks(on_log)
         self.fmu = FMU2Slave(guid=md.guid, unzipDirectory=unzip,
                              modelIdentifier=md.coSimulation.modelIdentifier, instanceName=name)
         self.call("instantiate", lambda: self.fmu.instantiate(callbacks=self._callbacks,

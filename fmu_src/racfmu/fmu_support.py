@@ -88,6 +88,14 @@ def check_package(expected_digest: str, fmu_name: str, resources: str | None = N
         )
 
 
+def bundled_model(resources: str | None) -> Any:
+    """The model data bundled in an FMU's ``resources/model/`` (else the repository's)."""
+    from .model import DEFAULT_MODEL_DIR, load_model
+
+    res = Path(resources) / "model" if resources else None
+    return load_model(res if res is not None and res.is_dir() else DEFAULT_MODEL_DIR)
+
+
 def matrix_names(name: str, rows: int, cols: int | None = None) -> list[str]:
     """FMI structured names: ``x[1]..x[n]`` or ``A[1,1]..A[r,c]`` (row-major, 1-based)."""
     if cols is None:
