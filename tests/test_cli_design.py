@@ -103,3 +103,20 @@ def test_infeasible_lmi(model_copy):
 def test_bad_option_is_one_line():
     res = run_cli("design", "--solver", "MOSEK")
     _assert_clean_error(res, "invalid choice")
+
+
+def test_adaptive_law_P_from_the_lmi(model_copy):
+    """design.toml adaptive_law.P = "lmi": the reported P is the synthesis's X^-1, for
+    which eq. 25's Q is positive definite with the synthesized K_rc (ultimate bound valid)."""
+    _edit(model_copy / "design.toml", 'P = "lyapunov"', 'P = "lmi"')
+    res = run_cli("design", str(model_copy), "--json")
+    assert res.returncode == 0, res.stderr
+    d = json.loads(res.stdout)
+    assert d["P_source"] == "lmi"
+    assert d["P"] == d["synthesis"]["P"]
+    assert d["ultimate_bound"]["synthesized_Krc_with_its_P"]["valid"]
+
+
+def test_unknown_P_source(model_copy):
+    _edit(model_copy / "design.toml", 'P = "lyapunov"', 'P = "riccati"')
+    _assert_clean_error(run_cli("design", str(model_copy)), "adaptive_law.P must be")

@@ -575,6 +575,7 @@ class Design:
     Kx_source: str
     Am: np.ndarray
     P: np.ndarray
+    P_source: str
     synthesis: Synthesis
     certificate: GainCertificate
     paper_Krc: np.ndarray
@@ -610,6 +611,7 @@ class Design:
             "Kx_source": self.Kx_source,
             "Am_eigenvalues": [[float(z.real), float(z.imag)] for z in am_eig],
             "P": self.P.tolist(),
+            "P_source": self.P_source,
             "Krc": self.synthesis.Krc.tolist(),
             "gamma": self.gamma_we,
             "hinf_norm": self.certificate.hinf_norm,
@@ -697,6 +699,8 @@ def run_design(model: Model, solver: str | None = None) -> Design:
     t = time.perf_counter()
     syn = synthesize_krc(Am, aug.B, s, solver)
     timings["synthesis"] = time.perf_counter() - t
+    if s.P_source == "lmi":  # P of the adaptive law = the synthesis certificate X^-1
+        P = syn.P
     timings["synthesis_solve"] = syn.info["solve_time"]
 
     t = time.perf_counter()
@@ -739,7 +743,8 @@ def run_design(model: Model, solver: str | None = None) -> Design:
     timings["total"] = time.perf_counter() - t0
     logger.info("design of %s done in %.3f s", p.name, timings["total"])
     return Design(
-        model=p.name, Kx=Kx, Kx_source=s.baseline_source, Am=Am, P=P, synthesis=syn,
+        model=p.name, Kx=Kx, Kx_source=s.baseline_source, Am=Am, P=P, P_source=s.P_source,
+        synthesis=syn,
         certificate=cert, paper_Krc=s.Krc_paper.copy(), paper_certificate=paper_cert,
         gamma_we=gamma_we, paper_gamma=paper_gamma, paper_eq19_gamma=eq19, theorem1=t1,
         theorem1_certificate=t1_cert, ultimate=ultimate, Lambda_range=s.Lambda_range,

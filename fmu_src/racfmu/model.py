@@ -245,8 +245,8 @@ def load_design(path: Path, n: int) -> DesignSettings:
     if source not in ("paper", "lqr"):
         raise ModelError(f"{w}: baseline.source must be 'paper' or 'lqr', got {source!r}")
     P_source = _get(data, "adaptive_law.P", w)
-    if P_source != "lyapunov":
-        raise ModelError(f"{w}: adaptive_law.P must be 'lyapunov', got {P_source!r}")
+    if P_source not in ("lyapunov", "lmi"):
+        raise ModelError(f"{w}: adaptive_law.P must be 'lyapunov' or 'lmi', got {P_source!r}")
     Q = as_array(_get(data, "baseline.Q", w), (n,), f"{w}: baseline.Q")
     if np.any(Q < 0):
         raise ModelError(f"{w}: baseline.Q must be non-negative, got {Q.tolist()}")
