@@ -114,10 +114,13 @@ class _Progress:
         pct = int(100 * k / n)
         if elapsed < 2.0 and k < n or pct == self.last:
             return
+        tty = sys.stderr.isatty()
+        if not tty and pct // 25 == self.last // 25 and k < n:
+            return  # in a log file: one line per quarter, no carriage returns
         self.last = pct
         bar = "#" * (pct // 4)
-        end = "\n" if k >= n else ""
-        sys.stderr.write(f"\r{self.label} [{bar:<25}] {pct:3d}% {elapsed:6.1f} s{end}")
+        start, end = ("\r", "\n" if k >= n else "") if tty else ("", "\n")
+        sys.stderr.write(f"{start}{self.label} [{bar:<25}] {pct:3d}% {elapsed:6.1f} s{end}")
         sys.stderr.flush()
 
 

@@ -208,10 +208,10 @@ class _Slave:
         self._log = log
 
         def on_log(env: Any, inst: bytes, status: int, cat: bytes, msg: bytes) -> None:
-            text = msg.decode(errors="replace") if msg else ""
-            if status >= 2:
+            text = " ".join((msg.decode(errors="replace") if msg else "").split())
+            if status >= 2:  # kept for the error message; shown live with --verbose
                 log.append(f"{name}: {text}")
-                logger.warning("%s: %s", name, text)
+                logger.info("%s: %s", name, text)
             else:
                 logger.debug("%s: %s", name, text)
 
