@@ -75,9 +75,8 @@ class AircraftShortPeriod(AdapterSlave):
 
     def configure(self):
         n_p, v = self.n_p, self.values
-        flat_A = self.vector(matrix_names("Ap", n_p, n_p))
         self.cfg = plant.make_plant(
-            Ap=[flat_A[i * n_p : (i + 1) * n_p] for i in range(n_p)],
+            Ap=self.matrix("Ap", n_p, n_p),
             Bp=self.vector(matrix_names("Bp", n_p)), Lambda=v["Lambda"],
             theta_p=self.vector(matrix_names("theta_p", len(self.data.regressor))),
             regressor=self.data.regressor,

@@ -88,8 +88,10 @@ class RobustAdaptiveController(AdapterSlave):
                                  ("Krc", d.Krc_paper, "robust gain (eq. 11)")):
             for name, v, unit in zip(matrix_names(vec, self.n), start, gain_units):
                 self.add_real(name, PAR, v, unit, what)
+        default = core.make_controller(Ap=p.Ap, Bp=p.Bp, Cp=p.Cp, Kx=d.Kx_paper,
+                                       Krc=d.Krc_paper, rho_lambda=1.0, rho_theta=1.0)
         self.add_reals(matrix_names("P", self.n, self.n), PAR,
-                       core.lyapunov_solve(self._default_Am(p, d)).ravel(), "1",
+                       [x for row in default.P for x in row], "1",
                        "adaptive-law matrix (eq. 10), used when P_auto is false")
         self.add_boolean("P_auto", True, "true: P solves Am^T P + P Am = -I at initialization")
         self.add_real("rho_lambda", PAR, d.rho_lambda, "1", "adaptation gain of lambda_hat")
@@ -103,27 +105,15 @@ class RobustAdaptiveController(AdapterSlave):
         for name in matrix_names("e", self.n):
             self.fmi_dependencies[name] = list(p.states)
 
-    @staticmethod
-    def _default_Am(p, d):
-        cfg = core.make_controller(Ap=p.Ap, Bp=p.Bp, Cp=p.Cp, Kx=d.Kx_paper, Krc=d.Krc_paper,
-                                   rho_lambda=1.0, rho_theta=1.0)
-        import numpy as np
-
-        return np.array(cfg.Am)
-
     def input_names(self):
         return self.inputs
 
     def configure(self):
         n, n_p = self.n, self.n_p
         v = self.values
-        P = None
-        if not v["P_auto"]:
-            flat = self.vector(matrix_names("P", n, n))
-            P = [flat[i * n : (i + 1) * n] for i in range(n)]
-        flat_A = self.vector(matrix_names("Ap", n_p, n_p))
+        P = None if v["P_auto"] else self.matrix("P", n, n)
         self.cfg = core.make_controller(
-            Ap=[flat_A[i * n_p : (i + 1) * n_p] for i in range(n_p)],
+            Ap=self.matrix("Ap", n_p, n_p),
             Bp=self.vector(matrix_names("Bp", n_p)), Cp=self.vector(matrix_names("Cp", n_p)),
             Kx=self.vector(matrix_names("Kx", n)), Krc=self.vector(matrix_names("Krc", n)),
             rho_lambda=v["rho_lambda"], rho_theta=v["rho_theta"], mode=v["mode"],

@@ -54,7 +54,6 @@ class Instance:
 
     def set(self, **values) -> None:
         for name, v in values.items():
-            name = name.replace("__", "[").replace("_I", "]") if "__" in name else name
             var = self.vars[name]
             if var.type == "Real":
                 self.fmu.setReal([var.valueReference], [float(v)])
@@ -189,7 +188,7 @@ def test_controller_parameter_checks(built, params, match):
     inst = Instance(built / "RobustAdaptiveController.fmu")
     inst.fmu.setupExperiment(startTime=0.0)
     for k, v in params.items():
-        inst.set(**{k: v}) if "[" not in k else inst.set_named({k: v})
+        inst.set(**{k: v})
     inst.fmu.enterInitializationMode()
     inst.fmu.exitInitializationMode()
     assert any(match in m for s, m in inst.log if s == 3), inst.log

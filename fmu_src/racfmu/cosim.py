@@ -367,8 +367,12 @@ def _loop(ssd: SystemDescription, slaves: dict[str, _Slave], params: dict[str, d
                + [f"plant.{x}" for x in plant_in])
     out = np.empty((N + 1, len(columns)))
     value_of: dict[tuple[str, str], float] = {}
-    get, set_, step = "fmi2GetReal", "fmi2SetReal", "fmi2DoStep"
     fm_c, fm_p, fm_k = ctrl.fmu, plant.fmu, command.fmu
+    c_c, c_p, c_k = fm_c.component, fm_p.component, fm_k.component
+    get_c, get_p, get_k = fm_c.fmi2GetReal, fm_p.fmi2GetReal, fm_k.fmi2GetReal
+    set_c, set_p = fm_c.fmi2SetReal, fm_p.fmi2SetReal
+    steppers = ((command, fm_k.fmi2DoStep, c_k), (ctrl, fm_c.fmi2DoStep, c_c),
+                (plant, fm_p.fmi2DoStep, c_p))
 
     def check(status: int, slave: _Slave, what: str, t: float) -> None:
         if status > 1:  # fmi2Discard, fmi2Error, fmi2Fatal
@@ -378,21 +382,21 @@ def _loop(ssd: SystemDescription, slaves: dict[str, _Slave], params: dict[str, d
 
     for k in range(N + 1):
         t = t0 + k * h
-        check(getattr(fm_k, get)(fm_k.component, cmd_vr, n_cmd, cmd_buf), command, "getReal", t)
-        check(getattr(fm_p, get)(fm_p.component, pl_vr, n_pl, pl_buf), plant, "getReal", t)
+        check(get_k(c_k, cmd_vr, n_cmd, cmd_buf), command, "getReal", t)
+        check(get_p(c_p, pl_vr, n_pl, pl_buf), plant, "getReal", t)
         for i, x in enumerate(cmd_out):
             value_of[("command", x)] = cmd_buf[i]
         for i, x in enumerate(plant_out):
             value_of[("plant", x)] = pl_buf[i]
         for i, src in enumerate(ctrl_src):
             ci_buf[i] = value_of[src]
-        check(getattr(fm_c, set_)(fm_c.component, ci_vr, n_ci, ci_buf), ctrl, "setReal", t)
-        check(getattr(fm_c, get)(fm_c.component, co_vr, n_co, co_buf), ctrl, "getReal", t)
+        check(set_c(c_c, ci_vr, n_ci, ci_buf), ctrl, "setReal", t)
+        check(get_c(c_c, co_vr, n_co, co_buf), ctrl, "getReal", t)
         for i, x in enumerate(ctrl_rec):
             value_of[("controller", x)] = co_buf[i]
         for i, src in enumerate(plant_src):
             pi_buf[i] = value_of[src]
-        check(getattr(fm_p, set_)(fm_p.component, pi_vr, n_pi, pi_buf), plant, "setReal", t)
+        check(set_p(c_p, pi_vr, n_pi, pi_buf), plant, "setReal", t)
         out[k, 0] = t
         j = 1
         for buf, n in ((cmd_buf, n_cmd), (pl_buf, n_pl), (ci_buf, n_ci), (co_buf, n_co),
@@ -401,8 +405,8 @@ def _loop(ssd: SystemDescription, slaves: dict[str, _Slave], params: dict[str, d
             j += n
         if k == N:
             break
-        for s, fm in ((command, fm_k), (ctrl, fm_c), (plant, fm_p)):
-            check(getattr(fm, step)(fm.component, t, h, 1), s, "doStep", t)
+        for s, do_step, comp in steppers:
+            check(do_step(comp, t, h, 1), s, "doStep", t)
         if progress is not None and k % 1000 == 0:
             progress(k, N)
     if progress is not None:

@@ -126,6 +126,7 @@ class AdapterSlave(Fmi2Slave):
         self.error: str | None = None
         self.configured = False
         self.steps = 0
+        self.stale = False  # outputs need recomputing (inputs set or a step taken)
 
     # ------------------------------------------------------------ registration
     def add_real(self, name: str, causality: Any, start: float, unit: str, description: str,
@@ -137,7 +138,7 @@ class AdapterSlave(Fmi2Slave):
             self.register_variable(Real(
                 name, causality=causality, initial=Fmi2Initial.exact, description=description,
                 variability=Fmi2Variability.continuous,
-                getter=lambda n=name: self.outputs[n],
+                getter=lambda n=name: self.output(n),
             ))
             return
         self.values[name] = float(start)
@@ -159,17 +160,15 @@ class AdapterSlave(Fmi2Slave):
 
     def add_integer(self, name: str, start: int, description: str) -> None:
         """Register an Integer parameter (fixed, discrete)."""
-        self.values[name] = int(start)
-        self.register_variable(Integer(
-            name, causality=Fmi2Causality.parameter, variability=Fmi2Variability.fixed,
-            description=description, getter=lambda n=name: self.values[n],
-            setter=lambda v, n=name: self.values.__setitem__(n, v),
-        ))
+        self._add_fixed(Integer, name, int(start), description)
 
     def add_boolean(self, name: str, start: bool, description: str) -> None:
         """Register a Boolean parameter (fixed)."""
-        self.values[name] = bool(start)
-        self.register_variable(Boolean(
+        self._add_fixed(Boolean, name, bool(start), description)
+
+    def _add_fixed(self, kind: type, name: str, start: Any, description: str) -> None:
+        self.values[name] = start
+        self.register_variable(kind(
             name, causality=Fmi2Causality.parameter, variability=Fmi2Variability.fixed,
             description=description, getter=lambda n=name: self.values[n],
             setter=lambda v, n=name: self.values.__setitem__(n, v),
@@ -178,6 +177,18 @@ class AdapterSlave(Fmi2Slave):
     def vector(self, names: Iterable[str]) -> list[float]:
         """Values of several variables, in order."""
         return [float(self.values[n]) for n in names]
+
+    def matrix(self, name: str, rows: int, cols: int) -> list[list[float]]:
+        """The structured array ``name[i,j]`` as a list of rows."""
+        flat = self.vector(matrix_names(name, rows, cols))
+        return [flat[i * cols : (i + 1) * cols] for i in range(rows)]
+
+    def output(self, name: str) -> float:
+        """Value of an output, recomputed first if inputs or the state changed."""
+        if self.stale:
+            self.stale = False
+            self.guarded("getReal", self.compute_outputs)
+        return self.outputs[name]
 
     # ------------------------------------------------------------ error handling
     def fail(self, message: str) -> bool:
@@ -237,7 +248,7 @@ class AdapterSlave(Fmi2Slave):
         def step() -> bool:
             self.advance(current_time, step_size)
             self.steps += 1
-            self.compute_outputs()
+            self.stale = True
             return True
 
         ok = self.guarded(f"doStep at t = {current_time:.16g}", step)
@@ -248,9 +259,11 @@ class AdapterSlave(Fmi2Slave):
     def set_real(self, vrs: list[int], values: list[float]) -> None:
         self.guarded("setReal", lambda: super(AdapterSlave, self).set_real(vrs, values))
         if self.configured and self.error is None:
-            self.guarded("setReal", self.compute_outputs)
+            self.stale = True  # u is direct feedthrough: recomputed when next read
 
     def _get_fmu_state(self) -> dict[str, Any]:
+        if self.stale:
+            self.output(next(iter(self.outputs)))
         return {
             "values": dict(self.values), "outputs": dict(self.outputs),
             "internal": self.internal_state(), "configured": self.configured,
@@ -267,6 +280,7 @@ class AdapterSlave(Fmi2Slave):
                 self.configure()
                 self.restore_internal_state(state["internal"])
             self.outputs = {k: float(v) for k, v in state["outputs"].items()}
+            self.stale = False
             return True
 
         self.guarded("setFMUstate", restore)
