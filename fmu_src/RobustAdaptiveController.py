@@ -104,6 +104,10 @@ class RobustAdaptiveController(AdapterSlave):
             self.fmi_dependencies[name] = deps_u
         for name in matrix_names("e", self.n):
             self.fmi_dependencies[name] = list(p.states)
+        # controller states: no direct feedthrough
+        for name in ("xe", *matrix_names("xm", self.n), *matrix_names("lambda_hat", self.n),
+                     *matrix_names("theta_hat", self.n_theta)):
+            self.fmi_dependencies[name] = []
 
     def input_names(self):
         return self.inputs

@@ -129,7 +129,9 @@ def test_controller_interface_contract(built):
     u_deps = next(o for o in md.outputs if o.variable.name == "u").dependencies
     assert {d.name for d in u_deps} == {"r", "alpha", "theta", "q"}
     xm_deps = next(o for o in md.outputs if o.variable.name == "xm[1]").dependencies
-    assert xm_deps == [] or xm_deps is None or len(xm_deps) == 4  # states: see build notes
+    assert xm_deps == []  # a state of the controller: no direct feedthrough
+    e_deps = next(o for o in md.outputs if o.variable.name == "e[1]").dependencies
+    assert {d.name for d in e_deps} == {"alpha", "theta", "q"}
 
 
 # ------------------------------------------------------------------ FMU2Slave runs
