@@ -22,11 +22,7 @@ lint: venv
 
 demo: venv fmus
 	$(BIN)/racfmu design
-	$(BIN)/racfmu simulate build/ClosedLoop.ssp --scenario lambda0.8-rho1 --mode mrac \
-		--out build/demo-mrac.csv --plot build/demo-mrac.png
-	$(BIN)/racfmu simulate build/ClosedLoop.ssp --scenario lambda0.8-rho1 --mode robust \
-		--out build/demo-robust.csv --plot build/demo-robust.png
-	@echo "demo: figures in build/demo-mrac.png, build/demo-robust.png"
+	$(BIN)/racfmu reproduce build/ClosedLoop.ssp --out build/report
 
 FMU_DEPS := $(wildcard fmu_src/*.py fmu_src/racfmu/*.py ssp/*.ssd ssp/resources/*.ssv models/gtm_m08_30kft/*)
 

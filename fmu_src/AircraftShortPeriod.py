@@ -9,6 +9,7 @@ from __future__ import annotations
 from pythonfmu import Fmi2Causality
 from pythonfmu.default_experiment import DefaultExperiment
 from racfmu import __version__, plant
+from racfmu.errors import RacfmuError
 from racfmu.fmu_support import (
     RAD,
     STATE_DIMS,
@@ -90,7 +91,13 @@ class AircraftShortPeriod(AdapterSlave):
         self.xp = tuple(x0)
 
     def advance(self, t, h):
-        self.xp = plant.step(self.cfg, t, self.xp, self.values["u"], h)
+        try:
+            self.xp = plant.step(self.cfg, t, self.xp, self.values["u"], h)
+        except OverflowError:
+            raise RacfmuError(
+                f"state diverged during [{t:.6g}, {t + h:.6g}] s (|x_p| overflow; last "
+                f"alpha = {self.xp[0]:.3g} rad): the closed loop is unstable"
+            ) from None
 
     def compute_outputs(self):
         for name, x in zip(self.states, self.xp):

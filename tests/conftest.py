@@ -15,3 +15,15 @@ def model():
 @pytest.fixture(scope="session")
 def design(model):
     return run_design(model)
+
+
+def pytest_addoption(parser):
+    parser.addoption(
+        "--write-regression-data", action="store_true", default=False,
+        help="rewrite tests/data/*.json from the current code instead of comparing to them",
+    )
+
+
+@pytest.fixture
+def write_regression_data(request) -> bool:
+    return bool(request.config.getoption("--write-regression-data"))

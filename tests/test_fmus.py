@@ -411,3 +411,14 @@ def test_cli_simulate_corrupt_or_incomplete_ssp(built, tmp_path):
     assert res.returncode == 2 and "AircraftShortPeriod.fmu not in the archive" in res.stderr
     res = _cli("simulate", str(tmp_path / "missing.ssp"), "--out", str(tmp_path / "o.csv"))
     assert res.returncode == 2 and "SSP file not found" in res.stderr
+
+
+def test_runner_reports_a_diverging_run_in_one_line(built):
+    """At h = 20 ms the paper's K_rc (fastest pole 201 rad/s) makes the sampled loop
+    unstable: the plant's doStep fails and the runner names the FMU, call and time."""
+    from racfmu.cosim import CosimError
+
+    with pytest.raises(CosimError, match=r"plant: doStep at t = [0-9.]+ failed") as exc:
+        run_ssp(built / "ClosedLoop.ssp", scenario="lambda0.5-rho10", mode="robust",
+                step_size=0.02, stop_time=10.0)
+    assert "\n" not in str(exc.value)

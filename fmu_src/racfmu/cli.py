@@ -158,6 +158,35 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_reproduce(args: argparse.Namespace) -> int:
+    """``racfmu reproduce``: the paper's study through the FMUs, and the report."""
+    import time
+    from pathlib import Path
+
+    from .design import run_design
+    from .model import load_model
+    from .report import summary_table, write_report
+    from .reproduce import run_study, study_jobs
+
+    t0 = time.perf_counter()
+    ssp = Path(args.ssp)
+    if not ssp.is_file():
+        raise RacfmuError(f"{ssp}: SSP file not found (run make fmus)")
+    design = run_design(load_model(args.model_dir)).to_dict()
+    jobs = study_jobs(design, sweeps=not args.no_sweeps)
+    sys.stderr.write(f"racfmu reproduce: {len(jobs)} co-simulations of {ssp}, "
+                     f"{args.stop_time:g} s each, {args.workers} workers\n")
+    results = run_study(ssp, jobs, stop_time=args.stop_time, workers=args.workers,
+                        progress=lambda line: sys.stderr.write(line + "\n"))
+    wall = time.perf_counter() - t0
+    info = {"stop_time": args.stop_time, "step_size": 1e-3, "n_runs": len(jobs), "wall": wall,
+            "workers": args.workers}
+    index, metrics, claims = write_report(Path(args.out), results, design, info)
+    sys.stdout.write(summary_table(metrics, claims) + "\n")
+    sys.stdout.write(f"report: {index.resolve()}  ({wall:.0f} s)\n")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of the ``racfmu`` command."""
     parser = _Parser(prog="racfmu", description=__doc__.splitlines()[0])
@@ -191,6 +220,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--plot", default=None, help="PNG file with r, theta and u")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_simulate)
+
+    p = sub.add_parser("reproduce", help="the paper's study through the FMUs; writes the report")
+    p.add_argument("ssp", nargs="?", default="build/ClosedLoop.ssp",
+                   help="SSP archive (default: build/ClosedLoop.ssp)")
+    p.add_argument("--out", default="build/report", help="report folder (default build/report)")
+    p.add_argument("--model-dir", default=None, help="model folder for the design summary")
+    p.add_argument("--stop-time", type=_positive, default=120.0, help="[s], default 120")
+    p.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
+    p.add_argument("--no-sweeps", action="store_true",
+                   help="only the paper's runs (no rho sweep, K_rc comparison, oscillation sweep)")
+    p.set_defaults(func=cmd_reproduce)
     return parser
 
 

@@ -375,43 +375,60 @@ def _loop(ssd: SystemDescription, slaves: dict[str, _Slave], params: dict[str, d
                 (plant, fm_p.fmi2DoStep, c_p))
 
     def check(status: int, slave: _Slave, what: str, t: float) -> None:
-        if status > 1:  # fmi2Discard, fmi2Error, fmi2Fatal
-            detail = f": {slave._log[-1]}" if slave._log else ""
+        if status > 1:  # fmi2Discard, fmi2Error, fmi2Fatal (when fmpy does not raise)
             raise CosimError(f"{slave.name}: {what} at t = {t:.6g} returned status {status}"
-                             f"{detail}")
+                             f"{_last_log(slave)}")
 
-    for k in range(N + 1):
-        t = t0 + k * h
-        check(get_k(c_k, cmd_vr, n_cmd, cmd_buf), command, "getReal", t)
-        check(get_p(c_p, pl_vr, n_pl, pl_buf), plant, "getReal", t)
-        for i, x in enumerate(cmd_out):
-            value_of[("command", x)] = cmd_buf[i]
-        for i, x in enumerate(plant_out):
-            value_of[("plant", x)] = pl_buf[i]
-        for i, src in enumerate(ctrl_src):
-            ci_buf[i] = value_of[src]
-        check(set_c(c_c, ci_vr, n_ci, ci_buf), ctrl, "setReal", t)
-        check(get_c(c_c, co_vr, n_co, co_buf), ctrl, "getReal", t)
-        for i, x in enumerate(ctrl_rec):
-            value_of[("controller", x)] = co_buf[i]
-        for i, src in enumerate(plant_src):
-            pi_buf[i] = value_of[src]
-        check(set_p(c_p, pi_vr, n_pi, pi_buf), plant, "setReal", t)
-        out[k, 0] = t
-        j = 1
-        for buf, n in ((cmd_buf, n_cmd), (pl_buf, n_pl), (ci_buf, n_ci), (co_buf, n_co),
-                       (pi_buf, n_pi)):
-            out[k, j : j + n] = buf[:n]
-            j += n
-        if k == N:
-            break
-        for s, do_step, comp in steppers:
-            check(do_step(comp, t, h, 1), s, "doStep", t)
-        if progress is not None and k % 1000 == 0:
-            progress(k, N)
+    k, stage, who = 0, "getReal", command
+    try:
+        for k in range(N + 1):
+            t = t0 + k * h
+            stage, who = "getReal", command
+            check(get_k(c_k, cmd_vr, n_cmd, cmd_buf), command, stage, t)
+            who = plant
+            check(get_p(c_p, pl_vr, n_pl, pl_buf), plant, stage, t)
+            for i, x in enumerate(cmd_out):
+                value_of[("command", x)] = cmd_buf[i]
+            for i, x in enumerate(plant_out):
+                value_of[("plant", x)] = pl_buf[i]
+            for i, src in enumerate(ctrl_src):
+                ci_buf[i] = value_of[src]
+            stage, who = "setReal", ctrl
+            check(set_c(c_c, ci_vr, n_ci, ci_buf), ctrl, stage, t)
+            stage = "getReal"
+            check(get_c(c_c, co_vr, n_co, co_buf), ctrl, stage, t)
+            for i, x in enumerate(ctrl_rec):
+                value_of[("controller", x)] = co_buf[i]
+            for i, src in enumerate(plant_src):
+                pi_buf[i] = value_of[src]
+            stage, who = "setReal", plant
+            check(set_p(c_p, pi_vr, n_pi, pi_buf), plant, stage, t)
+            out[k, 0] = t
+            j = 1
+            for buf, n in ((cmd_buf, n_cmd), (pl_buf, n_pl), (ci_buf, n_ci), (co_buf, n_co),
+                           (pi_buf, n_pi)):
+                out[k, j : j + n] = buf[:n]
+                j += n
+            if k == N:
+                break
+            stage = "doStep"
+            for s, do_step, comp in steppers:
+                who = s
+                check(do_step(comp, t, h, 1), s, stage, t)
+            if progress is not None and k % 1000 == 0:
+                progress(k, N)
+    except CosimError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - fmpy's FMICallException and friends
+        raise CosimError(f"{who.name}: {stage} at t = {t0 + k * h:.6g} failed ({exc})"
+                         f"{_last_log(who)}") from None
     if progress is not None:
         progress(N, N)
     return np.rec.fromarrays(out.T, names=columns)
+
+
+def _last_log(slave: _Slave) -> str:
+    return f"; FMU log: {slave._log[-1]}" if slave._log else ""
 
 
 def write_csv(path: str | Path, data: np.ndarray) -> None:

@@ -1,0 +1,111 @@
+"""Metrics of a closed-loop run (DESIGN.md section 5), numpy only.
+
+All angles in rad, computed on the recorded communication grid (1 ms in the
+paper's scenarios) over the whole run.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+#: Cutoff of the high-frequency fraction [rad/s]. It sits above the 10 rad/s
+#: component of the disturbance d_p (eq. 34): a controller that rejects that
+#: disturbance moves u at 10 rad/s by design, which is not the "high-frequency
+#: oscillation" the paper attributes to fast adaptation.
+HF_CUTOFF = 20.0
+
+#: Metric names, in report order.
+METRIC_NAMES = (
+    "rms_e", "max_e", "rms_tracking", "max_tracking", "tv_u", "hf_fraction", "max_u", "rms_u",
+    "max_lambda_hat", "max_theta_hat",
+)
+
+
+def total_variation(u: np.ndarray) -> float:
+    """Total variation sum_k |u[k+1] - u[k]| of a sampled signal."""
+    return float(np.sum(np.abs(np.diff(np.asarray(u, float)))))
+
+
+def hf_fraction(u: np.ndarray, dt: float, cutoff: float = HF_CUTOFF) -> float:
+    """Fraction of the power of u - mean(u) at frequencies above ``cutoff`` [rad/s].
+
+    Parameters
+    ----------
+    u : ndarray, shape (N,)
+        Uniformly sampled signal.
+    dt : float
+        Sample time [s].
+    cutoff : float
+        Angular frequency [rad/s].
+
+    Returns
+    -------
+    float
+        sum of |U(w)|^2 over w > cutoff divided by the sum over w > 0 (one-sided
+        periodogram); 0 for a constant signal.
+    """
+    x = np.asarray(u, float)
+    x = x - x.mean()
+    spec = np.abs(np.fft.rfft(x)) ** 2
+    w = 2.0 * math.pi * np.fft.rfftfreq(x.size, dt)
+    total = float(spec[1:].sum())
+    if total == 0.0:
+        return 0.0
+    return float(spec[w > cutoff].sum() / total)
+
+
+def run_metrics(time: np.ndarray, theta: np.ndarray, u: np.ndarray, x: np.ndarray,
+                xm: np.ndarray, lambda_hat: np.ndarray, theta_hat: np.ndarray,
+                ym: np.ndarray | None = None) -> dict[str, float]:
+    """The metrics of DESIGN.md section 5 for one run.
+
+    Parameters
+    ----------
+    time : ndarray, shape (N,)
+        Uniform grid [s].
+    theta : ndarray, shape (N,)
+        Pitch angle y = theta [rad].
+    u : ndarray, shape (N,)
+        Elevator command [rad].
+    x, xm : ndarray, shape (N, n)
+        Augmented state and reference model state.
+    lambda_hat, theta_hat : ndarray, shape (N, n) and (N, s)
+    ym : ndarray, shape (N,), optional
+        Reference output to track; default C xm = xm[:, 1] (theta of the
+        reference model). For CRM pass the unmodified reference model's output.
+
+    Returns
+    -------
+    dict
+        rms_e, max_e (of |x - xm|), rms_tracking, max_tracking (of theta - y_m),
+        tv_u, hf_fraction, max_u, rms_u, max_lambda_hat, max_theta_hat (max over
+        time of the Euclidean norm).
+    """
+    dt = float(time[1] - time[0])
+    e = np.linalg.norm(x - xm, axis=1)
+    track = theta - (xm[:, 1] if ym is None else ym)
+    return {
+        "rms_e": float(np.sqrt(np.mean(e**2))),
+        "max_e": float(np.max(e)),
+        "rms_tracking": float(np.sqrt(np.mean(track**2))),
+        "max_tracking": float(np.max(np.abs(track))),
+        "tv_u": total_variation(u),
+        "hf_fraction": hf_fraction(u, dt),
+        "max_u": float(np.max(np.abs(u))),
+        "rms_u": float(np.sqrt(np.mean(u**2))),
+        "max_lambda_hat": float(np.max(np.linalg.norm(lambda_hat, axis=1))),
+        "max_theta_hat": float(np.max(np.linalg.norm(theta_hat, axis=1))),
+    }
+
+
+def cosim_metrics(data: np.ndarray, ym: np.ndarray | None = None) -> dict[str, float]:
+    """:func:`run_metrics` from a :func:`racfmu.cosim.run_ssp` record."""
+    c = "controller."
+    x = np.column_stack([data["plant.alpha"], data["plant.theta"], data["plant.q"],
+                         data[c + "xe"]])
+    xm = np.column_stack([data[f"{c}xm[{i}]"] for i in range(1, 5)])
+    lam = np.column_stack([data[f"{c}lambda_hat[{i}]"] for i in range(1, 5)])
+    th = np.column_stack([data[f"{c}theta_hat[{i}]"] for i in range(1, 3)])
+    return run_metrics(data["time"], data["plant.theta"], data[c + "u"], x, xm, lam, th, ym)

@@ -1,0 +1,547 @@
+"""The reproduction report: figures 1-15, metrics.json, index.html, a summary table.
+
+Verdicts are computed from the measured metrics with the thresholds printed
+next to them; nothing here is tuned to a figure of the paper.
+"""
+
+from __future__ import annotations
+
+import html
+import json
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .metrics import HF_CUTOFF
+from .reproduce import RHO_SWEEP, SCENARIOS, JobResult
+
+DEG = 180.0 / math.pi
+COLORS = {"mrac": "tab:red", "robust": "tab:blue", "crm": "tab:green", "ours": "tab:purple"}
+LABELS = {"mrac": "standard MRAC", "robust": "robust MRAC (paper K_rc)", "crm": "CRM",
+          "ours": "robust MRAC (our K_rc)"}
+#: Above this fraction of u's power beyond HF_CUTOFF we call a control signal
+#: "oscillating at high frequency".
+HF_PRESENT = 0.01
+
+
+# --------------------------------------------------------------------------- figures
+def _plt() -> Any:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _series(results: dict[str, JobResult], sid: str, modes: tuple[str, ...]
+            ) -> list[tuple[str, dict[str, np.ndarray]]]:
+    out = []
+    for m in modes:
+        r = results.get(f"{sid}/{m}")
+        if r is not None and r.signals is not None:
+            out.append((m, r.signals))
+    return out
+
+
+def _fig(path: Path, title: str, series: list[tuple[str, dict[str, np.ndarray]]],
+         panels: list[tuple[str, str, float]], ref: Callable[[Any, int], None] | None = None
+         ) -> None:
+    plt = _plt()
+    fig, axes = plt.subplots(len(panels), 1, sharex=True, figsize=(9, 2.2 + 1.9 * len(panels)),
+                             squeeze=False)
+    for i, (ax, (key, ylabel, scale)) in enumerate(zip(axes[:, 0], panels)):
+        if ref is not None:
+            ref(ax, i)
+        for mode, s in series:
+            ax.plot(s["time"], s[key] * scale, color=COLORS[mode], lw=0.8, label=LABELS[mode])
+        ax.set_ylabel(ylabel)
+        ax.grid(True, alpha=0.3)
+    axes[0, 0].set_title(title, fontsize=10)
+    axes[0, 0].legend(loc="upper right", fontsize=8)
+    axes[-1, 0].set_xlabel("time [s]")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+STATE_PANELS = [("plant.alpha", "alpha [deg]", DEG), ("plant.theta", "theta [deg]", DEG),
+                ("plant.q", "q [deg/s]", DEG)]
+ERROR_PANELS = [("controller.e[1]", "e_alpha [deg]", DEG),
+                ("controller.e[2]", "e_theta [deg]", DEG),
+                ("controller.e[3]", "e_q [deg/s]", DEG),
+                ("controller.e[4]", "e_xe [deg s]", DEG)]
+U_PANEL = [("controller.u", "elevator u [deg]", DEG)]
+XM_PANELS = [("controller.xm[1]", "alpha_m [deg]", DEG),
+             ("controller.xm[2]", "theta_m [deg]", DEG),
+             ("controller.xm[3]", "q_m [deg/s]", DEG)]
+
+
+def paper_figures(results: dict[str, JobResult], out: Path) -> dict[int, tuple[str, str]]:
+    """Figures 1-15 of the paper as PNG files; returns {number: (file, caption)}."""
+    figs: dict[int, tuple[str, str]] = {}
+    for base, sid in ((1, "lambda0.8-rho0.01"), (5, "lambda0.8-rho1"), (9, "lambda0.5-rho10")):
+        Lam, rho, _ = SCENARIOS[sid]
+        tag = f"Lambda = {Lam:g}, rho_lambda = rho_theta = {rho:g}"
+        series = _series(results, sid, ("mrac", "robust"))
+        if not series:
+            continue
+        s0 = series[0][1]
+
+        def tracking_ref(ax: Any, i: int, s0: dict[str, np.ndarray] = s0) -> None:
+            ax.plot(s0["time"], s0["command.r"] * DEG, "k--", lw=0.8, label="command r")
+            ax.plot(s0["time"], s0["controller.xm[2]"] * DEG, color="0.5", lw=1.2,
+                    label="reference model y_m")
+
+        specs = [
+            (base, "tracking performance", [("plant.theta", "theta [deg]", DEG)], tracking_ref),
+            (base + 1, "aircraft response", STATE_PANELS, None),
+            (base + 2, "state errors e = x - x_m", ERROR_PANELS, None),
+            (base + 3, "control signal", U_PANEL, None),
+        ]
+        for num, what, panels, ref in specs:
+            name = f"fig{num:02d}.png"
+            caption = f"Figure {num}: {what}, MRAC and robust MRAC, {tag}"
+            _fig(out / name, caption, series, panels, ref)
+            figs[num] = (name, caption)
+    series = _series(results, "lambda0.5-rho10", ("crm", "robust"))
+    if series:
+        tag = "Lambda = 0.5, rho = 10"
+        for num, what, panels in ((13, "aircraft response, CRM and robust MRAC", STATE_PANELS),
+                                  (14, "control signal, CRM and robust MRAC", U_PANEL),
+                                  (15, "reference model state, CRM and robust MRAC", XM_PANELS)):
+            name = f"fig{num:02d}.png"
+            caption = f"Figure {num}: {what}, {tag}"
+            _fig(out / name, caption, series, panels)
+            figs[num] = (name, caption)
+    return figs
+
+
+def sensitivity_figure(metrics: dict[str, Any], out: Path) -> str:
+    """rms_e and hf_fraction against rho for MRAC and robust at Lambda 0.8 and 0.5."""
+    plt = _plt()
+    fig, axes = plt.subplots(2, 2, figsize=(10, 7), sharex=True)
+    for col, Lam in enumerate((0.8, 0.5)):
+        for mode in ("mrac", "robust"):
+            rhos, rms, hf = [], [], []
+            for rho in RHO_SWEEP:
+                m = metrics["rho_sweep"].get(f"Lambda{Lam:g}-rho{rho:g}", {}).get(mode)
+                if m:
+                    rhos.append(rho)
+                    rms.append(m["rms_e"])
+                    hf.append(m["hf_fraction"])
+            axes[0, col].loglog(rhos, rms, "o-", color=COLORS[mode], label=LABELS[mode])
+            axes[1, col].semilogx(rhos, hf, "o-", color=COLORS[mode], label=LABELS[mode])
+        axes[0, col].set_title(f"Lambda = {Lam:g}")
+        axes[0, col].set_ylabel("rms |x - x_m|")
+        axes[1, col].set_ylabel(f"fraction of u power above {HF_CUTOFF:g} rad/s")
+        axes[1, col].set_xlabel("rho_lambda = rho_theta")
+        for ax in axes[:, col]:
+            ax.grid(True, which="both", alpha=0.3)
+    axes[0, 0].legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out / "sensitivity_rho.png", dpi=100)
+    plt.close(fig)
+    return "sensitivity_rho.png"
+
+
+def synthesized_figure(results: dict[str, JobResult], out: Path) -> str:
+    """Control signal with the paper's and our K_rc, in each scenario."""
+    plt = _plt()
+    fig, axes = plt.subplots(3, 1, figsize=(9, 8), sharex=True)
+    for ax, sid in zip(axes, SCENARIOS):
+        for key, mode in ((f"{sid}/robust", "robust"), (f"ours/{sid}/robust", "ours")):
+            r = results.get(key)
+            if r is not None and r.signals is not None:
+                s = r.signals
+                ax.plot(s["time"], s["controller.u"] * DEG, color=COLORS[mode], lw=0.8,
+                        label=LABELS[mode])
+        ax.set_title(sid, fontsize=9)
+        ax.set_ylabel("u [deg]")
+        ax.grid(True, alpha=0.3)
+    axes[0].legend(fontsize=8)
+    axes[-1].set_xlabel("time [s]")
+    fig.tight_layout()
+    fig.savefig(out / "synthesized_krc.png", dpi=100)
+    plt.close(fig)
+    return "synthesized_krc.png"
+
+
+# --------------------------------------------------------------------------- metrics
+def collect_metrics(results: dict[str, JobResult]) -> dict[str, Any]:
+    """metrics.json: the paper's scenarios at the top level, the rest under 'beyond'."""
+    paper: dict[str, Any] = {}
+    beyond: dict[str, Any] = {"rho_sweep": {}, "synthesized_krc": {}, "oscillation": {},
+                              "failed": {}}
+    for key, r in results.items():
+        j = r.job
+        if r.error is not None:
+            beyond["failed"][key] = r.error
+            continue
+        if j.group == "paper":
+            paper.setdefault(j.scenario, {})[j.mode] = r.metrics
+        elif j.group == "rho_sweep":
+            beyond["rho_sweep"].setdefault(key.split("/")[1], {})[j.mode] = r.metrics
+        elif j.group == "synthesized_krc":
+            beyond["synthesized_krc"].setdefault(j.scenario, {})[j.mode] = r.metrics
+        else:
+            entry = beyond["oscillation"].setdefault(j.label["factor"], {})
+            entry[j.mode] = r.metrics
+    paper = {sid: {m: paper[sid][m] for m in modes if m in paper.get(sid, {})}
+             for sid, (_, _, modes) in SCENARIOS.items() if sid in paper}
+    for sid, (Lam, rho, _) in SCENARIOS.items():  # the sweep reuses the paper's runs
+        if sid in paper:
+            beyond["rho_sweep"][f"Lambda{Lam:g}-rho{rho:g}"] = {
+                m: v for m, v in paper[sid].items() if m in ("mrac", "robust")}
+    # CRM changes the reference model: also measure its tracking of the unmodified one
+    crm, rob = results.get("lambda0.5-rho10/crm"), results.get("lambda0.5-rho10/robust")
+    if crm and rob and crm.signals is not None and rob.signals is not None:
+        ym = rob.signals["controller.xm[2]"]
+        for r, mode in ((crm, "crm"), (rob, "robust")):
+            d = r.signals["plant.theta"] - ym
+            paper["lambda0.5-rho10"][mode]["rms_tracking_original_ref"] = float(
+                np.sqrt(np.mean(d**2)))
+        dxm = np.abs(crm.signals["controller.xm[2]"] - ym)
+        first = crm.signals["time"] <= 10.0
+        paper["lambda0.5-rho10"]["crm"]["max_ref_model_diff_first_10s"] = float(dxm[first].max())
+    return {**paper, "beyond": beyond}
+
+
+# --------------------------------------------------------------------------- claims
+@dataclass(frozen=True)
+class Claim:
+    text: str
+    figures: str
+    numbers: str
+    verdict: str
+    why: str
+
+
+def _v(ok: int, total: int) -> str:
+    return "reproduced" if ok == total else ("partly" if ok > 0 else "not reproduced")
+
+
+def judge_claims(metrics: dict[str, Any], design: dict[str, Any]) -> list[Claim]:
+    """The paper's claims with our numbers and a verdict from stated thresholds."""
+    claims: list[Claim] = []
+    a, b, c = (metrics.get(s, {}) for s in SCENARIOS)
+    deg = DEG
+
+    def get(d: dict, mode: str, key: str) -> float:
+        return d.get(mode, {}).get(key, float("nan"))
+
+    t1 = design["paper"]["theorem1_as_printed"]
+    claims.append(Claim(
+        "K_rc = [17.99, 251.5, 56.99, -181.7] is obtained by solving the LMI of Theorem 1",
+        "eq. 16-21",
+        f"Theorem 1 as printed returns K_rc = 0 (norm {t1['Krc_norm']:.1e}), nu = {t1['nu']:.4f},"
+        f" gamma^-2 = {t1['gamma_inv_sq']:.3f}",
+        "not reproduced" if t1["degenerate"] else "reproduced",
+        "K_rc enters eq. 16 only through eps^-1 K_rc^T K_rc >= 0, so K_rc = 0 is always the "
+        "most feasible choice; with sigma = eps = 1 gamma^-2 < 0 (no gamma).",
+    ))
+    cert = design["paper"]
+    lam_q = design["ultimate_bound"]["paper_Krc_with_adaptive_law_P"]["lambda_min_Q"]
+    claims.append(Claim(
+        "The paper's P and K_rc satisfy eq. 19, which guarantees the ultimate bound (eq. 25-31)",
+        "eq. 19, 25-31",
+        f"eq. 19 with the adaptive law's P: {cert['eq19_gamma_with_adaptive_law_P']}; "
+        f"lambda_min(Q) = {lam_q:.2f}",
+        "not reproduced" if all(v is None for v in cert["eq19_gamma_with_adaptive_law_P"].values())
+        else "reproduced",
+        "With P from A_m^T P + P A_m = -I (the P of the adaptive law) the closed-loop Lyapunov "
+        "derivative is indefinite. The gain is nevertheless stable on Lambda in [0.5, 1], "
+        f"||T_we||inf = {cert['hinf_norm']:.4f} (measured), and another P certifies it "
+        f"(eq. 20 bound {cert['gamma']:.4f}).",
+    ))
+    r_m, r_r = get(a, "mrac", "rms_tracking"), get(a, "robust", "rms_tracking")
+    claims.append(Claim(
+        "rho = 0.01: robust MRAC tracks as expected; standard MRAC's tracking is unsatisfactory",
+        "Fig. 1",
+        f"rms(theta - y_m): MRAC {r_m * deg:.3f} deg, robust {r_r * deg:.3f} deg "
+        f"(ratio {r_m / r_r:.1f})",
+        _v(int(r_m / r_r >= 1.5) + int(r_m / r_r >= 3), 2),
+        "threshold: ratio >= 3 reproduced, >= 1.5 partly",
+    ))
+    e_m, e_r = get(a, "mrac", "rms_e"), get(a, "robust", "rms_e")
+    claims.append(Claim(
+        "rho = 0.01: state errors of standard MRAC are much higher than robust MRAC's",
+        "Fig. 3",
+        f"rms |e|: MRAC {e_m:.4f}, robust {e_r:.4f} (ratio {e_m / e_r:.1f})",
+        _v(int(e_m / e_r >= 1.5) + int(e_m / e_r >= 3), 2),
+        "threshold: ratio >= 3 reproduced, >= 1.5 partly",
+    ))
+    hf_m, hf_r = get(a, "mrac", "hf_fraction"), get(a, "robust", "hf_fraction")
+    tv_m, tv_r = get(a, "mrac", "tv_u"), get(a, "robust", "tv_u")
+    claims.append(Claim(
+        "rho = 0.01: robust MRAC's control signal is smooth, unlike standard MRAC's",
+        "Fig. 4",
+        f"hf_fraction MRAC {hf_m:.2e}, robust {hf_r:.2e}; total variation of u MRAC "
+        f"{tv_m * deg:.1f} deg, robust {tv_r * deg:.1f} deg",
+        _v(int(hf_r <= hf_m) + int(tv_r <= tv_m), 2),
+        "smoother = lower high-frequency fraction and lower total variation (both: reproduced)."
+        " The robust term rejects the 10 rad/s disturbance, which raises the total variation.",
+    ))
+    t_01, t_1 = r_m, get(b, "mrac", "rms_tracking")
+    claims.append(Claim(
+        "Raising rho from 0.01 to 1 noticeably improves standard MRAC's tracking",
+        "Fig. 5 vs 1",
+        f"rms(theta - y_m) of MRAC: {t_01 * deg:.3f} deg -> {t_1 * deg:.3f} deg",
+        _v(int(t_1 < t_01) + int(t_1 <= 0.7 * t_01), 2),
+        "threshold: a drop of >= 30 % reproduced, any drop partly",
+    ))
+    drops = [(get(b, m, "rms_e"), get(a, m, "rms_e")) for m in ("mrac", "robust")]
+    claims.append(Claim(
+        "Higher adaptive gains decrease the state errors",
+        "Fig. 7 vs 3",
+        "rms |e| rho 0.01 -> 1: " + ", ".join(
+            f"{m} {lo:.4f} -> {hi:.4f}" for m, (hi, lo) in zip(("MRAC", "robust"), drops)),
+        _v(sum(int(hi <= 0.8 * lo) for hi, lo in drops), 2),
+        "threshold: a drop of >= 20 % for each controller",
+    ))
+    hf_m1, hf_r1 = get(b, "mrac", "hf_fraction"), get(b, "robust", "hf_fraction")
+    arises = hf_m1 > HF_PRESENT and hf_m1 > 2 * hf_m
+    claims.append(Claim(
+        "rho = 1: high-frequency oscillation arises in standard MRAC's control and the robust"
+        " compensator eliminates it",
+        "Fig. 8",
+        f"hf_fraction (power above {HF_CUTOFF:g} rad/s) MRAC {hf_m1:.2e} (rho 0.01: {hf_m:.2e}),"
+        f" robust {hf_r1:.2e}",
+        _v(int(arises) + int(hf_r1 < 0.5 * hf_m1 and arises), 2),
+        f"oscillation present = more than {HF_PRESENT:.0%} of u's power above {HF_CUTOFF:g} "
+        "rad/s and twice the rho = 0.01 value. With the Lyapunov P, MRAC shows little "
+        "high-frequency content; see the oscillation sweep below.",
+    ))
+    tr_m, tr_r = get(c, "mrac", "rms_tracking"), get(c, "robust", "rms_tracking")
+    limit = math.radians(0.5)
+    claims.append(Claim(
+        "Lambda = 0.5, rho = 10: both controllers track the command",
+        "Fig. 9",
+        f"rms(theta - y_m): MRAC {tr_m * deg:.3f} deg, robust {tr_r * deg:.3f} deg",
+        _v(int(tr_m < limit) + int(tr_r < limit), 2),
+        "threshold: rms tracking error below 0.5 deg",
+    ))
+    hf_mc, hf_rc = get(c, "mrac", "hf_fraction"), get(c, "robust", "hf_fraction")
+    claims.append(Claim(
+        "Lambda = 0.5, rho = 10: robust MRAC has no high-frequency oscillation and a further "
+        "reduced tracking error",
+        "Fig. 10-12",
+        f"hf_fraction robust {hf_rc:.2e} (MRAC {hf_mc:.2e}); rms tracking robust "
+        f"{tr_r * deg:.3f} deg vs MRAC {tr_m * deg:.3f} deg",
+        _v(int(hf_rc < HF_PRESENT) + int(tr_r < tr_m), 2),
+        f"no oscillation = hf_fraction < {HF_PRESENT:.0%}; smaller rms tracking error",
+    ))
+    mu_m1, mu_mc = get(b, "mrac", "max_u"), get(c, "mrac", "max_u")
+    claims.append(Claim(
+        "Larger uncertainty needs a larger control signal, and higher gains make MRAC's "
+        "high-frequency oscillation more severe",
+        "Fig. 12 vs 8",
+        f"max |u| MRAC {mu_m1 * deg:.2f} deg (Lambda 0.8, rho 1) -> {mu_mc * deg:.2f} deg "
+        f"(Lambda 0.5, rho 10); hf_fraction {hf_m1:.2e} -> {hf_mc:.2e}",
+        _v(int(mu_mc > mu_m1) + int(hf_mc > 1.5 * hf_m1 and hf_mc > HF_PRESENT), 2),
+        "both must hold: larger max |u|, and hf_fraction 1.5x higher and above "
+        f"{HF_PRESENT:.0%}",
+    ))
+    hf_crm = get(c, "crm", "hf_fraction")
+    claims.append(Claim(
+        "Neither CRM nor robust MRAC shows high-frequency components",
+        "Fig. 13-14",
+        f"hf_fraction CRM {hf_crm:.2e}, robust {hf_rc:.2e}",
+        _v(int(hf_crm < HF_PRESENT) + int(hf_rc < HF_PRESENT), 2),
+        f"threshold: hf_fraction < {HF_PRESENT:.0%} (CRM gain l = 10 rad/s, our choice: the "
+        "paper gives none)",
+    ))
+    dref = c.get("crm", {}).get("max_ref_model_diff_first_10s", float("nan"))
+    claims.append(Claim(
+        "CRM's reference model differs from the designed one in the initial phase",
+        "Fig. 15",
+        f"max |theta_m(CRM) - theta_m| over the first 10 s: {dref * deg:.3f} deg",
+        _v(int(dref > math.radians(0.1)), 1),
+        "threshold: more than 0.1 deg",
+    ))
+    o_crm = c.get("crm", {}).get("rms_tracking_original_ref", float("nan"))
+    o_rob = c.get("robust", {}).get("rms_tracking_original_ref", float("nan"))
+    claims.append(Claim(
+        "Robust MRAC's transient performance is as good as CRM's without changing the "
+        "reference model",
+        "Fig. 13-15",
+        f"rms(theta - y_m of the designed reference model): robust {o_rob * deg:.3f} deg, "
+        f"CRM {o_crm * deg:.3f} deg",
+        _v(int(o_rob <= 2 * o_crm) + int(o_rob <= 1.1 * o_crm), 2),
+        "threshold: within 10 % of CRM reproduced, within 2x partly",
+    ))
+    sweep = metrics.get("beyond", {}).get("rho_sweep", {})
+    lo = sweep.get("Lambda0.5-rho0.01", {}).get("mrac", {}).get("hf_fraction", float("nan"))
+    hi = sweep.get("Lambda0.5-rho100", {}).get("mrac", {}).get("hf_fraction", float("nan"))
+    claims.append(Claim(
+        "High adaptive gains produce high-frequency oscillation in standard MRAC (abstract, "
+        "section 1)",
+        "sensitivity sweep",
+        f"MRAC hf_fraction at Lambda 0.5: rho 0.01 {lo:.2e} -> rho 100 {hi:.2e}",
+        _v(int(hi > lo) + int(hi > HF_PRESENT), 2),
+        f"reproduced if it grows with rho and exceeds {HF_PRESENT:.0%}",
+    ))
+    return claims
+
+
+# --------------------------------------------------------------------------- html
+def _table(rows: list[list[str]], head: list[str]) -> str:
+    h = "".join(f"<th>{html.escape(x)}</th>" for x in head)
+    body = "".join("<tr>" + "".join(f"<td>{c}</td>" for c in r) + "</tr>" for r in rows)
+    return f"<table><tr>{h}</tr>{body}</table>"
+
+
+def metrics_rows(metrics: dict[str, Any]) -> list[list[str]]:
+    rows = []
+    for sid in SCENARIOS:
+        for mode, m in metrics.get(sid, {}).items():
+            rows.append([sid, mode, f"{m['rms_e']:.5f}", f"{m['rms_tracking'] * DEG:.4f}",
+                         f"{m['max_tracking'] * DEG:.3f}", f"{m['tv_u'] * DEG:.1f}",
+                         f"{m['hf_fraction']:.2e}", f"{m['max_u'] * DEG:.2f}",
+                         f"{m['max_lambda_hat']:.3f}", f"{m['max_theta_hat']:.3f}"])
+    return rows
+
+
+METRICS_HEAD = ["scenario", "mode", "rms |e|", "rms track [deg]", "max track [deg]",
+                "TV(u) [deg]", "hf_fraction", "max |u| [deg]", "max |lambda_hat|",
+                "max |theta_hat|"]
+
+
+def write_html(out: Path, metrics: dict[str, Any], claims: list[Claim], design: dict[str, Any],
+               figs: dict[int, tuple[str, str]], extra: list[tuple[str, str]],
+               info: dict[str, Any]) -> Path:
+    """Write index.html."""
+    esc = html.escape
+    verdict_css = {"reproduced": "ok", "partly": "part", "not reproduced": "no"}
+    claim_rows = [[esc(c.text), esc(c.figures), esc(c.numbers),
+                   f"<span class='{verdict_css[c.verdict]}'>{c.verdict}</span>", esc(c.why)]
+                  for c in claims]
+    p = design["paper"]
+    t1 = p["theorem1_as_printed"]
+    vec = lambda v: "[" + ", ".join(f"{x:.4g}" for x in v) + "]"  # noqa: E731
+    design_rows = [
+        ["Kx (" + design["Kx_source"] + ")", vec(design["Kx"]), "eq. 7"],
+        ["eig(A_m)", ", ".join(f"{a:.3f}{b:+.3f}j" for a, b in design["Am_eigenvalues"]), "eq. 5"],
+        ["K_rc, paper", vec(p["Krc"]),
+         f"||T_we||inf = {p['hinf_norm']:.5f}, eq. 20 bound {p['gamma']:.5f}, fastest pole "
+         f"{p['certificate']['fastest_pole']:.0f} rad/s"],
+        ["K_rc, ours (well-posed H-inf, z = [e; w_u u_rc], pole disk)", vec(design["Krc"]),
+         f"gamma = {design['gamma']:.5f}, ||T_we||inf = {design['hinf_norm']:.5f}, fastest "
+         f"pole {design['certificate']['fastest_pole']:.0f} rad/s"],
+        ["Theorem 1 as printed", vec(t1["Krc"]),
+         f"nu = {t1['nu']:.4f}, gamma^-2 = {t1['gamma_inv_sq']:.3f}: degenerate"],
+    ]
+    osc = metrics["beyond"]["oscillation"]
+    base = {m: metrics.get("lambda0.5-rho10", {}).get(m) for m in ("mrac", "robust")}
+    osc_rows = []
+    for factor, d in [("paper setting (Lyapunov P, rho 10, h 1 ms)", base), *osc.items()]:
+        row = [esc(factor)]
+        for mode in ("mrac", "robust"):
+            m = d.get(mode) if d else None
+            row += ([f"{m['hf_fraction']:.2e}", f"{m['tv_u'] * DEG:.0f}", f"{m['rms_e']:.4f}"]
+                    if m else ["failed", "", ""])
+        osc_rows.append(row)
+    failed = metrics["beyond"]["failed"]
+    syn = metrics["beyond"]["synthesized_krc"]
+    syn_rows = []
+    for sid in SCENARIOS:
+        for label, m in (("paper K_rc", metrics.get(sid, {}).get("robust")),
+                         ("our K_rc", syn.get(sid, {}).get("robust"))):
+            if m:
+                syn_rows.append([sid, label, f"{m['rms_e']:.5f}",
+                                 f"{m['rms_tracking'] * DEG:.4f}", f"{m['tv_u'] * DEG:.1f}",
+                                 f"{m['hf_fraction']:.2e}", f"{m['max_u'] * DEG:.2f}"])
+    obs = []
+    for sid in SCENARIOS:
+        m = metrics.get(sid, {})
+        if "mrac" in m and "robust" in m:
+            obs.append(f"{sid}: max |lambda_hat| robust {m['robust']['max_lambda_hat']:.2e} vs "
+                       f"MRAC {m['mrac']['max_lambda_hat']:.2e}; TV(u) robust "
+                       f"{m['robust']['tv_u'] * DEG:.0f} deg vs MRAC {m['mrac']['tv_u'] * DEG:.0f}"
+                       " deg")
+    observations = (
+        "<p>With the paper's K_rc the state error stays so small that the adaptive laws "
+        "(eq. 10, driven by e) barely move: " + "; ".join(esc(o) for o in obs) + ". The robust "
+        "controller's results are carried by the high-gain error feedback u_rc = K_rc e, which "
+        "also rejects the 10 rad/s disturbance and so raises the total variation of u.</p>"
+    ) if obs else ""
+    imgs = "".join(f"<figure><img src='{f}'><figcaption>{esc(c)}</figcaption></figure>"
+                   for _, (f, c) in sorted(figs.items()))
+    extra_imgs = "".join(f"<figure><img src='{f}'><figcaption>{esc(c)}</figcaption></figure>"
+                         for f, c in extra)
+    doc = f"""<!DOCTYPE html><html><head><meta charset="utf-8">
+<title>racfmu: reproduction of the robust adaptive control paper</title>
+<style>body{{font-family:sans-serif;max-width:1200px;margin:auto;padding:1em}}
+table{{border-collapse:collapse;margin:1em 0}}td,th{{border:1px solid #bbb;padding:4px 6px;
+font-size:13px;vertical-align:top}}th{{background:#eee}}.ok{{color:#070;font-weight:bold}}
+.part{{color:#a60;font-weight:bold}}.no{{color:#b00;font-weight:bold}}img{{max-width:100%}}
+figure{{margin:1em 0}}</style></head><body>
+<h1>Robust adaptive control of the GTM short-period model: reproduction report</h1>
+<p>Every run below is a co-simulation of <code>build/ClosedLoop.ssp</code> (the
+RobustAdaptiveController, AircraftShortPeriod and PitchCommand FMUs) with racfmu's fixed-step
+Gauss-Seidel master, {info['stop_time']:g} s at {info['step_size'] * 1e3:g} ms unless stated.
+{info['n_runs']} runs in {info['wall']:.0f} s on {info['workers']} worker processes.
+P of the adaptive law: A_m<sup>T</sup>P + PA<sub>m</sub> = -I. Metrics as in DESIGN.md
+section 5; hf_fraction is the share of u's power above {HF_CUTOFF:g} rad/s, a cutoff above the
+10 rad/s disturbance component so that disturbance rejection does not count as
+oscillation.</p>
+<h2>The paper's claims</h2>{_table(claim_rows, ["claim (paraphrase)", "rests on", "our numbers",
+                                                  "verdict", "why / threshold"])}
+{observations}
+<h2>Design summary</h2>{_table(design_rows, ["item", "value", "certificate"])}
+<h2>Metrics</h2>{_table(metrics_rows(metrics), METRICS_HEAD)}
+<p>Full values: <a href="metrics.json">metrics.json</a>.</p>
+<h2>What would make MRAC's high-frequency oscillation appear? (Lambda 0.5)</h2>
+<p>A sweep, not a tuned figure: each row changes one factor from the paper's setting.
+Actuator dynamics are not modelled in the plant FMU and were not tried.</p>
+{_table(osc_rows, ["factor", "MRAC hf_fraction", "MRAC TV(u) [deg]", "MRAC rms |e|",
+                   "robust hf_fraction", "robust TV(u) [deg]", "robust rms |e|"])}
+{"<p>Runs that failed (reported by the FMUs or the master):</p><ul>" + "".join(
+        f"<li>{esc(k)}: {esc(v)}</li>" for k, v in failed.items()) + "</ul>" if failed else ""}
+<h2>Beyond the paper: our synthesized K_rc in the paper's scenarios</h2>
+{_table(syn_rows, ["scenario", "gain", "rms |e|", "rms track [deg]", "TV(u) [deg]",
+                   "hf_fraction", "max |u| [deg]"])}
+{extra_imgs}
+<h2>Figures 1-15</h2>{imgs}
+</body></html>"""
+    path = out / "index.html"
+    path.write_text(doc)
+    return path
+
+
+def summary_table(metrics: dict[str, Any], claims: list[Claim]) -> str:
+    """One screen of text: the metrics and the verdict counts."""
+    lines = [f"{'scenario':<18s} {'mode':<7s} {'rms|e|':>8s} {'rms trk':>8s} {'TV(u)':>7s} "
+             f"{'hf_frac':>8s} {'max|u|':>7s}   (angles in deg)"]
+    for sid in SCENARIOS:
+        for mode, m in metrics.get(sid, {}).items():
+            lines.append(f"{sid:<18s} {mode:<7s} {m['rms_e']:8.5f} {m['rms_tracking'] * DEG:8.4f}"
+                         f" {m['tv_u'] * DEG:7.1f} {m['hf_fraction']:8.1e} "
+                         f"{m['max_u'] * DEG:7.2f}")
+    counts = {v: sum(c.verdict == v for c in claims)
+              for v in ("reproduced", "partly", "not reproduced")}
+    lines.append("claims: " + ", ".join(f"{n} {v}" for v, n in counts.items()))
+    return "\n".join(lines)
+
+
+def write_report(out: Path, results: dict[str, JobResult], design: dict[str, Any],
+                 info: dict[str, Any]) -> tuple[Path, dict[str, Any], list[Claim]]:
+    """Write figures, metrics.json and index.html into ``out``."""
+    out.mkdir(parents=True, exist_ok=True)
+    metrics = collect_metrics(results)
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
+    figs = paper_figures(results, out)
+    extra = []
+    if metrics["beyond"]["rho_sweep"]:
+        extra.append((sensitivity_figure(metrics["beyond"], out),
+                      "rms |e| and hf_fraction against rho, MRAC and robust, Lambda 0.8 and 0.5"))
+    if metrics["beyond"]["synthesized_krc"]:
+        extra.append((synthesized_figure(results, out),
+                      "control signal with the paper's and our K_rc in the three scenarios"))
+    claims = judge_claims(metrics, design)
+    return write_html(out, metrics, claims, design, figs, extra, info), metrics, claims
+

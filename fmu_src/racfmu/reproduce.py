@@ -1,0 +1,179 @@
+"""``racfmu reproduce``: the paper's study (Figures 1-15) through the FMUs and the SSP.
+
+Every run is a co-simulation of build/ClosedLoop.ssp with :func:`racfmu.cosim.run_ssp`
+(the real FMUs, our Gauss-Seidel master), in parallel worker processes. The
+study:
+
+- the paper's runs: each scenario of DESIGN.md section 4 with MRAC and robust
+  MRAC, and CRM in the last one (120 s, 1 ms);
+- beyond the paper: a sensitivity sweep over rho at Lambda 0.8 and 0.5, the
+  scenarios again with our synthesized K_rc, and a sweep of what could make
+  MRAC's high-frequency oscillation appear (P from the LMI, larger rho, a coarser
+  communication step).
+
+The report (figures, metrics.json, index.html) is written by
+:mod:`racfmu.report`.
+"""
+
+from __future__ import annotations
+
+import logging
+import multiprocessing as mp
+import time
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .errors import RacfmuError
+from .metrics import cosim_metrics
+
+logger = logging.getLogger(__name__)
+
+#: The paper's scenarios (DESIGN.md section 4): id -> (Lambda, rho, modes).
+SCENARIOS: dict[str, tuple[float, float, tuple[str, ...]]] = {
+    "lambda0.8-rho0.01": (0.8, 0.01, ("mrac", "robust")),
+    "lambda0.8-rho1": (0.8, 1.0, ("mrac", "robust")),
+    "lambda0.5-rho10": (0.5, 10.0, ("mrac", "robust", "crm")),
+}
+#: rho values of the sensitivity sweep (log scale, 0.01 to 100).
+RHO_SWEEP = (0.01, 0.1, 1.0, 10.0, 100.0)
+#: Communication steps of the oscillation investigation [s].
+STEP_SWEEP = (0.005, 0.01, 0.02)
+
+#: Signals returned for figures (besides time).
+KEEP = ("command.r", "plant.alpha", "plant.theta", "plant.q", "controller.u",
+        "controller.u_rc", "controller.xm[1]", "controller.xm[2]", "controller.xm[3]",
+        "controller.xm[4]", "controller.e[1]", "controller.e[2]", "controller.e[3]",
+        "controller.e[4]")
+
+
+@dataclass(frozen=True)
+class Job:
+    """One co-simulation of the study."""
+
+    key: str
+    scenario: str
+    mode: str
+    group: str
+    overrides: dict[str, dict[str, Any]] = field(default_factory=dict)
+    step_size: float = 1e-3
+    keep: bool = False
+    label: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class JobResult:
+    """Metrics (or the error) of a job, and its signals when kept."""
+
+    job: Job
+    metrics: dict[str, float] | None
+    error: str | None
+    wall: float
+    signals: dict[str, np.ndarray] | None = None
+
+
+def _override(Lam: float | None = None, rho: float | None = None,
+              controller: dict[str, Any] | None = None) -> dict[str, dict[str, Any]]:
+    out: dict[str, dict[str, Any]] = {"controller": dict(controller or {}), "plant": {}}
+    if Lam is not None:
+        out["plant"]["Lambda"] = Lam
+    if rho is not None:
+        out["controller"].update(rho_lambda=rho, rho_theta=rho)
+    return out
+
+
+def study_jobs(design: dict[str, Any] | None, sweeps: bool = True) -> list[Job]:
+    """All runs of the study; ``design`` is :meth:`racfmu.design.Design.to_dict`
+    (needed only for the sweeps: our K_rc and the LMI's P)."""
+    jobs = [Job(f"{sid}/{mode}", sid, mode, "paper", keep=True,
+                label={"Lambda": Lam, "rho": rho})
+            for sid, (Lam, rho, modes) in SCENARIOS.items() for mode in modes]
+    if not sweeps:
+        return jobs
+    if design is None:
+        raise ValueError("study_jobs: the sweeps need the design (our K_rc, the LMI's P)")
+    main = {(Lam, rho) for Lam, rho, _ in SCENARIOS.values()}
+    for Lam in (0.8, 0.5):
+        for rho in RHO_SWEEP:
+            for mode in ("mrac", "robust"):
+                if (Lam, rho) in main:
+                    continue  # the paper's own run serves
+                jobs.append(Job(f"sweep/Lambda{Lam:g}-rho{rho:g}/{mode}", "lambda0.8-rho1",
+                                mode, "rho_sweep", _override(Lam, rho),
+                                label={"Lambda": Lam, "rho": rho}))
+    krc = {f"Krc[{i + 1}]": v for i, v in enumerate(design["Krc"])}
+    for sid, (Lam, rho, _) in SCENARIOS.items():
+        jobs.append(Job(f"ours/{sid}/robust", sid, "robust", "synthesized_krc",
+                        _override(controller=krc), keep=True, label={"Lambda": Lam, "rho": rho}))
+    # what could make MRAC's high-frequency oscillation appear (Lambda 0.5, rho 10)
+    n = len(design["synthesis"]["P"])
+    P_lmi = {f"P[{i + 1},{j + 1}]": design["synthesis"]["P"][i][j]
+             for i in range(n) for j in range(n)}
+    for mode in ("mrac", "robust"):
+        jobs.append(Job(f"osc/P_lmi/{mode}", "lambda0.5-rho10", mode, "oscillation",
+                        _override(controller={"P_auto": False, **P_lmi}),
+                        label={"factor": "P from the LMI (X^-1)"}))
+        jobs.append(Job(f"osc/rho1000/{mode}", "lambda0.5-rho10", mode, "oscillation",
+                        _override(rho=1000.0), label={"factor": "rho = 1000"}))
+        for h in STEP_SWEEP:
+            jobs.append(Job(f"osc/h{h * 1e3:g}ms/{mode}", "lambda0.5-rho10", mode,
+                            "oscillation", step_size=h,
+                            label={"factor": f"communication step {h * 1e3:g} ms"}))
+    return jobs
+
+
+def run_job(ssp: str, job: Job, stop_time: float) -> JobResult:
+    """Run one job in this process (the worker function)."""
+    from .cosim import run_ssp
+
+    t0 = time.perf_counter()
+    try:
+        res = run_ssp(ssp, scenario=job.scenario, mode=job.mode, stop_time=stop_time,
+                      step_size=job.step_size, overrides=job.overrides)
+    except RacfmuError as exc:
+        return JobResult(job, None, str(exc), time.perf_counter() - t0)
+    except Exception as exc:  # noqa: BLE001 - a worker must return, not die (not all
+        # exceptions survive pickling back to the parent)
+        return JobResult(job, None, f"internal error {exc!r}", time.perf_counter() - t0)
+    data = res.data
+    signals = None
+    if job.keep:
+        signals = {"time": np.asarray(data["time"])}
+        signals.update({k: np.asarray(data[k]) for k in KEEP})
+    return JobResult(job, cosim_metrics(data), None, time.perf_counter() - t0, signals)
+
+
+def run_study(ssp: str | Path, jobs: list[Job], stop_time: float = 120.0, workers: int = 2,
+              progress: Callable[[str], None] | None = None) -> dict[str, JobResult]:
+    """Run ``jobs`` in ``workers`` processes (spawned: each loads its own FMUs).
+
+    Long jobs are submitted first so the two workers finish together.
+    """
+    ssp = str(ssp)
+    order = sorted(jobs, key=lambda j: j.step_size)
+    results: dict[str, JobResult] = {}
+    t0 = time.perf_counter()
+    if workers <= 1:
+        for i, job in enumerate(order):
+            results[job.key] = r = run_job(ssp, job, stop_time)
+            if progress:
+                progress(_progress_line(i + 1, len(order), r, time.perf_counter() - t0))
+        return results
+    ctx = mp.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+        futures = [pool.submit(run_job, ssp, job, stop_time) for job in order]
+        for i, fut in enumerate(as_completed(futures)):
+            r = fut.result()
+            results[r.job.key] = r
+            if progress:
+                progress(_progress_line(i + 1, len(order), r, time.perf_counter() - t0))
+    return results
+
+
+def _progress_line(i: int, n: int, r: JobResult, elapsed: float) -> str:
+    status = "ok" if r.error is None else "FAILED: " + r.error[:90]
+    return f"[{i:2d}/{n}] {r.job.key:<36s} {r.wall:6.1f} s  {status}  (elapsed {elapsed:5.0f} s)"

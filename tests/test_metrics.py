@@ -1,0 +1,52 @@
+"""Metrics of DESIGN.md section 5 on synthetic signals with known answers."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from racfmu.metrics import HF_CUTOFF, hf_fraction, run_metrics, total_variation
+
+
+def test_total_variation_of_a_ramp_is_its_rise():
+    t = np.linspace(0.0, 10.0, 10001)
+    assert total_variation(3.0 * t - 1.0) == pytest.approx(30.0, rel=1e-12)
+    assert total_variation(-3.0 * t) == pytest.approx(30.0, rel=1e-12)
+
+
+def test_total_variation_of_a_sine_is_four_amplitudes_per_period():
+    t = np.linspace(0, 5 * 2 * math.pi, 20001)  # samples on every peak (k * pi / 2)
+    assert total_variation(0.5 * np.sin(t)) == pytest.approx(5 * 4 * 0.5, rel=1e-6)
+
+
+def test_hf_fraction_of_a_sum_of_sines():
+    """a1 sin(w1 t) + a2 sin(w2 t) with w1 < cutoff < w2 on exact FFT bins:
+    the fraction above the cutoff is a2^2 / (a1^2 + a2^2)."""
+    N = 4096
+    dt = 2 * math.pi / N  # the record is exactly 2 pi long: bins every 1 rad/s
+    t = np.arange(N) * dt
+    a1, a2, w1, w2 = 1.0, 0.3, 5.0, 40.0
+    assert w1 < HF_CUTOFF < w2
+    u = 0.7 + a1 * np.sin(w1 * t) + a2 * np.sin(w2 * t)
+    assert hf_fraction(u, dt) == pytest.approx(a2**2 / (a1**2 + a2**2), rel=1e-9)
+    assert hf_fraction(np.full(100, 2.0), dt) == 0.0
+    # the disturbance's 10 rad/s is below the cutoff
+    assert hf_fraction(np.sin(10.0 * t), dt) < 1e-12
+
+
+def test_run_metrics_constant_errors():
+    n = 1001
+    t = np.linspace(0, 1, n)
+    xm = np.zeros((n, 4))
+    x = np.tile([0.03, 0.04, 0.0, 0.0], (n, 1))  # |e| = 0.05
+    theta = x[:, 1]
+    u = np.linspace(0, 0.2, n)
+    lam = np.tile([0.0, 3.0, 4.0, 0.0], (n, 1))
+    th = np.tile([1.0, 0.0], (n, 1))
+    m = run_metrics(t, theta, u, x, xm, lam, th)
+    assert m["rms_e"] == pytest.approx(0.05) and m["max_e"] == pytest.approx(0.05)
+    assert m["rms_tracking"] == pytest.approx(0.04) and m["max_tracking"] == pytest.approx(0.04)
+    assert m["tv_u"] == pytest.approx(0.2) and m["max_u"] == pytest.approx(0.2)
+    assert m["rms_u"] == pytest.approx(np.sqrt(np.mean(u**2)))
+    assert m["max_lambda_hat"] == pytest.approx(5.0) and m["max_theta_hat"] == 1.0

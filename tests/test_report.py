@@ -1,0 +1,70 @@
+"""`racfmu reproduce` and the report: a short real study through the FMUs, and a
+regression of the metrics against committed reference values.
+
+Regenerate the reference values (after a deliberate change of the equations) with
+``.venv/bin/python -m pytest tests/test_report.py --write-regression-data``.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from racfmu.fmubuild import build_all
+from racfmu.metrics import METRIC_NAMES
+from racfmu.report import collect_metrics
+from racfmu.reproduce import SCENARIOS, run_study, study_jobs
+
+REF = Path(__file__).parent / "data" / "metrics_5s.json"
+
+
+@pytest.fixture(scope="module")
+def ssp(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("fmus_report")
+    build_all(out)
+    return out / "ClosedLoop.ssp"
+
+
+def test_reproduce_writes_the_report(ssp, tmp_path):
+    out = tmp_path / "report"
+    res = subprocess.run(
+        [sys.executable, "-m", "racfmu.cli", "reproduce", str(ssp), "--out", str(out),
+         "--stop-time", "1"], capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stderr
+    for k in range(1, 16):
+        assert (out / f"fig{k:02d}.png").stat().st_size > 5000
+    assert (out / "sensitivity_rho.png").is_file() and (out / "synthesized_krc.png").is_file()
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert set(SCENARIOS) <= set(metrics)
+    assert set(metrics["lambda0.5-rho10"]) == {"mrac", "robust", "crm"}
+    for sid in SCENARIOS:
+        for mode, m in metrics[sid].items():
+            assert set(METRIC_NAMES) <= set(m), (sid, mode)
+    assert len(metrics["beyond"]["rho_sweep"]) == 10
+    page = (out / "index.html").read_text()
+    assert "The paper's claims" in page and "Theorem 1 as printed" in page
+    assert page.count("<img") == 17
+    assert "report:" in res.stdout and "claims:" in res.stdout
+
+
+def test_metrics_regression(ssp, write_regression_data):
+    """The paper's seven runs, 5 s each, through the FMUs: metrics equal the committed
+    reference values to 1e-7 relative (deterministic fixed-step code; the margin covers
+    floating-point differences between machines)."""
+    results = run_study(ssp, study_jobs(None, sweeps=False), stop_time=5.0, workers=2)
+    got = {k: v for k, v in collect_metrics(results).items() if k != "beyond"}
+    if write_regression_data:
+        REF.parent.mkdir(exist_ok=True)
+        REF.write_text(json.dumps(got, indent=2, sort_keys=True) + "\n")
+        pytest.skip("regression data written")
+    ref = json.loads(REF.read_text())
+    assert set(got) == set(ref)
+    for sid, modes in ref.items():
+        assert set(got[sid]) == set(modes)
+        for mode, m in modes.items():
+            for key, value in m.items():
+                assert got[sid][mode][key] == pytest.approx(value, rel=1e-7, abs=1e-12), \
+                    (sid, mode, key)
