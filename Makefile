@@ -13,7 +13,7 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install --quiet --disable-pip-version-check -e '.[dev]'
 	touch $(STAMP)
 
-test: venv fmus
+test: venv fmus check
 	$(BIN)/ruff check fmu_src tests
 	$(BIN)/python -m pytest -q
 
@@ -31,8 +31,8 @@ fmus: build/ClosedLoop.ssp
 build/ClosedLoop.ssp: $(STAMP) $(FMU_DEPS)
 	$(BIN)/racfmu build
 
-check: venv
-	@echo "make check: the compliance checks do not exist yet (issue 5)"; exit 1
+check: venv fmus
+	$(BIN)/racfmu check build
 
 bench: venv fmus
 	$(BIN)/python tests/bench/bench_design.py

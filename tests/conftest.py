@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import pytest
 from racfmu.design import run_design
+from racfmu.fmubuild import build_all
 from racfmu.model import DEFAULT_MODEL_DIR, load_model
 
 
@@ -27,3 +28,11 @@ def pytest_addoption(parser):
 @pytest.fixture
 def write_regression_data(request) -> bool:
     return bool(request.config.getoption("--write-regression-data"))
+
+
+@pytest.fixture(scope="session")
+def built(tmp_path_factory):
+    """The FMUs, ClosedLoop.ssp and ClosedLoop.fmu, built once into a temporary folder."""
+    out = tmp_path_factory.mktemp("fmus")
+    build_all(out)
+    return out

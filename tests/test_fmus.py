@@ -18,14 +18,7 @@ from fmpy.fmi2 import FMU2Slave
 from fmpy.validation import validate_fmu
 from racfmu import command, core, plant, simulate
 from racfmu.cosim import logging_callbacks, run_ssp
-from racfmu.fmubuild import FMU_NAMES, build_all
-
-
-@pytest.fixture(scope="session")
-def built(tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("fmus")
-    build_all(out)
-    return out
+from racfmu.fmubuild import FMU_NAMES
 
 
 class Instance:

@@ -13,7 +13,6 @@ import sys
 from pathlib import Path
 
 import pytest
-from racfmu.fmubuild import build_all
 from racfmu.metrics import METRIC_NAMES
 from racfmu.report import collect_metrics
 from racfmu.reproduce import SCENARIOS, run_study, study_jobs
@@ -22,10 +21,8 @@ REF = Path(__file__).parent / "data" / "metrics_5s.json"
 
 
 @pytest.fixture(scope="module")
-def ssp(tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("fmus_report")
-    build_all(out)
-    return out / "ClosedLoop.ssp"
+def ssp(built) -> Path:
+    return built / "ClosedLoop.ssp"
 
 
 def test_reproduce_writes_the_report(ssp, tmp_path):

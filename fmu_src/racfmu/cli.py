@@ -187,6 +187,27 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_check(args: argparse.Namespace) -> int:
+    """``racfmu check``: compliance of the built FMUs and SSP, and cross-check artifacts."""
+    from pathlib import Path
+
+    from .check import check_build, write_cross_check
+
+    build = Path(args.build_dir)
+    problems = check_build(build)
+    folders: list[Path] = []
+    if not args.no_cross_check and not any("missing" in p for p in problems):
+        folders, cc_problems = write_cross_check(build)
+        problems += cc_problems
+    for p in problems:
+        sys.stdout.write(p + "\n")
+    for f in folders:
+        logger.info("cross-check folder %s", f)
+    sys.stdout.write(f"racfmu check: {len(problems)} problem(s); "
+                     f"{len(folders)} cross-check folder(s) written\n")
+    return 1 if problems else 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of the ``racfmu`` command."""
     parser = _Parser(prog="racfmu", description=__doc__.splitlines()[0])
@@ -231,6 +252,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-sweeps", action="store_true",
                    help="only the paper's runs (no rho sweep, K_rc comparison, oscillation sweep)")
     p.set_defaults(func=cmd_reproduce)
+
+    p = sub.add_parser("check", help="FMU/SSP compliance checks and FMI cross-check artifacts")
+    p.add_argument("build_dir", nargs="?", default="build", help="folder with the built FMUs")
+    p.add_argument("--no-cross-check", action="store_true",
+                   help="skip writing build/cross-check/")
+    p.set_defaults(func=cmd_check)
     return parser
 
 

@@ -1,4 +1,4 @@
-"""Build the three FMUs and ClosedLoop.ssp (``make fmus`` / ``racfmu build``).
+"""Build the three FMUs, ClosedLoop.ssp and ClosedLoop.fmu (``make fmus``).
 
 Steps per FMU: copy the slave script with the package digest filled in,
 let pythonfmu 0.7.0 package it with ``racfmu/`` and the model data
@@ -147,6 +147,9 @@ def build_ssp(out_dir: Path) -> Path:
 def build_all(out_dir: Path | None = None) -> list[Path]:
     """Build every FMU and the SSP together (one package digest for all)."""
     out = Path(out_dir) if out_dir is not None else DEFAULT_OUT
+    from .container import build_container
+
     paths = [build_fmu(name, out) for name in FMU_NAMES]
     paths.append(build_ssp(out))
+    paths.append(build_container(out))
     return paths
