@@ -68,8 +68,13 @@ class AircraftShortPeriod(AdapterSlave):
         for name, unit in zip(p.states, ("rad", "rad", "rad/s")):
             self.add_real(f"{name}0", PAR, 0.0, unit, f"initial {name}")
         self.add_real("max_step", PAR, 1e-3, "s", "largest internal RK4 step")
+        self.add_real("tau_act", PAR, 0.0, "s",
+                      "first-order actuator time constant (not in the paper; 0 = none)")
+        self.add_real("delta_e", P_OUT, 0.0, "rad",
+                      "elevator deflection acting on the plant (= u without actuator)")
         for name in p.states:
             self.fmi_dependencies[name] = []  # states: no direct feedthrough
+        self.fmi_dependencies["delta_e"] = ["u"]  # feedthrough when no actuator is modelled
 
     def input_names(self):
         return ["u"]
@@ -82,13 +87,13 @@ class AircraftShortPeriod(AdapterSlave):
             theta_p=self.vector(matrix_names("theta_p", len(self.data.regressor))),
             regressor=self.data.regressor,
             disturbance=tuple((d.kind, d.amplitude, d.omega) for d in self.data.disturbance),
-            d_scale=v["d_scale"], max_step=v["max_step"],
+            d_scale=v["d_scale"], max_step=v["max_step"], tau_act=v["tau_act"],
         )
         x0 = self.vector([f"{s}0" for s in self.states])
         bad = self.check_inputs([f"{s}0" for s in self.states])
         if bad:
             raise plant.ParameterError(bad.replace("input ", ""))
-        self.xp = tuple(x0)
+        self.xp = plant.initial_state(self.cfg, tuple(x0))
 
     def advance(self, t, h):
         try:
@@ -102,6 +107,7 @@ class AircraftShortPeriod(AdapterSlave):
     def compute_outputs(self):
         for name, x in zip(self.states, self.xp):
             self.outputs[name] = x
+        self.outputs["delta_e"] = self.xp[-1] if self.cfg.tau_act > 0 else self.values["u"]
 
     def internal_state(self):
         return list(self.xp)

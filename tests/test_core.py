@@ -178,3 +178,22 @@ def test_inprocess_loop_matches_continuous_time_solution(model, ctrl, Lam, rho, 
     err_1ms = np.max(np.abs(res["theta"][:4001] - z[:4001, 1]))
     err_2ms = np.max(np.abs(res2["theta"] - z2[:, 1]))
     assert 1.6 < err_2ms / err_1ms < 2.4
+
+
+def test_first_order_actuator_closed_form():
+    """Optional actuator (not in the paper): with A_p = 0, B_p = [0, 0, 1], constant u,
+    delta(t) = u (1 - e^{-t/tau}) and q(t) = Lambda u (t - tau (1 - e^{-t/tau}))."""
+    cfg = plant.make_plant(Ap=np.zeros((3, 3)), Bp=[0.0, 0.0, 1.0], Lambda=0.8,
+                           theta_p=[0.0, 0.0], regressor=((0, 2), (0, 3)),
+                           disturbance=(("const", 0.0, 0),) * 3, tau_act=0.05)
+    x = plant.initial_state(cfg, (0.0, 0.0, 0.0))
+    assert len(x) == 4
+    u, tau, T = 0.1, 0.05, 0.3
+    for k in range(300):
+        x = plant.step(cfg, k * 1e-3, x, u, 1e-3)
+    assert x[3] == pytest.approx(u * (1 - math.exp(-T / tau)), rel=1e-9)
+    assert x[2] == pytest.approx(0.8 * u * (T - tau * (1 - math.exp(-T / tau))), rel=1e-9)
+    with pytest.raises(ParameterError, match="tau_act: expected >= 0"):
+        plant.make_plant(Ap=np.zeros((3, 3)), Bp=[0, 0, 1], Lambda=1.0, theta_p=[0, 0],
+                         regressor=((0, 2), (0, 3)), disturbance=(("const", 0, 0),) * 3,
+                         tau_act=-1.0)

@@ -415,3 +415,21 @@ def test_runner_reports_a_diverging_run_in_one_line(built):
         run_ssp(built / "ClosedLoop.ssp", scenario="lambda0.5-rho10", mode="robust",
                 step_size=0.02, stop_time=10.0)
     assert "\n" not in str(exc.value)
+
+
+def test_plant_fmu_actuator_option(built):
+    """tau_act > 0 adds a first-order actuator (not in the paper): delta_e follows
+    u (1 - e^{-t/tau}); with the default tau_act = 0, delta_e is u itself."""
+    inst = Instance(built / "AircraftShortPeriod.fmu")
+    inst.init(tau_act=0.05)
+    for k in range(300):
+        inst.set_named({"u": 0.1})
+        inst.fmu.doStep(k * 1e-3, 1e-3)
+    assert inst.get("delta_e")[0] == pytest.approx(0.1 * (1 - math.exp(-0.3 / 0.05)),
+                                                   rel=1e-9)
+    inst.close()
+    plain = Instance(built / "AircraftShortPeriod.fmu", "plain")
+    plain.init()
+    plain.set_named({"u": 0.07})
+    assert plain.get("delta_e")[0] == 0.07
+    plain.close()

@@ -41,6 +41,7 @@ def test_reproduce_writes_the_report(ssp, tmp_path):
         for mode, m in metrics[sid].items():
             assert set(METRIC_NAMES) <= set(m), (sid, mode)
     assert len(metrics["beyond"]["rho_sweep"]) == 10
+    assert "actuator, time constant 50 ms" in metrics["beyond"]["oscillation"]
     page = (out / "index.html").read_text()
     assert "The paper's claims" in page and "Theorem 1 as printed" in page
     assert page.count("<img") == 17

@@ -40,6 +40,11 @@ class PlantConfig:
         Scale of d_p(t): 1 as in the paper, 0 none.
     max_step : float
         Largest internal RK4 step [s].
+    tau_act : float
+        Time constant [s] of an optional first-order elevator actuator,
+        delta' = (u - delta) / tau_act, not part of the paper's model; 0 (default)
+        applies u directly as in eq. 32. With tau_act > 0 the plant state carries
+        delta as a fourth entry.
     """
 
     Ap: tuple[Vec, ...]
@@ -50,12 +55,18 @@ class PlantConfig:
     disturbance: tuple[tuple[str, float, float], ...]
     d_scale: float
     max_step: float
+    tau_act: float = 0.0
+
+    @property
+    def n_p(self) -> int:
+        """Number of aircraft states (without the actuator)."""
+        return len(self.Bp)
 
 
 def make_plant(
     *, Ap: object, Bp: object, Lambda: float, theta_p: object,
     regressor: tuple[tuple[int, int], ...], disturbance: tuple[tuple[str, float, float], ...],
-    d_scale: float = 1.0, max_step: float = 1e-3,
+    d_scale: float = 1.0, max_step: float = 1e-3, tau_act: float = 0.0,
 ) -> PlantConfig:
     """Validate plant parameters; raises :class:`ParameterError` naming the bad one."""
     Ap_ = _check_array("Ap", Ap, (3, 3) if np.ndim(Ap) != 2 else np.shape(Ap))
@@ -71,14 +82,20 @@ def make_plant(
     hmax = _check_scalar("max_step", max_step)
     if hmax <= 0:
         raise ParameterError(f"max_step: expected > 0, got {hmax:g}")
+    tau = _check_scalar("tau_act", tau_act, lo=0.0)
     if len(disturbance) != n_p:
         raise ParameterError(f"disturbance: expected {n_p} components, got {len(disturbance)}")
     return PlantConfig(
         Ap=tuple(tuple(float(v) for v in row) for row in Ap_), Bp=tuple(float(v) for v in Bp_),
         Lambda=lam, theta_p=tuple(float(v) for v in th), regressor=tuple(regressor),
         disturbance=tuple((k, float(a), float(w)) for k, a, w in disturbance), d_scale=ds,
-        max_step=hmax,
+        max_step=hmax, tau_act=tau,
     )
+
+
+def initial_state(cfg: PlantConfig, xp0: Vec) -> Vec:
+    """Plant state at t0: x_p(0), and the actuator at rest (delta = 0) when modelled."""
+    return tuple(xp0) + ((0.0,) if cfg.tau_act > 0 else ())
 
 
 def disturbance(cfg: PlantConfig, t: float) -> Vec:
@@ -98,14 +115,19 @@ def derivatives(cfg: PlantConfig, t: float, xp: Vec, u: float) -> Vec:
     r"""Right-hand side of eq. 32.
 
     .. math:: \dot x_p = A_p x_p + B_p (\Lambda u + \theta_p^T \Theta(x_p)) + d_p(t)
+
+    With an actuator (tau_act > 0) the deflection delta (last state) replaces u
+    and :math:`\dot\delta = (u - \delta) / \tau`.
     """
     phi = regressor_values(cfg.regressor, xp)
-    v = cfg.Lambda * u + sum(a * b for a, b in zip(cfg.theta_p, phi))
+    delta = xp[-1] if cfg.tau_act > 0 else u
+    v = cfg.Lambda * delta + sum(a * b for a, b in zip(cfg.theta_p, phi))
     d = disturbance(cfg, t)
-    return tuple(
+    dx = tuple(
         sum(a * x for a, x in zip(row, xp)) + b * v + di
         for row, b, di in zip(cfg.Ap, cfg.Bp, d)
     )
+    return dx + ((u - delta) / cfg.tau_act,) if cfg.tau_act > 0 else dx
 
 
 def step(cfg: PlantConfig, t: float, xp: Vec, u: float, h: float) -> Vec:
@@ -127,12 +149,12 @@ def step(cfg: PlantConfig, t: float, xp: Vec, u: float, h: float) -> Vec:
 
 
 def plant_from_model(plant_data: object, *, Lambda: float | None = None, d_scale: float = 1.0,
-                     max_step: float = 1e-3) -> PlantConfig:
+                     max_step: float = 1e-3, tau_act: float = 0.0) -> PlantConfig:
     """Build a :class:`PlantConfig` from :class:`racfmu.model.PlantData`."""
     p = plant_data
     return make_plant(
         Ap=p.Ap, Bp=p.Bp, Lambda=p.Lambda if Lambda is None else Lambda, theta_p=p.theta_p,
         regressor=p.regressor,
         disturbance=tuple((d.kind, d.amplitude, d.omega) for d in p.disturbance),
-        d_scale=d_scale, max_step=max_step,
+        d_scale=d_scale, max_step=max_step, tau_act=tau_act,
     )

@@ -497,7 +497,8 @@ oscillation.</p>
 <p>Full values: <a href="metrics.json">metrics.json</a>.</p>
 <h2>What would make MRAC's high-frequency oscillation appear? (Lambda 0.5)</h2>
 <p>A sweep, not a tuned figure: each row changes one factor from the paper's setting.
-Actuator dynamics are not modelled in the plant FMU and were not tried.</p>
+The actuator rows add a first-order elevator actuator (plant parameter tau_act), which the
+paper's model does not have.</p>
 {_table(osc_rows, ["factor", "MRAC hf_fraction", "MRAC TV(u) [deg]", "MRAC rms |e|",
                    "robust hf_fraction", "robust TV(u) [deg]", "robust rms |e|"])}
 {"<p>Runs that failed (reported by the FMUs or the master):</p><ul>" + "".join(

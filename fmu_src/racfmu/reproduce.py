@@ -9,7 +9,7 @@ study:
 - beyond the paper: a sensitivity sweep over rho at Lambda 0.8 and 0.5, the
   scenarios again with our synthesized K_rc, and a sweep of what could make
   MRAC's high-frequency oscillation appear (P from the LMI, larger rho, a coarser
-  communication step).
+  communication step, a first-order actuator).
 
 The report (figures, metrics.json, index.html) is written by
 :mod:`racfmu.report`.
@@ -43,6 +43,9 @@ SCENARIOS: dict[str, tuple[float, float, tuple[str, ...]]] = {
 RHO_SWEEP = (0.01, 0.1, 1.0, 10.0, 100.0)
 #: Communication steps of the oscillation investigation [s].
 STEP_SWEEP = (0.005, 0.01, 0.02)
+#: First-order actuator time constants of the oscillation investigation [s]
+#: (bandwidths 50 and 20 rad/s; the paper's model has none).
+ACTUATOR_SWEEP = (0.02, 0.05)
 
 #: Signals returned for figures (besides time).
 KEEP = ("command.r", "plant.alpha", "plant.theta", "plant.q", "controller.u",
@@ -119,6 +122,10 @@ def study_jobs(design: dict[str, Any] | None, sweeps: bool = True) -> list[Job]:
                         label={"factor": "P from the LMI (X^-1)"}))
         jobs.append(Job(f"osc/rho1000/{mode}", "lambda0.5-rho10", mode, "oscillation",
                         _override(rho=1000.0), label={"factor": "rho = 1000"}))
+        for tau in ACTUATOR_SWEEP:
+            jobs.append(Job(f"osc/actuator{tau * 1e3:g}ms/{mode}", "lambda0.5-rho10", mode,
+                            "oscillation", {"plant": {"tau_act": tau}},
+                            label={"factor": f"actuator, time constant {tau * 1e3:g} ms"}))
         for h in STEP_SWEEP:
             jobs.append(Job(f"osc/h{h * 1e3:g}ms/{mode}", "lambda0.5-rho10", mode,
                             "oscillation", step_size=h,

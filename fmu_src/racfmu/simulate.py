@@ -62,16 +62,17 @@ def run(setup: LoopSetup, stop_time: float, h: float) -> np.ndarray:
     ccfg, pcfg, rcfg = setup.controller, setup.plant, setup.command
     out = np.zeros((N + 1, len(COLUMNS)))
     s = core.initial_state(ccfg)
-    xp = tuple(setup.xp0)
-    n = ccfg.n
+    xp = plant.initial_state(pcfg, setup.xp0)
+    n, n_p = ccfg.n, pcfg.n_p
     for k in range(N + 1):
         t = k * h
         r = cmd.pitch_command(rcfg, t)
-        co = core.control(ccfg, s, xp)
-        out[k] = (t, r, *xp, co.u, co.u_bl, co.u_ad, co.u_rc, s[0], *s[1 : 1 + n], *co.e,
+        y = xp[:n_p]  # measured aircraft states (not the actuator)
+        co = core.control(ccfg, s, y)
+        out[k] = (t, r, *y, co.u, co.u_bl, co.u_ad, co.u_rc, s[0], *s[1 : 1 + n], *co.e,
                   *s[1 + n :])
         if k == N:
             break
-        s = core.step(ccfg, s, r, xp, h)
+        s = core.step(ccfg, s, r, y, h)
         xp = plant.step(pcfg, t, xp, co.u, h)
     return np.rec.fromarrays(out.T, names=[c for c in COLUMNS])
