@@ -366,7 +366,16 @@ def _loop(ssd: SystemDescription, slaves: dict[str, _Slave], params: dict[str, d
                + [f"controller.{x}" for x in ctrl_in] + [f"controller.{x}" for x in ctrl_rec]
                + [f"plant.{x}" for x in plant_in])
     out = np.empty((N + 1, len(columns)))
-    value_of: dict[tuple[str, str], float] = {}
+    # where each connected input reads from: (buffer of the source outputs, index)
+    source = {("command", x): (cmd_buf, i) for i, x in enumerate(cmd_out)}
+    source.update({("plant", x): (pl_buf, i) for i, x in enumerate(plant_out)})
+    source.update({("controller", x): (co_buf, i) for i, x in enumerate(ctrl_rec)})
+    for src in (*ctrl_src, *plant_src):
+        if src not in source:
+            raise CosimError(f"SSD connection from {src[0]}.{src[1]}: not an output connector "
+                             "of command, plant or controller")
+    ctrl_from = [source[src] for src in ctrl_src]
+    plant_from = [source[src] for src in plant_src]
     fm_c, fm_p, fm_k = ctrl.fmu, plant.fmu, command.fmu
     c_c, c_p, c_k = fm_c.component, fm_p.component, fm_k.component
     get_c, get_p, get_k = fm_c.fmi2GetReal, fm_p.fmi2GetReal, fm_k.fmi2GetReal
@@ -387,20 +396,14 @@ def _loop(ssd: SystemDescription, slaves: dict[str, _Slave], params: dict[str, d
             check(get_k(c_k, cmd_vr, n_cmd, cmd_buf), command, stage, t)
             who = plant
             check(get_p(c_p, pl_vr, n_pl, pl_buf), plant, stage, t)
-            for i, x in enumerate(cmd_out):
-                value_of[("command", x)] = cmd_buf[i]
-            for i, x in enumerate(plant_out):
-                value_of[("plant", x)] = pl_buf[i]
-            for i, src in enumerate(ctrl_src):
-                ci_buf[i] = value_of[src]
+            for i, (buf, j) in enumerate(ctrl_from):
+                ci_buf[i] = buf[j]
             stage, who = "setReal", ctrl
             check(set_c(c_c, ci_vr, n_ci, ci_buf), ctrl, stage, t)
             stage = "getReal"
             check(get_c(c_c, co_vr, n_co, co_buf), ctrl, stage, t)
-            for i, x in enumerate(ctrl_rec):
-                value_of[("controller", x)] = co_buf[i]
-            for i, src in enumerate(plant_src):
-                pi_buf[i] = value_of[src]
+            for i, (buf, j) in enumerate(plant_from):
+                pi_buf[i] = buf[j]
             stage, who = "setReal", plant
             check(set_p(c_p, pi_vr, n_pi, pi_buf), plant, stage, t)
             out[k, 0] = t
