@@ -35,13 +35,14 @@ def test_reproduce_writes_the_report(ssp, tmp_path):
         assert (out / f"fig{k:02d}.png").stat().st_size > 5000
     assert (out / "sensitivity_rho.png").is_file() and (out / "synthesized_krc.png").is_file()
     metrics = json.loads((out / "metrics.json").read_text())
-    assert set(SCENARIOS) <= set(metrics)
+    assert set(metrics) == set(SCENARIOS)  # exactly {scenario: {mode: {...}}}
+    beyond = json.loads((out / "beyond.json").read_text())
     assert set(metrics["lambda0.5-rho10"]) == {"mrac", "robust", "crm"}
     for sid in SCENARIOS:
         for mode, m in metrics[sid].items():
             assert set(METRIC_NAMES) <= set(m), (sid, mode)
-    assert len(metrics["beyond"]["rho_sweep"]) == 10
-    assert "actuator, time constant 50 ms" in metrics["beyond"]["oscillation"]
+    assert len(beyond["rho_sweep"]) == 10
+    assert "actuator, time constant 50 ms" in beyond["oscillation"]
     page = (out / "index.html").read_text()
     assert "The paper's claims" in page and "Theorem 1 as printed" in page
     assert page.count("<img") == 17

@@ -173,7 +173,8 @@ def synthesized_figure(results: dict[str, JobResult], out: Path) -> str:
 
 # --------------------------------------------------------------------------- metrics
 def collect_metrics(results: dict[str, JobResult]) -> dict[str, Any]:
-    """metrics.json: the paper's scenarios at the top level, the rest under 'beyond'."""
+    """The paper's scenarios at the top level (metrics.json), the rest under 'beyond'
+    (written to beyond.json)."""
     paper: dict[str, Any] = {}
     beyond: dict[str, Any] = {"rho_sweep": {}, "synthesized_krc": {}, "oscillation": {},
                               "failed": {}}
@@ -494,7 +495,8 @@ oscillation.</p>
 {observations}
 <h2>Design summary</h2>{_table(design_rows, ["item", "value", "certificate"])}
 <h2>Metrics</h2>{_table(metrics_rows(metrics), METRICS_HEAD)}
-<p>Full values: <a href="metrics.json">metrics.json</a>.</p>
+<p>Full values: <a href="metrics.json">metrics.json</a> (the paper's scenarios) and
+<a href="beyond.json">beyond.json</a> (rho sweep, our K_rc, oscillation sweep, failed runs).</p>
 <h2>What would make MRAC's high-frequency oscillation appear? (Lambda 0.5)</h2>
 <p>A sweep, not a tuned figure: each row changes one factor from the paper's setting.
 The actuator rows add a first-order elevator actuator (plant parameter tau_act), which the
@@ -534,7 +536,9 @@ def write_report(out: Path, results: dict[str, JobResult], design: dict[str, Any
     """Write figures, metrics.json and index.html into ``out``."""
     out.mkdir(parents=True, exist_ok=True)
     metrics = collect_metrics(results)
-    (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
+    paper = {k: v for k, v in metrics.items() if k != "beyond"}
+    (out / "metrics.json").write_text(json.dumps(paper, indent=2))
+    (out / "beyond.json").write_text(json.dumps(metrics["beyond"], indent=2))
     figs = paper_figures(results, out)
     extra = []
     if metrics["beyond"]["rho_sweep"]:
