@@ -32,6 +32,8 @@ import numpy as np
 
 from . import __version__
 from .cosim import NS, CosimError, SSPArchive, read_ssv
+from .elfpatch import find_exit_hook
+from .errors import RacfmuError
 from .fmubuild import FMU_NAMES, MODEL_SRC
 
 ALL_FMUS = (*FMU_NAMES, "ClosedLoop")
@@ -177,6 +179,36 @@ def ssp_problems(ssp: Path) -> list[str]:
     return problems
 
 
+def binary_problems(fmu: Path) -> list[str]:
+    """Linux binaries of ``fmu`` (and of FMUs nested in it) that still run pythonfmu's exit hook.
+
+    See :mod:`racfmu.elfpatch`: pythonfmu 0.7.0's library destructor releases
+    its interpreter state a second time at process exit, which can abort any
+    host that loaded the FMU.
+    """
+    problems: list[str] = []
+
+    def scan(z: zipfile.ZipFile, where: str) -> None:
+        for name in z.namelist():
+            if name.endswith(".fmu"):
+                with zipfile.ZipFile(io.BytesIO(z.read(name))) as inner:
+                    scan(inner, f"{where}/{name}")
+            elif name.endswith(".so") and "linux64" in name:
+                try:
+                    hook = find_exit_hook(z.read(name))
+                except RacfmuError as exc:
+                    problems.append(f"{where}/{name}: unreadable binary ({exc})")
+                    continue
+                if hook is not None:
+                    problems.append(
+                        f"{where}/{name}: runs pythonfmu's exit hook (double release of its "
+                        "interpreter state at process exit; rebuild with racfmu build)")
+
+    with zipfile.ZipFile(fmu) as z:
+        scan(z, fmu.name)
+    return problems
+
+
 def fmutool_problems(fmu: Path) -> list[str]:
     """fmu-manipulation-toolbox's -check, when installed (lines it reports as ERROR/WARNING)."""
     exe = Path(sys.executable).parent / "fmutool"
@@ -207,9 +239,13 @@ def check_build(build_dir: Path) -> list[str]:
             md = z.read("modelDescription.xml")
         problems += xsd_problems(md, "fmi2", f"{fmu.name}/modelDescription.xml")
         problems += model_description_problems(md, f"{fmu.name}/modelDescription.xml")
+        problems += binary_problems(fmu)
         problems += fmutool_problems(fmu)
     ssp = build_dir / "ClosedLoop.ssp"
-    problems += ssp_problems(ssp) if ssp.is_file() else [f"{ssp}: missing (run make fmus)"]
+    if ssp.is_file():
+        problems += ssp_problems(ssp) + binary_problems(ssp)
+    else:
+        problems.append(f"{ssp}: missing (run make fmus)")
     return problems
 
 

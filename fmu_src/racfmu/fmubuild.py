@@ -5,8 +5,9 @@ let pythonfmu 0.7.0 package it with ``racfmu/`` and the model data
 (``resources/model/``), then complete its modelDescription.xml with what
 pythonfmu cannot write: unit definitions (rad, rad/s with deg, deg/s display
 units), the unit of every Real, and the output dependencies of ModelStructure
-(direct feedthrough of the controller). Finally zip ssp/ with the FMUs into
-ClosedLoop.ssp.
+(direct feedthrough of the controller), and drop pythonfmu 0.7.0's exit-time
+double release from the linux64 binary (:mod:`racfmu.elfpatch`). Finally zip
+ssp/ with the FMUs into ClosedLoop.ssp.
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ import zipfile
 from pathlib import Path
 from xml.etree import ElementTree as ET
 
+from .elfpatch import drop_exit_hook
 from .errors import RacfmuError
 from .fmu_support import PACKAGE_DIR, package_digest, unit_dims
 
@@ -126,6 +128,8 @@ def build_fmu(name: str, out_dir: Path) -> Path:
                 data = zin.read(item.filename)
                 if item.filename == "modelDescription.xml":
                     data = complete_model_description(data, units, deps)
+                elif item.filename.startswith("binaries/linux64/"):
+                    data = drop_exit_hook(data)
                 zout.writestr(item, data)
     logger.info("built %s", dest)
     return dest
