@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pytest
-from racfmu.metrics import HF_CUTOFF, hf_fraction, run_metrics, total_variation
+from racfmu.metrics import HF_CUTOFF, hf_fraction, power_spectrum, run_metrics, total_variation
 
 
 def test_total_variation_of_a_ramp_is_its_rise():
@@ -33,6 +33,19 @@ def test_hf_fraction_of_a_sum_of_sines():
     assert hf_fraction(np.full(100, 2.0), dt) == 0.0
     # the disturbance's 10 rad/s is below the cutoff
     assert hf_fraction(np.sin(10.0 * t), dt) < 1e-12
+
+
+def test_power_spectrum_peaks_and_parseval():
+    """A sine on an exact bin puts all its power in that bin; the spectrum scaled by
+    1/N^2 sums to the variance (Parseval, one-sided, no Nyquist bin for a sine)."""
+    N = 2048
+    dt = 2 * math.pi / N
+    t = np.arange(N) * dt
+    u = 3.0 + 0.5 * np.sin(25.0 * t)
+    w, spec = power_spectrum(u, dt)
+    assert w[1] == pytest.approx(1.0) and w[-1] == pytest.approx(math.pi / dt)
+    assert w[np.argmax(spec)] == pytest.approx(25.0)
+    assert 2 * spec.sum() / N**2 == pytest.approx(np.var(u), rel=1e-9)
 
 
 def test_run_metrics_constant_errors():

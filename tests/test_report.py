@@ -33,7 +33,8 @@ def test_reproduce_writes_the_report(ssp, tmp_path):
     assert res.returncode == 0, res.stderr
     for k in range(1, 16):
         assert (out / f"fig{k:02d}.png").stat().st_size > 5000
-    assert (out / "sensitivity_rho.png").is_file() and (out / "synthesized_krc.png").is_file()
+    for name in ("sensitivity_rho.png", "synthesized_krc.png", "spectrum_u.png"):
+        assert (out / name).stat().st_size > 5000, name
     metrics = json.loads((out / "metrics.json").read_text())
     assert set(metrics) == set(SCENARIOS)  # exactly {scenario: {mode: {...}}}
     beyond = json.loads((out / "beyond.json").read_text())
@@ -43,9 +44,15 @@ def test_reproduce_writes_the_report(ssp, tmp_path):
             assert set(METRIC_NAMES) <= set(m), (sid, mode)
     assert len(beyond["rho_sweep"]) == 10
     assert "actuator, time constant 50 ms" in beyond["oscillation"]
+    cut = beyond["hf_cutoff"]["lambda0.8-rho1"]["mrac"]
+    assert list(cut) == ["12", "15", "20", "30", "50", "100"]
+    values = list(cut.values())
+    assert all(a >= b for a, b in zip(values, values[1:]))  # power above c falls with c
+    assert values[2] == pytest.approx(metrics["lambda0.8-rho1"]["mrac"]["hf_fraction"])
     page = (out / "index.html").read_text()
     assert "The paper's claims" in page and "Theorem 1 as printed" in page
-    assert page.count("<img") == 17
+    assert page.count("<img") == 18
+    assert "How hf_fraction depends on the cutoff" in page
     assert "report:" in res.stdout and "claims:" in res.stdout
 
 

@@ -16,6 +16,10 @@ import numpy as np
 #: oscillation" the paper attributes to fast adaptation.
 HF_CUTOFF = 20.0
 
+#: Cutoffs [rad/s] at which the report also gives hf_fraction, so that a reader
+#: can see how much a verdict depends on the choice of HF_CUTOFF.
+HF_CUTOFFS_REPORTED = (12.0, 15.0, 20.0, 30.0, 50.0, 100.0)
+
 #: Metric names, in report order.
 METRIC_NAMES = (
     "rms_e", "max_e", "rms_tracking", "max_tracking", "tv_u", "hf_fraction", "max_u", "rms_u",
@@ -26,6 +30,28 @@ METRIC_NAMES = (
 def total_variation(u: np.ndarray) -> float:
     """Total variation sum_k |u[k+1] - u[k]| of a sampled signal."""
     return float(np.sum(np.abs(np.diff(np.asarray(u, float)))))
+
+
+def power_spectrum(u: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """One-sided periodogram of u - mean(u).
+
+    Parameters
+    ----------
+    u : ndarray, shape (N,)
+        Uniformly sampled signal.
+    dt : float
+        Sample time [s].
+
+    Returns
+    -------
+    w : ndarray, shape (N // 2 + 1,)
+        Angular frequencies [rad/s], from 0 to the Nyquist frequency pi / dt.
+    spec : ndarray, same shape
+        |FFT(u - mean(u))|^2 at ``w`` (unnormalized: only ratios are used).
+    """
+    x = np.asarray(u, float)
+    x = x - x.mean()
+    return 2.0 * math.pi * np.fft.rfftfreq(x.size, dt), np.abs(np.fft.rfft(x)) ** 2
 
 
 def hf_fraction(u: np.ndarray, dt: float, cutoff: float = HF_CUTOFF) -> float:
@@ -46,10 +72,7 @@ def hf_fraction(u: np.ndarray, dt: float, cutoff: float = HF_CUTOFF) -> float:
         sum of |U(w)|^2 over w > cutoff divided by the sum over w > 0 (one-sided
         periodogram); 0 for a constant signal.
     """
-    x = np.asarray(u, float)
-    x = x - x.mean()
-    spec = np.abs(np.fft.rfft(x)) ** 2
-    w = 2.0 * math.pi * np.fft.rfftfreq(x.size, dt)
+    w, spec = power_spectrum(u, dt)
     total = float(spec[1:].sum())
     if total == 0.0:
         return 0.0

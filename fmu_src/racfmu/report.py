@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from .metrics import HF_CUTOFF
+from .metrics import HF_CUTOFF, HF_CUTOFFS_REPORTED, hf_fraction, power_spectrum
 from .reproduce import RHO_SWEEP, SCENARIOS, JobResult
 
 DEG = 180.0 / math.pi
@@ -171,13 +171,59 @@ def synthesized_figure(results: dict[str, JobResult], out: Path) -> str:
     return "synthesized_krc.png"
 
 
+def spectrum_figure(results: dict[str, JobResult], out: Path) -> str:
+    """Power spectrum of u for each mode in each of the paper's scenarios.
+
+    Shows where u's power sits, so that the hf_fraction verdicts can be checked
+    by eye: the disturbance's 10 rad/s line (eq. 34) and HF_CUTOFF are marked.
+    """
+    plt = _plt()
+    fig, axes = plt.subplots(len(SCENARIOS), 1, figsize=(9, 9), sharex=True)
+    for ax, (sid, (_, _, modes)) in zip(axes, SCENARIOS.items()):
+        for mode in modes:
+            r = results.get(f"{sid}/{mode}")
+            if r is None or r.signals is None:
+                continue
+            t = r.signals["time"]
+            w, spec = power_spectrum(r.signals["controller.u"] * DEG, float(t[1] - t[0]))
+            # 1/N^2 scaling: the sum over bins is the variance of u (deg^2)
+            ax.loglog(w[1:], spec[1:] / t.size**2, color=COLORS[mode], lw=0.6,
+                      label=LABELS[mode])
+        ax.axvline(10.0, color="k", ls=":", lw=1)
+        ax.axvline(HF_CUTOFF, color="k", ls="--", lw=1)
+        ax.set_title(f"{sid}: power spectrum of u (dotted: disturbance 10 rad/s; dashed: "
+                     f"cutoff {HF_CUTOFF:g} rad/s)", fontsize=9)
+        ax.set_ylabel("power [deg^2 per bin]")
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=8)
+    axes[-1].set_xlabel("angular frequency [rad/s]")
+    fig.tight_layout()
+    fig.savefig(out / "spectrum_u.png", dpi=100)
+    plt.close(fig)
+    return "spectrum_u.png"
+
+
+def cutoff_sensitivity(results: dict[str, JobResult]) -> dict[str, dict[str, dict[str, float]]]:
+    """hf_fraction of u at each of HF_CUTOFFS_REPORTED, per paper scenario and mode."""
+    table: dict[str, dict[str, dict[str, float]]] = {}
+    for sid, (_, _, modes) in SCENARIOS.items():
+        for mode in modes:
+            r = results.get(f"{sid}/{mode}")
+            if r is None or r.signals is None:
+                continue
+            t, u = r.signals["time"], r.signals["controller.u"]
+            table.setdefault(sid, {})[mode] = {
+                f"{c:g}": hf_fraction(u, float(t[1] - t[0]), c) for c in HF_CUTOFFS_REPORTED}
+    return table
+
+
 # --------------------------------------------------------------------------- metrics
 def collect_metrics(results: dict[str, JobResult]) -> dict[str, Any]:
     """The paper's scenarios at the top level (metrics.json), the rest under 'beyond'
     (written to beyond.json)."""
     paper: dict[str, Any] = {}
     beyond: dict[str, Any] = {"rho_sweep": {}, "synthesized_krc": {}, "oscillation": {},
-                              "failed": {}}
+                              "hf_cutoff": cutoff_sensitivity(results), "failed": {}}
     for key, r in results.items():
         j = r.job
         if r.error is not None:
@@ -456,6 +502,9 @@ def write_html(out: Path, metrics: dict[str, Any], claims: list[Claim], design: 
                 syn_rows.append([sid, label, f"{m['rms_e']:.5f}",
                                  f"{m['rms_tracking'] * DEG:.4f}", f"{m['tv_u'] * DEG:.1f}",
                                  f"{m['hf_fraction']:.2e}", f"{m['max_u'] * DEG:.2f}"])
+    cut = metrics["beyond"].get("hf_cutoff", {})
+    cut_rows = [[sid, mode] + [f"{v:.2e}" for v in vals.values()]
+                for sid, by_mode in cut.items() for mode, vals in by_mode.items()]
     obs = []
     for sid in SCENARIOS:
         m = metrics.get(sid, {})
@@ -496,7 +545,8 @@ oscillation.</p>
 <h2>Design summary</h2>{_table(design_rows, ["item", "value", "certificate"])}
 <h2>Metrics</h2>{_table(metrics_rows(metrics), METRICS_HEAD)}
 <p>Full values: <a href="metrics.json">metrics.json</a> (the paper's scenarios) and
-<a href="beyond.json">beyond.json</a> (rho sweep, our K_rc, oscillation sweep, failed runs).</p>
+<a href="beyond.json">beyond.json</a> (rho sweep, our K_rc, oscillation sweep, hf_fraction
+at other cutoffs, failed runs).</p>
 <h2>What would make MRAC's high-frequency oscillation appear? (Lambda 0.5)</h2>
 <p>A sweep, not a tuned figure: each row changes one factor from the paper's setting.
 The actuator rows add a first-order elevator actuator (plant parameter tau_act), which the
@@ -505,6 +555,11 @@ paper's model does not have.</p>
                    "robust hf_fraction", "robust TV(u) [deg]", "robust rms |e|"])}
 {"<p>Runs that failed (reported by the FMUs or the master):</p><ul>" + "".join(
         f"<li>{esc(k)}: {esc(v)}</li>" for k, v in failed.items()) + "</ul>" if failed else ""}
+<h2>How hf_fraction depends on the cutoff</h2>
+<p>The verdicts use {HF_CUTOFF:g} rad/s, fixed before any run; this table gives the same
+runs' fraction of u's power above other cutoffs, so a reader can judge a different choice.
+The spectra of u are in the figure spectrum_u.png below.</p>
+{_table(cut_rows, ["scenario", "mode"] + [f"above {c:g} rad/s" for c in HF_CUTOFFS_REPORTED])}
 <h2>Beyond the paper: our synthesized K_rc in the paper's scenarios</h2>
 {_table(syn_rows, ["scenario", "gain", "rms |e|", "rms track [deg]", "TV(u) [deg]",
                    "hf_fraction", "max |u| [deg]"])}
@@ -541,6 +596,9 @@ def write_report(out: Path, results: dict[str, JobResult], design: dict[str, Any
     (out / "beyond.json").write_text(json.dumps(metrics["beyond"], indent=2))
     figs = paper_figures(results, out)
     extra = []
+    if metrics["beyond"]["hf_cutoff"]:
+        extra.append((spectrum_figure(results, out),
+                      "power spectrum of u, MRAC, robust MRAC and CRM, in the paper's scenarios"))
     if metrics["beyond"]["rho_sweep"]:
         extra.append((sensitivity_figure(metrics["beyond"], out),
                       "rms |e| and hf_fraction against rho, MRAC and robust, Lambda 0.8 and 0.5"))
