@@ -175,8 +175,14 @@ def spectrum_figure(results: dict[str, JobResult], out: Path) -> str:
     """Power spectrum of u for each mode in each of the paper's scenarios.
 
     Shows where u's power sits, so that the hf_fraction verdicts can be checked
-    by eye: the disturbance's 10 rad/s line (eq. 34) and HF_CUTOFF are marked.
+    by eye: the frequencies of the disturbance d_p (eq. 34, read from the model
+    the FMUs were built with) and HF_CUTOFF are marked.
     """
+    from .fmubuild import MODEL_SRC
+    from .model import load_plant
+
+    omegas = sorted({d.omega for d in load_plant(MODEL_SRC / "plant.toml").disturbance
+                     if d.kind != "const" and d.omega > 0})
     plt = _plt()
     fig, axes = plt.subplots(len(SCENARIOS), 1, figsize=(9, 9), sharex=True)
     for ax, (sid, (_, _, modes)) in zip(axes, SCENARIOS.items()):
@@ -186,13 +192,15 @@ def spectrum_figure(results: dict[str, JobResult], out: Path) -> str:
                 continue
             t = r.signals["time"]
             w, spec = power_spectrum(r.signals["controller.u"] * DEG, float(t[1] - t[0]))
-            # 1/N^2 scaling: the sum over bins is the variance of u (deg^2)
-            ax.loglog(w[1:], spec[1:] / t.size**2, color=COLORS[mode], lw=0.6,
+            # 2/N^2 scaling: the sum over the bins is the variance of u (deg^2)
+            ax.loglog(w[1:], 2.0 * spec[1:] / t.size**2, color=COLORS[mode], lw=0.6,
                       label=LABELS[mode])
-        ax.axvline(10.0, color="k", ls=":", lw=1)
+        for om in omegas:
+            ax.axvline(om, color="k", ls=":", lw=1)
         ax.axvline(HF_CUTOFF, color="k", ls="--", lw=1)
-        ax.set_title(f"{sid}: power spectrum of u (dotted: disturbance 10 rad/s; dashed: "
-                     f"cutoff {HF_CUTOFF:g} rad/s)", fontsize=9)
+        ax.set_title(f"{sid}: power spectrum of u (dotted: disturbance at "
+                     f"{', '.join(f'{om:g}' for om in omegas)} rad/s; dashed: cutoff "
+                     f"{HF_CUTOFF:g} rad/s)", fontsize=9)
         ax.set_ylabel("power [deg^2 per bin]")
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=8)
@@ -505,6 +513,14 @@ def write_html(out: Path, metrics: dict[str, Any], claims: list[Claim], design: 
     cut = metrics["beyond"].get("hf_cutoff", {})
     cut_rows = [[sid, mode] + [f"{v:.2e}" for v in vals.values()]
                 for sid, by_mode in cut.items() for mode, vals in by_mode.items()]
+    cut_max = {mode: max((v for by_mode in cut.values() for v in by_mode.get(mode, {}).values()),
+                         default=float("nan")) for mode in ("mrac", "robust")}
+    cut_note = (f"Largest value over all scenarios and cutoffs: MRAC {cut_max['mrac']:.2e}, "
+                f"robust {cut_max['robust']:.2e}, against the {HF_PRESENT:.0%} that the claims "
+                "table calls an oscillation: " + (
+                    "no choice of cutoff in this range would change those verdicts."
+                    if max(cut_max.values()) < HF_PRESENT else
+                    "at some cutoffs a verdict would change; see the values.")) if cut else ""
     obs = []
     for sid in SCENARIOS:
         m = metrics.get(sid, {})
@@ -558,7 +574,7 @@ paper's model does not have.</p>
 <h2>How hf_fraction depends on the cutoff</h2>
 <p>The verdicts use {HF_CUTOFF:g} rad/s, fixed before any run; this table gives the same
 runs' fraction of u's power above other cutoffs, so a reader can judge a different choice.
-The spectra of u are in the figure spectrum_u.png below.</p>
+The spectra of u are in the figure spectrum_u.png below. {esc(cut_note)}</p>
 {_table(cut_rows, ["scenario", "mode"] + [f"above {c:g} rad/s" for c in HF_CUTOFFS_REPORTED])}
 <h2>Beyond the paper: our synthesized K_rc in the paper's scenarios</h2>
 {_table(syn_rows, ["scenario", "gain", "rms |e|", "rms track [deg]", "TV(u) [deg]",
