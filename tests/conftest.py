@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import pytest
+from chost import compile_host
 from racfmu.design import run_design
 from racfmu.fmubuild import build_all
 from racfmu.model import DEFAULT_MODEL_DIR, load_model
@@ -36,3 +37,12 @@ def built(tmp_path_factory):
     out = tmp_path_factory.mktemp("fmus")
     build_all(out)
     return out
+
+
+@pytest.fixture(scope="session")
+def c_host(tmp_path_factory):
+    """tests/c_host/fmi2_host.c compiled (skips when there is no C compiler)."""
+    exe = compile_host(tmp_path_factory.mktemp("c_host"))
+    if exe is None:
+        pytest.skip("no C compiler")
+    return exe

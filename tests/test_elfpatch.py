@@ -19,6 +19,7 @@ from pathlib import Path
 
 import pytest
 import pythonfmu
+from chost import host_env, run_plant
 from racfmu.check import binary_problems
 from racfmu.elfpatch import drop_exit_hook, find_exit_hook
 from racfmu.errors import RacfmuError
@@ -120,3 +121,20 @@ def test_valgrind_sees_the_double_release_with_pythonfmus_binary(built, tmp_path
 @valgrind
 def test_valgrind_sees_no_invalid_access_with_our_binary(built, tmp_path):
     assert _valgrind_errors_in(built / "PitchCommand.fmu", tmp_path) == []
+
+
+def test_c_host_exits_cleanly_with_our_binary_whatever_the_heap_layout(built, c_host, tmp_path):
+    """In a host with no Python of its own, pythonfmu's binary aborts the host at exit
+    ('free(): corrupted unsorted chunks', as in pythonfmu issue #228): with this test's
+    five runs all five aborted, but from a shell a 64-character unzip path once did not.
+    It depends on the heap layout, so the abort itself is not asserted (valgrind above is
+    the deterministic check). Ours must exit 0 at every layout: unzip paths of several
+    lengths, each a fresh process."""
+    fmu = built / "AircraftShortPeriod.fmu"
+    outputs = set()
+    for n in (1, 7, 23, 41, 64):
+        res, _, _ = run_plant(c_host, fmu, tmp_path / ("d" * n), host_env(), stop=0.1)
+        assert res.returncode == 0, (n, res.returncode, res.stderr[-2000:])
+        assert res.stdout.count("\n") == 102
+        outputs.add(res.stdout)
+    assert len(outputs) == 1

@@ -12,6 +12,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from chost import host_env, run_plant
+from fmpy import read_model_description
 from racfmu.check import (
     ALL_FMUS,
     check_build,
@@ -249,63 +251,24 @@ def test_open_loop_plant_from_fmpy_cli(built, tmp_path):
 
 
 # ------------------------------------------------------------------ a host with no Python in it
-C_HOST = Path(__file__).parent / "c_host" / "fmi2_host.c"
-
-
-def _libpython() -> str:
-    import sysconfig
-    return str(Path(sysconfig.get_config_var("LIBDIR")) / sysconfig.get_config_var("LDLIBRARY"))
-
-
-@pytest.fixture(scope="module")
-def c_host(tmp_path_factory) -> Path:
-    """tests/c_host/fmi2_host.c compiled against the FMI 2.0 headers fmpy ships."""
-    import fmpy
-    cc = shutil.which("cc") or shutil.which("gcc")
-    if cc is None:
-        pytest.skip("no C compiler")
-    exe = tmp_path_factory.mktemp("c_host") / "fmi2_host"
-    headers = Path(fmpy.__file__).parent / "c-code"
-    subprocess.run([cc, "-std=c99", "-D_GNU_SOURCE", "-O1", "-Wall", "-Wextra", "-Werror",
-                    f"-I{headers}", str(C_HOST), "-o", str(exe), "-ldl"], check=True)
-    return exe
-
-
-def _plant_in_c_host(exe: Path, fmu_dir: Path, md, env: dict[str, str]):
-    vr = {v.name: v.valueReference for v in md.modelVariables}
-    out = [vr["alpha"], vr["theta"], vr["q"]]
-    cmd = [str(exe), str(fmu_dir), md.coSimulation.modelIdentifier, md.guid, "2", "0.001",
-           ",".join(map(str, out)), f"{vr['u']}=0.01", f"{vr['Lambda']}=0.8"]
-    return subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env), out, vr
-
-
 def test_plant_fmu_in_a_c_host_needs_libpython_preloaded_and_matches_fmpy(built, c_host,
                                                                          tmp_path):
     """What the README tells a non-Python host (LD_PRELOAD of libpython, numpy on the
     path), checked with a C host: without the preload the binary does not load (Python's
     symbols are undefined), with it the plant FMU (eq. 32-34) runs and gives, bit for bit,
     what fmpy's FMU2Slave gives in this Python process; the host exits 0."""
-    import os
-    import sysconfig
-
-    from fmpy import read_model_description
     from fmpy.fmi2 import FMU2Slave
 
-    fmu = built / "AircraftShortPeriod.fmu"
-    fmu_dir = tmp_path / "plant"
-    with zipfile.ZipFile(fmu) as z:
-        z.extractall(fmu_dir)
-    md = read_model_description(str(fmu))
-    env = {k: v for k, v in os.environ.items() if k not in ("LD_PRELOAD", "PYTHONPATH")}
-    res, _, _ = _plant_in_c_host(c_host, fmu_dir, md, env)
+    fmu, fmu_dir = built / "AircraftShortPeriod.fmu", tmp_path / "plant"
+    res, _, _ = run_plant(c_host, fmu, fmu_dir, host_env(preload=False))
     assert res.returncode == 1 and "undefined symbol: _Py" in res.stderr, res.stderr
 
-    env.update(LD_PRELOAD=_libpython(), PYTHONPATH=sysconfig.get_paths()["purelib"])
-    res, out, vr = _plant_in_c_host(c_host, fmu_dir, md, env)
+    res, out, vr = run_plant(c_host, fmu, fmu_dir, host_env())
     assert res.returncode == 0, res.stderr[-2000:]
     c_rows = np.loadtxt(res.stdout.splitlines()[1:], delimiter=",")
     assert c_rows.shape == (2001, 4)
 
+    md = read_model_description(str(fmu))
     s = FMU2Slave(guid=md.guid, unzipDirectory=str(fmu_dir),
                   modelIdentifier=md.coSimulation.modelIdentifier, instanceName="py")
     s.instantiate()
@@ -315,11 +278,11 @@ def test_plant_fmu_in_a_c_host_needs_libpython_preloaded_and_matches_fmpy(built,
     s.exitInitializationMode()
     rows = []
     for k in range(2001):
-        rows.append([k * 0.001, *s.getReal(out)])
+        rows.append(s.getReal(out))
         if k < 2000:
             s.doStep(k * 0.001, 0.001)
     s.terminate()
     s.freeInstance()
     py_rows = np.array(rows)
-    np.testing.assert_array_equal(c_rows[:, 1:], py_rows[:, 1:])
-    assert np.max(np.abs(py_rows[:, 2])) > 1e-4  # theta moved: not a trivial comparison
+    np.testing.assert_array_equal(c_rows[:, 1:], py_rows)
+    assert np.max(np.abs(py_rows[:, 1])) > 1e-4  # theta moved: not a trivial comparison

@@ -1,0 +1,57 @@
+"""Build and run tests/c_host/fmi2_host.c, an FMI 2.0 host in C with no Python in it."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sysconfig
+import zipfile
+from pathlib import Path
+
+from fmpy import read_model_description
+
+C_HOST = Path(__file__).parent / "c_host" / "fmi2_host.c"
+
+
+def compile_host(dest_dir: Path) -> Path | None:
+    """Compile the host against the FMI 2.0 headers fmpy ships (None: no C compiler)."""
+    import fmpy
+
+    cc = shutil.which("cc") or shutil.which("gcc")
+    if cc is None:
+        return None
+    exe = dest_dir / "fmi2_host"
+    headers = Path(fmpy.__file__).parent / "c-code"
+    subprocess.run([cc, "-std=c99", "-D_GNU_SOURCE", "-O1", "-Wall", "-Wextra", "-Werror",
+                    f"-I{headers}", str(C_HOST), "-o", str(exe), "-ldl"], check=True)
+    return exe
+
+
+def host_env(preload: bool = True) -> dict[str, str]:
+    """The environment the README gives a non-Python host: libpython preloaded and the
+    venv's packages (numpy) on the embedded interpreter's path."""
+    env = {k: v for k, v in os.environ.items() if k not in ("LD_PRELOAD", "PYTHONPATH")}
+    if preload:
+        lib = Path(sysconfig.get_config_var("LIBDIR")) / sysconfig.get_config_var("LDLIBRARY")
+        env.update(LD_PRELOAD=str(lib), PYTHONPATH=sysconfig.get_paths()["purelib"])
+    return env
+
+
+def run_plant(exe: Path, fmu: Path, unzip_dir: Path, env: dict[str, str],
+              stop: float = 2.0) -> tuple[subprocess.CompletedProcess, list[int], dict[str, int]]:
+    """Run AircraftShortPeriod.fmu in the host: u = 0.01 rad held, Lambda 0.8, h = 1 ms.
+
+    Returns the finished process (stdout: time and alpha, theta, q per point), the value
+    references printed, and all value references by name.
+    """
+    if not unzip_dir.is_dir():
+        with zipfile.ZipFile(fmu) as z:
+            z.extractall(unzip_dir)
+    md = read_model_description(str(fmu))
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    out = [vr["alpha"], vr["theta"], vr["q"]]
+    cmd = [str(exe), str(unzip_dir), md.coSimulation.modelIdentifier, md.guid, f"{stop:g}",
+           "0.001", ",".join(map(str, out)), f"{vr['u']}=0.01", f"{vr['Lambda']}=0.8"]
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env)
+    return res, out, vr
