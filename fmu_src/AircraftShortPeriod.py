@@ -6,10 +6,12 @@ Interface contract: DESIGN.md section 3.
 
 from __future__ import annotations
 
+import math
+
 from pythonfmu import Fmi2Causality
 from pythonfmu.default_experiment import DefaultExperiment
-from racfmu import __version__, plant
-from racfmu.errors import RacfmuError
+from racfmu import __version__, core, plant
+from racfmu.errors import Diverged
 from racfmu.fmu_support import (
     RAD,
     STATE_DIMS,
@@ -67,9 +69,10 @@ class AircraftShortPeriod(AdapterSlave):
         self.add_real("d_scale", PAR, 1.0, "1", "scale of d_p(t) (eq. 34): 1 paper, 0 none")
         for name, unit in zip(p.states, ("rad", "rad", "rad/s")):
             self.add_real(f"{name}0", PAR, 0.0, unit, f"initial {name}")
-        self.add_real("max_step", PAR, 1e-3, "s", "largest internal RK4 step")
+        self.add_real("max_step", PAR, 1e-3, "s", "largest internal RK4 step",
+                      min=core.MAX_STEP_RANGE[0], max=core.MAX_STEP_RANGE[1])
         self.add_real("tau_act", PAR, 0.0, "s",
-                      "first-order actuator time constant (not in the paper; 0 = none)")
+                      "first-order actuator time constant (not in the paper; 0 = none)", min=0.0)
         self.add_real("delta_e", P_OUT, 0.0, "rad",
                       "elevator deflection acting on the plant (= u without actuator)")
         for name in p.states:
@@ -97,12 +100,15 @@ class AircraftShortPeriod(AdapterSlave):
 
     def advance(self, t, h):
         try:
-            self.xp = plant.step(self.cfg, t, self.xp, self.values["u"], h)
+            xp = plant.step(self.cfg, t, self.xp, self.values["u"], h)
         except OverflowError:
-            raise RacfmuError(
-                f"state diverged during [{t:.6g}, {t + h:.6g}] s (|x_p| overflow; last "
-                f"alpha = {self.xp[0]:.3g} rad): the closed loop is unstable"
-            ) from None
+            xp = (math.inf,)
+        if not all(abs(x) <= plant.DIVERGENCE_BOUND for x in xp):
+            raise Diverged(
+                f"diverged at t = {t + h:.6g} s: |x_p| left {plant.DIVERGENCE_BOUND:g} during "
+                f"[{t:.6g}, {t + h:.6g}] s (last alpha = {self.xp[0]:.3g} rad); the state "
+                "stays at t and the simulation ends (fmi2Discard, fmi2Terminated)")
+        self.xp = xp
 
     def compute_outputs(self):
         for name, x in zip(self.states, self.xp):

@@ -33,7 +33,8 @@ class PitchCommand(AdapterSlave):
         self.t = 0.0
         self.add_real("r", Fmi2Causality.output, command.pitch_command(d, 0.0), "rad",
                       "pitch-angle command")
-        self.add_integer("signal", d.signal, "0 square wave, 1 step, 2 doublet, 3 sine")
+        self.add_integer("signal", d.signal, "0 square wave, 1 step, 2 doublet, 3 sine",
+                         choices=range(4))
         self.add_real("amplitude", PAR, d.amplitude, "rad", "amplitude (default 5 deg)")
         self.add_real("omega", PAR, d.omega, "rad/s", "square-wave / sine frequency")
         self.add_real("t0", PAR, d.t0, "s", "start time of step, doublet, sine")

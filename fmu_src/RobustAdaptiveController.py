@@ -71,7 +71,7 @@ class RobustAdaptiveController(AdapterSlave):
             self.add_real(name, P_OUT, 0.0, unit, "adaptive parameter theta_hat (eq. 10)")
 
         self.add_integer("mode", core.ROBUST,
-                         "0 baseline, 1 MRAC, 2 robust MRAC (paper), 3 CRM")
+                         "0 baseline, 1 MRAC, 2 robust MRAC (paper), 3 CRM", choices=range(4))
         for i in range(n_p):
             for j in range(n_p):  # x_i' = sum_j Ap[i,j] x_j
                 self.add_real(f"Ap[{i + 1},{j + 1}]", PAR, p.Ap[i, j],
@@ -94,10 +94,14 @@ class RobustAdaptiveController(AdapterSlave):
                        [x for row in default.P for x in row], "1",
                        "adaptive-law matrix (eq. 10), used when P_auto is false")
         self.add_boolean("P_auto", True, "true: P solves Am^T P + P Am = -I at initialization")
-        self.add_real("rho_lambda", PAR, d.rho_lambda, "1", "adaptation gain of lambda_hat")
-        self.add_real("rho_theta", PAR, d.rho_theta, "1", "adaptation gain of theta_hat")
-        self.add_real("crm_gain", PAR, 0.0, "1/s", "CRM feedback l >= 0 (mode 3)")
-        self.add_real("max_step", PAR, 1e-3, "s", "largest internal RK4 step")
+        self.add_real("rho_lambda", PAR, d.rho_lambda, "1", "adaptation gain of lambda_hat",
+                      min=0.0)
+        self.add_real("rho_theta", PAR, d.rho_theta, "1", "adaptation gain of theta_hat",
+                      min=0.0)
+        self.add_real("crm_gain", PAR, 0.0, "1/s", "CRM feedback l >= 0 (mode 3)",
+                      min=0.0)
+        self.add_real("max_step", PAR, 1e-3, "s", "largest internal RK4 step",
+                      min=core.MAX_STEP_RANGE[0], max=core.MAX_STEP_RANGE[1])
         # u and e depend directly on the inputs set at the same communication point
         deps_u = list(self.inputs)
         for name in ("u", "u_bl", "u_ad", "u_rc"):

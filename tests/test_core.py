@@ -101,7 +101,7 @@ def test_crm_reference_model(ctrl):
     ({"Kx": [0, 0, 0, 0]}, "Kx: expected A_m = A \\+ B Kx\\^T Hurwitz"),
     ({"Krc": [1, float("nan"), 0, 0]}, "Krc\\[2\\]: expected a finite number, got nan"),
     ({"P": -np.eye(4)}, "P: expected positive definite"),
-    ({"max_step": 0.0}, "max_step: expected > 0"),
+    ({"max_step": 0.0}, r"max_step: expected a value in \[1e-06, 1\] s, got 0"),
 ])
 def test_controller_parameter_errors_name_the_variable(ctrl, kw, match):
     with pytest.raises(ParameterError, match=match):

@@ -61,8 +61,8 @@ def _with_binary(fmu: Path, so: bytes, dest: Path) -> Path:
     with zipfile.ZipFile(fmu) as zin, zipfile.ZipFile(dest, "w", zipfile.ZIP_DEFLATED) as zout:
         for item in zin.infolist():
             data = zin.read(item.filename)
-            if item.filename.startswith("binaries/linux64/"):
-                data = so
+            if item.filename.startswith("binaries/linux64/") and "_pythonfmu" in item.filename:
+                data = so  # pythonfmu's binary, behind our own (racfmu.shim)
             zout.writestr(item, data)
     return dest
 
@@ -77,7 +77,7 @@ def test_check_reports_an_unpatched_binary(built, tmp_path, original):
     bad = _with_binary(built / "PitchCommand.fmu", original, tmp_path / "PitchCommand.fmu")
     problems = binary_problems(bad)
     assert len(problems) == 1
-    assert "PitchCommand.so: runs pythonfmu's exit hook" in problems[0]
+    assert "PitchCommand_pythonfmu.so: runs pythonfmu's exit hook" in problems[0]
 
 
 _LOAD_AND_EXIT = """
@@ -96,7 +96,7 @@ def _valgrind_errors_in(fmu: Path, tmp_path: Path) -> list[str]:
         capture_output=True, text=True, timeout=600,
     )
     assert res.returncode == 0, res.stderr[-2000:]
-    so_name = fmu.stem + ".so"
+    so_name = fmu.stem + "_pythonfmu.so"
     blocks: list[list[str]] = [[]]
     for line in res.stderr.splitlines():
         text = re.sub(r"^==\d+== ?", "", line)

@@ -63,8 +63,12 @@ class Instance:
         return self.fmu.getReal([self.vars[n].valueReference for n in names])
 
     def close(self) -> None:
+        from fmpy.fmi1 import FMICallException
+
         try:
             self.fmu.terminate()
+        except FMICallException:
+            pass  # not initialized, or in state Error: FMI 2.0 forbids fmi2Terminate there
         finally:
             self.fmu.freeInstance()
 
@@ -161,55 +165,75 @@ def test_direct_feedthrough_same_communication_point(built):
 
 
 def test_bad_parameter_is_an_error_naming_variable(built):
-    """rho_lambda = -1: logged at fmi2Error with name, expected and actual value; the
-    instance refuses doStep (fmi2Discard: pythonfmu 0.7.0 cannot return fmi2Error from
-    Python without an exception, which it would turn into fmi2Fatal)."""
+    """rho_lambda = -1 is outside its declared range (min 0): setReal returns fmi2Error
+    naming variable, expected and actual value, and the value is not applied."""
     inst = Instance(built / "RobustAdaptiveController.fmu")
-    inst.init(rho_lambda=-1.0)
-    errors = [m for s, m in inst.log if s == 3]
-    assert any("rho_lambda: expected >= 0, got -1" in m for m in errors), inst.log
-    with pytest.raises(Exception, match="status 2"):
-        inst.fmu.doStep(0.0, 1e-3)
+    inst.fmu.setupExperiment(startTime=0.0)
+    with pytest.raises(Exception, match="status 3"):
+        inst.set(rho_lambda=-1.0)
+    assert any("rho_lambda: expected >= 0, got -1" in m for s, m in inst.log if s == 3)
+    assert inst.get("rho_lambda") == [1.0]
     inst.close()
 
 
 @pytest.mark.parametrize("params,match", [
     ({"Kx[4]": 0.0}, "Kx: expected A_m = A + B Kx^T Hurwitz"),
-    ({"Krc[3]": float("nan")}, "Krc[3]: expected a finite number, got nan"),
-    ({"mode": 9}, "mode: expected one of 0, 1, 2, 3, got 9"),
     ({"P_auto": False, "P[1,1]": -1.0}, "P: expected"),
 ])
 def test_controller_parameter_checks(built, params, match):
+    """A parameter set the runtime rejects at initialization: exitInitializationMode
+    returns fmi2Error with the message, and doStep is then refused (state Error)."""
     inst = Instance(built / "RobustAdaptiveController.fmu")
     inst.fmu.setupExperiment(startTime=0.0)
     for k, v in params.items():
         inst.set(**{k: v})
     inst.fmu.enterInitializationMode()
-    inst.fmu.exitInitializationMode()
+    with pytest.raises(Exception, match="status 3"):
+        inst.fmu.exitInitializationMode()
     assert any(match in m for s, m in inst.log if s == 3), inst.log
+    with pytest.raises(Exception, match="status 3"):
+        inst.fmu.doStep(0.0, 1e-3)
+    assert "fmi2DoStep must not be called in state Error" in inst.log[-1][1]
+    inst.fmu.reset()  # usable again after fmi2Reset
+    inst.init()
+    inst.fmu.doStep(0.0, 1e-3)
+    inst.close()
+
+
+@pytest.mark.parametrize("params,match", [
+    ({"Krc[3]": float("nan")}, "fmi2SetReal: Krc[3]: expected a finite number, got nan"),
+    ({"mode": 9}, "fmi2SetInteger: mode: expected a value in [0, 3], got 9"),
+    ({"max_step": 1e-9}, "max_step: expected a value in [9.9999999999999995e-07, 1], got"),
+])
+def test_controller_values_refused_at_set(built, params, match):
+    inst = Instance(built / "RobustAdaptiveController.fmu")
+    for k, v in params.items():
+        with pytest.raises(Exception, match="status 3"):
+            inst.set(**{k: v})
+    assert any(match in m for s, m in inst.log if s == 3), inst.log
+    inst.init()  # the refused value was not applied
     inst.close()
 
 
 def test_plant_parameter_check(built):
     inst = Instance(built / "AircraftShortPeriod.fmu")
-    inst.init(Lambda=0.0)
+    with pytest.raises(Exception, match="status 3"):
+        inst.init(Lambda=0.0)
     assert any("Lambda: expected > 0, got 0" in m for s, m in inst.log if s == 3), inst.log
     inst.close()
 
 
-def test_non_finite_input_leaves_state_unchanged(built):
+def test_non_finite_input_is_refused_and_state_unchanged(built):
     inst = Instance(built / "RobustAdaptiveController.fmu")
     inst.init()
     drive_controller(inst, 10)
     before = inst.get(*CTRL_OUT[4:])
-    inst.set_named({"alpha": float("nan")})
-    with pytest.raises(Exception, match="status 2"):
-        inst.fmu.doStep(0.01, 1e-3)
-    assert any("input alpha: expected a finite number, got nan" in m
+    with pytest.raises(Exception, match="status 3"):
+        inst.set_named({"alpha": float("nan")})
+    assert any("fmi2SetReal: alpha: expected a finite number, got nan" in m
                for s, m in inst.log if s == 3)
-    inst.set_named({"alpha": 0.0})
     assert inst.get(*CTRL_OUT[4:]) == before
-    inst.fmu.doStep(0.01, 1e-3)  # recovers once the input is valid
+    inst.fmu.doStep(0.01, 1e-3)  # the instance goes on
     inst.close()
 
 
@@ -406,15 +430,19 @@ def test_cli_simulate_corrupt_or_incomplete_ssp(built, tmp_path):
     assert res.returncode == 2 and "SSP file not found" in res.stderr
 
 
-def test_runner_reports_a_diverging_run_in_one_line(built):
+def test_runner_reports_divergence_as_a_result(built):
     """At h = 20 ms the paper's K_rc (fastest pole 201 rad/s) makes the sampled loop
-    unstable: the plant's doStep fails and the runner names the FMU, call and time."""
-    from racfmu.cosim import CosimError
-
-    with pytest.raises(CosimError, match=r"plant: doStep at t = [0-9.]+ failed") as exc:
-        run_ssp(built / "ClosedLoop.ssp", scenario="lambda0.5-rho10", mode="robust",
-                step_size=0.02, stop_time=10.0)
-    assert "\n" not in str(exc.value)
+    unstable: the plant ends the run (fmi2Discard, fmi2Terminated) once |x_p| leaves
+    plant.DIVERGENCE_BOUND, and the runner returns the data up to then with the time:
+    a result ("diverged at t"), not a failure."""
+    res = run_ssp(built / "ClosedLoop.ssp", scenario="lambda0.5-rho10", mode="robust",
+                  step_size=0.02, stop_time=10.0)
+    assert res.diverged_at is not None and 2.0 < res.diverged_at < 5.0
+    assert len(res.data) == round(res.diverged_at / 0.02)
+    assert np.all(np.isfinite(res.data["plant.alpha"]))
+    ok = run_ssp(built / "ClosedLoop.ssp", scenario="lambda0.5-rho10", mode="robust",
+                 step_size=0.005, stop_time=1.0)
+    assert ok.diverged_at is None and len(ok.data) == 201
 
 
 def test_plant_fmu_actuator_option(built):

@@ -251,19 +251,22 @@ def test_open_loop_plant_from_fmpy_cli(built, tmp_path):
 
 
 # ------------------------------------------------------------------ a host with no Python in it
-def test_plant_fmu_in_a_c_host_needs_libpython_preloaded_and_matches_fmpy(built, c_host,
-                                                                         tmp_path):
-    """What the README tells a non-Python host (LD_PRELOAD of libpython, numpy on the
-    path), checked with a C host: without the preload the binary does not load (Python's
-    symbols are undefined), with it the plant FMU (eq. 32-34) runs and gives, bit for bit,
-    what fmpy's FMU2Slave gives in this Python process; the host exits 0."""
+def test_plant_fmu_in_a_c_host_without_preload_matches_fmpy(built, c_host, tmp_path):
+    """A non-Python host needs no LD_PRELOAD: our binary (racfmu.shim) loads libpython
+    itself; only numpy must be on the embedded interpreter's path (PYTHONPATH). Without
+    it instantiation fails with the Python error in the log, not a crash. With it the
+    plant FMU (eq. 32-34) in the C host gives, bit for bit, what fmpy's FMU2Slave gives in
+    this Python process; the host exits 0."""
     from fmpy.fmi2 import FMU2Slave
 
     fmu, fmu_dir = built / "AircraftShortPeriod.fmu", tmp_path / "plant"
-    res, _, _ = run_plant(c_host, fmu, fmu_dir, host_env(preload=False))
-    assert res.returncode == 1 and "undefined symbol: _Py" in res.stderr, res.stderr
+    bare = host_env(preload=False)  # no LD_PRELOAD, no PYTHONPATH
+    res, _, _ = run_plant(c_host, fmu, fmu_dir, dict(bare, RACFMU_LIBPYTHON="/nonexistent.so"))
+    assert res.returncode == 1, res.stderr
+    assert "cannot load libpython 3.11: tried /nonexistent.so" in res.stderr, res.stderr
 
-    res, out, vr = run_plant(c_host, fmu, fmu_dir, host_env())
+    res, out, vr = run_plant(c_host, fmu, fmu_dir, dict(bare, PYTHONPATH=host_env()[
+        "PYTHONPATH"]))
     assert res.returncode == 0, res.stderr[-2000:]
     c_rows = np.loadtxt(res.stdout.splitlines()[1:], delimiter=",")
     assert c_rows.shape == (2001, 4)

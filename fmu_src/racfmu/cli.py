@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import sys
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -184,6 +185,11 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     index, metrics, claims = write_report(Path(args.out), results, design, info)
     sys.stdout.write(summary_table(metrics, claims) + "\n")
     sys.stdout.write(f"report: {index.resolve()}  ({wall:.0f} s)\n")
+    failed = sorted(k for k, r in results.items() if r.error is not None)
+    if failed:
+        sys.stderr.write(f"racfmu reproduce: {len(failed)} of {len(results)} runs failed and "
+                         f"were not evaluated: {', '.join(failed)}\n")
+        return 1
     return 0
 
 
@@ -193,6 +199,10 @@ def cmd_check(args: argparse.Namespace) -> int:
 
     from .check import check_build, write_cross_check
 
+    if args.battery:
+        if args.leak_limit is not None:  # read by the battery's child processes
+            os.environ["RACFMU_LEAK_LIMIT"] = repr(args.leak_limit)
+        return _battery(args.battery, args.checks)
     build = Path(args.build_dir)
     problems = check_build(build)
     folders: list[Path] = []
@@ -205,6 +215,29 @@ def cmd_check(args: argparse.Namespace) -> int:
         logger.info("cross-check folder %s", f)
     sys.stdout.write(f"racfmu check: {len(problems)} problem(s); "
                      f"{len(folders)} cross-check folder(s) written\n")
+    return 1 if problems else 0
+
+
+def _battery(fmus: list[str], checks: str | None) -> int:
+    """``racfmu check --battery FMU ...``: the reliability battery on any FMI 2.0 CS FMU."""
+    from pathlib import Path
+
+    from .battery import CHECKS, run_battery
+
+    names = checks.split(",") if checks else list(CHECKS)
+    unknown = [n for n in names if n not in CHECKS]
+    if unknown:
+        raise RacfmuError(f"--checks: unknown check {unknown[0]}: expected some of "
+                          f"{', '.join(CHECKS)}")
+    problems: list[str] = []
+    for f in fmus:
+        if not Path(f).is_file():
+            raise RacfmuError(f"{f}: FMU file not found")
+        problems += run_battery(Path(f), names)
+    for p in problems:
+        sys.stdout.write(p + "\n")
+    sys.stdout.write(f"racfmu check --battery: {len(problems)} problem(s) in {len(fmus)} "
+                     f"FMU(s), {len(names)} checks each\n")
     return 1 if problems else 0
 
 
@@ -257,6 +290,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("build_dir", nargs="?", default="build", help="folder with the built FMUs")
     p.add_argument("--no-cross-check", action="store_true",
                    help="skip writing build/cross-check/")
+    p.add_argument("--battery", nargs="+", metavar="FMU", default=None,
+                   help="instead: the reliability battery on these FMI 2.0 co-simulation FMUs "
+                   "(any FMU: re-use, reset, state, call sequence, communication points, "
+                   "non-finite inputs, value references, foreign states, leaks)")
+    p.add_argument("--checks", default=None,
+                   help="with --battery: comma-separated subset of the checks")
+    p.add_argument("--leak-limit", type=_positive, default=None, metavar="BYTES",
+                   help="with --battery: allowed memory growth per instantiate/free cycle "
+                   "(default 1024)")
     p.set_defaults(func=cmd_check)
     return parser
 

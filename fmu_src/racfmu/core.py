@@ -150,9 +150,7 @@ def make_controller(
     rl = _check_scalar("rho_lambda", rho_lambda, lo=0.0)
     rt = _check_scalar("rho_theta", rho_theta, lo=0.0)
     l = _check_scalar("crm_gain", crm_gain, lo=0.0)
-    hmax = _check_scalar("max_step", max_step)
-    if hmax <= 0:
-        raise ParameterError(f"max_step: expected > 0, got {hmax:g}")
+    hmax = check_max_step(max_step)
     A = np.zeros((n, n))
     A[:n_p, :n_p] = Ap_
     A[n_p, :n_p] = -Cp_
@@ -277,9 +275,36 @@ def derivatives(cfg: ControllerConfig, state: Vec, r: float, xp: Vec) -> Vec:
     return (dxe, *dxm, *(gl * v for v in x), *(gt * v for v in phi))
 
 
+#: Admissible internal step [s] of the FMUs' integrators (declared as min/max of max_step).
+MAX_STEP_RANGE = (1e-6, 1.0)
+#: The most internal steps one doStep may take: a larger communication step is refused,
+#: so that no call runs for longer than about a second.
+MAX_SUBSTEPS = 100_000
+
+
+def check_max_step(value: float) -> float:
+    """Validate ``max_step`` against :data:`MAX_STEP_RANGE`; raises ParameterError."""
+    hmax = _check_scalar("max_step", value)
+    lo, hi = MAX_STEP_RANGE
+    if not lo <= hmax <= hi:
+        raise ParameterError(f"max_step: expected a value in [{lo:g}, {hi:g}] s, got {hmax:g}")
+    return hmax
+
+
 def substeps(h: float, max_step: float) -> int:
-    """Number of equal internal steps of a communication step h (at least 1)."""
-    return max(1, math.ceil(h / max_step - 1e-9))
+    """Number of equal internal steps of a communication step h (at least 1).
+
+    Raises
+    ------
+    ParameterError
+        More than :data:`MAX_SUBSTEPS` would be needed.
+    """
+    m = max(1, math.ceil(h / max_step - 1e-9))
+    if m > MAX_SUBSTEPS:
+        raise ParameterError(
+            f"communicationStepSize: expected <= {MAX_SUBSTEPS * max_step:g} s "
+            f"({MAX_SUBSTEPS} internal steps of max_step = {max_step:g} s), got {h:g}")
+    return m
 
 
 def step(cfg: ControllerConfig, state: Vec, r: float, xp: Vec, h: float) -> Vec:

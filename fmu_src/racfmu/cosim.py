@@ -184,6 +184,7 @@ def logging_callbacks(on_log: Callable[[Any, bytes, int, bytes, bytes], None]) -
     """
     from fmpy.fmi2 import defaultCallbacks, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE
 
+    # (no fmpy logger proxy: it has one slot per process; our FMUs pass the text itself)
     cb = fmi2CallbackFunctions()
     cb.logger = fmi2CallbackLoggerTYPE(on_log)
     cb.allocateMemory = defaultCallbacks.allocateMemory
@@ -257,6 +258,9 @@ class CosimResult:
     mode: str
     step_size: float
     parameters: dict[str, dict[str, Any]]
+    #: time at which the plant reported that the closed loop diverged (the data end there),
+    #: None for a run that went to the stop time
+    diverged_at: float | None = None
 
 
 def run_ssp(
@@ -312,7 +316,7 @@ def run_ssp(
             fmu_path.write_bytes(arch.files[c.source])
             slaves[c.name] = _Slave(c.name, fmu_path, work, log)
         try:
-            data = _loop(ssd, slaves, params, t0, h, N, progress)
+            data, diverged_at = _loop(ssd, slaves, params, t0, h, N, progress)
         finally:
             for s in slaves.values():
                 try:
@@ -323,12 +327,12 @@ def run_ssp(
             shutil.rmtree(work, ignore_errors=True)
     mode_code = params["controller"].get("mode", 2)
     return CosimResult(data=data, scenario=scenario, mode=MODE_NAMES.get(mode_code, "?"),
-                       step_size=h, parameters=params)
+                       step_size=h, parameters=params, diverged_at=diverged_at)
 
 
 def _loop(ssd: SystemDescription, slaves: dict[str, _Slave], params: dict[str, dict[str, Any]],
           t0: float, h: float, N: int, progress: Callable[[int, int], None] | None
-          ) -> np.ndarray:
+          ) -> tuple[np.ndarray, float | None]:
     from ctypes import c_double, c_uint
 
     for name, s in slaves.items():
@@ -380,8 +384,10 @@ def _loop(ssd: SystemDescription, slaves: dict[str, _Slave], params: dict[str, d
     c_c, c_p, c_k = fm_c.component, fm_p.component, fm_k.component
     get_c, get_p, get_k = fm_c.fmi2GetReal, fm_p.fmi2GetReal, fm_k.fmi2GetReal
     set_c, set_p = fm_c.fmi2SetReal, fm_p.fmi2SetReal
-    steppers = ((command, fm_k.fmi2DoStep, c_k), (ctrl, fm_c.fmi2DoStep, c_c),
-                (plant, fm_p.fmi2DoStep, c_p))
+    # the binaries' own doStep (fmpy's wrapper raises on fmi2Discard, which the plant
+    # returns when the closed loop diverged)
+    steppers = ((command, fm_k.dll.fmi2DoStep, c_k), (ctrl, fm_c.dll.fmi2DoStep, c_c),
+                (plant, fm_p.dll.fmi2DoStep, c_p))
 
     def check(status: int, slave: _Slave, what: str, t: float) -> None:
         if status > 1:  # fmi2Discard, fmi2Error, fmi2Fatal (when fmpy does not raise)
@@ -417,7 +423,12 @@ def _loop(ssd: SystemDescription, slaves: dict[str, _Slave], params: dict[str, d
             stage = "doStep"
             for s, do_step, comp in steppers:
                 who = s
-                check(do_step(comp, t, h, 1), s, stage, t)
+                status = do_step(comp, t, h, 1)
+                if status == 2 and s is plant and _terminated(plant):
+                    # the plant ended the run: the closed loop diverged (a result)
+                    rec = np.rec.fromarrays(out[: k + 1].T, names=columns)
+                    return rec, t + h
+                check(status, s, stage, t)
             if progress is not None and k % 1000 == 0:
                 progress(k, N)
     except CosimError:
@@ -427,7 +438,16 @@ def _loop(ssd: SystemDescription, slaves: dict[str, _Slave], params: dict[str, d
                          f"{_last_log(who)}") from None
     if progress is not None:
         progress(N, N)
-    return np.rec.fromarrays(out.T, names=columns)
+    return np.rec.fromarrays(out.T, names=columns), None
+
+
+def _terminated(slave: _Slave) -> bool:
+    """fmi2GetBooleanStatus(fmi2Terminated): the slave asked to end the simulation."""
+    from ctypes import byref, c_int
+
+    flag = c_int(0)
+    f = slave.fmu.dll.fmi2GetBooleanStatus
+    return f(slave.fmu.component, 3, byref(flag)) == 0 and bool(flag.value)  # 3: fmi2Terminated
 
 
 def _last_log(slave: _Slave) -> str:

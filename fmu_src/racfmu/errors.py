@@ -26,3 +26,7 @@ class DesignInfeasible(RacfmuError, RuntimeError):
 
 class ParameterError(RacfmuError, ValueError):
     """A runtime parameter or input is out of its admissible range."""
+
+
+class Diverged(RacfmuError, ArithmeticError):
+    """The closed loop went unstable (a state overflowed): a result, not a failure."""

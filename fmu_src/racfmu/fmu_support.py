@@ -2,12 +2,14 @@
 
 pythonfmu 0.7.0 turns any Python exception raised inside an FMI call into
 fmi2Fatal, and later calls on such an instance can crash the host. So an
-:class:`AdapterSlave` never lets one escape: a bad parameter at
-exitInitializationMode or a bad input at doStep is logged with status
-fmi2Error (naming the variable, the expected and the actual value), the
-instance keeps its last valid state, and doStep returns False, which
-pythonfmu reports as fmi2Discard, the only non-fatal failure status it can
-return from Python.
+:class:`AdapterSlave` never lets one escape: a failure (a bad parameter at
+exitInitializationMode, outputs or a step that would not be finite, a bad FMU
+state) is logged with status fmi2Error, naming the variable, the expected and
+the actual value, and the instance keeps its last valid state. pythonfmu itself
+cannot return fmi2Error from Python; the FMU's own binary (:mod:`racfmu.shim`)
+returns fmi2Error for any call during which the slave logged at fmi2Error. A
+closed loop that diverges is not an error but a result: the plant logs a
+warning and its doStep returns False (fmi2Discard, fmi2Terminated true).
 
 Variables are held in two dicts: ``self.values`` (parameters and inputs, set
 by the master) and ``self.outputs`` (computed). FMI structured names
@@ -18,7 +20,10 @@ from __future__ import annotations
 
 import hashlib
 import math
+import sys
+import weakref
 from collections.abc import Callable, Iterable
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -27,7 +32,7 @@ from pythonfmu.enums import Fmi2Initial, Fmi2Status
 from pythonfmu.variables import Boolean, Integer, Real
 
 from . import __version__
-from .errors import RacfmuError
+from .errors import Diverged, ParameterError, RacfmuError
 
 PACKAGE_DIR = Path(__file__).resolve().parent
 
@@ -50,6 +55,11 @@ def package_digest(root: Path = PACKAGE_DIR) -> str:
         h.update(name.encode())
         h.update((root / name).read_bytes())
     return h.hexdigest()
+
+
+#: Digest of the racfmu copy this process imported, computed once at import: later
+#: instantiations never read files of the first FMU's folder (a master may delete it).
+RUNNING_DIGEST = package_digest()
 
 
 def check_package(expected_digest: str, fmu_name: str, resources: str | None = None) -> None:
@@ -77,7 +87,7 @@ def check_package(expected_digest: str, fmu_name: str, resources: str | None = N
             i = text.find(key)
             if i >= 0:
                 own = text[i + len(key) : i + len(key) + 64]
-    actual = package_digest()
+    actual = RUNNING_DIGEST
     if own != expected_digest or actual != own:
         raise RuntimeError(
             f"{fmu_name}: racfmu package mismatch: this FMU was built with racfmu digest "
@@ -86,6 +96,25 @@ def check_package(expected_digest: str, fmu_name: str, resources: str | None = N
             f"{PACKAGE_DIR} by another FMU built from a different version. Rebuild all "
             "racfmu FMUs together (make fmus) or run them in separate processes."
         )
+
+
+def _undo_findclass_decref(resources: Path) -> None:
+    """Give back the reference pythonfmu 0.7.0 takes from the entry module at instantiation.
+
+    Its ``findClass`` calls ``Py_DECREF`` on the borrowed ``PyModule_GetDict`` of the slave
+    module once per instantiation; with the entry stub (which defines no function that
+    would leak a reference back) the module's dict would be freed after a few
+    instantiations (the stub's ``_KEEP_ALIVE`` bridges the moment between that decref and
+    this call). One ``Py_IncRef`` per instantiation balances it (one more on
+    fmi2Reset, which does not run ``findClass``, only keeps a dict alive that lives as long
+    as the process anyway).
+    """
+    import ctypes
+
+    name = (resources / "slavemodule.txt").read_text().strip()
+    module = sys.modules.get(name)
+    if module is not None:
+        ctypes.pythonapi.Py_IncRef(ctypes.py_object(vars(module)))
 
 
 def bundled_model(resources: str | None) -> Any:
@@ -103,6 +132,28 @@ def matrix_names(name: str, rows: int, cols: int | None = None) -> list[str]:
     return [f"{name}[{i + 1},{j + 1}]" for i in range(rows) for j in range(cols)]
 
 
+def _set_float(d: dict[str, float], name: str, value: float) -> None:
+    d[name] = float(value)
+
+
+class _OutputGetter:
+    """Getter of an output through a weak reference to its slave.
+
+    With closures over the slave, every instance would sit in a reference cycle
+    (slave -> variables -> getter -> slave) that only the cyclic garbage collector frees,
+    late: about 2 KB of memory growth per instantiate/free cycle until it runs.
+    """
+
+    __slots__ = ("slave", "name")
+
+    def __init__(self, slave: AdapterSlave, name: str) -> None:
+        self.slave = weakref.ref(slave)
+        self.name = name
+
+    def __call__(self) -> float:
+        return self.slave().output(self.name)
+
+
 class AdapterSlave(Fmi2Slave):
     """Base of the racfmu slaves: variable registry, units, safe error handling.
 
@@ -118,11 +169,20 @@ class AdapterSlave(Fmi2Slave):
     fmi_dependencies: dict[str, list[str]]
 
     def __init__(self, **kwargs: Any) -> None:
+        res = kwargs.get("resources")
+        if res and Path(res, "slavemodule.txt").is_file():  # inside an FMU
+            _undo_findclass_decref(Path(res))  # first: before anything can fail
         super().__init__(**kwargs)
         self.values: dict[str, Any] = {}
         self.outputs: dict[str, float] = {}
         self.fmi_units = {}
         self.fmi_dependencies = {}
+        self.fmi_bounds: dict[str, tuple[float | None, float | None]] = {}
+        # pythonfmu puts every instance's resources folder first on sys.path before it
+        # imports the slave module; once imported that entry is dead weight (and a folder a
+        # master may delete): take it off again so that nothing grows per instantiation.
+        if res and Path(res, "slavemodule.txt").is_file() and sys.path and sys.path[0] == res:
+            del sys.path[0]
         self.error: str | None = None
         self.configured = False
         self.steps = 0
@@ -130,15 +190,21 @@ class AdapterSlave(Fmi2Slave):
 
     # ------------------------------------------------------------ registration
     def add_real(self, name: str, causality: Any, start: float, unit: str, description: str,
-                 variability: Any = None) -> None:
-        """Register a Real parameter, input or output."""
+                 variability: Any = None, min: float | None = None,  # noqa: A002
+                 max: float | None = None) -> None:  # noqa: A002
+        """Register a Real parameter, input or output (min/max: declared range)."""
         self.fmi_units[name] = unit
+        if min is not None or max is not None:
+            self.fmi_bounds[name] = (min, max)
         if causality == Fmi2Causality.output:
             self.outputs[name] = float(start)
             self.register_variable(Real(
                 name, causality=causality, initial=Fmi2Initial.exact, description=description,
                 variability=Fmi2Variability.continuous,
-                getter=lambda n=name: self.output(n),
+                getter=_OutputGetter(self, name),
+                # a start value may be set before initialization (initial="exact"); the
+                # output is computed at exitInitializationMode
+                setter=partial(_set_float, self.outputs, name),
             ))
             return
         self.values[name] = float(start)
@@ -148,8 +214,8 @@ class AdapterSlave(Fmi2Slave):
             variability = Fmi2Variability.continuous
         self.register_variable(Real(
             name, causality=causality, variability=variability, description=description,
-            getter=lambda n=name: self.values[n],
-            setter=lambda v, n=name: self.values.__setitem__(n, v),
+            getter=partial(self.values.__getitem__, name),
+            setter=partial(self.values.__setitem__, name),
         ))
 
     def add_reals(self, names: Iterable[str], causality: Any, starts: Iterable[float],
@@ -158,8 +224,11 @@ class AdapterSlave(Fmi2Slave):
         for name, start in zip(names, starts):
             self.add_real(name, causality, start, unit, description)
 
-    def add_integer(self, name: str, start: int, description: str) -> None:
-        """Register an Integer parameter (fixed, discrete)."""
+    def add_integer(self, name: str, start: int, description: str,
+                    choices: range | None = None) -> None:
+        """Register an Integer parameter (fixed); ``choices`` gives its declared min/max."""
+        if choices is not None:
+            self.fmi_bounds[name] = (choices.start, choices.stop - 1)
         self._add_fixed(Integer, name, int(start), description)
 
     def add_boolean(self, name: str, start: bool, description: str) -> None:
@@ -170,8 +239,8 @@ class AdapterSlave(Fmi2Slave):
         self.values[name] = start
         self.register_variable(kind(
             name, causality=Fmi2Causality.parameter, variability=Fmi2Variability.fixed,
-            description=description, getter=lambda n=name: self.values[n],
-            setter=lambda v, n=name: self.values.__setitem__(n, v),
+            description=description, getter=partial(self.values.__getitem__, name),
+            setter=partial(self.values.__setitem__, name),
         ))
 
     def vector(self, names: Iterable[str]) -> list[float]:
@@ -184,27 +253,55 @@ class AdapterSlave(Fmi2Slave):
         return [flat[i * cols : (i + 1) * cols] for i in range(rows)]
 
     def output(self, name: str) -> float:
-        """Value of an output, recomputed first if inputs or the state changed."""
+        """Value of an output, recomputed first if inputs or the state changed.
+
+        When the outputs cannot be computed (e.g. an input of 1e200 makes u infinite)
+        the failure is logged at fmi2Error, so that the getReal returns fmi2Error, and
+        the outputs stay marked stale: they are computed again once the inputs are
+        valid (the state itself is never touched by a getReal).
+        """
         if self.stale:
-            self.stale = False
-            self.guarded("getReal", self.compute_outputs)
+            if self.guarded("getReal", self.compute_checked, remember=False) is not False:
+                self.stale = False
         return self.outputs[name]
 
+    def compute_checked(self) -> bool:
+        """compute_outputs, then refuse (ParameterError) any output that is not finite."""
+        try:
+            self.compute_outputs()
+            bad = [n for n, v in self.outputs.items() if not math.isfinite(v)]
+        except (OverflowError, ZeroDivisionError):  # e.g. alpha**3 of a huge alpha
+            bad = list(self.outputs)
+            self.outputs[bad[0]] = math.inf
+        if bad:
+            given = ", ".join(f"{n} = {self.values[n]:.6g}" for n in self.input_names())
+            raise ParameterError(
+                f"outputs {', '.join(bad[:4])}: expected finite, got "
+                f"{self.outputs[bad[0]]} for the inputs {given or '(none)'} at step "
+                f"{self.steps}")
+        return True
+
     # ------------------------------------------------------------ error handling
-    def fail(self, message: str) -> bool:
-        """Log ``message`` at fmi2Error, remember it, and report a failed call."""
-        self.error = message
+    def fail(self, message: str, remember: bool = True) -> bool:
+        """Log ``message`` at fmi2Error (the call returns fmi2Error) and report failure.
+
+        ``remember``: refuse every later doStep until reset (a failed initialization).
+        """
+        if remember:
+            self.error = message
         self.log(message, Fmi2Status.error)
         return False
 
-    def guarded(self, what: str, fn: Callable[[], Any]) -> Any:
+    def guarded(self, what: str, fn: Callable[[], Any], remember: bool = True) -> Any:
         """Run ``fn``; turn any exception into a logged error (never let it escape)."""
         try:
             return fn()
+        except Diverged:
+            raise  # a result: do_step reports it
         except RacfmuError as exc:
-            return self.fail(f"{self.instance_name}: {what}: {exc}")
+            return self.fail(f"{self.instance_name}: {what}: {exc}", remember)
         except Exception as exc:  # noqa: BLE001 - nothing may reach pythonfmu's C layer
-            return self.fail(f"{self.instance_name}: {what}: internal error {exc!r}")
+            return self.fail(f"{self.instance_name}: {what}: internal error {exc!r}", remember)
 
     def check_inputs(self, names: Iterable[str]) -> str | None:
         """Message naming the first non-finite input, or None."""
@@ -222,7 +319,8 @@ class AdapterSlave(Fmi2Slave):
             self.configure()
             self.configured = True
             self.steps = 0
-            self.compute_outputs()
+            self.compute_checked()
+            self.stale = False
             return True
 
         self.guarded("exitInitializationMode", init)
@@ -246,18 +344,29 @@ class AdapterSlave(Fmi2Slave):
             return False
 
         def step() -> bool:
+            saved = self.internal_state()
             self.advance(current_time, step_size)
+            bad = [x for x in self.internal_state() if not math.isfinite(x)]
+            if bad:
+                self.restore_internal_state(saved)
+                raise ParameterError(
+                    f"the state would not stay finite over [{current_time:.16g}, "
+                    f"{current_time + step_size:.16g}] s (got {bad[0]}); state unchanged")
             self.steps += 1
             self.stale = True
             return True
 
-        ok = self.guarded(f"doStep at t = {current_time:.16g}", step)
-        if not ok:
-            self.error = None  # a failed step left the state unchanged: allow a retry
-        return bool(ok)
+        try:
+            return bool(self.guarded(f"doStep at t = {current_time:.16g}", step,
+                                     remember=False))
+        except Diverged as exc:
+            # a result, not an error: the master ends the run and reports the time
+            self.log(f"{self.instance_name}: {exc}", Fmi2Status.warning)
+            return False
 
     def set_real(self, vrs: list[int], values: list[float]) -> None:
-        self.guarded("setReal", lambda: super(AdapterSlave, self).set_real(vrs, values))
+        self.guarded("setReal", lambda: super(AdapterSlave, self).set_real(vrs, values),
+                     remember=False)
         if self.configured and self.error is None:
             self.stale = True  # u is direct feedthrough: recomputed when next read
 
@@ -272,18 +381,54 @@ class AdapterSlave(Fmi2Slave):
 
     def _set_fmu_state(self, state: dict[str, Any]) -> None:
         def restore() -> bool:
-            self.values = dict(state["values"])
-            self.error = state["error"]
-            self.steps = int(state["steps"])
-            self.configured = bool(state["configured"])
-            if self.configured:
-                self.configure()
-                self.restore_internal_state(state["internal"])
-            self.outputs = {k: float(v) for k, v in state["outputs"].items()}
+            values, outputs, internal = self._checked_state(state)
+            old = (dict(self.values), self.error, self.steps, self.configured,
+                   dict(self.outputs))
+            old_internal = self.internal_state() if self.configured else None
+            try:  # (values and outputs change in place: the variables' getters hold them)
+                self.values.update(values)
+                self.error = state["error"]
+                self.steps = int(state["steps"])
+                self.configured = bool(state["configured"])
+                if self.configured:
+                    self.configure()
+                    self.restore_internal_state(internal)
+                self.outputs.update(outputs)
+            except Exception:
+                self.values.update(old[0])
+                self.outputs.update(old[4])
+                self.error, self.steps, self.configured = old[1:4]
+                if old_internal is not None:
+                    self.configure()
+                    self.restore_internal_state(old_internal)
+                raise
             self.stale = False
             return True
 
-        self.guarded("setFMUstate", restore)
+        self.guarded("setFMUstate", restore, remember=False)
+
+    def _checked_state(self, state: Any) -> tuple[dict, dict, list[float]]:
+        """Validate an FMU state before anything of it is applied (all or nothing)."""
+        if not isinstance(state, dict) or not {"values", "outputs", "internal", "configured",
+                                               "error", "steps"} <= set(state):
+            raise ParameterError("FMU state: expected a state of this FMU, got "
+                                 f"{type(state).__name__} without its fields")
+        values, outputs = state["values"], state["outputs"]
+        if not isinstance(values, dict) or set(values) != set(self.values):
+            raise ParameterError("FMU state: variables do not match this FMU's "
+                                 f"({len(self.values)} expected)")
+        if not isinstance(outputs, dict) or set(outputs) != set(self.outputs):
+            raise ParameterError("FMU state: outputs do not match this FMU's")
+        internal = [float(x) for x in state["internal"]] if state["configured"] else []
+        expected = len(self.internal_state()) if self.configured else None
+        if state["configured"] and expected is not None and len(internal) != expected:
+            raise ParameterError(f"FMU state: internal state: expected {expected} numbers, "
+                                 f"got {len(internal)}")
+        for name, v in [*values.items(), *outputs.items(), *enumerate(internal)]:
+            if isinstance(v, float) and not math.isfinite(v):
+                what = f"internal state [{name}]" if isinstance(name, int) else name
+                raise ParameterError(f"FMU state: {what}: expected a finite number, got {v}")
+        return dict(values), {k: float(v) for k, v in outputs.items()}, internal
 
     # ------------------------------------------------------------ subclass API
     def input_names(self) -> list[str]:

@@ -6,7 +6,9 @@ let pythonfmu 0.7.0 package it with ``racfmu/`` and the model data
 pythonfmu cannot write: unit definitions (rad, rad/s with deg, deg/s display
 units), the unit of every Real, and the output dependencies of ModelStructure
 (direct feedthrough of the controller), and drop pythonfmu 0.7.0's exit-time
-double release from the linux64 binary (:mod:`racfmu.elfpatch`). Finally zip
+double release from the linux64 binary (:mod:`racfmu.elfpatch`), move that binary
+aside as ``<Model>_pythonfmu.so`` and put our own in its place (:mod:`racfmu.shim`:
+FMI call checks, error statuses, libpython for non-Python hosts). Finally zip
 ssp/ with the FMUs into ClosedLoop.ssp.
 """
 
@@ -23,6 +25,7 @@ from xml.etree import ElementTree as ET
 from .elfpatch import drop_exit_hook
 from .errors import RacfmuError
 from .fmu_support import PACKAGE_DIR, package_digest, unit_dims
+from .shim import compile_shim
 
 logger = logging.getLogger(__name__)
 
@@ -54,9 +57,11 @@ def _unit_definitions(units: set[str]) -> ET.Element:
     return root
 
 
-def complete_model_description(xml_text: bytes, units: dict[str, str],
-                               dependencies: dict[str, list[str]]) -> bytes:
-    """Add UnitDefinitions, Real units and output dependencies to a modelDescription."""
+def complete_model_description(
+    xml_text: bytes, units: dict[str, str], dependencies: dict[str, list[str]],
+    bounds: dict[str, tuple[float | None, float | None]] | None = None,
+) -> bytes:
+    """Add UnitDefinitions, Real units, min/max and output dependencies to a modelDescription."""
     root = ET.fromstring(xml_text)
     variables = root.find("ModelVariables")
     index = {}
@@ -70,6 +75,10 @@ def complete_model_description(xml_text: bytes, units: dict[str, str],
             real.set("unit", units[name])
             if units[name] in _DISPLAY:
                 real.set("displayUnit", _DISPLAY[units[name]][0])
+        kind = next(iter(sv))
+        for key, v in zip(("min", "max"), (bounds or {}).get(sv.get("name"), (None, None))):
+            if v is not None:
+                kind.set(key, str(int(v)) if kind.tag == "Integer" else repr(float(v)))
     pos = list(root).index(root.find("CoSimulation")) + 1
     root.insert(pos, _unit_definitions(set(units.values())))
     outputs = root.find("ModelStructure/Outputs")
@@ -85,7 +94,30 @@ def complete_model_description(xml_text: bytes, units: dict[str, str],
     return b'<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root, encoding="utf-8")
 
 
-def _slave_metadata(script: Path, name: str, resources: Path) -> tuple[dict, dict]:
+#: What ``resources/<Model>.py`` holds in a built FMU. pythonfmu 0.7.0 compiles and runs
+#: that file again at every instantiation (its ``findClass``), leaking a reference to every
+#: class of the file's MRO and, per function it defines, one to the module: about 25 KB
+#: per instantiate/free cycle with the whole adapter in it. With the adapter in a module
+#: of its own (imported once) only this stub runs again.
+ENTRY_STUB = '''"""pythonfmu entry point of {name}, written by racfmu build.
+
+The adapter is {module}.py beside this file (imported once per process).
+"""
+from {module} import {name}  # noqa: F401
+
+PACKAGE_DIGEST = "{digest}"
+# pythonfmu 0.7.0 drops a reference to this module's dict it never took, once per
+# instantiation, before the slave can give it back: these keep the dict alive meanwhile
+_KEEP_ALIVE = [globals()] * 64
+'''
+
+
+def adapter_module(name: str) -> str:
+    """Module name of an FMU's adapter inside the FMU (unique per FMU in one process)."""
+    return f"racfmu_adapter_{name}"
+
+
+def _slave_metadata(script: Path, name: str, resources: Path) -> tuple[dict, dict, dict]:
     import importlib.util
     import sys
 
@@ -97,7 +129,7 @@ def _slave_metadata(script: Path, name: str, resources: Path) -> tuple[dict, dic
         inst = getattr(mod, name)(instance_name="meta", resources=str(resources))
     finally:
         sys.path.remove(str(script.parent))
-    return inst.fmi_units, inst.fmi_dependencies
+    return inst.fmi_units, inst.fmi_dependencies, inst.fmi_bounds
 
 
 def build_fmu(name: str, out_dir: Path) -> Path:
@@ -116,7 +148,7 @@ def build_fmu(name: str, out_dir: Path) -> Path:
         shutil.copytree(PACKAGE_DIR, pkg, ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
         model = tmp_dir / "model"
         shutil.copytree(MODEL_SRC, model)
-        units, deps = _slave_metadata(script, name, tmp_dir)
+        units, deps, bounds = _slave_metadata(script, name, tmp_dir)
         fmu = FmuBuilder.build_FMU(
             script, dest=tmp_dir / "out", project_files=[pkg, model],
             canGetAndSetFMUstate=True, canSerializeFMUstate=True,
@@ -124,12 +156,26 @@ def build_fmu(name: str, out_dir: Path) -> Path:
         out_dir.mkdir(parents=True, exist_ok=True)
         dest = out_dir / f"{name}.fmu"
         with zipfile.ZipFile(fmu) as zin, zipfile.ZipFile(dest, "w", zipfile.ZIP_DEFLATED) as zout:
+            md = complete_model_description(zin.read("modelDescription.xml"), units, deps,
+                                            bounds)
             for item in zin.infolist():
                 data = zin.read(item.filename)
                 if item.filename == "modelDescription.xml":
-                    data = complete_model_description(data, units, deps)
-                elif item.filename.startswith("binaries/linux64/"):
-                    data = drop_exit_hook(data)
+                    data = md
+                elif item.filename == f"binaries/linux64/{name}.so":
+                    # pythonfmu's binary moves aside; ours (racfmu.shim) takes its name
+                    zout.writestr(f"binaries/linux64/{name}_pythonfmu.so", drop_exit_hook(data))
+                    info = zipfile.ZipInfo(item.filename, date_time=item.date_time)
+                    info.external_attr = item.external_attr
+                    info.compress_type = zipfile.ZIP_DEFLATED
+                    zout.writestr(info, compile_shim(md))
+                    continue
+                elif item.filename == f"resources/{name}.py":
+                    # the adapter moves to its own module; pythonfmu executes only the stub
+                    # at each instantiation (see ENTRY_STUB)
+                    zout.writestr(f"resources/{adapter_module(name)}.py", data)
+                    data = ENTRY_STUB.format(name=name, module=adapter_module(name),
+                                             digest=digest).encode()
                 zout.writestr(item, data)
     logger.info("built %s", dest)
     return dest

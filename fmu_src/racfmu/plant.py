@@ -16,7 +16,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .core import Vec, _check_array, _check_scalar, regressor_values, substeps
+from .core import (
+    Vec,
+    _check_array,
+    _check_scalar,
+    check_max_step,
+    regressor_values,
+    substeps,
+)
 from .errors import ParameterError
 
 
@@ -63,6 +70,11 @@ class PlantConfig:
         return len(self.Bp)
 
 
+#: A plant state beyond this magnitude (rad, rad/s) means the closed loop diverged: the
+#: plant FMU then ends the run (fmi2Discard) and the master reports "diverged at t".
+DIVERGENCE_BOUND = 1e6
+
+
 def make_plant(
     *, Ap: object, Bp: object, Lambda: float, theta_p: object,
     regressor: tuple[tuple[int, int], ...], disturbance: tuple[tuple[str, float, float], ...],
@@ -79,9 +91,7 @@ def make_plant(
     if lam <= 0:
         raise ParameterError(f"Lambda: expected > 0, got {lam:g}")
     ds = _check_scalar("d_scale", d_scale)
-    hmax = _check_scalar("max_step", max_step)
-    if hmax <= 0:
-        raise ParameterError(f"max_step: expected > 0, got {hmax:g}")
+    hmax = check_max_step(max_step)
     tau = _check_scalar("tau_act", tau_act, lo=0.0)
     if len(disturbance) != n_p:
         raise ParameterError(f"disturbance: expected {n_p} components, got {len(disturbance)}")

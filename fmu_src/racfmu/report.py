@@ -10,7 +10,7 @@ import html
 import json
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -276,6 +276,10 @@ class Claim:
     why: str
 
 
+#: The verdict of a claim whose inputs come from a run that failed (never a verdict).
+NOT_EVALUATED = "not evaluated"
+
+
 def _v(ok: int, total: int) -> str:
     return "reproduced" if ok == total else ("partly" if ok > 0 else "not reproduced")
 
@@ -286,11 +290,25 @@ def judge_claims(metrics: dict[str, Any], design: dict[str, Any]) -> list[Claim]
     a, b, c = (metrics.get(s, {}) for s in SCENARIOS)
     deg = DEG
 
+    missing: list[str] = []  # metrics the claim being built could not read
+
     def get(d: dict, mode: str, key: str) -> float:
-        return d.get(mode, {}).get(key, float("nan"))
+        v = d.get(mode, {}).get(key, float("nan"))
+        if not isinstance(v, (int, float)) or math.isnan(v):
+            missing.append(f"{mode} {key}")
+        return v
+
+    def add(claim: Claim) -> None:
+        # a claim whose inputs come from a failed run is not judged (DESIGN.md section 5)
+        if missing:
+            claim = replace(claim, verdict=NOT_EVALUATED, why=(
+                "a run it needs failed or gave no value (" + ", ".join(dict.fromkeys(missing))
+                + "); see the failed runs below"))
+            missing.clear()
+        claims.append(claim)
 
     t1 = design["paper"]["theorem1_as_printed"]
-    claims.append(Claim(
+    add(Claim(
         "K_rc = [17.99, 251.5, 56.99, -181.7] is obtained by solving the LMI of Theorem 1",
         "eq. 16-21",
         f"Theorem 1 as printed returns K_rc = 0 (norm {t1['Krc_norm']:.1e}), nu = {t1['nu']:.4f},"
@@ -301,7 +319,7 @@ def judge_claims(metrics: dict[str, Any], design: dict[str, Any]) -> list[Claim]
     ))
     cert = design["paper"]
     lam_q = design["ultimate_bound"]["paper_Krc_with_adaptive_law_P"]["lambda_min_Q"]
-    claims.append(Claim(
+    add(Claim(
         "The paper's P and K_rc satisfy eq. 19, which guarantees the ultimate bound (eq. 25-31)",
         "eq. 19, 25-31",
         f"eq. 19 with the adaptive law's P: {cert['eq19_gamma_with_adaptive_law_P']}; "
@@ -314,7 +332,7 @@ def judge_claims(metrics: dict[str, Any], design: dict[str, Any]) -> list[Claim]
         f"(eq. 20 bound {cert['gamma']:.4f}).",
     ))
     r_m, r_r = get(a, "mrac", "rms_tracking"), get(a, "robust", "rms_tracking")
-    claims.append(Claim(
+    add(Claim(
         "rho = 0.01: robust MRAC tracks as expected; standard MRAC's tracking is unsatisfactory",
         "Fig. 1",
         f"rms(theta - y_m): MRAC {r_m * deg:.3f} deg, robust {r_r * deg:.3f} deg "
@@ -323,7 +341,7 @@ def judge_claims(metrics: dict[str, Any], design: dict[str, Any]) -> list[Claim]
         "threshold: ratio >= 3 reproduced, >= 1.5 partly",
     ))
     e_m, e_r = get(a, "mrac", "rms_e"), get(a, "robust", "rms_e")
-    claims.append(Claim(
+    add(Claim(
         "rho = 0.01: state errors of standard MRAC are much higher than robust MRAC's",
         "Fig. 3",
         f"rms |e|: MRAC {e_m:.4f}, robust {e_r:.4f} (ratio {e_m / e_r:.1f})",
@@ -332,7 +350,7 @@ def judge_claims(metrics: dict[str, Any], design: dict[str, Any]) -> list[Claim]
     ))
     hf_m, hf_r = get(a, "mrac", "hf_fraction"), get(a, "robust", "hf_fraction")
     tv_m, tv_r = get(a, "mrac", "tv_u"), get(a, "robust", "tv_u")
-    claims.append(Claim(
+    add(Claim(
         "rho = 0.01: robust MRAC's control signal is smooth, unlike standard MRAC's",
         "Fig. 4",
         f"hf_fraction MRAC {hf_m:.2e}, robust {hf_r:.2e}; total variation of u MRAC "
@@ -342,7 +360,7 @@ def judge_claims(metrics: dict[str, Any], design: dict[str, Any]) -> list[Claim]
         " The robust term rejects the 10 rad/s disturbance, which raises the total variation.",
     ))
     t_01, t_1 = r_m, get(b, "mrac", "rms_tracking")
-    claims.append(Claim(
+    add(Claim(
         "Raising rho from 0.01 to 1 noticeably improves standard MRAC's tracking",
         "Fig. 5 vs 1",
         f"rms(theta - y_m) of MRAC: {t_01 * deg:.3f} deg -> {t_1 * deg:.3f} deg",
@@ -350,7 +368,7 @@ def judge_claims(metrics: dict[str, Any], design: dict[str, Any]) -> list[Claim]
         "threshold: a drop of >= 30 % reproduced, any drop partly",
     ))
     drops = [(get(b, m, "rms_e"), get(a, m, "rms_e")) for m in ("mrac", "robust")]
-    claims.append(Claim(
+    add(Claim(
         "Higher adaptive gains decrease the state errors",
         "Fig. 7 vs 3",
         "rms |e| rho 0.01 -> 1: " + ", ".join(
@@ -360,7 +378,7 @@ def judge_claims(metrics: dict[str, Any], design: dict[str, Any]) -> list[Claim]
     ))
     hf_m1, hf_r1 = get(b, "mrac", "hf_fraction"), get(b, "robust", "hf_fraction")
     arises = hf_m1 > HF_PRESENT and hf_m1 > 2 * hf_m
-    claims.append(Claim(
+    add(Claim(
         "rho = 1: high-frequency oscillation arises in standard MRAC's control and the robust"
         " compensator eliminates it",
         "Fig. 8",
@@ -373,7 +391,7 @@ def judge_claims(metrics: dict[str, Any], design: dict[str, Any]) -> list[Claim]
     ))
     tr_m, tr_r = get(c, "mrac", "rms_tracking"), get(c, "robust", "rms_tracking")
     limit = math.radians(0.5)
-    claims.append(Claim(
+    add(Claim(
         "Lambda = 0.5, rho = 10: both controllers track the command",
         "Fig. 9",
         f"rms(theta - y_m): MRAC {tr_m * deg:.3f} deg, robust {tr_r * deg:.3f} deg",
@@ -381,7 +399,7 @@ def judge_claims(metrics: dict[str, Any], design: dict[str, Any]) -> list[Claim]
         "threshold: rms tracking error below 0.5 deg",
     ))
     hf_mc, hf_rc = get(c, "mrac", "hf_fraction"), get(c, "robust", "hf_fraction")
-    claims.append(Claim(
+    add(Claim(
         "Lambda = 0.5, rho = 10: robust MRAC has no high-frequency oscillation and a further "
         "reduced tracking error",
         "Fig. 10-12",
@@ -391,7 +409,7 @@ def judge_claims(metrics: dict[str, Any], design: dict[str, Any]) -> list[Claim]
         f"no oscillation = hf_fraction < {HF_PRESENT:.0%}; smaller rms tracking error",
     ))
     mu_m1, mu_mc = get(b, "mrac", "max_u"), get(c, "mrac", "max_u")
-    claims.append(Claim(
+    add(Claim(
         "Larger uncertainty needs a larger control signal, and higher gains make MRAC's "
         "high-frequency oscillation more severe",
         "Fig. 12 vs 8",
@@ -402,7 +420,7 @@ def judge_claims(metrics: dict[str, Any], design: dict[str, Any]) -> list[Claim]
         f"{HF_PRESENT:.0%}",
     ))
     hf_crm = get(c, "crm", "hf_fraction")
-    claims.append(Claim(
+    add(Claim(
         "Neither CRM nor robust MRAC shows high-frequency components",
         "Fig. 13-14",
         f"hf_fraction CRM {hf_crm:.2e}, robust {hf_rc:.2e}",
@@ -410,17 +428,17 @@ def judge_claims(metrics: dict[str, Any], design: dict[str, Any]) -> list[Claim]
         f"threshold: hf_fraction < {HF_PRESENT:.0%} (CRM gain l = 10 rad/s, our choice: the "
         "paper gives none)",
     ))
-    dref = c.get("crm", {}).get("max_ref_model_diff_first_10s", float("nan"))
-    claims.append(Claim(
+    dref = get(c, "crm", "max_ref_model_diff_first_10s")
+    add(Claim(
         "CRM's reference model differs from the designed one in the initial phase",
         "Fig. 15",
         f"max |theta_m(CRM) - theta_m| over the first 10 s: {dref * deg:.3f} deg",
         _v(int(dref > math.radians(0.1)), 1),
         "threshold: more than 0.1 deg",
     ))
-    o_crm = c.get("crm", {}).get("rms_tracking_original_ref", float("nan"))
-    o_rob = c.get("robust", {}).get("rms_tracking_original_ref", float("nan"))
-    claims.append(Claim(
+    o_crm = get(c, "crm", "rms_tracking_original_ref")
+    o_rob = get(c, "robust", "rms_tracking_original_ref")
+    add(Claim(
         "Robust MRAC's transient performance is as good as CRM's without changing the "
         "reference model",
         "Fig. 13-15",
@@ -430,9 +448,9 @@ def judge_claims(metrics: dict[str, Any], design: dict[str, Any]) -> list[Claim]
         "threshold: within 10 % of CRM reproduced, within 2x partly",
     ))
     sweep = metrics.get("beyond", {}).get("rho_sweep", {})
-    lo = sweep.get("Lambda0.5-rho0.01", {}).get("mrac", {}).get("hf_fraction", float("nan"))
-    hi = sweep.get("Lambda0.5-rho100", {}).get("mrac", {}).get("hf_fraction", float("nan"))
-    claims.append(Claim(
+    lo = get(sweep.get("Lambda0.5-rho0.01", {}), "mrac", "hf_fraction")
+    hi = get(sweep.get("Lambda0.5-rho100", {}), "mrac", "hf_fraction")
+    add(Claim(
         "High adaptive gains produce high-frequency oscillation in standard MRAC (abstract, "
         "section 1)",
         "sensitivity sweep",
@@ -471,7 +489,8 @@ def write_html(out: Path, metrics: dict[str, Any], claims: list[Claim], design: 
                info: dict[str, Any]) -> Path:
     """Write index.html."""
     esc = html.escape
-    verdict_css = {"reproduced": "ok", "partly": "part", "not reproduced": "no"}
+    verdict_css = {"reproduced": "ok", "partly": "part", "not reproduced": "no",
+                   NOT_EVALUATED: "na"}
     claim_rows = [[esc(c.text), esc(c.figures), esc(c.numbers),
                    f"<span class='{verdict_css[c.verdict]}'>{c.verdict}</span>", esc(c.why)]
                   for c in claims]
@@ -544,7 +563,7 @@ def write_html(out: Path, metrics: dict[str, Any], claims: list[Claim], design: 
 <style>body{{font-family:sans-serif;max-width:1200px;margin:auto;padding:1em}}
 table{{border-collapse:collapse;margin:1em 0}}td,th{{border:1px solid #bbb;padding:4px 6px;
 font-size:13px;vertical-align:top}}th{{background:#eee}}.ok{{color:#070;font-weight:bold}}
-.part{{color:#a60;font-weight:bold}}.no{{color:#b00;font-weight:bold}}img{{max-width:100%}}
+.part{{color:#a60;font-weight:bold}}.no{{color:#b00;font-weight:bold}}.na{{color:#666;font-style:italic}}img{{max-width:100%}}
 figure{{margin:1em 0}}</style></head><body>
 <h1>Robust adaptive control of the GTM short-period model: reproduction report</h1>
 <p>Every run below is a co-simulation of <code>build/ClosedLoop.ssp</code> (the
@@ -597,7 +616,7 @@ def summary_table(metrics: dict[str, Any], claims: list[Claim]) -> str:
                          f" {m['tv_u'] * DEG:7.1f} {m['hf_fraction']:8.1e} "
                          f"{m['max_u'] * DEG:7.2f}")
     counts = {v: sum(c.verdict == v for c in claims)
-              for v in ("reproduced", "partly", "not reproduced")}
+              for v in ("reproduced", "partly", "not reproduced", NOT_EVALUATED)}
     lines.append("claims: " + ", ".join(f"{n} {v}" for v, n in counts.items()))
     return "\n".join(lines)
 

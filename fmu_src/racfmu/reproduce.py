@@ -151,7 +151,10 @@ def run_job(ssp: str, job: Job, stop_time: float) -> JobResult:
     if job.keep:
         signals = {"time": np.asarray(data["time"])}
         signals.update({k: np.asarray(data[k]) for k in KEEP})
-    return JobResult(job, cosim_metrics(data), None, time.perf_counter() - t0, signals)
+    metrics = cosim_metrics(data)
+    # a diverged closed loop is a result: its metrics cover the run up to that time
+    metrics["diverged_at"] = res.diverged_at
+    return JobResult(job, metrics, None, time.perf_counter() - t0, signals)
 
 
 def run_study(ssp: str | Path, jobs: list[Job], stop_time: float = 120.0, workers: int = 2,
@@ -182,5 +185,7 @@ def run_study(ssp: str | Path, jobs: list[Job], stop_time: float = 120.0, worker
 
 
 def _progress_line(i: int, n: int, r: JobResult, elapsed: float) -> str:
-    status = "ok" if r.error is None else "FAILED: " + r.error[:90]
+    status = ("FAILED (not evaluated): " + r.error[:80] if r.error is not None
+              else f"diverged at t = {r.metrics['diverged_at']:.4g} s"
+              if r.metrics.get("diverged_at") is not None else "ok")
     return f"[{i:2d}/{n}] {r.job.key:<36s} {r.wall:6.1f} s  {status}  (elapsed {elapsed:5.0f} s)"

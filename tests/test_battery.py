@@ -1,0 +1,306 @@
+"""Reliability of the FMU boundary (issue: any master, any number of times, any input).
+
+Real FMUs under real masters: fmpy's FMU2Slave and simulate_fmu, fmpy's command line,
+the C host. ``racfmu check --battery`` runs on our FMUs (no problem) and on
+tests/c_fmu/sloppy.c, an FMU that breaks each rule on purpose (every rule reported): so
+each check of the battery is shown to fail when its rule is broken.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+import struct
+import subprocess
+import sys
+import threading
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+from racfmu import core
+from racfmu.battery import CHECKS, run_battery
+from racfmu.fmubuild import FMU_NAMES
+from test_fmus import CTRL_OUT, Instance, drive_controller
+
+C_FMU = Path(__file__).parent / "c_fmu"
+#: Our FMUs' memory growth per instantiate/free cycle is about 1-2.5 KB, most of it
+#: pythonfmu 0.7.0's own (its findClass leaks the reprs of the slave class's MRO at each
+#: instantiation); the battery's default limit (1 KB) is the goal, this is the bound held.
+OUR_LEAK_LIMIT = 4096
+
+
+@pytest.fixture(scope="module")
+def sloppy(tmp_path_factory) -> Path:
+    """tests/c_fmu/sloppy.c built into an FMU (gcc, fmpy's FMI 2.0 headers)."""
+    import fmpy
+
+    d = tmp_path_factory.mktemp("sloppy")
+    cc = shutil.which("cc") or shutil.which("gcc")
+    assert cc, "a C compiler is needed (make test checks for one)"
+    so = d / "sloppy.so"
+    subprocess.run([cc, "-std=c99", "-shared", "-fPIC", "-O1",
+                    f"-I{Path(fmpy.__file__).parent / 'c-code'}", str(C_FMU / "sloppy.c"),
+                    "-o", str(so)], check=True)
+    fmu = d / "sloppy.fmu"
+    with zipfile.ZipFile(fmu, "w") as z:
+        z.write(C_FMU / "modelDescription.xml", "modelDescription.xml")
+        z.write(so, "binaries/linux64/sloppy.so")
+    return fmu
+
+
+@pytest.mark.parametrize("name", FMU_NAMES)
+def test_battery_finds_no_problem_in_our_fmus(built, name, monkeypatch):
+    monkeypatch.setenv("RACFMU_LEAK_LIMIT", str(OUR_LEAK_LIMIT))
+    assert run_battery(built / f"{name}.fmu") == []
+
+
+def test_battery_reports_every_broken_rule_of_a_sloppy_fmu(sloppy):
+    """Each check but re-use, reset and state round trip (which sloppy keeps) finds it."""
+    res = subprocess.run([sys.executable, "-m", "racfmu.cli", "check", "--battery",
+                          str(sloppy)], capture_output=True, text=True, timeout=600)
+    assert res.returncode == 1, res.stderr
+    out = res.stdout
+    for text in ("fmi2DoStep before initialization returned fmi2OK",
+                 "fmi2DoStep after fmi2Terminate returned fmi2OK",
+                 "(a skipped point) returned fmi2OK", "repeating t = 0 returned fmi2OK",
+                 "step size nan returned fmi2OK", "u = nan accepted with fmi2OK",
+                 "fmi2SetReal on unknown reference", "fmi2SetReal on Integer k",
+                 "fmi2SetReal on output x after initialization",
+                 "fmi2DeSerializeFMUstate of random bytes returned fmi2OK"):
+        assert text in out, (text, out)
+    assert "racfmu check --battery: 18 problem(s)" in out or "19 problem(s)" in out, out
+
+
+def test_battery_leak_check_measures_growth(built, sloppy, monkeypatch):
+    """The leak check passes a C FMU that frees what it allocates and, at limit 0, reports
+    the growth it measured for ours (it measures; it does not assume)."""
+    assert run_battery(sloppy, ["leak"]) == []
+    monkeypatch.setenv("RACFMU_LEAK_LIMIT", "0")
+    problems = run_battery(built / "PitchCommand.fmu", ["leak"])
+    assert len(problems) == 1 and "bytes per instantiate/free cycle over 500" in problems[0]
+
+
+def test_battery_cli_errors_are_one_line(tmp_path):
+    res = subprocess.run([sys.executable, "-m", "racfmu.cli", "check", "--battery",
+                          str(tmp_path / "none.fmu")], capture_output=True, text=True)
+    assert res.returncode == 2 and res.stderr.count("\n") == 1 and "not found" in res.stderr
+    res = subprocess.run([sys.executable, "-m", "racfmu.cli", "check", "--battery", "x.fmu",
+                          "--checks", "bogus"], capture_output=True, text=True)
+    assert res.returncode == 2 and "unknown check bogus" in res.stderr
+    assert set(CHECKS) >= {"reuse", "reset", "state", "sequence", "time", "leak"}
+
+
+_SWEEP = """
+import sys, fmpy, numpy as np
+runs = [fmpy.simulate_fmu(sys.argv[1], stop_time=0.2, output_interval=0.001,
+                          debug_logging=sys.argv[2] == "1", logger=lambda *a: None)
+        for _ in range(3)]
+print(all(np.array_equal(np.array(r.tolist()), np.array(runs[0].tolist())) for r in runs),
+      len(runs[0]))
+"""
+
+
+@pytest.mark.parametrize("name", [*FMU_NAMES, "ClosedLoop"])
+@pytest.mark.parametrize("debug", ["0", "1"])
+def test_sweep_loop_three_identical_runs_in_one_process(built, name, debug):
+    """The most common fmpy use: simulate_fmu in a loop (each run extracts the FMU anew and
+    deletes it after), with and without debug logging, ClosedLoop.fmu included."""
+    res = subprocess.run([sys.executable, "-c", _SWEEP, str(built / f"{name}.fmu"), debug],
+                         capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert res.stdout.split() == ["True", "201"], res.stdout
+
+
+def test_ten_interleaved_instances_equal_each_alone(built, tmp_path):
+    """10 controller instances with different rho stepped interleaved give what each gives
+    alone (no state shared between instances)."""
+    fmu = built / "RobustAdaptiveController.fmu"
+    rhos = [0.1 * (i + 1) for i in range(10)]
+    alone = []
+    for rho in rhos:
+        inst = Instance(fmu, unzip=tmp_path / f"a{rho:g}")
+        inst.init(rho_lambda=rho, rho_theta=rho)
+        alone.append(drive_controller(inst, 50))
+        inst.close()
+    insts = [Instance(fmu, name=f"i{i}", unzip=tmp_path / f"b{i}") for i in range(10)]
+    for inst, rho in zip(insts, rhos):
+        inst.init(rho_lambda=rho, rho_theta=rho)
+    rows: list[list] = [[] for _ in insts]
+    for k in range(50):
+        for i, inst in enumerate(insts):
+            rows[i].append(drive_controller(inst, 1, t0=k * 1e-3)[0])
+    for inst in insts:
+        inst.close()
+    for a, b in zip(alone, rows):
+        np.testing.assert_array_equal(a, np.array(b))
+    assert not np.array_equal(alone[0], alone[-1])  # rho matters: not a trivial comparison
+
+
+def test_two_threads_one_instance_each(built, tmp_path):
+    fmu = built / "AircraftShortPeriod.fmu"
+    results: dict[int, list] = {}
+
+    def work(i: int) -> None:
+        inst = Instance(fmu, name=f"t{i}", unzip=tmp_path / f"t{i}")
+        inst.init(Lambda=0.5 + 0.3 * i)
+        out = []
+        for k in range(300):
+            inst.set(u=0.01)
+            inst.fmu.doStep(k * 1e-3, 1e-3)
+            out.append(inst.get("alpha", "theta", "q"))
+        inst.close()
+        results[i] = out
+
+    threads = [threading.Thread(target=work, args=(i,)) for i in range(2)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(120)
+    single = {}
+    for i in range(2):
+        inst = Instance(fmu, unzip=tmp_path / f"s{i}")
+        inst.init(Lambda=0.5 + 0.3 * i)
+        single[i] = []
+        for k in range(300):
+            inst.set(u=0.01)
+            inst.fmu.doStep(k * 1e-3, 1e-3)
+            single[i].append(inst.get("alpha", "theta", "q"))
+        inst.close()
+    assert results == single and results[0] != results[1]
+
+
+# ------------------------------------------------------------------ statuses
+def _status(fn, *args) -> int:
+    from fmpy.fmi1 import FMICallException
+
+    try:
+        fn(*args)
+    except FMICallException as exc:
+        return exc.status
+    return 0
+
+
+def test_huge_input_is_an_error_then_recovers(built):
+    """alpha = 1e200 makes u infinite: getReal returns fmi2Error (not a stale u with OK),
+    naming the outputs and inputs; with a sane input the same instance goes on."""
+    inst = Instance(built / "RobustAdaptiveController.fmu")
+    inst.init()
+    drive_controller(inst, 5)
+    inst.set_named({"alpha": 1e200})
+    assert _status(inst.get, "u") == 3
+    assert any("outputs u" in m and "alpha = 1e+200" in m for s, m in inst.log if s == 3)
+    inst.set_named({"alpha": 0.0})
+    saved = inst.fmu.getFMUstate()
+    for name in ("r", "theta", "q"):
+        # u need not depend on the input directly (r enters through the states): the
+        # getReal or the doStep after it must fail, and no non-finite u is ever OK
+        inst.set_named({name: 1e200})
+        statuses: list[int] = []
+        values: list[list[float]] = []
+
+        def read(out: list[list[float]] = values) -> None:
+            out.append(inst.get(*CTRL_OUT))
+
+        statuses = [_status(read), _status(inst.fmu.doStep, 0.005, 1e-3), _status(read)]
+        assert 3 in statuses, (name, statuses)
+        assert all(math.isfinite(x) for row in values for x in row), (name, values)
+        inst.fmu.setFMUstate(saved)  # recovery: back to the state before
+        inst.set_named({name: 0.0})
+    assert all(math.isfinite(x) for x in inst.get(*CTRL_OUT))
+    inst.fmu.doStep(0.005, 1e-3)
+    inst.close()
+
+
+def test_communication_points_and_call_sequence(built):
+    inst = Instance(built / "AircraftShortPeriod.fmu")
+    assert _status(inst.fmu.doStep, 0.0, 1e-3) == 3  # before initialization
+    assert "fmi2DoStep must not be called in state Instantiated" in inst.log[-1][1]
+    inst.init()
+    inst.fmu.doStep(0.0, 1e-3)
+    assert _status(inst.fmu.doStep, 0.5, 1e-3) == 3
+    assert inst.log[-1][1].startswith(
+        "fmi2DoStep: Expected currentCommunicationPoint = 0.001, but was 0.5")
+    assert _status(inst.fmu.doStep, 0.0, 1e-3) == 3  # repeated
+    inst.fmu.doStep(1e-3, 1e-3)  # the expected point still works
+    inst.fmu.terminate()
+    assert _status(inst.fmu.doStep, 2e-3, 1e-3) == 3
+    assert "must not be called in state Terminated" in inst.log[-1][1]
+    inst.fmu.freeInstance()
+
+
+def test_bounded_work_per_step(built):
+    """A doStep needing more than core.MAX_SUBSTEPS internal steps is refused at once."""
+    inst = Instance(built / "AircraftShortPeriod.fmu")
+    inst.init()
+    h = 10 * core.MAX_SUBSTEPS * 1e-3  # 10x the largest step at max_step = 1 ms
+    assert _status(inst.fmu.doStep, 0.0, h) == 3
+    assert any("communicationStepSize: expected <= 100 s" in m for s, m in inst.log if s == 3)
+    inst.fmu.doStep(0.0, 1e-3)  # state unchanged, the instance goes on
+    inst.close()
+
+
+def test_wrong_references_and_fixed_parameters(built):
+    inst = Instance(built / "RobustAdaptiveController.fmu")
+    mode = inst.vars["mode"].valueReference
+    assert _status(inst.fmu.setReal, [mode], [1.0]) == 3
+    assert "value reference" in inst.log[-1][1] and "(it is mode)" in inst.log[-1][1]
+    assert _status(inst.fmu.setReal, [100000], [1.0]) == 3
+    inst.init()
+    assert _status(inst.fmu.setReal, [inst.vars["rho_lambda"].valueReference], [2.0]) == 3
+    assert "rho_lambda is a fixed parameter" in inst.log[-1][1]
+    assert inst.get("rho_lambda") == [1.0]
+    inst.close()
+
+
+def _reserialize(blob: bytes, edit) -> bytes:
+    """Edit the JSON inside one of our serialized states and fix its header's checksum
+    (the layout of fmu_src/shim/racfmu_shim.c), so that only the slave's check is left."""
+    head, inner = bytes(blob[:108]), bytes(blob[108:])
+    state = json.loads(inner)
+    edit(state)
+    inner = json.dumps(state).encode()
+    h = 1469598103934665603
+    for byte in inner:
+        h = ((h ^ byte) * 1099511628211) % 2**64
+    return head[:92] + struct.pack("<QQ", len(inner), h) + inner
+
+
+def test_foreign_garbage_and_nan_states_are_refused(built, tmp_path):
+    ctrl = Instance(built / "RobustAdaptiveController.fmu", unzip=tmp_path / "c")
+    plant = Instance(built / "AircraftShortPeriod.fmu", unzip=tmp_path / "p")
+    ctrl.init(rho_lambda=10.0, rho_theta=10.0)
+    plant.init()
+    drive_controller(ctrl, 20)
+    before = ctrl.get(*CTRL_OUT)
+    theirs = plant.fmu.serializeFMUstate(plant.fmu.getFMUstate())
+    assert _status(ctrl.fmu.deSerializeFMUstate, theirs) == 3
+    assert "state of FMU" in ctrl.log[-1][1]
+    blob = ctrl.fmu.serializeFMUstate(ctrl.fmu.getFMUstate())
+    bad = bytearray(blob)
+    bad[-3] ^= 0x55
+    assert _status(ctrl.fmu.deSerializeFMUstate, bytes(bad)) == 3
+    assert "state corrupted" in ctrl.log[-1][1]
+    nan = _reserialize(blob, lambda s: s["internal"].__setitem__(3, float("nan")))
+    st = ctrl.fmu.deSerializeFMUstate(nan)
+    assert _status(ctrl.fmu.setFMUstate, st) == 3
+    assert any("internal state [3]: expected a finite number, got nan" in m
+               for s, m in ctrl.log if s == 3)
+    short = _reserialize(blob, lambda s: s["internal"].pop())
+    assert _status(ctrl.fmu.setFMUstate, ctrl.fmu.deSerializeFMUstate(short)) == 3
+    assert ctrl.get(*CTRL_OUT) == before  # nothing of the refused states was applied
+    ctrl.fmu.doStep(0.02, 1e-3)
+    ctrl.close()
+    plant.close()
+
+
+def test_fmpy_cli_bad_parameter_exits_nonzero_with_the_message(built, tmp_path):
+    fmpy_cli = Path(sys.executable).parent / "fmpy"
+    res = subprocess.run([str(fmpy_cli), "simulate", str(built / "RobustAdaptiveController.fmu"),
+                          "--start-values", "rho_lambda", "-1", "--output-interval", "0.001",
+                          "--stop-time", "0.01", "--output-file", str(tmp_path / "o.csv")],
+                         capture_output=True, text=True, timeout=120)
+    assert res.returncode != 0
+    assert "rho_lambda: expected >= 0, got -1" in res.stdout + res.stderr
