@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: venv test demo fmus check bench lint clean
+.PHONY: venv test demo fmus check bench soak lint clean
 
 venv: $(STAMP)
 
@@ -24,11 +24,13 @@ demo: venv fmus
 	$(BIN)/racfmu design
 	$(BIN)/racfmu reproduce build/ClosedLoop.ssp --out build/report
 
-FMU_DEPS := $(wildcard fmu_src/*.py fmu_src/racfmu/*.py ssp/*.ssd ssp/resources/*.ssv models/gtm_m08_30kft/*)
+FMU_DEPS := $(wildcard fmu_src/*.py fmu_src/racfmu/*.py fmu_src/shim/*.c ssp/*.ssd ssp/resources/*.ssv models/gtm_m08_30kft/*)
 
 fmus: build/ClosedLoop.ssp
 
 build/ClosedLoop.ssp: $(STAMP) $(FMU_DEPS)
+	@command -v cc >/dev/null || command -v gcc >/dev/null || \
+	    { echo "make: the FMUs' binary is compiled here: install a C compiler (gcc)" >&2; exit 1; }
 	$(BIN)/racfmu build
 
 check: venv fmus
@@ -37,6 +39,10 @@ check: venv fmus
 bench: venv fmus
 	$(BIN)/python tests/bench/bench_design.py
 	$(BIN)/python tests/bench/bench_cosim.py
+
+# 1 hour simulated at 1 ms with RSS sampled, and 500 instantiate/free cycles per FMU
+soak: venv fmus
+	$(BIN)/python tests/bench/soak.py
 
 clean:
 	rm -rf build/*.fmu build/*.ssp build/*.csv build/*.png build/report build/cross-check

@@ -304,3 +304,57 @@ def test_fmpy_cli_bad_parameter_exits_nonzero_with_the_message(built, tmp_path):
                          capture_output=True, text=True, timeout=120)
     assert res.returncode != 0
     assert "rho_lambda: expected >= 0, got -1" in res.stdout + res.stderr
+
+
+# ------------------------------------------------------------------ CLI and SSP reader
+def _ssp_variant(built: Path, dest: Path, ssd_edit=None, ssv_edit=None) -> Path:
+    """ClosedLoop.ssp with its SSD or default .ssv text edited."""
+    with zipfile.ZipFile(built / "ClosedLoop.ssp") as zin, zipfile.ZipFile(dest, "w") as zout:
+        for item in zin.infolist():
+            data = zin.read(item.filename)
+            if item.filename == "SystemStructure.ssd" and ssd_edit:
+                data = ssd_edit(data.decode()).encode()
+            if item.filename == "resources/lambda0.8-rho1.plant.ssv" and ssv_edit:
+                data = ssv_edit(data.decode()).encode()
+            zout.writestr(item, data)
+    return dest
+
+
+def _simulate(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "racfmu.cli", "simulate", *args,
+                           "--quiet"], capture_output=True, text=True, timeout=300)
+
+
+@pytest.mark.parametrize("edit,match", [
+    (lambda t: t.replace('name="plant"', 'name="../x"', 1), "component name: expected a plain"),
+    (lambda t: t.replace('source="resources/AircraftShortPeriod.fmu"',
+                         'source="/abs/AircraftShortPeriod.fmu"'),
+     "source: expected a relative path inside the SSP, got '/abs/"),
+    (lambda t: t.replace('source="resources/AircraftShortPeriod.fmu"',
+                         'source="../AircraftShortPeriod.fmu"'), "expected a relative path"),
+    (lambda t: t.replace('baseStepSize="0.001"', 'baseStepSize="0"'),
+     "baseStepSize: expected > 0, got 0"),
+    (lambda t: t.replace('stopTime="120"', 'stopTime="soon"'),
+     "stopTime: expected a Real number, got 'soon'"),
+])
+def test_bad_ssd_is_one_line_before_the_run(built, tmp_path, edit, match):
+    ssp = _ssp_variant(built, tmp_path / "bad.ssp", ssd_edit=edit)
+    res = _simulate(str(ssp), "--out", str(tmp_path / "o.csv"))
+    assert res.returncode == 2, res.stderr
+    assert match in res.stderr and res.stderr.count("\n") == 1, res.stderr
+    assert not (tmp_path / "x").exists() and not (tmp_path / "o.csv").exists()
+
+
+def test_bad_ssv_value_and_out_paths(built, tmp_path):
+    ssp = _ssp_variant(built, tmp_path / "bad.ssp",
+                       ssv_edit=lambda t: t.replace('value="0.8"', 'value="zero point eight"'))
+    res = _simulate(str(ssp), "--out", str(tmp_path / "o.csv"))
+    assert res.returncode == 2 and "parameter Lambda: expected a Real number" in res.stderr
+    ssp = built / "ClosedLoop.ssp"
+    for out, match in ((tmp_path, "is a folder"), (tmp_path / "no" / "o.csv", "does not exist")):
+        res = _simulate(str(ssp), "--out", str(out), "--stop-time", "100")
+        assert res.returncode == 2 and match in res.stderr, res.stderr
+    for args, match in ((("--step-size", "1e-300"), "expected at most 1e+08 steps"),
+                        (("--stop-time", "1e12"), "expected at most 1e+08 steps")):
+        res = _simulate(str(ssp), "--out", str(tmp_path / "o.csv"), *args)
+        assert res.returncode == 2 and match in res.stderr, res.stderr

@@ -141,14 +141,19 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
     from .cosim import run_ssp, write_csv
 
+    out = Path(args.out)
+    for what, f in (("--out", out), ("--plot", Path(args.plot) if args.plot else None)):
+        if f is None:
+            continue
+        if f.is_dir():  # checked before the run, not after it
+            raise RacfmuError(f"{what}: {f} is a folder: expected a file name")
+        if not f.parent.is_dir():
+            raise RacfmuError(f"{what}: folder {f.parent} does not exist")
     label = f"{args.scenario or 'default'}/{args.mode or 'ssp'}"
     res = run_ssp(
         args.ssp, scenario=args.scenario, mode=args.mode, stop_time=args.stop_time,
         step_size=args.step_size, progress=_Progress(label, not args.quiet),
     )
-    out = Path(args.out)
-    if not out.parent.is_dir():
-        raise RacfmuError(f"--out: folder {out.parent} does not exist")
     write_csv(out, res.data)
     logger.info("wrote %s (%d rows)", out, len(res.data))
     if args.plot:

@@ -17,13 +17,14 @@ t_k = k h (a step count, never a running sum):
 from __future__ import annotations
 
 import logging
+import math
 import shutil
 import tempfile
 import zipfile
-from collections.abc import Callable
+from collections.abc import Callable, Iterator, Mapping
 from contextlib import ExitStack
 from dataclasses import dataclass
-from pathlib import Path
+from pathlib import Path, PurePosixPath
 from typing import Any
 from xml.etree import ElementTree as ET
 
@@ -75,6 +76,27 @@ class SystemDescription:
     step_size: float | None
 
 
+def _number(text: str | None, kind: type, where: str) -> Any:
+    """A number of an SSD/SSV attribute, or a one-line CosimError naming it."""
+    try:
+        v = kind(text)
+    except (TypeError, ValueError):
+        raise CosimError(f"{where}: expected {'a' if kind is float else 'an'} "
+                         f"{'Real' if kind is float else 'Integer'} number, got {text!r}"
+                         ) from None
+    if kind is float and not math.isfinite(v):
+        raise CosimError(f"{where}: expected a finite number, got {text!r}")
+    return v
+
+
+def _member(path: str | None, where: str) -> str:
+    """An archive member path that stays inside the archive (no absolute path, no '..')."""
+    p = PurePosixPath(path or "")
+    if not path or p.is_absolute() or ".." in p.parts or "\\" in path or ":" in p.parts[0]:
+        raise CosimError(f"{where}: expected a relative path inside the SSP, got {path!r}")
+    return str(p)
+
+
 def read_ssd(text: bytes) -> SystemDescription:
     """Parse SystemStructure.ssd (flat system, SSP 1.0)."""
     try:
@@ -89,21 +111,33 @@ def read_ssd(text: bytes) -> SystemDescription:
         connectors = {
             k.get("name"): k.get("kind") for k in c.findall("ssd:Connectors/ssd:Connector", NS)
         }
-        bindings = tuple(b.get("source") for b in
-                         c.findall("ssd:ParameterBindings/ssd:ParameterBinding", NS))
-        comps[c.get("name")] = Component(c.get("name"), c.get("source"), connectors, bindings)
+        name = c.get("name") or ""
+        if not name.isidentifier():
+            raise CosimError(f"SystemStructure.ssd: component name: expected a plain name "
+                             f"(letters, digits, _), got {name!r}")
+        bindings = tuple(_member(b.get("source"), f"SystemStructure.ssd: {name}: binding")
+                         for b in c.findall("ssd:ParameterBindings/ssd:ParameterBinding", NS))
+        source = _member(c.get("source"), f"SystemStructure.ssd: {name}: source")
+        comps[name] = Component(name, source, connectors, bindings)
     conns = tuple(
         (k.get("startElement"), k.get("startConnector"), k.get("endElement"), k.get("endConnector"))
         for k in system.findall("ssd:Connections/ssd:Connection", NS)
     )
     de = root.find("ssd:DefaultExperiment", NS)
-    start = float(de.get("startTime", 0.0)) if de is not None else 0.0
-    stop = float(de.get("stopTime")) if de is not None and de.get("stopTime") else None
+    where = "SystemStructure.ssd: DefaultExperiment"
+    start = _number(de.get("startTime", "0"), float, f"{where} startTime") if de is not None \
+        else 0.0
+    stop = _number(de.get("stopTime"), float, f"{where} stopTime") \
+        if de is not None and de.get("stopTime") is not None else None
+    if stop is not None and not stop > start:
+        raise CosimError(f"{where} stopTime: expected > startTime = {start:g}, got {stop:g}")
     step = None
     if de is not None:
         for el in de.iter():
-            if el.tag.endswith("FixedStepAlgorithm") and el.get("baseStepSize"):
-                step = float(el.get("baseStepSize"))
+            if el.tag.endswith("FixedStepAlgorithm") and el.get("baseStepSize") is not None:
+                step = _number(el.get("baseStepSize"), float, f"{where} baseStepSize")
+                if not step > 0:
+                    raise CosimError(f"{where} baseStepSize: expected > 0, got {step:g}")
     return SystemDescription(system.get("name"), comps, conns, start, stop, step)
 
 
@@ -118,13 +152,35 @@ def read_ssv(text: bytes, where: str) -> dict[str, Any]:
         for child in p:
             tag = child.tag.split("}")[-1]
             v = child.get("value")
+            at = f"{where}: parameter {p.get('name')}"
             if tag == "Real":
-                out[p.get("name")] = float(v)
+                out[p.get("name")] = _number(v, float, at)
             elif tag == "Integer":
-                out[p.get("name")] = int(v)
+                out[p.get("name")] = _number(v, int, at)
             elif tag == "Boolean":
+                if v not in ("true", "false", "1", "0"):
+                    raise CosimError(f"{at}: expected true or false, got {v!r}")
                 out[p.get("name")] = v in ("true", "1")
     return out
+
+
+class _Members(Mapping[str, bytes]):
+    """The members of a zip archive by name, each read from the file when asked for."""
+
+    def __init__(self, path: Path, names: list[str]) -> None:
+        self.path, self.names = path, names
+
+    def __getitem__(self, name: str) -> bytes:
+        if name not in self.names:
+            raise KeyError(name)
+        with zipfile.ZipFile(self.path) as z:
+            return z.read(name)
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self.names)
+
+    def __len__(self) -> int:
+        return len(self.names)
 
 
 class SSPArchive:
@@ -136,9 +192,10 @@ class SSPArchive:
             raise CosimError(f"{self.path}: SSP file not found")
         try:
             with zipfile.ZipFile(self.path) as z:
-                self.files = {n: z.read(n) for n in z.namelist()}
+                names = z.namelist()
         except zipfile.BadZipFile:
             raise CosimError(f"{self.path}: not a valid SSP (zip) archive") from None
+        self.files = _Members(self.path, names)  # each member read when used
         if "SystemStructure.ssd" not in self.files:
             raise CosimError(f"{self.path}: SystemStructure.ssd missing from the archive")
         self.ssd = read_ssd(self.files["SystemStructure.ssd"])

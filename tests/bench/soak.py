@@ -1,0 +1,70 @@
+"""Soak benchmark (``make soak``): prints figures, asserts nothing.
+
+1. One hour simulated at 1 ms through ClosedLoop.ssp with our master (3.6 million
+   communication steps of three FMUs), the resident set size sampled every simulated
+   minute: growth over the run and per simulated hour.
+2. 500 instantiate/initialize/step/free cycles of each FMU on one loaded binary
+   (racfmu.battery's leak check): memory growth per cycle.
+"""
+
+from __future__ import annotations
+
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from racfmu.battery import _Run, rss_bytes
+from racfmu.cosim import run_ssp
+
+ROOT = Path(__file__).resolve().parents[2]
+BUILD = ROOT / "build"
+HOURS = float(sys.argv[1]) if len(sys.argv) > 1 else 1.0
+
+
+def soak_run() -> None:
+    samples: list[tuple[int, int]] = []
+
+    def progress(k: int, n: int) -> None:
+        if k % 60000 == 0:  # every simulated minute
+            samples.append((k, rss_bytes()))
+
+    stop = 3600.0 * HOURS
+    t0 = time.perf_counter()
+    res = run_ssp(BUILD / "ClosedLoop.ssp", stop_time=stop, progress=progress)
+    wall = time.perf_counter() - t0
+    k0, r0 = samples[1] if len(samples) > 1 else samples[0]  # after the first minute
+    k1, r1 = samples[-1]
+    growth = (r1 - r0) / 1024
+    print(f"soak: {stop:g} s simulated at 1 ms ({len(res.data) - 1} steps) in {wall:.0f} s "
+          f"wall; diverged_at {res.diverged_at}")
+    print(f"soak: RSS {r0 / 2**20:.1f} MiB after 1 min, {r1 / 2**20:.1f} MiB at the end: "
+          f"{growth:+.0f} KiB over {(k1 - k0) / 60000:.0f} simulated minutes "
+          f"(the result array itself is {res.data.nbytes / 2**20:.0f} MiB, allocated up front)")
+
+
+def cycles(name: str, n: int = 500) -> None:
+    with tempfile.TemporaryDirectory() as tmp:
+        r = _Run(BUILD / f"{name}.fmu", Path(tmp), "soak")
+
+        def cycle() -> None:
+            r.instantiate()
+            r.init()
+            r.slave.doStep(r.t0, r.h)
+            r.slave.terminate()
+            r.slave.fmi2FreeInstance(r.slave.component)
+
+        for _ in range(30):
+            cycle()
+        before, t0 = rss_bytes(), time.perf_counter()
+        for _ in range(n):
+            cycle()
+        per = (rss_bytes() - before) / n
+        print(f"cycles: {name:<26s} {n} instantiate/free cycles, {per:7.0f} bytes per cycle, "
+              f"{(time.perf_counter() - t0) / n * 1e3:.2f} ms per cycle")
+
+
+if __name__ == "__main__":
+    for model in ("RobustAdaptiveController", "AircraftShortPeriod", "PitchCommand"):
+        cycles(model)
+    soak_run()
