@@ -103,15 +103,53 @@ print(all(np.array_equal(np.array(r.tolist()), np.array(runs[0].tolist())) for r
 """
 
 
+def _user_python(python: str = sys.executable) -> tuple[list[str], dict[str, str]]:
+    """A Python as a tool user has it: fmpy and numpy importable, but not our editable
+    install (its import hook would hand every FMU the source tree's racfmu instead of the
+    copy bundled in the FMU): -S skips the .pth files, PYTHONPATH gives the packages."""
+    import os
+    import sysconfig
+
+    env = dict(os.environ, PYTHONPATH=sysconfig.get_paths()["purelib"])
+    return [python, "-S"], env
+
+
 @pytest.mark.parametrize("name", [*FMU_NAMES, "ClosedLoop"])
 @pytest.mark.parametrize("debug", ["0", "1"])
 def test_sweep_loop_three_identical_runs_in_one_process(built, name, debug):
     """The most common fmpy use: simulate_fmu in a loop (each run extracts the FMU anew and
     deletes it after), with and without debug logging, ClosedLoop.fmu included."""
-    res = subprocess.run([sys.executable, "-c", _SWEEP, str(built / f"{name}.fmu"), debug],
-                         capture_output=True, text=True, timeout=300)
+    cmd, env = _user_python()
+    res = subprocess.run([*cmd, "-c", _SWEEP, str(built / f"{name}.fmu"), debug],
+                         capture_output=True, text=True, timeout=300, env=env)
     assert res.returncode == 0, res.stderr[-2000:]
     assert res.stdout.split() == ["True", "201"], res.stdout
+
+
+_MIXED = """
+import sys, fmpy, numpy as np
+for name in sys.argv[2:]:
+    runs = [fmpy.simulate_fmu(f"{sys.argv[1]}/{name}.fmu", stop_time=0.05,
+                              output_interval=0.001) for _ in range(3)]
+    same = all(np.array_equal(np.array(r.tolist()), np.array(runs[0].tolist())) for r in runs)
+    print(name, same)
+"""
+
+
+@pytest.mark.parametrize("python", ["venv", "system"])
+def test_all_fmus_one_after_another_in_one_process(built, python):
+    """Every FMU three times, one FMU after the other, in one process: a later FMU needs
+    racfmu modules after the first FMU's folder is gone. In the venv's Python and in the
+    system's python3 (another build of CPython 3.11, with libpython linked in statically)."""
+    exe = sys.executable if python == "venv" else shutil.which("python3.11", path="/usr/bin")
+    if exe is None:
+        pytest.skip("no /usr/bin/python3.11 on this machine")
+    cmd, env = _user_python(exe)
+    names = [*FMU_NAMES, "ClosedLoop"]
+    res = subprocess.run([*cmd, "-c", _MIXED, str(built), *names], capture_output=True,
+                         text=True, timeout=300, env=env)
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert res.stdout.split() == [x for n in names for x in (n, "True")], res.stdout
 
 
 def test_ten_interleaved_instances_equal_each_alone(built, tmp_path):

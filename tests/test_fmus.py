@@ -329,8 +329,16 @@ def test_version_mismatch_is_refused(built, tmp_path):
                 i = text.index('PACKAGE_DIGEST = "') + len('PACKAGE_DIGEST = "')
                 data = (text[:i] + "0" * 64 + text[i + 64:]).encode()
             zout.writestr(item, data)
+    md = read_model_description(str(dst))
+    messages: list[str] = []
+    cb = logging_callbacks(lambda env, inst, status, cat, msg: messages.append(msg.decode()))
+    fmu = FMU2Slave(guid=md.guid, unzipDirectory=extract(str(dst)),
+                    modelIdentifier=md.coSimulation.modelIdentifier, instanceName="old")
     with pytest.raises(Exception, match="instantiate"):
-        Instance(dst, "old")
+        fmu.instantiate(callbacks=cb)
+    # pythonfmu drops the slave's exception; our binary still tells the host why
+    assert any("racfmu package mismatch: this FMU was built with racfmu digest 000000000000"
+               in m for m in messages), messages
 
 
 # ------------------------------------------------------------------ masters

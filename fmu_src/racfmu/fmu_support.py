@@ -23,7 +23,7 @@ import math
 import sys
 import weakref
 from collections.abc import Callable, Iterable
-from functools import partial
+from functools import partial, wraps
 from pathlib import Path
 from typing import Any
 
@@ -31,7 +31,10 @@ from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability
 from pythonfmu.enums import Fmi2Initial, Fmi2Status
 from pythonfmu.variables import Boolean, Integer, Real
 
-from . import __version__
+# Every runtime module is imported here, with the first FMU that loads racfmu: pythonfmu
+# shares that copy with every later FMU in the process, and a master may delete the first
+# FMU's folder before a later FMU needs a module it did not import yet.
+from . import __version__, command, core, model, plant  # noqa: F401
 from .errors import Diverged, ParameterError, RacfmuError
 
 PACKAGE_DIR = Path(__file__).resolve().parent
@@ -154,6 +157,11 @@ class _OutputGetter:
         return self.slave().output(self.name)
 
 
+#: Why the last instantiation of a racfmu slave failed: pythonfmu 0.7.0 drops the
+#: exception, so the FMU's binary (racfmu.shim) reads this to tell the host.
+LAST_INIT_ERROR: str | None = None
+
+
 class AdapterSlave(Fmi2Slave):
     """Base of the racfmu slaves: variable registry, units, safe error handling.
 
@@ -167,6 +175,21 @@ class AdapterSlave(Fmi2Slave):
     fmi_units: dict[str, str]
     #: output name -> names of inputs it depends on directly (ModelStructure)
     fmi_dependencies: dict[str, list[str]]
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        init = cls.__init__
+
+        @wraps(init)
+        def recorded(self: AdapterSlave, *args: Any, **kw: Any) -> None:
+            global LAST_INIT_ERROR
+            try:
+                init(self, *args, **kw)
+            except Exception as exc:
+                LAST_INIT_ERROR = f"{cls.__name__}: {exc}"
+                raise
+
+        cls.__init__ = recorded  # type: ignore[method-assign]
 
     def __init__(self, **kwargs: Any) -> None:
         res = kwargs.get("resources")

@@ -262,13 +262,27 @@ static void diagnose_python(char *out, size_t n)
                                                                  "PyUnicode_AsUTF8");
     void (*decref)(void *) = (void (*)(void *))dlsym(RTLD_DEFAULT, "Py_DecRef");
     void (*clear)(void) = (void (*)(void))dlsym(RTLD_DEFAULT, "PyErr_Clear");
-    snprintf(out, n, "pythonfmu gives no reason");
+    void *(*getattr)(void *, const char *) =
+        (void *(*)(void *, const char *))dlsym(RTLD_DEFAULT, "PyObject_GetAttrString");
+    snprintf(out, n, "pythonfmu 0.7.0 gives no reason");
     if (!is_init || !ensure || !release || !import || !fetch || !str || !utf8 || !decref ||
-        !clear || !is_init())
+        !clear || !getattr || !is_init())
         return;
     int gil = ensure();
-    const char *mods[] = {"numpy", "pythonfmu", "racfmu"};
-    for (int i = 0; i < 3; i++) {
+    /* the slave's own reason, recorded by racfmu.fmu_support (if racfmu got that far) */
+    void *support = import("racfmu.fmu_support");
+    if (support != NULL) {
+        void *why = getattr(support, "LAST_INIT_ERROR");
+        void *text = why ? str(why) : NULL;
+        const char *msg = text ? utf8(text) : NULL;
+        if (msg != NULL && strcmp(msg, "None") != 0) snprintf(out, n, "%s", msg);
+        if (text) decref(text);
+        if (why) decref(why);
+        decref(support);
+    }
+    clear();
+    const char *mods[] = {"numpy", "pythonfmu"};
+    for (int i = 0; i < 2; i++) {
         void *m = import(mods[i]);
         if (m != NULL) { decref(m); continue; }
         void *type = NULL, *value = NULL, *tb = NULL;
