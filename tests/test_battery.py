@@ -396,3 +396,54 @@ def test_bad_ssv_value_and_out_paths(built, tmp_path):
                         (("--stop-time", "1e12"), "expected at most 1e+08 steps")):
         res = _simulate(str(ssp), "--out", str(tmp_path / "o.csv"), *args)
         assert res.returncode == 2 and match in res.stderr, res.stderr
+
+
+@pytest.mark.parametrize("name", FMU_NAMES)
+def test_every_parameter_nan_inf_and_out_of_range_is_refused(built, name):
+    """Every parameter of every FMU, straight from its modelDescription: NaN and +-Inf,
+    and for a declared min/max a value beyond it (a wrong sign where min is 0), each give
+    fmi2Error naming the variable; the start value stays and initialization still works."""
+    inst = Instance(built / f"{name}.fmu")
+    params = [v for v in inst.md.modelVariables if v.causality == "parameter"]
+    checked = 0
+    for v in params:
+        bad: list[float] = []
+        if v.type == "Real":
+            bad += [float("nan"), float("inf"), -float("inf")]
+        if v.min is not None:
+            bad.append(float(v.min) - max(1.0, abs(float(v.min))))
+        if v.max is not None:
+            bad.append(float(v.max) + max(1.0, abs(float(v.max))))
+        for x in bad:
+            n = len(inst.log)
+            setter = inst.fmu.setReal if v.type == "Real" else inst.fmu.setInteger
+            value = x if v.type == "Real" else int(x)
+            assert _status(setter, [v.valueReference], [value]) == 3, (v.name, x)
+            assert any(f": {v.name}: expected" in m for _, m in inst.log[n:]), (v.name, x)
+            checked += 1
+    assert checked >= 3 * sum(v.type == "Real" for v in params)
+    inst.init()  # nothing refused was applied
+    inst.close()
+
+
+@pytest.mark.parametrize("fmu,params,match", [
+    ("AircraftShortPeriod", {"Lambda": -0.5}, "Lambda: expected > 0, got -0.5"),
+    ("AircraftShortPeriod", {"alpha0": 1e300, "theta0": 1e300}, None),
+    ("PitchCommand", {"omega": 0.0}, "omega: expected > 0, got 0"),
+    ("PitchCommand", {"signal": 2, "width": -1.0}, "width: expected > 0, got -1"),
+    ("RobustAdaptiveController", {"Ap[1,1]": 5.0}, "Hurwitz"),
+])
+def test_parameters_the_runtime_rejects_give_error_at_initialization(built, fmu, params,
+                                                                     match):
+    inst = Instance(built / f"{fmu}.fmu")
+    inst.fmu.setupExperiment(startTime=0.0)
+    inst.fmu.enterInitializationMode()
+    inst.set(**params)
+    if match is None:  # a valid but huge initial state: the run diverges at once (a result)
+        inst.fmu.exitInitializationMode()
+        assert _status(inst.fmu.doStep, 0.0, 1e-3) == 2
+        assert any("diverged at t = 0.001" in m for _, m in inst.log)
+    else:
+        assert _status(inst.fmu.exitInitializationMode) == 3
+        assert any(match in m for s, m in inst.log if s == 3), inst.log
+    inst.close()

@@ -289,3 +289,41 @@ def test_plant_fmu_in_a_c_host_without_preload_matches_fmpy(built, c_host, tmp_p
     py_rows = np.array(rows)
     np.testing.assert_array_equal(c_rows[:, 1:], py_rows)
     assert np.max(np.abs(py_rows[:, 1])) > 1e-4  # theta moved: not a trivial comparison
+
+
+def test_controller_fmu_in_a_c_host_without_preload_matches_fmpy(built, c_host, tmp_path):
+    """The controller (eq. 2, 5-11) in the C host, no LD_PRELOAD: inputs held (r = 0.08,
+    alpha = 0.01, theta = 0.02, q = 0), 1 s at 1 ms; u, xe and lambda_hat[1] equal fmpy's
+    FMU2Slave bit for bit."""
+    from fmpy.fmi2 import FMU2Slave
+
+    fmu, fmu_dir = built / "RobustAdaptiveController.fmu", tmp_path / "ctrl"
+    with zipfile.ZipFile(fmu) as z:
+        z.extractall(fmu_dir)
+    md = read_model_description(str(fmu))
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    out = [vr["u"], vr["xe"], vr["lambda_hat[1]"]]
+    held = {"r": 0.08, "alpha": 0.01, "theta": 0.02, "q": 0.0}
+    env = dict(host_env(preload=False), PYTHONPATH=host_env()["PYTHONPATH"])
+    cmd = [str(c_host), str(fmu_dir), md.coSimulation.modelIdentifier, md.guid, "1", "0.001",
+           ",".join(map(str, out)), *(f"{vr[k]}={v}" for k, v in held.items())]
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env)
+    assert res.returncode == 0, res.stderr[-2000:]
+    c_rows = np.loadtxt(res.stdout.splitlines()[1:], delimiter=",")
+
+    s = FMU2Slave(guid=md.guid, unzipDirectory=str(fmu_dir),
+                  modelIdentifier=md.coSimulation.modelIdentifier, instanceName="py")
+    s.instantiate()
+    s.setupExperiment(startTime=0.0, stopTime=1.0)
+    s.enterInitializationMode()
+    s.setReal([vr[k] for k in held], list(held.values()))
+    s.exitInitializationMode()
+    rows = []
+    for k in range(1001):
+        rows.append(s.getReal(out))
+        if k < 1000:
+            s.doStep(k * 0.001, 0.001)
+    s.terminate()
+    s.freeInstance()
+    np.testing.assert_array_equal(c_rows[:, 1:], np.array(rows))
+    assert abs(rows[-1][1]) > 0.01  # xe integrated r - theta: not a trivial comparison
