@@ -177,17 +177,22 @@ from libcosimpy.CosimObserver import CosimObserver
 from libcosimpy.CosimEnums import CosimVariableType
 from libcosimpy.CosimLogging import log_output_level, CosimLogLevel
 log_output_level(CosimLogLevel.ERROR)
-ex = CosimExecution.from_ssp_file(sys.argv[1])   # step size from the SSD's OSP annotation
-ts = CosimObserver.create_time_series()
-ex.add_observer(ts)
-last = CosimObserver.create_last_value()
-ex.add_observer(last)
-idx = ex.slave_index_from_instance_name("plant")
-ref = {v.name.decode(): v.reference for v in ex.slave_variables(idx)}
-ts.start_time_series(idx, ref["theta"], CosimVariableType.REAL)
-assert ex.simulate_until(int(float(sys.argv[2]) * 1e9))
-t, _, theta = ts.time_series_real_samples(idx, ref["theta"], from_step=0, sample_count=100000)
-np.save(sys.argv[3], np.column_stack([np.array(t) * 1e-9, theta]))
+runs = []
+for _ in range(3):  # three executions in one process: the same result each time
+    ex = CosimExecution.from_ssp_file(sys.argv[1])   # step size from the SSD's OSP annotation
+    ts = CosimObserver.create_time_series()
+    ex.add_observer(ts)
+    last = CosimObserver.create_last_value()
+    ex.add_observer(last)
+    idx = ex.slave_index_from_instance_name("plant")
+    ref = {v.name.decode(): v.reference for v in ex.slave_variables(idx)}
+    ts.start_time_series(idx, ref["theta"], CosimVariableType.REAL)
+    assert ex.simulate_until(int(float(sys.argv[2]) * 1e9))
+    t, _, theta = ts.time_series_real_samples(idx, ref["theta"], from_step=0,
+                                              sample_count=100000)
+    runs.append(np.column_stack([np.array(t) * 1e-9, theta]))
+assert all(np.array_equal(r, runs[0]) for r in runs), "libcosim runs differ"
+np.save(sys.argv[3], runs[0])
 cidx = ex.slave_index_from_instance_name("controller")
 cref = {v.name.decode(): v.reference for v in ex.slave_variables(cidx)}
 print(last.last_real_values(idx, [ref["Lambda"]])[0],
@@ -217,6 +222,85 @@ def test_ssp_unchanged_in_libcosim_agrees_with_our_runner(built, tmp_path):
     # the SSD's default bindings were applied (the FMU's own defaults are Lambda = 1)
     lam, rho = (float(x) for x in res.stdout.split())
     assert (lam, rho) == (0.8, 1.0)
+
+
+ECOS_SCRIPT = r"""
+import sys, numpy as np
+from ecospy import EcosSimulation
+runs = []
+for _ in range(3):  # three simulations in one process
+    with EcosSimulation(step_size=1e-3, ssp_path=sys.argv[1]) as sim:
+        # Ecos does not apply the SSD's parameter bindings: the default set, by hand
+        sim.set_real("plant::Lambda", 0.8)
+        sim.set_real("controller::rho_lambda", 1.0)
+        sim.set_real("controller::rho_theta", 1.0)
+        sim.init()
+        theta = []
+        for _ in range(int(float(sys.argv[2]) * 1000)):
+            sim.step()
+            theta.append(sim.get_real("plant::theta"))
+        sim.terminate()
+    runs.append(np.array(theta))
+assert all(np.array_equal(r, runs[0]) for r in runs), "Ecos runs differ"
+np.save(sys.argv[3], runs[0])
+"""
+
+
+def test_ssp_in_ecos_three_times_agrees_with_our_runner(built, tmp_path):
+    """Ecos (ecospy from PyPI, with Intel's tbb) loads ClosedLoop.ssp as it is, runs it three
+    times in one process with identical results; it exchanges after each step (a lag of
+    one step on u, as libcosim): theta within 1e-4 rad of our runner over 2 s (measured
+    2.1e-5 over 1 s). Its time is a running sum (0.9990000000000008 after 999 steps): our
+    FMUs accept that as the expected communication point."""
+    import os
+    import sysconfig
+
+    script = tmp_path / "ecos.py"  # (ecospy is a dev dependency; it loads only in the child)
+    script.write_text(ECOS_SCRIPT)
+    out = tmp_path / "ecos.npy"
+    libdir = Path(sysconfig.get_paths()["purelib"]).parents[1]  # <venv>/lib, holds libtbb
+    env = dict(os.environ, LD_LIBRARY_PATH=str(libdir))
+    res = subprocess.run([sys.executable, str(script), str(built / "ClosedLoop.ssp"), "2",
+                          str(out)], capture_output=True, text=True, timeout=600, env=env)
+    assert res.returncode == 0, res.stderr[-2000:]
+    theta = np.load(out)
+    ours = run_ssp(built / "ClosedLoop.ssp", stop_time=2.0).data["plant.theta"]
+    assert len(theta) == 2000 and np.max(np.abs(theta - ours[1:])) < 1e-4
+    assert np.max(np.abs(theta)) > 0.01
+
+
+TOOLBOX_SCRIPT = r"""
+import sys, fmpy, numpy as np
+runs = [np.array(fmpy.simulate_fmu(sys.argv[1], stop_time=1.0, output_interval=0.001,
+                                   output=["aircraftshortperiod.theta"])
+                 ["aircraftshortperiod.theta"]) for _ in range(3)]
+assert all(np.array_equal(r, runs[0]) for r in runs), "container runs differ"
+np.save(sys.argv[2], runs[0])
+"""
+
+
+def test_toolbox_container_from_the_ssp_three_times(built, tmp_path):
+    """fmu-manipulation-toolbox's C container (fmucontainer) built from ClosedLoop.ssp: our
+    three pythonfmu FMUs in its process, run three times by fmpy in one process with
+    identical results. It ignores the SSP's parameter bindings (the FMUs' defaults apply:
+    Lambda 1) and exchanges after each step: theta within 1e-4 rad of our runner with
+    Lambda 1 (measured 2.1e-5 over 1 s)."""
+    shutil.copy(built / "ClosedLoop.ssp", tmp_path / "ClosedLoop.ssp")
+    tool = Path(sys.executable).parent / "fmucontainer"
+    res = subprocess.run([str(tool), "-container", "ClosedLoop.ssp:0.001", "-fmu-directory",
+                          str(tmp_path)], capture_output=True, text=True, timeout=600,
+                         cwd=tmp_path)
+    assert (tmp_path / "ClosedLoop.fmu").is_file(), res.stdout[-2000:] + res.stderr[-2000:]
+    script = tmp_path / "tb.py"
+    script.write_text(TOOLBOX_SCRIPT)
+    out = tmp_path / "tb.npy"
+    res = subprocess.run([sys.executable, str(script), str(tmp_path / "ClosedLoop.fmu"),
+                          str(out)], capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stderr[-2000:]
+    theta = np.load(out)
+    ours = run_ssp(built / "ClosedLoop.ssp", stop_time=1.0,
+                   overrides={"plant": {"Lambda": 1.0}}).data["plant.theta"]
+    assert len(theta) == 1001 and np.max(np.abs(theta - ours)) < 1e-4
 
 
 # ------------------------------------------------------------------ open-loop CLI runs
