@@ -447,3 +447,23 @@ def test_parameters_the_runtime_rejects_give_error_at_initialization(built, fmu,
         assert _status(inst.fmu.exitInitializationMode) == 3
         assert any(match in m for s, m in inst.log if s == 3), inst.log
     inst.close()
+
+
+def test_fmpy_cli_nan_in_an_input_file_exits_nonzero(built, tmp_path):
+    """A NaN at t = 5 s in the input file: the run stops there with a non-zero exit and the
+    message naming the input (it used to end silently at 4.99 s with exit 0)."""
+    src = Path(__file__).parents[1] / "models" / "gtm_m08_30kft" / "inputs" / "controller_in.csv"
+    lines = src.read_text().splitlines()
+    i = next(k for k, line in enumerate(lines[1:], 1) if float(line.split(",")[0]) >= 5.0)
+    cells = lines[i].split(",")
+    cells[2] = "nan"  # alpha
+    lines[i] = ",".join(cells)
+    bad = tmp_path / "in.csv"
+    bad.write_text("\n".join(lines) + "\n")
+    fmpy_cli = Path(sys.executable).parent / "fmpy"
+    res = subprocess.run([str(fmpy_cli), "simulate", str(built / "RobustAdaptiveController.fmu"),
+                          "--input-file", str(bad), "--output-interval", "0.001",
+                          "--stop-time", "10", "--output-file", str(tmp_path / "o.csv")],
+                         capture_output=True, text=True, timeout=300)
+    assert res.returncode != 0
+    assert "alpha: expected a finite number, got nan" in res.stdout + res.stderr

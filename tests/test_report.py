@@ -74,3 +74,32 @@ def test_metrics_regression(ssp, write_regression_data):
             for key, value in m.items():
                 assert got[sid][mode][key] == pytest.approx(value, rel=1e-7, abs=1e-12), \
                     (sid, mode, key)
+
+
+def _fake_metrics(value: float = 0.01) -> dict:
+    m = dict.fromkeys(METRIC_NAMES, value)
+    m.update(diverged_at=None, rms_tracking_original_ref=value,
+             max_ref_model_diff_first_10s=value)
+    return m
+
+
+def test_a_failed_run_makes_its_claims_not_evaluated(design):
+    """Claims whose inputs come from a run that failed get "not evaluated" naming what is
+    missing; claims that do not need it keep a verdict (DESIGN.md section 5)."""
+    from racfmu.report import NOT_EVALUATED, judge_claims
+
+    full = {sid: {mode: _fake_metrics() for mode in modes}
+            for sid, (_, _, modes) in SCENARIOS.items()}
+    full["beyond"] = {"rho_sweep": {}, "failed": {}}
+    judged = judge_claims(full, design.to_dict())
+    assert all(c.verdict != NOT_EVALUATED for c in judged[:-1])  # (the last needs the sweep)
+    broken = json.loads(json.dumps(full))
+    del broken["lambda0.8-rho0.01"]["mrac"]  # as collect_metrics leaves a failed run
+    claims = judge_claims(broken, design.to_dict())
+    assert len(claims) == len(judged)
+    na = [c for c in claims if c.verdict == NOT_EVALUATED]
+    assert na and all("mrac" in c.why for c in na)
+    pairs = [(c, j) for c, j in zip(claims, judged) if c.verdict != NOT_EVALUATED]
+    assert pairs and all(c.verdict == j.verdict for c, j in pairs)
+    # the design claims (Theorem 1) never depend on a run
+    assert claims[0].verdict != NOT_EVALUATED

@@ -516,8 +516,11 @@ def write_html(out: Path, metrics: dict[str, Any], claims: list[Claim], design: 
         row = [esc(factor)]
         for mode in ("mrac", "robust"):
             m = d.get(mode) if d else None
-            row += ([f"{m['hf_fraction']:.2e}", f"{m['tv_u'] * DEG:.0f}", f"{m['rms_e']:.4f}"]
-                    if m else ["failed", "", ""])
+            if m and m.get("diverged_at") is not None:  # a result: the loop went unstable
+                row += [f"diverged at t = {m['diverged_at']:.3g} s", "", ""]
+            else:
+                row += ([f"{m['hf_fraction']:.2e}", f"{m['tv_u'] * DEG:.0f}",
+                         f"{m['rms_e']:.4f}"] if m else ["failed (not evaluated)", "", ""])
         osc_rows.append(row)
     failed = metrics["beyond"]["failed"]
     syn = metrics["beyond"]["synthesized_krc"]
