@@ -583,7 +583,7 @@ fmi2Status fmi2Reset(fmi2Component c)
     fmi2Status fmi2Get##T(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,    \
                           TY value[])                                                    \
     {                                                                                    \
-        ENTER(c, "fmi2Get" #T, ANY & ~M(S_ERROR))                                        \
+        ENTER(c, "fmi2Get" #T, ANY) /* also in state Error, for diagnosis */            \
         if (!check_refs(s, "fmi2Get" #T, vr, nvr, value, TAG, 0)) return fmi2Error;       \
         if (nvr == 0) return fmi2OK;                                                     \
         return merged(s, inner_api.GET(s->inner, vr, nvr, value));                       \
