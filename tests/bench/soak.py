@@ -35,12 +35,17 @@ def soak_run() -> None:
     wall = time.perf_counter() - t0
     k0, r0 = samples[1] if len(samples) > 1 else samples[0]  # after the first minute
     k1, r1 = samples[-1]
-    growth = (r1 - r0) / 1024
+    # the recorded rows (allocated up front, touched as they are written) account for
+    # rows * row_bytes of the growth; the rest is what the FMUs and the master add
+    row_bytes = res.data.nbytes / len(res.data)
+    rest = (r1 - r0) - (k1 - k0) * row_bytes
+    minutes = (k1 - k0) / 60000
     print(f"soak: {stop:g} s simulated at 1 ms ({len(res.data) - 1} steps) in {wall:.0f} s "
           f"wall; diverged_at {res.diverged_at}")
-    print(f"soak: RSS {r0 / 2**20:.1f} MiB after 1 min, {r1 / 2**20:.1f} MiB at the end: "
-          f"{growth:+.0f} KiB over {(k1 - k0) / 60000:.0f} simulated minutes "
-          f"(the result array itself is {res.data.nbytes / 2**20:.0f} MiB, allocated up front)")
+    print(f"soak: RSS {r0 / 2**20:.1f} MiB after 1 min, {r1 / 2**20:.1f} MiB after "
+          f"{k1 / 60000:.0f} min; the recorded rows account for "
+          f"{(k1 - k0) * row_bytes / 2**20:.1f} MiB of it, the rest is {rest / 2**10:+.0f} KiB "
+          f"over {minutes:.0f} simulated minutes ({rest / max(k1 - k0, 1):+.2f} bytes per step)")
 
 
 def cycles(name: str, n: int = 500) -> None:
