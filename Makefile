@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: venv test demo fmus check bench soak lint clean
+.PHONY: venv test tools demo fmus check bench soak lint clean
 
 venv: $(STAMP)
 
@@ -13,7 +13,14 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install --quiet --disable-pip-version-check -e '.[dev]'
 	touch $(STAMP)
 
-test: venv fmus check
+# what the tests need besides the venv (they fail, not skip, without it under CI=true)
+tools:
+	@command -v cc >/dev/null || command -v gcc >/dev/null || \
+	    { echo "make test: needs a C compiler (apt-get install gcc)" >&2; exit 1; }
+	@command -v valgrind >/dev/null || \
+	    { echo "make test: needs valgrind (apt-get install valgrind)" >&2; exit 1; }
+
+test: tools venv fmus check
 	$(BIN)/ruff check fmu_src tests
 	$(BIN)/python -m pytest -q
 

@@ -46,3 +46,43 @@ def c_host(tmp_path_factory):
     if exe is None:
         pytest.skip("no C compiler")
     return exe
+
+
+# ------------------------------------------------------------------ no silent skips
+#: Skips allowed when CI=true, by the start of their reason: each says why it cannot be
+#: a hidden failure. Every other skip fails a CI run (make test checks the tools first).
+ALLOWED_SKIPS = {
+    # only when the developer asked to rewrite the reference data (--write-regression-data)
+    "regression data written": "an explicit switch, never set by .ci/run",
+}
+
+
+def _bad_skips(stats: dict) -> list[str]:
+    """Skipped tests whose reason is not on ALLOWED_SKIPS, when CI=true (else none)."""
+    import os
+
+    if os.environ.get("CI", "").lower() != "true":
+        return []
+    bad = []
+    for rep in stats.get("skipped", []):
+        longrepr = rep.longrepr
+        reason = (longrepr[2] if isinstance(longrepr, tuple) else str(longrepr))
+        reason = reason.removeprefix("Skipped: ")
+        if not any(reason.startswith(k) for k in ALLOWED_SKIPS):
+            bad.append(f"{rep.nodeid}: {reason}")
+    return bad
+
+
+def pytest_sessionfinish(session, exitstatus):
+    reporter = session.config.pluginmanager.get_plugin("terminalreporter")
+    if exitstatus == 0 and reporter is not None and _bad_skips(reporter.stats):
+        session.exitstatus = 1
+
+
+def pytest_terminal_summary(terminalreporter, exitstatus, config):
+    bad = _bad_skips(terminalreporter.stats)
+    if bad:
+        terminalreporter.write_line(f"CI=true: {len(bad)} test(s) skipped that must run "
+                                    "(tests/conftest.py ALLOWED_SKIPS):", red=True)
+        for line in bad:
+            terminalreporter.write_line(f"  {line}", red=True)
