@@ -18,7 +18,17 @@ THETA_P = np.array([0.1, 0.2])
 R_AMP = np.deg2rad(5.0)
 
 
-def closed_loop(Lam: float, rho: float, robust: bool):
+#: Controller modes as the FMU numbers them (DESIGN.md section 3).
+BASELINE, MRAC, ROBUST, CRM = 0, 1, 2, 3
+
+
+def closed_loop(Lam: float, rho: float, robust: bool, mode: int | None = None,
+                crm_gain: float = 0.0):
+    """Right-hand side of the closed loop; ``mode`` (if given) overrides ``robust``:
+    baseline u = Kx x (eq. 7) without adaptation, MRAC eq. 6-10, robust MRAC adds
+    Krc e (eq. 11), CRM feeds l (x - xm) into the reference model."""
+    if mode is None:
+        mode = ROBUST if robust else MRAC
     A = np.zeros((4, 4))
     A[:3, :3] = AP
     A[3, 1] = -1.0
@@ -35,20 +45,30 @@ def closed_loop(Lam: float, rho: float, robust: bool):
         x = np.r_[xp, xe]
         e = x - xm
         phi = np.array([xp[0] ** 2, xp[0] ** 3])
-        u = KX @ x + lam @ x + th @ phi + (KRC @ e if robust else 0.0)
+        u = KX @ x
+        if mode != BASELINE:
+            u = u + lam @ x + th @ phi
+        if mode == ROBUST:
+            u = u + KRC @ e
         d = np.array([0.02 * np.cos(10 * t), 0.01 * np.sin(5 * t), 0.05])
         dxp = AP @ xp + BP * (Lam * u + THETA_P @ phi) + d
         dxe = r - xp[1]
         dxm = Am @ xm + np.r_[0, 0, 0, r]
+        if mode == CRM:
+            dxm = dxm + crm_gain * e
         s = e @ PB
+        if mode == BASELINE:
+            return np.r_[dxp, dxe, dxm, np.zeros(6)]
         return np.r_[dxp, dxe, dxm, -rho * x * s, -rho * phi * s]
 
     return rhs
 
 
-def solve(Lam: float, rho: float, robust: bool, t_eval: np.ndarray, rtol: float = 1e-10):
-    """theta(t) and the full state on ``t_eval`` (square wave 5 deg, half period 30 s)."""
-    rhs = closed_loop(Lam, rho, robust)
+def solve(Lam: float, rho: float, robust: bool, t_eval: np.ndarray, rtol: float = 1e-10,
+          mode: int | None = None, crm_gain: float = 0.0):
+    """The full state [x_p, x_e, x_m, lambda, theta] on ``t_eval`` (square wave 5 deg,
+    half period 30 s)."""
+    rhs = closed_loop(Lam, rho, robust, mode, crm_gain)
     z = np.zeros(14)
     out = np.zeros((t_eval.size, 14))
     T = t_eval[-1]
