@@ -284,27 +284,34 @@ def _v(ok: int, total: int) -> str:
     return "reproduced" if ok == total else ("partly" if ok > 0 else "not reproduced")
 
 
+class _Metric(float):
+    """A metric read for a claim, with the name it is reported under when missing."""
+
+    label: str
+
+    def __new__(cls, value: float, label: str) -> _Metric:
+        obj = super().__new__(cls, value)
+        obj.label = label
+        return obj
+
+
 def judge_claims(metrics: dict[str, Any], design: dict[str, Any]) -> list[Claim]:
     """The paper's claims with our numbers and a verdict from stated thresholds."""
     claims: list[Claim] = []
     a, b, c = (metrics.get(s, {}) for s in SCENARIOS)
     deg = DEG
 
-    missing: list[str] = []  # metrics the claim being built could not read
-
-    def get(d: dict, mode: str, key: str) -> float:
+    def get(d: dict, mode: str, key: str) -> _Metric:
         v = d.get(mode, {}).get(key, float("nan"))
-        if not isinstance(v, (int, float)) or math.isnan(v):
-            missing.append(f"{mode} {key}")
-        return v
+        return _Metric(v if isinstance(v, (int, float)) else float("nan"), f"{mode} {key}")
 
-    def add(claim: Claim) -> None:
-        # a claim whose inputs come from a failed run is not judged (DESIGN.md section 5)
-        if missing:
+    def add(claim: Claim, *inputs: _Metric) -> None:
+        # a claim with an input from a failed run (NaN) is not judged (DESIGN.md section 5)
+        bad = [x.label for x in inputs if math.isnan(x)]
+        if bad:
             claim = replace(claim, verdict=NOT_EVALUATED, why=(
-                "a run it needs failed or gave no value (" + ", ".join(dict.fromkeys(missing))
+                "a run it needs failed or gave no value (" + ", ".join(dict.fromkeys(bad))
                 + "); see the failed runs below"))
-            missing.clear()
         claims.append(claim)
 
     t1 = design["paper"]["theorem1_as_printed"]
@@ -339,7 +346,7 @@ def judge_claims(metrics: dict[str, Any], design: dict[str, Any]) -> list[Claim]
         f"(ratio {r_m / r_r:.1f})",
         _v(int(r_m / r_r >= 1.5) + int(r_m / r_r >= 3), 2),
         "threshold: ratio >= 3 reproduced, >= 1.5 partly",
-    ))
+    ), r_m, r_r)
     e_m, e_r = get(a, "mrac", "rms_e"), get(a, "robust", "rms_e")
     add(Claim(
         "rho = 0.01: state errors of standard MRAC are much higher than robust MRAC's",
@@ -347,7 +354,7 @@ def judge_claims(metrics: dict[str, Any], design: dict[str, Any]) -> list[Claim]
         f"rms |e|: MRAC {e_m:.4f}, robust {e_r:.4f} (ratio {e_m / e_r:.1f})",
         _v(int(e_m / e_r >= 1.5) + int(e_m / e_r >= 3), 2),
         "threshold: ratio >= 3 reproduced, >= 1.5 partly",
-    ))
+    ), e_m, e_r)
     hf_m, hf_r = get(a, "mrac", "hf_fraction"), get(a, "robust", "hf_fraction")
     tv_m, tv_r = get(a, "mrac", "tv_u"), get(a, "robust", "tv_u")
     add(Claim(
@@ -358,7 +365,7 @@ def judge_claims(metrics: dict[str, Any], design: dict[str, Any]) -> list[Claim]
         _v(int(hf_r <= hf_m) + int(tv_r <= tv_m), 2),
         "smoother = lower high-frequency fraction and lower total variation (both: reproduced)."
         " The robust term rejects the 10 rad/s disturbance, which raises the total variation.",
-    ))
+    ), hf_m, hf_r, tv_m, tv_r)
     t_01, t_1 = r_m, get(b, "mrac", "rms_tracking")
     add(Claim(
         "Raising rho from 0.01 to 1 noticeably improves standard MRAC's tracking",
@@ -366,7 +373,7 @@ def judge_claims(metrics: dict[str, Any], design: dict[str, Any]) -> list[Claim]
         f"rms(theta - y_m) of MRAC: {t_01 * deg:.3f} deg -> {t_1 * deg:.3f} deg",
         _v(int(t_1 < t_01) + int(t_1 <= 0.7 * t_01), 2),
         "threshold: a drop of >= 30 % reproduced, any drop partly",
-    ))
+    ), t_01, t_1)
     drops = [(get(b, m, "rms_e"), get(a, m, "rms_e")) for m in ("mrac", "robust")]
     add(Claim(
         "Higher adaptive gains decrease the state errors",
@@ -375,7 +382,7 @@ def judge_claims(metrics: dict[str, Any], design: dict[str, Any]) -> list[Claim]
             f"{m} {lo:.4f} -> {hi:.4f}" for m, (hi, lo) in zip(("MRAC", "robust"), drops)),
         _v(sum(int(hi <= 0.8 * lo) for hi, lo in drops), 2),
         "threshold: a drop of >= 20 % for each controller",
-    ))
+    ), *(x for pair in drops for x in pair))
     hf_m1, hf_r1 = get(b, "mrac", "hf_fraction"), get(b, "robust", "hf_fraction")
     arises = hf_m1 > HF_PRESENT and hf_m1 > 2 * hf_m
     add(Claim(
@@ -388,7 +395,7 @@ def judge_claims(metrics: dict[str, Any], design: dict[str, Any]) -> list[Claim]
         f"oscillation present = more than {HF_PRESENT:.0%} of u's power above {HF_CUTOFF:g} "
         "rad/s and twice the rho = 0.01 value. With the Lyapunov P, MRAC shows little "
         "high-frequency content; see the oscillation sweep below.",
-    ))
+    ), hf_m1, hf_r1, hf_m)
     tr_m, tr_r = get(c, "mrac", "rms_tracking"), get(c, "robust", "rms_tracking")
     limit = math.radians(0.5)
     add(Claim(
@@ -397,7 +404,7 @@ def judge_claims(metrics: dict[str, Any], design: dict[str, Any]) -> list[Claim]
         f"rms(theta - y_m): MRAC {tr_m * deg:.3f} deg, robust {tr_r * deg:.3f} deg",
         _v(int(tr_m < limit) + int(tr_r < limit), 2),
         "threshold: rms tracking error below 0.5 deg",
-    ))
+    ), tr_m, tr_r)
     hf_mc, hf_rc = get(c, "mrac", "hf_fraction"), get(c, "robust", "hf_fraction")
     add(Claim(
         "Lambda = 0.5, rho = 10: robust MRAC has no high-frequency oscillation and a further "
@@ -407,7 +414,7 @@ def judge_claims(metrics: dict[str, Any], design: dict[str, Any]) -> list[Claim]
         f"{tr_r * deg:.3f} deg vs MRAC {tr_m * deg:.3f} deg",
         _v(int(hf_rc < HF_PRESENT) + int(tr_r < tr_m), 2),
         f"no oscillation = hf_fraction < {HF_PRESENT:.0%}; smaller rms tracking error",
-    ))
+    ), hf_rc, tr_r, tr_m)
     mu_m1, mu_mc = get(b, "mrac", "max_u"), get(c, "mrac", "max_u")
     add(Claim(
         "Larger uncertainty needs a larger control signal, and higher gains make MRAC's "
@@ -418,7 +425,7 @@ def judge_claims(metrics: dict[str, Any], design: dict[str, Any]) -> list[Claim]
         _v(int(mu_mc > mu_m1) + int(hf_mc > 1.5 * hf_m1 and hf_mc > HF_PRESENT), 2),
         "both must hold: larger max |u|, and hf_fraction 1.5x higher and above "
         f"{HF_PRESENT:.0%}",
-    ))
+    ), mu_mc, mu_m1, hf_mc, hf_m1)
     hf_crm = get(c, "crm", "hf_fraction")
     add(Claim(
         "Neither CRM nor robust MRAC shows high-frequency components",
@@ -427,7 +434,7 @@ def judge_claims(metrics: dict[str, Any], design: dict[str, Any]) -> list[Claim]
         _v(int(hf_crm < HF_PRESENT) + int(hf_rc < HF_PRESENT), 2),
         f"threshold: hf_fraction < {HF_PRESENT:.0%} (CRM gain l = 10 rad/s, our choice: the "
         "paper gives none)",
-    ))
+    ), hf_crm, hf_rc)
     dref = get(c, "crm", "max_ref_model_diff_first_10s")
     add(Claim(
         "CRM's reference model differs from the designed one in the initial phase",
@@ -435,7 +442,7 @@ def judge_claims(metrics: dict[str, Any], design: dict[str, Any]) -> list[Claim]
         f"max |theta_m(CRM) - theta_m| over the first 10 s: {dref * deg:.3f} deg",
         _v(int(dref > math.radians(0.1)), 1),
         "threshold: more than 0.1 deg",
-    ))
+    ), dref)
     o_crm = get(c, "crm", "rms_tracking_original_ref")
     o_rob = get(c, "robust", "rms_tracking_original_ref")
     add(Claim(
@@ -446,7 +453,7 @@ def judge_claims(metrics: dict[str, Any], design: dict[str, Any]) -> list[Claim]
         f"CRM {o_crm * deg:.3f} deg",
         _v(int(o_rob <= 2 * o_crm) + int(o_rob <= 1.1 * o_crm), 2),
         "threshold: within 10 % of CRM reproduced, within 2x partly",
-    ))
+    ), o_rob, o_crm)
     sweep = metrics.get("beyond", {}).get("rho_sweep", {})
     lo = get(sweep.get("Lambda0.5-rho0.01", {}), "mrac", "hf_fraction")
     hi = get(sweep.get("Lambda0.5-rho100", {}), "mrac", "hf_fraction")
@@ -457,7 +464,7 @@ def judge_claims(metrics: dict[str, Any], design: dict[str, Any]) -> list[Claim]
         f"MRAC hf_fraction at Lambda 0.5: rho 0.01 {lo:.2e} -> rho 100 {hi:.2e}",
         _v(int(hi > lo) + int(hi > HF_PRESENT), 2),
         f"reproduced if it grows with rho and exceeds {HF_PRESENT:.0%}",
-    ))
+    ), hi, lo)
     return claims
 
 

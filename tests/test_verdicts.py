@@ -1,0 +1,191 @@
+"""The verdict rules of the report (racfmu.report.judge_claims), each tested both ways.
+
+Synthetic metrics put each claim just inside and just outside its stated threshold; NaN
+in one of its inputs makes it "not evaluated". A judge that returned the same verdict for
+every claim, or moved a threshold, fails here.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+
+import pytest
+from racfmu.metrics import METRIC_NAMES
+from racfmu.report import HF_PRESENT, NOT_EVALUATED, judge_claims
+from racfmu.reproduce import SCENARIOS
+
+A, B, C = SCENARIOS  # lambda0.8-rho0.01, lambda0.8-rho1, lambda0.5-rho10
+SWEEP = "sweep"
+R, P, N = "reproduced", "partly", "not reproduced"
+LIM = math.radians(0.5)  # the tracking limit of the Lambda = 0.5 claim
+DREF = math.radians(0.1)
+
+
+def _metrics() -> dict:
+    """Neutral metrics for every run the claims read."""
+    one = dict.fromkeys(METRIC_NAMES, 0.001)
+    one.update(diverged_at=None, rms_tracking_original_ref=0.001,
+               max_ref_model_diff_first_10s=0.001)
+    m = {sid: {mode: dict(one) for mode in modes} for sid, (_, _, modes) in SCENARIOS.items()}
+    m["beyond"] = {"rho_sweep": {k: {"mrac": dict(one)} for k in
+                                 ("Lambda0.5-rho0.01", "Lambda0.5-rho100")}, "failed": {}}
+    return m
+
+
+def _set(m: dict, where: tuple, value: float) -> None:
+    sid, mode, key = where
+    if sid == SWEEP:
+        m["beyond"]["rho_sweep"][mode]["mrac"][key] = value
+    else:
+        m[sid][mode][key] = value
+
+
+#: claim (start of its text) -> cases: (settings {(scenario, mode, metric): value}, verdict)
+CASES: dict[str, list[tuple[dict, str]]] = {
+    "rho = 0.01: robust MRAC tracks": [
+        ({(A, "mrac", "rms_tracking"): 3.01, (A, "robust", "rms_tracking"): 1.0}, R),
+        ({(A, "mrac", "rms_tracking"): 2.99, (A, "robust", "rms_tracking"): 1.0}, P),
+        ({(A, "mrac", "rms_tracking"): 1.51, (A, "robust", "rms_tracking"): 1.0}, P),
+        ({(A, "mrac", "rms_tracking"): 1.49, (A, "robust", "rms_tracking"): 1.0}, N),
+    ],
+    "rho = 0.01: state errors": [
+        ({(A, "mrac", "rms_e"): 3.01, (A, "robust", "rms_e"): 1.0}, R),
+        ({(A, "mrac", "rms_e"): 2.99, (A, "robust", "rms_e"): 1.0}, P),
+        ({(A, "mrac", "rms_e"): 1.49, (A, "robust", "rms_e"): 1.0}, N),
+    ],
+    "rho = 0.01: robust MRAC's control signal is smooth": [
+        ({(A, "mrac", "hf_fraction"): 2.0, (A, "robust", "hf_fraction"): 2.0,
+          (A, "mrac", "tv_u"): 2.0, (A, "robust", "tv_u"): 2.0}, R),  # equal counts
+        ({(A, "mrac", "hf_fraction"): 2.0, (A, "robust", "hf_fraction"): 1.0,
+          (A, "mrac", "tv_u"): 2.0, (A, "robust", "tv_u"): 2.01}, P),
+        ({(A, "mrac", "hf_fraction"): 2.0, (A, "robust", "hf_fraction"): 2.01,
+          (A, "mrac", "tv_u"): 2.0, (A, "robust", "tv_u"): 2.01}, N),
+    ],
+    "Raising rho from 0.01 to 1": [
+        ({(A, "mrac", "rms_tracking"): 1.0, (B, "mrac", "rms_tracking"): 0.69}, R),
+        ({(A, "mrac", "rms_tracking"): 1.0, (B, "mrac", "rms_tracking"): 0.71}, P),
+        ({(A, "mrac", "rms_tracking"): 1.0, (B, "mrac", "rms_tracking"): 1.0}, N),
+    ],
+    "Higher adaptive gains decrease the state errors": [
+        ({(A, "mrac", "rms_e"): 1.0, (A, "robust", "rms_e"): 1.0,
+          (B, "mrac", "rms_e"): 0.79, (B, "robust", "rms_e"): 0.79}, R),
+        ({(A, "mrac", "rms_e"): 1.0, (A, "robust", "rms_e"): 1.0,
+          (B, "mrac", "rms_e"): 0.81, (B, "robust", "rms_e"): 0.79}, P),
+        ({(A, "mrac", "rms_e"): 1.0, (A, "robust", "rms_e"): 1.0,
+          (B, "mrac", "rms_e"): 0.81, (B, "robust", "rms_e"): 0.81}, N),
+    ],
+    "rho = 1: high-frequency oscillation arises": [
+        ({(A, "mrac", "hf_fraction"): 0.005, (B, "mrac", "hf_fraction"): 0.0101,
+          (B, "robust", "hf_fraction"): 0.00504}, R),
+        ({(A, "mrac", "hf_fraction"): 0.005, (B, "mrac", "hf_fraction"): 0.0101,
+          (B, "robust", "hf_fraction"): 0.0051}, P),
+        ({(A, "mrac", "hf_fraction"): 0.005, (B, "mrac", "hf_fraction"): 0.0099,
+          (B, "robust", "hf_fraction"): 0.0}, N),  # not above HF_PRESENT: no oscillation
+        ({(A, "mrac", "hf_fraction"): 0.006, (B, "mrac", "hf_fraction"): 0.0101,
+          (B, "robust", "hf_fraction"): 0.0}, N),  # not twice the rho = 0.01 value
+    ],
+    "Lambda = 0.5, rho = 10: both controllers track": [
+        ({(C, "mrac", "rms_tracking"): 0.999 * LIM, (C, "robust", "rms_tracking"): 0.5 * LIM},
+         R),
+        ({(C, "mrac", "rms_tracking"): 1.001 * LIM, (C, "robust", "rms_tracking"): 0.5 * LIM},
+         P),
+        ({(C, "mrac", "rms_tracking"): 1.001 * LIM, (C, "robust", "rms_tracking"): 1.001 * LIM},
+         N),
+    ],
+    "Lambda = 0.5, rho = 10: robust MRAC has no high-frequency": [
+        ({(C, "robust", "hf_fraction"): 0.99 * HF_PRESENT, (C, "robust", "rms_tracking"): 1.0,
+          (C, "mrac", "rms_tracking"): 1.01}, R),
+        ({(C, "robust", "hf_fraction"): 1.01 * HF_PRESENT, (C, "robust", "rms_tracking"): 1.0,
+          (C, "mrac", "rms_tracking"): 1.01}, P),
+        ({(C, "robust", "hf_fraction"): 1.01 * HF_PRESENT, (C, "robust", "rms_tracking"): 1.0,
+          (C, "mrac", "rms_tracking"): 1.0}, N),
+    ],
+    "Larger uncertainty needs a larger control signal": [
+        ({(B, "mrac", "max_u"): 1.0, (C, "mrac", "max_u"): 1.01,
+          (B, "mrac", "hf_fraction"): 0.01, (C, "mrac", "hf_fraction"): 0.0151}, R),
+        ({(B, "mrac", "max_u"): 1.0, (C, "mrac", "max_u"): 1.01,
+          (B, "mrac", "hf_fraction"): 0.01, (C, "mrac", "hf_fraction"): 0.0149}, P),
+        ({(B, "mrac", "max_u"): 1.0, (C, "mrac", "max_u"): 1.0,
+          (B, "mrac", "hf_fraction"): 0.005, (C, "mrac", "hf_fraction"): 0.0099}, N),
+    ],
+    "Neither CRM nor robust MRAC": [
+        ({(C, "crm", "hf_fraction"): 0.99 * HF_PRESENT,
+          (C, "robust", "hf_fraction"): 0.99 * HF_PRESENT}, R),
+        ({(C, "crm", "hf_fraction"): 1.01 * HF_PRESENT,
+          (C, "robust", "hf_fraction"): 0.99 * HF_PRESENT}, P),
+        ({(C, "crm", "hf_fraction"): 1.01 * HF_PRESENT,
+          (C, "robust", "hf_fraction"): 1.01 * HF_PRESENT}, N),
+    ],
+    "CRM's reference model differs": [
+        ({(C, "crm", "max_ref_model_diff_first_10s"): 1.01 * DREF}, R),
+        ({(C, "crm", "max_ref_model_diff_first_10s"): 0.99 * DREF}, N),
+    ],
+    "Robust MRAC's transient performance": [
+        ({(C, "robust", "rms_tracking_original_ref"): 1.09,
+          (C, "crm", "rms_tracking_original_ref"): 1.0}, R),
+        ({(C, "robust", "rms_tracking_original_ref"): 1.11,
+          (C, "crm", "rms_tracking_original_ref"): 1.0}, P),
+        ({(C, "robust", "rms_tracking_original_ref"): 2.01,
+          (C, "crm", "rms_tracking_original_ref"): 1.0}, N),
+    ],
+    "High adaptive gains produce high-frequency oscillation": [
+        ({(SWEEP, "Lambda0.5-rho0.01", "hf_fraction"): 0.001,
+          (SWEEP, "Lambda0.5-rho100", "hf_fraction"): 1.01 * HF_PRESENT}, R),
+        ({(SWEEP, "Lambda0.5-rho0.01", "hf_fraction"): 0.001,
+          (SWEEP, "Lambda0.5-rho100", "hf_fraction"): 0.99 * HF_PRESENT}, P),
+        ({(SWEEP, "Lambda0.5-rho0.01", "hf_fraction"): 0.001,
+          (SWEEP, "Lambda0.5-rho100", "hf_fraction"): 0.001}, N),
+    ],
+}
+
+
+def _verdict(claims: list, prefix: str):
+    found = [c for c in claims if c.text.startswith(prefix)]
+    assert len(found) == 1, prefix
+    return found[0]
+
+
+@pytest.mark.parametrize("prefix,settings,expected", [
+    (prefix, settings, expected) for prefix, cases in CASES.items()
+    for settings, expected in cases])
+def test_verdict_rule_on_both_sides_of_its_threshold(design, prefix, settings, expected):
+    m = _metrics()
+    for where, value in settings.items():
+        _set(m, where, value)
+    assert _verdict(judge_claims(m, design.to_dict()), prefix).verdict == expected
+
+
+@pytest.mark.parametrize("prefix", list(CASES))
+def test_nan_in_an_input_makes_the_claim_not_evaluated(design, prefix):
+    settings, _ = CASES[prefix][0]
+    for where in settings:
+        m = _metrics()
+        for w, value in settings.items():
+            _set(m, w, value)
+        _set(m, where, float("nan"))
+        claim = _verdict(judge_claims(m, design.to_dict()), prefix)
+        assert claim.verdict == NOT_EVALUATED, (prefix, where)
+        assert where[2] in claim.why
+
+
+def test_every_run_based_claim_has_cases(design):
+    """Every claim that reads run metrics is in CASES (a new claim needs its cases)."""
+    claims = judge_claims(_metrics(), design.to_dict())
+    design_claims = 2  # Theorem 1 as printed, eq. 19 with the adaptive law's P
+    assert len(claims) == design_claims + len(CASES)
+    for prefix in CASES:
+        _verdict(claims, prefix)
+
+
+def test_design_claims_follow_the_design(design):
+    d = design.to_dict()
+    claims = judge_claims(_metrics(), d)
+    assert claims[0].verdict == N  # Theorem 1 as printed is degenerate (DESIGN.md 6)
+    d2 = copy.deepcopy(d)
+    d2["paper"]["theorem1_as_printed"]["degenerate"] = False
+    assert judge_claims(_metrics(), d2)[0].verdict == R
+    d2["paper"]["eq19_gamma_with_adaptive_law_P"] = {
+        k: 0.5 for k in d["paper"]["eq19_gamma_with_adaptive_law_P"]}
+    assert judge_claims(_metrics(), d2)[1].verdict == R
+    assert claims[1].verdict == N
