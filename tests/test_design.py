@@ -144,9 +144,9 @@ def test_theorem1_any_nonzero_krc_only_shrinks_nu(model, design):
                    [k, np.zeros((1, 1)), np.zeros((1, n)), -s.eps * np.eye(1)]])
     prob = cp.Problem(cp.Minimize(mu), [P >> 1e-7 * np.eye(n), 0.5 * (lmi + lmi.T) << 0])
     prob.solve(solver=cp.CLARABEL)
-    assert prob.status in (cp.OPTIMAL, cp.INFEASIBLE)
-    if prob.status == cp.OPTIMAL:
-        assert 1.0 / mu.value < design.theorem1.nu
+    # (K_rc scaled by 1/100: the paper's own gain makes the problem infeasible outright)
+    assert prob.status == cp.OPTIMAL  # measured: nu = 1/mu = 0.0618 < 0.2595
+    assert 1.0 / mu.value < design.theorem1.nu
 
 
 def test_synthesized_krc_against_independent_certificate(design):

@@ -407,6 +407,12 @@ def test_cli_simulate_writes_csv_and_plot(built, tmp_path):
     assert header[0] == "time" and "controller.u" in header and "plant.theta" in header
     assert len(out.read_text().splitlines()) == 502
     assert png.stat().st_size > 1000
+    # the file holds the master's result to the last digit (%.17g round-trips doubles)
+    csv = np.loadtxt(out, delimiter=",", skiprows=1)
+    ref = run_ssp(built / "ClosedLoop.ssp", scenario="lambda0.8-rho0.01", mode="mrac",
+                  stop_time=0.5).data
+    for i, name in enumerate(header):
+        np.testing.assert_array_equal(csv[:, i], ref[name], err_msg=name)
 
 
 @pytest.mark.parametrize("args,match", [

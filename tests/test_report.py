@@ -25,7 +25,7 @@ def ssp(built) -> Path:
     return built / "ClosedLoop.ssp"
 
 
-def test_reproduce_writes_the_report(ssp, tmp_path):
+def test_reproduce_writes_the_report(ssp, tmp_path, design):
     out = tmp_path / "report"
     res = subprocess.run(
         [sys.executable, "-m", "racfmu.cli", "reproduce", str(ssp), "--out", str(out),
@@ -54,6 +54,15 @@ def test_reproduce_writes_the_report(ssp, tmp_path):
     assert page.count("<img") == 18
     assert "How hf_fraction depends on the cutoff" in page
     assert "report:" in res.stdout and "claims:" in res.stdout
+    # the verdicts on the page are the rules applied to the metrics the page was made from
+    import re
+
+    from racfmu.report import judge_claims
+
+    shown = re.findall(r"<span class='(?:ok|part|no|na)'>([^<]+)</span>", page)
+    expected = judge_claims({**metrics, "beyond": beyond}, design.to_dict())
+    assert shown == [c.verdict for c in expected]
+    assert len(shown) == 15
 
 
 def test_metrics_regression(ssp, write_regression_data):
