@@ -9,6 +9,7 @@ import sysconfig
 import zipfile
 from pathlib import Path
 
+import numpy as np
 from fmpy import read_model_description
 
 C_HOST = Path(__file__).parent / "c_host" / "fmi2_host.c"
@@ -55,3 +56,27 @@ def run_plant(exe: Path, fmu: Path, unzip_dir: Path, env: dict[str, str],
            "0.001", ",".join(map(str, out)), f"{vr['u']}=0.01", f"{vr['Lambda']}=0.8"]
     res = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env)
     return res, out, vr
+
+
+def fmpy_rows(fmu_dir: Path, md, values: dict[int, float], out: list[int],
+              stop: float, h: float = 1e-3) -> np.ndarray:
+    """What the C host does, with fmpy's FMU2Slave in this process: ``values`` (value
+    reference -> Real) set in initialization mode, ``out`` read at every point k h."""
+    from fmpy.fmi2 import FMU2Slave
+
+    s = FMU2Slave(guid=md.guid, unzipDirectory=str(fmu_dir),
+                  modelIdentifier=md.coSimulation.modelIdentifier, instanceName="py")
+    s.instantiate()
+    s.setupExperiment(startTime=0.0, stopTime=stop)
+    s.enterInitializationMode()
+    s.setReal(list(values), list(values.values()))
+    s.exitInitializationMode()
+    n = round(stop / h)
+    rows = []
+    for k in range(n + 1):
+        rows.append(s.getReal(out))
+        if k < n:
+            s.doStep(k * h, h)
+    s.terminate()
+    s.freeInstance()
+    return np.array(rows)

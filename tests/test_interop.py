@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from chost import host_env, run_plant
+from chost import fmpy_rows, host_env, run_plant
 from fmpy import read_model_description
 from racfmu.check import (
     ALL_FMUS,
@@ -341,8 +341,6 @@ def test_plant_fmu_in_a_c_host_without_preload_matches_fmpy(built, c_host, tmp_p
     it instantiation fails with the Python error in the log, not a crash. With it the
     plant FMU (eq. 32-34) in the C host gives, bit for bit, what fmpy's FMU2Slave gives in
     this Python process; the host exits 0."""
-    from fmpy.fmi2 import FMU2Slave
-
     fmu, fmu_dir = built / "AircraftShortPeriod.fmu", tmp_path / "plant"
     bare = host_env(preload=False)  # no LD_PRELOAD, no PYTHONPATH
     res, _, _ = run_plant(c_host, fmu, fmu_dir, dict(bare, RACFMU_LIBPYTHON="/nonexistent.so"))
@@ -356,21 +354,7 @@ def test_plant_fmu_in_a_c_host_without_preload_matches_fmpy(built, c_host, tmp_p
     assert c_rows.shape == (2001, 4)
 
     md = read_model_description(str(fmu))
-    s = FMU2Slave(guid=md.guid, unzipDirectory=str(fmu_dir),
-                  modelIdentifier=md.coSimulation.modelIdentifier, instanceName="py")
-    s.instantiate()
-    s.setupExperiment(startTime=0.0, stopTime=2.0)
-    s.enterInitializationMode()
-    s.setReal([vr["u"], vr["Lambda"]], [0.01, 0.8])
-    s.exitInitializationMode()
-    rows = []
-    for k in range(2001):
-        rows.append(s.getReal(out))
-        if k < 2000:
-            s.doStep(k * 0.001, 0.001)
-    s.terminate()
-    s.freeInstance()
-    py_rows = np.array(rows)
+    py_rows = fmpy_rows(fmu_dir, md, {vr["u"]: 0.01, vr["Lambda"]: 0.8}, out, 2.0)
     np.testing.assert_array_equal(c_rows[:, 1:], py_rows)
     assert np.max(np.abs(py_rows[:, 1])) > 1e-4  # theta moved: not a trivial comparison
 
@@ -379,8 +363,6 @@ def test_controller_fmu_in_a_c_host_without_preload_matches_fmpy(built, c_host, 
     """The controller (eq. 2, 5-11) in the C host, no LD_PRELOAD: inputs held (r = 0.08,
     alpha = 0.01, theta = 0.02, q = 0), 1 s at 1 ms; u, xe and lambda_hat[1] equal fmpy's
     FMU2Slave bit for bit."""
-    from fmpy.fmi2 import FMU2Slave
-
     fmu, fmu_dir = built / "RobustAdaptiveController.fmu", tmp_path / "ctrl"
     with zipfile.ZipFile(fmu) as z:
         z.extractall(fmu_dir)
@@ -395,19 +377,6 @@ def test_controller_fmu_in_a_c_host_without_preload_matches_fmpy(built, c_host, 
     assert res.returncode == 0, res.stderr[-2000:]
     c_rows = np.loadtxt(res.stdout.splitlines()[1:], delimiter=",")
 
-    s = FMU2Slave(guid=md.guid, unzipDirectory=str(fmu_dir),
-                  modelIdentifier=md.coSimulation.modelIdentifier, instanceName="py")
-    s.instantiate()
-    s.setupExperiment(startTime=0.0, stopTime=1.0)
-    s.enterInitializationMode()
-    s.setReal([vr[k] for k in held], list(held.values()))
-    s.exitInitializationMode()
-    rows = []
-    for k in range(1001):
-        rows.append(s.getReal(out))
-        if k < 1000:
-            s.doStep(k * 0.001, 0.001)
-    s.terminate()
-    s.freeInstance()
-    np.testing.assert_array_equal(c_rows[:, 1:], np.array(rows))
+    rows = fmpy_rows(fmu_dir, md, {vr[k]: v for k, v in held.items()}, out, 1.0)
+    np.testing.assert_array_equal(c_rows[:, 1:], rows)
     assert abs(rows[-1][1]) > 0.01  # xe integrated r - theta: not a trivial comparison
