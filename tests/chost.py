@@ -30,8 +30,10 @@ def compile_host(dest_dir: Path) -> Path | None:
 
 
 def host_env(preload: bool = True) -> dict[str, str]:
-    """The environment the README gives a non-Python host: libpython preloaded and the
-    venv's packages (numpy) on the embedded interpreter's path."""
+    """A non-Python host's environment: the venv's packages (numpy) on the embedded
+    interpreter's path and, with ``preload``, libpython in LD_PRELOAD (no longer needed:
+    kept to show that a host that still preloads it works too); without ``preload``
+    neither variable is set."""
     env = {k: v for k, v in os.environ.items() if k not in ("LD_PRELOAD", "PYTHONPATH")}
     if preload:
         lib = Path(sysconfig.get_config_var("LIBDIR")) / sysconfig.get_config_var("LDLIBRARY")

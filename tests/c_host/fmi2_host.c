@@ -2,8 +2,8 @@
  * fmi2_host: a minimal FMI 2.0 co-simulation host in C, with no Python in it.
  *
  * It checks what the README tells the user of a non-Python host: the FMU's
- * binary takes Python's symbols from the host process (so libpython must be
- * preloaded), and the embedded interpreter needs numpy on its path.
+ * binary loads libpython itself (no LD_PRELOAD), and the embedded interpreter
+ * needs numpy on its path (PYTHONPATH).
  *
  * usage: fmi2_host DIR MODEL GUID STOP STEP OUT_VRS [VR=VALUE ...]
  *   DIR      the unzipped FMU
