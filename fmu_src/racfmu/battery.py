@@ -56,7 +56,6 @@ class _Run:
                                modelIdentifier=cs.modelIdentifier, instanceName=name)
         self._log = log
         self._callbacks: Any = None
-        self.vars = {v.name: v for v in self.md.modelVariables}
         de = self.md.defaultExperiment
         self.h = float(de.stepSize) if de is not None and de.stepSize else 1e-3
         self.t0 = float(de.startTime) if de is not None and de.startTime else 0.0

@@ -488,15 +488,19 @@ fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String guid,
     return s;
 }
 
+static void drop_state(Instance *s, State *st)
+{
+    State **p = &s->states;
+    while (*p != NULL && *p != st) p = &(*p)->next;
+    if (*p == st) *p = st->next;
+    inner_api.FreeFMUstate(s->inner, &st->inner);
+    st->magic = 0;
+    free(st);
+}
+
 static void free_states(Instance *s)
 {
-    while (s->states != NULL) {
-        State *st = s->states;
-        s->states = st->next;
-        inner_api.FreeFMUstate(s->inner, &st->inner);
-        st->magic = 0;
-        free(st);
-    }
+    while (s->states != NULL) drop_state(s, s->states);
 }
 
 void fmi2FreeInstance(fmi2Component c)
@@ -699,16 +703,6 @@ static State *new_state(Instance *s, fmi2FMUstate inner)
     st->next = s->states;
     s->states = st;
     return st;
-}
-
-static void drop_state(Instance *s, State *st)
-{
-    State **p = &s->states;
-    while (*p != NULL && *p != st) p = &(*p)->next;
-    if (*p == st) *p = st->next;
-    inner_api.FreeFMUstate(s->inner, &st->inner);
-    st->magic = 0;
-    free(st);
 }
 
 fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *out)
