@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: venv test tools demo fmus check bench soak lint clean
+.PHONY: venv test tools demo fmus check bench soak lint clean mutation
 
 venv: $(STAMP)
 
@@ -31,7 +31,7 @@ demo: venv fmus
 	$(BIN)/racfmu design
 	$(BIN)/racfmu reproduce build/ClosedLoop.ssp --out build/report
 
-FMU_DEPS := $(wildcard fmu_src/*.py fmu_src/racfmu/*.py fmu_src/shim/*.c ssp/*.ssd ssp/resources/*.ssv models/gtm_m08_30kft/*)
+FMU_DEPS := $(shell find fmu_src -name '*.py' -o -name '*.c') $(wildcard ssp/*.ssd ssp/resources/*.ssv models/gtm_m08_30kft/*)
 
 fmus: build/ClosedLoop.ssp
 
@@ -53,3 +53,7 @@ soak: venv fmus
 
 clean:
 	rm -rf build/*.fmu build/*.ssp build/*.csv build/*.png build/report build/cross-check
+
+# mutmut over the equations, certificates, metrics and verdict rules (tests/mutation/run.py)
+mutation: venv
+	$(BIN)/python tests/mutation/run.py

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 from chost import compile_host
 from racfmu.design import run_design
-from racfmu.fmubuild import build_all
+from racfmu.fmi.build import build_all
 from racfmu.model import DEFAULT_MODEL_DIR, load_model
 
 

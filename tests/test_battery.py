@@ -20,9 +20,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from racfmu import core
-from racfmu.battery import CHECKS, run_battery
-from racfmu.fmubuild import FMU_NAMES
+from racfmu.fmi.battery import CHECKS, run_battery
+from racfmu.fmi.build import FMU_NAMES
+from racfmu.runtime import core
 from test_fmus import CTRL_OUT, Instance, drive_controller
 
 C_FMU = Path(__file__).parent / "c_fmu"

@@ -9,9 +9,10 @@ import numpy as np
 import pytest
 import reference_ct as ref
 import scipy.linalg as sla
-from racfmu import command, core, plant, simulate
 from racfmu.design import augment, lyapunov_P
 from racfmu.errors import ParameterError
+from racfmu.runtime import command, core, plant
+from racfmu.study import simulate
 
 
 @pytest.fixture(scope="module")
@@ -158,6 +159,39 @@ def test_square_wave_command():
         command.make_command(signal=9)
 
 
+@pytest.mark.parametrize("mode", [core.BASELINE, core.MRAC, core.ROBUST, core.CRM])
+def test_short_inprocess_loop_matches_continuous_time_every_mode(model, ctrl, mode):
+    """Every mode (eq. 2-7 baseline, eq. 8-10 MRAC, eq. 11 robust, CRM with l = 10 rad/s)
+    over 3 s at h = 1 ms and 0.5 ms against tests/reference_ct.py, every state of the
+    loop: x_p (eq. 1), x_e (eq. 3), x_m (eq. 5 or CRM), lambda_hat and theta_hat (eq. 10).
+    Holding u over h is a first-order error: x_p within 0.05 h (measured <= 0.012 h), the
+    other states within 5 % of their range + 1e-3 h (measured <= 2.8 %: lambda_hat[4] in
+    robust mode, whose estimates stay small; robust MRAC keeps theta_hat
+    near 1e-5), and halving h must halve the error of theta
+    (ratio 1.6-2.4). The short twin of the 40-s test below, fast enough for make mutation."""
+    crm = 10.0 if mode == core.CRM else 0.0
+    cfg = ctrl(mode=mode, crm_gain=crm)
+    setup = simulate.LoopSetup(cfg, plant.plant_from_model(model.plant, Lambda=0.6),
+                               command.make_command())
+    errs = {}
+    for h in (1e-3, 5e-4):
+        res = simulate.run(setup, 3.0, h)
+        z = ref.solve(0.6, 1.0, mode == core.ROBUST, res["time"], mode=mode, crm_gain=crm)
+        for i, col in enumerate(("alpha", "theta", "q")):
+            err = np.max(np.abs(res[col] - z[:, i]))
+            assert err < 0.05 * h, (col, h, err)
+        errs[h] = np.max(np.abs(res["theta"] - z[:, 1]))
+        cols = ["xe"] + [f"xm[{i}]" for i in range(1, 5)] + \
+            [f"lambda_hat[{i}]" for i in range(1, 5)] + ["theta_hat[1]", "theta_hat[2]"]
+        for k, col in enumerate(cols, start=3):
+            scale = np.max(np.abs(z[:, k]))
+            assert (scale == 0) == (mode == core.BASELINE and k >= 8), (col, scale)
+            dev = np.max(np.abs(res[col] - z[:, k]))
+            assert dev <= 0.05 * scale + 1e-3 * h, (col, h, dev, scale)
+    assert 1.6 < errs[1e-3] / errs[5e-4] < 2.4, errs
+
+
+@pytest.mark.slow
 @pytest.mark.parametrize("Lam,rho,robust", [(0.8, 0.01, False), (0.5, 10.0, True)])
 def test_inprocess_loop_matches_continuous_time_solution(model, ctrl, Lam, rho, robust):
     """Fixed-step loop (h = 1 ms, u held over each step) vs an independent solve_ivp of

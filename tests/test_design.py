@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 from racfmu.design import (
@@ -16,8 +18,8 @@ from racfmu.design import (
     synthesize_krc,
     ultimate_bound,
 )
+from racfmu.design.norms import hinf_norm, hinf_norm_sweep, sigma_max
 from racfmu.errors import ModelError, UncontrollableError
-from racfmu.norms import hinf_norm, hinf_norm_sweep, sigma_max
 
 PAPER_KX = np.array([-0.7406, 1.1521, 0.7718, -0.5157])
 PAPER_KRC = np.array([17.9856, 251.507, 56.988, -181.7316])
@@ -64,7 +66,7 @@ def test_paper_kx_gives_hurwitz_Am(model):
 def test_non_hurwitz_Am_is_rejected(model):
     p = model.plant
     aug = augment(p.Ap, p.Bp, p.Cp)
-    with pytest.raises(ModelError, match="not Hurwitz"):
+    with pytest.raises(ModelError, match="Kx: expected A_m = A \\+ B Kx\\^T Hurwitz"):
         reference_matrix(aug, np.zeros(4))
 
 
@@ -232,3 +234,116 @@ def test_sweep_is_a_lower_bound_of_bisection(design):
     b, _ = hinf_norm_sweep(design.Am, B, np.eye(4))
     assert b <= a * (1 + 1e-9)
     assert b == pytest.approx(a, rel=1e-6)
+
+
+def test_certify_gain_closed_form():
+    """eq. 15 measured on a diagonal loop: A_m = diag(-2, -0.5), B = e1, K_rc = [-1, 0]
+    gives A_m + Lambda B K_rc = diag(-2 - Lambda, -0.5), so (sI - A_cl)^-1 B = [1/(s + 2 +
+    Lambda), 0]: the norm is 1/(2 + Lambda), largest at Lambda_min = 0.5 (0.4, at w = 0);
+    the fastest pole is 2 + Lambda_max = 3. A destabilizing gain is reported unstable."""
+    Am, B = np.diag([-2.0, -0.5]), np.array([[1.0], [0.0]])
+    cert = certify_gain(Am, B, np.array([-1.0, 0.0]), (0.5, 1.0))
+    assert cert.hinf_norm == pytest.approx(0.4, rel=1e-7)
+    assert cert.hinf_norm_sweep == pytest.approx(0.4, rel=1e-6)
+    assert cert.worst_Lambda == 0.5 and cert.omega_peak == pytest.approx(0.0, abs=1e-6)
+    assert cert.stable and cert.fastest_pole == pytest.approx(3.0)
+    assert cert.eigenvalues == {"Lambda_min": [[-2.5, 0.0], [-0.5, 0.0]],
+                                "Lambda_max": [[-3.0, 0.0], [-0.5, 0.0]]}
+    # K_rc = [2.5, 0]: A_cl[0, 0] = -2 + 2.5 Lambda is stable at 0.5, unstable at 1
+    assert not certify_gain(Am, B, np.array([2.5, 0.0]), (0.5, 1.0)).stable
+
+
+@pytest.mark.parametrize("Lambda_range,valid", [((0.5, 1.0), True), ((0.5, 2.0), False)])
+def test_ultimate_bound_closed_form(Lambda_range, valid):
+    """eq. 25-31 on a diagonal loop: A_m = -2 I, B = e1, K_rc = [-1, 0], P = diag(1, 3):
+    Q = -(A_cl^T P + P A_cl) = diag(2 (2 + Lambda), 12), lambda_min(Q) = 5 at Lambda = 0.5;
+    alpha = 2 lambda_max(P) d0 / lambda_min(Q) (eq. 27), c0 = sigma (lt^2/rho_l + tt^2/rho_t),
+    beta = sqrt((lambda_max(P) alpha^2 + c0) / lambda_min(P)) (eq. 31). With K_rc = [1, 0]
+    and Lambda up to 2, Q[0, 0] = 2 (2 - Lambda) reaches 0: not positive definite, no bound."""
+    Am, B, P = -2.0 * np.eye(2), np.array([[1.0], [0.0]]), np.diag([1.0, 3.0])
+    k = np.array([-1.0, 0.0]) if valid else np.array([1.0, 0.0])
+    d0, lt, tt, sigma, rl, rt = 0.3, 0.7, 1.1, 1.5, 2.0, 4.0
+    out = ultimate_bound(P, Am, B, k, Lambda_range, d0, lt, tt, sigma, rl, rt)
+    assert out["lambda_max_P"] == 3.0 and out["lambda_min_P"] == 1.0
+    assert (out["d0"], out["lambda_tilde_0"], out["theta_tilde_0"]) == (d0, lt, tt)
+    assert (out["sigma"], out["rho_lambda"], out["rho_theta"]) == (sigma, rl, rt)
+    assert out["valid"] is valid
+    if not valid:
+        assert out["lambda_min_Q"] == pytest.approx(0.0, abs=1e-12)
+        assert out["alpha"] is None and out["beta"] is None and out["c0"] is None
+        return
+    assert out["lambda_min_Q"] == pytest.approx(5.0)
+    alpha = 2 * 3.0 * d0 / 5.0
+    c0 = sigma * lt**2 / rl + sigma * tt**2 / rt
+    assert out["alpha"] == pytest.approx(alpha)
+    assert out["c0"] == pytest.approx(c0)
+    assert out["beta"] == pytest.approx(math.sqrt((3.0 * alpha**2 + c0) / 1.0))
+
+
+@pytest.mark.parametrize("P_source", ["lyapunov", "lmi"])
+def test_run_design_with_lqr_kx_and_q_p(model, P_source):
+    """The whole design (eq. 4-7, 10, 15-21, 25-31) from non-default settings, checked
+    with scipy's own solvers: K_x = -R^-1 B^T X of the CARE (eq. 7, the paper's sign),
+    A_m = A + B K_x^T (eq. 5), P solves A_m^T P + P A_m = -q_P I (eq. 10) or is the
+    synthesis' X^-1, and to_dict() reports those numbers and the ultimate bound of the P in use."""
+    import dataclasses
+
+    import scipy.linalg as sla
+    from racfmu.design import parameter_error_bounds, run_design
+
+    s = dataclasses.replace(model.design, baseline_source="lqr", q_P=4.0, P_source=P_source)
+    d = run_design(dataclasses.replace(model, design=s))
+    aug = augment(model.plant.Ap, model.plant.Bp, model.plant.Cp)
+    Q = np.diag(s.Q) if np.ndim(s.Q) == 1 else s.Q
+    X = sla.solve_continuous_are(aug.A, aug.B, Q, np.array([[s.R]]))
+    Kx = -(aug.B.T @ X / s.R).ravel()
+    np.testing.assert_allclose(d.Kx, Kx, rtol=1e-8)
+    np.testing.assert_allclose(d.Am, aug.A + aug.B @ Kx.reshape(1, -1), rtol=1e-8, atol=1e-12)
+    if P_source == "lyapunov":
+        P = sla.solve_continuous_lyapunov(d.Am.T, -4.0 * np.eye(4))
+    else:
+        P = d.synthesis.P
+    np.testing.assert_allclose(d.P, P, rtol=1e-8, atol=1e-12)
+    j = d.to_dict()
+    assert (j["Kx_source"], j["P_source"]) == ("lqr", P_source)
+    np.testing.assert_allclose(j["Kx"], Kx, rtol=1e-8)
+    np.testing.assert_allclose(j["P"], P, rtol=1e-8, atol=1e-12)
+    np.testing.assert_allclose(j["Krc"], d.synthesis.Krc)
+    ev = np.linalg.eigvals(d.Am)
+    np.testing.assert_allclose(sorted(z[0] for z in j["Am_eigenvalues"]), sorted(ev.real))
+    assert j["Lambda_range"] == list(s.Lambda_range)
+    assert j["paper"]["Krc"] == s.Krc_paper.tolist()
+    lt, tt = parameter_error_bounds(model.plant, Kx, s)
+    p = model.plant
+    for key, (PP, k) in {"synthesized_Krc_with_adaptive_law_P": (P, d.synthesis.Krc),
+                         "paper_Krc_with_adaptive_law_P": (P, s.Krc_paper),
+                         "synthesized_Krc_with_its_P": (d.synthesis.P, d.synthesis.Krc)}.items():
+        want = ultimate_bound(PP, d.Am, aug.B, k, s.Lambda_range, p.d0, lt, tt, s.sigma,
+                              s.rho_lambda, s.rho_theta)
+        got = j["ultimate_bound"][key]
+        assert got.keys() == want.keys(), key
+        for name, value in want.items():
+            assert got[name] == (value if isinstance(value, bool) or value is None
+                                 else pytest.approx(value, rel=1e-9)), (key, name)
+    cert = certify_gain(d.Am, aug.B, d.synthesis.Krc, s.Lambda_range)
+    assert j["hinf_norm"] == cert.hinf_norm and j["certificate"]["stable"] == cert.stable
+    assert j["gamma"] == pytest.approx(
+        gain_lmi_gamma(d.Am, aug.B, d.synthesis.Krc, s.Lambda_range, s)[0], rel=1e-6)
+    assert j["paper"]["gamma"] == pytest.approx(
+        gain_lmi_gamma(d.Am, aug.B, s.Krc_paper, s.Lambda_range, s)[0], rel=1e-6)
+    assert j["paper"]["eq19_gamma_with_adaptive_law_P"] == {
+        f"Lambda={lam:g}": eq19_gamma(P, d.Am + lam * aug.B @ s.Krc_paper.reshape(1, -1), aug.B)
+        for lam in s.Lambda_range}
+
+
+@pytest.mark.parametrize("k1,nu", [(0.0, 0.2), (0.2, 0.12), (0.6, None)])
+def test_eq16_nu_max_by_hand(k1, nu):
+    """eq. 16/17 by hand on a 2x2 example: A_m = [[-1, 2], [0, -3]] (not symmetric),
+    P = I, B = e1, eps = 0.5, K_rc = [k1, 0]: N = A_m^T + A_m + I + K_rc^T K_rc / eps =
+    [[-1 + 2 k1^2, 2], [2, -5]]. k1 = 0: det 1, nu = 1 / [(-N)^-1]_11 = 1/5; k1 = 0.2:
+    det 0.6, nu = 0.6 / 5; k1 = 0.6: det < 0, largest eigenvalue 0.45 (indefinite: None)."""
+    from racfmu.design import eq16_nu_max
+
+    Am = np.array([[-1.0, 2.0], [0.0, -3.0]])
+    got = eq16_nu_max(np.eye(2), Am, np.array([[1.0], [0.0]]), np.array([k1, 0.0]), 0.5)
+    assert got == (None if nu is None else pytest.approx(nu, rel=1e-12))

@@ -16,9 +16,10 @@ import pytest
 from fmpy import extract, read_model_description
 from fmpy.fmi2 import FMU2Slave
 from fmpy.validation import validate_fmu
-from racfmu import command, core, plant, simulate
 from racfmu.cosim import logging_callbacks, run_ssp
-from racfmu.fmubuild import FMU_NAMES
+from racfmu.fmi.build import FMU_NAMES
+from racfmu.runtime import command, core, plant
+from racfmu.study import simulate
 
 
 class Instance:

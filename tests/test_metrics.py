@@ -6,7 +6,13 @@ import math
 
 import numpy as np
 import pytest
-from racfmu.metrics import HF_CUTOFF, hf_fraction, power_spectrum, run_metrics, total_variation
+from racfmu.study.metrics import (
+    HF_CUTOFF,
+    hf_fraction,
+    power_spectrum,
+    run_metrics,
+    total_variation,
+)
 
 
 def test_total_variation_of_a_ramp_is_its_rise():

@@ -13,9 +13,9 @@ import sys
 from pathlib import Path
 
 import pytest
-from racfmu.metrics import METRIC_NAMES
-from racfmu.report import collect_metrics
-from racfmu.reproduce import SCENARIOS, run_study, study_jobs
+from racfmu.study.metrics import METRIC_NAMES
+from racfmu.study.report import collect_metrics
+from racfmu.study.reproduce import SCENARIOS, run_study, study_jobs
 
 REF = Path(__file__).parent / "data" / "metrics_5s.json"
 
@@ -57,7 +57,7 @@ def test_reproduce_writes_the_report(ssp, tmp_path, design):
     # the verdicts on the page are the rules applied to the metrics the page was made from
     import re
 
-    from racfmu.report import judge_claims
+    from racfmu.study.report import judge_claims
 
     shown = re.findall(r"<span class='(?:ok|part|no|na)'>([^<]+)</span>", page)
     expected = judge_claims({**metrics, "beyond": beyond}, design.to_dict())
@@ -95,7 +95,7 @@ def _fake_metrics(value: float = 0.01) -> dict:
 def test_a_failed_run_makes_its_claims_not_evaluated(design):
     """Claims whose inputs come from a run that failed get "not evaluated" naming what is
     missing; claims that do not need it keep a verdict (DESIGN.md section 5)."""
-    from racfmu.report import NOT_EVALUATED, judge_claims
+    from racfmu.study.report import NOT_EVALUATED, judge_claims
 
     full = {sid: {mode: _fake_metrics() for mode in modes}
             for sid, (_, _, modes) in SCENARIOS.items()}

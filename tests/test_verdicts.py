@@ -1,4 +1,4 @@
-"""The verdict rules of the report (racfmu.report.judge_claims), each tested both ways.
+"""The verdict rules of the report (racfmu.study.report.judge_claims), each tested both ways.
 
 Synthetic metrics put each claim just inside and just outside its stated threshold; NaN
 in one of its inputs makes it "not evaluated". A judge that returned the same verdict for
@@ -11,9 +11,9 @@ import copy
 import math
 
 import pytest
-from racfmu.metrics import METRIC_NAMES
-from racfmu.report import HF_PRESENT, NOT_EVALUATED, judge_claims
-from racfmu.reproduce import SCENARIOS
+from racfmu.study.metrics import METRIC_NAMES
+from racfmu.study.report import HF_PRESENT, NOT_EVALUATED, judge_claims
+from racfmu.study.reproduce import SCENARIOS
 
 A, B, C = SCENARIOS  # lambda0.8-rho0.01, lambda0.8-rho1, lambda0.5-rho10
 SWEEP = "sweep"
@@ -31,6 +31,15 @@ def _metrics() -> dict:
     m["beyond"] = {"rho_sweep": {k: {"mrac": dict(one)} for k in
                                  ("Lambda0.5-rho0.01", "Lambda0.5-rho100")}, "failed": {}}
     return m
+
+
+def _design() -> dict:
+    """The design numbers the claims read (synthetic; the real design is in the last test)."""
+    return {"paper": {"theorem1_as_printed": {"Krc_norm": 0.0, "nu": 0.1, "gamma_inv_sq": -1.0,
+                                              "degenerate": True},
+                      "eq19_gamma_with_adaptive_law_P": {"Lambda=0.5": None, "Lambda=1": None},
+                      "hinf_norm": 0.01, "gamma": 0.02},
+            "ultimate_bound": {"paper_Krc_with_adaptive_law_P": {"lambda_min_Q": -1.0}}}
 
 
 def _set(m: dict, where: tuple, value: float) -> None:
@@ -140,6 +149,73 @@ CASES: dict[str, list[tuple[dict, str]]] = {
 }
 
 
+#: Cases exactly on a threshold: they fix which side of it is inclusive (>= vs >), and their
+#: denominators are not 1, so a ratio computed as a product gives another verdict.
+BOUNDARY: dict[str, list[tuple[dict, str]]] = {
+    "rho = 0.01: robust MRAC tracks": [
+        ({(A, "mrac", "rms_tracking"): 1.5, (A, "robust", "rms_tracking"): 0.5}, R),
+        ({(A, "mrac", "rms_tracking"): 0.75, (A, "robust", "rms_tracking"): 0.5}, P),
+    ],
+    "rho = 0.01: state errors": [
+        ({(A, "mrac", "rms_e"): 1.5, (A, "robust", "rms_e"): 0.5}, R),
+        ({(A, "mrac", "rms_e"): 0.75, (A, "robust", "rms_e"): 0.5}, P),
+        ({(A, "mrac", "rms_e"): 0.8, (A, "robust", "rms_e"): 0.5}, P),
+    ],
+    "Raising rho from 0.01 to 1": [
+        ({(A, "mrac", "rms_tracking"): 0.5, (B, "mrac", "rms_tracking"): 0.35}, R),
+        ({(A, "mrac", "rms_tracking"): 0.5, (B, "mrac", "rms_tracking"): 0.5}, N),
+    ],
+    "Higher adaptive gains decrease the state errors": [
+        ({(A, "mrac", "rms_e"): 0.5, (A, "robust", "rms_e"): 0.25,
+          (B, "mrac", "rms_e"): 0.4, (B, "robust", "rms_e"): 0.2}, R),
+        ({(A, "mrac", "rms_e"): 0.5, (A, "robust", "rms_e"): 0.25,
+          (B, "mrac", "rms_e"): 0.4, (B, "robust", "rms_e"): 0.25}, P),
+    ],
+    "rho = 1: high-frequency oscillation arises": [
+        ({(A, "mrac", "hf_fraction"): 0.001, (B, "mrac", "hf_fraction"): HF_PRESENT,
+          (B, "robust", "hf_fraction"): 0.0}, N),  # not above HF_PRESENT
+        ({(A, "mrac", "hf_fraction"): 0.01, (B, "mrac", "hf_fraction"): 0.02,
+          (B, "robust", "hf_fraction"): 0.0}, N),  # exactly twice: not more
+        ({(A, "mrac", "hf_fraction"): 0.005, (B, "mrac", "hf_fraction"): 0.02,
+          (B, "robust", "hf_fraction"): 0.01}, P),  # exactly half: not less
+    ],
+    "Lambda = 0.5, rho = 10: both controllers track": [
+        ({(C, "mrac", "rms_tracking"): LIM, (C, "robust", "rms_tracking"): 0.5 * LIM}, P),
+    ],
+    "Lambda = 0.5, rho = 10: robust MRAC has no high-frequency": [
+        ({(C, "robust", "hf_fraction"): HF_PRESENT, (C, "robust", "rms_tracking"): 0.5,
+          (C, "mrac", "rms_tracking"): 0.75}, P),
+        ({(C, "robust", "hf_fraction"): 0.0, (C, "robust", "rms_tracking"): 0.5,
+          (C, "mrac", "rms_tracking"): 0.5}, P),
+    ],
+    "Larger uncertainty needs a larger control signal": [
+        ({(B, "mrac", "max_u"): 0.5, (C, "mrac", "max_u"): 0.75,
+          (B, "mrac", "hf_fraction"): 0.02, (C, "mrac", "hf_fraction"): 0.03}, P),
+        ({(B, "mrac", "max_u"): 0.5, (C, "mrac", "max_u"): 0.75,
+          (B, "mrac", "hf_fraction"): 0.5 * HF_PRESENT, (C, "mrac", "hf_fraction"): HF_PRESENT},
+         P),
+    ],
+    "Neither CRM nor robust MRAC": [
+        ({(C, "crm", "hf_fraction"): HF_PRESENT, (C, "robust", "hf_fraction"): 0.0}, P),
+        ({(C, "crm", "hf_fraction"): 0.0, (C, "robust", "hf_fraction"): HF_PRESENT}, P),
+    ],
+    "CRM's reference model differs": [
+        ({(C, "crm", "max_ref_model_diff_first_10s"): DREF}, N),
+    ],
+    "Robust MRAC's transient performance": [
+        ({(C, "robust", "rms_tracking_original_ref"): 0.55,
+          (C, "crm", "rms_tracking_original_ref"): 0.5}, R),
+        ({(C, "robust", "rms_tracking_original_ref"): 1.0,
+          (C, "crm", "rms_tracking_original_ref"): 0.5}, P),
+    ],
+    "High adaptive gains produce high-frequency oscillation": [
+        ({(SWEEP, "Lambda0.5-rho0.01", "hf_fraction"): 0.5,
+          (SWEEP, "Lambda0.5-rho100", "hf_fraction"): 0.5}, P),
+        ({(SWEEP, "Lambda0.5-rho0.01", "hf_fraction"): 0.0,
+          (SWEEP, "Lambda0.5-rho100", "hf_fraction"): HF_PRESENT}, P),
+    ],
+}
+
 def _verdict(claims: list, prefix: str):
     found = [c for c in claims if c.text.startswith(prefix)]
     assert len(found) == 1, prefix
@@ -147,31 +223,31 @@ def _verdict(claims: list, prefix: str):
 
 
 @pytest.mark.parametrize("prefix,settings,expected", [
-    (prefix, settings, expected) for prefix, cases in CASES.items()
-    for settings, expected in cases])
-def test_verdict_rule_on_both_sides_of_its_threshold(design, prefix, settings, expected):
+    (prefix, settings, expected) for table in (CASES, BOUNDARY)
+    for prefix, cases in table.items() for settings, expected in cases])
+def test_verdict_rule_on_both_sides_of_its_threshold(prefix, settings, expected):
     m = _metrics()
     for where, value in settings.items():
         _set(m, where, value)
-    assert _verdict(judge_claims(m, design.to_dict()), prefix).verdict == expected
+    assert _verdict(judge_claims(m, _design()), prefix).verdict == expected
 
 
 @pytest.mark.parametrize("prefix", list(CASES))
-def test_nan_in_an_input_makes_the_claim_not_evaluated(design, prefix):
+def test_nan_in_an_input_makes_the_claim_not_evaluated(prefix):
     settings, _ = CASES[prefix][0]
     for where in settings:
         m = _metrics()
         for w, value in settings.items():
             _set(m, w, value)
         _set(m, where, float("nan"))
-        claim = _verdict(judge_claims(m, design.to_dict()), prefix)
+        claim = _verdict(judge_claims(m, _design()), prefix)
         assert claim.verdict == NOT_EVALUATED, (prefix, where)
         assert where[2] in claim.why
 
 
-def test_every_run_based_claim_has_cases(design):
+def test_every_run_based_claim_has_cases():
     """Every claim that reads run metrics is in CASES (a new claim needs its cases)."""
-    claims = judge_claims(_metrics(), design.to_dict())
+    claims = judge_claims(_metrics(), _design())
     design_claims = 2  # Theorem 1 as printed, eq. 19 with the adaptive law's P
     assert len(claims) == design_claims + len(CASES)
     for prefix in CASES:

@@ -14,8 +14,8 @@ import sys
 from collections.abc import Callable, Sequence
 from typing import Any
 
-from . import __version__
-from .errors import RacfmuError
+from racfmu import __version__
+from racfmu.errors import RacfmuError
 
 logger = logging.getLogger("racfmu")
 
@@ -78,8 +78,8 @@ def _design_summary(d: dict[str, Any]) -> str:
 
 def cmd_design(args: argparse.Namespace) -> int:
     """``racfmu design``: run the offline design and print or emit JSON."""
-    from .design import run_design
-    from .model import load_model
+    from racfmu.design import run_design
+    from racfmu.model import load_model
 
     design = run_design(load_model(args.model_dir), solver=args.solver).to_dict()
     if args.json:
@@ -92,7 +92,7 @@ def cmd_design(args: argparse.Namespace) -> int:
 
 def cmd_build(args: argparse.Namespace) -> int:
     """``racfmu build``: the three FMUs and ClosedLoop.ssp (what ``make fmus`` runs)."""
-    from .fmubuild import build_all
+    from racfmu.fmi.build import build_all
 
     for path in build_all(args.out_dir):
         sys.stdout.write(f"{path}\n")
@@ -139,7 +139,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     """``racfmu simulate``: co-simulate ClosedLoop.ssp with the fmpy master."""
     from pathlib import Path
 
-    from .cosim import run_ssp, write_csv
+    from racfmu.cosim import run_ssp, write_csv
 
     out = Path(args.out)
     for what, f in (("--out", out), ("--plot", Path(args.plot) if args.plot else None)):
@@ -157,7 +157,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     write_csv(out, res.data)
     logger.info("wrote %s (%d rows)", out, len(res.data))
     if args.plot:
-        from .plots import plot_run
+        from racfmu.study.plots import plot_run
 
         plot_run(res.data, Path(args.plot), title=f"{label}, h = {res.step_size:g} s")
     sys.stdout.write(f"{out}\n")
@@ -169,10 +169,10 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     import time
     from pathlib import Path
 
-    from .design import run_design
-    from .model import load_model
-    from .report import summary_table, write_report
-    from .reproduce import run_study, study_jobs
+    from racfmu.design import run_design
+    from racfmu.model import load_model
+    from racfmu.study.report import summary_table, write_report
+    from racfmu.study.reproduce import run_study, study_jobs
 
     t0 = time.perf_counter()
     ssp = Path(args.ssp)
@@ -202,7 +202,7 @@ def cmd_check(args: argparse.Namespace) -> int:
     """``racfmu check``: compliance of the built FMUs and SSP, and cross-check artifacts."""
     from pathlib import Path
 
-    from .check import check_build, write_cross_check
+    from racfmu.fmi.check import check_build, write_cross_check
 
     if args.battery:
         if args.leak_limit is not None:  # read by the battery's child processes
@@ -227,7 +227,7 @@ def _battery(fmus: list[str], checks: str | None) -> int:
     """``racfmu check --battery FMU ...``: the reliability battery on any FMI 2.0 CS FMU."""
     from pathlib import Path
 
-    from .battery import CHECKS, run_battery
+    from racfmu.fmi.battery import CHECKS, run_battery
 
     names = checks.split(",") if checks else list(CHECKS)
     unknown = [n for n in names if n not in CHECKS]

@@ -30,9 +30,9 @@ from xml.etree import ElementTree as ET
 
 import numpy as np
 
-from .core import MODE_NAMES
-from .errors import RacfmuError
-from .simulate import n_steps
+from racfmu.errors import RacfmuError
+from racfmu.runtime.common import n_steps
+from racfmu.runtime.core import MODE_NAMES
 
 logger = logging.getLogger(__name__)
 

@@ -30,3 +30,7 @@ class ParameterError(RacfmuError, ValueError):
 
 class Diverged(RacfmuError, ArithmeticError):
     """The closed loop went unstable (a state overflowed): a result, not a failure."""
+
+
+class NotHurwitzError(ParameterError, ModelError):
+    """A_m = A + B K_x^T is not Hurwitz (eq. 5/7): a bad Kx, in a model file or an FMU."""

@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from .errors import ModelError
+from racfmu.errors import ModelError
 
 if sys.version_info >= (3, 11):
     import tomllib

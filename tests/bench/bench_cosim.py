@@ -2,7 +2,7 @@
 
 The paper's 120 s scenario at h = 1 ms, three ways in one run:
 1. through the FMUs and ClosedLoop.ssp with `racfmu simulate` (our fmpy master);
-2. in-process with the core (racfmu.simulate.run);
+2. in-process with the core (racfmu.study.simulate.run);
 3. a plain scipy solve_ivp of the continuous-time closed loop (tests/reference_ct.py);
 and the per-call cost of each FMU's doStep.
 """
@@ -23,8 +23,9 @@ sys.path.insert(0, str(ROOT / "tests"))
 import reference_ct  # noqa: E402
 from fmpy import extract, read_model_description  # noqa: E402
 from fmpy.fmi2 import FMU2Slave  # noqa: E402
-from racfmu import command, core, plant, simulate  # noqa: E402
 from racfmu.model import load_model  # noqa: E402
+from racfmu.runtime import command, core, plant  # noqa: E402
+from racfmu.study import simulate  # noqa: E402
 
 SSP = ROOT / "build" / "ClosedLoop.ssp"
 T, H = 120.0, 1e-3
@@ -71,7 +72,7 @@ def main() -> None:
     reference_ct.solve(0.8, 1.0, True, np.arange(0, 120001) * H, rtol=1e-8)
     t_scipy = time.perf_counter() - t0
     print(f"  FMUs + SSP (racfmu simulate, incl. start-up, CSV)  {t_fmu:7.2f} s")
-    print(f"  in-process core (racfmu.simulate.run)            {t_core:7.2f} s")
+    print(f"  in-process core (racfmu.study.simulate.run)            {t_core:7.2f} s")
     print(f"  scipy solve_ivp DOP853, rtol 1e-8 (continuous)    {t_scipy:7.2f} s")
     ratio = t_fmu / t_scipy
     verdict = "met" if ratio <= 3 else "NOT met"

@@ -4,7 +4,7 @@
    communication steps of three FMUs), the resident set size sampled every simulated
    minute: growth over the run and per simulated hour.
 2. 500 instantiate/initialize/step/free cycles of each FMU on one loaded binary
-   (racfmu.battery's leak check): memory growth per cycle.
+   (racfmu.fmi.battery's leak check): memory growth per cycle.
 """
 
 from __future__ import annotations
@@ -14,8 +14,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from racfmu.battery import _Run, rss_bytes
 from racfmu.cosim import run_ssp
+from racfmu.fmi.battery import _Run, rss_bytes
 
 ROOT = Path(__file__).resolve().parents[2]
 BUILD = ROOT / "build"

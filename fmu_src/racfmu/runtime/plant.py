@@ -16,15 +16,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .core import (
+from racfmu.errors import ParameterError
+from racfmu.runtime import linear
+from racfmu.runtime.common import (
     Vec,
-    _check_array,
-    _check_scalar,
+    check_array,
     check_max_step,
+    check_scalar,
     regressor_values,
     substeps,
 )
-from .errors import ParameterError
 
 
 @dataclass(frozen=True)
@@ -81,18 +82,18 @@ def make_plant(
     d_scale: float = 1.0, max_step: float = 1e-3, tau_act: float = 0.0,
 ) -> PlantConfig:
     """Validate plant parameters; raises :class:`ParameterError` naming the bad one."""
-    Ap_ = _check_array("Ap", Ap, (3, 3) if np.ndim(Ap) != 2 else np.shape(Ap))
+    Ap_ = check_array("Ap", Ap, (3, 3) if np.ndim(Ap) != 2 else np.shape(Ap))
     n_p = Ap_.shape[0]
     if Ap_.shape != (n_p, n_p):
         raise ParameterError(f"Ap: expected a square matrix, got shape {Ap_.shape}")
-    Bp_ = _check_array("Bp", Bp, (n_p,))
-    th = _check_array("theta_p", theta_p, (len(regressor),))
-    lam = _check_scalar("Lambda", Lambda)
+    Bp_ = check_array("Bp", Bp, (n_p,))
+    th = check_array("theta_p", theta_p, (len(regressor),))
+    lam = check_scalar("Lambda", Lambda)
     if lam <= 0:
         raise ParameterError(f"Lambda: expected > 0, got {lam:g}")
-    ds = _check_scalar("d_scale", d_scale)
+    ds = check_scalar("d_scale", d_scale)
     hmax = check_max_step(max_step)
-    tau = _check_scalar("tau_act", tau_act, lo=0.0)
+    tau = check_scalar("tau_act", tau_act, lo=0.0)
     if len(disturbance) != n_p:
         raise ParameterError(f"disturbance: expected {n_p} components, got {len(disturbance)}")
     return PlantConfig(
@@ -142,20 +143,8 @@ def derivatives(cfg: PlantConfig, t: float, xp: Vec, u: float) -> Vec:
 
 def step(cfg: PlantConfig, t: float, xp: Vec, u: float, h: float) -> Vec:
     """Integrate eq. 32 over [t, t + h] with u held (RK4, equal substeps)."""
-    m = substeps(h, cfg.max_step)
-    dt = h / m
-    x = xp
-    for i in range(m):
-        ti = t + i * dt
-        k1 = derivatives(cfg, ti, x, u)
-        k2 = derivatives(cfg, ti + 0.5 * dt, tuple(a + 0.5 * dt * b for a, b in zip(x, k1)), u)
-        k3 = derivatives(cfg, ti + 0.5 * dt, tuple(a + 0.5 * dt * b for a, b in zip(x, k2)), u)
-        k4 = derivatives(cfg, ti + dt, tuple(a + dt * b for a, b in zip(x, k3)), u)
-        x = tuple(
-            a + dt / 6.0 * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
-            for a, b1, b2, b3, b4 in zip(x, k1, k2, k3, k4)
-        )
-    return x
+    return linear.rk4(lambda ti, x: derivatives(cfg, ti, x, u), t, xp, h,
+                      substeps(h, cfg.max_step))
 
 
 def plant_from_model(plant_data: object, *, Lambda: float | None = None, d_scale: float = 1.0,

@@ -1,6 +1,6 @@
 """FMU adapter: pitch-angle command r(t) (paper section 4: 5 deg square wave, pi/30 rad/s).
 
-A thin pythonfmu facade over :mod:`racfmu.command`.
+A thin pythonfmu facade over :mod:`racfmu.runtime.command`.
 """
 
 from __future__ import annotations
@@ -9,8 +9,9 @@ import math
 
 from pythonfmu import Fmi2Causality
 from pythonfmu.default_experiment import DefaultExperiment
-from racfmu import __version__, command
-from racfmu.fmu_support import AdapterSlave, check_package
+from racfmu import __version__
+from racfmu.fmi.slave import AdapterSlave, check_package
+from racfmu.runtime import command
 
 PACKAGE_DIGEST = "@@PACKAGE_DIGEST@@"  # replaced by build/build_fmus.py
 

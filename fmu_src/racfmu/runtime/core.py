@@ -18,18 +18,27 @@ with n = n_p + 1 and x = [x_p; x_e] (eq. 3).
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import ParameterError
+from racfmu.errors import ParameterError
+from racfmu.runtime import linear
+from racfmu.runtime.common import (  # noqa: F401  (re-exported: the step bookkeeping)
+    MAX_STEP_RANGE,
+    MAX_SUBSTEPS,
+    Vec,
+    check_array,
+    check_max_step,
+    check_scalar,
+    regressor_values,
+    substeps,
+)
 
 #: Modes of the ``mode`` parameter (DESIGN.md section 3).
 BASELINE, MRAC, ROBUST, CRM = 0, 1, 2, 3
 MODE_NAMES = {BASELINE: "baseline", MRAC: "mrac", ROBUST: "robust", CRM: "crm"}
 
-Vec = tuple[float, ...]
 
 
 @dataclass(frozen=True)
@@ -49,6 +58,8 @@ class ControllerConfig:
     PB : tuple of float, length n
         P B of the adaptive law (eq. 10).
     P : tuple of tuple of float, (n, n)
+    Br : tuple of float, length n
+        Command input of the reference model, [0; 1] (eq. 4/5).
     rho_lambda, rho_theta : float
         Adaptation gains, Gamma = rho I (eq. 10).
     crm_gain : float
@@ -67,6 +78,7 @@ class ControllerConfig:
     Krc: Vec
     PB: Vec
     P: tuple[Vec, ...]
+    Br: Vec
     rho_lambda: float
     rho_theta: float
     crm_gain: float
@@ -84,40 +96,6 @@ class ControllerConfig:
         return 1 + 2 * self.n + len(self.regressor)
 
 
-def _check_array(name: str, value: object, shape: tuple[int, ...]) -> np.ndarray:
-    arr = np.asarray(value, dtype=float)
-    if arr.shape != shape:
-        raise ParameterError(f"{name}: expected shape {shape}, got {arr.shape}")
-    bad = ~np.isfinite(arr)
-    if bad.any():
-        idx = tuple(int(i) + 1 for i in np.argwhere(bad)[0])
-        label = name + "[" + ",".join(str(i) for i in idx) + "]"
-        raise ParameterError(f"{label}: expected a finite number, got {arr[bad][0]}")
-    return arr
-
-
-def _check_scalar(name: str, value: float, *, lo: float | None = None) -> float:
-    x = float(value)
-    if not math.isfinite(x):
-        raise ParameterError(f"{name}: expected a finite number, got {x}")
-    if lo is not None and x < lo:
-        raise ParameterError(f"{name}: expected >= {lo:g}, got {x:g}")
-    return x
-
-
-def lyapunov_solve(Am: np.ndarray, q: float = 1.0) -> np.ndarray:
-    """Solve A_m^T P + P A_m = -q I with numpy only (Kronecker form).
-
-    Same equation as :func:`racfmu.design.lyapunov_P` (which uses scipy);
-    this one keeps the FMU runtime free of scipy.
-    """
-    n = Am.shape[0]
-    I = np.eye(n)
-    K = np.kron(I, Am.T) + np.kron(Am.T, I)
-    P = np.linalg.solve(K, (-q * I).reshape(-1, order="F")).reshape((n, n), order="F")
-    return 0.5 * (P + P.T)
-
-
 def make_controller(
     *, Ap: object, Bp: object, Cp: object, Kx: object, Krc: object,
     rho_lambda: float, rho_theta: float, mode: int = ROBUST, crm_gain: float = 0.0,
@@ -127,7 +105,8 @@ def make_controller(
     """Validate parameters and build a :class:`ControllerConfig`.
 
     Forms A, B of eq. 4 from the nominal plant, A_m = A + B K_x^T (eq. 5/7)
-    and, when ``P`` is None, P from A_m^T P + P A_m = -I.
+    and, when ``P`` is None, P from A_m^T P + P A_m = -I (all in
+    :mod:`racfmu.runtime.linear`).
 
     Raises
     ------
@@ -138,35 +117,25 @@ def make_controller(
     """
     if isinstance(mode, bool) or int(mode) != mode or int(mode) not in MODE_NAMES:
         raise ParameterError(f"mode: expected one of 0, 1, 2, 3, got {mode}")
-    Ap_ = _check_array("Ap", Ap, np.shape(Ap) if np.ndim(Ap) == 2 else (3, 3))
+    Ap_ = check_array("Ap", Ap, np.shape(Ap) if np.ndim(Ap) == 2 else (3, 3))
     n_p = Ap_.shape[0]
     if Ap_.shape != (n_p, n_p):
         raise ParameterError(f"Ap: expected a square matrix, got shape {Ap_.shape}")
-    Bp_ = _check_array("Bp", Bp, (n_p,))
-    Cp_ = _check_array("Cp", Cp, (n_p,))
+    Bp_ = check_array("Bp", Bp, (n_p,))
+    Cp_ = check_array("Cp", Cp, (n_p,))
     n = n_p + 1
-    Kx_ = _check_array("Kx", Kx, (n,))
-    Krc_ = _check_array("Krc", Krc, (n,))
-    rl = _check_scalar("rho_lambda", rho_lambda, lo=0.0)
-    rt = _check_scalar("rho_theta", rho_theta, lo=0.0)
-    l = _check_scalar("crm_gain", crm_gain, lo=0.0)
+    Kx_ = check_array("Kx", Kx, (n,))
+    Krc_ = check_array("Krc", Krc, (n,))
+    rl = check_scalar("rho_lambda", rho_lambda, lo=0.0)
+    rt = check_scalar("rho_theta", rho_theta, lo=0.0)
+    l = check_scalar("crm_gain", crm_gain, lo=0.0)
     hmax = check_max_step(max_step)
-    A = np.zeros((n, n))
-    A[:n_p, :n_p] = Ap_
-    A[n_p, :n_p] = -Cp_
-    B = np.zeros(n)
-    B[:n_p] = Bp_
-    Am = A + np.outer(B, Kx_)
-    eig = np.linalg.eigvals(Am)
-    if np.max(eig.real) >= 0:
-        raise ParameterError(
-            "Kx: expected A_m = A + B Kx^T Hurwitz, got eigenvalue real parts "
-            f"{np.round(np.sort(eig.real), 6).tolist()}"
-        )
+    aug = linear.augment(Ap_, Bp_, Cp_)
+    Am = linear.reference_matrix(aug, Kx_)
     if P is None:
-        P_ = lyapunov_solve(Am)
+        P_ = linear.lyapunov_solve(Am)
     else:
-        P_ = _check_array("P", P, (n, n))
+        P_ = check_array("P", P, (n, n))
         if np.max(np.abs(P_ - P_.T)) > 1e-9 * max(1.0, float(np.max(np.abs(P_)))):
             raise ParameterError("P: expected a symmetric matrix, got P != P^T")
         lam_min = float(np.min(np.linalg.eigvalsh(0.5 * (P_ + P_.T))))
@@ -183,7 +152,8 @@ def make_controller(
 
     return ControllerConfig(
         mode=int(mode), Cp=tup(Cp_), Am=tuple(tup(r) for r in Am), Kx=tup(Kx_), Krc=tup(Krc_),
-        PB=tup(P_ @ B), P=tuple(tup(r) for r in P_), rho_lambda=rl, rho_theta=rt,
+        PB=tup(P_ @ aug.B[:, 0]), P=tuple(tup(r) for r in P_), Br=tup(aug.Br[:, 0]),
+        rho_lambda=rl, rho_theta=rt,
         crm_gain=l, regressor=tuple(regressor), max_step=hmax,
     )
 
@@ -191,11 +161,6 @@ def make_controller(
 def initial_state(cfg: ControllerConfig) -> Vec:
     """Zero controller state: x_e = 0, x_m = 0, lambda_hat = 0, theta_hat = 0."""
     return (0.0,) * cfg.state_size
-
-
-def regressor_values(regressor: tuple[tuple[int, int], ...], x: Vec) -> Vec:
-    """Theta(x) = [x_i ** p for (i, p) in regressor] (eq. 32: [alpha^2, alpha^3])."""
-    return tuple(x[i] ** p for i, p in regressor)
 
 
 @dataclass(frozen=True)
@@ -261,8 +226,7 @@ def derivatives(cfg: ControllerConfig, state: Vec, r: float, xp: Vec) -> Vec:
     xm = state[1 : 1 + n]
     e = tuple(a - b for a, b in zip(x, xm))
     dxe = r - sum(c * v for c, v in zip(cfg.Cp, xp))
-    dxm = [sum(a * v for a, v in zip(row, xm)) for row in cfg.Am]
-    dxm[n - 1] += r  # B_r = [0; 1]
+    dxm = [sum(a * v for a, v in zip(row, xm)) + b * r for row, b in zip(cfg.Am, cfg.Br)]
     if cfg.mode == CRM and cfg.crm_gain:
         l = cfg.crm_gain
         dxm = [d + l * ei for d, ei in zip(dxm, e)]
@@ -275,54 +239,11 @@ def derivatives(cfg: ControllerConfig, state: Vec, r: float, xp: Vec) -> Vec:
     return (dxe, *dxm, *(gl * v for v in x), *(gt * v for v in phi))
 
 
-#: Admissible internal step [s] of the FMUs' integrators (declared as min/max of max_step).
-MAX_STEP_RANGE = (1e-6, 1.0)
-#: The most internal steps one doStep may take: a larger communication step is refused,
-#: so that no call runs for longer than about a second.
-MAX_SUBSTEPS = 100_000
-
-
-def check_max_step(value: float) -> float:
-    """Validate ``max_step`` against :data:`MAX_STEP_RANGE`; raises ParameterError."""
-    hmax = _check_scalar("max_step", value)
-    lo, hi = MAX_STEP_RANGE
-    if not lo <= hmax <= hi:
-        raise ParameterError(f"max_step: expected a value in [{lo:g}, {hi:g}] s, got {hmax:g}")
-    return hmax
-
-
-def substeps(h: float, max_step: float) -> int:
-    """Number of equal internal steps of a communication step h (at least 1).
-
-    Raises
-    ------
-    ParameterError
-        More than :data:`MAX_SUBSTEPS` would be needed.
-    """
-    m = max(1, math.ceil(h / max_step - 1e-9))
-    if m > MAX_SUBSTEPS:
-        raise ParameterError(
-            f"communicationStepSize: expected <= {MAX_SUBSTEPS * max_step:g} s "
-            f"({MAX_SUBSTEPS} internal steps of max_step = {max_step:g} s), got {h:g}")
-    return m
-
-
 def step(cfg: ControllerConfig, state: Vec, r: float, xp: Vec, h: float) -> Vec:
     """Integrate the controller state over [t, t + h] with r, x_p held (RK4).
 
     The step is cut into :func:`substeps` equal substeps, each no longer
     than ``cfg.max_step``.
     """
-    m = substeps(h, cfg.max_step)
-    dt = h / m
-    s = state
-    for _ in range(m):
-        k1 = derivatives(cfg, s, r, xp)
-        k2 = derivatives(cfg, tuple(a + 0.5 * dt * b for a, b in zip(s, k1)), r, xp)
-        k3 = derivatives(cfg, tuple(a + 0.5 * dt * b for a, b in zip(s, k2)), r, xp)
-        k4 = derivatives(cfg, tuple(a + dt * b for a, b in zip(s, k3)), r, xp)
-        s = tuple(
-            a + dt / 6.0 * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
-            for a, b1, b2, b3, b4 in zip(s, k1, k2, k3, k4)
-        )
-    return s
+    return linear.rk4(lambda _t, s: derivatives(cfg, s, r, xp), 0.0, state, h,
+                      substeps(h, cfg.max_step))

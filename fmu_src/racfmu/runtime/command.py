@@ -8,7 +8,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from .errors import ParameterError
+from racfmu.errors import ParameterError
 
 SQUARE, STEP, DOUBLET, SINE = 0, 1, 2, 3
 SIGNAL_NAMES = {SQUARE: "square", STEP: "step", DOUBLET: "doublet", SINE: "sine"}

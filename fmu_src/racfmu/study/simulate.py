@@ -8,14 +8,13 @@ controller, whose u(t_k) (direct feedthrough) is held by the plant over
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from . import command as cmd
-from . import core, plant
-from .errors import ParameterError
+from racfmu.runtime import command as cmd
+from racfmu.runtime import core, plant
+from racfmu.runtime.common import MAX_STEPS, n_steps  # noqa: F401  (re-exported)
 
 #: Recorded signals, in column order (time first).
 COLUMNS = (
@@ -34,29 +33,6 @@ class LoopSetup:
     plant: plant.PlantConfig
     command: cmd.CommandConfig
     xp0: tuple[float, ...] = (0.0, 0.0, 0.0)
-
-
-#: The most communication steps of one run (10^8: about 30 hours simulated at 1 ms), so
-#: that a mistyped stop time or step size is refused before the run, not after hours.
-MAX_STEPS = 10**8
-
-
-def n_steps(stop_time: float, h: float) -> int:
-    """Number of steps of size h in [0, stop_time]; h must divide stop_time."""
-    if not h > 0:
-        raise ParameterError(f"step size: expected > 0, got {h:g}")
-    if not stop_time > 0:
-        raise ParameterError(f"stop time: expected > 0, got {stop_time:g}")
-    if not (math.isfinite(stop_time) and math.isfinite(h)) or stop_time / h > MAX_STEPS:
-        raise ParameterError(
-            f"stop time / step size: expected at most {MAX_STEPS:.0e} steps, got "
-            f"{stop_time:g} s / {h:g} s = {stop_time / h:.3g}")
-    k = round(stop_time / h)
-    if k < 1 or abs(k * h - stop_time) > 1e-9 * max(1.0, stop_time):
-        raise ParameterError(
-            f"step size: expected a divisor of the stop time {stop_time:g}, got {h:g}"
-        )
-    return k
 
 
 def run(setup: LoopSetup, stop_time: float, h: float) -> np.ndarray:

@@ -1,6 +1,6 @@
 """FMU adapter: robust adaptive pitch controller (paper eq. 2-11), FMI 2.0 co-simulation.
 
-A thin pythonfmu facade over :mod:`racfmu.core`: FMI variables in, core functions,
+A thin pythonfmu facade over :mod:`racfmu.runtime.core`: FMI variables in, core functions,
 FMI variables out. Defaults come from the model files bundled in resources/model/.
 Interface contract: DESIGN.md section 3.
 """
@@ -9,8 +9,8 @@ from __future__ import annotations
 
 from pythonfmu import Fmi2Causality
 from pythonfmu.default_experiment import DefaultExperiment
-from racfmu import __version__, core
-from racfmu.fmu_support import (
+from racfmu import __version__
+from racfmu.fmi.slave import (
     RAD,
     STATE_DIMS,
     AdapterSlave,
@@ -21,6 +21,7 @@ from racfmu.fmu_support import (
     mul,
     unit_name,
 )
+from racfmu.runtime import core
 
 PACKAGE_DIGEST = "@@PACKAGE_DIGEST@@"  # replaced by build/build_fmus.py
 

@@ -1,6 +1,6 @@
 """FMU adapter: NASA GTM short-period plant with uncertainties (paper eq. 1, 32-34).
 
-A thin pythonfmu facade over :mod:`racfmu.plant`. Defaults from resources/model/.
+A thin pythonfmu facade over :mod:`racfmu.runtime.plant`. Defaults from resources/model/.
 Interface contract: DESIGN.md section 3.
 """
 
@@ -10,9 +10,9 @@ import math
 
 from pythonfmu import Fmi2Causality
 from pythonfmu.default_experiment import DefaultExperiment
-from racfmu import __version__, core, plant
+from racfmu import __version__
 from racfmu.errors import Diverged
-from racfmu.fmu_support import (
+from racfmu.fmi.slave import (
     RAD,
     STATE_DIMS,
     AdapterSlave,
@@ -22,6 +22,7 @@ from racfmu.fmu_support import (
     matrix_names,
     unit_name,
 )
+from racfmu.runtime import core, plant
 
 PACKAGE_DIGEST = "@@PACKAGE_DIGEST@@"  # replaced by build/build_fmus.py
 

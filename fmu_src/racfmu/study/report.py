@@ -16,8 +16,8 @@ from typing import Any
 
 import numpy as np
 
-from .metrics import HF_CUTOFF, HF_CUTOFFS_REPORTED, hf_fraction, power_spectrum
-from .reproduce import RHO_SWEEP, SCENARIOS, JobResult
+from racfmu.study.metrics import HF_CUTOFF, HF_CUTOFFS_REPORTED, hf_fraction, power_spectrum
+from racfmu.study.reproduce import RHO_SWEEP, SCENARIOS, JobResult
 
 DEG = 180.0 / math.pi
 COLORS = {"mrac": "tab:red", "robust": "tab:blue", "crm": "tab:green", "ours": "tab:purple"}
@@ -178,8 +178,8 @@ def spectrum_figure(results: dict[str, JobResult], out: Path) -> str:
     by eye: the frequencies of the disturbance d_p (eq. 34, read from the model
     the FMUs were built with) and HF_CUTOFF are marked.
     """
-    from .fmubuild import MODEL_SRC
-    from .model import load_plant
+    from racfmu.fmi.build import MODEL_SRC
+    from racfmu.model import load_plant
 
     omegas = sorted({d.omega for d in load_plant(MODEL_SRC / "plant.toml").disturbance
                      if d.kind != "const" and d.omega > 0})

@@ -6,7 +6,7 @@ fmi2Fatal, and later calls on such an instance can crash the host. So an
 exitInitializationMode, outputs or a step that would not be finite, a bad FMU
 state) is logged with status fmi2Error, naming the variable, the expected and
 the actual value, and the instance keeps its last valid state. pythonfmu itself
-cannot return fmi2Error from Python; the FMU's own binary (:mod:`racfmu.shim`)
+cannot return fmi2Error from Python; the FMU's own binary (:mod:`racfmu.fmi.shim`)
 returns fmi2Error for any call during which the slave logged at fmi2Error. A
 closed loop that diverges is not an error but a result: the plant logs a
 warning and its doStep returns False (fmi2Discard, fmi2Terminated true).
@@ -34,15 +34,19 @@ from pythonfmu.variables import Boolean, Integer, Real
 # Every runtime module is imported here, with the first FMU that loads racfmu: pythonfmu
 # shares that copy with every later FMU in the process, and a master may delete the first
 # FMU's folder before a later FMU needs a module it did not import yet.
-from . import __version__, command, core, model, plant  # noqa: F401
-from .errors import Diverged, ParameterError, RacfmuError
+from racfmu import __version__, model  # noqa: F401
+from racfmu.errors import Diverged, ParameterError, RacfmuError
+from racfmu.runtime import command, common, core, linear, plant  # noqa: F401
 
-PACKAGE_DIR = Path(__file__).resolve().parent
+#: The racfmu folder (this file is racfmu/fmi/slave.py).
+PACKAGE_DIR = Path(__file__).resolve().parents[1]
 
-#: The modules an FMU executes; the digest covers exactly these.
+#: The modules an FMU bundles and executes (paths in racfmu/); the digest covers exactly
+#: these, and nothing else of racfmu goes into an FMU.
 RUNTIME_MODULES = (
-    "__init__.py", "errors.py", "model.py", "core.py", "plant.py", "command.py",
-    "fmu_support.py",
+    "__init__.py", "errors.py", "model.py", "runtime/__init__.py", "runtime/common.py",
+    "runtime/linear.py", "runtime/core.py", "runtime/plant.py", "runtime/command.py",
+    "fmi/__init__.py", "fmi/slave.py",
 )
 
 
@@ -122,7 +126,7 @@ def _undo_findclass_decref(resources: Path) -> None:
 
 def bundled_model(resources: str | None) -> Any:
     """The model data bundled in an FMU's ``resources/model/`` (else the repository's)."""
-    from .model import DEFAULT_MODEL_DIR, load_model
+    from racfmu.model import DEFAULT_MODEL_DIR, load_model
 
     res = Path(resources) / "model" if resources else None
     return load_model(res if res is not None and res.is_dir() else DEFAULT_MODEL_DIR)
@@ -158,7 +162,7 @@ class _OutputGetter:
 
 
 #: Why the last instantiation of a racfmu slave failed: pythonfmu 0.7.0 drops the
-#: exception, so the FMU's binary (racfmu.shim) reads this to tell the host.
+#: exception, so the FMU's binary (racfmu.fmi.shim) reads this to tell the host.
 LAST_INIT_ERROR: str | None = None
 
 

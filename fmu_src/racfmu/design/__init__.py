@@ -21,70 +21,22 @@ from typing import Any
 import numpy as np
 import scipy.linalg as sla
 
-from .errors import DesignInfeasible, ModelError, UncontrollableError
-from .model import Model, PlantData
-from .norms import hinf_norm, hinf_norm_sweep, is_hurwitz
+from racfmu.design.norms import hinf_norm, hinf_norm_sweep
+from racfmu.errors import DesignInfeasible, UncontrollableError
+from racfmu.model import Model, PlantData
+from racfmu.runtime.linear import (  # noqa: F401  (part of the design API)
+    Augmented,
+    augment,
+    closed_loop_matrix,
+    is_hurwitz,
+    lyapunov_solve,
+    reference_matrix,
+)
 
 logger = logging.getLogger(__name__)
 
 
 # --------------------------------------------------------------------------- eq. 3-4
-@dataclass(frozen=True)
-class Augmented:
-    """Augmented open-loop system of eq. 4 with x = [x_p; x_e].
-
-    Attributes
-    ----------
-    A : ndarray, shape (n, n)
-        [[A_p, 0], [-C_p, 0]].
-    B : ndarray, shape (n, 1)
-        [B_p; 0].
-    Br : ndarray, shape (n, 1)
-        [0; 1], the command input.
-    C : ndarray, shape (1, n)
-        [C_p, 0].
-    """
-
-    A: np.ndarray
-    B: np.ndarray
-    Br: np.ndarray
-    C: np.ndarray
-
-
-def augment(Ap: np.ndarray, Bp: np.ndarray, Cp: np.ndarray) -> Augmented:
-    """Append the integral of the output error to the plant (eq. 2-4).
-
-    Parameters
-    ----------
-    Ap : ndarray, shape (n_p, n_p)
-    Bp : ndarray, shape (n_p,)
-    Cp : ndarray, shape (n_p,)
-
-    Returns
-    -------
-    Augmented
-        A, B, B_r, C of eq. 4 (n = n_p + 1).
-
-    Examples
-    --------
-    >>> aug = augment(np.array([[-1.0]]), np.array([2.0]), np.array([1.0]))
-    >>> aug.A.tolist(), aug.B.ravel().tolist(), aug.Br.ravel().tolist()
-    ([[-1.0, 0.0], [-1.0, 0.0]], [2.0, 0.0], [0.0, 1.0])
-    """
-    n_p = Ap.shape[0]
-    n = n_p + 1
-    A = np.zeros((n, n))
-    A[:n_p, :n_p] = Ap
-    A[n_p, :n_p] = -Cp
-    B = np.zeros((n, 1))
-    B[:n_p, 0] = Bp
-    Br = np.zeros((n, 1))
-    Br[n_p, 0] = 1.0
-    C = np.zeros((1, n))
-    C[0, :n_p] = Cp
-    return Augmented(A=A, B=B, Br=Br, C=C)
-
-
 def check_controllable(A: np.ndarray, B: np.ndarray, what: str = "(A, B)") -> None:
     """Raise :class:`UncontrollableError` if (A, B) is not controllable.
 
@@ -140,29 +92,13 @@ def lqr_gain(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: float) -> np.ndarra
     return -(S @ B).ravel() / R
 
 
-def reference_matrix(aug: Augmented, Kx: np.ndarray) -> np.ndarray:
-    """A_m = A + B K_x^T of eq. 5/7; raises ModelError if it is not Hurwitz."""
-    Am = aug.A + aug.B @ Kx.reshape(1, -1)
-    if not is_hurwitz(Am):
-        eig = np.linalg.eigvals(Am)
-        raise ModelError(
-            f"A_m = A + B Kx^T is not Hurwitz for Kx = {Kx.tolist()}: "
-            f"eigenvalues {np.round(eig, 6).tolist()}"
-        )
-    return Am
-
-
 def lyapunov_P(Am: np.ndarray, q_P: float = 1.0) -> np.ndarray:
     """P of the adaptive law (eq. 10): A_m^T P + P A_m = -q_P I.
 
-    Returns
-    -------
-    ndarray, shape (n, n)
-        Symmetric positive definite P.
+    The runtime's solver (:func:`racfmu.runtime.linear.lyapunov_solve`), so that the P
+    a design hands to the FMU is bit for bit the P the FMU computes when ``P_auto`` is true.
     """
-    n = Am.shape[0]
-    P = sla.solve_continuous_lyapunov(Am.T, -q_P * np.eye(n))
-    return 0.5 * (P + P.T)
+    return lyapunov_solve(Am, q_P)
 
 
 # --------------------------------------------------------------------------- LMI helpers
@@ -346,9 +282,8 @@ def gain_lmi_gamma(
     P = cp.Variable((n, n), symmetric=True, name="P")
     g2 = cp.Variable(name="gamma_sq")
     cons = [P >> settings.margin * I_n]
-    k = Krc.reshape(1, -1)
     for lam in vertices:
-        Acl = Am + lam * B @ k
+        Acl = closed_loop_matrix(Am, B, Krc, lam)
         lmi = cp.bmat(
             [
                 [Acl.T @ P + P @ Acl, P @ B, I_n],
@@ -496,13 +431,12 @@ def certify_gain(
         Number of Lambda values (linearly spaced, ends included).
     """
     n = Am.shape[0]
-    k = Krc.reshape(1, -1)
     best = (-1.0, float("nan"), float("nan"))
     sweep_best = -1.0
     stable = True
     fastest = 0.0
     for lam in np.linspace(Lambda_range[0], Lambda_range[1], n_grid):
-        Acl = Am + lam * B @ k
+        Acl = closed_loop_matrix(Am, B, Krc, lam)
         eig = np.linalg.eigvals(Acl)
         fastest = max(fastest, float(np.max(np.abs(eig))))
         stable &= bool(np.all(eig.real < 0))
@@ -512,7 +446,7 @@ def certify_gain(
         sweep_best = max(sweep_best, hinf_norm_sweep(Acl, B, np.eye(n))[0])
     eigs = {}
     for label, lam in (("Lambda_min", Lambda_range[0]), ("Lambda_max", Lambda_range[1])):
-        ev = np.linalg.eigvals(Am + lam * B @ k)
+        ev = np.linalg.eigvals(closed_loop_matrix(Am, B, Krc, lam))
         ev = ev[np.lexsort((ev.imag, ev.real))]
         eigs[label] = [[float(z.real), float(z.imag)] for z in ev]
     return GainCertificate(
@@ -542,10 +476,9 @@ def ultimate_bound(
         eq. 26 does not apply to this P, K_rc pair), ``lambda_min_Q``,
         ``alpha``, ``c0``, ``beta`` and the inputs used.
     """
-    k = Krc.reshape(1, -1)
     lam_min_Q = np.inf
     for lam in Lambda_range:
-        Acl = Am + lam * B @ k
+        Acl = closed_loop_matrix(Am, B, Krc, lam)
         Q = -(Acl.T @ P + P @ Acl)
         lam_min_Q = min(lam_min_Q, float(np.min(np.linalg.eigvalsh(0.5 * (Q + Q.T)))))
     ev_P = np.linalg.eigvalsh(P)
@@ -719,9 +652,9 @@ def run_design(model: Model, solver: str | None = None) -> Design:
     paper_cert = certify_gain(Am, aug.B, s.Krc_paper, s.Lambda_range)
     timings["certificates"] = time.perf_counter() - t
 
-    k_paper = s.Krc_paper.reshape(1, -1)
     eq19 = {
-        f"Lambda={lam:g}": eq19_gamma(P, Am + lam * aug.B @ k_paper, aug.B) for lam in vertices
+        f"Lambda={lam:g}": eq19_gamma(P, closed_loop_matrix(Am, aug.B, s.Krc_paper, lam), aug.B)
+        for lam in vertices
     }
     nu16 = eq16_nu_max(P, Am, aug.B, s.Krc_paper, s.eps)
     t1_cert = {

@@ -6,8 +6,8 @@ let pythonfmu 0.7.0 package it with ``racfmu/`` and the model data
 pythonfmu cannot write: unit definitions (rad, rad/s with deg, deg/s display
 units), the unit of every Real, and the output dependencies of ModelStructure
 (direct feedthrough of the controller), and drop pythonfmu 0.7.0's exit-time
-double release from the linux64 binary (:mod:`racfmu.elfpatch`), move that binary
-aside as ``<Model>_pythonfmu.so`` and put our own in its place (:mod:`racfmu.shim`:
+double release from the linux64 binary (:mod:`racfmu.fmi.elfpatch`), move that binary
+aside as ``<Model>_pythonfmu.so`` and put our own in its place (:mod:`racfmu.fmi.shim`:
 FMI call checks, error statuses, libpython for non-Python hosts). Finally zip
 ssp/ with the FMUs into ClosedLoop.ssp.
 """
@@ -22,15 +22,16 @@ import zipfile
 from pathlib import Path
 from xml.etree import ElementTree as ET
 
-from .elfpatch import drop_exit_hook
-from .errors import RacfmuError
-from .fmu_support import PACKAGE_DIR, package_digest, unit_dims
-from .shim import compile_shim
+from racfmu.errors import RacfmuError
+from racfmu.fmi.elfpatch import drop_exit_hook
+from racfmu.fmi.shim import compile_shim
+from racfmu.fmi.slave import PACKAGE_DIR, RUNTIME_MODULES, package_digest, unit_dims
 
 logger = logging.getLogger(__name__)
 
 REPO_ROOT = PACKAGE_DIR.parents[1]
-FMU_SRC = REPO_ROOT / "fmu_src"
+#: The slave scripts (pythonfmu's entry points), one per FMU.
+SLAVES = Path(__file__).resolve().parent / "slaves"
 SSP_SRC = REPO_ROOT / "ssp"
 MODEL_SRC = REPO_ROOT / "models" / "gtm_m08_30kft"
 DEFAULT_OUT = REPO_ROOT / "build"
@@ -133,19 +134,21 @@ def _slave_metadata(script: Path, name: str, resources: Path) -> tuple[dict, dic
 
 
 def build_fmu(name: str, out_dir: Path) -> Path:
-    """Build ``out_dir/<name>.fmu`` from ``fmu_src/<name>.py``."""
+    """Build ``out_dir/<name>.fmu`` from ``racfmu/fmi/slaves/<name>.py``."""
     from pythonfmu.builder import FmuBuilder
 
     digest = package_digest()
     with tempfile.TemporaryDirectory(prefix=f"racfmu_{name}_") as tmp:
         tmp_dir = Path(tmp)
         script = tmp_dir / f"{name}.py"
-        text = (FMU_SRC / f"{name}.py").read_text()
+        text = (SLAVES / f"{name}.py").read_text()
         if "@@PACKAGE_DIGEST@@" not in text:
             raise RacfmuError(f"{name}.py: PACKAGE_DIGEST placeholder missing")
         script.write_text(text.replace("@@PACKAGE_DIGEST@@", digest))
         pkg = tmp_dir / "racfmu"
-        shutil.copytree(PACKAGE_DIR, pkg, ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
+        for rel in RUNTIME_MODULES:  # the runtime only: no design, study or build code
+            (pkg / rel).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(PACKAGE_DIR / rel, pkg / rel)
         model = tmp_dir / "model"
         shutil.copytree(MODEL_SRC, model)
         units, deps, bounds = _slave_metadata(script, name, tmp_dir)
@@ -163,7 +166,7 @@ def build_fmu(name: str, out_dir: Path) -> Path:
                 if item.filename == "modelDescription.xml":
                     data = md
                 elif item.filename == f"binaries/linux64/{name}.so":
-                    # pythonfmu's binary moves aside; ours (racfmu.shim) takes its name
+                    # pythonfmu's binary moves aside; ours (racfmu.fmi.shim) takes its name
                     zout.writestr(f"binaries/linux64/{name}_pythonfmu.so", drop_exit_hook(data))
                     info = zipfile.ZipInfo(item.filename, date_time=item.date_time)
                     info.external_attr = item.external_attr
@@ -197,7 +200,7 @@ def build_ssp(out_dir: Path) -> Path:
 def build_all(out_dir: Path | None = None) -> list[Path]:
     """Build every FMU and the SSP together (one package digest for all)."""
     out = Path(out_dir) if out_dir is not None else DEFAULT_OUT
-    from .container import build_container
+    from racfmu.fmi.container import build_container
 
     paths = [build_fmu(name, out) for name in FMU_NAMES]
     paths.append(build_ssp(out))

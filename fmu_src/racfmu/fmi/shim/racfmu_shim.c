@@ -18,7 +18,7 @@
  *  - wrap FMU states: a state pointer or serialized state that this instance did not
  *    make is refused with fmi2Error instead of being dereferenced.
  *
- * Written for racfmu; compiled by racfmu.fmubuild with the system C compiler.
+ * Written for racfmu; compiled by racfmu.fmi.build with the system C compiler.
  */
 #define _GNU_SOURCE
 #include <dlfcn.h>
@@ -269,8 +269,8 @@ static void diagnose_python(char *out, size_t n)
         !clear || !getattr || !is_init())
         return;
     int gil = ensure();
-    /* the slave's own reason, recorded by racfmu.fmu_support (if racfmu got that far) */
-    void *support = import("racfmu.fmu_support");
+    /* the slave's own reason, recorded by racfmu.fmi.slave (if racfmu got that far) */
+    void *support = import("racfmu.fmi.slave");
     if (support != NULL) {
         void *why = getattr(support, "LAST_INIT_ERROR");
         void *text = why ? str(why) : NULL;

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from racfmu.runtime.linear import is_hurwitz
+
 
 def sigma_max(A: np.ndarray, B: np.ndarray, C: np.ndarray, omega: float) -> float:
     """Largest singular value of G(j omega) = C (j omega I - A)^-1 B."""
@@ -36,11 +38,6 @@ def sigma_max_grid(A: np.ndarray, B: np.ndarray, C: np.ndarray, omegas: np.ndarr
     M = 1j * w[:, None, None] * np.eye(n)[None] - A[None]
     G = C[None] @ np.linalg.solve(M, np.broadcast_to(B, (w.size,) + B.shape))
     return np.linalg.svd(G, compute_uv=False)[:, 0]
-
-
-def is_hurwitz(A: np.ndarray) -> bool:
-    """True when every eigenvalue of ``A`` has a negative real part."""
-    return bool(np.all(np.linalg.eigvals(A).real < 0))
 
 
 def hinf_norm(

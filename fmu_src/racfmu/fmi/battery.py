@@ -61,7 +61,7 @@ class _Run:
         self.t0 = float(de.startTime) if de is not None and de.startTime else 0.0
 
     def instantiate(self) -> None:
-        from .cosim import logging_callbacks
+        from racfmu.cosim import logging_callbacks
 
         # the FMU's messages go to self.messages (fmpy would print them)
         if self._callbacks is None:
@@ -387,7 +387,7 @@ def run_battery(fmu: Path, checks: list[str] | None = None,
         return [f"{fmu.name}: the battery checks FMI 2.0 co-simulation FMUs only"]
     problems: list[str] = []
     for name in checks or list(CHECKS):
-        cmd = [sys.executable, "-m", "racfmu.battery", name, str(fmu)]
+        cmd = [sys.executable, "-m", "racfmu.fmi.battery", name, str(fmu)]
         try:
             res = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
         except subprocess.TimeoutExpired:

@@ -20,8 +20,8 @@ import uuid
 from pathlib import Path
 from typing import Any
 
-from .cosim import SSPArchive
-from .errors import RacfmuError
+from racfmu.cosim import SSPArchive
+from racfmu.errors import RacfmuError
 
 #: Container variables: name -> (causality, [(component, variable), ...]).
 #: ``rho`` sets both adaptation gains.

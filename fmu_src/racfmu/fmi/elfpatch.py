@@ -30,7 +30,7 @@ import io
 import struct
 from dataclasses import dataclass
 
-from .errors import RacfmuError
+from racfmu.errors import RacfmuError
 
 #: Mangled name of pythonfmu 0.7.0's library destructor.
 EXIT_HOOK = "_ZN12_GLOBAL__N_115onLibraryUnloadEv"

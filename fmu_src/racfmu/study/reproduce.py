@@ -12,7 +12,7 @@ study:
   communication step, a first-order actuator).
 
 The report (figures, metrics.json, index.html) is written by
-:mod:`racfmu.report`.
+:mod:`racfmu.study.report`.
 """
 
 from __future__ import annotations
@@ -28,8 +28,8 @@ from typing import Any
 
 import numpy as np
 
-from .errors import RacfmuError
-from .metrics import cosim_metrics
+from racfmu.errors import RacfmuError
+from racfmu.study.metrics import cosim_metrics
 
 logger = logging.getLogger(__name__)
 
@@ -135,7 +135,7 @@ def study_jobs(design: dict[str, Any] | None, sweeps: bool = True) -> list[Job]:
 
 def run_job(ssp: str, job: Job, stop_time: float) -> JobResult:
     """Run one job in this process (the worker function)."""
-    from .cosim import run_ssp
+    from racfmu.cosim import run_ssp
 
     t0 = time.perf_counter()
     try:

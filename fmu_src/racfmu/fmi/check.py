@@ -30,11 +30,11 @@ from xml.etree import ElementTree as ET
 
 import numpy as np
 
-from . import __version__
-from .cosim import NS, CosimError, SSPArchive, read_ssv
-from .elfpatch import find_exit_hook
-from .errors import RacfmuError
-from .fmubuild import FMU_NAMES, MODEL_SRC
+from racfmu import __version__
+from racfmu.cosim import NS, CosimError, SSPArchive, read_ssv
+from racfmu.errors import RacfmuError
+from racfmu.fmi.build import FMU_NAMES, MODEL_SRC
+from racfmu.fmi.elfpatch import find_exit_hook
 
 ALL_FMUS = (*FMU_NAMES, "ClosedLoop")
 SSD_KIND = {"input": "input", "output": "output", "parameter": "parameter"}
@@ -182,7 +182,7 @@ def ssp_problems(ssp: Path) -> list[str]:
 def binary_problems(fmu: Path) -> list[str]:
     """Linux binaries of ``fmu`` (and of FMUs nested in it) that still run pythonfmu's exit hook.
 
-    See :mod:`racfmu.elfpatch`: pythonfmu 0.7.0's library destructor releases
+    See :mod:`racfmu.fmi.elfpatch`: pythonfmu 0.7.0's library destructor releases
     its interpreter state a second time at process exit, which can abort any
     host that loaded the FMU.
     """

@@ -1,0 +1,96 @@
+"""What the controller, the plant and the command share: parameter checks, the step
+bookkeeping of the FMUs and the simulator, and the regressor Theta(x) of eq. 32."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from racfmu.errors import ParameterError
+
+Vec = tuple[float, ...]
+
+
+def check_array(name: str, value: object, shape: tuple[int, ...]) -> np.ndarray:
+    """``value`` as a float array of ``shape`` with finite entries, else ParameterError
+    naming the first bad entry (1-based, as the FMU variables)."""
+    arr = np.asarray(value, dtype=float)
+    if arr.shape != shape:
+        raise ParameterError(f"{name}: expected shape {shape}, got {arr.shape}")
+    bad = ~np.isfinite(arr)
+    if bad.any():
+        idx = tuple(int(i) + 1 for i in np.argwhere(bad)[0])
+        label = name + "[" + ",".join(str(i) for i in idx) + "]"
+        raise ParameterError(f"{label}: expected a finite number, got {arr[bad][0]}")
+    return arr
+
+
+def check_scalar(name: str, value: float, *, lo: float | None = None) -> float:
+    """``value`` as a finite float (>= ``lo`` if given), else ParameterError."""
+    x = float(value)
+    if not math.isfinite(x):
+        raise ParameterError(f"{name}: expected a finite number, got {x}")
+    if lo is not None and x < lo:
+        raise ParameterError(f"{name}: expected >= {lo:g}, got {x:g}")
+    return x
+
+
+#: Admissible internal step [s] of the FMUs' integrators (declared as min/max of max_step).
+MAX_STEP_RANGE = (1e-6, 1.0)
+#: The most internal steps one doStep may take: a larger communication step is refused,
+#: so that no call runs for longer than about a second.
+MAX_SUBSTEPS = 100_000
+
+
+def check_max_step(value: float) -> float:
+    """Validate ``max_step`` against :data:`MAX_STEP_RANGE`; raises ParameterError."""
+    hmax = check_scalar("max_step", value)
+    lo, hi = MAX_STEP_RANGE
+    if not lo <= hmax <= hi:
+        raise ParameterError(f"max_step: expected a value in [{lo:g}, {hi:g}] s, got {hmax:g}")
+    return hmax
+
+
+def substeps(h: float, max_step: float) -> int:
+    """Number of equal internal steps of a communication step h (at least 1).
+
+    Raises
+    ------
+    ParameterError
+        More than :data:`MAX_SUBSTEPS` would be needed.
+    """
+    m = max(1, math.ceil(h / max_step - 1e-9))
+    if m > MAX_SUBSTEPS:
+        raise ParameterError(
+            f"communicationStepSize: expected <= {MAX_SUBSTEPS * max_step:g} s "
+            f"({MAX_SUBSTEPS} internal steps of max_step = {max_step:g} s), got {h:g}")
+    return m
+
+
+#: The most communication steps of one run (10^8: about 30 hours simulated at 1 ms), so
+#: that a mistyped stop time or step size is refused before the run, not after hours.
+MAX_STEPS = 10**8
+
+
+def n_steps(stop_time: float, h: float) -> int:
+    """Number of steps of size h in [0, stop_time]; h must divide stop_time."""
+    if not h > 0:
+        raise ParameterError(f"step size: expected > 0, got {h:g}")
+    if not stop_time > 0:
+        raise ParameterError(f"stop time: expected > 0, got {stop_time:g}")
+    if not (math.isfinite(stop_time) and math.isfinite(h)) or stop_time / h > MAX_STEPS:
+        raise ParameterError(
+            f"stop time / step size: expected at most {MAX_STEPS:.0e} steps, got "
+            f"{stop_time:g} s / {h:g} s = {stop_time / h:.3g}")
+    k = round(stop_time / h)
+    if k < 1 or abs(k * h - stop_time) > 1e-9 * max(1.0, stop_time):
+        raise ParameterError(
+            f"step size: expected a divisor of the stop time {stop_time:g}, got {h:g}"
+        )
+    return k
+
+
+def regressor_values(regressor: tuple[tuple[int, int], ...], x: Vec) -> Vec:
+    """Theta(x) = [x_i ** p for (i, p) in regressor] (eq. 32: [alpha^2, alpha^3])."""
+    return tuple(x[i] ** p for i, p in regressor)

@@ -1,0 +1,153 @@
+r"""The linear algebra of the paper's loop, written once (numpy only).
+
+Called by the runtime (the FMUs and the in-process simulator), the offline design and the
+tests' helpers; nothing else forms these matrices:
+
+- :func:`augment`: the augmented open loop A, B, B_r, C of eq. 2-4;
+- :func:`reference_matrix`: A_m = A + B K_x^T of eq. 5/7, refused unless Hurwitz;
+- :func:`closed_loop_matrix`: A_m + Lambda B K_rc of the error dynamics (eq. 15);
+- :func:`lyapunov_solve`: P of the adaptive law, A_m^T P + P A_m = -q I (eq. 10);
+- :func:`rk4`: the fixed-step integrator of the controller's and the plant's ODEs.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from racfmu.errors import NotHurwitzError
+
+Vec = tuple[float, ...]
+
+
+@dataclass(frozen=True)
+class Augmented:
+    """Augmented open-loop system of eq. 4 with x = [x_p; x_e].
+
+    Attributes
+    ----------
+    A : ndarray, shape (n, n)
+        [[A_p, 0], [-C_p, 0]].
+    B : ndarray, shape (n, 1)
+        [B_p; 0].
+    Br : ndarray, shape (n, 1)
+        [0; 1], the command input.
+    C : ndarray, shape (1, n)
+        [C_p, 0].
+    """
+
+    A: np.ndarray
+    B: np.ndarray
+    Br: np.ndarray
+    C: np.ndarray
+
+
+def augment(Ap: np.ndarray, Bp: np.ndarray, Cp: np.ndarray) -> Augmented:
+    """Append the integral of the output error to the plant (eq. 2-4).
+
+    Parameters
+    ----------
+    Ap : ndarray, shape (n_p, n_p)
+    Bp : ndarray, shape (n_p,)
+    Cp : ndarray, shape (n_p,)
+
+    Returns
+    -------
+    Augmented
+        A, B, B_r, C of eq. 4 (n = n_p + 1).
+
+    Examples
+    --------
+    >>> aug = augment(np.array([[-1.0]]), np.array([2.0]), np.array([1.0]))
+    >>> aug.A.tolist(), aug.B.ravel().tolist(), aug.Br.ravel().tolist()
+    ([[-1.0, 0.0], [-1.0, 0.0]], [2.0, 0.0], [0.0, 1.0])
+    """
+    Ap = np.asarray(Ap, dtype=float)
+    n_p = Ap.shape[0]
+    n = n_p + 1
+    A = np.zeros((n, n))
+    A[:n_p, :n_p] = Ap
+    A[n_p, :n_p] = -np.asarray(Cp, dtype=float).ravel()
+    B = np.zeros((n, 1))
+    B[:n_p, 0] = np.asarray(Bp, dtype=float).ravel()
+    Br = np.zeros((n, 1))
+    Br[n_p, 0] = 1.0
+    C = np.zeros((1, n))
+    C[0, :n_p] = np.asarray(Cp, dtype=float).ravel()
+    return Augmented(A=A, B=B, Br=Br, C=C)
+
+
+def is_hurwitz(A: np.ndarray) -> bool:
+    """True when every eigenvalue of ``A`` has a negative real part."""
+    return bool(np.all(np.linalg.eigvals(A).real < 0))
+
+
+def reference_matrix(aug: Augmented, Kx: np.ndarray) -> np.ndarray:
+    """A_m = A + B K_x^T of eq. 5/7.
+
+    Raises
+    ------
+    NotHurwitzError
+        A_m is not Hurwitz (names Kx and the eigenvalues' real parts).
+    """
+    Kx = np.asarray(Kx, dtype=float).ravel()
+    Am = aug.A + aug.B @ Kx.reshape(1, -1)
+    if not is_hurwitz(Am):
+        re = np.round(np.sort(np.linalg.eigvals(Am).real), 6).tolist()
+        raise NotHurwitzError(
+            f"Kx: expected A_m = A + B Kx^T Hurwitz, got eigenvalue real parts {re} "
+            f"for Kx = {Kx.tolist()}")
+    return Am
+
+
+def closed_loop_matrix(Am: np.ndarray, B: np.ndarray, Krc: np.ndarray, Lambda: float
+                       ) -> np.ndarray:
+    """A_m + Lambda B K_rc: the state-error dynamics with the robust compensator (eq. 15)."""
+    return Am + Lambda * np.asarray(B, dtype=float).reshape(-1, 1) @ np.reshape(Krc, (1, -1))
+
+
+def lyapunov_solve(Am: np.ndarray, q: float = 1.0) -> np.ndarray:
+    """P of the adaptive law (eq. 10): A_m^T P + P A_m = -q I, by the Kronecker form.
+
+    numpy only (the FMUs carry no scipy); the tests check it against
+    ``scipy.linalg.solve_continuous_lyapunov``.
+
+    Returns
+    -------
+    ndarray, shape (n, n)
+        Symmetric (positive definite when A_m is Hurwitz and q > 0).
+    """
+    n = Am.shape[0]
+    I = np.eye(n)
+    K = np.kron(I, Am.T) + np.kron(Am.T, I)
+    P = np.linalg.solve(K, (-q * I).reshape(-1, order="F")).reshape((n, n), order="F")
+    return 0.5 * (P + P.T)
+
+
+def rk4(f: Callable[[float, Vec], Vec], t: float, x: Vec, h: float, m: int) -> Vec:
+    """Integrate x' = f(t, x) over [t, t + h] in m equal classical Runge-Kutta steps.
+
+    Works on tuples of floats (for the 4- to 14-vectors of the loop, several times faster
+    than numpy arrays; measured in ``tests/bench``).
+
+    Examples
+    --------
+    x' = -x from 1 over [0, 1] in 10 steps: within 1e-6 of e^-1.
+
+    >>> abs(rk4(lambda t, x: (-x[0],), 0.0, (1.0,), 1.0, 10)[0] - 0.36787944) < 1e-6
+    True
+    """
+    dt = h / m
+    for i in range(m):
+        ti = t + i * dt
+        k1 = f(ti, x)
+        k2 = f(ti + 0.5 * dt, tuple(a + 0.5 * dt * b for a, b in zip(x, k1)))
+        k3 = f(ti + 0.5 * dt, tuple(a + 0.5 * dt * b for a, b in zip(x, k2)))
+        k4 = f(ti + dt, tuple(a + dt * b for a, b in zip(x, k3)))
+        x = tuple(
+            a + dt / 6.0 * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
+            for a, b1, b2, b3, b4 in zip(x, k1, k2, k3, k4)
+        )
+    return x

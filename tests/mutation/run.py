@@ -1,0 +1,169 @@
+"""``make mutation``: mutmut over the equations, certificates, metrics and verdict rules.
+
+mutmut (https://github.com/boxed/mutmut) derives module names from file paths and only knows
+the ``src/`` layout, so this script stages a copy of the package as ``build/mutation/src/racfmu``
+(with ``tests/`` and ``models/``), writes mutmut's configuration there and runs ``mutmut run``.
+It then prints ``killed K of N mutants``, the survivors explained as equivalent in
+``tests/mutation/equivalent.toml`` and those that are not (exit status 1 if any).
+
+Usage: ``python tests/mutation/run.py [--max-children N] [--keep]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import ast
+import difflib
+import json
+import logging
+import os
+import re
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+try:
+    import tomllib
+except ModuleNotFoundError:  # Python 3.10
+    import tomli as tomllib
+
+ROOT = Path(__file__).resolve().parents[2]
+STAGE = ROOT / "build" / "mutation"
+EQUIVALENT = Path(__file__).with_name("equivalent.toml")
+
+#: What is mutated: the runtime equations, the design's LMIs and certificates, the metrics, the
+#: verdict rules (report.py: the claim rules; figures and HTML are excluded by line pattern).
+MUTATE = [
+    "src/racfmu/runtime/*", "src/racfmu/design/*", "src/racfmu/study/metrics.py",
+    "src/racfmu/study/report.py",
+]
+#: The fast tests that cover those modules (no FMU in them: an FMU would load the unmutated
+#: package that the editable install points at).
+TESTS = ["tests/test_core.py", "tests/test_design.py", "tests/test_metrics.py",
+         "tests/test_verdicts.py"]
+
+#: Lines that are not equations: text (a line that starts with a string literal: claim texts,
+#: messages), logging, and timing.
+NOT_EQUATIONS = [r"^\s*[rf]*[\"']", r"\blog(ger)?\.(debug|info|warning|error)\(",
+                 r"perf_counter|timings\["]
+
+CONFIG = """\
+[tool.mutmut]
+source_paths = ["src"]
+only_mutate = {mutate}
+also_copy = ["models", "tests"]
+pytest_add_cli_args_test_selection = {tests}
+pytest_add_cli_args = ["-p", "no:cacheprovider", "-q", "-m", "not slow"]
+mutate_only_covered_lines = true
+do_not_mutate_patterns = {patterns}
+
+[tool.pytest.ini_options]
+pythonpath = ["tests"]
+"""
+
+log = logging.getLogger("mutation")
+
+
+def stage(keep: bool) -> None:
+    """Copy the package, the tests and the model into STAGE (a fresh copy unless ``keep``)."""
+    if STAGE.exists() and not keep:
+        shutil.rmtree(STAGE)
+    STAGE.mkdir(parents=True, exist_ok=True)
+    for src, dst in (("fmu_src/racfmu", "src/racfmu"), ("tests", "tests"), ("models", "models")):
+        target = STAGE / dst
+        if target.exists():
+            shutil.rmtree(target)
+        shutil.copytree(ROOT / src, target,
+                        ignore=shutil.ignore_patterns("__pycache__", "mutation"))
+    (STAGE / "pyproject.toml").write_text(CONFIG.format(mutate=MUTATE, tests=TESTS,
+                                                        patterns=_toml_list(NOT_EQUATIONS)))
+
+
+def _toml_list(items: list[str]) -> str:
+    """A TOML array of basic strings (JSON's escapes are TOML's)."""
+    return "[" + ", ".join(json.dumps(x) for x in items) + "]"
+
+
+def mutated_lines(mutants: Path) -> dict[str, tuple[str, list[str]]]:
+    """Each mutant's function (``module.function``) and the lines it adds, from mutmut's
+    mutated sources (``x_f__mutmut_orig`` beside ``x_f__mutmut_N``), by AST: much faster
+    than one ``mutmut show`` per mutant."""
+    out: dict[str, tuple[str, list[str]]] = {}
+    root = mutants / "src"
+    for path in sorted((root / "racfmu").rglob("*.py")):
+        src = path.read_text()
+        lines = src.splitlines()
+        funcs = {node.name: lines[node.lineno:node.end_lineno]
+                 for node in ast.walk(ast.parse(src))
+                 if isinstance(node, ast.FunctionDef) and "__mutmut_" in node.name}
+        for name, body in funcs.items():
+            base, _, num = name.rpartition("__mutmut_")
+            if num == "orig":
+                continue
+            added = [ln.strip() for ln in difflib.unified_diff(
+                funcs.get(base + "__mutmut_orig", []), body, lineterm="", n=0)
+                if ln.startswith("+") and not ln.startswith("+++")]
+            func = base.removeprefix("x_").replace("\u01c1", ".").strip(".")
+            module = ".".join(path.relative_to(root).with_suffix("").parts)
+            module = module.removesuffix(".__init__")
+            out[f"{module}.{name}"] = (f"{module.removeprefix('racfmu.')}.{func}", added)
+    return out
+
+
+def explain(func: str, added: list[str], classes: list[dict]) -> str | None:
+    """The reason of the first equivalence class matching a survivor, else None."""
+    for c in classes:
+        if re.search(c["function"], func) and any(re.search(c["mutated"], a) for a in added):
+            return c["why"]
+    return None
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--max-children", type=int, default=os.cpu_count() or 1)
+    ap.add_argument("--keep", action="store_true", help="reuse build/mutation (mutmut's cache)")
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(message)s")
+    mutmut = [sys.executable, "-m", "mutmut"]
+    stage(args.keep)
+    env = dict(os.environ, PYTHONDONTWRITEBYTECODE="1")
+    t0 = time.monotonic()
+    run = subprocess.run([*mutmut, "run", "--max-children", str(args.max_children)],
+                         cwd=STAGE, env=env)
+    if run.returncode != 0:
+        log.error("mutmut run failed (exit %d)", run.returncode)
+        return 2
+    res = subprocess.run([*mutmut, "results", "--all", "true"], cwd=STAGE, env=env,
+                         capture_output=True, text=True, check=True)
+    status: dict[str, str] = {}
+    for line in res.stdout.splitlines():
+        m = re.match(r"\s*(\S+__mutmut_\d+):\s*(.+)$", line)
+        if m:
+            status[m.group(1)] = m.group(2).strip()
+    classes = tomllib.loads(EQUIVALENT.read_text()).get("equivalent", [])
+    diffs = mutated_lines(STAGE / "mutants")
+    killed = [n for n, st in status.items() if st == "killed"]
+    explained, unexplained = [], []
+    for name in sorted(n for n, st in status.items() if st != "killed"):
+        func, added = diffs.get(name, ("?", []))
+        why = explain(func, added, classes)
+        (explained if why else unexplained).append((name, status[name], added, why))
+    n = len(status)
+    log.info("")
+    log.info("killed %d of %d mutants (%.1f %%) in %.0f s", len(killed), n,
+             100.0 * len(killed) / max(n, 1), time.monotonic() - t0)
+    log.info("equivalent (%s): %d", EQUIVALENT.relative_to(ROOT), len(explained))
+    for name, st, added, why in explained:
+        log.info("  %s [%s] %s (%s)", name, st, " | ".join(added)[:80], why[:50])
+    log.info("survivors not explained: %d", len(unexplained))
+    for name, st, added, _ in unexplained:
+        log.info("  %s [%s]", name, st)
+        for ln in added:
+            log.info("      + %s", ln[:120])
+    return 1 if unexplained else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
