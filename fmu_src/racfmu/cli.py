@@ -12,6 +12,7 @@ import logging
 import os
 import sys
 from collections.abc import Callable, Sequence
+from pathlib import Path
 from typing import Any
 
 from racfmu import __version__
@@ -72,6 +73,14 @@ def _design_summary(d: dict[str, Any]) -> str:
                 f"  ultimate bound ({name}): not available, lambda_min(Q) = "
                 f"{ub['lambda_min_Q']:.4f} <= 0"
             )
+    f = d["fmu"]
+    lines += [
+        "",
+        "  the controller FMU (racfmu build) starts from:",
+        f"    Kx ({f['Kx_source']}), K_rc ({f['Krc_source']}) {_fmt_vec(f['Krc'])},",
+        f"    P ({f['P_source']}" + (f", q_P = {f['q_P']:g}" if f["P_source"] == "lyapunov"
+                                    else "") + "); the ultimate bound 'fmu' above is for these",
+    ]
     lines.append(f"  design time {d['timings']['total'] * 1e3:.0f} ms")
     return "\n".join(lines)
 
@@ -94,7 +103,7 @@ def cmd_build(args: argparse.Namespace) -> int:
     """``racfmu build``: the three FMUs and ClosedLoop.ssp (what ``make fmus`` runs)."""
     from racfmu.fmi.build import build_all
 
-    for path in build_all(args.out_dir):
+    for path in build_all(args.out_dir, Path(args.design) if args.design else None):
         sys.stdout.write(f"{path}\n")
     return 0
 
@@ -137,7 +146,6 @@ def _positive(text: str) -> float:
 
 def cmd_simulate(args: argparse.Namespace) -> int:
     """``racfmu simulate``: co-simulate ClosedLoop.ssp with the fmpy master."""
-    from pathlib import Path
 
     from racfmu.cosim import run_ssp, write_csv
 
@@ -167,7 +175,6 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 def cmd_reproduce(args: argparse.Namespace) -> int:
     """``racfmu reproduce``: the paper's study through the FMUs, and the report."""
     import time
-    from pathlib import Path
 
     from racfmu.design import run_design
     from racfmu.model import load_model
@@ -200,7 +207,6 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 
 def cmd_check(args: argparse.Namespace) -> int:
     """``racfmu check``: compliance of the built FMUs and SSP, and cross-check artifacts."""
-    from pathlib import Path
 
     from racfmu.fmi.check import check_build, write_cross_check
 
@@ -225,7 +231,6 @@ def cmd_check(args: argparse.Namespace) -> int:
 
 def _battery(fmus: list[str], checks: str | None) -> int:
     """``racfmu check --battery FMU ...``: the reliability battery on any FMI 2.0 CS FMU."""
-    from pathlib import Path
 
     from racfmu.fmi.battery import CHECKS, run_battery
 
@@ -263,6 +268,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("build", help="build the FMUs and ClosedLoop.ssp")
     p.add_argument("--out-dir", default=None, help="output folder (default: build/)")
+    p.add_argument("--design", default=None, metavar="DESIGN.json",
+                   help="start the controller FMU from this design (racfmu design --json); "
+                        "default: racfmu design of the shipped model")
     p.set_defaults(func=cmd_build)
 
     p = sub.add_parser("simulate", help="co-simulate ClosedLoop.ssp with the fmpy master")

@@ -92,6 +92,7 @@ class DesignSettings:
     P_source: str
     q_P: float
     Krc_paper: np.ndarray
+    fmu_Krc: str
     Lambda_range: tuple[float, float]
     sigma: float
     eps: float
@@ -247,6 +248,10 @@ def load_design(path: Path, n: int) -> DesignSettings:
     P_source = _get(data, "adaptive_law.P", w)
     if P_source not in ("lyapunov", "lmi"):
         raise ModelError(f"{w}: adaptive_law.P must be 'lyapunov' or 'lmi', got {P_source!r}")
+    fmu_Krc = data.get("robust", {}).get("fmu_Krc", "paper")
+    if fmu_Krc not in ("paper", "synthesized"):
+        raise ModelError(
+            f"{w}: robust.fmu_Krc must be 'paper' or 'synthesized', got {fmu_Krc!r}")
     Q = as_array(_get(data, "baseline.Q", w), (n,), f"{w}: baseline.Q")
     if np.any(Q < 0):
         raise ModelError(f"{w}: baseline.Q must be non-negative, got {Q.tolist()}")
@@ -277,6 +282,7 @@ def load_design(path: Path, n: int) -> DesignSettings:
         P_source=P_source,
         q_P=_as_float(_get(data, "adaptive_law.q_P", w), f"{w}: adaptive_law.q_P", positive=True),
         Krc_paper=as_array(_get(data, "robust.Krc_paper", w), (n,), f"{w}: robust.Krc_paper"),
+        fmu_Krc=fmu_Krc,
         Lambda_range=(float(lam[0]), float(lam[1])),
         sigma=_as_float(_get(data, "robust.sigma", w), f"{w}: robust.sigma", positive=True),
         eps=_as_float(_get(data, "robust.eps", w), f"{w}: robust.eps", positive=True),

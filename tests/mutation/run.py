@@ -77,6 +77,10 @@ def stage(keep: bool) -> None:
             shutil.rmtree(target)
         shutil.copytree(ROOT / src, target,
                         ignore=shutil.ignore_patterns("__pycache__", "mutation"))
+    shutil.copy2(Path(__file__).with_name("fastfirst.py"),
+                 STAGE / "tests" / "_mutation_fastfirst.py")
+    with (STAGE / "tests" / "conftest.py").open("a") as fh:  # the staged copy only
+        fh.write("\nfrom _mutation_fastfirst import pytest_collection_modifyitems  # noqa\n")
     (STAGE / "pyproject.toml").write_text(CONFIG.format(mutate=MUTATE, tests=TESTS,
                                                         patterns=_toml_list(NOT_EQUATIONS)))
 

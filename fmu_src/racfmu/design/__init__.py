@@ -522,6 +522,7 @@ class Design:
     Lambda_range: tuple[float, float]
     w_u: float
     max_pole_radius: float
+    fmu: dict[str, Any] = field(default_factory=dict)
     timings: dict[str, float] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
@@ -575,6 +576,7 @@ class Design:
                 },
             },
             "ultimate_bound": self.ultimate,
+            "fmu": self.fmu,
             "timings": self.timings,
         }
 
@@ -603,6 +605,20 @@ def parameter_error_bounds(plant: PlantData, Kx: np.ndarray, settings: Any) -> t
         float((1.0 / lam_min - 1.0) * np.linalg.norm(Kx)),
         float(np.linalg.norm(plant.theta_p) / lam_min),
     )
+
+
+def fmu_parameters(plant: PlantData, Kx: np.ndarray, Krc: np.ndarray, P: np.ndarray,
+                   settings: Any) -> dict[str, Any]:
+    """What the controller FMU starts from (``racfmu build --design``): the nominal plant
+    A_p, B_p, C_p (eq. 33), K_x (eq. 7), K_rc (eq. 11), P (eq. 10, with ``P_auto`` false)
+    and where each came from. JSON-ready; read back by :func:`racfmu.fmi.build.read_design`.
+    """
+    return {
+        "Ap": plant.Ap.tolist(), "Bp": plant.Bp.tolist(), "Cp": plant.Cp.tolist(),
+        "Kx": [float(v) for v in Kx], "Kx_source": settings.baseline_source,
+        "Krc": [float(v) for v in Krc], "Krc_source": settings.fmu_Krc,
+        "P": np.asarray(P).tolist(), "P_source": settings.P_source, "q_P": settings.q_P,
+    }
 
 
 def run_design(model: Model, solver: str | None = None) -> Design:
@@ -673,6 +689,9 @@ def run_design(model: Model, solver: str | None = None) -> Design:
         "synthesized_Krc_with_adaptive_law_P": ultimate_bound(P, Am, aug.B, syn.Krc, **ub_args),
         "paper_Krc_with_adaptive_law_P": ultimate_bound(P, Am, aug.B, s.Krc_paper, **ub_args),
     }
+    Krc_fmu = s.Krc_paper if s.fmu_Krc == "paper" else syn.Krc
+    fmu = {"model_dir": str(model.path), **fmu_parameters(p, Kx, Krc_fmu, P, s)}
+    ultimate["fmu"] = ultimate_bound(P, Am, aug.B, Krc_fmu, **ub_args)
     timings["total"] = time.perf_counter() - t0
     logger.info("design of %s done in %.3f s", p.name, timings["total"])
     return Design(
@@ -681,5 +700,5 @@ def run_design(model: Model, solver: str | None = None) -> Design:
         certificate=cert, paper_Krc=s.Krc_paper.copy(), paper_certificate=paper_cert,
         gamma_we=gamma_we, paper_gamma=paper_gamma, paper_eq19_gamma=eq19, theorem1=t1,
         theorem1_certificate=t1_cert, ultimate=ultimate, Lambda_range=s.Lambda_range,
-        w_u=s.w_u, max_pole_radius=s.max_pole_radius, timings=timings,
+        w_u=s.w_u, max_pole_radius=s.max_pole_radius, fmu=fmu, timings=timings,
     )

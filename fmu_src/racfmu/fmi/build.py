@@ -14,18 +14,29 @@ ssp/ with the FMUs into ClosedLoop.ssp.
 
 from __future__ import annotations
 
+import json
 import logging
 import math
 import shutil
+import sys
 import tempfile
 import zipfile
 from pathlib import Path
+from typing import Any
 from xml.etree import ElementTree as ET
+
+from pythonfmu.variables import Real
 
 from racfmu.errors import RacfmuError
 from racfmu.fmi.elfpatch import drop_exit_hook
 from racfmu.fmi.shim import compile_shim
-from racfmu.fmi.slave import PACKAGE_DIR, RUNTIME_MODULES, package_digest, unit_dims
+from racfmu.fmi.slave import (
+    DESIGN_FILE,
+    PACKAGE_DIR,
+    RUNTIME_MODULES,
+    package_digest,
+    unit_dims,
+)
 
 logger = logging.getLogger(__name__)
 
@@ -61,8 +72,12 @@ def _unit_definitions(units: set[str]) -> ET.Element:
 def complete_model_description(
     xml_text: bytes, units: dict[str, str], dependencies: dict[str, list[str]],
     bounds: dict[str, tuple[float | None, float | None]] | None = None,
+    starts: dict[str, float] | None = None,
 ) -> bytes:
-    """Add UnitDefinitions, Real units, min/max and output dependencies to a modelDescription."""
+    """Add UnitDefinitions, Real units, min/max and output dependencies to a modelDescription,
+    and write each Real start value as its shortest exact repr (pythonfmu 0.7.0 writes 16
+    significant digits, which is not always the same double: a design's P would be off by
+    one ulp)."""
     root = ET.fromstring(xml_text)
     variables = root.find("ModelVariables")
     index = {}
@@ -74,6 +89,8 @@ def complete_model_description(
             if name not in units:
                 raise RacfmuError(f"variable {name} has no declared unit")
             real.set("unit", units[name])
+            if starts and name in starts and real.get("start") is not None:
+                real.set("start", repr(starts[name]))
             if units[name] in _DISPLAY:
                 real.set("displayUnit", _DISPLAY[units[name]][0])
         kind = next(iter(sv))
@@ -118,7 +135,9 @@ def adapter_module(name: str) -> str:
     return f"racfmu_adapter_{name}"
 
 
-def _slave_metadata(script: Path, name: str, resources: Path) -> tuple[dict, dict, dict]:
+def _slave_metadata(script: Path, name: str, resources: Path
+                    ) -> tuple[dict, dict, dict, dict]:
+    """Units, output dependencies, min/max and the exact Real start values of a slave."""
     import importlib.util
     import sys
 
@@ -130,11 +149,70 @@ def _slave_metadata(script: Path, name: str, resources: Path) -> tuple[dict, dic
         inst = getattr(mod, name)(instance_name="meta", resources=str(resources))
     finally:
         sys.path.remove(str(script.parent))
-    return inst.fmi_units, inst.fmi_dependencies, inst.fmi_bounds
+    # pythonfmu reads a start value from the getter when it writes the XML (to_xml)
+    starts = {v.name: float(v.getter()) for v in inst.vars.values()
+              if isinstance(v, Real) and v.getter is not None}
+    return inst.fmi_units, inst.fmi_dependencies, inst.fmi_bounds, starts
 
 
-def build_fmu(name: str, out_dir: Path) -> Path:
-    """Build ``out_dir/<name>.fmu`` from ``racfmu/fmi/slaves/<name>.py``."""
+#: Keys of a design's ``fmu`` block (:func:`racfmu.design.fmu_parameters`).
+DESIGN_KEYS = ("model_dir", "Ap", "Bp", "Cp", "Kx", "Kx_source", "Krc", "Krc_source", "P",
+               "P_source", "q_P")
+
+
+def read_design(source: Path | dict[str, Any]) -> dict[str, Any]:
+    """The ``fmu`` block of a design (``racfmu design --json`` output, a file or a dict),
+    checked the way the controller FMU checks its parameters.
+
+    Raises
+    ------
+    RacfmuError
+        Not JSON, no ``fmu`` block or a key missing, the model folder missing, or a value
+        the controller would refuse (shape, non-finite, A_m not Hurwitz, P not symmetric
+        positive definite): the message names the key, what was expected and what was given.
+    """
+    from racfmu.runtime import core
+
+    where = "design"
+    if not isinstance(source, dict):
+        where = str(source)
+        try:
+            source = json.loads(Path(source).read_text())
+        except OSError as exc:
+            raise RacfmuError(f"{where}: cannot read ({exc.strerror})") from None
+        except json.JSONDecodeError as exc:
+            raise RacfmuError(f"{where}: not JSON ({exc})") from None
+    fmu = source.get("fmu") if isinstance(source, dict) else None
+    if not isinstance(fmu, dict):
+        raise RacfmuError(f"{where}: expected the output of 'racfmu design --json' "
+                          "(an object with an 'fmu' block), got none")
+    missing = [k for k in DESIGN_KEYS if k not in fmu]
+    if missing:
+        raise RacfmuError(f"{where}: fmu block: expected keys {', '.join(missing)}, "
+                          "got none (made by an older racfmu? run racfmu design again)")
+    if not (Path(fmu["model_dir"]) / "plant.toml").is_file():
+        raise RacfmuError(f"{where}: fmu.model_dir: expected a model folder with plant.toml, "
+                          f"got {fmu['model_dir']}")
+    try:
+        core.make_controller(Ap=fmu["Ap"], Bp=fmu["Bp"], Cp=fmu["Cp"], Kx=fmu["Kx"],
+                             Krc=fmu["Krc"], P=fmu["P"], rho_lambda=1.0, rho_theta=1.0)
+    except (RacfmuError, TypeError, ValueError) as exc:
+        raise RacfmuError(f"{where}: fmu.{exc}") from None
+    return {k: fmu[k] for k in DESIGN_KEYS}
+
+
+def default_design() -> dict[str, Any]:
+    """``racfmu design`` of the shipped model: what ``racfmu build`` uses without --design."""
+    from racfmu.design import run_design
+    from racfmu.model import DEFAULT_MODEL_DIR, load_model
+
+    return run_design(load_model(DEFAULT_MODEL_DIR)).to_dict()
+
+
+def build_fmu(name: str, out_dir: Path, design: dict[str, Any]) -> Path:
+    """Build ``out_dir/<name>.fmu`` from ``racfmu/fmi/slaves/<name>.py``, with the model
+    folder of ``design`` (a checked ``fmu`` block, :func:`read_design`) and, in the
+    controller, the design itself as ``resources/design.json``."""
     from pythonfmu.builder import FmuBuilder
 
     digest = package_digest()
@@ -150,17 +228,25 @@ def build_fmu(name: str, out_dir: Path) -> Path:
             (pkg / rel).parent.mkdir(parents=True, exist_ok=True)
             shutil.copy2(PACKAGE_DIR / rel, pkg / rel)
         model = tmp_dir / "model"
-        shutil.copytree(MODEL_SRC, model)
-        units, deps, bounds = _slave_metadata(script, name, tmp_dir)
-        fmu = FmuBuilder.build_FMU(
-            script, dest=tmp_dir / "out", project_files=[pkg, model],
-            canGetAndSetFMUstate=True, canSerializeFMUstate=True,
-        )
+        shutil.copytree(Path(design["model_dir"]), model)
+        files = [pkg, model]
+        if name == "RobustAdaptiveController":
+            files.append(tmp_dir / DESIGN_FILE)
+            files[-1].write_text(json.dumps(design, indent=1))
+        units, deps, bounds, starts = _slave_metadata(script, name, tmp_dir)
+        before = list(sys.path)
+        try:
+            fmu = FmuBuilder.build_FMU(
+                script, dest=tmp_dir / "out", project_files=files,
+                canGetAndSetFMUstate=True, canSerializeFMUstate=True,
+            )
+        finally:  # pythonfmu's builder leaves the script's folder on sys.path
+            sys.path[:] = [e for e in sys.path if e in before]
         out_dir.mkdir(parents=True, exist_ok=True)
         dest = out_dir / f"{name}.fmu"
         with zipfile.ZipFile(fmu) as zin, zipfile.ZipFile(dest, "w", zipfile.ZIP_DEFLATED) as zout:
             md = complete_model_description(zin.read("modelDescription.xml"), units, deps,
-                                            bounds)
+                                            bounds, starts)
             for item in zin.infolist():
                 data = zin.read(item.filename)
                 if item.filename == "modelDescription.xml":
@@ -197,12 +283,23 @@ def build_ssp(out_dir: Path) -> Path:
     return dest
 
 
-def build_all(out_dir: Path | None = None) -> list[Path]:
-    """Build every FMU and the SSP together (one package digest for all)."""
+def build_all(out_dir: Path | None = None,
+              design: Path | dict[str, Any] | None = None) -> list[Path]:
+    """Build every FMU and the SSP together (one package digest for all).
+
+    Parameters
+    ----------
+    out_dir : Path, optional
+        Default ``build/``.
+    design : Path or dict, optional
+        ``racfmu design --json`` output (file or dict). Default: the design of the shipped
+        model, so that the default FMUs and ``racfmu design`` agree.
+    """
     out = Path(out_dir) if out_dir is not None else DEFAULT_OUT
     from racfmu.fmi.container import build_container
 
-    paths = [build_fmu(name, out) for name in FMU_NAMES]
+    checked = read_design(default_design() if design is None else design)
+    paths = [build_fmu(name, out, checked) for name in FMU_NAMES]
     paths.append(build_ssp(out))
     paths.append(build_container(out))
     return paths

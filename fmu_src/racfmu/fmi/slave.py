@@ -132,6 +132,23 @@ def bundled_model(resources: str | None) -> Any:
     return load_model(res if res is not None and res.is_dir() else DEFAULT_MODEL_DIR)
 
 
+#: The design a controller FMU was built from (``resources/design.json``).
+DESIGN_FILE = "design.json"
+
+
+def bundled_design(resources: str | None) -> dict[str, Any]:
+    """The design in an FMU's ``resources/design.json`` (written by ``racfmu build``):
+    the start values of the controller's gains, P and nominal plant."""
+    import json
+
+    path = Path(resources or ".") / DESIGN_FILE
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        raise RacfmuError(f"{path}: the design of this FMU is missing or unreadable ({exc}); "
+                          "rebuild it with racfmu build") from None
+
+
 def matrix_names(name: str, rows: int, cols: int | None = None) -> list[str]:
     """FMI structured names: ``x[1]..x[n]`` or ``A[1,1]..A[r,c]`` (row-major, 1-based)."""
     if cols is None:
@@ -207,9 +224,12 @@ class AdapterSlave(Fmi2Slave):
         self.fmi_bounds: dict[str, tuple[float | None, float | None]] = {}
         # pythonfmu puts every instance's resources folder first on sys.path before it
         # imports the slave module; once imported that entry is dead weight (and a folder a
-        # master may delete): take it off again so that nothing grows per instantiation.
-        if res and Path(res, "slavemodule.txt").is_file() and sys.path and sys.path[0] == res:
-            del sys.path[0]
+        # master may delete, or a folder whose racfmu/ would shadow the host's own racfmu in
+        # a process spawned later): take it off again so that nothing grows per
+        # instantiation. Not necessarily at sys.path[0]: another thread may have inserted
+        # its own entry in between.
+        if res and Path(res, "slavemodule.txt").is_file() and res in sys.path:
+            sys.path.remove(res)
         self.error: str | None = None
         self.configured = False
         self.steps = 0

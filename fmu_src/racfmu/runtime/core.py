@@ -99,13 +99,14 @@ class ControllerConfig:
 def make_controller(
     *, Ap: object, Bp: object, Cp: object, Kx: object, Krc: object,
     rho_lambda: float, rho_theta: float, mode: int = ROBUST, crm_gain: float = 0.0,
-    P: object | None = None, regressor: tuple[tuple[int, int], ...] = ((0, 2), (0, 3)),
+    P: object | None = None, q_P: float = 1.0,
+    regressor: tuple[tuple[int, int], ...] = ((0, 2), (0, 3)),
     max_step: float = 1e-3,
 ) -> ControllerConfig:
     """Validate parameters and build a :class:`ControllerConfig`.
 
     Forms A, B of eq. 4 from the nominal plant, A_m = A + B K_x^T (eq. 5/7)
-    and, when ``P`` is None, P from A_m^T P + P A_m = -I (all in
+    and, when ``P`` is None, P from A_m^T P + P A_m = -q_P I (all in
     :mod:`racfmu.runtime.linear`).
 
     Raises
@@ -132,8 +133,11 @@ def make_controller(
     hmax = check_max_step(max_step)
     aug = linear.augment(Ap_, Bp_, Cp_)
     Am = linear.reference_matrix(aug, Kx_)
+    q = check_scalar("q_P", q_P)
+    if not q > 0:
+        raise ParameterError(f"q_P: expected > 0, got {q:g}")
     if P is None:
-        P_ = linear.lyapunov_solve(Am)
+        P_ = linear.lyapunov_solve(Am, q)
     else:
         P_ = check_array("P", P, (n, n))
         if np.max(np.abs(P_ - P_.T)) > 1e-9 * max(1.0, float(np.max(np.abs(P_)))):

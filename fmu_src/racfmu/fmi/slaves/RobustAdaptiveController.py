@@ -14,6 +14,7 @@ from racfmu.fmi.slave import (
     RAD,
     STATE_DIMS,
     AdapterSlave,
+    bundled_design,
     bundled_model,
     check_package,
     div,
@@ -42,6 +43,7 @@ class RobustAdaptiveController(AdapterSlave):
         check_package(PACKAGE_DIGEST, "RobustAdaptiveController", self.resources)
         m = bundled_model(self.resources)
         p, d = m.plant, m.design
+        g = bundled_design(self.resources)  # start values: the design's (racfmu build)
         n_p = len(p.states)
         self.n_p, self.n, self.n_theta = n_p, n_p + 1, len(p.regressor)
         self.regressor = p.regressor
@@ -75,26 +77,28 @@ class RobustAdaptiveController(AdapterSlave):
                          "0 baseline, 1 MRAC, 2 robust MRAC (paper), 3 CRM", choices=range(4))
         for i in range(n_p):
             for j in range(n_p):  # x_i' = sum_j Ap[i,j] x_j
-                self.add_real(f"Ap[{i + 1},{j + 1}]", PAR, p.Ap[i, j],
+                self.add_real(f"Ap[{i + 1},{j + 1}]", PAR, g["Ap"][i][j],
                               unit_name(div(div(STATE_DIMS[i], STATE_DIMS[j]), (0, 1))),
                               "nominal plant state matrix (eq. 33)")
         for i in range(n_p):
-            self.add_real(f"Bp[{i + 1}]", PAR, p.Bp[i],
+            self.add_real(f"Bp[{i + 1}]", PAR, g["Bp"][i],
                           unit_name(div(div(STATE_DIMS[i], RAD), (0, 1))),
                           "nominal input vector (eq. 33)")
         for j in range(n_p):
-            self.add_real(f"Cp[{j + 1}]", PAR, p.Cp[j], unit_name(div(RAD, STATE_DIMS[j])),
+            self.add_real(f"Cp[{j + 1}]", PAR, g["Cp"][j], unit_name(div(RAD, STATE_DIMS[j])),
                           "output row (y = theta)")
-        for vec, start, what in (("Kx", d.Kx_paper, "baseline gain (eq. 7)"),
-                                 ("Krc", d.Krc_paper, "robust gain (eq. 11)")):
-            for name, v, unit in zip(matrix_names(vec, self.n), start, gain_units):
+        for vec, what in (("Kx", f"baseline gain (eq. 7), design: {g['Kx_source']}"),
+                          ("Krc", f"robust gain (eq. 11), design: {g['Krc_source']}")):
+            for name, v, unit in zip(matrix_names(vec, self.n), g[vec], gain_units):
                 self.add_real(name, PAR, v, unit, what)
-        default = core.make_controller(Ap=p.Ap, Bp=p.Bp, Cp=p.Cp, Kx=d.Kx_paper,
-                                       Krc=d.Krc_paper, rho_lambda=1.0, rho_theta=1.0)
         self.add_reals(matrix_names("P", self.n, self.n), PAR,
-                       [x for row in default.P for x in row], "1",
-                       "adaptive-law matrix (eq. 10), used when P_auto is false")
-        self.add_boolean("P_auto", True, "true: P solves Am^T P + P Am = -I at initialization")
+                       [x for row in g["P"] for x in row], "1",
+                       f"adaptive-law matrix (eq. 10), design: {g['P_source']}; used when "
+                       "P_auto is false")
+        self.add_boolean("P_auto", False, "true: P solves Am^T P + P Am = -q_P I at "
+                         "initialization (set it when you change Kx)")
+        self.add_real("q_P", PAR, g["q_P"], "1", "Q_P = q_P I of the Lyapunov equation "
+                      "(eq. 10), used when P_auto is true", min=0.0)
         self.add_real("rho_lambda", PAR, d.rho_lambda, "1", "adaptation gain of lambda_hat",
                       min=0.0)
         self.add_real("rho_theta", PAR, d.rho_theta, "1", "adaptation gain of theta_hat",
@@ -126,7 +130,8 @@ class RobustAdaptiveController(AdapterSlave):
             Bp=self.vector(matrix_names("Bp", n_p)), Cp=self.vector(matrix_names("Cp", n_p)),
             Kx=self.vector(matrix_names("Kx", n)), Krc=self.vector(matrix_names("Krc", n)),
             rho_lambda=v["rho_lambda"], rho_theta=v["rho_theta"], mode=v["mode"],
-            crm_gain=v["crm_gain"], P=P, regressor=self.regressor, max_step=v["max_step"],
+            crm_gain=v["crm_gain"], P=P, q_P=v["q_P"], regressor=self.regressor,
+            max_step=v["max_step"],
         )
         self.state = core.initial_state(self.cfg)
 

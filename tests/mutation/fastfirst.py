@@ -1,0 +1,22 @@
+"""pytest plugin of ``make mutation`` only: run the cheapest tests first.
+
+mutmut runs a mutant's tests with ``-x`` in an arbitrary order; killing it with a
+millisecond closed-form test before a test that needs the whole design (the session
+fixture ``design``, seconds of SDP solves) is what keeps the run within its time budget.
+Order: tests without the ``design`` fixture first, then by the call time mutmut measured.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+_STATS = Path("mutmut-stats.json")  # mutmut runs the tests from inside mutants/
+
+
+def pytest_collection_modifyitems(session, config, items):  # noqa: ARG001
+    try:
+        durations = json.loads(_STATS.read_text())["duration_by_test"]
+    except (OSError, ValueError, KeyError):
+        return  # the stats run itself: nothing measured yet
+    items.sort(key=lambda it: ("design" in it.fixturenames, durations.get(it.nodeid, 0.0)))
