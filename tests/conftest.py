@@ -8,6 +8,9 @@ from racfmu.design import run_design
 from racfmu.fmi.build import build_all
 from racfmu.model import DEFAULT_MODEL_DIR, load_model
 
+#: Scripts, not test modules: --doctest-modules must not import them.
+collect_ignore = ["bench", "mutation"]
+
 
 @pytest.fixture(scope="session")
 def model():

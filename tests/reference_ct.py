@@ -64,16 +64,30 @@ def closed_loop(Lam: float, rho: float, robust: bool, mode: int | None = None,
     return rhs
 
 
+#: Solutions already computed in this process (they do not depend on racfmu, so make
+#: mutation's forked test runs reuse those of its first run).
+_CACHE: dict[tuple, np.ndarray] = {}
+
+
 def solve(Lam: float, rho: float, robust: bool, t_eval: np.ndarray, rtol: float = 1e-10,
           mode: int | None = None, crm_gain: float = 0.0):
     """The full state [x_p, x_e, x_m, lambda, theta] on ``t_eval`` (square wave 5 deg,
     half period 30 s)."""
+    t_eval = np.asarray(t_eval, dtype=float)
+    key = (Lam, rho, robust, t_eval.tobytes(), rtol, mode, crm_gain)
+    if key not in _CACHE:
+        _CACHE[key] = _solve(Lam, rho, robust, t_eval, rtol, mode, crm_gain)
+    return _CACHE[key].copy()
+
+
+def _solve(Lam: float, rho: float, robust: bool, t_eval: np.ndarray, rtol: float,
+           mode: int | None, crm_gain: float) -> np.ndarray:
     rhs = closed_loop(Lam, rho, robust, mode, crm_gain)
     z = np.zeros(14)
     out = np.zeros((t_eval.size, 14))
     T = t_eval[-1]
     edges = np.arange(0.0, T + 30.0, 30.0)
-    for i, (a, b) in enumerate(zip(edges[:-1], edges[1:])):
+    for i, (a, b) in enumerate(zip(edges[:-1], edges[1:], strict=True)):
         b = min(b, T)
         r = R_AMP if i % 2 == 0 else -R_AMP
         mask = (t_eval >= a - 1e-12) & (t_eval <= b + 1e-12)

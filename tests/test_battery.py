@@ -164,7 +164,7 @@ def test_ten_interleaved_instances_equal_each_alone(built, tmp_path):
         alone.append(drive_controller(inst, 50))
         inst.close()
     insts = [Instance(fmu, name=f"i{i}", unzip=tmp_path / f"b{i}") for i in range(10)]
-    for inst, rho in zip(insts, rhos):
+    for inst, rho in zip(insts, rhos, strict=True):
         inst.init(rho_lambda=rho, rho_theta=rho)
     rows: list[list] = [[] for _ in insts]
     for k in range(50):
@@ -172,7 +172,7 @@ def test_ten_interleaved_instances_equal_each_alone(built, tmp_path):
             rows[i].append(drive_controller(inst, 1, t0=k * 1e-3)[0])
     for inst in insts:
         inst.close()
-    for a, b in zip(alone, rows):
+    for a, b in zip(alone, rows, strict=True):
         np.testing.assert_array_equal(a, np.array(b))
     assert not np.array_equal(alone[0], alone[-1])  # rho matters: not a trivial comparison
 

@@ -24,9 +24,18 @@ def ctrl(model):
 
 
 def test_numpy_lyapunov_matches_scipy(model, ctrl):
-    """P of eq. 10 in the runtime (numpy Kronecker) equals the design's (scipy)."""
+    """P of eq. 10 in the runtime (numpy Kronecker form, which the design also calls) equals
+    scipy's Bartels-Stewart solution, for q = 1 and q = 2.5, and solves A_m^T P + P A_m =
+    -q I (A_m is not symmetric: a transposed equation would not)."""
     cfg = ctrl()
-    np.testing.assert_allclose(np.array(cfg.P), lyapunov_P(np.array(cfg.Am)), rtol=1e-10)
+    Am = np.array(cfg.Am)
+    for q in (1.0, 2.5):
+        ref_P = sla.solve_continuous_lyapunov(Am.T, -q * np.eye(4))
+        P = lyapunov_P(Am, q)
+        np.testing.assert_allclose(P, ref_P, rtol=1e-10)
+        assert np.max(np.abs(Am.T @ P + P @ Am + q * np.eye(4))) < 1e-9
+    np.testing.assert_allclose(np.array(cfg.P), sla.solve_continuous_lyapunov(
+        Am.T, -np.eye(4)), rtol=1e-10)
     aug = augment(model.plant.Ap, model.plant.Bp, model.plant.Cp)
     np.testing.assert_allclose(np.array(cfg.Am), aug.A + aug.B @ model.design.Kx_paper[None])
 
@@ -103,6 +112,14 @@ def test_crm_reference_model(ctrl):
     ({"Krc": [1, float("nan"), 0, 0]}, "Krc\\[2\\]: expected a finite number, got nan"),
     ({"P": -np.eye(4)}, "P: expected positive definite"),
     ({"max_step": 0.0}, r"max_step: expected a value in \[1e-06, 1\] s, got 0"),
+    ({"rho_theta": -0.5}, "rho_theta: expected >= 0, got -0.5"),
+    ({"q_P": 0.0}, "q_P: expected > 0, got 0"),
+    ({"Ap": np.zeros((2, 3))}, r"Ap: expected a square matrix, got shape \(2, 3\)"),
+    ({"Bp": [1.0, 2.0]}, r"Bp: expected shape \(3,\), got \(2,\)"),
+    ({"Cp": [0.0, 1.0, 0.0, 0.0]}, r"Cp: expected shape \(3,\), got \(4,\)"),
+    ({"Kx": [1.0, 2.0]}, r"Kx: expected shape \(4,\), got \(2,\)"),
+    ({"Krc": np.zeros(5)}, r"Krc: expected shape \(4,\), got \(5,\)"),
+    ({"P": np.zeros((3, 3))}, r"P: expected shape \(4, 4\), got \(3, 3\)"),
 ])
 def test_controller_parameter_errors_name_the_variable(ctrl, kw, match):
     with pytest.raises(ParameterError, match=match):
@@ -135,6 +152,20 @@ def test_plant_disturbance_eq34(model):
     assert plant.disturbance(cfg0, t) == (0.0, 0.0, 0.0)
 
 
+@pytest.mark.parametrize("kw,match", [
+    ({"Ap": np.zeros(3)}, r"Ap: expected shape \(3, 3\), got \(3,\)"),
+    ({"Bp": [1.0]}, r"Bp: expected shape \(3,\), got \(1,\)"),
+    ({"theta_p": [0.1]}, r"theta_p: expected shape \(2,\), got \(1,\)"),
+    ({"Lambda": float("nan")}, "Lambda: expected a finite number, got nan"),
+])
+def test_make_plant_errors_name_the_variable(model, kw, match):
+    p = model.plant
+    base = dict(Ap=p.Ap, Bp=p.Bp, Lambda=0.8, theta_p=p.theta_p, regressor=p.regressor,
+                disturbance=tuple((d.kind, d.amplitude, d.omega) for d in p.disturbance))
+    with pytest.raises(ParameterError, match=match):
+        plant.make_plant(**{**base, **kw})
+
+
 def test_plant_parameter_errors(model):
     p = model.plant
     with pytest.raises(ParameterError, match="Lambda: expected > 0, got 0"):
@@ -162,20 +193,20 @@ def test_square_wave_command():
 @pytest.mark.parametrize("mode", [core.BASELINE, core.MRAC, core.ROBUST, core.CRM])
 def test_short_inprocess_loop_matches_continuous_time_every_mode(model, ctrl, mode):
     """Every mode (eq. 2-7 baseline, eq. 8-10 MRAC, eq. 11 robust, CRM with l = 10 rad/s)
-    over 3 s at h = 1 ms and 0.5 ms against tests/reference_ct.py, every state of the
-    loop: x_p (eq. 1), x_e (eq. 3), x_m (eq. 5 or CRM), lambda_hat and theta_hat (eq. 10).
-    Holding u over h is a first-order error: x_p within 0.05 h (measured <= 0.012 h), the
-    other states within 5 % of their range + 1e-3 h (measured <= 2.8 %: lambda_hat[4] in
-    robust mode, whose estimates stay small; robust MRAC keeps theta_hat
-    near 1e-5), and halving h must halve the error of theta
-    (ratio 1.6-2.4). The short twin of the 40-s test below, fast enough for make mutation."""
+    over 2 s at h = 2 ms and 1 ms against tests/reference_ct.py, every state of the loop:
+    x_p (eq. 1), x_e (eq. 3), x_m (eq. 5 or CRM), lambda_hat and theta_hat (eq. 10).
+    Holding u over h is a first-order error, so the tolerances scale with h: x_p within
+    0.05 h (measured <= 0.012 h), the other states within 5 % of their range per ms of h
+    + 1e-3 h (measured <= 2.8 % at 1 ms: lambda_hat[4] in robust mode, whose estimates stay
+    small), and halving h must halve the error of theta (ratio 1.6-2.4). The short twin of
+    the 40-s test below, fast enough for make mutation."""
     crm = 10.0 if mode == core.CRM else 0.0
     cfg = ctrl(mode=mode, crm_gain=crm)
     setup = simulate.LoopSetup(cfg, plant.plant_from_model(model.plant, Lambda=0.6),
                                command.make_command())
     errs = {}
-    for h in (1e-3, 5e-4):
-        res = simulate.run(setup, 3.0, h)
+    for h in (2e-3, 1e-3):
+        res = simulate.run(setup, 2.0, h)
         z = ref.solve(0.6, 1.0, mode == core.ROBUST, res["time"], mode=mode, crm_gain=crm)
         for i, col in enumerate(("alpha", "theta", "q")):
             err = np.max(np.abs(res[col] - z[:, i]))
@@ -187,8 +218,8 @@ def test_short_inprocess_loop_matches_continuous_time_every_mode(model, ctrl, mo
             scale = np.max(np.abs(z[:, k]))
             assert (scale == 0) == (mode == core.BASELINE and k >= 8), (col, scale)
             dev = np.max(np.abs(res[col] - z[:, k]))
-            assert dev <= 0.05 * scale + 1e-3 * h, (col, h, dev, scale)
-    assert 1.6 < errs[1e-3] / errs[5e-4] < 2.4, errs
+            assert dev <= 0.05 * scale * (h / 1e-3) + 1e-3 * h, (col, h, dev, scale)
+    assert 1.6 < errs[2e-3] / errs[1e-3] < 2.4, errs
 
 
 @pytest.mark.slow
@@ -231,3 +262,77 @@ def test_first_order_actuator_closed_form():
         plant.make_plant(Ap=np.zeros((3, 3)), Bp=[0, 0, 1], Lambda=1.0, theta_p=[0, 0],
                          regressor=((0, 2), (0, 3)), disturbance=(("const", 0, 0),) * 3,
                          tau_act=-1.0)
+
+
+@pytest.mark.parametrize("kw,match", [
+    ({"signal": command.SQUARE, "omega": 0.0}, "omega: expected > 0, got 0"),
+    ({"signal": command.SINE, "omega": -1.0}, "omega: expected > 0, got -1"),
+    ({"signal": command.DOUBLET, "width": 0.0}, "width: expected > 0, got 0"),
+])
+def test_command_parameter_checks(kw, match):
+    """The command's periods and widths must be positive where the signal uses them..."""
+    with pytest.raises(ParameterError, match=match):
+        command.make_command(**kw)
+
+
+def test_command_parameters_the_signal_does_not_use_are_free():
+    """...and only there: a step ignores omega and width, a doublet omega, the square wave
+    the width, so a 0 there is no error."""
+    command.make_command(signal=command.STEP, omega=0.0, width=0.0)
+    command.make_command(signal=command.DOUBLET, omega=0.0, width=0.5)
+    command.make_command(signal=command.SQUARE, width=0.0)
+
+
+def test_controller_defaults_and_shape_messages(ctrl, model):
+    """make_controller's defaults are the paper's loop (CRM gain l = 0, P from q_P = 1), and
+    a wrongly shaped A_p is named with the shape expected for the plant size."""
+    cfg = ctrl(mode=core.CRM)
+    assert cfg.crm_gain == 0.0 and cfg.mode == core.CRM
+    assert cfg.Br == (0.0, 0.0, 0.0, 1.0)
+    with pytest.raises(ParameterError, match=r"Ap: expected shape \(3, 3\), got \(3,\)"):
+        ctrl(Ap=[1.0, 2.0, 3.0])
+    with pytest.raises(ParameterError, match="mode: expected one of 0, 1, 2, 3, got True"):
+        ctrl(mode=True)
+
+
+def test_plant_from_model_passes_every_option(model):
+    cfg = plant.plant_from_model(model.plant, Lambda=0.7, d_scale=0.5, max_step=5e-4,
+                                 tau_act=0.02)
+    assert (cfg.Lambda, cfg.d_scale, cfg.max_step, cfg.tau_act) == (0.7, 0.5, 5e-4, 0.02)
+
+
+def test_controller_p_and_regressor_checks(ctrl, model):
+    """A given P is used as given when symmetric positive definite, refused when singular;
+    q_P reaches the Lyapunov equation (eq. 10); the regressor's monomials must name a plant
+    state with a power >= 0 (power 0 is a constant feature); the CRM term acts in CRM
+    mode only."""
+    cfg = ctrl(P=2.0 * np.eye(4))
+    assert cfg.P == tuple(tuple(2.0 * v for v in row) for row in np.eye(4))
+    with pytest.raises(ParameterError, match="P: expected positive definite, got smallest"):
+        ctrl(P=np.zeros((4, 4)))
+    with pytest.raises(ParameterError, match="P: expected a symmetric matrix"):
+        ctrl(P=np.eye(4) + np.triu(np.ones((4, 4)), 1) * 1e-6)
+    big = np.eye(4) * 1e4
+    big[0, 1] += 1e-6  # asymmetry within the relative tolerance 1e-9 * max|P|
+    ctrl(P=big)
+    Am = np.array(ctrl().Am)
+    np.testing.assert_allclose(np.array(ctrl(q_P=2.5).P),
+                               sla.solve_continuous_lyapunov(Am.T, -2.5 * np.eye(4)), rtol=1e-10)
+    with pytest.raises(ParameterError, match="q_P: expected a finite number, got nan"):
+        ctrl(q_P=float("nan"))
+    ctrl(regressor=((0, 0), (2, 1)))
+    for bad in (((3, 2),), ((0, -1),)):
+        with pytest.raises(ParameterError, match="regressor: invalid monomial"):
+            ctrl(regressor=bad)
+    s = (0.0, 0.01, -0.02, 0.03, 0.0) + (0.0,) * 6
+    xp = (0.02, 0.01, -0.03)
+    assert core.derivatives(ctrl(mode=core.ROBUST, crm_gain=5.0), s, 0.1, xp) == \
+        core.derivatives(ctrl(mode=core.ROBUST), s, 0.1, xp)
+
+
+def test_make_plant_of_another_size():
+    """A two-state plant is as valid as the GTM's three states (shapes follow A_p)."""
+    cfg = plant.make_plant(Ap=-np.eye(2), Bp=[1.0, 0.0], Lambda=1.0, theta_p=[0.0],
+                           regressor=((0, 2),), disturbance=(("const", 0.0, 0.0),) * 2)
+    x = plant.step(cfg, 0.0, (0.0, 0.0), 1.0, 0.01)
+    assert len(x) == 2 and x[0] == pytest.approx(1 - math.exp(-0.01), rel=1e-9)

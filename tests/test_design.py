@@ -97,8 +97,21 @@ def test_hinf_norm_second_order_resonance_closed_form():
     B = np.array([[0.0], [wn**2]])
     C = np.array([[1.0, 0.0]])
     norm, w = hinf_norm(A, B, C)
-    assert norm == pytest.approx(1 / (2 * zeta * np.sqrt(1 - zeta**2)), rel=1e-8)
-    assert w == pytest.approx(wn * np.sqrt(1 - 2 * zeta**2), rel=1e-4)
+    peak, w_peak = 1 / (2 * zeta * np.sqrt(1 - zeta**2)), wn * np.sqrt(1 - 2 * zeta**2)
+    assert norm == pytest.approx(peak, rel=1e-8)
+    assert w == pytest.approx(w_peak, rel=1e-4)
+    # the second method, a log grid refined around its best point, finds the same peak
+    norm_s, w_s = hinf_norm_sweep(A, B, C)
+    assert norm_s == pytest.approx(peak, rel=1e-6) and norm_s <= peak * (1 + 1e-12)  # 1.3e-7
+    assert w_s == pytest.approx(w_peak, rel=1e-4)
+    # a slow resonance (0.3 rad/s) is inside the sweep's range too
+    A2 = np.array([[0.0, 1.0], [-0.09, -2 * zeta * 0.3]])
+    norm_2, w_2 = hinf_norm_sweep(A2, np.array([[0.0], [0.09]]), C)
+    assert norm_2 == pytest.approx(peak, rel=1e-6)
+    assert w_2 == pytest.approx(0.3 * np.sqrt(1 - 2 * zeta**2), rel=1e-4)
+    # a peak at w = 0 (first order, as in test_hinf_norm_first_order_closed_form)
+    assert hinf_norm_sweep(np.array([[-4.0]]), np.array([[1.0]]), np.array([[1.0]])) == \
+        pytest.approx((0.25, 0.0))
 
 
 def test_hinf_bisection_matches_modal_frequency_response(design):
@@ -124,7 +137,7 @@ def test_theorem1_as_printed_is_degenerate(design):
     assert np.linalg.norm(t1.Krc) < 1e-6
     B = np.array([[-0.0573], [0.0], [-3.5352], [0.0]])
     g_open, _ = hinf_norm(design.Am, B, np.eye(4))
-    assert t1.nu == pytest.approx(1.0 / g_open**2, rel=1e-3)
+    assert t1.nu == pytest.approx(1.0 / g_open**2, rel=1e-5)  # measured 2.2e-7 (margin 1e-7)
     assert t1.gamma_inv_sq < 0
     assert t1.gamma is None
 
@@ -280,8 +293,8 @@ def test_ultimate_bound_closed_form(Lambda_range, valid):
     assert out["beta"] == pytest.approx(math.sqrt((3.0 * alpha**2 + c0) / 1.0))
 
 
-@pytest.mark.parametrize("P_source", ["lyapunov", "lmi"])
-def test_run_design_with_lqr_kx_and_q_p(model, P_source):
+@pytest.mark.parametrize("P_source,fmu_Krc", [("lyapunov", "paper"), ("lmi", "synthesized")])
+def test_run_design_with_lqr_kx_and_q_p(model, P_source, fmu_Krc):
     """The whole design (eq. 4-7, 10, 15-21, 25-31) from non-default settings, checked
     with scipy's own solvers: K_x = -R^-1 B^T X of the CARE (eq. 7, the paper's sign),
     A_m = A + B K_x^T (eq. 5), P solves A_m^T P + P A_m = -q_P I (eq. 10) or is the
@@ -291,7 +304,8 @@ def test_run_design_with_lqr_kx_and_q_p(model, P_source):
     import scipy.linalg as sla
     from racfmu.design import parameter_error_bounds, run_design
 
-    s = dataclasses.replace(model.design, baseline_source="lqr", q_P=4.0, P_source=P_source)
+    s = dataclasses.replace(model.design, baseline_source="lqr", q_P=4.0, P_source=P_source,
+                            fmu_Krc=fmu_Krc)
     d = run_design(dataclasses.replace(model, design=s))
     aug = augment(model.plant.Ap, model.plant.Bp, model.plant.Cp)
     Q = np.diag(s.Q) if np.ndim(s.Q) == 1 else s.Q
@@ -331,6 +345,24 @@ def test_run_design_with_lqr_kx_and_q_p(model, P_source):
         gain_lmi_gamma(d.Am, aug.B, d.synthesis.Krc, s.Lambda_range, s)[0], rel=1e-6)
     assert j["paper"]["gamma"] == pytest.approx(
         gain_lmi_gamma(d.Am, aug.B, s.Krc_paper, s.Lambda_range, s)[0], rel=1e-6)
+    # what the FMU is built from (racfmu build --design) and the bound for exactly that
+    krc = s.Krc_paper if fmu_Krc == "paper" else d.synthesis.Krc
+    f = j["fmu"]
+    assert f["model_dir"] == str(model.path) and f["Krc_source"] == fmu_Krc
+    np.testing.assert_allclose(f["Kx"], Kx, rtol=1e-8)
+    assert f["Krc"] == krc.tolist()
+    np.testing.assert_allclose(f["P"], P, rtol=1e-8, atol=1e-12)
+    assert (f["P_source"], f["q_P"], f["Kx_source"]) == (P_source, 4.0, "lqr")
+    assert f["Ap"] == model.plant.Ap.tolist() and f["Cp"] == model.plant.Cp.tolist()
+    want = ultimate_bound(P, d.Am, aug.B, krc, s.Lambda_range, p.d0, lt, tt, s.sigma,
+                          s.rho_lambda, s.rho_theta)
+    assert j["ultimate_bound"]["fmu"]["valid"] == want["valid"]
+    assert j["ultimate_bound"]["fmu"]["lambda_min_Q"] == pytest.approx(want["lambda_min_Q"])
+    assert (j["model"], j["synthesis"]["w_u"], j["synthesis"]["max_pole_radius"]) == \
+        (model.plant.name, s.w_u, s.max_pole_radius)
+    nu16 = j["paper"]["theorem1_certificate"]["eq16_nu_max"]
+    from racfmu.design import eq16_nu_max
+    assert nu16 == eq16_nu_max(P, d.Am, aug.B, s.Krc_paper, s.eps)
     assert j["paper"]["eq19_gamma_with_adaptive_law_P"] == {
         f"Lambda={lam:g}": eq19_gamma(P, d.Am + lam * aug.B @ s.Krc_paper.reshape(1, -1), aug.B)
         for lam in s.Lambda_range}
@@ -347,3 +379,70 @@ def test_eq16_nu_max_by_hand(k1, nu):
     Am = np.array([[-1.0, 2.0], [0.0, -3.0]])
     got = eq16_nu_max(np.eye(2), Am, np.array([[1.0], [0.0]]), np.array([k1, 0.0]), 0.5)
     assert got == (None if nu is None else pytest.approx(nu, rel=1e-12))
+
+
+def test_parameter_error_bounds_ideal_closed_form(model):
+    """eq. 28-31 inputs, "ideal": estimates start at 0, so the errors are the ideal
+    parameters of eq. 9 at Lambda_min: ||lambda*|| = (1/Lambda_min - 1) ||K_x|| and
+    ||theta*|| = ||theta_p|| / Lambda_min; an explicit pair is taken as given."""
+    import dataclasses
+
+    from racfmu.design import parameter_error_bounds
+
+    s = dataclasses.replace(model.design, Lambda_range=(0.25, 0.5))
+    Kx = np.array([3.0, 0.0, 4.0, 0.0])  # norm 5
+    lt, tt = parameter_error_bounds(model.plant, Kx, s)
+    assert lt == pytest.approx((1 / 0.25 - 1) * 5.0)
+    assert tt == pytest.approx(np.linalg.norm(model.plant.theta_p) / 0.25)
+    s2 = dataclasses.replace(s, parameter_error_bounds=(0.3, 0.7))
+    assert parameter_error_bounds(model.plant, Kx, s2) == (0.3, 0.7)
+
+
+def test_run_design_passes_the_solver_to_every_sdp(model, monkeypatch):
+    """racfmu design --solver reaches each SDP of the design (synthesis, Theorem 1, the two
+    eq. 20 bounds); the SDPs are then solved by the configured solver to keep this fast
+    (test_synthesis_with_scs_agrees solves one with SCS)."""
+    import racfmu.design as design_mod
+
+    seen: list[tuple[str, str | None]] = []
+    real = design_mod._solve
+
+    def spy(problem, settings, what, solver=None):
+        seen.append((what, solver))
+        return real(problem, settings, what, None)
+
+    monkeypatch.setattr(design_mod, "_solve", spy)
+    design_mod.run_design(model, solver="SCS")
+    assert [w for w, _ in seen] == ["robust H-inf synthesis of K_rc",
+                                    "Theorem 1 (eq. 21) as printed",
+                                    "eq. 20 bound for a given K_rc",
+                                    "eq. 20 bound for a given K_rc"]
+    assert all(solver == "SCS" for _, solver in seen), seen
+
+
+def test_uncontrollable_model_names_the_pair(model):
+    """eq. 4: B_p = 0 makes the augmented pair uncontrollable; the design says which pair."""
+    import dataclasses
+
+    from racfmu.design import run_design
+
+    plant = dataclasses.replace(model.plant, Bp=np.zeros(3))
+    with pytest.raises(UncontrollableError, match=r"augmented pair \(A, B\) of eq. 4"):
+        run_design(dataclasses.replace(model, plant=plant))
+
+
+def test_theorem1_as_printed_gamma_from_nu(model, design):
+    """eq. 16-18 with sigma = 0.5, eps = 0.1 (not the paper's 1, 1): K_rc = 0 still, nu is
+    unchanged (1/||(sI - A_m)^-1 B||inf^2), gamma^-2 = nu - eps sigma^2 = nu - 0.025 > 0
+    and gamma = (gamma^-2)^-1/2; P is symmetric positive definite."""
+    from racfmu.design import theorem1_as_printed
+
+    B = augment(model.plant.Ap, model.plant.Bp, model.plant.Cp).B
+    t1 = theorem1_as_printed(design.Am, B, 0.5, 0.1, model.design)
+    assert np.linalg.norm(t1.Krc) < 1e-6
+    g_open, _ = hinf_norm(design.Am, B, np.eye(4))  # bounded real lemma, independently
+    assert t1.nu == pytest.approx(1.0 / g_open**2, rel=1e-5)
+    assert t1.gamma_inv_sq == pytest.approx(t1.nu - 0.1 * 0.25, rel=1e-12)
+    assert t1.gamma == pytest.approx(t1.gamma_inv_sq ** -0.5, rel=1e-12)
+    assert t1.P.shape == (4, 4) and np.min(np.linalg.eigvalsh(t1.P)) > 0
+    assert t1.info["solver"] == model.design.solver

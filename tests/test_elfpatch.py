@@ -44,7 +44,7 @@ def test_shipped_binary_has_the_hook_in_its_last_fini_slot(original):
 def test_drop_changes_one_word_and_is_idempotent(original):
     patched = drop_exit_hook(original)
     assert len(patched) == len(original)
-    changed = [i for i, (a, b) in enumerate(zip(original, patched)) if a != b]
+    changed = [i for i, (a, b) in enumerate(zip(original, patched, strict=True)) if a != b]
     hook = find_exit_hook(original)
     assert changed and all(hook.size_offset <= i < hook.size_offset + 8 for i in changed)
     assert struct.unpack_from("<Q", patched, hook.size_offset) == (8,)

@@ -69,3 +69,41 @@ def test_run_metrics_constant_errors():
     assert m["tv_u"] == pytest.approx(0.2) and m["max_u"] == pytest.approx(0.2)
     assert m["rms_u"] == pytest.approx(np.sqrt(np.mean(u**2)))
     assert m["max_lambda_hat"] == pytest.approx(5.0) and m["max_theta_hat"] == 1.0
+
+
+def test_run_metrics_by_hand():
+    """DESIGN.md section 5 on hand-made signals: |e| = |x - x_m| row-wise (3-4-5
+    triangles), tracking theta - x_m[:, 1] (or y_m), u's total variation, peak and rms,
+    and the sample time taken from the grid (a 10 rad/s cosine at dt = 0.01 s lies above
+    the 20 rad/s cutoff only if dt is read wrong)."""
+    from racfmu.study.metrics import run_metrics
+
+    t = np.arange(0.0, 10.0, 0.01)
+    x = np.zeros((t.size, 4))
+    xm = np.zeros((t.size, 4))
+    x[:, 0], x[:, 2] = 3.0, 4.0  # |x - xm| = 5
+    xm[:, 1] = x[:, 1] = 0.5
+    theta = np.full(t.size, 2.0)
+    u = 0.1 * np.cos(10.0 * t)
+    lam = np.tile([1.0, 2.0, 2.0, 0.0], (t.size, 1))  # norm 3
+    th = np.tile([0.0, 0.5], (t.size, 1))
+    m = run_metrics(t, theta, u, x, xm, lam, th)
+    assert m["rms_e"] == pytest.approx(5.0) and m["max_e"] == pytest.approx(5.0)
+    assert m["rms_tracking"] == pytest.approx(1.5) and m["max_tracking"] == pytest.approx(1.5)
+    assert m["max_u"] == pytest.approx(0.1)
+    assert m["rms_u"] == pytest.approx(0.1 / np.sqrt(2), rel=1e-2)  # 15.9 periods, not whole
+    assert m["tv_u"] == pytest.approx(np.sum(np.abs(np.diff(u))))
+    assert m["max_lambda_hat"] == pytest.approx(3.0) and m["max_theta_hat"] == pytest.approx(0.5)
+    assert m["hf_fraction"] < 1e-3  # all of u's power is at 10 rad/s, below the cutoff
+    m2 = run_metrics(t, theta, u, x, xm, lam, th, ym=np.full(t.size, 1.0))
+    assert m2["rms_tracking"] == pytest.approx(1.0)
+
+
+def test_hf_fraction_lowest_bin_counts_as_low_frequency():
+    """All the power in the lowest non-zero frequency bin: none of it is high-frequency, and
+    a signal whose power is all above the cutoff gives 1."""
+    dt, n = 0.001, 4000
+    t = np.arange(n) * dt
+    w1 = 2 * np.pi / (n * dt)  # the first bin
+    assert hf_fraction(np.cos(w1 * t), dt) == pytest.approx(0.0, abs=1e-12)
+    assert hf_fraction(np.cos(400 * w1 * t), dt) == pytest.approx(1.0)

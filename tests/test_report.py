@@ -7,6 +7,7 @@ Regenerate the reference values (after a deliberate change of the equations) wit
 
 from __future__ import annotations
 
+import itertools
 import json
 import subprocess
 import sys
@@ -47,7 +48,7 @@ def test_reproduce_writes_the_report(ssp, tmp_path, design):
     cut = beyond["hf_cutoff"]["lambda0.8-rho1"]["mrac"]
     assert list(cut) == ["12", "15", "20", "30", "50", "100"]
     values = list(cut.values())
-    assert all(a >= b for a, b in zip(values, values[1:]))  # power above c falls with c
+    assert all(a >= b for a, b in itertools.pairwise(values))  # power above c falls with c
     assert values[2] == pytest.approx(metrics["lambda0.8-rho1"]["mrac"]["hf_fraction"])
     page = (out / "index.html").read_text()
     assert "The paper's claims" in page and "Theorem 1 as printed" in page
@@ -108,7 +109,7 @@ def test_a_failed_run_makes_its_claims_not_evaluated(design):
     assert len(claims) == len(judged)
     na = [c for c in claims if c.verdict == NOT_EVALUATED]
     assert na and all("mrac" in c.why for c in na)
-    pairs = [(c, j) for c, j in zip(claims, judged) if c.verdict != NOT_EVALUATED]
+    pairs = [(c, j) for c, j in zip(claims, judged, strict=True) if c.verdict != NOT_EVALUATED]
     assert pairs and all(c.verdict == j.verdict for c, j in pairs)
     # the design claims (Theorem 1) never depend on a run
     assert claims[0].verdict != NOT_EVALUATED

@@ -1,4 +1,5 @@
-"""The verdict rules of the report (racfmu.study.report.judge_claims), each tested both ways.
+"""The verdict rules of the report (racfmu.study.claims: RULES and the engine), each tested
+both ways.
 
 Synthetic metrics put each claim just inside and just outside its stated threshold; NaN
 in one of its inputs makes it "not evaluated". A judge that returned the same verdict for
@@ -11,8 +12,9 @@ import copy
 import math
 
 import pytest
+from racfmu.study import claims as claims_mod
+from racfmu.study.claims import HF_PRESENT, NOT_EVALUATED, judge_claims
 from racfmu.study.metrics import METRIC_NAMES
-from racfmu.study.report import HF_PRESENT, NOT_EVALUATED, judge_claims
 from racfmu.study.reproduce import SCENARIOS
 
 A, B, C = SCENARIOS  # lambda0.8-rho0.01, lambda0.8-rho1, lambda0.5-rho10
@@ -265,3 +267,57 @@ def test_design_claims_follow_the_design(design):
         k: 0.5 for k in d["paper"]["eq19_gamma_with_adaptive_law_P"]}
     assert judge_claims(_metrics(), d2)[1].verdict == R
     assert claims[1].verdict == N
+
+
+def test_rules_name_the_studys_runs():
+    """The claims read the scenarios and sweep runs that racfmu.study.reproduce makes."""
+    assert (claims_mod.A, claims_mod.B, claims_mod.C) == tuple(SCENARIOS)
+    for rule in claims_mod.RULES:
+        for check in rule.checks:
+            for c in check:
+                for ref in (c.left, c.right):
+                    if isinstance(ref, claims_mod.Ref) and not ref.run.startswith("sweep:"):
+                        assert ref.mode in SCENARIOS[ref.run][2], (rule.text, ref)
+
+
+def test_a_zero_denominator_is_printed_not_raised():
+    m = _metrics()
+    _set(m, (A, "robust", "rms_tracking"), 0.0)
+    claim = _verdict(judge_claims(m, _design()), "rho = 0.01: robust MRAC tracks")
+    assert claim.verdict == R and "ratio inf" in claim.numbers
+
+
+def test_claims_carry_their_rule_and_numbers():
+    """Each run-based claim reports its rule's wording, figures and threshold text, and
+    its numbers: a ratio of 1.5 / 0.5 prints as 3.0, 0 / 0 as nan."""
+    m = _metrics()
+    claims = judge_claims(m, _design())[2:]
+    assert [c.text for c in claims] == [r.text for r in claims_mod.RULES]
+    assert [c.figures for c in claims] == [r.figures for r in claims_mod.RULES]
+    assert [c.why for c in claims] == [r.why for r in claims_mod.RULES]
+    assert all(isinstance(c.numbers, str) and c.numbers for c in claims)
+    _set(m, (A, "mrac", "rms_tracking"), 1.5)
+    _set(m, (A, "robust", "rms_tracking"), 0.5)
+    c = _verdict(judge_claims(m, _design()), "rho = 0.01: robust MRAC tracks")
+    assert "(ratio 3.0)" in c.numbers and "MRAC 85.944 deg" in c.numbers
+    _set(m, (A, "mrac", "rms_tracking"), 0.0)
+    _set(m, (A, "robust", "rms_tracking"), 0.0)
+    c = _verdict(judge_claims(m, _design()), "rho = 0.01: robust MRAC tracks")
+    assert "(ratio nan)" in c.numbers
+
+
+def test_missing_study_parts_are_not_evaluated():
+    """No sweep ("beyond") in the metrics, or a scenario missing: those claims are "not
+    evaluated", the others still judged, nothing raises."""
+    m = _metrics()
+    del m["beyond"]
+    del m[C]
+    claims = judge_claims(m, _design())
+    sweep = _verdict(claims, "High adaptive gains produce high-frequency oscillation")
+    assert sweep.verdict == NOT_EVALUATED and "hf_fraction" in sweep.why
+    assert _verdict(claims, "Lambda = 0.5, rho = 10: both").verdict == NOT_EVALUATED
+    assert _verdict(claims, "rho = 0.01: state errors").verdict != NOT_EVALUATED
+    bad = _metrics()
+    bad[A]["mrac"]["rms_e"] = "0.3"  # not a number: not used as one
+    assert _verdict(judge_claims(bad, _design()), "rho = 0.01: state errors").verdict == \
+        NOT_EVALUATED

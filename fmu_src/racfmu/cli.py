@@ -185,14 +185,18 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     ssp = Path(args.ssp)
     if not ssp.is_file():
         raise RacfmuError(f"{ssp}: SSP file not found (run make fmus)")
+    from racfmu.ssp import SSPArchive
+
+    ssd = SSPArchive(ssp).ssd  # the default experiment of the study: the SSD's
+    stop_time = args.stop_time if args.stop_time is not None else ssd.stop_time
     design = run_design(load_model(args.model_dir)).to_dict()
     jobs = study_jobs(design, sweeps=not args.no_sweeps)
     sys.stderr.write(f"racfmu reproduce: {len(jobs)} co-simulations of {ssp}, "
-                     f"{args.stop_time:g} s each, {args.workers} workers\n")
-    results = run_study(ssp, jobs, stop_time=args.stop_time, workers=args.workers,
+                     f"{stop_time:g} s each, {args.workers} workers\n")
+    results = run_study(ssp, jobs, stop_time=stop_time, workers=args.workers,
                         progress=lambda line: sys.stderr.write(line + "\n"))
     wall = time.perf_counter() - t0
-    info = {"stop_time": args.stop_time, "step_size": 1e-3, "n_runs": len(jobs), "wall": wall,
+    info = {"stop_time": stop_time, "step_size": ssd.step_size, "n_runs": len(jobs), "wall": wall,
             "workers": args.workers}
     index, metrics, claims = write_report(Path(args.out), results, design, info)
     sys.stdout.write(summary_table(metrics, claims) + "\n")
@@ -280,7 +284,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="scenario id, e.g. lambda0.8-rho1 (default: the SSD's own parameters)")
     p.add_argument("--mode", choices=["baseline", "mrac", "robust", "crm"], default=None,
                    help="controller mode (default: the parameter set's, robust)")
-    p.add_argument("--stop-time", type=_positive, default=None, help="[s], default 120")
+    p.add_argument("--stop-time", type=_positive, default=None,
+                   help="[s], default: the SSD's DefaultExperiment")
     p.add_argument("--step-size", type=_positive, default=None,
                    help="communication step [s], default 0.001; must divide the stop time")
     p.add_argument("--out", required=True, help="CSV file to write")
@@ -293,7 +298,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="SSP archive (default: build/ClosedLoop.ssp)")
     p.add_argument("--out", default="build/report", help="report folder (default build/report)")
     p.add_argument("--model-dir", default=None, help="model folder for the design summary")
-    p.add_argument("--stop-time", type=_positive, default=120.0, help="[s], default 120")
+    p.add_argument("--stop-time", type=_positive, default=None,
+                   help="[s], default: the SSD's DefaultExperiment")
     p.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
     p.add_argument("--no-sweeps", action="store_true",
                    help="only the paper's runs (no rho sweep, K_rc comparison, oscillation sweep)")

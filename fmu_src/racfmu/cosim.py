@@ -17,30 +17,29 @@ t_k = k h (a step count, never a running sum):
 from __future__ import annotations
 
 import logging
-import math
 import shutil
 import tempfile
-import zipfile
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable
 from contextlib import ExitStack
 from dataclasses import dataclass
-from pathlib import Path, PurePosixPath
+from pathlib import Path
 from typing import Any
-from xml.etree import ElementTree as ET
 
 import numpy as np
 
 from racfmu.errors import RacfmuError
 from racfmu.runtime.common import n_steps
 from racfmu.runtime.core import MODE_NAMES
+from racfmu.ssp import (  # noqa: F401  (re-exported: the master's API)
+    NS,
+    SSPArchive,
+    SSPError,
+    SystemDescription,
+    read_ssd,
+    read_ssv,
+)
 
 logger = logging.getLogger(__name__)
-
-NS = {
-    "ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
-    "ssc": "http://ssp-standard.org/SSP1/SystemStructureCommon",
-    "ssv": "http://ssp-standard.org/SSP1/SystemStructureParameterValues",
-}
 
 #: Controller outputs recorded besides the connectors.
 DIAGNOSTICS = (
@@ -54,183 +53,6 @@ MODES = {name: code for code, name in MODE_NAMES.items()}
 
 class CosimError(RacfmuError):
     """A co-simulation could not be set up or an FMU call failed."""
-
-
-@dataclass(frozen=True)
-class Component:
-    name: str
-    source: str
-    connectors: dict[str, str]  # name -> kind
-    bindings: tuple[str, ...]
-
-
-@dataclass(frozen=True)
-class SystemDescription:
-    """The parts of an SSD the runner uses."""
-
-    name: str
-    components: dict[str, Component]
-    connections: tuple[tuple[str, str, str, str], ...]  # (start el, start conn, end el, end conn)
-    start_time: float
-    stop_time: float | None
-    step_size: float | None
-
-
-def _number(text: str | None, kind: type, where: str) -> Any:
-    """A number of an SSD/SSV attribute, or a one-line CosimError naming it."""
-    try:
-        v = kind(text)
-    except (TypeError, ValueError):
-        raise CosimError(f"{where}: expected {'a' if kind is float else 'an'} "
-                         f"{'Real' if kind is float else 'Integer'} number, got {text!r}"
-                         ) from None
-    if kind is float and not math.isfinite(v):
-        raise CosimError(f"{where}: expected a finite number, got {text!r}")
-    return v
-
-
-def _member(path: str | None, where: str) -> str:
-    """An archive member path that stays inside the archive (no absolute path, no '..')."""
-    p = PurePosixPath(path or "")
-    if not path or p.is_absolute() or ".." in p.parts or "\\" in path or ":" in p.parts[0]:
-        raise CosimError(f"{where}: expected a relative path inside the SSP, got {path!r}")
-    return str(p)
-
-
-def read_ssd(text: bytes) -> SystemDescription:
-    """Parse SystemStructure.ssd (flat system, SSP 1.0)."""
-    try:
-        root = ET.fromstring(text)
-    except ET.ParseError as exc:
-        raise CosimError(f"SystemStructure.ssd: malformed XML ({exc})") from None
-    system = root.find("ssd:System", NS)
-    if system is None:
-        raise CosimError("SystemStructure.ssd: no ssd:System element")
-    comps = {}
-    for c in system.findall("ssd:Elements/ssd:Component", NS):
-        connectors = {
-            k.get("name"): k.get("kind") for k in c.findall("ssd:Connectors/ssd:Connector", NS)
-        }
-        name = c.get("name") or ""
-        if not name.isidentifier():
-            raise CosimError(f"SystemStructure.ssd: component name: expected a plain name "
-                             f"(letters, digits, _), got {name!r}")
-        bindings = tuple(_member(b.get("source"), f"SystemStructure.ssd: {name}: binding")
-                         for b in c.findall("ssd:ParameterBindings/ssd:ParameterBinding", NS))
-        source = _member(c.get("source"), f"SystemStructure.ssd: {name}: source")
-        comps[name] = Component(name, source, connectors, bindings)
-    conns = tuple(
-        (k.get("startElement"), k.get("startConnector"), k.get("endElement"), k.get("endConnector"))
-        for k in system.findall("ssd:Connections/ssd:Connection", NS)
-    )
-    de = root.find("ssd:DefaultExperiment", NS)
-    where = "SystemStructure.ssd: DefaultExperiment"
-    start = _number(de.get("startTime", "0"), float, f"{where} startTime") if de is not None \
-        else 0.0
-    stop = _number(de.get("stopTime"), float, f"{where} stopTime") \
-        if de is not None and de.get("stopTime") is not None else None
-    if stop is not None and not stop > start:
-        raise CosimError(f"{where} stopTime: expected > startTime = {start:g}, got {stop:g}")
-    step = None
-    if de is not None:
-        for el in de.iter():
-            if el.tag.endswith("FixedStepAlgorithm") and el.get("baseStepSize") is not None:
-                step = _number(el.get("baseStepSize"), float, f"{where} baseStepSize")
-                if not step > 0:
-                    raise CosimError(f"{where} baseStepSize: expected > 0, got {step:g}")
-    return SystemDescription(system.get("name"), comps, conns, start, stop, step)
-
-
-def read_ssv(text: bytes, where: str) -> dict[str, Any]:
-    """Parameters of an SSP 1.0 parameter set: name -> value (float, int or bool)."""
-    try:
-        root = ET.fromstring(text)
-    except ET.ParseError as exc:
-        raise CosimError(f"{where}: malformed XML ({exc})") from None
-    out: dict[str, Any] = {}
-    for p in root.findall("ssv:Parameters/ssv:Parameter", NS):
-        for child in p:
-            tag = child.tag.split("}")[-1]
-            v = child.get("value")
-            at = f"{where}: parameter {p.get('name')}"
-            if tag == "Real":
-                out[p.get("name")] = _number(v, float, at)
-            elif tag == "Integer":
-                out[p.get("name")] = _number(v, int, at)
-            elif tag == "Boolean":
-                if v not in ("true", "false", "1", "0"):
-                    raise CosimError(f"{at}: expected true or false, got {v!r}")
-                out[p.get("name")] = v in ("true", "1")
-    return out
-
-
-class _Members(Mapping[str, bytes]):
-    """The members of a zip archive by name, each read from the file when asked for."""
-
-    def __init__(self, path: Path, names: list[str]) -> None:
-        self.path, self.names = path, names
-
-    def __getitem__(self, name: str) -> bytes:
-        if name not in self.names:
-            raise KeyError(name)
-        with zipfile.ZipFile(self.path) as z:
-            return z.read(name)
-
-    def __iter__(self) -> Iterator[str]:
-        return iter(self.names)
-
-    def __len__(self) -> int:
-        return len(self.names)
-
-
-class SSPArchive:
-    """An extracted ClosedLoop.ssp: its SSD, FMUs and parameter sets."""
-
-    def __init__(self, path: str | Path) -> None:
-        self.path = Path(path)
-        if not self.path.is_file():
-            raise CosimError(f"{self.path}: SSP file not found")
-        try:
-            with zipfile.ZipFile(self.path) as z:
-                names = z.namelist()
-        except zipfile.BadZipFile:
-            raise CosimError(f"{self.path}: not a valid SSP (zip) archive") from None
-        self.files = _Members(self.path, names)  # each member read when used
-        if "SystemStructure.ssd" not in self.files:
-            raise CosimError(f"{self.path}: SystemStructure.ssd missing from the archive")
-        self.ssd = read_ssd(self.files["SystemStructure.ssd"])
-        for c in self.ssd.components.values():
-            if c.source not in self.files:
-                raise CosimError(f"{self.path}: component {c.name}: {c.source} not in the archive")
-
-    def scenarios(self) -> list[str]:
-        """Scenario ids: every ``resources/<id>.<component>.ssv`` in the archive."""
-        ids = set()
-        for name in self.files:
-            if name.startswith("resources/") and name.endswith(".ssv"):
-                stem = name[len("resources/"):-len(".ssv")]
-                sid, _, comp = stem.rpartition(".")
-                if comp in self.ssd.components:
-                    ids.add(sid)
-        return sorted(ids)
-
-    def parameters(self, scenario: str | None) -> dict[str, dict[str, Any]]:
-        """Parameters per component: the SSD's own bindings, or a scenario's set."""
-        out: dict[str, dict[str, Any]] = {c: {} for c in self.ssd.components}
-        if scenario is None:
-            for c in self.ssd.components.values():
-                for src in c.bindings:
-                    out[c.name].update(read_ssv(self.files[src], src))
-            return out
-        if scenario not in self.scenarios():
-            raise CosimError(
-                f"unknown scenario '{scenario}': expected one of {', '.join(self.scenarios())}"
-            )
-        for c in self.ssd.components:
-            src = f"resources/{scenario}.{c}.ssv"
-            if src in self.files:
-                out[c].update(read_ssv(self.files[src], src))
-        return out
 
 
 def logging_callbacks(on_log: Callable[[Any, bytes, int, bytes, bytes], None]) -> Any:
@@ -360,8 +182,12 @@ def run_ssp(
         params["controller"]["mode"] = MODES[mode]
     for comp, values in (overrides or {}).items():
         params.setdefault(comp, {}).update(values)
-    stop = stop_time if stop_time is not None else (ssd.stop_time or 120.0)
-    h = step_size if step_size is not None else (ssd.step_size or 1e-3)
+    stop = stop_time if stop_time is not None else ssd.stop_time
+    h = step_size if step_size is not None else ssd.step_size
+    if stop is None or h is None:
+        raise CosimError(f"{arch.path}: the SSD has no DefaultExperiment "
+                         f"{'stopTime' if stop is None else 'step size'}: give the "
+                         f"{'stop time' if stop is None else 'step size'}")
     N = n_steps(stop, h)
     t0 = ssd.start_time
     log: list[str] = []

@@ -23,8 +23,24 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover - exercised on Python 3.10 only
     import tomli as tomllib
 
-#: The model that ships with racfmu (repository layout: models/gtm_m08_30kft).
-DEFAULT_MODEL_DIR = Path(__file__).resolve().parents[2] / "models" / "gtm_m08_30kft"
+def data_dir(name: str) -> Path:
+    """The shipped data folder ``models`` or ``ssp``.
+
+    Looked up in this order: the source checkout (``<repo>/<name>``, beside ``fmu_src/``),
+    then the installed wheel (``racfmu/data/<name>``, the package data ``racfmu.data.<name>``
+    that pyproject.toml maps from the checkout's folders). When neither exists the
+    checkout's path is returned, and whoever reads it reports it as not found.
+    """
+    here = Path(__file__).resolve().parent
+    repo = here.parents[1] / name
+    if repo.is_dir():
+        return repo
+    installed = here / "data" / name
+    return installed if installed.is_dir() else repo
+
+
+#: The model that ships with racfmu (models/gtm_m08_30kft).
+DEFAULT_MODEL_DIR = data_dir("models") / "gtm_m08_30kft"
 
 _DISTURBANCE_KINDS = ("cos", "sin", "const")
 

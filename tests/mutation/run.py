@@ -33,21 +33,31 @@ ROOT = Path(__file__).resolve().parents[2]
 STAGE = ROOT / "build" / "mutation"
 EQUIVALENT = Path(__file__).with_name("equivalent.toml")
 
-#: What is mutated: the runtime equations, the design's LMIs and certificates, the metrics, the
-#: verdict rules (report.py: the claim rules; figures and HTML are excluded by line pattern).
-MUTATE = [
-    "src/racfmu/runtime/*", "src/racfmu/design/*", "src/racfmu/study/metrics.py",
-    "src/racfmu/study/report.py",
-]
-#: The fast tests that cover those modules (no FMU in them: an FMU would load the unmutated
-#: package that the editable install points at).
-TESTS = ["tests/test_core.py", "tests/test_design.py", "tests/test_metrics.py",
-         "tests/test_verdicts.py"]
+#: What is mutated, in two parts, each with the fast tests that cover it (no FMU in them: an
+#: FMU would load the unmutated package that the editable install points at). Two parts,
+#: because the design calls the runtime's linear algebra: in one run every surviving runtime
+#: mutant would also run every design test. mutmut mutates code in functions only: the rule
+#: table RULES of study/claims.py is pinned by tests/test_verdicts.py instead, on both sides
+#: of every threshold. runtime/common.py (parameter checks, step bookkeeping) is left out:
+#: no equation there, and its refusals are tested through the FMUs (test_fmus, test_battery).
+PARTS: dict[str, tuple[list[str], list[str]]] = {
+    "runtime": (
+        ["src/racfmu/runtime/core.py", "src/racfmu/runtime/plant.py",
+         "src/racfmu/runtime/linear.py", "src/racfmu/runtime/command.py"],
+        ["tests/test_core.py", "tests/test_design.py::test_augmentation_eq4",
+         "tests/test_design.py::test_non_hurwitz_Am_is_rejected",
+         "tests/test_design.py::test_certify_gain_closed_form",
+         "tests/test_design.py::test_ultimate_bound_closed_form",
+         "tests/test_design.py::test_run_design_with_lqr_kx_and_q_p"]),
+    "design and study": (
+        ["src/racfmu/design/*", "src/racfmu/study/metrics.py", "src/racfmu/study/claims.py"],
+        ["tests/test_design.py", "tests/test_metrics.py", "tests/test_verdicts.py"]),
+}
 
 #: Lines that are not equations: text (a line that starts with a string literal: claim texts,
 #: messages), logging, and timing.
-NOT_EQUATIONS = [r"^\s*[rf]*[\"']", r"\blog(ger)?\.(debug|info|warning|error)\(",
-                 r"perf_counter|timings\["]
+NOT_EQUATIONS = [r"^\s*[rf]*[\"']", r"^\s*Claim\([rf]*[\"']",
+                 r"\blog(ger)?\.(debug|info|warning|error)\(", r"perf_counter|timings\["]
 
 CONFIG = """\
 [tool.mutmut]
@@ -66,23 +76,44 @@ pythonpath = ["tests"]
 log = logging.getLogger("mutation")
 
 
-def stage(keep: bool) -> None:
-    """Copy the package, the tests and the model into STAGE (a fresh copy unless ``keep``)."""
-    if STAGE.exists() and not keep:
-        shutil.rmtree(STAGE)
-    STAGE.mkdir(parents=True, exist_ok=True)
+def stage(where: Path, mutate: list[str], tests: list[str], keep: bool) -> None:
+    """Copy the package, the tests and the model into ``where`` (fresh unless ``keep``), with
+    mutmut's configuration for ``mutate`` and ``tests``."""
+    if where.exists() and not keep:
+        shutil.rmtree(where)
+    where.mkdir(parents=True, exist_ok=True)
     for src, dst in (("fmu_src/racfmu", "src/racfmu"), ("tests", "tests"), ("models", "models")):
-        target = STAGE / dst
+        target = where / dst
         if target.exists():
             shutil.rmtree(target)
         shutil.copytree(ROOT / src, target,
                         ignore=shutil.ignore_patterns("__pycache__", "mutation"))
     shutil.copy2(Path(__file__).with_name("fastfirst.py"),
-                 STAGE / "tests" / "_mutation_fastfirst.py")
-    with (STAGE / "tests" / "conftest.py").open("a") as fh:  # the staged copy only
-        fh.write("\nfrom _mutation_fastfirst import pytest_collection_modifyitems  # noqa\n")
-    (STAGE / "pyproject.toml").write_text(CONFIG.format(mutate=MUTATE, tests=TESTS,
+                 where / "tests" / "_mutation_fastfirst.py")
+    with (where / "tests" / "conftest.py").open("a") as fh:  # the staged copy only
+        fh.write("\nfrom _mutation_fastfirst import (  # noqa\n"
+                 "    design, pytest_collection_modifyitems)\n")
+    (where / "pyproject.toml").write_text(CONFIG.format(mutate=mutate, tests=tests,
                                                         patterns=_toml_list(NOT_EQUATIONS)))
+
+
+def run_part(where: Path, max_children: int, env: dict[str, str]
+             ) -> tuple[dict[str, str], dict[str, tuple[str, list[str]]]] | None:
+    """``mutmut run`` in a staged folder: each mutant's status and mutated lines."""
+    mutmut = [sys.executable, "-m", "mutmut"]
+    run = subprocess.run([*mutmut, "run", "--max-children", str(max_children)], cwd=where,
+                         env=env)
+    if run.returncode != 0:
+        log.error("mutmut run failed in %s (exit %d)", where, run.returncode)
+        return None
+    res = subprocess.run([*mutmut, "results", "--all", "true"], cwd=where, env=env,
+                         capture_output=True, text=True, check=True)
+    status: dict[str, str] = {}
+    for line in res.stdout.splitlines():
+        m = re.match(r"\s*(\S+__mutmut_\d+):\s*(.+)$", line)
+        if m:
+            status[m.group(1)] = m.group(2).strip()
+    return status, mutated_lines(where / "mutants")
 
 
 def _toml_list(items: list[str]) -> str:
@@ -130,24 +161,20 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--keep", action="store_true", help="reuse build/mutation (mutmut's cache)")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s")
-    mutmut = [sys.executable, "-m", "mutmut"]
-    stage(args.keep)
     env = dict(os.environ, PYTHONDONTWRITEBYTECODE="1")
     t0 = time.monotonic()
-    run = subprocess.run([*mutmut, "run", "--max-children", str(args.max_children)],
-                         cwd=STAGE, env=env)
-    if run.returncode != 0:
-        log.error("mutmut run failed (exit %d)", run.returncode)
-        return 2
-    res = subprocess.run([*mutmut, "results", "--all", "true"], cwd=STAGE, env=env,
-                         capture_output=True, text=True, check=True)
     status: dict[str, str] = {}
-    for line in res.stdout.splitlines():
-        m = re.match(r"\s*(\S+__mutmut_\d+):\s*(.+)$", line)
-        if m:
-            status[m.group(1)] = m.group(2).strip()
+    diffs: dict[str, tuple[str, list[str]]] = {}
+    for i, (part, (mutate, tests)) in enumerate(PARTS.items()):
+        where = STAGE / f"part{i + 1}"
+        log.info("make mutation, part %d: %s", i + 1, part)
+        stage(where, mutate, tests, args.keep)
+        got = run_part(where, args.max_children, env)
+        if got is None:
+            return 2
+        status.update(got[0])
+        diffs.update(got[1])
     classes = tomllib.loads(EQUIVALENT.read_text()).get("equivalent", [])
-    diffs = mutated_lines(STAGE / "mutants")
     killed = [n for n, st in status.items() if st == "killed"]
     explained, unexplained = [], []
     for name in sorted(n for n, st in status.items() if st != "killed"):

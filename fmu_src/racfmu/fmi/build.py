@@ -37,15 +37,17 @@ from racfmu.fmi.slave import (
     package_digest,
     unit_dims,
 )
+from racfmu.model import DEFAULT_MODEL_DIR, data_dir
+from racfmu.ssp import default_experiment
 
 logger = logging.getLogger(__name__)
 
-REPO_ROOT = PACKAGE_DIR.parents[1]
 #: The slave scripts (pythonfmu's entry points), one per FMU.
 SLAVES = Path(__file__).resolve().parent / "slaves"
-SSP_SRC = REPO_ROOT / "ssp"
-MODEL_SRC = REPO_ROOT / "models" / "gtm_m08_30kft"
-DEFAULT_OUT = REPO_ROOT / "build"
+SSP_SRC = data_dir("ssp")
+MODEL_SRC = DEFAULT_MODEL_DIR
+#: Where racfmu build writes without --out-dir: build/ of the current folder.
+DEFAULT_OUT = Path("build")
 
 FMU_NAMES = ("RobustAdaptiveController", "AircraftShortPeriod", "PitchCommand")
 
@@ -73,6 +75,7 @@ def complete_model_description(
     xml_text: bytes, units: dict[str, str], dependencies: dict[str, list[str]],
     bounds: dict[str, tuple[float | None, float | None]] | None = None,
     starts: dict[str, float] | None = None,
+    experiment: tuple[float, float, float] | None = None,
 ) -> bytes:
     """Add UnitDefinitions, Real units, min/max and output dependencies to a modelDescription,
     and write each Real start value as its shortest exact repr (pythonfmu 0.7.0 writes 16
@@ -94,11 +97,18 @@ def complete_model_description(
             if units[name] in _DISPLAY:
                 real.set("displayUnit", _DISPLAY[units[name]][0])
         kind = next(iter(sv))
-        for key, v in zip(("min", "max"), (bounds or {}).get(sv.get("name"), (None, None))):
+        lim = (bounds or {}).get(sv.get("name"), (None, None))
+        for key, v in zip(("min", "max"), lim, strict=True):
             if v is not None:
                 kind.set(key, str(int(v)) if kind.tag == "Integer" else repr(float(v)))
     pos = list(root).index(root.find("CoSimulation")) + 1
     root.insert(pos, _unit_definitions(set(units.values())))
+    if experiment is not None:  # (start, stop, step) of the SSD: the one default run
+        for old in root.findall("DefaultExperiment"):
+            root.remove(old)
+        start, stop, step = experiment
+        root.insert(list(root).index(variables), ET.Element("DefaultExperiment", {
+            "startTime": repr(start), "stopTime": repr(stop), "stepSize": repr(step)}))
     outputs = root.find("ModelStructure/Outputs")
     if outputs is not None:
         for unk in outputs.findall("Unknown"):
@@ -204,7 +214,7 @@ def read_design(source: Path | dict[str, Any]) -> dict[str, Any]:
 def default_design() -> dict[str, Any]:
     """``racfmu design`` of the shipped model: what ``racfmu build`` uses without --design."""
     from racfmu.design import run_design
-    from racfmu.model import DEFAULT_MODEL_DIR, load_model
+    from racfmu.model import load_model
 
     return run_design(load_model(DEFAULT_MODEL_DIR)).to_dict()
 
@@ -245,8 +255,9 @@ def build_fmu(name: str, out_dir: Path, design: dict[str, Any]) -> Path:
         out_dir.mkdir(parents=True, exist_ok=True)
         dest = out_dir / f"{name}.fmu"
         with zipfile.ZipFile(fmu) as zin, zipfile.ZipFile(dest, "w", zipfile.ZIP_DEFLATED) as zout:
-            md = complete_model_description(zin.read("modelDescription.xml"), units, deps,
-                                            bounds, starts)
+            md = complete_model_description(
+                zin.read("modelDescription.xml"), units, deps, bounds, starts,
+                default_experiment(SSP_SRC / "SystemStructure.ssd"))
             for item in zin.infolist():
                 data = zin.read(item.filename)
                 if item.filename == "modelDescription.xml":

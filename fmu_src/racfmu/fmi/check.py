@@ -31,10 +31,10 @@ from xml.etree import ElementTree as ET
 import numpy as np
 
 from racfmu import __version__
-from racfmu.cosim import NS, CosimError, SSPArchive, read_ssv
 from racfmu.errors import RacfmuError
 from racfmu.fmi.build import FMU_NAMES, MODEL_SRC
 from racfmu.fmi.elfpatch import find_exit_hook
+from racfmu.ssp import NS, SSPArchive, SSPError, read_ssv
 
 ALL_FMUS = (*FMU_NAMES, "ClosedLoop")
 SSD_KIND = {"input": "input", "output": "output", "parameter": "parameter"}
@@ -118,7 +118,7 @@ def ssp_problems(ssp: Path) -> list[str]:
     """Schema and consistency problems of ClosedLoop.ssp."""
     try:
         arch = SSPArchive(ssp)
-    except CosimError as exc:
+    except SSPError as exc:
         return [str(exc)]
     where = f"{ssp.name}/SystemStructure.ssd"
     problems = xsd_problems(arch.files["SystemStructure.ssd"], "ssd", where)
@@ -165,7 +165,7 @@ def ssp_problems(ssp: Path) -> list[str]:
             continue
         try:
             params = read_ssv(data, where_v)
-        except CosimError as exc:
+        except SSPError as exc:
             problems.append(str(exc))
             continue
         for p in params:

@@ -20,8 +20,8 @@ import uuid
 from pathlib import Path
 from typing import Any
 
-from racfmu.cosim import SSPArchive
 from racfmu.errors import RacfmuError
+from racfmu.ssp import SSPArchive
 
 #: Container variables: name -> (causality, [(component, variable), ...]).
 #: ``rho`` sets both adaptation gains.
@@ -69,8 +69,11 @@ def build_container(build_dir: Path, ssp_path: Path | None = None) -> Path:
         fmiVersion="2.0", modelName="ClosedLoop", instantiationToken=f"{{{uuid.uuid4()}}}",
         description="racfmu closed loop: pitch command, robust adaptive controller, GTM plant",
         generationTool="racfmu (fmpy.container_fmu)", variableNamingConvention="structured",
-        coSimulation=CoSimulation(modelIdentifier="container_fmu", fixedInternalStepSize=1e-3),
-        defaultExperiment=DefaultExperiment(startTime=0.0, stopTime=120.0, stepSize=1e-3),
+        coSimulation=CoSimulation(modelIdentifier="container_fmu",
+                                  fixedInternalStepSize=arch.ssd.step_size),
+        defaultExperiment=DefaultExperiment(startTime=arch.ssd.start_time,
+                                            stopTime=arch.ssd.stop_time,
+                                            stepSize=arch.ssd.step_size),
     )
     md.unitDefinitions = list(ctrl_md.unitDefinitions)
     md.modelVariables.append(ModelVariable(name="time", type="Real", causality="independent",

@@ -268,7 +268,7 @@ class AdapterSlave(Fmi2Slave):
     def add_reals(self, names: Iterable[str], causality: Any, starts: Iterable[float],
                   unit: str, description: str) -> None:
         """Register several Reals (an FMI structured array)."""
-        for name, start in zip(names, starts):
+        for name, start in zip(names, starts, strict=True):
             self.add_real(name, causality, start, unit, description)
 
     def add_integer(self, name: str, start: int, description: str,
@@ -509,7 +509,7 @@ STATE_DIMS: tuple[Dim, ...] = (RAD, RAD, RAD_S)  # alpha, theta, q
 def unit_name(dim: Dim) -> str:
     """Unit string for rad^a s^b, e.g. (1, -1) -> 'rad/s', (0, -2) -> '1/s2'."""
     num, den = [], []
-    for sym, p in zip(("rad", "s"), dim):
+    for sym, p in zip(("rad", "s"), dim, strict=True):
         if p:
             (num if p > 0 else den).append(sym + (str(abs(p)) if abs(p) != 1 else ""))
     top = ".".join(num) or "1"

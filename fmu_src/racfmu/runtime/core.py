@@ -199,8 +199,8 @@ def control(cfg: ControllerConfig, state: Vec, xp: Vec) -> ControlOutput:
     n = cfg.n
     x = (*xp, state[0])
     xm = state[1 : 1 + n]
-    e = tuple(a - b for a, b in zip(x, xm))
-    u_bl = sum(k * v for k, v in zip(cfg.Kx, x))
+    e = tuple(a - b for a, b in zip(x, xm, strict=True))
+    u_bl = sum(k * v for k, v in zip(cfg.Kx, x, strict=True))
     mode = cfg.mode
     if mode == BASELINE:
         u_ad = 0.0
@@ -208,8 +208,9 @@ def control(cfg: ControllerConfig, state: Vec, xp: Vec) -> ControlOutput:
         lam = state[1 + n : 1 + 2 * n]
         th = state[1 + 2 * n :]
         phi = regressor_values(cfg.regressor, x)
-        u_ad = sum(a * b for a, b in zip(lam, x)) + sum(a * b for a, b in zip(th, phi))
-    u_rc = sum(k * v for k, v in zip(cfg.Krc, e)) if mode == ROBUST else 0.0
+        u_ad = (sum(a * b for a, b in zip(lam, x, strict=True))
+                + sum(a * b for a, b in zip(th, phi, strict=True)))
+    u_rc = sum(k * v for k, v in zip(cfg.Krc, e, strict=True)) if mode == ROBUST else 0.0
     return ControlOutput(u=u_bl + u_ad + u_rc, u_bl=u_bl, u_ad=u_ad, u_rc=u_rc, e=e)
 
 
@@ -228,15 +229,16 @@ def derivatives(cfg: ControllerConfig, state: Vec, r: float, xp: Vec) -> Vec:
     n = cfg.n
     x = (*xp, state[0])
     xm = state[1 : 1 + n]
-    e = tuple(a - b for a, b in zip(x, xm))
-    dxe = r - sum(c * v for c, v in zip(cfg.Cp, xp))
-    dxm = [sum(a * v for a, v in zip(row, xm)) + b * r for row, b in zip(cfg.Am, cfg.Br)]
+    e = tuple(a - b for a, b in zip(x, xm, strict=True))
+    dxe = r - sum(c * v for c, v in zip(cfg.Cp, xp, strict=True))
+    dxm = [sum(a * v for a, v in zip(row, xm, strict=True)) + b * r
+           for row, b in zip(cfg.Am, cfg.Br, strict=True)]
     if cfg.mode == CRM and cfg.crm_gain:
         l = cfg.crm_gain
-        dxm = [d + l * ei for d, ei in zip(dxm, e)]
+        dxm = [d + l * ei for d, ei in zip(dxm, e, strict=True)]
     if cfg.mode == BASELINE:
         return (dxe, *dxm) + (0.0,) * (n + len(cfg.regressor))
-    ePB = sum(a * b for a, b in zip(e, cfg.PB))
+    ePB = sum(a * b for a, b in zip(e, cfg.PB, strict=True))
     gl = -cfg.rho_lambda * ePB
     gt = -cfg.rho_theta * ePB
     phi = regressor_values(cfg.regressor, x)

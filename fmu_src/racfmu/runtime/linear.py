@@ -143,11 +143,11 @@ def rk4(f: Callable[[float, Vec], Vec], t: float, x: Vec, h: float, m: int) -> V
     for i in range(m):
         ti = t + i * dt
         k1 = f(ti, x)
-        k2 = f(ti + 0.5 * dt, tuple(a + 0.5 * dt * b for a, b in zip(x, k1)))
-        k3 = f(ti + 0.5 * dt, tuple(a + 0.5 * dt * b for a, b in zip(x, k2)))
-        k4 = f(ti + dt, tuple(a + dt * b for a, b in zip(x, k3)))
+        k2 = f(ti + 0.5 * dt, tuple(a + 0.5 * dt * b for a, b in zip(x, k1, strict=True)))
+        k3 = f(ti + 0.5 * dt, tuple(a + 0.5 * dt * b for a, b in zip(x, k2, strict=True)))
+        k4 = f(ti + dt, tuple(a + dt * b for a, b in zip(x, k3, strict=True)))
         x = tuple(
             a + dt / 6.0 * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
-            for a, b1, b2, b3, b4 in zip(x, k1, k2, k3, k4)
+            for a, b1, b2, b3, b4 in zip(x, k1, k2, k3, k4, strict=True)
         )
     return x

@@ -132,11 +132,12 @@ def derivatives(cfg: PlantConfig, t: float, xp: Vec, u: float) -> Vec:
     """
     phi = regressor_values(cfg.regressor, xp)
     delta = xp[-1] if cfg.tau_act > 0 else u
-    v = cfg.Lambda * delta + sum(a * b for a, b in zip(cfg.theta_p, phi))
+    xs = xp[:-1] if cfg.tau_act > 0 else xp  # the aircraft's states (without delta)
+    v = cfg.Lambda * delta + sum(a * b for a, b in zip(cfg.theta_p, phi, strict=True))
     d = disturbance(cfg, t)
     dx = tuple(
-        sum(a * x for a, x in zip(row, xp)) + b * v + di
-        for row, b, di in zip(cfg.Ap, cfg.Bp, d)
+        sum(a * x for a, x in zip(row, xs, strict=True)) + b * v + di
+        for row, b, di in zip(cfg.Ap, cfg.Bp, d, strict=True)
     )
     return dx + ((u - delta) / cfg.tau_act,) if cfg.tau_act > 0 else dx
 

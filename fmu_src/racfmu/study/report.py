@@ -10,12 +10,17 @@ import html
 import json
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from racfmu.study.claims import (  # noqa: F401  (HF_PRESENT, NOT_EVALUATED: report API)
+    HF_PRESENT,
+    NOT_EVALUATED,
+    Claim,
+    judge_claims,
+)
 from racfmu.study.metrics import HF_CUTOFF, HF_CUTOFFS_REPORTED, hf_fraction, power_spectrum
 from racfmu.study.reproduce import RHO_SWEEP, SCENARIOS, JobResult
 
@@ -23,9 +28,6 @@ DEG = 180.0 / math.pi
 COLORS = {"mrac": "tab:red", "robust": "tab:blue", "crm": "tab:green", "ours": "tab:purple"}
 LABELS = {"mrac": "standard MRAC", "robust": "robust MRAC (paper K_rc)", "crm": "CRM",
           "ours": "robust MRAC (our K_rc)"}
-#: Above this fraction of u's power beyond HF_CUTOFF we call a control signal
-#: "oscillating at high frequency".
-HF_PRESENT = 0.01
 
 
 # --------------------------------------------------------------------------- figures
@@ -54,7 +56,7 @@ def _fig(path: Path, title: str, series: list[tuple[str, dict[str, np.ndarray]]]
     plt = _plt()
     fig, axes = plt.subplots(len(panels), 1, sharex=True, figsize=(9, 2.2 + 1.9 * len(panels)),
                              squeeze=False)
-    for i, (ax, (key, ylabel, scale)) in enumerate(zip(axes[:, 0], panels)):
+    for i, (ax, (key, ylabel, scale)) in enumerate(zip(axes[:, 0], panels, strict=True)):
         if ref is not None:
             ref(ax, i)
         for mode, s in series:
@@ -153,7 +155,7 @@ def synthesized_figure(results: dict[str, JobResult], out: Path) -> str:
     """Control signal with the paper's and our K_rc, in each scenario."""
     plt = _plt()
     fig, axes = plt.subplots(3, 1, figsize=(9, 8), sharex=True)
-    for ax, sid in zip(axes, SCENARIOS):
+    for ax, sid in zip(axes, SCENARIOS, strict=True):
         for key, mode in ((f"{sid}/robust", "robust"), (f"ours/{sid}/robust", "ours")):
             r = results.get(key)
             if r is not None and r.signals is not None:
@@ -185,7 +187,7 @@ def spectrum_figure(results: dict[str, JobResult], out: Path) -> str:
                      if d.kind != "const" and d.omega > 0})
     plt = _plt()
     fig, axes = plt.subplots(len(SCENARIOS), 1, figsize=(9, 9), sharex=True)
-    for ax, (sid, (_, _, modes)) in zip(axes, SCENARIOS.items()):
+    for ax, (sid, (_, _, modes)) in zip(axes, SCENARIOS.items(), strict=True):
         for mode in modes:
             r = results.get(f"{sid}/{mode}")
             if r is None or r.signals is None:
@@ -267,207 +269,6 @@ def collect_metrics(results: dict[str, JobResult]) -> dict[str, Any]:
 
 
 # --------------------------------------------------------------------------- claims
-@dataclass(frozen=True)
-class Claim:
-    text: str
-    figures: str
-    numbers: str
-    verdict: str
-    why: str
-
-
-#: The verdict of a claim whose inputs come from a run that failed (never a verdict).
-NOT_EVALUATED = "not evaluated"
-
-
-def _v(ok: int, total: int) -> str:
-    return "reproduced" if ok == total else ("partly" if ok > 0 else "not reproduced")
-
-
-class _Metric(float):
-    """A metric read for a claim, with the name it is reported under when missing."""
-
-    label: str
-
-    def __new__(cls, value: float, label: str) -> _Metric:
-        obj = super().__new__(cls, value)
-        obj.label = label
-        return obj
-
-
-def judge_claims(metrics: dict[str, Any], design: dict[str, Any]) -> list[Claim]:
-    """The paper's claims with our numbers and a verdict from stated thresholds."""
-    claims: list[Claim] = []
-    a, b, c = (metrics.get(s, {}) for s in SCENARIOS)
-    deg = DEG
-
-    def get(d: dict, mode: str, key: str) -> _Metric:
-        v = d.get(mode, {}).get(key, float("nan"))
-        return _Metric(v if isinstance(v, (int, float)) else float("nan"), f"{mode} {key}")
-
-    def add(claim: Claim, *inputs: _Metric) -> None:
-        # a claim with an input from a failed run (NaN) is not judged (DESIGN.md section 5)
-        bad = [x.label for x in inputs if math.isnan(x)]
-        if bad:
-            claim = replace(claim, verdict=NOT_EVALUATED, why=(
-                "a run it needs failed or gave no value (" + ", ".join(dict.fromkeys(bad))
-                + "); see the failed runs below"))
-        claims.append(claim)
-
-    t1 = design["paper"]["theorem1_as_printed"]
-    add(Claim(
-        "K_rc = [17.99, 251.5, 56.99, -181.7] is obtained by solving the LMI of Theorem 1",
-        "eq. 16-21",
-        f"Theorem 1 as printed returns K_rc = 0 (norm {t1['Krc_norm']:.1e}), nu = {t1['nu']:.4f},"
-        f" gamma^-2 = {t1['gamma_inv_sq']:.3f}",
-        "not reproduced" if t1["degenerate"] else "reproduced",
-        "K_rc enters eq. 16 only through eps^-1 K_rc^T K_rc >= 0, so K_rc = 0 is always the "
-        "most feasible choice; with sigma = eps = 1 gamma^-2 < 0 (no gamma).",
-    ))
-    cert = design["paper"]
-    lam_q = design["ultimate_bound"]["paper_Krc_with_adaptive_law_P"]["lambda_min_Q"]
-    add(Claim(
-        "The paper's P and K_rc satisfy eq. 19, which guarantees the ultimate bound (eq. 25-31)",
-        "eq. 19, 25-31",
-        f"eq. 19 with the adaptive law's P: {cert['eq19_gamma_with_adaptive_law_P']}; "
-        f"lambda_min(Q) = {lam_q:.2f}",
-        "not reproduced" if all(v is None for v in cert["eq19_gamma_with_adaptive_law_P"].values())
-        else "reproduced",
-        "With P from A_m^T P + P A_m = -I (the P of the adaptive law) the closed-loop Lyapunov "
-        "derivative is indefinite. The gain is nevertheless stable on Lambda in [0.5, 1], "
-        f"||T_we||inf = {cert['hinf_norm']:.4f} (measured), and another P certifies it "
-        f"(eq. 20 bound {cert['gamma']:.4f}).",
-    ))
-    r_m, r_r = get(a, "mrac", "rms_tracking"), get(a, "robust", "rms_tracking")
-    add(Claim(
-        "rho = 0.01: robust MRAC tracks as expected; standard MRAC's tracking is unsatisfactory",
-        "Fig. 1",
-        f"rms(theta - y_m): MRAC {r_m * deg:.3f} deg, robust {r_r * deg:.3f} deg "
-        f"(ratio {r_m / r_r:.1f})",
-        _v(int(r_m / r_r >= 1.5) + int(r_m / r_r >= 3), 2),
-        "threshold: ratio >= 3 reproduced, >= 1.5 partly",
-    ), r_m, r_r)
-    e_m, e_r = get(a, "mrac", "rms_e"), get(a, "robust", "rms_e")
-    add(Claim(
-        "rho = 0.01: state errors of standard MRAC are much higher than robust MRAC's",
-        "Fig. 3",
-        f"rms |e|: MRAC {e_m:.4f}, robust {e_r:.4f} (ratio {e_m / e_r:.1f})",
-        _v(int(e_m / e_r >= 1.5) + int(e_m / e_r >= 3), 2),
-        "threshold: ratio >= 3 reproduced, >= 1.5 partly",
-    ), e_m, e_r)
-    hf_m, hf_r = get(a, "mrac", "hf_fraction"), get(a, "robust", "hf_fraction")
-    tv_m, tv_r = get(a, "mrac", "tv_u"), get(a, "robust", "tv_u")
-    add(Claim(
-        "rho = 0.01: robust MRAC's control signal is smooth, unlike standard MRAC's",
-        "Fig. 4",
-        f"hf_fraction MRAC {hf_m:.2e}, robust {hf_r:.2e}; total variation of u MRAC "
-        f"{tv_m * deg:.1f} deg, robust {tv_r * deg:.1f} deg",
-        _v(int(hf_r <= hf_m) + int(tv_r <= tv_m), 2),
-        "smoother = lower high-frequency fraction and lower total variation (both: reproduced)."
-        " The robust term rejects the 10 rad/s disturbance, which raises the total variation.",
-    ), hf_m, hf_r, tv_m, tv_r)
-    t_01, t_1 = r_m, get(b, "mrac", "rms_tracking")
-    add(Claim(
-        "Raising rho from 0.01 to 1 noticeably improves standard MRAC's tracking",
-        "Fig. 5 vs 1",
-        f"rms(theta - y_m) of MRAC: {t_01 * deg:.3f} deg -> {t_1 * deg:.3f} deg",
-        _v(int(t_1 < t_01) + int(t_1 <= 0.7 * t_01), 2),
-        "threshold: a drop of >= 30 % reproduced, any drop partly",
-    ), t_01, t_1)
-    drops = [(get(b, m, "rms_e"), get(a, m, "rms_e")) for m in ("mrac", "robust")]
-    add(Claim(
-        "Higher adaptive gains decrease the state errors",
-        "Fig. 7 vs 3",
-        "rms |e| rho 0.01 -> 1: " + ", ".join(
-            f"{m} {lo:.4f} -> {hi:.4f}" for m, (hi, lo) in zip(("MRAC", "robust"), drops)),
-        _v(sum(int(hi <= 0.8 * lo) for hi, lo in drops), 2),
-        "threshold: a drop of >= 20 % for each controller",
-    ), *(x for pair in drops for x in pair))
-    hf_m1, hf_r1 = get(b, "mrac", "hf_fraction"), get(b, "robust", "hf_fraction")
-    arises = hf_m1 > HF_PRESENT and hf_m1 > 2 * hf_m
-    add(Claim(
-        "rho = 1: high-frequency oscillation arises in standard MRAC's control and the robust"
-        " compensator eliminates it",
-        "Fig. 8",
-        f"hf_fraction (power above {HF_CUTOFF:g} rad/s) MRAC {hf_m1:.2e} (rho 0.01: {hf_m:.2e}),"
-        f" robust {hf_r1:.2e}",
-        _v(int(arises) + int(hf_r1 < 0.5 * hf_m1 and arises), 2),
-        f"oscillation present = more than {HF_PRESENT:.0%} of u's power above {HF_CUTOFF:g} "
-        "rad/s and twice the rho = 0.01 value. With the Lyapunov P, MRAC shows little "
-        "high-frequency content; see the oscillation sweep below.",
-    ), hf_m1, hf_r1, hf_m)
-    tr_m, tr_r = get(c, "mrac", "rms_tracking"), get(c, "robust", "rms_tracking")
-    limit = math.radians(0.5)
-    add(Claim(
-        "Lambda = 0.5, rho = 10: both controllers track the command",
-        "Fig. 9",
-        f"rms(theta - y_m): MRAC {tr_m * deg:.3f} deg, robust {tr_r * deg:.3f} deg",
-        _v(int(tr_m < limit) + int(tr_r < limit), 2),
-        "threshold: rms tracking error below 0.5 deg",
-    ), tr_m, tr_r)
-    hf_mc, hf_rc = get(c, "mrac", "hf_fraction"), get(c, "robust", "hf_fraction")
-    add(Claim(
-        "Lambda = 0.5, rho = 10: robust MRAC has no high-frequency oscillation and a further "
-        "reduced tracking error",
-        "Fig. 10-12",
-        f"hf_fraction robust {hf_rc:.2e} (MRAC {hf_mc:.2e}); rms tracking robust "
-        f"{tr_r * deg:.3f} deg vs MRAC {tr_m * deg:.3f} deg",
-        _v(int(hf_rc < HF_PRESENT) + int(tr_r < tr_m), 2),
-        f"no oscillation = hf_fraction < {HF_PRESENT:.0%}; smaller rms tracking error",
-    ), hf_rc, tr_r, tr_m)
-    mu_m1, mu_mc = get(b, "mrac", "max_u"), get(c, "mrac", "max_u")
-    add(Claim(
-        "Larger uncertainty needs a larger control signal, and higher gains make MRAC's "
-        "high-frequency oscillation more severe",
-        "Fig. 12 vs 8",
-        f"max |u| MRAC {mu_m1 * deg:.2f} deg (Lambda 0.8, rho 1) -> {mu_mc * deg:.2f} deg "
-        f"(Lambda 0.5, rho 10); hf_fraction {hf_m1:.2e} -> {hf_mc:.2e}",
-        _v(int(mu_mc > mu_m1) + int(hf_mc > 1.5 * hf_m1 and hf_mc > HF_PRESENT), 2),
-        "both must hold: larger max |u|, and hf_fraction 1.5x higher and above "
-        f"{HF_PRESENT:.0%}",
-    ), mu_mc, mu_m1, hf_mc, hf_m1)
-    hf_crm = get(c, "crm", "hf_fraction")
-    add(Claim(
-        "Neither CRM nor robust MRAC shows high-frequency components",
-        "Fig. 13-14",
-        f"hf_fraction CRM {hf_crm:.2e}, robust {hf_rc:.2e}",
-        _v(int(hf_crm < HF_PRESENT) + int(hf_rc < HF_PRESENT), 2),
-        f"threshold: hf_fraction < {HF_PRESENT:.0%} (CRM gain l = 10 rad/s, our choice: the "
-        "paper gives none)",
-    ), hf_crm, hf_rc)
-    dref = get(c, "crm", "max_ref_model_diff_first_10s")
-    add(Claim(
-        "CRM's reference model differs from the designed one in the initial phase",
-        "Fig. 15",
-        f"max |theta_m(CRM) - theta_m| over the first 10 s: {dref * deg:.3f} deg",
-        _v(int(dref > math.radians(0.1)), 1),
-        "threshold: more than 0.1 deg",
-    ), dref)
-    o_crm = get(c, "crm", "rms_tracking_original_ref")
-    o_rob = get(c, "robust", "rms_tracking_original_ref")
-    add(Claim(
-        "Robust MRAC's transient performance is as good as CRM's without changing the "
-        "reference model",
-        "Fig. 13-15",
-        f"rms(theta - y_m of the designed reference model): robust {o_rob * deg:.3f} deg, "
-        f"CRM {o_crm * deg:.3f} deg",
-        _v(int(o_rob <= 2 * o_crm) + int(o_rob <= 1.1 * o_crm), 2),
-        "threshold: within 10 % of CRM reproduced, within 2x partly",
-    ), o_rob, o_crm)
-    sweep = metrics.get("beyond", {}).get("rho_sweep", {})
-    lo = get(sweep.get("Lambda0.5-rho0.01", {}), "mrac", "hf_fraction")
-    hi = get(sweep.get("Lambda0.5-rho100", {}), "mrac", "hf_fraction")
-    add(Claim(
-        "High adaptive gains produce high-frequency oscillation in standard MRAC (abstract, "
-        "section 1)",
-        "sensitivity sweep",
-        f"MRAC hf_fraction at Lambda 0.5: rho 0.01 {lo:.2e} -> rho 100 {hi:.2e}",
-        _v(int(hi > lo) + int(hi > HF_PRESENT), 2),
-        f"reproduced if it grows with rho and exceeds {HF_PRESENT:.0%}",
-    ), hi, lo)
-    return claims
-
-
 # --------------------------------------------------------------------------- html
 def _table(rows: list[list[str]], head: list[str]) -> str:
     h = "".join(f"<th>{html.escape(x)}</th>" for x in head)

@@ -63,7 +63,7 @@ class Job:
     mode: str
     group: str
     overrides: dict[str, dict[str, Any]] = field(default_factory=dict)
-    step_size: float = 1e-3
+    step_size: float | None = None  # None: the SSD's DefaultExperiment
     keep: bool = False
     label: dict[str, Any] = field(default_factory=dict)
 
@@ -133,7 +133,7 @@ def study_jobs(design: dict[str, Any] | None, sweeps: bool = True) -> list[Job]:
     return jobs
 
 
-def run_job(ssp: str, job: Job, stop_time: float) -> JobResult:
+def run_job(ssp: str, job: Job, stop_time: float | None) -> JobResult:
     """Run one job in this process (the worker function)."""
     from racfmu.cosim import run_ssp
 
@@ -157,14 +157,14 @@ def run_job(ssp: str, job: Job, stop_time: float) -> JobResult:
     return JobResult(job, metrics, None, time.perf_counter() - t0, signals)
 
 
-def run_study(ssp: str | Path, jobs: list[Job], stop_time: float = 120.0, workers: int = 2,
+def run_study(ssp: str | Path, jobs: list[Job], stop_time: float | None = None, workers: int = 2,
               progress: Callable[[str], None] | None = None) -> dict[str, JobResult]:
     """Run ``jobs`` in ``workers`` processes (spawned: each loads its own FMUs).
 
     Long jobs are submitted first so the two workers finish together.
     """
     ssp = str(ssp)
-    order = sorted(jobs, key=lambda j: j.step_size)
+    order = sorted(jobs, key=lambda j: j.step_size or 0.0)
     results: dict[str, JobResult] = {}
     t0 = time.perf_counter()
     if workers <= 1:

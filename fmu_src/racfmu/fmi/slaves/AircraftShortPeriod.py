@@ -9,7 +9,6 @@ from __future__ import annotations
 import math
 
 from pythonfmu import Fmi2Causality
-from pythonfmu.default_experiment import DefaultExperiment
 from racfmu import __version__
 from racfmu.errors import Diverged
 from racfmu.fmi.slave import (
@@ -36,7 +35,7 @@ class AircraftShortPeriod(AdapterSlave):
     description = "NASA GTM short-period dynamics, Mach 0.8, 30,000 ft, with uncertainties"
     author = "racfmu"
     version = __version__
-    default_experiment = DefaultExperiment(start_time=0.0, stop_time=120.0, step_size=0.001)
+    # DefaultExperiment: written by racfmu build from ssp/SystemStructure.ssd (one place)
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
@@ -51,7 +50,7 @@ class AircraftShortPeriod(AdapterSlave):
         self.xp: tuple[float, ...] = (0.0,) * n_p
 
         self.add_real("u", P_IN, 0.0, "rad", "elevator deflection")
-        for name, unit in zip(p.states, ("rad", "rad", "rad/s")):
+        for name, unit in zip(p.states, ("rad", "rad", "rad/s"), strict=True):
             self.add_real(name, P_OUT, 0.0, unit, f"plant state {name}")
         for i in range(n_p):
             for j in range(n_p):
@@ -62,13 +61,13 @@ class AircraftShortPeriod(AdapterSlave):
             self.add_real(f"Bp[{i + 1}]", PAR, p.Bp[i],
                           unit_name(div(div(STATE_DIMS[i], RAD), (0, 1))), "input vector (eq. 33)")
         self.add_real("Lambda", PAR, p.Lambda, "1", "control effectiveness (eq. 1)")
-        for k, ((i, pw), v) in enumerate(zip(p.regressor, p.theta_p)):
+        for k, ((i, pw), v) in enumerate(zip(p.regressor, p.theta_p, strict=True)):
             # Bp (Lambda u + theta_p . Theta(x)): theta_p[k] * x_i^pw is an angle like u
             dim = div(RAD, (STATE_DIMS[i][0] * pw, STATE_DIMS[i][1] * pw))
             self.add_real(f"theta_p[{k + 1}]", PAR, v, unit_name(dim),
                           "matched uncertainty weight (eq. 34)")
         self.add_real("d_scale", PAR, 1.0, "1", "scale of d_p(t) (eq. 34): 1 paper, 0 none")
-        for name, unit in zip(p.states, ("rad", "rad", "rad/s")):
+        for name, unit in zip(p.states, ("rad", "rad", "rad/s"), strict=True):
             self.add_real(f"{name}0", PAR, 0.0, unit, f"initial {name}")
         self.add_real("max_step", PAR, 1e-3, "s", "largest internal RK4 step",
                       min=core.MAX_STEP_RANGE[0], max=core.MAX_STEP_RANGE[1])
@@ -112,7 +111,7 @@ class AircraftShortPeriod(AdapterSlave):
         self.xp = xp
 
     def compute_outputs(self):
-        for name, x in zip(self.states, self.xp):
+        for name, x in zip(self.states, self.xp[:len(self.states)], strict=True):  # not delta
             self.outputs[name] = x
         self.outputs["delta_e"] = self.xp[-1] if self.cfg.tau_act > 0 else self.values["u"]
 

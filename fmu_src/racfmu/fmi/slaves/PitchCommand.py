@@ -8,7 +8,6 @@ from __future__ import annotations
 import math
 
 from pythonfmu import Fmi2Causality
-from pythonfmu.default_experiment import DefaultExperiment
 from racfmu import __version__
 from racfmu.fmi.slave import AdapterSlave, check_package
 from racfmu.runtime import command
@@ -24,7 +23,7 @@ class PitchCommand(AdapterSlave):
     description = "Pitch-angle command: square wave, step, doublet or sine"
     author = "racfmu"
     version = __version__
-    default_experiment = DefaultExperiment(start_time=0.0, stop_time=120.0, step_size=0.001)
+    # DefaultExperiment: written by racfmu build from ssp/SystemStructure.ssd (one place)
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)

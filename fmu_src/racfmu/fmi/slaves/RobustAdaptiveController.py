@@ -8,7 +8,6 @@ Interface contract: DESIGN.md section 3.
 from __future__ import annotations
 
 from pythonfmu import Fmi2Causality
-from pythonfmu.default_experiment import DefaultExperiment
 from racfmu import __version__
 from racfmu.fmi.slave import (
     RAD,
@@ -36,7 +35,7 @@ class RobustAdaptiveController(AdapterSlave):
     description = "Robust adaptive pitch controller: LQR-PI + MRAC + H-inf compensator"
     author = "racfmu"
     version = __version__
-    default_experiment = DefaultExperiment(start_time=0.0, stop_time=120.0, step_size=0.001)
+    # DefaultExperiment: written by racfmu build from ssp/SystemStructure.ssd (one place)
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
@@ -52,7 +51,7 @@ class RobustAdaptiveController(AdapterSlave):
         self.inputs = ["r", *p.states]
 
         self.add_real("r", P_IN, 0.0, "rad", "pitch-angle command r(t)")
-        for name, unit in zip(p.states, ("rad", "rad", "rad/s")):
+        for name, unit in zip(p.states, ("rad", "rad", "rad/s"), strict=True):
             self.add_real(name, P_IN, 0.0, unit, f"measured plant state {name}")
         self.add_real("u", P_OUT, 0.0, "rad", "elevator command u = u_bl + u_ad + u_rc (eq. 6)")
         self.add_real("u_bl", P_OUT, 0.0, "rad", "baseline part Kx^T x (eq. 7)")
@@ -63,14 +62,14 @@ class RobustAdaptiveController(AdapterSlave):
         self.add_real("xe", P_OUT, 0.0, unit_name(x_dims[-1]), "integral of r - theta (eq. 2)")
         for vec, what in (("xm", "reference model state (eq. 5)"),
                           ("e", "state error x - xm (eq. 14)")):
-            for name, dim in zip(matrix_names(vec, self.n), x_dims):
+            for name, dim in zip(matrix_names(vec, self.n), x_dims, strict=True):
                 self.add_real(name, P_OUT, 0.0, unit_name(dim), what)
         gain_units = [unit_name(div(RAD, dim)) for dim in x_dims]  # u = K . x
         theta_units = [unit_name(div(RAD, (x_dims[i][0] * pw, x_dims[i][1] * pw)))
                        for i, pw in p.regressor]  # u = theta_hat . Theta(x)
-        for name, unit in zip(matrix_names("lambda_hat", self.n), gain_units):
+        for name, unit in zip(matrix_names("lambda_hat", self.n), gain_units, strict=True):
             self.add_real(name, P_OUT, 0.0, unit, "adaptive parameter lambda_hat (eq. 10)")
-        for name, unit in zip(matrix_names("theta_hat", self.n_theta), theta_units):
+        for name, unit in zip(matrix_names("theta_hat", self.n_theta), theta_units, strict=True):
             self.add_real(name, P_OUT, 0.0, unit, "adaptive parameter theta_hat (eq. 10)")
 
         self.add_integer("mode", core.ROBUST,
@@ -89,7 +88,7 @@ class RobustAdaptiveController(AdapterSlave):
                           "output row (y = theta)")
         for vec, what in (("Kx", f"baseline gain (eq. 7), design: {g['Kx_source']}"),
                           ("Krc", f"robust gain (eq. 11), design: {g['Krc_source']}")):
-            for name, v, unit in zip(matrix_names(vec, self.n), g[vec], gain_units):
+            for name, v, unit in zip(matrix_names(vec, self.n), g[vec], gain_units, strict=True):
                 self.add_real(name, PAR, v, unit, what)
         self.add_reals(matrix_names("P", self.n, self.n), PAR,
                        [x for row in g["P"] for x in row], "1",

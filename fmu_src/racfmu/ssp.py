@@ -1,0 +1,225 @@
+"""SSP 1.0 files: the system structure (SSD), parameter sets (SSV) and the archive.
+
+The one reader of ssp/ data: the master (racfmu.cosim), the build and the checks use it.
+Every malformed value is a one-line :class:`SSPError` naming the file, element and attribute.
+"""
+
+from __future__ import annotations
+
+import math
+import zipfile
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass
+from pathlib import Path, PurePosixPath
+from typing import Any
+from xml.etree import ElementTree as ET
+
+from racfmu.errors import RacfmuError
+
+NS = {
+    "ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
+    "ssc": "http://ssp-standard.org/SSP1/SystemStructureCommon",
+    "ssv": "http://ssp-standard.org/SSP1/SystemStructureParameterValues",
+}
+
+
+
+class SSPError(RacfmuError):
+    """An SSP archive, SSD or SSV is missing, malformed or inconsistent."""
+
+
+@dataclass(frozen=True)
+class Component:
+    name: str
+    source: str
+    connectors: dict[str, str]  # name -> kind
+    bindings: tuple[str, ...]
+
+
+@dataclass(frozen=True)
+class SystemDescription:
+    """The parts of an SSD the runner uses."""
+
+    name: str
+    components: dict[str, Component]
+    connections: tuple[tuple[str, str, str, str], ...]  # (start el, start conn, end el, end conn)
+    start_time: float
+    stop_time: float | None
+    step_size: float | None
+
+
+def _number(text: str | None, kind: type, where: str) -> Any:
+    """A number of an SSD/SSV attribute, or a one-line SSPError naming it."""
+    try:
+        v = kind(text)
+    except (TypeError, ValueError):
+        raise SSPError(f"{where}: expected {'a' if kind is float else 'an'} "
+                         f"{'Real' if kind is float else 'Integer'} number, got {text!r}"
+                         ) from None
+    if kind is float and not math.isfinite(v):
+        raise SSPError(f"{where}: expected a finite number, got {text!r}")
+    return v
+
+
+def _member(path: str | None, where: str) -> str:
+    """An archive member path that stays inside the archive (no absolute path, no '..')."""
+    p = PurePosixPath(path or "")
+    if not path or p.is_absolute() or ".." in p.parts or "\\" in path or ":" in p.parts[0]:
+        raise SSPError(f"{where}: expected a relative path inside the SSP, got {path!r}")
+    return str(p)
+
+
+def read_ssd(text: bytes) -> SystemDescription:
+    """Parse SystemStructure.ssd (flat system, SSP 1.0)."""
+    try:
+        root = ET.fromstring(text)
+    except ET.ParseError as exc:
+        raise SSPError(f"SystemStructure.ssd: malformed XML ({exc})") from None
+    system = root.find("ssd:System", NS)
+    if system is None:
+        raise SSPError("SystemStructure.ssd: no ssd:System element")
+    comps = {}
+    for c in system.findall("ssd:Elements/ssd:Component", NS):
+        connectors = {
+            k.get("name"): k.get("kind") for k in c.findall("ssd:Connectors/ssd:Connector", NS)
+        }
+        name = c.get("name") or ""
+        if not name.isidentifier():
+            raise SSPError(f"SystemStructure.ssd: component name: expected a plain name "
+                             f"(letters, digits, _), got {name!r}")
+        bindings = tuple(_member(b.get("source"), f"SystemStructure.ssd: {name}: binding")
+                         for b in c.findall("ssd:ParameterBindings/ssd:ParameterBinding", NS))
+        source = _member(c.get("source"), f"SystemStructure.ssd: {name}: source")
+        comps[name] = Component(name, source, connectors, bindings)
+    conns = tuple(
+        (k.get("startElement"), k.get("startConnector"), k.get("endElement"), k.get("endConnector"))
+        for k in system.findall("ssd:Connections/ssd:Connection", NS)
+    )
+    de = root.find("ssd:DefaultExperiment", NS)
+    where = "SystemStructure.ssd: DefaultExperiment"
+    start = _number(de.get("startTime", "0"), float, f"{where} startTime") if de is not None \
+        else 0.0
+    stop = _number(de.get("stopTime"), float, f"{where} stopTime") \
+        if de is not None and de.get("stopTime") is not None else None
+    if stop is not None and not stop > start:
+        raise SSPError(f"{where} stopTime: expected > startTime = {start:g}, got {stop:g}")
+    step = None
+    if de is not None:
+        for el in de.iter():
+            if el.tag.endswith("FixedStepAlgorithm") and el.get("baseStepSize") is not None:
+                step = _number(el.get("baseStepSize"), float, f"{where} baseStepSize")
+                if not step > 0:
+                    raise SSPError(f"{where} baseStepSize: expected > 0, got {step:g}")
+    return SystemDescription(system.get("name"), comps, conns, start, stop, step)
+
+
+def read_ssv(text: bytes, where: str) -> dict[str, Any]:
+    """Parameters of an SSP 1.0 parameter set: name -> value (float, int or bool)."""
+    try:
+        root = ET.fromstring(text)
+    except ET.ParseError as exc:
+        raise SSPError(f"{where}: malformed XML ({exc})") from None
+    out: dict[str, Any] = {}
+    for p in root.findall("ssv:Parameters/ssv:Parameter", NS):
+        for child in p:
+            tag = child.tag.split("}")[-1]
+            v = child.get("value")
+            at = f"{where}: parameter {p.get('name')}"
+            if tag == "Real":
+                out[p.get("name")] = _number(v, float, at)
+            elif tag == "Integer":
+                out[p.get("name")] = _number(v, int, at)
+            elif tag == "Boolean":
+                if v not in ("true", "false", "1", "0"):
+                    raise SSPError(f"{at}: expected true or false, got {v!r}")
+                out[p.get("name")] = v in ("true", "1")
+    return out
+
+
+class _Members(Mapping[str, bytes]):
+    """The members of a zip archive by name, each read from the file when asked for."""
+
+    def __init__(self, path: Path, names: list[str]) -> None:
+        self.path, self.names = path, names
+
+    def __getitem__(self, name: str) -> bytes:
+        if name not in self.names:
+            raise KeyError(name)
+        with zipfile.ZipFile(self.path) as z:
+            return z.read(name)
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self.names)
+
+    def __len__(self) -> int:
+        return len(self.names)
+
+
+class SSPArchive:
+    """An extracted ClosedLoop.ssp: its SSD, FMUs and parameter sets."""
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        if not self.path.is_file():
+            raise SSPError(f"{self.path}: SSP file not found")
+        try:
+            with zipfile.ZipFile(self.path) as z:
+                names = z.namelist()
+        except zipfile.BadZipFile:
+            raise SSPError(f"{self.path}: not a valid SSP (zip) archive") from None
+        self.files = _Members(self.path, names)  # each member read when used
+        if "SystemStructure.ssd" not in self.files:
+            raise SSPError(f"{self.path}: SystemStructure.ssd missing from the archive")
+        self.ssd = read_ssd(self.files["SystemStructure.ssd"])
+        for c in self.ssd.components.values():
+            if c.source not in self.files:
+                raise SSPError(f"{self.path}: component {c.name}: {c.source} not in the archive")
+
+    def scenarios(self) -> list[str]:
+        """Scenario ids: every ``resources/<id>.<component>.ssv`` in the archive."""
+        ids = set()
+        for name in self.files:
+            if name.startswith("resources/") and name.endswith(".ssv"):
+                stem = name[len("resources/"):-len(".ssv")]
+                sid, _, comp = stem.rpartition(".")
+                if comp in self.ssd.components:
+                    ids.add(sid)
+        return sorted(ids)
+
+    def parameters(self, scenario: str | None) -> dict[str, dict[str, Any]]:
+        """Parameters per component: the SSD's own bindings, or a scenario's set."""
+        out: dict[str, dict[str, Any]] = {c: {} for c in self.ssd.components}
+        if scenario is None:
+            for c in self.ssd.components.values():
+                for src in c.bindings:
+                    out[c.name].update(read_ssv(self.files[src], src))
+            return out
+        if scenario not in self.scenarios():
+            raise SSPError(
+                f"unknown scenario '{scenario}': expected one of {', '.join(self.scenarios())}"
+            )
+        for c in self.ssd.components:
+            src = f"resources/{scenario}.{c}.ssv"
+            if src in self.files:
+                out[c].update(read_ssv(self.files[src], src))
+        return out
+
+
+
+
+def default_experiment(ssd_path: str | Path) -> tuple[float, float, float]:
+    """(start, stop, step) of an SSD file's DefaultExperiment and its fixed step.
+
+    The one source of the default run (0-120 s at 1 ms for ClosedLoop): the FMUs'
+    DefaultExperiment, ClosedLoop.fmu and the study read it from here.
+
+    Raises
+    ------
+    SSPError
+        The SSD has no DefaultExperiment stop time or no fixed step size.
+    """
+    ssd = read_ssd(Path(ssd_path).read_bytes())
+    if ssd.stop_time is None or ssd.step_size is None:
+        raise SSPError(f"{ssd_path}: expected a DefaultExperiment with stopTime and a fixed "
+                       "step size, got none")
+    return ssd.start_time, ssd.stop_time, ssd.step_size
