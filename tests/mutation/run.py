@@ -91,8 +91,7 @@ def stage(where: Path, mutate: list[str], tests: list[str], keep: bool) -> None:
     shutil.copy2(Path(__file__).with_name("fastfirst.py"),
                  where / "tests" / "_mutation_fastfirst.py")
     with (where / "tests" / "conftest.py").open("a") as fh:  # the staged copy only
-        fh.write("\nfrom _mutation_fastfirst import (  # noqa\n"
-                 "    design, pytest_collection_modifyitems)\n")
+        fh.write("\nfrom _mutation_fastfirst import pytest_collection_modifyitems  # noqa\n")
     (where / "pyproject.toml").write_text(CONFIG.format(mutate=mutate, tests=tests,
                                                         patterns=_toml_list(NOT_EQUATIONS)))
 
