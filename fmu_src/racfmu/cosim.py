@@ -30,14 +30,7 @@ import numpy as np
 from racfmu.errors import RacfmuError
 from racfmu.runtime.common import n_steps
 from racfmu.runtime.core import MODE_NAMES
-from racfmu.ssp import (  # noqa: F401  (re-exported: the master's API)
-    NS,
-    SSPArchive,
-    SSPError,
-    SystemDescription,
-    read_ssd,
-    read_ssv,
-)
+from racfmu.ssp import SSPArchive, SystemDescription
 
 logger = logging.getLogger(__name__)
 

@@ -149,7 +149,6 @@ def _slave_metadata(script: Path, name: str, resources: Path
                     ) -> tuple[dict, dict, dict, dict]:
     """Units, output dependencies, min/max and the exact Real start values of a slave."""
     import importlib.util
-    import sys
 
     sys.path.insert(0, str(script.parent))
     try:

@@ -14,7 +14,7 @@ import numpy as np
 
 from racfmu.runtime import command as cmd
 from racfmu.runtime import core, plant
-from racfmu.runtime.common import MAX_STEPS, n_steps  # noqa: F401  (re-exported)
+from racfmu.runtime.common import n_steps
 
 #: Recorded signals, in column order (time first).
 COLUMNS = (
