@@ -111,7 +111,6 @@ def test_crm_reference_model(ctrl):
     ({"Kx": [0, 0, 0, 0]}, "Kx: expected A_m = A \\+ B Kx\\^T Hurwitz"),
     ({"Krc": [1, float("nan"), 0, 0]}, "Krc\\[2\\]: expected a finite number, got nan"),
     ({"P": -np.eye(4)}, "P: expected positive definite"),
-    ({"max_step": 0.0}, r"max_step: expected a value in \[1e-06, 1\] s, got 0"),
     ({"rho_theta": -0.5}, "rho_theta: expected >= 0, got -0.5"),
     ({"q_P": 0.0}, "q_P: expected > 0, got 0"),
     ({"Ap": np.zeros((2, 3))}, r"Ap: expected a square matrix, got shape \(2, 3\)"),
@@ -330,9 +329,82 @@ def test_controller_p_and_regressor_checks(ctrl, model):
         core.derivatives(ctrl(mode=core.ROBUST), s, 0.1, xp)
 
 
-def test_make_plant_of_another_size():
-    """A two-state plant is as valid as the GTM's three states (shapes follow A_p)."""
-    cfg = plant.make_plant(Ap=-np.eye(2), Bp=[1.0, 0.0], Lambda=1.0, theta_p=[0.0],
-                           regressor=((0, 2),), disturbance=(("const", 0.0, 0.0),) * 2)
-    x = plant.step(cfg, 0.0, (0.0, 0.0), 1.0, 0.01)
-    assert len(x) == 2 and x[0] == pytest.approx(1 - math.exp(-0.01), rel=1e-9)
+def test_make_plant_is_the_three_state_short_period_model():
+    """The plant's step is written out for alpha, theta, q (eq. 33): another size is refused
+    with the shape, never integrated wrongly."""
+    with pytest.raises(ParameterError, match=r"Ap: expected shape \(3, 3\), got \(2, 2\)"):
+        plant.make_plant(Ap=-np.eye(2), Bp=[1.0, 0.0], Lambda=1.0, theta_p=[0.0],
+                         regressor=((0, 2),), disturbance=(("const", 0.0, 0.0),) * 2)
+    with pytest.raises(ParameterError, match=r"max_step: expected a value in \[1e-06, 1\] s"):
+        plant.make_plant(Ap=-np.eye(3), Bp=[1.0, 0.0, 0.0], Lambda=1.0, theta_p=[0.0],
+                         regressor=((0, 2),), disturbance=(("const", 0.0, 0.0),) * 3,
+                         max_step=0.0)
+
+
+def test_plant_step_is_rk4_of_eq32(model):
+    """plant.step is the classical RK4 of eq. 32: written here once more, independently, as
+    numpy stages (with the nonlinear regressor and the time-varying d_p of eq. 34 and the
+    actuator), it agrees to rounding for one and for three substeps."""
+    p = model.plant
+    for tau in (0.0, 0.05):
+        cfg = plant.plant_from_model(p, Lambda=0.7, tau_act=tau, max_step=1e-3)
+        A, B, th = np.array(p.Ap), np.array(p.Bp), np.array([0.1, 0.2])
+
+        def f(t, x, u, tau=tau, A=A, B=B, th=th):
+            dl = x[3] if tau else u
+            a = x[0]
+            v = 0.7 * dl + th @ np.array([a ** 2, a ** 3])
+            d = np.array([0.02 * math.cos(10 * t), 0.01 * math.sin(5 * t), 0.05])
+            dx = A @ x[:3] + B * v + d
+            return np.append(dx, (u - dl) / tau) if tau else dx
+
+        x0 = np.array([0.05, -0.02, 0.3] + ([0.01] if tau else []))
+        for h in (1e-3, 3e-3):
+            t, u, x, m = 1.234, -0.04, x0.copy(), round(h / 1e-3)
+            for i in range(m):
+                dt, ti = h / m, t + i * h / m
+                k1 = f(ti, x, u)
+                k2 = f(ti + dt / 2, x + dt / 2 * k1, u)
+                k3 = f(ti + dt / 2, x + dt / 2 * k2, u)
+                k4 = f(ti + dt, x + dt * k3, u)
+                x = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+            np.testing.assert_allclose(plant.step(cfg, t, tuple(x0), u, h), x, rtol=0,
+                                       atol=1e-15)
+
+
+def test_expm_matches_scipy():
+    """The runtime's matrix exponential (numpy only) against scipy's Pade algorithm, on
+    small, large-norm, defective and non-normal matrices."""
+    from racfmu.runtime import linear
+
+    rng = np.random.default_rng(3)
+    cases = [np.zeros((3, 3)), np.array([[0.0, 1.0], [0.0, 0.0]]),
+             np.array([[-1.0, 50.0], [0.0, -1.0]]), rng.normal(size=(6, 6)),
+             30 * rng.normal(size=(12, 12)) / 12, np.diag([-200.0, 0.0, 3.0])]
+    for M in cases:
+        np.testing.assert_allclose(linear.expm(M), sla.expm(M), rtol=1e-12,
+                                   atol=1e-12 * np.max(np.abs(sla.expm(M))))
+    for bad in (np.ones((2, 3)), np.array([[np.nan]])):
+        with pytest.raises(ValueError, match="expected a finite square matrix"):
+            linear.expm(bad)
+
+
+@pytest.mark.parametrize("mode", [core.BASELINE, core.MRAC, core.ROBUST, core.CRM])
+def test_controller_step_is_the_exact_solution(ctrl, mode):
+    """core.step (one matrix exponential per h) equals the held-input ODE of eq. 2, 5, 10
+    solved by scipy's DOP853 at rtol 1e-13 from a state with every entry nonzero, for a
+    short and a long step (the integral terms of x_e in lambda_hat[4] included)."""
+    from scipy.integrate import solve_ivp
+
+    cfg = ctrl(mode=mode, crm_gain=4.0 if mode == core.CRM else 0.0, rho_lambda=3.0,
+               rho_theta=2.0)
+    s0 = (0.02, 0.01, -0.03, 0.2, 0.015, 0.1, -0.2, 0.3, 0.05, 0.5, -0.7)
+    r, xp = 0.087, (0.05, 0.08, -0.02)
+    for h in (1e-3, 0.4):
+        sol = solve_ivp(lambda _t, s: core.derivatives(cfg, tuple(s), r, xp), (0.0, h), s0,
+                        method="DOP853", rtol=1e-13, atol=1e-15)
+        np.testing.assert_allclose(core.step(cfg, s0, r, xp, h), sol.y[:, -1], rtol=1e-10,
+                                   atol=1e-13)
+    assert len(cfg.maps) == 2  # one exponential per step size, reused afterwards
+
+

@@ -316,7 +316,10 @@ class AdapterSlave(Fmi2Slave):
         """compute_outputs, then refuse (ParameterError) any output that is not finite."""
         try:
             self.compute_outputs()
-            bad = [n for n, v in self.outputs.items() if not math.isfinite(v)]
+            # a finite sum means every term is finite (any inf or nan propagates); only a
+            # sum that is not finite needs the search for the culprit
+            ok = math.isfinite(sum(self.outputs.values()))
+            bad = [] if ok else [n for n, v in self.outputs.items() if not math.isfinite(v)]
         except (OverflowError, ZeroDivisionError):  # e.g. alpha**3 of a huge alpha
             bad = list(self.outputs)
             self.outputs[bad[0]] = math.inf
@@ -339,19 +342,29 @@ class AdapterSlave(Fmi2Slave):
         self.log(message, Fmi2Status.error)
         return False
 
-    def guarded(self, what: str, fn: Callable[[], Any], remember: bool = True) -> Any:
-        """Run ``fn``; turn any exception into a logged error (never let it escape)."""
+    def guarded(self, what: str | Callable[[], str], fn: Callable[[], Any],
+                remember: bool = True) -> Any:
+        """Run ``fn``; turn any exception into a logged error (never let it escape).
+
+        ``what`` names the call in the message; a callable is only called on failure (the
+        per-step path formats nothing while all goes well).
+        """
         try:
             return fn()
         except Diverged:
             raise  # a result: do_step reports it
         except RacfmuError as exc:
-            return self.fail(f"{self.instance_name}: {what}: {exc}", remember)
+            name = what() if callable(what) else what
+            return self.fail(f"{self.instance_name}: {name}: {exc}", remember)
         except Exception as exc:  # noqa: BLE001 - nothing may reach pythonfmu's C layer
-            return self.fail(f"{self.instance_name}: {what}: internal error {exc!r}", remember)
+            name = what() if callable(what) else what
+            return self.fail(f"{self.instance_name}: {name}: internal error {exc!r}", remember)
 
     def check_inputs(self, names: Iterable[str]) -> str | None:
         """Message naming the first non-finite input, or None."""
+        names = list(names)
+        if math.isfinite(sum(map(self.values.__getitem__, names))):
+            return None  # a finite sum: every input is finite
         for n in names:
             v = self.values[n]
             if not math.isfinite(v):
@@ -393,7 +406,8 @@ class AdapterSlave(Fmi2Slave):
         def step() -> bool:
             saved = self.internal_state()
             self.advance(current_time, step_size)
-            bad = [x for x in self.internal_state() if not math.isfinite(x)]
+            new = self.internal_state()
+            bad = [] if math.isfinite(sum(new)) else [x for x in new if not math.isfinite(x)]
             if bad:
                 self.restore_internal_state(saved)
                 raise ParameterError(
@@ -404,7 +418,7 @@ class AdapterSlave(Fmi2Slave):
             return True
 
         try:
-            return bool(self.guarded(f"doStep at t = {current_time:.16g}", step,
+            return bool(self.guarded(lambda: f"doStep at t = {current_time:.16g}", step,
                                      remember=False))
         except Diverged as exc:
             # a result, not an error: the master ends the run and reports the time

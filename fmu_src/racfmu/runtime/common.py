@@ -93,4 +93,4 @@ def n_steps(stop_time: float, h: float) -> int:
 
 def regressor_values(regressor: tuple[tuple[int, int], ...], x: Vec) -> Vec:
     """Theta(x) = [x_i ** p for (i, p) in regressor] (eq. 32: [alpha^2, alpha^3])."""
-    return tuple(x[i] ** p for i, p in regressor)
+    return tuple([x[i] ** p for i, p in regressor])

@@ -2,7 +2,9 @@
 
 The control law of eq. 6-11 in four modes, and the controller's own ODE
 (integral state x_e, reference model x_m, adaptive parameters lambda_hat,
-theta_hat) integrated over one communication step with the inputs held.
+theta_hat) solved exactly over one communication step with the inputs held
+(:func:`step`: with r and x_p constant the ODE is linear, so one matrix
+exponential per step size gives its solution; no integrator, no substeps).
 The FMU ``RobustAdaptiveController`` and the in-process simulator both call
 this module; nothing else implements these equations.
 
@@ -18,7 +20,9 @@ with n = n_p + 1 and x = [x_p; x_e] (eq. 3).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from operator import mul, sub
+from typing import NamedTuple
 
 import numpy as np
 
@@ -29,7 +33,6 @@ from racfmu.runtime.common import (  # noqa: F401  (re-exported: the step bookke
     MAX_SUBSTEPS,
     Vec,
     check_array,
-    check_max_step,
     check_scalar,
     regressor_values,
     substeps,
@@ -65,10 +68,7 @@ class ControllerConfig:
     crm_gain : float
         l >= 0 of the closed-loop reference model (mode 3).
     regressor : tuple of (int, int)
-        Theta(x) as (state index, power) monomials (eq. 32).
-    max_step : float
-        Largest internal RK4 step [s]; a communication step is cut in
-        ceil(h / max_step) equal substeps.
+        Theta(x) as (state index, power) monomials of the plant states (eq. 32).
     """
 
     mode: int
@@ -83,7 +83,8 @@ class ControllerConfig:
     rho_theta: float
     crm_gain: float
     regressor: tuple[tuple[int, int], ...]
-    max_step: float
+    #: the exact step maps already computed, by step size (see :func:`step_map`)
+    maps: dict[float, StepMap] = field(default_factory=dict, compare=False, repr=False)
 
     @property
     def n(self) -> int:
@@ -101,7 +102,6 @@ def make_controller(
     rho_lambda: float, rho_theta: float, mode: int = ROBUST, crm_gain: float = 0.0,
     P: object | None = None, q_P: float = 1.0,
     regressor: tuple[tuple[int, int], ...] = ((0, 2), (0, 3)),
-    max_step: float = 1e-3,
 ) -> ControllerConfig:
     """Validate parameters and build a :class:`ControllerConfig`.
 
@@ -130,7 +130,6 @@ def make_controller(
     rl = check_scalar("rho_lambda", rho_lambda, lo=0.0)
     rt = check_scalar("rho_theta", rho_theta, lo=0.0)
     l = check_scalar("crm_gain", crm_gain, lo=0.0)
-    hmax = check_max_step(max_step)
     aug = linear.augment(Ap_, Bp_, Cp_)
     Am = linear.reference_matrix(aug, Kx_)
     q = check_scalar("q_P", q_P)
@@ -158,7 +157,7 @@ def make_controller(
         mode=int(mode), Cp=tup(Cp_), Am=tuple(tup(r) for r in Am), Kx=tup(Kx_), Krc=tup(Krc_),
         PB=tup(P_ @ aug.B[:, 0]), P=tuple(tup(r) for r in P_), Br=tup(aug.Br[:, 0]),
         rho_lambda=rl, rho_theta=rt,
-        crm_gain=l, regressor=tuple(regressor), max_step=hmax,
+        crm_gain=l, regressor=tuple(regressor),
     )
 
 
@@ -167,8 +166,7 @@ def initial_state(cfg: ControllerConfig) -> Vec:
     return (0.0,) * cfg.state_size
 
 
-@dataclass(frozen=True)
-class ControlOutput:
+class ControlOutput(NamedTuple):
     """The control signal and its parts at one instant (eq. 6-11)."""
 
     u: float
@@ -198,20 +196,16 @@ def control(cfg: ControllerConfig, state: Vec, xp: Vec) -> ControlOutput:
     """
     n = cfg.n
     x = (*xp, state[0])
-    xm = state[1 : 1 + n]
-    e = tuple(a - b for a, b in zip(x, xm, strict=True))
-    u_bl = sum(k * v for k, v in zip(cfg.Kx, x, strict=True))
+    e = tuple(map(sub, x, state[1 : 1 + n]))
+    u_bl = sum(map(mul, cfg.Kx, x))
     mode = cfg.mode
     if mode == BASELINE:
         u_ad = 0.0
     else:
-        lam = state[1 + n : 1 + 2 * n]
-        th = state[1 + 2 * n :]
-        phi = regressor_values(cfg.regressor, x)
-        u_ad = (sum(a * b for a, b in zip(lam, x, strict=True))
-                + sum(a * b for a, b in zip(th, phi, strict=True)))
-    u_rc = sum(k * v for k, v in zip(cfg.Krc, e, strict=True)) if mode == ROBUST else 0.0
-    return ControlOutput(u=u_bl + u_ad + u_rc, u_bl=u_bl, u_ad=u_ad, u_rc=u_rc, e=e)
+        u_ad = (sum(map(mul, state[1 + n : 1 + 2 * n], x))
+                + sum(map(mul, state[1 + 2 * n :], regressor_values(cfg.regressor, x))))
+    u_rc = sum(map(mul, cfg.Krc, e)) if mode == ROBUST else 0.0
+    return ControlOutput(u_bl + u_ad + u_rc, u_bl, u_ad, u_rc, e)
 
 
 def derivatives(cfg: ControllerConfig, state: Vec, r: float, xp: Vec) -> Vec:
@@ -245,11 +239,82 @@ def derivatives(cfg: ControllerConfig, state: Vec, r: float, xp: Vec) -> Vec:
     return (dxe, *dxm, *(gl * v for v in x), *(gt * v for v in phi))
 
 
-def step(cfg: ControllerConfig, state: Vec, r: float, xp: Vec, h: float) -> Vec:
-    """Integrate the controller state over [t, t + h] with r, x_p held (RK4).
+@dataclass(frozen=True)
+class StepMap:
+    """The exact solution of the controller's ODE over one step h with r, x_p held.
 
-    The step is cut into :func:`substeps` equal substeps, each no longer
-    than ``cfg.max_step``.
+    With z = [x_m(t) (n), x(t) (n), r, c], c = r - C_p x_p (so x_e' = c and x(t + tau) =
+    x(t) + c tau e_n), ``M @ z`` gives [x_m(t + h) (n), W_0, W_1]: x_m by eq. 5 (in mode 3
+    with the CRM feedback), W_0 = int_0^h w dtau and W_1 = int_0^h tau w dtau of
+    w = e^T P B (eq. 10, 14).
     """
-    return linear.rk4(lambda _t, s: derivatives(cfg, s, r, xp), 0.0, state, h,
-                      substeps(h, cfg.max_step))
+
+    h: float
+    M: np.ndarray
+
+
+def step_map(cfg: ControllerConfig, h: float) -> StepMap:
+    r"""The matrix exponential of the controller's linear ODE over h (cached per h).
+
+    y = [x_m, x, r, c, I_0, J] obeys the linear ODE
+
+    .. math::
+        \dot x_m = (A_m - l I) x_m + l x + B_r r \;(5), \quad \dot x = c\, e_n \;(2),
+        \quad \dot I_0 = e^T P B \;(10, 14), \quad \dot J = I_0
+
+    (l: the CRM gain in mode 3, else 0), so y(h) = e^{F h} y(0) with I_0(0) = J(0) = 0,
+    and int tau w = h I_0(h) - J(h) (integration by parts).
+    """
+    m = cfg.maps.get(h)
+    if m is not None:
+        return m
+    n = cfg.n
+    N = 2 * n + 4
+    ir, ic, i0, ij = 2 * n, 2 * n + 1, 2 * n + 2, 2 * n + 3
+    l = cfg.crm_gain if cfg.mode == CRM else 0.0
+    F = np.zeros((N, N))
+    F[:n, :n] = np.array(cfg.Am) - l * np.eye(n)
+    F[:n, n : 2 * n] = l * np.eye(n)
+    F[:n, ir] = cfg.Br
+    F[2 * n - 1, ic] = 1.0  # x_e' = c
+    F[i0, n : 2 * n] = cfg.PB
+    F[i0, :n] = -np.array(cfg.PB)
+    F[ij, i0] = 1.0
+    E = linear.expm(F * h)[:, : ic + 1]
+    m = StepMap(h=h, M=np.vstack([E[:n], E[i0], h * E[i0] - E[ij]]))
+    if len(cfg.maps) >= 8:  # a master that varies h: keep the cache small
+        cfg.maps.clear()
+    cfg.maps[h] = m
+    return m
+
+
+def step(cfg: ControllerConfig, state: Vec, r: float, xp: Vec, h: float) -> Vec:
+    r"""The controller state at t + h, with r and x_p held over [t, t + h] (exact).
+
+    x_e gains c h (eq. 2); x_m follows its step map (eq. 5); the adaptive parameters
+    gain the exact integral of :func:`derivatives` (eq. 10):
+
+    .. math::
+        \Delta\hat\lambda_i = -\rho_\lambda x_{p,i} W_0, \quad
+        \Delta\hat\lambda_n = -\rho_\lambda (x_e W_0 + c W_1), \quad
+        \Delta\hat\theta = -\rho_\theta \Theta(x_p) W_0
+
+    with W_0, W_1 of :class:`StepMap` (Theta depends on the held x_p only). Mode 0
+    freezes the adaptive parameters.
+    """
+    m = step_map(cfg, h)
+    n = cfg.n
+    xe = state[0]
+    c = r - sum(map(mul, cfg.Cp, xp))
+    z = (*state[1 : 1 + n], *xp, xe, r, c)
+    *xm, w0, w1 = m.M.dot(z).tolist()
+    if cfg.mode == BASELINE:
+        return (xe + c * h, *xm, *state[1 + n :])
+    gl = -cfg.rho_lambda * w0
+    gt = -cfg.rho_theta * w0
+    lam = state[1 + n : 2 * n]  # the entries of x_p; the last one is x_e's
+    th = state[1 + 2 * n :]
+    return (xe + c * h, *xm, *[a + gl * v for a, v in zip(lam, xp, strict=True)],
+            state[2 * n] - cfg.rho_lambda * (xe * w0 + c * w1),
+            *[a + gt * p for a, p in zip(th, regressor_values(cfg.regressor, xp),
+                                         strict=True)])

@@ -7,12 +7,12 @@ tests' helpers; nothing else forms these matrices:
 - :func:`reference_matrix`: A_m = A + B K_x^T of eq. 5/7, refused unless Hurwitz;
 - :func:`closed_loop_matrix`: A_m + Lambda B K_rc of the error dynamics (eq. 15);
 - :func:`lyapunov_solve`: P of the adaptive law, A_m^T P + P A_m = -q I (eq. 10);
-- :func:`rk4`: the fixed-step integrator of the controller's and the plant's ODEs.
+- :func:`expm`: the matrix exponential (the controller's exact step, numpy only).
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -126,28 +126,36 @@ def lyapunov_solve(Am: np.ndarray, q: float = 1.0) -> np.ndarray:
     return 0.5 * (P + P.T)
 
 
-def rk4(f: Callable[[float, Vec], Vec], t: float, x: Vec, h: float, m: int) -> Vec:
-    """Integrate x' = f(t, x) over [t, t + h] in m equal classical Runge-Kutta steps.
+def expm(M: np.ndarray) -> np.ndarray:
+    """Matrix exponential e^M by scaling and squaring of the Taylor series (numpy only).
 
-    Works on tuples of floats (for the 4- to 14-vectors of the loop, several times faster
-    than numpy arrays; measured in ``tests/bench``).
+    M is scaled by 2^-s until its 1-norm is at most 1/2; the Taylor series is then
+    summed to degree 18 (remainder below 0.5^19 / 19! ~ 2e-23 of the norm) and squared
+    s times. The FMUs carry no scipy; the tests check this against
+    ``scipy.linalg.expm``.
+
+    Raises
+    ------
+    ValueError
+        M is not a finite square matrix.
 
     Examples
     --------
-    x' = -x from 1 over [0, 1] in 10 steps: within 1e-6 of e^-1.
-
-    >>> abs(rk4(lambda t, x: (-x[0],), 0.0, (1.0,), 1.0, 10)[0] - 0.36787944) < 1e-6
-    True
+    >>> E = expm(np.array([[0.0, 1.0], [0.0, 0.0]]))  # nilpotent: e^M = I + M
+    >>> E.tolist()
+    [[1.0, 1.0], [0.0, 1.0]]
     """
-    dt = h / m
-    for i in range(m):
-        ti = t + i * dt
-        k1 = f(ti, x)
-        k2 = f(ti + 0.5 * dt, tuple(a + 0.5 * dt * b for a, b in zip(x, k1, strict=True)))
-        k3 = f(ti + 0.5 * dt, tuple(a + 0.5 * dt * b for a, b in zip(x, k2, strict=True)))
-        k4 = f(ti + dt, tuple(a + dt * b for a, b in zip(x, k3, strict=True)))
-        x = tuple(
-            a + dt / 6.0 * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
-            for a, b1, b2, b3, b4 in zip(x, k1, k2, k3, k4, strict=True)
-        )
-    return x
+    M = np.asarray(M, dtype=float)
+    if M.ndim != 2 or M.shape[0] != M.shape[1] or not np.all(np.isfinite(M)):
+        raise ValueError(f"expm: expected a finite square matrix, got shape {M.shape}")
+    norm = float(np.max(np.sum(np.abs(M), axis=0))) if M.size else 0.0
+    s = max(0, math.ceil(math.log2(norm / 0.5))) if norm > 0.5 else 0
+    A = M / 2.0**s
+    term = np.eye(M.shape[0])
+    E = term.copy()
+    for k in range(1, 19):
+        term = term @ A / k
+        E = E + term
+    for _ in range(s):
+        E = E @ E
+    return E

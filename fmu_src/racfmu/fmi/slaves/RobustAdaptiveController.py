@@ -7,6 +7,8 @@ Interface contract: DESIGN.md section 3.
 
 from __future__ import annotations
 
+from operator import itemgetter
+
 from pythonfmu import Fmi2Causality
 from racfmu import __version__
 from racfmu.fmi.slave import (
@@ -49,6 +51,7 @@ class RobustAdaptiveController(AdapterSlave):
         self.cfg: core.ControllerConfig | None = None
         self.state: tuple[float, ...] = ()
         self.inputs = ["r", *p.states]
+        self.xp_of = itemgetter(*p.states)  # the measured plant state from self.values
 
         self.add_real("r", P_IN, 0.0, "rad", "pitch-angle command r(t)")
         for name, unit in zip(p.states, ("rad", "rad", "rad/s"), strict=True):
@@ -104,8 +107,9 @@ class RobustAdaptiveController(AdapterSlave):
                       min=0.0)
         self.add_real("crm_gain", PAR, 0.0, "1/s", "CRM feedback l >= 0 (mode 3)",
                       min=0.0)
-        self.add_real("max_step", PAR, 1e-3, "s", "largest internal RK4 step",
-                      min=core.MAX_STEP_RANGE[0], max=core.MAX_STEP_RANGE[1])
+        self.output_order = ("u", "u_bl", "u_ad", "u_rc", "xe", *matrix_names("xm", self.n),
+                             *matrix_names("e", self.n), *matrix_names("lambda_hat", self.n),
+                             *matrix_names("theta_hat", self.n_theta))
         # u and e depend directly on the inputs set at the same communication point
         deps_u = list(self.inputs)
         for name in ("u", "u_bl", "u_ad", "u_rc"):
@@ -130,28 +134,19 @@ class RobustAdaptiveController(AdapterSlave):
             Kx=self.vector(matrix_names("Kx", n)), Krc=self.vector(matrix_names("Krc", n)),
             rho_lambda=v["rho_lambda"], rho_theta=v["rho_theta"], mode=v["mode"],
             crm_gain=v["crm_gain"], P=P, q_P=v["q_P"], regressor=self.regressor,
-            max_step=v["max_step"],
         )
         self.state = core.initial_state(self.cfg)
 
-    def _xp(self):
-        v = self.values
-        return tuple(v[name] for name in self.inputs[1:])
-
     def advance(self, t, h):
-        self.state = core.step(self.cfg, self.state, self.values["r"], self._xp(), h)
+        self.state = core.step(self.cfg, self.state, self.values["r"], self.xp_of(self.values),
+                               h)
 
     def compute_outputs(self):
-        s, n, o = self.state, self.n, self.outputs
-        co = core.control(self.cfg, s, self._xp())
-        o["u"], o["u_bl"], o["u_ad"], o["u_rc"] = co.u, co.u_bl, co.u_ad, co.u_rc
-        o["xe"] = s[0]
-        for i in range(n):
-            o[f"xm[{i + 1}]"] = s[1 + i]
-            o[f"e[{i + 1}]"] = co.e[i]
-            o[f"lambda_hat[{i + 1}]"] = s[1 + n + i]
-        for i in range(self.n_theta):
-            o[f"theta_hat[{i + 1}]"] = s[1 + 2 * n + i]
+        s, n = self.state, self.n
+        co = core.control(self.cfg, s, self.xp_of(self.values))
+        # u, u_bl, u_ad, u_rc; xe, xm; e; lambda_hat, theta_hat (in output_order)
+        self.outputs.update(zip(self.output_order, (*co[:4], *s[: 1 + n], *co.e, *s[1 + n:]),
+                                strict=True))
 
     def internal_state(self):
         return list(self.state)
