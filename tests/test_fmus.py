@@ -124,12 +124,29 @@ def test_controller_interface_contract(built):
     assert v["P_auto"].type == "Boolean"
     assert v["Ap[3,1]"].start == "-2.6923" or float(v["Ap[3,1]"].start) == -2.6923
     assert v["alpha"].unit == "rad" and v["q"].unit == "rad/s" and v["xe"].unit == "rad.s"
-    u_deps = next(o for o in md.outputs if o.variable.name == "u").dependencies
-    assert {d.name for d in u_deps} == {"r", "alpha", "theta", "q"}
-    xm_deps = next(o for o in md.outputs if o.variable.name == "xm[1]").dependencies
-    assert xm_deps == []  # a state of the controller: no direct feedthrough
-    e_deps = next(o for o in md.outputs if o.variable.name == "e[1]").dependencies
-    assert {d.name for d in e_deps} == {"alpha", "theta", "q"}
+    deps = {o.variable.name: {d.name for d in o.dependencies} for o in md.outputs}
+    assert deps["u"] == {"alpha", "theta", "q"}  # r drives only the states' ODE
+    assert deps["xm[1]"] == set()  # a state of the controller: no direct feedthrough
+    assert deps["e[1]"] == {"alpha"} and deps["e[3]"] == {"q"} and deps["e[4]"] == set()
+
+
+def test_declared_feedthrough_is_the_real_one(built):
+    """ModelStructure (from the interface table) against the FMU itself: at one
+    communication point, changing r leaves u and e unchanged, changing alpha moves u and
+    e[1] but not e[2] or xm[1] (a wrong dependency list either hides a loop or invents one)."""
+    inst = Instance(built / "RobustAdaptiveController.fmu")
+    inst.init()
+    inst.set(r=0.05, alpha=0.01, theta=0.02, q=0.0)
+    inst.fmu.doStep(0.0, 1e-3)
+    names = ("u", "e[1]", "e[2]", "e[4]", "xm[1]")
+    base = inst.get(*names)
+    inst.set(r=-0.3)
+    assert inst.get(*names) == base
+    inst.set(alpha=0.02)
+    moved = dict(zip(names, (a != b for a, b in zip(inst.get(*names), base, strict=True)),
+                     strict=True))
+    assert moved == {"u": True, "e[1]": True, "e[2]": False, "e[4]": False, "xm[1]": False}
+    inst.close()
 
 
 # ------------------------------------------------------------------ FMU2Slave runs

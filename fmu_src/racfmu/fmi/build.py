@@ -25,19 +25,18 @@ from pathlib import Path
 from typing import Any
 from xml.etree import ElementTree as ET
 
-from pythonfmu.variables import Real
-
 from racfmu.errors import RacfmuError
+from racfmu.fmi import docs, interface
 from racfmu.fmi.elfpatch import drop_exit_hook
+from racfmu.fmi.interface import Interface, unit_dims
 from racfmu.fmi.shim import compile_shim
 from racfmu.fmi.slave import (
     DESIGN_FILE,
     PACKAGE_DIR,
     RUNTIME_MODULES,
     package_digest,
-    unit_dims,
 )
-from racfmu.model import DEFAULT_MODEL_DIR, data_dir
+from racfmu.model import DEFAULT_MODEL_DIR, data_dir, load_model
 from racfmu.ssp import default_experiment
 
 logger = logging.getLogger(__name__)
@@ -145,23 +144,38 @@ def adapter_module(name: str) -> str:
     return f"racfmu_adapter_{name}"
 
 
-def _slave_metadata(script: Path, name: str, resources: Path
-                    ) -> tuple[dict, dict, dict, dict]:
-    """Units, output dependencies, min/max and the exact Real start values of a slave."""
-    import importlib.util
+def _table_metadata(iface: Interface) -> tuple[dict, dict, dict, dict]:
+    """Units, output dependencies, min/max and the exact Real start values of an interface
+    table (what pythonfmu 0.7.0 cannot write)."""
+    reals = [v for v in iface.variables if v.type == "Real"]
+    units = {v.name: v.unit for v in reals}
+    deps = {v.name: list(v.depends) for v in iface.of("output") if v.depends is not None}
+    bounds = {v.name: (v.min, v.max) for v in iface.variables
+              if v.min is not None or v.max is not None}
+    starts = {v.name: float(v.start) for v in reals}
+    return units, deps, bounds, starts
 
-    sys.path.insert(0, str(script.parent))
-    try:
-        spec = importlib.util.spec_from_file_location(f"_racfmu_meta_{name}", script)
-        mod = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(mod)
-        inst = getattr(mod, name)(instance_name="meta", resources=str(resources))
-    finally:
-        sys.path.remove(str(script.parent))
-    # pythonfmu reads a start value from the getter when it writes the XML (to_xml)
-    starts = {v.name: float(v.getter()) for v in inst.vars.values()
-              if isinstance(v, Real) and v.getter is not None}
-    return inst.fmi_units, inst.fmi_dependencies, inst.fmi_bounds, starts
+
+def check_against_table(xml_text: bytes, iface: Interface) -> None:
+    """The modelDescription pythonfmu wrote has exactly the table's variables, in order.
+
+    Raises
+    ------
+    RacfmuError
+        A variable missing, extra, out of order or with another causality, variability or
+        type (the adapter did not register its table).
+    """
+    root = ET.fromstring(xml_text)
+    got = [(sv.get("name"), sv.get("causality"), sv.get("variability"), next(iter(sv)).tag)
+           for sv in root.find("ModelVariables").findall("ScalarVariable")]
+    want = [(v.name, v.causality, v.variability, v.type) for v in iface.variables]
+    if got != want:
+        bad = next((i for i, (g, w) in enumerate(zip(got, want, strict=False)) if g != w),
+                   min(len(got), len(want)))
+        raise RacfmuError(
+            f"{iface.model}: modelDescription variable {bad + 1}: expected "
+            f"{want[bad] if bad < len(want) else 'none'} (the interface table), got "
+            f"{got[bad] if bad < len(got) else 'none'}")
 
 
 #: Keys of a design's ``fmu`` block (:func:`racfmu.design.fmu_parameters`).
@@ -242,7 +256,8 @@ def build_fmu(name: str, out_dir: Path, design: dict[str, Any]) -> Path:
         if name == "RobustAdaptiveController":
             files.append(tmp_dir / DESIGN_FILE)
             files[-1].write_text(json.dumps(design, indent=1))
-        units, deps, bounds, starts = _slave_metadata(script, name, tmp_dir)
+        iface = interface.of_model(name, load_model(Path(design["model_dir"])), design)
+        units, deps, bounds, starts = _table_metadata(iface)
         before = list(sys.path)
         try:
             fmu = FmuBuilder.build_FMU(
@@ -254,6 +269,7 @@ def build_fmu(name: str, out_dir: Path, design: dict[str, Any]) -> Path:
         out_dir.mkdir(parents=True, exist_ok=True)
         dest = out_dir / f"{name}.fmu"
         with zipfile.ZipFile(fmu) as zin, zipfile.ZipFile(dest, "w", zipfile.ZIP_DEFLATED) as zout:
+            check_against_table(zin.read("modelDescription.xml"), iface)
             md = complete_model_description(
                 zin.read("modelDescription.xml"), units, deps, bounds, starts,
                 default_experiment(SSP_SRC / "SystemStructure.ssd"))
@@ -276,6 +292,8 @@ def build_fmu(name: str, out_dir: Path, design: dict[str, Any]) -> Path:
                     data = ENTRY_STUB.format(name=name, module=adapter_module(name),
                                              digest=digest).encode()
                 zout.writestr(item, data)
+            zout.writestr("documentation/index.html",
+                          docs.html(iface, design if name == "RobustAdaptiveController" else None))
     logger.info("built %s", dest)
     return dest
 

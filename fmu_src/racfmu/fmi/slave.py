@@ -11,9 +11,10 @@ returns fmi2Error for any call during which the slave logged at fmi2Error. A
 closed loop that diverges is not an error but a result: the plant logs a
 warning and its doStep returns False (fmi2Discard, fmi2Terminated true).
 
-Variables are held in two dicts: ``self.values`` (parameters and inputs, set
-by the master) and ``self.outputs`` (computed). FMI structured names
-(``Kx[1]``, ``Ap[2,3]``) are the keys.
+The variables are those of the FMU's interface table (:mod:`racfmu.fmi.interface`),
+registered in its order. Parameters and inputs are held in ``self.values`` (set by the
+master; FMI structured names such as ``Kx[1]``, ``Ap[2,3]`` are the keys), the outputs in
+``self.out_vals`` (computed, in table order).
 """
 
 from __future__ import annotations
@@ -36,6 +37,7 @@ from pythonfmu.variables import Boolean, Integer, Real
 # FMU's folder before a later FMU needs a module it did not import yet.
 from racfmu import __version__, model  # noqa: F401
 from racfmu.errors import Diverged, ParameterError, RacfmuError
+from racfmu.fmi.interface import Interface, matrix_names  # noqa: F401 (re-exported)
 from racfmu.runtime import command, common, core, linear, plant  # noqa: F401
 
 #: The racfmu folder (this file is racfmu/fmi/slave.py).
@@ -46,7 +48,7 @@ PACKAGE_DIR = Path(__file__).resolve().parents[1]
 RUNTIME_MODULES = (
     "__init__.py", "errors.py", "model.py", "runtime/__init__.py", "runtime/common.py",
     "runtime/linear.py", "runtime/core.py", "runtime/plant.py", "runtime/command.py",
-    "fmi/__init__.py", "fmi/slave.py",
+    "fmi/__init__.py", "fmi/interface.py", "fmi/slave.py",
 )
 
 
@@ -149,33 +151,25 @@ def bundled_design(resources: str | None) -> dict[str, Any]:
                           "rebuild it with racfmu build") from None
 
 
-def matrix_names(name: str, rows: int, cols: int | None = None) -> list[str]:
-    """FMI structured names: ``x[1]..x[n]`` or ``A[1,1]..A[r,c]`` (row-major, 1-based)."""
-    if cols is None:
-        return [f"{name}[{i + 1}]" for i in range(rows)]
-    return [f"{name}[{i + 1},{j + 1}]" for i in range(rows) for j in range(cols)]
-
-
-def _set_float(d: dict[str, float], name: str, value: float) -> None:
-    d[name] = float(value)
-
-
 class _OutputGetter:
-    """Getter of an output through a weak reference to its slave.
+    """Getter (and start-value setter) of an output through a weak reference to its slave.
 
     With closures over the slave, every instance would sit in a reference cycle
     (slave -> variables -> getter -> slave) that only the cyclic garbage collector frees,
     late: about 2 KB of memory growth per instantiate/free cycle until it runs.
     """
 
-    __slots__ = ("slave", "name")
+    __slots__ = ("slave", "index")
 
-    def __init__(self, slave: AdapterSlave, name: str) -> None:
+    def __init__(self, slave: AdapterSlave, index: int) -> None:
         self.slave = weakref.ref(slave)
-        self.name = name
+        self.index = index
 
     def __call__(self) -> float:
-        return self.slave().output(self.name)
+        return self.slave().output(self.index)
+
+    def set(self, value: float) -> None:
+        self.slave().out_vals[self.index] = float(value)
 
 
 #: Why the last instantiation of a racfmu slave failed: pythonfmu 0.7.0 drops the
@@ -184,18 +178,14 @@ LAST_INIT_ERROR: str | None = None
 
 
 class AdapterSlave(Fmi2Slave):
-    """Base of the racfmu slaves: variable registry, units, safe error handling.
+    """Base of the racfmu slaves: variables from an interface table, safe error handling.
 
-    Subclasses implement :meth:`configure` (validate parameters, build the core
-    configuration, set the initial state), :meth:`advance` (one doStep) and
-    :meth:`compute_outputs`, and list the internal state in
+    Subclasses call :meth:`register` with their table (:mod:`racfmu.fmi.interface`) and
+    implement :meth:`configure` (validate parameters, build the core configuration, set
+    the initial state), :meth:`advance` (one doStep) and :meth:`compute_outputs` (the
+    outputs' values in table order), and list the internal state in
     :meth:`internal_state` / :meth:`restore_internal_state`.
     """
-
-    #: unit of every Real variable, by name (written into modelDescription.xml)
-    fmi_units: dict[str, str]
-    #: output name -> names of inputs it depends on directly (ModelStructure)
-    fmi_dependencies: dict[str, list[str]]
 
     def __init_subclass__(cls, **kwargs: Any) -> None:
         super().__init_subclass__(**kwargs)
@@ -218,10 +208,11 @@ class AdapterSlave(Fmi2Slave):
             _undo_findclass_decref(Path(res))  # first: before anything can fail
         super().__init__(**kwargs)
         self.values: dict[str, Any] = {}
-        self.outputs: dict[str, float] = {}
-        self.fmi_units = {}
-        self.fmi_dependencies = {}
-        self.fmi_bounds: dict[str, tuple[float | None, float | None]] = {}
+        #: the outputs' names and current values, in table order
+        self.out_names: list[str] = []
+        self.out_vals: list[float] = []
+        self.interface: Interface | None = None
+        self.inputs: list[str] = []
         # pythonfmu puts every instance's resources folder first on sys.path before it
         # imports the slave module; once imported that entry is dead weight (and a folder a
         # master may delete, or a folder whose racfmu/ would shadow the host's own racfmu in
@@ -236,59 +227,39 @@ class AdapterSlave(Fmi2Slave):
         self.stale = False  # outputs need recomputing (inputs set or a step taken)
 
     # ------------------------------------------------------------ registration
-    def add_real(self, name: str, causality: Any, start: float, unit: str, description: str,
-                 variability: Any = None, min: float | None = None,  # noqa: A002
-                 max: float | None = None) -> None:  # noqa: A002
-        """Register a Real parameter, input or output (min/max: declared range)."""
-        self.fmi_units[name] = unit
-        if min is not None or max is not None:
-            self.fmi_bounds[name] = (min, max)
-        if causality == Fmi2Causality.output:
-            self.outputs[name] = float(start)
-            self.register_variable(Real(
-                name, causality=causality, initial=Fmi2Initial.exact, description=description,
-                variability=Fmi2Variability.continuous,
-                getter=_OutputGetter(self, name),
-                # a start value may be set before initialization (initial="exact"); the
-                # output is computed at exitInitializationMode
-                setter=partial(_set_float, self.outputs, name),
+    def register(self, interface: Interface) -> None:
+        """Register every variable of ``interface``, in its order (value reference = row)."""
+        self.interface = interface
+        for v in interface.variables:
+            causality = getattr(Fmi2Causality, v.causality)
+            if v.causality == "output":
+                getter = _OutputGetter(self, len(self.out_names))
+                self.out_names.append(v.name)
+                self.out_vals.append(float(v.start))
+                self.register_variable(Real(
+                    v.name, causality=causality, initial=Fmi2Initial.exact,
+                    description=v.description, variability=Fmi2Variability.continuous,
+                    # a start value may be set before initialization (initial="exact"); the
+                    # output is computed at exitInitializationMode
+                    getter=getter, setter=getter.set,
+                ))
+                continue
+            kind = {"Real": Real, "Integer": Integer, "Boolean": Boolean}[v.type]
+            start = {"Real": float, "Integer": int, "Boolean": bool}[v.type](v.start)
+            self.values[v.name] = start
+            variability = (Fmi2Variability.fixed if v.causality == "parameter"
+                           else Fmi2Variability.continuous)
+            self.register_variable(kind(
+                v.name, causality=causality, variability=variability,
+                description=v.description, getter=partial(self.values.__getitem__, v.name),
+                setter=partial(self.values.__setitem__, v.name),
             ))
-            return
-        self.values[name] = float(start)
-        if causality == Fmi2Causality.parameter:
-            variability = variability or Fmi2Variability.fixed
-        else:
-            variability = Fmi2Variability.continuous
-        self.register_variable(Real(
-            name, causality=causality, variability=variability, description=description,
-            getter=partial(self.values.__getitem__, name),
-            setter=partial(self.values.__setitem__, name),
-        ))
+        self.inputs = interface.names("input")
 
-    def add_reals(self, names: Iterable[str], causality: Any, starts: Iterable[float],
-                  unit: str, description: str) -> None:
-        """Register several Reals (an FMI structured array)."""
-        for name, start in zip(names, starts, strict=True):
-            self.add_real(name, causality, start, unit, description)
-
-    def add_integer(self, name: str, start: int, description: str,
-                    choices: range | None = None) -> None:
-        """Register an Integer parameter (fixed); ``choices`` gives its declared min/max."""
-        if choices is not None:
-            self.fmi_bounds[name] = (choices.start, choices.stop - 1)
-        self._add_fixed(Integer, name, int(start), description)
-
-    def add_boolean(self, name: str, start: bool, description: str) -> None:
-        """Register a Boolean parameter (fixed)."""
-        self._add_fixed(Boolean, name, bool(start), description)
-
-    def _add_fixed(self, kind: type, name: str, start: Any, description: str) -> None:
-        self.values[name] = start
-        self.register_variable(kind(
-            name, causality=Fmi2Causality.parameter, variability=Fmi2Variability.fixed,
-            description=description, getter=partial(self.values.__getitem__, name),
-            setter=partial(self.values.__setitem__, name),
-        ))
+    @property
+    def outputs(self) -> dict[str, float]:
+        """The outputs' current values by name (a copy)."""
+        return dict(zip(self.out_names, self.out_vals, strict=True))
 
     def vector(self, names: Iterable[str]) -> list[float]:
         """Values of several variables, in order."""
@@ -299,8 +270,8 @@ class AdapterSlave(Fmi2Slave):
         flat = self.vector(matrix_names(name, rows, cols))
         return [flat[i * cols : (i + 1) * cols] for i in range(rows)]
 
-    def output(self, name: str) -> float:
-        """Value of an output, recomputed first if inputs or the state changed.
+    def output(self, index: int) -> float:
+        """Value of output ``index``, recomputed first if inputs or the state changed.
 
         When the outputs cannot be computed (e.g. an input of 1e200 makes u infinite)
         the failure is logged at fmi2Error, so that the getReal returns fmi2Error, and
@@ -310,25 +281,25 @@ class AdapterSlave(Fmi2Slave):
         if self.stale:
             if self.guarded("getReal", self.compute_checked, remember=False) is not False:
                 self.stale = False
-        return self.outputs[name]
+        return self.out_vals[index]
 
     def compute_checked(self) -> bool:
-        """compute_outputs, then refuse (ParameterError) any output that is not finite."""
+        """compute_outputs, then refuse (ParameterError) any output that is not finite;
+        the outputs keep their last values then."""
         try:
-            self.compute_outputs()
+            vals = list(self.compute_outputs())
             # a finite sum means every term is finite (any inf or nan propagates); only a
             # sum that is not finite needs the search for the culprit
-            ok = math.isfinite(sum(self.outputs.values()))
-            bad = [] if ok else [n for n, v in self.outputs.items() if not math.isfinite(v)]
+            bad = [] if math.isfinite(sum(vals)) else [
+                (n, v) for n, v in zip(self.out_names, vals, strict=True) if not math.isfinite(v)]
         except (OverflowError, ZeroDivisionError):  # e.g. alpha**3 of a huge alpha
-            bad = list(self.outputs)
-            self.outputs[bad[0]] = math.inf
+            bad = [(self.out_names[0], math.inf)]
         if bad:
-            given = ", ".join(f"{n} = {self.values[n]:.6g}" for n in self.input_names())
+            given = ", ".join(f"{n} = {self.values[n]:.6g}" for n in self.inputs)
             raise ParameterError(
-                f"outputs {', '.join(bad[:4])}: expected finite, got "
-                f"{self.outputs[bad[0]]} for the inputs {given or '(none)'} at step "
-                f"{self.steps}")
+                f"outputs {', '.join(n for n, _ in bad[:4])}: expected finite, got "
+                f"{bad[0][1]} for the inputs {given or '(none)'} at step {self.steps}")
+        self.out_vals = vals
         return True
 
     # ------------------------------------------------------------ error handling
@@ -396,7 +367,7 @@ class AdapterSlave(Fmi2Slave):
             self.log(f"{self.instance_name}: doStep: communicationStepSize expected > 0, "
                      f"got {step_size}", Fmi2Status.error)
             return False
-        bad = self.check_inputs(self.input_names())
+        bad = self.check_inputs(self.inputs)
         if bad is not None:
             # state left unchanged; the master may fix the input and retry
             self.log(f"{self.instance_name}: doStep at t = {current_time:.16g}: {bad}",
@@ -433,7 +404,7 @@ class AdapterSlave(Fmi2Slave):
 
     def _get_fmu_state(self) -> dict[str, Any]:
         if self.stale:
-            self.output(next(iter(self.outputs)))
+            self.output(0)
         return {
             "values": dict(self.values), "outputs": dict(self.outputs),
             "internal": self.internal_state(), "configured": self.configured,
@@ -444,7 +415,7 @@ class AdapterSlave(Fmi2Slave):
         def restore() -> bool:
             values, outputs, internal = self._checked_state(state)
             old = (dict(self.values), self.error, self.steps, self.configured,
-                   dict(self.outputs))
+                   list(self.out_vals))
             old_internal = self.internal_state() if self.configured else None
             try:  # (values and outputs change in place: the variables' getters hold them)
                 self.values.update(values)
@@ -454,10 +425,10 @@ class AdapterSlave(Fmi2Slave):
                 if self.configured:
                     self.configure()
                     self.restore_internal_state(internal)
-                self.outputs.update(outputs)
+                self.out_vals = [outputs[n] for n in self.out_names]
             except Exception:
                 self.values.update(old[0])
-                self.outputs.update(old[4])
+                self.out_vals = old[4]
                 self.error, self.steps, self.configured = old[1:4]
                 if old_internal is not None:
                     self.configure()
@@ -478,7 +449,7 @@ class AdapterSlave(Fmi2Slave):
         if not isinstance(values, dict) or set(values) != set(self.values):
             raise ParameterError("FMU state: variables do not match this FMU's "
                                  f"({len(self.values)} expected)")
-        if not isinstance(outputs, dict) or set(outputs) != set(self.outputs):
+        if not isinstance(outputs, dict) or set(outputs) != set(self.out_names):
             raise ParameterError("FMU state: outputs do not match this FMU's")
         internal = [float(x) for x in state["internal"]] if state["configured"] else []
         expected = len(self.internal_state()) if self.configured else None
@@ -492,10 +463,6 @@ class AdapterSlave(Fmi2Slave):
         return dict(values), {k: float(v) for k, v in outputs.items()}, internal
 
     # ------------------------------------------------------------ subclass API
-    def input_names(self) -> list[str]:
-        """Names of the Real inputs checked at every doStep."""
-        return []
-
     def configure(self) -> None:  # pragma: no cover - abstract
         raise NotImplementedError
 
@@ -510,45 +477,3 @@ class AdapterSlave(Fmi2Slave):
 
     def restore_internal_state(self, data: Any) -> None:  # pragma: no cover - abstract
         raise NotImplementedError
-
-
-# ---------------------------------------------------------------- units
-#: Exponents (rad, s) of the units used by the FMUs.
-Dim = tuple[int, int]
-RAD: Dim = (1, 0)
-RAD_S: Dim = (1, -1)  # rad/s
-STATE_DIMS: tuple[Dim, ...] = (RAD, RAD, RAD_S)  # alpha, theta, q
-
-
-def unit_name(dim: Dim) -> str:
-    """Unit string for rad^a s^b, e.g. (1, -1) -> 'rad/s', (0, -2) -> '1/s2'."""
-    num, den = [], []
-    for sym, p in zip(("rad", "s"), dim, strict=True):
-        if p:
-            (num if p > 0 else den).append(sym + (str(abs(p)) if abs(p) != 1 else ""))
-    top = ".".join(num) or "1"
-    return top + ("/" + ".".join(den) if den else "")
-
-
-def unit_dims(name: str) -> Dim:
-    """Inverse of :func:`unit_name` for the units this package writes."""
-    top, _, bottom = name.partition("/")
-    dim = [0, 0]
-    for part, sign in ((top, 1), (bottom, -1)):
-        for tok in filter(None, part.split(".")):
-            if tok == "1":
-                continue
-            sym = "rad" if tok.startswith("rad") else "s"
-            p = int(tok[len(sym):] or 1)
-            dim[0 if sym == "rad" else 1] += sign * p
-    return dim[0], dim[1]
-
-
-def div(a: Dim, b: Dim) -> Dim:
-    """Dimension of a / b."""
-    return a[0] - b[0], a[1] - b[1]
-
-
-def mul(a: Dim, b: Dim) -> Dim:
-    """Dimension of a * b."""
-    return a[0] + b[0], a[1] + b[1]

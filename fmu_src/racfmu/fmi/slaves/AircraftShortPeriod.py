@@ -8,25 +8,13 @@ from __future__ import annotations
 
 import math
 
-from pythonfmu import Fmi2Causality
 from racfmu import __version__
 from racfmu.errors import Diverged
-from racfmu.fmi.slave import (
-    RAD,
-    STATE_DIMS,
-    AdapterSlave,
-    bundled_model,
-    check_package,
-    div,
-    matrix_names,
-    unit_name,
-)
-from racfmu.runtime import core, plant
+from racfmu.fmi import interface
+from racfmu.fmi.slave import AdapterSlave, bundled_model, check_package, matrix_names
+from racfmu.runtime import plant
 
-PACKAGE_DIGEST = "@@PACKAGE_DIGEST@@"  # replaced by build/build_fmus.py
-
-P_IN, P_OUT = Fmi2Causality.input, Fmi2Causality.output
-PAR = Fmi2Causality.parameter
+PACKAGE_DIGEST = "@@PACKAGE_DIGEST@@"  # replaced by racfmu build
 
 
 class AircraftShortPeriod(AdapterSlave):
@@ -41,46 +29,13 @@ class AircraftShortPeriod(AdapterSlave):
         super().__init__(**kwargs)
         check_package(PACKAGE_DIGEST, "AircraftShortPeriod", self.resources)
         m = bundled_model(self.resources)
+        self.register(interface.of_model("AircraftShortPeriod", m))
         p = m.plant
         self.data = p
-        n_p = len(p.states)
-        self.n_p = n_p
+        self.n_p = len(p.states)
         self.states = list(p.states)
         self.cfg: plant.PlantConfig | None = None
-        self.xp: tuple[float, ...] = (0.0,) * n_p
-
-        self.add_real("u", P_IN, 0.0, "rad", "elevator deflection")
-        for name, unit in zip(p.states, ("rad", "rad", "rad/s"), strict=True):
-            self.add_real(name, P_OUT, 0.0, unit, f"plant state {name}")
-        for i in range(n_p):
-            for j in range(n_p):
-                self.add_real(f"Ap[{i + 1},{j + 1}]", PAR, p.Ap[i, j],
-                              unit_name(div(div(STATE_DIMS[i], STATE_DIMS[j]), (0, 1))),
-                              "state matrix (eq. 33)")
-        for i in range(n_p):
-            self.add_real(f"Bp[{i + 1}]", PAR, p.Bp[i],
-                          unit_name(div(div(STATE_DIMS[i], RAD), (0, 1))), "input vector (eq. 33)")
-        self.add_real("Lambda", PAR, p.Lambda, "1", "control effectiveness (eq. 1)")
-        for k, ((i, pw), v) in enumerate(zip(p.regressor, p.theta_p, strict=True)):
-            # Bp (Lambda u + theta_p . Theta(x)): theta_p[k] * x_i^pw is an angle like u
-            dim = div(RAD, (STATE_DIMS[i][0] * pw, STATE_DIMS[i][1] * pw))
-            self.add_real(f"theta_p[{k + 1}]", PAR, v, unit_name(dim),
-                          "matched uncertainty weight (eq. 34)")
-        self.add_real("d_scale", PAR, 1.0, "1", "scale of d_p(t) (eq. 34): 1 paper, 0 none")
-        for name, unit in zip(p.states, ("rad", "rad", "rad/s"), strict=True):
-            self.add_real(f"{name}0", PAR, 0.0, unit, f"initial {name}")
-        self.add_real("max_step", PAR, 1e-3, "s", "largest internal RK4 step",
-                      min=core.MAX_STEP_RANGE[0], max=core.MAX_STEP_RANGE[1])
-        self.add_real("tau_act", PAR, 0.0, "s",
-                      "first-order actuator time constant (not in the paper; 0 = none)", min=0.0)
-        self.add_real("delta_e", P_OUT, 0.0, "rad",
-                      "elevator deflection acting on the plant (= u without actuator)")
-        for name in p.states:
-            self.fmi_dependencies[name] = []  # states: no direct feedthrough
-        self.fmi_dependencies["delta_e"] = ["u"]  # feedthrough when no actuator is modelled
-
-    def input_names(self):
-        return ["u"]
+        self.xp: tuple[float, ...] = (0.0,) * self.n_p
 
     def configure(self):
         n_p, v = self.n_p, self.values
@@ -111,9 +66,9 @@ class AircraftShortPeriod(AdapterSlave):
         self.xp = xp
 
     def compute_outputs(self):
-        for name, x in zip(self.states, self.xp[:len(self.states)], strict=True):  # not delta
-            self.outputs[name] = x
-        self.outputs["delta_e"] = self.xp[-1] if self.cfg.tau_act > 0 else self.values["u"]
+        # the table's order: alpha, theta, q, delta_e
+        delta = self.xp[-1] if self.cfg.tau_act > 0 else self.values["u"]
+        return (*self.xp[: self.n_p], delta)
 
     def internal_state(self):
         return list(self.xp)

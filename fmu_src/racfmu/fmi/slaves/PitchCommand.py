@@ -1,20 +1,19 @@
 """FMU adapter: pitch-angle command r(t) (paper section 4: 5 deg square wave, pi/30 rad/s).
 
-A thin pythonfmu facade over :mod:`racfmu.runtime.command`.
+A thin pythonfmu facade over :mod:`racfmu.runtime.command`; variables:
+:func:`racfmu.fmi.interface.command`.
 """
 
 from __future__ import annotations
 
 import math
 
-from pythonfmu import Fmi2Causality
 from racfmu import __version__
+from racfmu.fmi import interface
 from racfmu.fmi.slave import AdapterSlave, check_package
 from racfmu.runtime import command
 
-PACKAGE_DIGEST = "@@PACKAGE_DIGEST@@"  # replaced by build/build_fmus.py
-
-PAR = Fmi2Causality.parameter
+PACKAGE_DIGEST = "@@PACKAGE_DIGEST@@"  # replaced by racfmu build
 
 
 class PitchCommand(AdapterSlave):
@@ -28,19 +27,9 @@ class PitchCommand(AdapterSlave):
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
         check_package(PACKAGE_DIGEST, "PitchCommand", self.resources)
-        d = command.CommandConfig()
+        self.register(interface.command())
         self.cfg: command.CommandConfig | None = None
         self.t = 0.0
-        self.add_real("r", Fmi2Causality.output, command.pitch_command(d, 0.0), "rad",
-                      "pitch-angle command")
-        self.add_integer("signal", d.signal, "0 square wave, 1 step, 2 doublet, 3 sine",
-                         choices=range(4))
-        self.add_real("amplitude", PAR, d.amplitude, "rad", "amplitude (default 5 deg)")
-        self.add_real("omega", PAR, d.omega, "rad/s", "square-wave / sine frequency")
-        self.add_real("t0", PAR, d.t0, "s", "start time of step, doublet, sine")
-        self.add_real("width", PAR, d.width, "s", "duration of each doublet half")
-        self.add_real("offset", PAR, d.offset, "rad", "constant offset")
-        self.fmi_dependencies["r"] = []
 
     def setup_experiment(self, start_time, stop_time, tolerance):
         self.t = float(start_time)
@@ -58,7 +47,7 @@ class PitchCommand(AdapterSlave):
         self.t = t + h
 
     def compute_outputs(self):
-        self.outputs["r"] = command.pitch_command(self.cfg, self.t)
+        return (command.pitch_command(self.cfg, self.t),)
 
     def internal_state(self):
         return [self.t]

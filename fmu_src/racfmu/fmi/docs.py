@@ -1,0 +1,183 @@
+"""Documentation made from the interface tables: each FMU's ``documentation/index.html`` and
+the README's interface table.
+
+``python -m racfmu.fmi.docs README.md`` rewrites the README's table between its
+``<!-- interface-table -->`` markers; a test fails when the README and the tables differ.
+"""
+
+from __future__ import annotations
+
+import html as _html
+import sys
+from collections.abc import Iterable
+from pathlib import Path
+from typing import Any
+
+from racfmu.fmi.interface import Interface, Var
+
+#: What a bad value gets, whatever the variable (the FMU binary and the adapter).
+STATUS_RULES = (
+    ("a Real that is not finite, at fmi2SetReal", "fmi2Error, the value is not applied; the "
+     "log names the variable and the value"),
+    ("a value outside the declared range (min/max), at fmi2SetReal/fmi2SetInteger",
+     "fmi2Error, the value is not applied; the log names the variable, the range and the value"),
+    ("a parameter that fails its check, at fmi2ExitInitializationMode",
+     "fmi2Error, naming the variable, what was expected and what was given; fmi2Reset "
+     "makes the instance usable again"),
+    ("an input that is not finite, at fmi2DoStep", "fmi2Error, the state unchanged: set a "
+     "finite input and step again"),
+    ("outputs that would not be finite, at fmi2GetReal", "fmi2Error, the outputs keep their "
+     "last values"),
+    ("fmi2DoStep at a time other than the last communication point, or h <= 0",
+     "fmi2Error, the state unchanged"),
+    ("a closed loop that diverges (plant state beyond 1e6)", "fmi2Discard with a warning "
+     "'diverged at t = ...' and fmi2Terminated: a result, not an error"),
+)
+
+BEGIN, END = "<!-- interface-table -->", "<!-- /interface-table -->"
+
+
+def _fmt(x: Any) -> str:
+    if isinstance(x, bool):
+        return "true" if x else "false"
+    if isinstance(x, int):
+        return str(x)
+    return f"{x:.6g}"
+
+
+def _range(v: Var) -> str:
+    if v.min is not None and v.max is not None:
+        return f"[{_fmt(v.min)}, {_fmt(v.max)}]"
+    if v.min is not None:
+        return f">= {_fmt(v.min)}"
+    if v.max is not None:
+        return f"<= {_fmt(v.max)}"
+    return ""
+
+
+def html(iface: Interface, design: dict[str, Any] | None = None) -> str:
+    """The FMU's ``documentation/index.html``: what it computes, every variable (value
+    reference, causality, type, unit, start, range, checks) and the status each bad input
+    gets."""
+    e = _html.escape
+    rows = []
+    for vr, v in enumerate(iface.variables):
+        check = "; ".join(c for c in (_range(v), v.check) if c)
+        deps = ("" if v.depends is None else
+                "depends on " + (", ".join(v.depends) if v.depends else "no input"))
+        rows.append(
+            f"<tr><td>{vr}</td><td><code>{e(v.name)}</code></td><td>{v.causality}</td>"
+            f"<td>{v.type}</td><td>{e(v.unit)}</td><td>{e(_fmt(v.start))}</td>"
+            f"<td>{e(check)}</td><td>{e(v.description)}{'; ' + e(deps) if deps else ''}"
+            f"{' (start: the ' + v.origin + ')' if v.origin else ''}</td></tr>")
+    src = ""
+    if design is not None:
+        src = ("<h2>Design</h2><p>Start values of the gains, P and the nominal plant are the "
+               f"design this FMU was built from (<code>racfmu build --design</code>): Kx "
+               f"{e(str(design.get('Kx_source', '?')))}, Krc "
+               f"{e(str(design.get('Krc_source', '?')))}, P {e(str(design.get('P_source', '?')))}"
+               ". The same numbers are in <code>resources/design.json</code>.</p>")
+    status = "".join(f"<tr><td>{e(a)}</td><td>{e(b)}</td></tr>" for a, b in STATUS_RULES)
+    return f"""<!DOCTYPE html>
+<html lang="en"><head><meta charset="utf-8"><title>{e(iface.model)}</title>
+<style>body{{font-family:sans-serif;max-width:72em;margin:2em auto}}
+table{{border-collapse:collapse}}td,th{{border:1px solid #ccc;padding:2px 6px;
+vertical-align:top}}code{{white-space:nowrap}}</style></head><body>
+<h1>{e(iface.model)}</h1>
+<p>{e(iface.description)}. FMI 2.0 co-simulation, built by racfmu (pythonfmu). Angles in
+rad, rates in rad/s (display units deg, deg/s).</p>
+<h2>Equations</h2><ul>{''.join(f'<li>{e(q)}</li>' for q in iface.equations)}</ul>
+<h2>Behaviour</h2><ul>{''.join(f'<li>{e(q)}</li>' for q in iface.notes)}</ul>
+{src}
+<h2>Variables</h2>
+<table><tr><th>vr</th><th>name</th><th>causality</th><th>type</th><th>unit</th><th>start</th>
+<th>range and checks</th><th>description</th></tr>
+{chr(10).join(rows)}
+</table>
+<h2>Bad input and the status it gets</h2>
+<table><tr><th>what</th><th>status</th></tr>{status}</table>
+</body></html>
+"""
+
+
+def _groups(variables: Iterable[Var]) -> list[list[Var]]:
+    """Consecutive variables with the same base name (an FMI structured array) together."""
+    out: list[list[Var]] = []
+    for v in variables:
+        if out and out[-1][0].base == v.base and "[" in v.name:
+            out[-1].append(v)
+        else:
+            out.append([v])
+    return out
+
+
+def _group_name(g: list[Var]) -> str:
+    if len(g) == 1:
+        return g[0].name
+    idx = [v.name[len(v.base) + 1 : -1].split(",") for v in g]
+    dims = [max(int(i[k]) for i in idx) for k in range(len(idx[0]))]
+    return f"{g[0].base}[" + ",".join(f"1..{d}" for d in dims) + "]"
+
+
+def markdown(ifaces: Iterable[Interface]) -> str:
+    """The README's interface table: one row per variable or structured array."""
+    lines = ["| FMU | variable | causality | unit | start | range, checks | meaning |",
+             "|---|---|---|---|---|---|---|"]
+    for iface in ifaces:
+        for g in _groups(iface.variables):
+            v = g[0]
+            units = sorted({x.unit for x in g})
+            unit = units[0] if len(units) == 1 else "per entry"
+            if v.origin:
+                start = f"the {v.origin}'s"
+            elif len({x.start for x in g}) == 1:
+                start = _fmt(v.start)
+            else:
+                start = ", ".join(_fmt(x.start) for x in g)
+            check = "; ".join(c for c in (_range(v), v.check) if c)
+            lines.append(f"| `{iface.model}` | `{_group_name(g)}` | {v.causality} | {unit} | "
+                         f"{start} | {check} | {v.description} |")
+    return "\n".join(lines)
+
+
+def replace_block(text: str, table: str) -> str:
+    """``text`` with the part between the interface-table markers replaced by ``table``.
+
+    Raises
+    ------
+    ValueError
+        The markers are missing.
+    """
+    a, b = text.find(BEGIN), text.find(END)
+    if a < 0 or b < a:
+        raise ValueError(f"expected the markers {BEGIN} and {END}, got none")
+    return text[: a + len(BEGIN)] + "\n" + table + "\n" + text[b:]
+
+
+def readme_table() -> str:
+    """The table for the shipped model and the paper's gains (design-dependent start values
+    are not printed: they show as "the design's")."""
+    from racfmu.fmi import interface
+    from racfmu.model import load_model
+
+    m = load_model()
+    n = len(m.plant.states) + 1
+    stand_in = {"Ap": m.plant.Ap.tolist(), "Bp": m.plant.Bp.tolist(), "Cp": m.plant.Cp.tolist(),
+                "Kx": m.design.Kx_paper.tolist(), "Krc": m.design.Krc_paper.tolist(),
+                "P": [[float(i == j) for j in range(n)] for i in range(n)], "q_P": 1.0}
+    return markdown(interface.of_model(name, m, stand_in) for name in
+                    ("RobustAdaptiveController", "AircraftShortPeriod", "PitchCommand"))
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Rewrite the interface table of the README given as the only argument."""
+    args = sys.argv[1:] if argv is None else argv
+    if len(args) != 1:
+        raise SystemExit("usage: python -m racfmu.fmi.docs README.md")
+    path = Path(args[0])
+    path.write_text(replace_block(path.read_text(), readme_table()))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

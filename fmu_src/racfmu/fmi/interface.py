@@ -1,0 +1,406 @@
+"""The FMUs' interfaces as data: one table per FMU, written once.
+
+Each FMU declares its variables here, in value-reference order, as :class:`Var` rows (name,
+causality, type, start, unit, declared range, description, the checks a value must pass,
+direct-feedthrough dependencies). Everything else is made from these tables:
+
+- the pythonfmu adapters register exactly these variables (:meth:`AdapterSlave.register
+  <racfmu.fmi.slave.AdapterSlave.register>`), so the value references are the rows' indices;
+- ``racfmu build`` writes the units, ranges, exact start values and the ModelStructure
+  dependencies of each modelDescription.xml from them, and each FMU's
+  ``documentation/index.html`` (:mod:`racfmu.fmi.docs`);
+- the FMU binary refuses a value outside the declared range at fmi2SetReal/Integer (it reads
+  the range from the modelDescription);
+- the README's interface table (:mod:`racfmu.fmi.docs`, checked by a test).
+
+Pure data and the standard library only: the FMUs bundle this module, and the native FMUs of
+issue 8 generate their modelDescription from the same tables.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+from racfmu.runtime import command as cmd
+from racfmu.runtime import common
+
+# ---------------------------------------------------------------- units
+#: Exponents (rad, s) of the units used by the FMUs.
+Dim = tuple[int, int]
+RAD: Dim = (1, 0)
+RAD_S: Dim = (1, -1)  # rad/s
+STATE_DIMS: tuple[Dim, ...] = (RAD, RAD, RAD_S)  # alpha, theta, q
+
+
+def unit_name(dim: Dim) -> str:
+    """Unit string for rad^a s^b, e.g. (1, -1) -> 'rad/s', (0, -2) -> '1/s2'."""
+    num, den = [], []
+    for sym, p in zip(("rad", "s"), dim, strict=True):
+        if p:
+            (num if p > 0 else den).append(sym + (str(abs(p)) if abs(p) != 1 else ""))
+    top = ".".join(num) or "1"
+    return top + ("/" + ".".join(den) if den else "")
+
+
+def unit_dims(name: str) -> Dim:
+    """Inverse of :func:`unit_name` for the units this package writes."""
+    top, _, bottom = name.partition("/")
+    dim = [0, 0]
+    for part, sign in ((top, 1), (bottom, -1)):
+        for tok in filter(None, part.split(".")):
+            if tok == "1":
+                continue
+            sym = "rad" if tok.startswith("rad") else "s"
+            p = int(tok[len(sym):] or 1)
+            dim[0 if sym == "rad" else 1] += sign * p
+    return dim[0], dim[1]
+
+
+def div(a: Dim, b: Dim) -> Dim:
+    """Dimension of a / b."""
+    return a[0] - b[0], a[1] - b[1]
+
+
+def mul(a: Dim, b: Dim) -> Dim:
+    """Dimension of a * b."""
+    return a[0] + b[0], a[1] + b[1]
+
+
+def matrix_names(name: str, rows: int, cols: int | None = None) -> list[str]:
+    """FMI structured names: ``x[1]..x[n]`` or ``A[1,1]..A[r,c]`` (row-major, 1-based)."""
+    if cols is None:
+        return [f"{name}[{i + 1}]" for i in range(rows)]
+    return [f"{name}[{i + 1},{j + 1}]" for i in range(rows) for j in range(cols)]
+
+
+# ---------------------------------------------------------------- the table
+#: Every Real must be finite: the binary refuses anything else at fmi2SetReal with
+#: fmi2Error, naming the variable and the value. Inputs are checked again at each doStep:
+INPUT_CHECK = "finite at every doStep, else fmi2Error with the state unchanged"
+INIT = "at fmi2ExitInitializationMode (fmi2Error)"
+
+
+@dataclass(frozen=True)
+class Var:
+    """One FMI variable.
+
+    Attributes
+    ----------
+    name : str
+        FMI name (structured: ``Kx[1]``, ``Ap[2,3]``).
+    causality : {"parameter", "input", "output"}
+    type : {"Real", "Integer", "Boolean"}
+    start : float, int or bool
+    unit : str
+        Reals only (``rad``, ``rad/s``, ``1/s``, ``1``...).
+    description : str
+        What it is, with the paper's equation.
+    min, max : float or None
+        Declared range (inclusive), refused outside at set time by the FMU binary.
+    check : str
+        Further conditions, and when they are checked (e.g. "> 0 at
+        fmi2ExitInitializationMode"); empty when the range and finiteness say it all.
+    depends : tuple of str or None
+        Outputs: the inputs with direct feedthrough (None for other causalities).
+    origin : str
+        Where the start value comes from when it is not fixed here: ``"design"`` (the design
+        ``racfmu build`` used) or ``"model"`` (the model folder's plant.toml/design.toml).
+    """
+
+    name: str
+    causality: str
+    type: str = "Real"
+    start: float | int | bool = 0.0
+    unit: str = ""
+    description: str = ""
+    min: float | None = None
+    max: float | None = None
+    check: str = ""
+    depends: tuple[str, ...] | None = None
+    origin: str = ""
+
+    @property
+    def variability(self) -> str:
+        """``fixed`` for parameters (set before initialization only), else ``continuous``."""
+        return "fixed" if self.causality == "parameter" else "continuous"
+
+    @property
+    def base(self) -> str:
+        """The name without its index: ``Kx`` of ``Kx[2]``."""
+        return self.name.partition("[")[0]
+
+
+@dataclass(frozen=True)
+class Interface:
+    """The variables of one FMU, in value-reference order, and what its documentation says.
+
+    Attributes
+    ----------
+    model : str
+        Model identifier (the FMU's file name).
+    description : str
+    equations : tuple of str
+        The equations the FMU computes, one line each (for its documentation).
+    variables : tuple of Var
+    notes : tuple of str
+        Timing and behaviour a tool user needs (for its documentation).
+    """
+
+    model: str
+    description: str
+    equations: tuple[str, ...]
+    variables: tuple[Var, ...]
+    notes: tuple[str, ...] = ()
+
+    def of(self, causality: str) -> tuple[Var, ...]:
+        """The variables of one causality, in order."""
+        return tuple(v for v in self.variables if v.causality == causality)
+
+    def names(self, causality: str) -> list[str]:
+        """Names of the variables of one causality, in order."""
+        return [v.name for v in self.of(causality)]
+
+    def __getitem__(self, name: str) -> Var:
+        for v in self.variables:
+            if v.name == name:
+                return v
+        raise KeyError(name)
+
+
+def _gain_units(n_p: int) -> list[str]:
+    x_dims = (*STATE_DIMS[:n_p], mul(RAD, (0, 1)))  # x = [alpha, theta, q, xe]
+    return [unit_name(div(RAD, dim)) for dim in x_dims]  # u = K . x
+
+
+def _theta_units(regressor: tuple[tuple[int, int], ...]) -> list[str]:
+    """Units of theta_hat / theta_p: theta . Theta(x) is an angle like u (eq. 8, 32)."""
+    return [unit_name(div(RAD, (STATE_DIMS[i][0] * pw, STATE_DIMS[i][1] * pw)))
+            for i, pw in regressor]
+
+
+def _state_units(n_p: int) -> list[str]:
+    return [unit_name(d) for d in STATE_DIMS[:n_p]]
+
+
+def _plant_matrices(Ap: Any, Bp: Any, what: str, origin: str) -> list[Var]:
+    n_p = len(Bp)
+    out = [Var(f"Ap[{i + 1},{j + 1}]", "parameter", start=float(Ap[i][j]),
+               unit=unit_name(div(div(STATE_DIMS[i], STATE_DIMS[j]), (0, 1))),
+               description=f"{what}state matrix (eq. 33)", origin=origin)
+           for i in range(n_p) for j in range(n_p)]
+    out += [Var(f"Bp[{i + 1}]", "parameter", start=float(Bp[i]),
+                unit=unit_name(div(div(STATE_DIMS[i], RAD), (0, 1))),
+                description=f"{what}input vector (eq. 33)", origin=origin)
+            for i in range(n_p)]
+    return out
+
+
+def controller(states: tuple[str, ...], regressor: tuple[tuple[int, int], ...],
+               design: dict[str, Any], rho_lambda: float, rho_theta: float) -> Interface:
+    """The RobustAdaptiveController FMU (eq. 2-11, DESIGN.md section 3).
+
+    Parameters
+    ----------
+    states : tuple of str
+        The plant's states (its inputs), ``("alpha", "theta", "q")``.
+    regressor : tuple of (int, int)
+        Theta(x) monomials (eq. 32): the length of ``theta_hat``.
+    design : dict
+        The design's ``fmu`` block (:func:`racfmu.fmi.build.read_design`): start values of
+        Ap, Bp, Cp, Kx, Krc, P and q_P.
+    rho_lambda, rho_theta : float
+        Default adaptation gains (design.toml).
+    """
+    n_p = len(states)
+    n = n_p + 1
+    gains, thetas = _gain_units(n_p), _theta_units(regressor)
+    x_units = [*_state_units(n_p), unit_name(mul(RAD, (0, 1)))]
+    v: list[Var] = [Var("r", "input", unit="rad", description="pitch-angle command r(t)",
+                        check=INPUT_CHECK)]
+    v += [Var(s, "input", unit=u, description=f"measured plant state {s}", check=INPUT_CHECK)
+          for s, u in zip(states, _state_units(n_p), strict=True)]
+    # u_bl, u_ad, u_rc and u depend on x_p (not on r: r only drives the states' ODE)
+    st = tuple(states)
+    v += [Var("u", "output", unit="rad", depends=st,
+              description="elevator command u = u_bl + u_ad + u_rc (eq. 6)"),
+          Var("u_bl", "output", unit="rad", depends=st, description="baseline part Kx^T x (eq. 7)"),
+          Var("u_ad", "output", unit="rad", depends=st,
+              description="adaptive part lambda_hat^T x + theta_hat^T Theta(x) (eq. 8)"),
+          Var("u_rc", "output", unit="rad", depends=st,
+              description="robust compensator Krc e (eq. 11), nonzero in mode 2 only"),
+          Var("xe", "output", unit=x_units[-1], depends=(),
+              description="integral of r - theta (eq. 2)")]
+    v += [Var(name, "output", unit=u, depends=(), description="reference model state (eq. 5)")
+          for name, u in zip(matrix_names("xm", n), x_units, strict=True)]
+    v += [Var(name, "output", unit=u, depends=(states[i],) if i < n_p else (),
+              description="state error x - xm (eq. 14)")
+          for i, (name, u) in enumerate(zip(matrix_names("e", n), x_units, strict=True))]
+    v += [Var(name, "output", unit=u, depends=(),
+              description="adaptive parameter lambda_hat (eq. 10)")
+          for name, u in zip(matrix_names("lambda_hat", n), gains, strict=True)]
+    v += [Var(name, "output", unit=u, depends=(),
+              description="adaptive parameter theta_hat (eq. 10)")
+          for name, u in zip(matrix_names("theta_hat", len(regressor)), thetas, strict=True)]
+    v.append(Var("mode", "parameter", "Integer", start=2, min=0, max=3,
+                  description="0 baseline, 1 MRAC, 2 robust MRAC (the paper's), 3 CRM"))
+    v += _plant_matrices(design["Ap"], design["Bp"], "nominal plant ", "design")
+    v += [Var(f"Cp[{j + 1}]", "parameter", start=float(design["Cp"][j]),
+              unit=unit_name(div(RAD, STATE_DIMS[j])), description="output row (y = theta)",
+              origin="design") for j in range(n_p)]
+    hurwitz = f"with Ap, Bp, Cp: A_m = A + B Kx^T Hurwitz (eq. 5/7), {INIT}"
+    v += [Var(name, "parameter", start=float(k), unit=u, origin="design", check=hurwitz,
+              description="baseline gain (eq. 7)")
+          for name, k, u in zip(matrix_names("Kx", n), design["Kx"], gains, strict=True)]
+    v += [Var(name, "parameter", start=float(k), unit=u, origin="design",
+              description="robust gain (eq. 11)")
+          for name, k, u in zip(matrix_names("Krc", n), design["Krc"], gains, strict=True)]
+    v += [Var(name, "parameter", start=float(p), unit="1", origin="design",
+              check=f"symmetric positive definite when P_auto is false, {INIT}",
+              description="adaptive-law matrix (eq. 10), used when P_auto is false")
+          for name, p in zip(matrix_names("P", n, n), [x for row in design["P"] for x in row],
+                             strict=True)]
+    v += [Var("P_auto", "parameter", "Boolean", start=False,
+              description="true: P solves Am^T P + P Am = -q_P I at initialization "
+              "(set it when you change Kx)"),
+          Var("q_P", "parameter", start=float(design["q_P"]), unit="1", min=0.0,
+              origin="design", check=f"> 0, {INIT}",
+              description="Q_P = q_P I of the Lyapunov equation (eq. 10), used when P_auto "
+              "is true"),
+          Var("rho_lambda", "parameter", start=float(rho_lambda), unit="1", min=0.0,
+              origin="model", description="adaptation gain of lambda_hat, Gamma = rho I "
+              "(eq. 10)"),
+          Var("rho_theta", "parameter", start=float(rho_theta), unit="1", min=0.0,
+              origin="model", description="adaptation gain of theta_hat (eq. 10)"),
+          Var("crm_gain", "parameter", start=0.0, unit="1/s", min=0.0,
+              description="CRM feedback l: xm' = Am xm + Br r + l (x - xm) in mode 3")]
+    return Interface(
+        model="RobustAdaptiveController",
+        description="Robust adaptive pitch controller: LQR-PI + MRAC + H-inf compensator",
+        equations=(
+            "x = [x_p; x_e], x_e' = r - C_p x_p (eq. 2-4)",
+            "u = u_bl + u_ad + u_rc (eq. 6); u_bl = Kx^T x (eq. 7)",
+            "u_ad = lambda_hat^T x + theta_hat^T Theta(x), Theta(x) = "
+            + ", ".join(f"{states[i]}^{p}" for i, p in regressor) + " (eq. 8, 32)",
+            "xm' = A_m xm + B_r r, A_m = A + B Kx^T (eq. 5/7); mode 3 adds l (x - xm)",
+            "lambda_hat' = -rho_lambda x e^T P B, theta_hat' = -rho_theta Theta(x) e^T P B, "
+            "e = x - xm (eq. 10, 14)",
+            "u_rc = Krc e (eq. 11)",
+        ),
+        variables=tuple(v),
+        notes=(
+            "u, u_bl, u_ad, u_rc and e are computed from the inputs set at the same "
+            "communication point (direct feedthrough, declared in ModelStructure): a "
+            "Gauss-Seidel master adds no step of delay.",
+            "doStep(t, h) advances xe, xm, lambda_hat, theta_hat with r and x_p held over "
+            "[t, t + h] by the exact solution of their ODE (linear with the inputs held: one "
+            "matrix exponential per step size, any h > 0).",
+            "Mode 0 freezes lambda_hat and theta_hat; modes 1 and 3 add u_ad; mode 2 adds "
+            "u_ad and u_rc.",
+        ),
+    )
+
+
+def plant(states: tuple[str, ...], regressor: tuple[tuple[int, int], ...], Ap: Any, Bp: Any,
+          Lambda: float, theta_p: Any, disturbance: str) -> Interface:
+    """The AircraftShortPeriod FMU (eq. 1, 32-34), with the model's defaults."""
+    n_p = len(states)
+    v: list[Var] = [Var("u", "input", unit="rad", description="elevator command",
+                        check=INPUT_CHECK)]
+    v += [Var(s, "output", unit=u, depends=(), description=f"plant state {s}")
+          for s, u in zip(states, _state_units(n_p), strict=True)]
+    v += _plant_matrices(Ap, Bp, "", "model")
+    v.append(Var("Lambda", "parameter", start=float(Lambda), unit="1", origin="model",
+                 check=f"> 0, {INIT}", description="control effectiveness (eq. 1)"))
+    v += [Var(f"theta_p[{k + 1}]", "parameter", start=float(c), unit=u, origin="model",
+              description="matched uncertainty weight (eq. 34)")
+          for k, (c, u) in enumerate(zip(theta_p, _theta_units(regressor), strict=True))]
+    v.append(Var("d_scale", "parameter", start=1.0, unit="1",
+                 description="scale of d_p(t) (eq. 34): 1 as in the paper, 0 none"))
+    v += [Var(f"{s}0", "parameter", start=0.0, unit=u, description=f"initial {s}")
+          for s, u in zip(states, _state_units(n_p), strict=True)]
+    lo, hi = common.MAX_STEP_RANGE
+    v += [Var("max_step", "parameter", start=1e-3, unit="s", min=lo, max=hi,
+              check=f"a doStep needing more than {common.MAX_SUBSTEPS} substeps is refused "
+              "(fmi2Error, state unchanged)", description="largest internal RK4 step"),
+          Var("tau_act", "parameter", start=0.0, unit="s", min=0.0,
+              description="first-order actuator time constant (not in the paper; 0 = none)"),
+          Var("delta_e", "output", unit="rad", depends=("u",),
+              description="elevator deflection acting on the plant (= u without actuator)")]
+    return Interface(
+        model="AircraftShortPeriod",
+        description="NASA GTM short-period dynamics, Mach 0.8, 30,000 ft, with uncertainties",
+        equations=(
+            "x_p' = A_p x_p + B_p (Lambda u + theta_p^T Theta(x_p)) + d_scale d_p(t) (eq. 1, 32)",
+            "Theta(x_p) = " + ", ".join(f"{states[i]}^{p}" for i, p in regressor)
+            + " (eq. 32)",
+            f"d_p(t) = {disturbance} (eq. 34)",
+            "with tau_act > 0: delta_e' = (u - delta_e) / tau_act replaces u (not in the paper)",
+        ),
+        variables=tuple(v),
+        notes=(
+            "doStep(t, h) integrates eq. 32 with u held by classical RK4 in "
+            "ceil(h / max_step) equal substeps.",
+            "A state beyond 1e6 in magnitude ends the run: doStep returns fmi2Discard with "
+            "a warning 'diverged at t = ...' (a result, not an error).",
+        ),
+    )
+
+
+def command() -> Interface:
+    """The PitchCommand FMU (the paper's section 4 command and three more signals)."""
+    d = cmd.CommandConfig()
+    v = (
+        Var("r", "output", unit="rad", start=cmd.pitch_command(d, 0.0), depends=(),
+            description="pitch-angle command"),
+        Var("signal", "parameter", "Integer", start=d.signal, min=0, max=3,
+            description="0 square wave, 1 step, 2 doublet, 3 sine"),
+        Var("amplitude", "parameter", start=d.amplitude, unit="rad",
+            description="amplitude (default 5 deg)"),
+        Var("omega", "parameter", start=d.omega, unit="rad/s",
+            check=f"> 0 for the square wave and the sine, {INIT}",
+            description="square-wave / sine frequency (default pi/30: half period 30 s)"),
+        Var("t0", "parameter", start=d.t0, unit="s", description="start of step, doublet, sine"),
+        Var("width", "parameter", start=d.width, unit="s", check=f"> 0 for the doublet, {INIT}",
+            description="duration of each doublet half"),
+        Var("offset", "parameter", start=d.offset, unit="rad", description="constant offset"),
+    )
+    return Interface(
+        model="PitchCommand",
+        description="Pitch-angle command: square wave, step, doublet or sine",
+        equations=(
+            "square: r = offset + amplitude, sign changing every pi/omega s, starting "
+            "positive (paper section 4: 5 deg, pi/30 rad/s)",
+            "step: offset + amplitude for t >= t0; doublet: +amplitude on [t0, t0 + width), "
+            "-amplitude on [t0 + width, t0 + 2 width); sine: amplitude sin(omega (t - t0)) "
+            "for t >= t0",
+        ),
+        variables=v,
+        notes=("r at a communication point t is r(t); doStep only advances the time.",),
+    )
+
+
+def of_model(name: str, model: Any, design: dict[str, Any] | None = None) -> Interface:
+    """The interface of FMU ``name`` for a loaded model (and, for the controller, a design).
+
+    Raises
+    ------
+    KeyError
+        Unknown FMU name.
+    ValueError
+        The controller without a design.
+    """
+    p = model.plant
+    if name == "RobustAdaptiveController":
+        if design is None:
+            raise ValueError("RobustAdaptiveController: the interface needs a design")
+        return controller(tuple(p.states), tuple(p.regressor), design,
+                          model.design.rho_lambda, model.design.rho_theta)
+    if name == "AircraftShortPeriod":
+        dist = "[" + ", ".join(
+            (f"{d.amplitude:g} {d.kind} {d.omega:g}t" if d.kind != "const" else f"{d.amplitude:g}")
+            for d in p.disturbance) + "]"
+        return plant(tuple(p.states), tuple(p.regressor), p.Ap, p.Bp, p.Lambda, p.theta_p, dist)
+    if name == "PitchCommand":
+        return command()
+    raise KeyError(f"unknown FMU {name!r}")

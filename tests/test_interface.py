@@ -1,0 +1,142 @@
+"""The interface tables (racfmu.fmi.interface) against what is built from them and what the
+FMUs do: modelDescription.xml, documentation/index.html, the README's table, the declared
+ranges and the checks at initialization."""
+
+from __future__ import annotations
+
+import html
+import json
+import zipfile
+from pathlib import Path
+
+import pytest
+from fmpy import read_model_description
+from racfmu.fmi import docs, interface
+from racfmu.fmi.build import FMU_NAMES
+from racfmu.model import load_model
+from test_fmus import Instance
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _table(built: Path, name: str) -> interface.Interface:
+    with zipfile.ZipFile(built / f"{name}.fmu") as z:
+        design = (json.loads(z.read("resources/design.json"))
+                  if name == "RobustAdaptiveController" else None)
+    return interface.of_model(name, load_model(), design)
+
+
+@pytest.mark.parametrize("name", FMU_NAMES)
+def test_model_description_is_the_table(built, name):
+    """Every variable of the built modelDescription (read back by fmpy, not by our code) is
+    the table's row of the same index: name, value reference, causality, variability, type,
+    unit, exact start, min, max; and every output's dependencies are the table's."""
+    table = _table(built, name)
+    md = read_model_description(str(built / f"{name}.fmu"))
+    assert len(md.modelVariables) == len(table.variables)
+    for vr, (sv, v) in enumerate(zip(md.modelVariables, table.variables, strict=True)):
+        assert (sv.name, sv.valueReference, sv.causality, sv.variability, sv.type) == \
+            (v.name, vr, v.causality, v.variability, v.type)
+        if v.type == "Real":
+            assert sv.unit == v.unit and float(sv.start) == v.start, v.name
+        for key in ("min", "max"):
+            want = getattr(v, key)
+            got = getattr(sv, key)
+            assert (got is None) if want is None else float(got) == want, (v.name, key)
+    deps = {o.variable.name: [d.name for d in o.dependencies] for o in md.outputs}
+    assert deps == {v.name: list(v.depends) for v in table.of("output")}
+
+
+@pytest.mark.parametrize("name", FMU_NAMES)
+def test_documentation_lists_every_variable(built, name):
+    """documentation/index.html: every variable with its value reference, the equations and
+    the status of each bad input; the controller's names the design's sources."""
+    with zipfile.ZipFile(built / f"{name}.fmu") as z:
+        page = z.read("documentation/index.html").decode()
+        design = (json.loads(z.read("resources/design.json"))
+                  if name == "RobustAdaptiveController" else None)
+    table = _table(built, name)
+    for vr, v in enumerate(table.variables):
+        assert f"<tr><td>{vr}</td><td><code>{v.name}</code></td>" in page, v.name
+    for eq in table.equations:
+        assert html.escape(eq) in page
+    for what, _ in docs.STATUS_RULES:
+        assert html.escape(what) in page
+    if design is not None:
+        assert f"Kx {design['Kx_source']}" in page and f"P {design['P_source']}" in page
+
+
+def test_readme_table_is_the_tables():
+    """The README's interface table is made from the tables (regenerate it with
+    ``python -m racfmu.fmi.docs README.md``)."""
+    text = (ROOT / "README.md").read_text()
+    assert docs.replace_block(text, docs.readme_table()) == text, \
+        "README.md's interface table differs: run python -m racfmu.fmi.docs README.md"
+    with pytest.raises(ValueError, match="expected the markers"):
+        docs.replace_block("no markers", "x")
+
+
+#: A value inside the declared range that the check at exitInitializationMode refuses,
+#: for every table row whose check is made there (a new check without a case here fails).
+INIT_CASES = {
+    ("RobustAdaptiveController", "Kx"): ({"Kx[1]": 0, "Kx[2]": 0, "Kx[3]": 0, "Kx[4]": 0},
+                                         "Kx: expected A_m = A + B Kx^T Hurwitz"),
+    ("RobustAdaptiveController", "P"): ({"P[1,1]": -1.0}, "P: expected positive definite"),
+    ("RobustAdaptiveController", "q_P"): ({"q_P": 0.0, "P_auto": True},
+                                          "q_P: expected > 0, got 0"),
+    ("AircraftShortPeriod", "Lambda"): ({"Lambda": 0.0}, "Lambda: expected > 0, got 0"),
+    ("PitchCommand", "omega"): ({"omega": 0.0}, "omega: expected > 0, got 0"),
+    ("PitchCommand", "width"): ({"signal": 2, "width": 0.0}, "width: expected > 0, got 0"),
+}
+
+
+def _init_checked(built: Path) -> set[tuple[str, str]]:
+    return {(name, v.base) for name in FMU_NAMES for v in _table(built, name).variables
+            if interface.INIT in v.check}
+
+
+def test_every_initialization_check_has_a_case(built):
+    assert _init_checked(built) == set(INIT_CASES)
+
+
+@pytest.mark.parametrize("key", sorted(INIT_CASES))
+def test_initialization_checks_of_the_table(built, key):
+    """Each check the table states "at fmi2ExitInitializationMode" is made there, with the
+    variable, the expectation and the value in the message; fmi2Reset recovers."""
+    name, _ = key
+    values, message = INIT_CASES[key]
+    inst = Instance(built / f"{name}.fmu")
+    inst.fmu.setupExperiment(startTime=0.0)
+    inst.set(**values)
+    inst.fmu.enterInitializationMode()
+    with pytest.raises(Exception, match="status 3"):
+        inst.fmu.exitInitializationMode()
+    assert any(message in m for s, m in inst.log if s == 3), inst.log
+    inst.fmu.reset()
+    inst.init()
+    inst.close()
+
+
+@pytest.mark.parametrize("name", FMU_NAMES)
+def test_declared_ranges_are_enforced_at_set(built, name):
+    """Every declared min/max: a value just outside is refused at set with the range in the
+    message and not applied; the bound itself is accepted."""
+    table = _table(built, name)
+    inst = Instance(built / f"{name}.fmu")
+    for v in table.variables:
+        for key, sign in (("min", -1), ("max", 1)):
+            bound = getattr(v, key)
+            if bound is None:
+                continue
+            bad = bound + sign * (1 if v.type == "Integer" else max(1e-3, abs(bound) * 1e-3))
+            n_errors = sum(1 for s, _ in inst.log if s == 3)
+            with pytest.raises(Exception, match="status 3"):
+                inst.set(**{v.name: bad})
+            errors = [m for s, m in inst.log if s == 3][n_errors:]
+            assert errors and v.name in errors[0] and "expected" in errors[0], (v.name, errors)
+            inst.set(**{v.name: bound})
+            assert (inst.fmu.getInteger if v.type == "Integer" else inst.fmu.getReal)(
+                [inst.vars[v.name].valueReference])[0] == bound
+            inst.set(**{v.name: v.start})
+    inst.init()
+    inst.close()
