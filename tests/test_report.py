@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 from racfmu.study.metrics import METRIC_NAMES
 from racfmu.study.report import collect_metrics
-from racfmu.study.reproduce import SCENARIOS, run_study, study_jobs
+from racfmu.study.reproduce import SCENARIOS, run_study, scenario_values, study_jobs
 
 REF = Path(__file__).parent / "data" / "metrics_5s.json"
 
@@ -70,7 +70,8 @@ def test_metrics_regression(ssp, write_regression_data):
     """The paper's seven runs, 5 s each, through the FMUs: metrics equal the committed
     reference values to 1e-7 relative (deterministic fixed-step code; the margin covers
     floating-point differences between machines)."""
-    results = run_study(ssp, study_jobs(None, sweeps=False), stop_time=5.0, workers=2)
+    results = run_study(ssp, study_jobs(None, scenario_values(ssp), sweeps=False),
+                        stop_time=5.0, workers=2)
     got = {k: v for k, v in collect_metrics(results).items() if k != "beyond"}
     if write_regression_data:
         REF.parent.mkdir(exist_ok=True)
@@ -99,7 +100,7 @@ def test_a_failed_run_makes_its_claims_not_evaluated(design):
     from racfmu.study.report import NOT_EVALUATED, judge_claims
 
     full = {sid: {mode: _fake_metrics() for mode in modes}
-            for sid, (_, _, modes) in SCENARIOS.items()}
+            for sid, modes in SCENARIOS.items()}
     full["beyond"] = {"rho_sweep": {}, "failed": {}}
     judged = judge_claims(full, design.to_dict())
     assert all(c.verdict != NOT_EVALUATED for c in judged[:-1])  # (the last needs the sweep)
@@ -113,3 +114,28 @@ def test_a_failed_run_makes_its_claims_not_evaluated(design):
     assert pairs and all(c.verdict == j.verdict for c, j in pairs)
     # the design claims (Theorem 1) never depend on a run
     assert claims[0].verdict != NOT_EVALUATED
+
+
+def test_scenario_numbers_come_from_the_ssp(ssp, tmp_path):
+    """The study's Lambda and rho of each scenario are its .ssv files' (their ids say the
+    same numbers); an SSP without a scenario's Lambda is refused naming it."""
+    import zipfile
+
+    from racfmu.errors import RacfmuError
+    from racfmu.study.reproduce import plant_disturbance
+
+    got = scenario_values(ssp)
+    assert got == {sid: (float(sid.split("-")[0][6:]), float(sid.split("-")[1][3:]))
+                   for sid in SCENARIOS}
+    assert [(d.kind, d.amplitude, d.omega) for d in plant_disturbance(ssp)] == \
+        [("cos", 0.02, 10.0), ("sin", 0.01, 5.0), ("const", 0.05, 0.0)]  # eq. 34
+    broken = tmp_path / "broken.ssp"
+    with zipfile.ZipFile(ssp) as zin, zipfile.ZipFile(broken, "w") as zout:
+        for item in zin.infolist():
+            data = zin.read(item.filename)
+            if item.filename == "resources/lambda0.5-rho10.plant.ssv":
+                data = data.replace(b'name="Lambda"', b'name="Lambda_x"')
+            zout.writestr(item, data)
+    with pytest.raises(RacfmuError, match="scenario lambda0.5-rho10: expected a value of "
+                       "Lambda"):
+        scenario_values(broken)

@@ -29,7 +29,7 @@ def _metrics() -> dict:
     one = dict.fromkeys(METRIC_NAMES, 0.001)
     one.update(diverged_at=None, rms_tracking_original_ref=0.001,
                max_ref_model_diff_first_10s=0.001)
-    m = {sid: {mode: dict(one) for mode in modes} for sid, (_, _, modes) in SCENARIOS.items()}
+    m = {sid: {mode: dict(one) for mode in modes} for sid, modes in SCENARIOS.items()}
     m["beyond"] = {"rho_sweep": {k: {"mrac": dict(one)} for k in
                                  ("Lambda0.5-rho0.01", "Lambda0.5-rho100")}, "failed": {}}
     return m
@@ -277,7 +277,7 @@ def test_rules_name_the_studys_runs():
             for c in check:
                 for ref in (c.left, c.right):
                     if isinstance(ref, claims_mod.Ref) and not ref.run.startswith("sweep:"):
-                        assert ref.mode in SCENARIOS[ref.run][2], (rule.text, ref)
+                        assert ref.mode in SCENARIOS[ref.run], (rule.text, ref)
 
 
 def test_a_zero_denominator_is_printed_not_raised():

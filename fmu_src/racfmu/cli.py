@@ -179,7 +179,12 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     from racfmu.design import run_design
     from racfmu.model import load_model
     from racfmu.study.report import summary_table, write_report
-    from racfmu.study.reproduce import run_study, study_jobs
+    from racfmu.study.reproduce import (
+        plant_disturbance,
+        run_study,
+        scenario_values,
+        study_jobs,
+    )
 
     t0 = time.perf_counter()
     ssp = Path(args.ssp)
@@ -190,14 +195,15 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     ssd = SSPArchive(ssp).ssd  # the default experiment of the study: the SSD's
     stop_time = args.stop_time if args.stop_time is not None else ssd.stop_time
     design = run_design(load_model(args.model_dir)).to_dict()
-    jobs = study_jobs(design, sweeps=not args.no_sweeps)
+    jobs = study_jobs(design, scenario_values(ssp), sweeps=not args.no_sweeps)
     sys.stderr.write(f"racfmu reproduce: {len(jobs)} co-simulations of {ssp}, "
                      f"{stop_time:g} s each, {args.workers} workers\n")
     results = run_study(ssp, jobs, stop_time=stop_time, workers=args.workers,
                         progress=lambda line: sys.stderr.write(line + "\n"))
     wall = time.perf_counter() - t0
+    omegas = sorted({d.omega for d in plant_disturbance(ssp) if d.kind != "const" and d.omega > 0})
     info = {"stop_time": stop_time, "step_size": ssd.step_size, "n_runs": len(jobs), "wall": wall,
-            "workers": args.workers}
+            "workers": args.workers, "disturbance_omegas": omegas}
     index, metrics, claims = write_report(Path(args.out), results, design, info)
     sys.stdout.write(summary_table(metrics, claims) + "\n")
     sys.stdout.write(f"report: {index.resolve()}  ({wall:.0f} s)\n")

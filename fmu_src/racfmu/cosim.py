@@ -65,9 +65,10 @@ def logging_callbacks(on_log: Callable[[Any, bytes, int, bytes, bytes], None]) -
 
 
 class _Slave:
-    """One FMU instance with cached value references and ctypes buffers."""
+    """One FMU instance with cached value references, and its own log of warnings and errors
+    (so that an error message quotes this FMU's last message, never another's)."""
 
-    def __init__(self, name: str, fmu_path: Path, workdir: Path, log: list[str]) -> None:
+    def __init__(self, name: str, fmu_path: Path, workdir: Path) -> None:
         from fmpy import extract, read_model_description
         from fmpy.fmi2 import FMU2Slave
 
@@ -78,7 +79,8 @@ class _Slave:
         self.name = name
         self.vars = {v.name: v for v in md.modelVariables}
         unzip = extract(str(fmu_path), unzipdir=str(workdir / name))
-        self._log = log
+        self.log: list[str] = []
+        log = self.log
 
         def on_log(env: Any, inst: bytes, status: int, cat: bytes, msg: bytes) -> None:
             text = " ".join((msg.decode(errors="replace") if msg else "").split())
@@ -98,7 +100,7 @@ class _Slave:
         try:
             return fn()
         except Exception as exc:  # noqa: BLE001 - FMICallException and friends
-            detail = f"; FMU log: {self._log[-1]}" if self._log else ""
+            detail = _last_log(self)
             raise CosimError(f"{self.name}: {what} failed ({exc}){detail}") from None
 
     def vr(self, name: str) -> int:
@@ -183,23 +185,26 @@ def run_ssp(
                          f"{'stop time' if stop is None else 'step size'}")
     N = n_steps(stop, h)
     t0 = ssd.start_time
-    log: list[str] = []
     with ExitStack() as stack:
         work = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="racfmu_cosim_")))
         slaves: dict[str, _Slave] = {}
-        for c in ssd.components.values():
-            fmu_path = work / Path(c.source).name
-            fmu_path.write_bytes(arch.files[c.source])
-            slaves[c.name] = _Slave(c.name, fmu_path, work, log)
-        try:
+        try:  # (an instance made before a later one fails is freed too)
+            for c in ssd.components.values():
+                fmu_path = work / Path(c.source).name
+                fmu_path.write_bytes(arch.files[c.source])
+                slaves[c.name] = _Slave(c.name, fmu_path, work)
             data, diverged_at = _loop(ssd, slaves, params, t0, h, N, progress)
         finally:
             for s in slaves.values():
                 try:
                     s.fmu.terminate()
+                except Exception as exc:  # noqa: BLE001 - not allowed after an fmi2Error
+                    logger.debug("%s: fmi2Terminate after the run: %s", s.name, exc)
+                try:
                     s.fmu.freeInstance()
-                except Exception:  # noqa: BLE001, S110 - best effort cleanup after a failure
-                    pass
+                except Exception as exc:  # noqa: BLE001 - the other instances still go
+                    logger.warning("%s: fmi2FreeInstance after the run failed (%s)", s.name,
+                                   exc)
             shutil.rmtree(work, ignore_errors=True)
     mode_code = params["controller"].get("mode", 2)
     return CosimResult(data=data, scenario=scenario, mode=MODE_NAMES.get(mode_code, "?"),
@@ -327,7 +332,7 @@ def _terminated(slave: _Slave) -> bool:
 
 
 def _last_log(slave: _Slave) -> str:
-    return f"; FMU log: {slave._log[-1]}" if slave._log else ""
+    return f"; FMU log: {slave.log[-1]}" if slave.log else ""
 
 
 def write_csv(path: str | Path, data: np.ndarray) -> None:

@@ -1,23 +1,30 @@
-"""Figures (matplotlib, Agg backend); never imported by the FMU runtime."""
+"""Figures with matplotlib's object API (no pyplot: no backend is switched, no global figure
+state, safe in a host application); never imported by the FMU runtime."""
 
 from __future__ import annotations
 
 import math
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 
+def subplots(nrows: int, ncols: int, **kwargs: Any) -> tuple[Any, Any]:
+    """A matplotlib Figure and its axes, like pyplot.subplots but without pyplot (the figure
+    is saved with its own savefig and freed with its last reference)."""
+    from matplotlib.figure import Figure
+
+    figsize = kwargs.pop("figsize", None)
+    fig = Figure(figsize=figsize)
+    return fig, fig.subplots(nrows, ncols, **kwargs)
+
+
 def plot_run(data: np.ndarray, path: Path, title: str = "") -> None:
     """Plot r and theta, and u, in degrees, from a co-simulation result."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     deg = 180.0 / math.pi
     t = data["time"]
-    fig, (ax1, ax2) = plt.subplots(2, 1, sharex=True, figsize=(9, 6))
+    fig, (ax1, ax2) = subplots(2, 1, sharex=True, figsize=(9, 6))
     ax1.plot(t, data["command.r"] * deg, "k--", label="r")
     ax1.plot(t, data["plant.theta"] * deg, label="theta")
     ax1.set_ylabel("pitch angle [deg]")
@@ -30,4 +37,3 @@ def plot_run(data: np.ndarray, path: Path, title: str = "") -> None:
         ax.grid(True, alpha=0.3)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)

@@ -22,6 +22,7 @@ from racfmu.study.claims import (  # noqa: F401  (HF_PRESENT, NOT_EVALUATED: rep
     judge_claims,
 )
 from racfmu.study.metrics import HF_CUTOFF, HF_CUTOFFS_REPORTED, hf_fraction, power_spectrum
+from racfmu.study.plots import subplots
 from racfmu.study.reproduce import RHO_SWEEP, SCENARIOS, JobResult
 
 DEG = 180.0 / math.pi
@@ -31,15 +32,6 @@ LABELS = {"mrac": "standard MRAC", "robust": "robust MRAC (paper K_rc)", "crm": 
 
 
 # --------------------------------------------------------------------------- figures
-def _plt() -> Any:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
 def _series(results: dict[str, JobResult], sid: str, modes: tuple[str, ...]
             ) -> list[tuple[str, dict[str, np.ndarray]]]:
     out = []
@@ -53,8 +45,7 @@ def _series(results: dict[str, JobResult], sid: str, modes: tuple[str, ...]
 def _fig(path: Path, title: str, series: list[tuple[str, dict[str, np.ndarray]]],
          panels: list[tuple[str, str, float]], ref: Callable[[Any, int], None] | None = None
          ) -> None:
-    plt = _plt()
-    fig, axes = plt.subplots(len(panels), 1, sharex=True, figsize=(9, 2.2 + 1.9 * len(panels)),
+    fig, axes = subplots(len(panels), 1, sharex=True, figsize=(9, 2.2 + 1.9 * len(panels)),
                              squeeze=False)
     for i, (ax, (key, ylabel, scale)) in enumerate(zip(axes[:, 0], panels, strict=True)):
         if ref is not None:
@@ -68,7 +59,6 @@ def _fig(path: Path, title: str, series: list[tuple[str, dict[str, np.ndarray]]]
     axes[-1, 0].set_xlabel("time [s]")
     fig.tight_layout()
     fig.savefig(path, dpi=100)
-    plt.close(fig)
 
 
 STATE_PANELS = [("plant.alpha", "alpha [deg]", DEG), ("plant.theta", "theta [deg]", DEG),
@@ -87,7 +77,7 @@ def paper_figures(results: dict[str, JobResult], out: Path) -> dict[int, tuple[s
     """Figures 1-15 of the paper as PNG files; returns {number: (file, caption)}."""
     figs: dict[int, tuple[str, str]] = {}
     for base, sid in ((1, "lambda0.8-rho0.01"), (5, "lambda0.8-rho1"), (9, "lambda0.5-rho10")):
-        Lam, rho, _ = SCENARIOS[sid]
+        Lam, rho = _scenario_numbers(results, sid)
         tag = f"Lambda = {Lam:g}, rho_lambda = rho_theta = {rho:g}"
         series = _series(results, sid, ("mrac", "robust"))
         if not series:
@@ -125,8 +115,7 @@ def paper_figures(results: dict[str, JobResult], out: Path) -> dict[int, tuple[s
 
 def sensitivity_figure(metrics: dict[str, Any], out: Path) -> str:
     """rms_e and hf_fraction against rho for MRAC and robust at Lambda 0.8 and 0.5."""
-    plt = _plt()
-    fig, axes = plt.subplots(2, 2, figsize=(10, 7), sharex=True)
+    fig, axes = subplots(2, 2, figsize=(10, 7), sharex=True)
     for col, Lam in enumerate((0.8, 0.5)):
         for mode in ("mrac", "robust"):
             rhos, rms, hf = [], [], []
@@ -147,14 +136,12 @@ def sensitivity_figure(metrics: dict[str, Any], out: Path) -> str:
     axes[0, 0].legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(out / "sensitivity_rho.png", dpi=100)
-    plt.close(fig)
     return "sensitivity_rho.png"
 
 
 def synthesized_figure(results: dict[str, JobResult], out: Path) -> str:
     """Control signal with the paper's and our K_rc, in each scenario."""
-    plt = _plt()
-    fig, axes = plt.subplots(3, 1, figsize=(9, 8), sharex=True)
+    fig, axes = subplots(3, 1, figsize=(9, 8), sharex=True)
     for ax, sid in zip(axes, SCENARIOS, strict=True):
         for key, mode in ((f"{sid}/robust", "robust"), (f"ours/{sid}/robust", "ours")):
             r = results.get(key)
@@ -169,25 +156,24 @@ def synthesized_figure(results: dict[str, JobResult], out: Path) -> str:
     axes[-1].set_xlabel("time [s]")
     fig.tight_layout()
     fig.savefig(out / "synthesized_krc.png", dpi=100)
-    plt.close(fig)
     return "synthesized_krc.png"
 
 
-def spectrum_figure(results: dict[str, JobResult], out: Path) -> str:
+def _scenario_numbers(results: dict[str, JobResult], sid: str) -> tuple[float, float]:
+    """(Lambda, rho) of a scenario as its runs had them (from the SSP's parameter sets)."""
+    job = next(r.job for r in results.values() if r.job.group == "paper" and r.job.scenario == sid)
+    return job.label["Lambda"], job.label["rho"]
+
+
+def spectrum_figure(results: dict[str, JobResult], out: Path, omegas: list[float]) -> str:
     """Power spectrum of u for each mode in each of the paper's scenarios.
 
     Shows where u's power sits, so that the hf_fraction verdicts can be checked
-    by eye: the frequencies of the disturbance d_p (eq. 34, read from the model
-    the FMUs were built with) and HF_CUTOFF are marked.
+    by eye: the frequencies ``omegas`` of the disturbance d_p (eq. 34, of the plant FMU
+    the study ran) and HF_CUTOFF are marked.
     """
-    from racfmu.fmi.build import MODEL_SRC
-    from racfmu.model import load_plant
-
-    omegas = sorted({d.omega for d in load_plant(MODEL_SRC / "plant.toml").disturbance
-                     if d.kind != "const" and d.omega > 0})
-    plt = _plt()
-    fig, axes = plt.subplots(len(SCENARIOS), 1, figsize=(9, 9), sharex=True)
-    for ax, (sid, (_, _, modes)) in zip(axes, SCENARIOS.items(), strict=True):
+    fig, axes = subplots(len(SCENARIOS), 1, figsize=(9, 9), sharex=True)
+    for ax, (sid, modes) in zip(axes, SCENARIOS.items(), strict=True):
         for mode in modes:
             r = results.get(f"{sid}/{mode}")
             if r is None or r.signals is None:
@@ -209,14 +195,13 @@ def spectrum_figure(results: dict[str, JobResult], out: Path) -> str:
     axes[-1].set_xlabel("angular frequency [rad/s]")
     fig.tight_layout()
     fig.savefig(out / "spectrum_u.png", dpi=100)
-    plt.close(fig)
     return "spectrum_u.png"
 
 
 def cutoff_sensitivity(results: dict[str, JobResult]) -> dict[str, dict[str, dict[str, float]]]:
     """hf_fraction of u at each of HF_CUTOFFS_REPORTED, per paper scenario and mode."""
     table: dict[str, dict[str, dict[str, float]]] = {}
-    for sid, (_, _, modes) in SCENARIOS.items():
+    for sid, modes in SCENARIOS.items():
         for mode in modes:
             r = results.get(f"{sid}/{mode}")
             if r is None or r.signals is None:
@@ -249,9 +234,10 @@ def collect_metrics(results: dict[str, JobResult]) -> dict[str, Any]:
             entry = beyond["oscillation"].setdefault(j.label["factor"], {})
             entry[j.mode] = r.metrics
     paper = {sid: {m: paper[sid][m] for m in modes if m in paper.get(sid, {})}
-             for sid, (_, _, modes) in SCENARIOS.items() if sid in paper}
-    for sid, (Lam, rho, _) in SCENARIOS.items():  # the sweep reuses the paper's runs
+             for sid, modes in SCENARIOS.items() if sid in paper}
+    for sid in SCENARIOS:  # the sweep reuses the paper's runs
         if sid in paper:
+            Lam, rho = _scenario_numbers(results, sid)
             beyond["rho_sweep"][f"Lambda{Lam:g}-rho{rho:g}"] = {
                 m: v for m, v in paper[sid].items() if m in ("mrac", "robust")}
     # CRM changes the reference model: also measure its tracking of the unmodified one
@@ -443,7 +429,7 @@ def write_report(out: Path, results: dict[str, JobResult], design: dict[str, Any
     figs = paper_figures(results, out)
     extra = []
     if metrics["beyond"]["hf_cutoff"]:
-        extra.append((spectrum_figure(results, out),
+        extra.append((spectrum_figure(results, out, info["disturbance_omegas"]),
                       "power spectrum of u, MRAC, robust MRAC and CRM, in the paper's scenarios"))
     if metrics["beyond"]["rho_sweep"]:
         extra.append((sensitivity_figure(metrics["beyond"], out),

@@ -33,11 +33,12 @@ from racfmu.study.metrics import cosim_metrics
 
 logger = logging.getLogger(__name__)
 
-#: The paper's scenarios (DESIGN.md section 4): id -> (Lambda, rho, modes).
-SCENARIOS: dict[str, tuple[float, float, tuple[str, ...]]] = {
-    "lambda0.8-rho0.01": (0.8, 0.01, ("mrac", "robust")),
-    "lambda0.8-rho1": (0.8, 1.0, ("mrac", "robust")),
-    "lambda0.5-rho10": (0.5, 10.0, ("mrac", "robust", "crm")),
+#: The paper's scenarios (DESIGN.md section 4) and the modes the study runs in each; their
+#: numbers (Lambda, rho) are those of the SSP's parameter sets (:func:`scenario_values`).
+SCENARIOS: dict[str, tuple[str, ...]] = {
+    "lambda0.8-rho0.01": ("mrac", "robust"),
+    "lambda0.8-rho1": ("mrac", "robust"),
+    "lambda0.5-rho10": ("mrac", "robust", "crm"),
 }
 #: rho values of the sensitivity sweep (log scale, 0.01 to 100).
 RHO_SWEEP = (0.01, 0.1, 1.0, 10.0, 100.0)
@@ -89,18 +90,65 @@ def _override(Lam: float | None = None, rho: float | None = None,
     return out
 
 
-def study_jobs(design: dict[str, Any] | None, sweeps: bool = True) -> list[Job]:
+def scenario_values(ssp: str | Path) -> dict[str, tuple[float, float]]:
+    """(Lambda, rho) of each scenario of :data:`SCENARIOS`, read from the SSP's parameter
+    sets (``resources/<id>.plant.ssv``: Lambda; ``<id>.controller.ssv``: rho_lambda).
+
+    Raises
+    ------
+    RacfmuError
+        A scenario or one of its two numbers is missing from the SSP.
+    """
+    from racfmu.ssp import SSPArchive, SSPError
+
+    arch = SSPArchive(ssp)
+    out = {}
+    for sid in SCENARIOS:
+        try:
+            params = arch.parameters(sid)
+        except SSPError as exc:
+            raise RacfmuError(f"{ssp}: {exc}") from None
+        try:
+            out[sid] = (float(params["plant"]["Lambda"]),
+                        float(params["controller"]["rho_lambda"]))
+        except KeyError as exc:
+            raise RacfmuError(f"{ssp}: scenario {sid}: expected a value of {exc.args[0]} in "
+                              "its parameter sets, got none") from None
+    return out
+
+
+def plant_disturbance(ssp: str | Path) -> tuple[Any, ...]:
+    """d_p(t) of the plant FMU inside the SSP (its bundled resources/model/plant.toml)."""
+    import io
+    import tempfile
+    import zipfile
+
+    from racfmu.model import load_plant
+    from racfmu.ssp import SSPArchive
+
+    arch = SSPArchive(ssp)
+    src = arch.ssd.components["plant"].source
+    with zipfile.ZipFile(io.BytesIO(arch.files[src])) as z, \
+            tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "plant.toml"
+        path.write_bytes(z.read("resources/model/plant.toml"))
+        return load_plant(path).disturbance
+
+
+def study_jobs(design: dict[str, Any] | None, scenarios: dict[str, tuple[float, float]],
+               sweeps: bool = True) -> list[Job]:
     """All runs of the study; ``design`` is :meth:`racfmu.design.Design.to_dict`
-    (needed only for the sweeps: our K_rc and the LMI's P)."""
+    (needed only for the sweeps: our K_rc and the LMI's P), ``scenarios`` the
+    (Lambda, rho) of each scenario (:func:`scenario_values`)."""
     jobs = [Job(f"{sid}/{mode}", sid, mode, "paper", keep=True,
-                label={"Lambda": Lam, "rho": rho})
-            for sid, (Lam, rho, modes) in SCENARIOS.items() for mode in modes]
+                label={"Lambda": scenarios[sid][0], "rho": scenarios[sid][1]})
+            for sid, modes in SCENARIOS.items() for mode in modes]
     if not sweeps:
         return jobs
     if design is None:
         raise ValueError("study_jobs: the sweeps need the design (our K_rc, the LMI's P)")
-    main = {(Lam, rho) for Lam, rho, _ in SCENARIOS.values()}
-    for Lam in (0.8, 0.5):
+    main = set(scenarios.values())
+    for Lam in sorted({Lam for Lam, _ in main}, reverse=True):  # the scenarios' Lambdas
         for rho in RHO_SWEEP:
             for mode in ("mrac", "robust"):
                 if (Lam, rho) in main:
@@ -109,7 +157,7 @@ def study_jobs(design: dict[str, Any] | None, sweeps: bool = True) -> list[Job]:
                                 mode, "rho_sweep", _override(Lam, rho),
                                 label={"Lambda": Lam, "rho": rho}))
     krc = {f"Krc[{i + 1}]": v for i, v in enumerate(design["Krc"])}
-    for sid, (Lam, rho, _) in SCENARIOS.items():
+    for sid, (Lam, rho) in scenarios.items():
         jobs.append(Job(f"ours/{sid}/robust", sid, "robust", "synthesized_krc",
                         _override(controller=krc), keep=True, label={"Lambda": Lam, "rho": rho}))
     # what could make MRAC's high-frequency oscillation appear (Lambda 0.5, rho 10)
