@@ -43,9 +43,10 @@ build/ClosedLoop.ssp: $(STAMP) $(FMU_DEPS)
 check: venv fmus
 	$(BIN)/racfmu check build
 
+# BASELINE=DIR: also the per-step costs of the FMUs built in DIR (e.g. an older release)
 bench: venv fmus
 	$(BIN)/python tests/bench/bench_design.py
-	$(BIN)/python tests/bench/bench_cosim.py
+	$(BIN)/python tests/bench/bench_cosim.py $(if $(BASELINE),--baseline $(BASELINE))
 
 # 1 hour simulated at 1 ms with RSS sampled, and 500 instantiate/free cycles per FMU
 soak: venv fmus

@@ -259,12 +259,21 @@ def _loop(ssd: SystemDescription, slaves: dict[str, _Slave], params: dict[str, d
         if src not in source:
             raise CosimError(f"SSD connection from {src[0]}.{src[1]}: not an output connector "
                              "of command, plant or controller")
+    # numpy views of the buffers and the columns of the record they go to
+    views, j = [], 1
+    for buf, n in ((cmd_buf, n_cmd), (pl_buf, n_pl), (ci_buf, n_ci), (co_buf, n_co),
+                   (pi_buf, n_pi)):
+        if n:
+            views.append((slice(j, j + n), np.ctypeslib.as_array(buf)))
+        j += n
     ctrl_from = [source[src] for src in ctrl_src]
     plant_from = [source[src] for src in plant_src]
     fm_c, fm_p, fm_k = ctrl.fmu, plant.fmu, command.fmu
     c_c, c_p, c_k = fm_c.component, fm_p.component, fm_k.component
-    get_c, get_p, get_k = fm_c.fmi2GetReal, fm_p.fmi2GetReal, fm_k.fmi2GetReal
-    set_c, set_p = fm_c.fmi2SetReal, fm_p.fmi2SetReal
+    # the binaries' own functions (fmpy set their argtypes; its Python wrappers cost about
+    # 5 us a call): every status is checked below
+    get_c, get_p, get_k = fm_c.dll.fmi2GetReal, fm_p.dll.fmi2GetReal, fm_k.dll.fmi2GetReal
+    set_c, set_p = fm_c.dll.fmi2SetReal, fm_p.dll.fmi2SetReal
     # the binaries' own doStep (fmpy's wrapper raises on fmi2Discard, which the plant
     # returns when the closed loop diverged)
     steppers = ((command, fm_k.dll.fmi2DoStep, c_k), (ctrl, fm_c.dll.fmi2DoStep, c_c),
@@ -293,12 +302,10 @@ def _loop(ssd: SystemDescription, slaves: dict[str, _Slave], params: dict[str, d
                 pi_buf[i] = buf[j]
             stage, who = "setReal", plant
             check(set_p(c_p, pi_vr, n_pi, pi_buf), plant, stage, t)
-            out[k, 0] = t
-            j = 1
-            for buf, n in ((cmd_buf, n_cmd), (pl_buf, n_pl), (ci_buf, n_ci), (co_buf, n_co),
-                           (pi_buf, n_pi)):
-                out[k, j : j + n] = buf[:n]
-                j += n
+            row = out[k]
+            row[0] = t
+            for sl, view in views:
+                row[sl] = view
             if k == N:
                 break
             stage = "doStep"

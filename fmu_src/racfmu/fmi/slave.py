@@ -230,7 +230,15 @@ class AdapterSlave(Fmi2Slave):
     def register(self, interface: Interface) -> None:
         """Register every variable of ``interface``, in its order (value reference = row)."""
         self.interface = interface
-        for v in interface.variables:
+        #: value reference of each Real -> (is an output, its index in out_vals, or its name)
+        self._real: dict[int, tuple[bool, int | str]] = {}
+        n_out = 0
+        for vr, v in enumerate(interface.variables):
+            if v.type == "Real" and v.causality == "output":
+                self._real[vr] = (True, n_out)
+                n_out += 1
+            elif v.type == "Real":
+                self._real[vr] = (False, v.name)
             causality = getattr(Fmi2Causality, v.causality)
             if v.causality == "output":
                 getter = _OutputGetter(self, len(self.out_names))
@@ -367,40 +375,57 @@ class AdapterSlave(Fmi2Slave):
             self.log(f"{self.instance_name}: doStep: communicationStepSize expected > 0, "
                      f"got {step_size}", Fmi2Status.error)
             return False
-        bad = self.check_inputs(self.inputs)
-        if bad is not None:
+        vals = self.values
+        if not math.isfinite(sum(map(vals.__getitem__, self.inputs))):
             # state left unchanged; the master may fix the input and retry
-            self.log(f"{self.instance_name}: doStep at t = {current_time:.16g}: {bad}",
-                     Fmi2Status.error)
+            self.log(f"{self.instance_name}: doStep at t = {current_time:.16g}: "
+                     f"{self.check_inputs(self.inputs)}", Fmi2Status.error)
             return False
-
-        def step() -> bool:
-            saved = self.internal_state()
+        saved = self.internal_state()
+        try:
             self.advance(current_time, step_size)
             new = self.internal_state()
-            bad = [] if math.isfinite(sum(new)) else [x for x in new if not math.isfinite(x)]
-            if bad:
+            if not math.isfinite(sum(new)):
+                bad = next(x for x in new if not math.isfinite(x))
                 self.restore_internal_state(saved)
                 raise ParameterError(
                     f"the state would not stay finite over [{current_time:.16g}, "
-                    f"{current_time + step_size:.16g}] s (got {bad[0]}); state unchanged")
-            self.steps += 1
-            self.stale = True
-            return True
-
-        try:
-            return bool(self.guarded(lambda: f"doStep at t = {current_time:.16g}", step,
-                                     remember=False))
+                    f"{current_time + step_size:.16g}] s (got {bad}); state unchanged")
         except Diverged as exc:
             # a result, not an error: the master ends the run and reports the time
+            self.restore_internal_state(saved)
             self.log(f"{self.instance_name}: {exc}", Fmi2Status.warning)
             return False
+        except Exception as exc:  # noqa: BLE001 - nothing may reach pythonfmu's C layer
+            self.restore_internal_state(saved)
+            what = exc if isinstance(exc, RacfmuError) else f"internal error {exc!r}"
+            return self.fail(f"{self.instance_name}: doStep at t = {current_time:.16g}: "
+                             f"{what}", remember=False)
+        self.steps += 1
+        self.stale = True
+        return True
 
     def set_real(self, vrs: list[int], values: list[float]) -> None:
-        self.guarded("setReal", lambda: super(AdapterSlave, self).set_real(vrs, values),
-                     remember=False)
+        def put() -> None:
+            real, vals = self._real, self.values
+            for vr, value in zip(vrs, values, strict=True):
+                is_out, key = real[vr]  # KeyError: not a Real (the binary checks first)
+                if is_out:
+                    self.out_vals[key] = float(value)
+                else:
+                    vals[key] = value
+
+        self.guarded("setReal", put, remember=False)
         if self.configured and self.error is None:
             self.stale = True  # u is direct feedthrough: recomputed when next read
+
+    def get_real(self, vrs: list[int]) -> list[float]:
+        """The Reals of ``vrs`` (outputs recomputed first when stale), without pythonfmu's
+        per-variable getter calls: the per-step path of a master that records many outputs."""
+        if self.stale:
+            self.output(0)
+        real, vals, outs = self._real, self.values, self.out_vals
+        return [outs[key] if is_out else vals[key] for is_out, key in map(real.__getitem__, vrs)]
 
     def _get_fmu_state(self) -> dict[str, Any]:
         if self.stale:

@@ -12,7 +12,8 @@ deflection (rad)::
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, field
 
 from racfmu.errors import ParameterError
 from racfmu.runtime.common import (
@@ -60,6 +61,9 @@ class PlantConfig:
     d_scale: float
     max_step: float
     tau_act: float = 0.0
+    #: the per-step functions built from these numbers (see :func:`_kernel`)
+    kernel: dict[str, Callable[..., Vec]] = field(default_factory=dict, compare=False,
+                                                  repr=False)
 
     @property
     def n_p(self) -> int:
@@ -107,17 +111,43 @@ def initial_state(cfg: PlantConfig, xp0: Vec) -> Vec:
     return tuple(xp0) + ((0.0,) if cfg.tau_act > 0 else ())
 
 
+def _kernel(cfg: PlantConfig) -> dict[str, Callable[..., Vec]]:
+    """d_p(t) and the right-hand side of eq. 32 as closures over the configuration's numbers
+    (built once per configuration: the per-step path reads no attribute and no tuple)."""
+    k = cfg.kernel
+    if k:
+        return k
+    funcs = {"cos": math.cos, "sin": math.sin}
+    comps = tuple((cfg.d_scale * amp, omega, funcs.get(kind))
+                  for kind, amp, omega in cfg.disturbance)
+    (d1a, d1w, d1f), (d2a, d2w, d2f), (d3a, d3w, d3f) = comps
+
+    def dist(t: float) -> Vec:
+        return (d1a * d1f(d1w * t) if d1f else d1a, d2a * d2f(d2w * t) if d2f else d2a,
+                d3a * d3f(d3w * t) if d3f else d3a)
+
+    terms = tuple((c, i, p) for c, (i, p) in zip(cfg.theta_p, cfg.regressor, strict=True))
+    (a11, a12, a13), (a21, a22, a23), (a31, a32, a33) = cfg.Ap
+    b1, b2, b3 = cfg.Bp
+
+    def rhs(lu: float, x1: float, x2: float, x3: float, d: Vec) -> Vec:
+        """eq. 32 for the three states, with Lambda u (or Lambda delta) given as ``lu``."""
+        x = (x1, x2, x3)
+        acc = 0.0
+        for c, i, p in terms:
+            acc += c * x[i] ** p
+        v = lu + acc
+        return (a11 * x1 + a12 * x2 + a13 * x3 + b1 * v + d[0],
+                a21 * x1 + a22 * x2 + a23 * x3 + b2 * v + d[1],
+                a31 * x1 + a32 * x2 + a33 * x3 + b3 * v + d[2])
+
+    k.update(dist=dist, rhs=rhs)
+    return k
+
+
 def disturbance(cfg: PlantConfig, t: float) -> Vec:
     """d_p(t) scaled by d_scale (eq. 34: [0.02 cos 10t, 0.01 sin 5t, 0.05])."""
-    out = []
-    for kind, amp, omega in cfg.disturbance:
-        if kind == "cos":
-            out.append(cfg.d_scale * amp * math.cos(omega * t))
-        elif kind == "sin":
-            out.append(cfg.d_scale * amp * math.sin(omega * t))
-        else:
-            out.append(cfg.d_scale * amp)
-    return tuple(out)
+    return _kernel(cfg)["dist"](t)
 
 
 def derivatives(cfg: PlantConfig, t: float, xp: Vec, u: float) -> Vec:
@@ -130,36 +160,18 @@ def derivatives(cfg: PlantConfig, t: float, xp: Vec, u: float) -> Vec:
     """
     tau = cfg.tau_act
     delta = xp[3] if tau > 0 else u
-    d = disturbance(cfg, t)
-    dx = _rhs(cfg.Ap, cfg.Bp, cfg.Lambda * delta, _terms(cfg), xp[0], xp[1], xp[2], d)
+    k = _kernel(cfg)
+    dx = k["rhs"](cfg.Lambda * delta, xp[0], xp[1], xp[2], k["dist"](t))
     return dx + ((u - delta) / tau,) if tau > 0 else dx
-
-
-def _terms(cfg: PlantConfig) -> tuple[tuple[float, int, int], ...]:
-    """theta_p^T Theta(x_p) as (weight, state index, power) terms (eq. 32)."""
-    return tuple((c, i, p) for c, (i, p) in zip(cfg.theta_p, cfg.regressor, strict=True))
-
-
-def _rhs(A: tuple[Vec, ...], B: Vec, lu: float, terms: tuple[tuple[float, int, int], ...],
-         x1: float, x2: float, x3: float, d: Vec) -> Vec:
-    """eq. 32 for the three states, with Lambda u (or Lambda delta) given as ``lu``."""
-    x = (x1, x2, x3)
-    acc = 0.0
-    for c, i, p in terms:
-        acc += c * x[i] ** p
-    v = lu + acc
-    (a11, a12, a13), (a21, a22, a23), (a31, a32, a33) = A
-    return (a11 * x1 + a12 * x2 + a13 * x3 + B[0] * v + d[0],
-            a21 * x1 + a22 * x2 + a23 * x3 + B[1] * v + d[1],
-            a31 * x1 + a32 * x2 + a33 * x3 + B[2] * v + d[2])
 
 
 def step(cfg: PlantConfig, t: float, xp: Vec, u: float, h: float) -> Vec:
     """Integrate eq. 32 over [t, t + h] with u held (classical RK4, equal substeps of at
     most ``max_step``; d_p is evaluated once per distinct stage time)."""
     m = substeps(h, cfg.max_step)
-    A, B, lam, tau = cfg.Ap, cfg.Bp, cfg.Lambda, cfg.tau_act
-    terms = _terms(cfg)
+    lam, tau = cfg.Lambda, cfg.tau_act
+    k = _kernel(cfg)
+    rhs, dist = k["rhs"], k["dist"]
     act = tau > 0
     x1, x2, x3 = xp[0], xp[1], xp[2]
     dl = xp[3] if act else u  # the deflection acting on the aircraft
@@ -168,25 +180,28 @@ def step(cfg: PlantConfig, t: float, xp: Vec, u: float, h: float) -> Vec:
     s6 = dt / 6.0
     for i in range(m):
         ti = t + i * dt
-        d0, dm, d1 = disturbance(cfg, ti), disturbance(cfg, ti + hd), disturbance(cfg, ti + dt)
-        k11, k12, k13 = _rhs(A, B, lam * dl, terms, x1, x2, x3, d0)
-        k14 = (u - dl) / tau if act else 0.0
-        y4 = dl + hd * k14
-        k21, k22, k23 = _rhs(A, B, lam * y4, terms, x1 + hd * k11, x2 + hd * k12,
-                             x3 + hd * k13, dm)
-        k24 = (u - y4) / tau if act else 0.0
-        y4 = dl + hd * k24
-        k31, k32, k33 = _rhs(A, B, lam * y4, terms, x1 + hd * k21, x2 + hd * k22,
-                             x3 + hd * k23, dm)
-        k34 = (u - y4) / tau if act else 0.0
-        y4 = dl + dt * k34
-        k41, k42, k43 = _rhs(A, B, lam * y4, terms, x1 + dt * k31, x2 + dt * k32,
-                             x3 + dt * k33, d1)
+        dm = dist(ti + hd)
+        k11, k12, k13 = rhs(lam * dl, x1, x2, x3, dist(ti))
+        if act:
+            k14 = (u - dl) / tau
+            y4 = dl + hd * k14
+            k21, k22, k23 = rhs(lam * y4, x1 + hd * k11, x2 + hd * k12, x3 + hd * k13, dm)
+            k24 = (u - y4) / tau
+            y4 = dl + hd * k24
+            k31, k32, k33 = rhs(lam * y4, x1 + hd * k21, x2 + hd * k22, x3 + hd * k23, dm)
+            k34 = (u - y4) / tau
+            y4 = dl + dt * k34
+            k41, k42, k43 = rhs(lam * y4, x1 + dt * k31, x2 + dt * k32, x3 + dt * k33,
+                                dist(ti + dt))
+            dl = dl + s6 * (k14 + 2.0 * k24 + 2.0 * k34 + (u - y4) / tau)
+        else:
+            lu = lam * u
+            k21, k22, k23 = rhs(lu, x1 + hd * k11, x2 + hd * k12, x3 + hd * k13, dm)
+            k31, k32, k33 = rhs(lu, x1 + hd * k21, x2 + hd * k22, x3 + hd * k23, dm)
+            k41, k42, k43 = rhs(lu, x1 + dt * k31, x2 + dt * k32, x3 + dt * k33, dist(ti + dt))
         x1 = x1 + s6 * (k11 + 2.0 * k21 + 2.0 * k31 + k41)
         x2 = x2 + s6 * (k12 + 2.0 * k22 + 2.0 * k32 + k42)
         x3 = x3 + s6 * (k13 + 2.0 * k23 + 2.0 * k33 + k43)
-        if act:
-            dl = dl + s6 * (k14 + 2.0 * k24 + 2.0 * k34 + (u - y4) / tau)
     return (x1, x2, x3, dl) if act else (x1, x2, x3)
 
 

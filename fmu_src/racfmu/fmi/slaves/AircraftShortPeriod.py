@@ -58,7 +58,8 @@ class AircraftShortPeriod(AdapterSlave):
             xp = plant.step(self.cfg, t, self.xp, self.values["u"], h)
         except OverflowError:
             xp = (math.inf,)
-        if not all(abs(x) <= plant.DIVERGENCE_BOUND for x in xp):
+        # (max may pass over a nan: the sum does not)
+        if not (max(map(abs, xp)) <= plant.DIVERGENCE_BOUND and math.isfinite(sum(xp))):
             raise Diverged(
                 f"diverged at t = {t + h:.6g} s: |x_p| left {plant.DIVERGENCE_BOUND:g} during "
                 f"[{t:.6g}, {t + h:.6g}] s (last alpha = {self.xp[0]:.3g} rad); the state "
