@@ -3,7 +3,9 @@ continuous-time solution of the closed loop."""
 
 from __future__ import annotations
 
+import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -408,3 +410,37 @@ def test_controller_step_is_the_exact_solution(ctrl, mode):
     assert len(cfg.maps) == 2  # one exponential per step size, reused afterwards
 
 
+
+
+GOLDEN = Path(__file__).parent / "data" / "paper_law_golden.json"
+
+
+def _golden_runs(model) -> dict:
+    """The paper's law in every mode, 10 s at 1 ms, Lambda 0.8, rho 10: every signal at
+    every 200th step as exact hex floats."""
+    p, d = model.plant, model.design
+    out = {}
+    for mode in (core.BASELINE, core.MRAC, core.ROBUST, core.CRM):
+        cfg = core.make_controller(Ap=p.Ap, Bp=p.Bp, Cp=p.Cp, Kx=d.Kx_paper, Krc=d.Krc_paper,
+                                   rho_lambda=10.0, rho_theta=10.0, mode=mode,
+                                   crm_gain=5.0 if mode == core.CRM else 0.0)
+        setup = simulate.LoopSetup(cfg, plant.plant_from_model(p, Lambda=0.8),
+                                   command.make_command())
+        rec = simulate.run(setup, 10.0, 1e-3)
+        out[core.MODE_NAMES[mode]] = {name: [float(v).hex() for v in rec[name][::200]]
+                                      for name in rec.dtype.names}
+    return out
+
+
+def test_default_runs_are_bit_identical_to_the_paper_law(model, write_regression_data):
+    """Defaults change nothing (issue 10): the runtime with every robustness option at its
+    default gives, bit for bit, the runs recorded before the options existed (the paper's
+    law alone; rewrite with --write-regression-data only on purpose)."""
+    got = _golden_runs(model)
+    if write_regression_data:
+        GOLDEN.write_text(json.dumps(got, indent=0, sort_keys=True) + "\n")
+        pytest.skip("golden runs written")
+    ref = json.loads(GOLDEN.read_text())
+    for mode, signals in ref.items():
+        for name, values in signals.items():
+            assert got[mode][name] == values, (mode, name)

@@ -244,13 +244,13 @@ class StepMap:
     """The exact solution of the controller's ODE over one step h with r, x_p held.
 
     With z = [x_m(t) (n), x(t) (n), r, c], c = r - C_p x_p (so x_e' = c and x(t + tau) =
-    x(t) + c tau e_n), ``M @ z`` gives [x_m(t + h) (n), W_0, W_1]: x_m by eq. 5 (in mode 3
-    with the CRM feedback), W_0 = int_0^h w dtau and W_1 = int_0^h tau w dtau of
-    w = e^T P B (eq. 10, 14).
+    x(t) + c tau e_n), the dot products of ``rows`` with z give [x_m(t + h) (n), W_0, W_1]:
+    x_m by eq. 5 (in mode 3 with the CRM feedback), W_0 = int_0^h w dtau and
+    W_1 = int_0^h tau w dtau of w = e^T P B (eq. 10, 14).
     """
 
     h: float
-    M: np.ndarray
+    rows: tuple[Vec, ...]
 
 
 def step_map(cfg: ControllerConfig, h: float) -> StepMap:
@@ -281,7 +281,8 @@ def step_map(cfg: ControllerConfig, h: float) -> StepMap:
     F[i0, :n] = -np.array(cfg.PB)
     F[ij, i0] = 1.0
     E = linear.expm(F * h)[:, : ic + 1]
-    m = StepMap(h=h, M=np.vstack([E[:n], E[i0], h * E[i0] - E[ij]]))
+    rows = np.vstack([E[:n], E[i0], h * E[i0] - E[ij]])
+    m = StepMap(h=h, rows=tuple(tuple(float(a) for a in r) for r in rows))
     if len(cfg.maps) >= 8:  # a master that varies h: keep the cache small
         cfg.maps.clear()
     cfg.maps[h] = m
@@ -307,7 +308,9 @@ def step(cfg: ControllerConfig, state: Vec, r: float, xp: Vec, h: float) -> Vec:
     xe = state[0]
     c = r - sum(map(mul, cfg.Cp, xp))
     z = (*state[1 : 1 + n], *xp, xe, r, c)
-    *xm, w0, w1 = m.M.dot(z).tolist()
+    # plain float arithmetic, not BLAS: the same bits on every machine (BLAS kernels differ
+    # by CPU in their summation order and use of FMA)
+    *xm, w0, w1 = [sum(map(mul, row, z)) for row in m.rows]
     if cfg.mode == BASELINE:
         return (xe + c * h, *xm, *state[1 + n :])
     gl = -cfg.rho_lambda * w0
