@@ -402,17 +402,22 @@ def test_bad_ssv_value_and_out_paths(built, tmp_path):
 def test_every_parameter_nan_inf_and_out_of_range_is_refused(built, name):
     """Every parameter of every FMU, straight from its modelDescription: NaN and +-Inf,
     and for a declared min/max a value beyond it (a wrong sign where min is 0), each give
-    fmi2Error naming the variable; the start value stays and initialization still works."""
+    fmi2Error naming the variable; the start value stays and initialization still works.
+    +inf is a value only where the declared max is INF ("no limit", "never"): accepted
+    there."""
     inst = Instance(built / f"{name}.fmu")
     params = [v for v in inst.md.modelVariables if v.causality == "parameter"]
     checked = 0
     for v in params:
         bad: list[float] = []
+        inf_ok = v.max is not None and float(v.max) == float("inf")
         if v.type == "Real":
-            bad += [float("nan"), float("inf"), -float("inf")]
+            bad += [float("nan"), -float("inf")] + ([] if inf_ok else [float("inf")])
+        if inf_ok:
+            assert _status(inst.fmu.setReal, [v.valueReference], [float("inf")]) == 0, v.name
         if v.min is not None:
             bad.append(float(v.min) - max(1.0, abs(float(v.min))))
-        if v.max is not None:
+        if v.max is not None and not inf_ok:
             bad.append(float(v.max) + max(1.0, abs(float(v.max))))
         for x in bad:
             n = len(inst.log)
@@ -421,7 +426,7 @@ def test_every_parameter_nan_inf_and_out_of_range_is_refused(built, name):
             assert _status(setter, [v.valueReference], [value]) == 3, (v.name, x)
             assert any(f": {v.name}: expected" in m for _, m in inst.log[n:]), (v.name, x)
             checked += 1
-    assert checked >= 3 * sum(v.type == "Real" for v in params)
+    assert checked >= 2 * sum(v.type == "Real" for v in params)
     inst.init()  # nothing refused was applied
     inst.close()
 

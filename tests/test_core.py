@@ -346,17 +346,22 @@ def test_make_plant_is_the_three_state_short_period_model():
 def test_plant_step_is_rk4_of_eq32(model):
     """plant.step is the classical RK4 of eq. 32: written here once more, independently, as
     numpy stages (with the nonlinear regressor and the time-varying d_p of eq. 34 and the
-    actuator), it agrees to rounding for one and for three substeps."""
-    p = model.plant
+    actuator), it agrees to rounding for one and for three substeps. The matrices have no
+    zero entry and every disturbance component varies (the GTM's theta column and its
+    constant d_3 would hide a wrong term)."""
+    rng = np.random.default_rng(5)
+    A, B, th = rng.normal(size=(3, 3)), rng.normal(size=3), np.array([0.1, 0.2])
+    dist = (("sin", 0.03, 4.0), ("cos", 0.02, 10.0), ("cos", 0.05, 2.0))
     for tau in (0.0, 0.05):
-        cfg = plant.plant_from_model(p, Lambda=0.7, tau_act=tau, max_step=1e-3)
-        A, B, th = np.array(p.Ap), np.array(p.Bp), np.array([0.1, 0.2])
+        cfg = plant.make_plant(Ap=A, Bp=B, Lambda=0.7, theta_p=th, regressor=((0, 2), (0, 3)),
+                               disturbance=dist, tau_act=tau, max_step=1e-3)
 
         def f(t, x, u, tau=tau, A=A, B=B, th=th):
             dl = x[3] if tau else u
             a = x[0]
             v = 0.7 * dl + th @ np.array([a ** 2, a ** 3])
-            d = np.array([0.02 * math.cos(10 * t), 0.01 * math.sin(5 * t), 0.05])
+            d = np.array([0.03 * math.sin(4 * t), 0.02 * math.cos(10 * t),
+                          0.05 * math.cos(2 * t)])
             dx = A @ x[:3] + B * v + d
             return np.append(dx, (u - dl) / tau) if tau else dx
 

@@ -87,6 +87,20 @@ INIT_CASES = {
     ("AircraftShortPeriod", "Lambda"): ({"Lambda": 0.0}, "Lambda: expected > 0, got 0"),
     ("PitchCommand", "omega"): ({"omega": 0.0}, "omega: expected > 0, got 0"),
     ("PitchCommand", "width"): ({"signal": 2, "width": 0.0}, "width: expected > 0, got 0"),
+    ("RobustAdaptiveController", "lambda_hat_max"): ({"lambda_hat_max": 0.0},
+                                                      "lambda_hat_max: expected > 0, got 0"),
+    ("RobustAdaptiveController", "theta_hat_max"): ({"theta_hat_max": 0.0},
+                                                     "theta_hat_max: expected > 0, got 0"),
+    ("RobustAdaptiveController", "projection_eps"): (
+        {"projection_eps": 0.0}, "projection_eps: expected a value in (0, 1], got 0"),
+    ("RobustAdaptiveController", "u_max"): ({"u_max": 0.0}, "u_max: expected > 0"),
+    ("RobustAdaptiveController", "u_rate_max"): ({"u_rate_max": 0.0},
+                                                  "u_rate_max: expected > 0"),
+    ("AircraftShortPeriod", "Lambda_fail"): ({"Lambda_fail": 0.0},
+                                             "Lambda_fail: expected > 0, got 0"),
+    ("AircraftShortPeriod", "u_limit"): ({"u_limit": 0.0}, "u_limit: expected > 0"),
+    ("AircraftShortPeriod", "u_rate_limit"): ({"u_rate_limit": 0.0},
+                                              "u_rate_limit: expected > 0"),
 }
 
 
@@ -126,7 +140,7 @@ def test_declared_ranges_are_enforced_at_set(built, name):
     for v in table.variables:
         for key, sign in (("min", -1), ("max", 1)):
             bound = getattr(v, key)
-            if bound is None:
+            if bound is None or bound == float("inf"):  # (+inf: "none", accepted)
                 continue
             bad = bound + sign * (1 if v.type == "Integer" else max(1e-3, abs(bound) * 1e-3))
             n_errors = sum(1 for s, _ in inst.log if s == 3)

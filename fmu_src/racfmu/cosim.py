@@ -38,7 +38,7 @@ logger = logging.getLogger(__name__)
 DIAGNOSTICS = (
     "u_bl", "u_ad", "u_rc", "xe", "xm[1]", "xm[2]", "xm[3]", "xm[4]",
     "e[1]", "e[2]", "e[3]", "e[4]", "lambda_hat[1]", "lambda_hat[2]", "lambda_hat[3]",
-    "lambda_hat[4]", "theta_hat[1]", "theta_hat[2]",
+    "lambda_hat[4]", "theta_hat[1]", "theta_hat[2]", "u_unlimited",
 )
 
 MODES = {name: code for code, name in MODE_NAMES.items()}

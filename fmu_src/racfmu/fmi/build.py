@@ -70,6 +70,14 @@ def _unit_definitions(units: set[str]) -> ET.Element:
     return root
 
 
+def xml_double(x: float) -> str:
+    """``x`` as an xs:double: the shortest exact repr, or INF / -INF."""
+    x = float(x)
+    if math.isinf(x):
+        return "INF" if x > 0 else "-INF"
+    return repr(x)
+
+
 def complete_model_description(
     xml_text: bytes, units: dict[str, str], dependencies: dict[str, list[str]],
     bounds: dict[str, tuple[float | None, float | None]] | None = None,
@@ -92,14 +100,14 @@ def complete_model_description(
                 raise RacfmuError(f"variable {name} has no declared unit")
             real.set("unit", units[name])
             if starts and name in starts and real.get("start") is not None:
-                real.set("start", repr(starts[name]))
+                real.set("start", xml_double(starts[name]))
             if units[name] in _DISPLAY:
                 real.set("displayUnit", _DISPLAY[units[name]][0])
         kind = next(iter(sv))
         lim = (bounds or {}).get(sv.get("name"), (None, None))
         for key, v in zip(("min", "max"), lim, strict=True):
             if v is not None:
-                kind.set(key, str(int(v)) if kind.tag == "Integer" else repr(float(v)))
+                kind.set(key, str(int(v)) if kind.tag == "Integer" else xml_double(v))
     pos = list(root).index(root.find("CoSimulation")) + 1
     root.insert(pos, _unit_definitions(set(units.values())))
     if experiment is not None:  # (start, stop, step) of the SSD: the one default run

@@ -19,6 +19,7 @@ issue 8 generate their modelDescription from the same tables.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -122,8 +123,11 @@ class Var:
 
     @property
     def variability(self) -> str:
-        """``fixed`` for parameters (set before initialization only), else ``continuous``."""
-        return "fixed" if self.causality == "parameter" else "continuous"
+        """``fixed`` for parameters (set before initialization only), ``discrete`` for the
+        other Booleans and Integers, else ``continuous``."""
+        if self.causality == "parameter":
+            return "fixed"
+        return "continuous" if self.type == "Real" else "discrete"
 
     @property
     def base(self) -> str:
@@ -242,6 +246,10 @@ def controller(states: tuple[str, ...], regressor: tuple[tuple[int, int], ...],
     v += [Var(name, "output", unit=u, depends=(),
               description="adaptive parameter theta_hat (eq. 10)")
           for name, u in zip(matrix_names("theta_hat", len(regressor)), thetas, strict=True)]
+    v += [Var("u_unlimited", "output", unit="rad", depends=st,
+              description="u_bl + u_ad + u_rc before the limits u_max, u_rate_max"),
+          Var("limited", "output", "Boolean", start=False, depends=st,
+              description="true while a limit makes u differ from u_unlimited")]
     v.append(Var("mode", "parameter", "Integer", start=2, min=0, max=3,
                   description="0 baseline, 1 MRAC, 2 robust MRAC (the paper's), 3 CRM"))
     v += _plant_matrices(design["Ap"], design["Bp"], "nominal plant ", "design")
@@ -273,7 +281,32 @@ def controller(states: tuple[str, ...], regressor: tuple[tuple[int, int], ...],
           Var("rho_theta", "parameter", start=float(rho_theta), unit="1", min=0.0,
               origin="model", description="adaptation gain of theta_hat (eq. 10)"),
           Var("crm_gain", "parameter", start=0.0, unit="1/s", min=0.0,
-              description="CRM feedback l: xm' = Am xm + Br r + l (x - xm) in mode 3")]
+              description="CRM feedback l: xm' = Am xm + Br r + l (x - xm) in mode 3"),
+          # beyond the paper (issue 10): robustness modifications and limits of u
+          Var("projection", "parameter", "Boolean", start=False,
+              description="projection operator on lambda_hat and theta_hat (Lavretsky & Wise): "
+              "|v| <= v_max sqrt(1 + projection_eps) at every communication point"),
+          Var("lambda_hat_max", "parameter", start=10.0, unit="1", min=0.0,
+              check=f"> 0, {INIT}", description="projection bound of |lambda_hat|"),
+          Var("theta_hat_max", "parameter", start=10.0, unit="1", min=0.0,
+              check=f"> 0, {INIT}", description="projection bound of |theta_hat|"),
+          Var("projection_eps", "parameter", start=0.1, unit="1", min=0.0, max=1.0,
+              check=f"> 0, {INIT}", description="projection tolerance eps, 0 < eps <= 1"),
+          Var("sigma_mod", "parameter", start=0.0, unit="1", min=0.0,
+              description="sigma-modification: adds -rho sigma_mod v to each estimate's rate"),
+          Var("e_mod", "parameter", start=0.0, unit="1", min=0.0,
+              description="e-modification: adds -rho e_mod |e^T P B| v to each estimate's "
+              "rate"),
+          Var("dead_zone", "parameter", start=0.0, unit="1", min=0.0,
+              description="no adaptation while |e| <= dead_zone"),
+          Var("u_max", "parameter", start=math.inf, unit="rad", min=0.0, max=math.inf,
+              check=f"> 0 (inf: no limit), {INIT}", description="limit of |u|"),
+          Var("u_rate_max", "parameter", start=math.inf, unit="rad/s", min=0.0, max=math.inf,
+              check=f"> 0 (inf: no limit), {INIT}",
+              description="limit of |u(t_k) - u(t_k-1)| / (t_k - t_k-1)"),
+          Var("anti_windup", "parameter", "Boolean", start=True,
+              description="while u is limited: conditional integration of xe and "
+              "pseudo-control hedging of the reference model (xm' gets -B (u_unlimited - u))")]
     return Interface(
         model="RobustAdaptiveController",
         description="Robust adaptive pitch controller: LQR-PI + MRAC + H-inf compensator",
@@ -326,7 +359,28 @@ def plant(states: tuple[str, ...], regressor: tuple[tuple[int, int], ...], Ap: A
           Var("tau_act", "parameter", start=0.0, unit="s", min=0.0,
               description="first-order actuator time constant (not in the paper; 0 = none)"),
           Var("delta_e", "output", unit="rad", depends=("u",),
-              description="elevator deflection acting on the plant (= u without actuator)")]
+              description="elevator deflection acting on the plant (= u without actuator "
+              "or limits)"),
+          # beyond the paper (issue 10): in-flight failure, actuator limits, sensor noise
+          Var("t_fail", "parameter", start=math.inf, unit="s", max=math.inf,
+              description="from the first communication point at or after t_fail, Lambda "
+              "and theta_p are Lambda_fail and theta_p_fail (inf: never)"),
+          Var("Lambda_fail", "parameter", start=float(Lambda), unit="1", origin="model",
+              check=f"> 0, {INIT}", description="Lambda after the failure")]
+    v += [Var(f"theta_p_fail[{k + 1}]", "parameter", start=float(c), unit=u, origin="model",
+              description="theta_p after the failure")
+          for k, (c, u) in enumerate(zip(theta_p, _theta_units(regressor), strict=True))]
+    v += [Var("u_limit", "parameter", start=math.inf, unit="rad", min=0.0, max=math.inf,
+              check=f"> 0 (inf: none), {INIT}", description="actuator deflection limit"),
+          Var("u_rate_limit", "parameter", start=math.inf, unit="rad/s", min=0.0,
+              max=math.inf, check=f"> 0 (inf: none), {INIT}",
+              description="actuator rate limit between communication points")]
+    v += [Var(f"noise_std[{i + 1}]", "parameter", start=0.0, unit=u, min=0.0,
+              description=f"standard deviation of the sensor noise on {s}")
+          for i, (s, u) in enumerate(zip(states, _state_units(n_p), strict=True))]
+    v.append(Var("noise_seed", "parameter", "Integer", start=0, min=0, max=2**31 - 1,
+                  description="seed of the sensor noise (a function of the seed and the "
+                  "communication point)"))
     return Interface(
         model="AircraftShortPeriod",
         description="NASA GTM short-period dynamics, Mach 0.8, 30,000 ft, with uncertainties",

@@ -12,6 +12,7 @@ are exactly the interface the FMU declares.
 from __future__ import annotations
 
 import json
+import math
 import shutil
 import subprocess
 import sys
@@ -56,7 +57,12 @@ def model_header(md_xml: bytes) -> str:
         bounds = []
         for key in ("min", "max"):
             v = kind.get(key)
-            bounds.append(("1", repr(float(v))) if v is not None else ("0", "0.0"))
+            if v is None:
+                bounds.append(("0", "0.0"))
+            else:
+                x = float(v)
+                bounds.append(("1", repr(x) if math.isfinite(x) else
+                               ("INFINITY" if x > 0 else "-INFINITY")))
         causality = sv.get("causality", "local")
         start_settable = causality not in ("parameter", "input") and sv.get("initial") in (
             "exact", "approx")

@@ -236,14 +236,20 @@ class AdapterSlave(Fmi2Slave):
         for vr, v in enumerate(interface.variables):
             if v.type == "Real" and v.causality == "output":
                 self._real[vr] = (True, n_out)
-                n_out += 1
             elif v.type == "Real":
                 self._real[vr] = (False, v.name)
+            n_out += v.causality == "output"
             causality = getattr(Fmi2Causality, v.causality)
             if v.causality == "output":
                 getter = _OutputGetter(self, len(self.out_names))
                 self.out_names.append(v.name)
                 self.out_vals.append(float(v.start))
+                if v.type == "Boolean":  # (held as 0.0 / 1.0 among the outputs)
+                    self.register_variable(Boolean(
+                        v.name, causality=causality, initial=Fmi2Initial.exact,
+                        description=v.description, variability=Fmi2Variability.discrete,
+                        getter=getter, setter=getter.set))
+                    continue
                 self.register_variable(Real(
                     v.name, causality=causality, initial=Fmi2Initial.exact,
                     description=v.description, variability=Fmi2Variability.continuous,
@@ -481,8 +487,10 @@ class AdapterSlave(Fmi2Slave):
         if state["configured"] and expected is not None and len(internal) != expected:
             raise ParameterError(f"FMU state: internal state: expected {expected} numbers, "
                                  f"got {len(internal)}")
+        inf_ok = {v.name for v in self.interface.variables if v.max == math.inf}
         for name, v in [*values.items(), *outputs.items(), *enumerate(internal)]:
-            if isinstance(v, float) and not math.isfinite(v):
+            if isinstance(v, float) and not math.isfinite(v) and not (
+                    v == math.inf and name in inf_ok):  # ("no limit", "never")
                 what = f"internal state [{name}]" if isinstance(name, int) else name
                 raise ParameterError(f"FMU state: {what}: expected a finite number, got {v}")
         return dict(values), {k: float(v) for k, v in outputs.items()}, internal

@@ -36,6 +36,32 @@ def check_scalar(name: str, value: float, *, lo: float | None = None) -> float:
     return x
 
 
+def check_limit(name: str, value: float) -> float:
+    """A limit or a time: a number > 0, where +inf means none ("no limit", "never");
+    nan, 0 and negative values raise ParameterError."""
+    x = float(value)
+    if not x > 0:  # (nan compares false)
+        raise ParameterError(f"{name}: expected > 0 (inf: none), got {x:g}")
+    return x
+
+
+def limit(value: float, bound: float, rate: float, prev: float | None, dt: float) -> float:
+    """``value`` within +-``bound`` and within ``rate`` dt of ``prev`` (the value at the
+    previous communication point, dt ago; None or dt = 0: no rate limit). inf: no limit."""
+    lo, hi = -bound, bound
+    if prev is not None and dt > 0:
+        d = rate * dt
+        lo, hi = max(lo, prev - d), min(hi, prev + d)
+    return min(max(value, lo), hi)
+
+
+def check_flag(name: str, value: object) -> bool:
+    """A Boolean parameter: True, False, 1 or 0; anything else raises ParameterError."""
+    if value in (True, False) and not isinstance(value, float):
+        return bool(value)
+    raise ParameterError(f"{name}: expected true or false, got {value!r}")
+
+
 #: Admissible internal step [s] of the FMUs' integrators (declared as min/max of max_step).
 MAX_STEP_RANGE = (1e-6, 1.0)
 #: The most internal steps one doStep may take: a larger communication step is refused,

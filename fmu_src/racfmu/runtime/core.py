@@ -20,6 +20,7 @@ with n = n_p + 1 and x = [x_p; x_e] (eq. 3).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from operator import mul, sub
 from typing import NamedTuple
@@ -33,7 +34,10 @@ from racfmu.runtime.common import (  # noqa: F401  (re-exported: the step bookke
     MAX_SUBSTEPS,
     Vec,
     check_array,
+    check_flag,
+    check_limit,
     check_scalar,
+    limit,
     regressor_values,
     substeps,
 )
@@ -42,6 +46,82 @@ from racfmu.runtime.common import (  # noqa: F401  (re-exported: the step bookke
 BASELINE, MRAC, ROBUST, CRM = 0, 1, 2, 3
 MODE_NAMES = {BASELINE: "baseline", MRAC: "mrac", ROBUST: "robust", CRM: "crm"}
 
+
+
+@dataclass(frozen=True)
+class AdaptiveMods:
+    """Robustness modifications of the adaptive laws and limits of the command u (beyond the
+    paper; every default leaves the paper's law and an unlimited u).
+
+    Attributes
+    ----------
+    projection : bool
+        Projection operator (Lavretsky & Wise 2013, sec. 11.4) on lambda_hat and theta_hat
+        with f(v) = (|v|^2 - v_max^2) / (eps v_max^2): the update's outward part is scaled
+        down by f between |v| = v_max and v_max sqrt(1 + eps), and |v| never exceeds
+        v_max sqrt(1 + eps) at a communication point.
+    lambda_hat_max, theta_hat_max : float
+        v_max of each (> 0).
+    projection_eps : float
+        eps, in (0, 1].
+    sigma_mod : float
+        sigma-modification: lambda_hat' = ... - rho sigma lambda_hat (>= 0).
+    e_mod : float
+        e-modification: the leakage rate is rho (sigma_mod + e_mod |e^T P B|) (>= 0).
+    dead_zone : float
+        No adaptation while |e| <= dead_zone (>= 0).
+    u_max, u_rate_max : float
+        Limits of the command u [rad] and of its rate between communication points
+        [rad/s] (> 0, inf: none).
+    anti_windup : bool
+        While u is limited: conditional integration of x_e (frozen when integrating would
+        push u further into the limit) and pseudo-control hedging of the reference model
+        (x_m' gets -B (u_unlimited - u)), so that neither x_e nor the adaptation winds up.
+    """
+
+    projection: bool = False
+    lambda_hat_max: float = 10.0
+    theta_hat_max: float = 10.0
+    projection_eps: float = 0.1
+    sigma_mod: float = 0.0
+    e_mod: float = 0.0
+    dead_zone: float = 0.0
+    u_max: float = math.inf
+    u_rate_max: float = math.inf
+    anti_windup: bool = True
+
+    @property
+    def law_modified(self) -> bool:
+        """True when the adaptive law is not the paper's."""
+        return bool(self.projection or self.sigma_mod or self.e_mod or self.dead_zone)
+
+    @property
+    def limited(self) -> bool:
+        """True when u has a limit."""
+        return self.u_max < math.inf or self.u_rate_max < math.inf
+
+
+def make_mods(*, projection: object = False, lambda_hat_max: float = 10.0,
+              theta_hat_max: float = 10.0, projection_eps: float = 0.1,
+              sigma_mod: float = 0.0, e_mod: float = 0.0, dead_zone: float = 0.0,
+              u_max: float = math.inf, u_rate_max: float = math.inf,
+              anti_windup: object = True) -> AdaptiveMods:
+    """Validate the modifications; raises :class:`ParameterError` naming the bad one."""
+    eps = check_scalar("projection_eps", projection_eps)
+    if not 0 < eps <= 1:
+        raise ParameterError(f"projection_eps: expected a value in (0, 1], got {eps:g}")
+    vmax = {}
+    for name, v in (("lambda_hat_max", lambda_hat_max), ("theta_hat_max", theta_hat_max)):
+        vmax[name] = check_scalar(name, v)
+        if not vmax[name] > 0:
+            raise ParameterError(f"{name}: expected > 0, got {vmax[name]:g}")
+    return AdaptiveMods(
+        projection=check_flag("projection", projection), projection_eps=eps, **vmax,
+        sigma_mod=check_scalar("sigma_mod", sigma_mod, lo=0.0),
+        e_mod=check_scalar("e_mod", e_mod, lo=0.0),
+        dead_zone=check_scalar("dead_zone", dead_zone, lo=0.0),
+        u_max=check_limit("u_max", u_max), u_rate_max=check_limit("u_rate_max", u_rate_max),
+        anti_windup=check_flag("anti_windup", anti_windup))
 
 
 @dataclass(frozen=True)
@@ -63,12 +143,17 @@ class ControllerConfig:
     P : tuple of tuple of float, (n, n)
     Br : tuple of float, length n
         Command input of the reference model, [0; 1] (eq. 4/5).
+    B : tuple of float, length n
+        Control input of the augmented plant, [B_p; 0] (eq. 4).
     rho_lambda, rho_theta : float
         Adaptation gains, Gamma = rho I (eq. 10).
     crm_gain : float
         l >= 0 of the closed-loop reference model (mode 3).
     regressor : tuple of (int, int)
         Theta(x) as (state index, power) monomials of the plant states (eq. 32).
+    mods : AdaptiveMods
+        The robustness modifications of the adaptive law and the command limits (not in
+        the paper; the defaults are the paper's law without limits).
     """
 
     mode: int
@@ -79,10 +164,12 @@ class ControllerConfig:
     PB: Vec
     P: tuple[Vec, ...]
     Br: Vec
+    B: Vec
     rho_lambda: float
     rho_theta: float
     crm_gain: float
     regressor: tuple[tuple[int, int], ...]
+    mods: AdaptiveMods = field(default_factory=lambda: AdaptiveMods())
     #: the exact step maps already computed, by step size (see :func:`step_map`)
     maps: dict[float, StepMap] = field(default_factory=dict, compare=False, repr=False)
 
@@ -102,6 +189,7 @@ def make_controller(
     rho_lambda: float, rho_theta: float, mode: int = ROBUST, crm_gain: float = 0.0,
     P: object | None = None, q_P: float = 1.0,
     regressor: tuple[tuple[int, int], ...] = ((0, 2), (0, 3)),
+    mods: AdaptiveMods | None = None,
 ) -> ControllerConfig:
     """Validate parameters and build a :class:`ControllerConfig`.
 
@@ -156,8 +244,8 @@ def make_controller(
     return ControllerConfig(
         mode=int(mode), Cp=tup(Cp_), Am=tuple(tup(r) for r in Am), Kx=tup(Kx_), Krc=tup(Krc_),
         PB=tup(P_ @ aug.B[:, 0]), P=tuple(tup(r) for r in P_), Br=tup(aug.Br[:, 0]),
-        rho_lambda=rl, rho_theta=rt,
-        crm_gain=l, regressor=tuple(regressor),
+        B=tup(aug.B[:, 0]), rho_lambda=rl, rho_theta=rt, crm_gain=l, regressor=tuple(regressor),
+        mods=mods if mods is not None else AdaptiveMods(),
     )
 
 
@@ -167,17 +255,22 @@ def initial_state(cfg: ControllerConfig) -> Vec:
 
 
 class ControlOutput(NamedTuple):
-    """The control signal and its parts at one instant (eq. 6-11)."""
+    """The control signal and its parts at one instant (eq. 6-11), and its limiting."""
 
     u: float
     u_bl: float
     u_ad: float
     u_rc: float
     e: Vec
+    #: u_bl + u_ad + u_rc before the limits of u (equal to u without limits)
+    u_unlimited: float = 0.0
+    #: True when a limit changed u
+    limited: bool = False
 
 
-def control(cfg: ControllerConfig, state: Vec, xp: Vec) -> ControlOutput:
-    r"""Control law u = u_bl + u_ad + u_rc (eq. 6).
+def control(cfg: ControllerConfig, state: Vec, xp: Vec, u_prev: float | None = None,
+            h_prev: float = 0.0) -> ControlOutput:
+    r"""Control law u = u_bl + u_ad + u_rc (eq. 6), then the limits of u.
 
     .. math::
         u_{bl} = K_x^T x \;(7), \quad
@@ -193,6 +286,9 @@ def control(cfg: ControllerConfig, state: Vec, xp: Vec) -> ControlOutput:
         Controller state [x_e, x_m, lambda_hat, theta_hat].
     xp : tuple of float, length n_p
         Measured plant state [alpha (rad), theta (rad), q (rad/s)].
+    u_prev, h_prev : float
+        The command at the previous communication point and the time since then (for
+        ``u_rate_max``; None: none).
     """
     n = cfg.n
     x = (*xp, state[0])
@@ -205,7 +301,11 @@ def control(cfg: ControllerConfig, state: Vec, xp: Vec) -> ControlOutput:
         u_ad = (sum(map(mul, state[1 + n : 1 + 2 * n], x))
                 + sum(map(mul, state[1 + 2 * n :], regressor_values(cfg.regressor, x))))
     u_rc = sum(map(mul, cfg.Krc, e)) if mode == ROBUST else 0.0
-    return ControlOutput(u_bl + u_ad + u_rc, u_bl, u_ad, u_rc, e)
+    u = u_bl + u_ad + u_rc
+    if not cfg.mods.limited:
+        return ControlOutput(u, u_bl, u_ad, u_rc, e, u, False)
+    ul = limit(u, cfg.mods.u_max, cfg.mods.u_rate_max, u_prev, h_prev)
+    return ControlOutput(ul, u_bl, u_ad, u_rc, e, u, ul != u)
 
 
 def derivatives(cfg: ControllerConfig, state: Vec, r: float, xp: Vec) -> Vec:
@@ -289,7 +389,52 @@ def step_map(cfg: ControllerConfig, h: float) -> StepMap:
     return m
 
 
-def step(cfg: ControllerConfig, state: Vec, r: float, xp: Vec, h: float) -> Vec:
+def hedge_map(cfg: ControllerConfig, h: float) -> Vec:
+    """What a unit hedge v_h held over h adds to [x_m(t + h), W_0, W_1]: the reference
+    model with pseudo-control hedging, x_m' = ... - B v_h (anti-windup; cached per h).
+
+    The constant v_h is one more state of the linear ODE of :func:`step_map`, exponentiated
+    on its own so that the paper's map (and its bits) stay as they are.
+    """
+    key = -h  # (step maps are cached under h > 0)
+    m = cfg.maps.get(key)
+    if m is not None:
+        return m.rows[0]
+    n = cfg.n
+    N = 2 * n + 5
+    i0, ij, iv = 2 * n + 2, 2 * n + 3, 2 * n + 4
+    l = cfg.crm_gain if cfg.mode == CRM else 0.0
+    F = np.zeros((N, N))
+    F[:n, :n] = np.array(cfg.Am) - l * np.eye(n)
+    F[:n, n : 2 * n] = l * np.eye(n)
+    F[:n, iv] = -np.array(cfg.B)
+    F[i0, n : 2 * n] = cfg.PB
+    F[i0, :n] = -np.array(cfg.PB)
+    F[ij, i0] = 1.0
+    col = linear.expm(F * h)[:, iv]
+    row = (*(float(a) for a in col[:n]), float(col[i0]), float(h * col[i0] - col[ij]))
+    cfg.maps[key] = StepMap(h=h, rows=(row,))
+    return row
+
+
+def _project(v0: Vec, dv: list[float], vmax: float, eps: float) -> list[float]:
+    """v0 + Proj(v0, dv): the projection operator with f(v) = (|v|^2 - vmax^2) /
+    (eps vmax^2) (the outward part of dv scaled down by f where f > 0), then v kept within
+    |v| <= vmax sqrt(1 + eps) (a discrete step may overshoot the exact flow's bound)."""
+    nn = sum(a * a for a in v0)
+    f = (nn - vmax * vmax) / (eps * vmax * vmax)
+    out = sum(map(mul, dv, v0))
+    if f > 0 and out > 0:
+        k = f * out / nn
+        dv = [d - k * a for d, a in zip(dv, v0, strict=True)]
+    v1 = [a + d for a, d in zip(v0, dv, strict=True)]
+    bound = vmax * math.sqrt(1.0 + eps)
+    norm = math.sqrt(sum(a * a for a in v1))
+    return [a * (bound / norm) for a in v1] if norm > bound else v1
+
+
+def step(cfg: ControllerConfig, state: Vec, r: float, xp: Vec, h: float,
+         hedge: float = 0.0) -> Vec:
     r"""The controller state at t + h, with r and x_p held over [t, t + h] (exact).
 
     x_e gains c h (eq. 2); x_m follows its step map (eq. 5); the adaptive parameters
@@ -302,22 +447,60 @@ def step(cfg: ControllerConfig, state: Vec, r: float, xp: Vec, h: float) -> Vec:
 
     with W_0, W_1 of :class:`StepMap` (Theta depends on the held x_p only). Mode 0
     freezes the adaptive parameters.
+
+    The modifications of ``cfg.mods`` (all off by default) act on the step as a whole,
+    with e taken at t (first-order operator splitting; the paper's part stays exact):
+    ``hedge`` = u_unlimited - u at t (nonzero only while u is limited) drives the
+    anti-windup; the dead zone skips the adaptation; the sigma/e-modification leakage
+    multiplies the estimates by e^{-rho a h}, a = sigma_mod + e_mod |e^T P B|; the
+    projection then bounds them (:func:`_project`).
     """
     m = step_map(cfg, h)
     n = cfg.n
+    mods = cfg.mods
     xe = state[0]
     c = r - sum(map(mul, cfg.Cp, xp))
+    hedging = hedge != 0.0 and mods.anti_windup
+    if hedging:
+        # conditional integration: x_e frozen while integrating pushes u further out
+        dudxe = cfg.Kx[-1] + (state[2 * n] if cfg.mode != BASELINE else 0.0) + (
+            cfg.Krc[-1] if cfg.mode == ROBUST else 0.0)
+        if hedge * dudxe * c > 0:
+            c = 0.0
     z = (*state[1 : 1 + n], *xp, xe, r, c)
     # plain float arithmetic, not BLAS: the same bits on every machine (BLAS kernels differ
     # by CPU in their summation order and use of FMA)
     *xm, w0, w1 = [sum(map(mul, row, z)) for row in m.rows]
+    if hedging:
+        hv = hedge_map(cfg, h)
+        xm = [a + b * hedge for a, b in zip(xm, hv[:n], strict=True)]
+        w0, w1 = w0 + hv[n] * hedge, w1 + hv[n + 1] * hedge
     if cfg.mode == BASELINE:
         return (xe + c * h, *xm, *state[1 + n :])
-    gl = -cfg.rho_lambda * w0
-    gt = -cfg.rho_theta * w0
-    lam = state[1 + n : 2 * n]  # the entries of x_p; the last one is x_e's
-    th = state[1 + 2 * n :]
-    return (xe + c * h, *xm, *[a + gl * v for a, v in zip(lam, xp, strict=True)],
-            state[2 * n] - cfg.rho_lambda * (xe * w0 + c * w1),
-            *[a + gt * p for a, p in zip(th, regressor_values(cfg.regressor, xp),
-                                         strict=True)])
+    lam0 = state[1 + n : 1 + 2 * n]
+    th0 = state[1 + 2 * n :]
+    if not mods.law_modified:
+        gl = -cfg.rho_lambda * w0
+        gt = -cfg.rho_theta * w0
+        return (xe + c * h, *xm, *[a + gl * v for a, v in zip(lam0[:-1], xp, strict=True)],
+                lam0[-1] - cfg.rho_lambda * (xe * w0 + c * w1),
+                *[a + gt * p for a, p in zip(th0, regressor_values(cfg.regressor, xp),
+                                             strict=True)])
+    e0 = [a - b for a, b in zip((*xp, xe), state[1 : 1 + n], strict=True)]
+    if mods.dead_zone and math.sqrt(sum(a * a for a in e0)) <= mods.dead_zone:
+        return (xe + c * h, *xm, *lam0, *th0)  # no adaptation inside the dead zone
+    gl, gt = -cfg.rho_lambda * w0, -cfg.rho_theta * w0
+    dlam = [gl * v for v in xp] + [-cfg.rho_lambda * (xe * w0 + c * w1)]
+    dth = [gt * p for p in regressor_values(cfg.regressor, xp)]
+    leak = mods.sigma_mod + mods.e_mod * abs(sum(map(mul, e0, cfg.PB)))
+    lam, th = list(lam0), list(th0)
+    if leak:
+        kl, kt = math.exp(-cfg.rho_lambda * leak * h), math.exp(-cfg.rho_theta * leak * h)
+        lam, th = [a * kl for a in lam], [a * kt for a in th]
+    if mods.projection:
+        lam = _project(lam, dlam, mods.lambda_hat_max, mods.projection_eps)
+        th = _project(th, dth, mods.theta_hat_max, mods.projection_eps)
+    else:
+        lam = [a + d for a, d in zip(lam, dlam, strict=True)]
+        th = [a + d for a, d in zip(th, dth, strict=True)]
+    return (xe + c * h, *xm, *lam, *th)

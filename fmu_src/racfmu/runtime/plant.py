@@ -12,15 +12,18 @@ deflection (rad)::
 from __future__ import annotations
 
 import math
+import struct
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 from racfmu.errors import ParameterError
 from racfmu.runtime.common import (
     Vec,
     check_array,
+    check_limit,
     check_max_step,
     check_scalar,
+    limit,
     substeps,
 )
 
@@ -50,6 +53,16 @@ class PlantConfig:
         delta' = (u - delta) / tau_act, not part of the paper's model; 0 (default)
         applies u directly as in eq. 32. With tau_act > 0 the plant state carries
         delta as a fourth entry.
+    t_fail : float
+        From the first communication point at or after t_fail [s] on, Lambda and
+        theta_p are those of ``failed`` (inf: never). Not in the paper.
+    u_limit, u_rate_limit : float
+        The physical actuator's deflection [rad] and rate [rad/s] limits on u
+        (:func:`actuate`; inf: none). Not in the paper.
+    noise_std : tuple of float
+        Standard deviation of the sensor noise on alpha, theta, q (:func:`sensor_noise`).
+    noise_seed : int
+        Seed of the noise (0 to 2^31 - 1).
     """
 
     Ap: tuple[Vec, ...]
@@ -61,6 +74,13 @@ class PlantConfig:
     d_scale: float
     max_step: float
     tau_act: float = 0.0
+    t_fail: float = math.inf
+    #: the plant from t_fail on (Lambda_fail, theta_p_fail), None when it never fails
+    failed: PlantConfig | None = None
+    u_limit: float = math.inf
+    u_rate_limit: float = math.inf
+    noise_std: Vec = (0.0, 0.0, 0.0)
+    noise_seed: int = 0
     #: the per-step functions built from these numbers (see :func:`_kernel`)
     kernel: dict[str, Callable[..., Vec]] = field(default_factory=dict, compare=False,
                                                   repr=False)
@@ -84,8 +104,14 @@ def make_plant(
     *, Ap: object, Bp: object, Lambda: float, theta_p: object,
     regressor: tuple[tuple[int, int], ...], disturbance: tuple[tuple[str, float, float], ...],
     d_scale: float = 1.0, max_step: float = 1e-3, tau_act: float = 0.0,
+    t_fail: float = math.inf, Lambda_fail: float | None = None, theta_p_fail: object = None,
+    u_limit: float = math.inf, u_rate_limit: float = math.inf,
+    noise_std: object = (0.0, 0.0, 0.0), noise_seed: int = 0,
 ) -> PlantConfig:
-    """Validate plant parameters; raises :class:`ParameterError` naming the bad one."""
+    """Validate plant parameters; raises :class:`ParameterError` naming the bad one.
+
+    ``Lambda_fail`` and ``theta_p_fail`` default to Lambda and theta_p (a failure that
+    changes nothing)."""
     Ap_ = check_array("Ap", Ap, (N_P, N_P))
     n_p = N_P
     Bp_ = check_array("Bp", Bp, (n_p,))
@@ -98,12 +124,34 @@ def make_plant(
     tau = check_scalar("tau_act", tau_act, lo=0.0)
     if len(disturbance) != n_p:
         raise ParameterError(f"disturbance: expected {n_p} components, got {len(disturbance)}")
-    return PlantConfig(
+    tf = float(t_fail)
+    if math.isnan(tf) or tf == -math.inf:
+        raise ParameterError(f"t_fail: expected a time in s (inf: never), got {tf:g}")
+    lam_f = lam if Lambda_fail is None else check_scalar("Lambda_fail", Lambda_fail)
+    if lam_f <= 0:
+        raise ParameterError(f"Lambda_fail: expected > 0, got {lam_f:g}")
+    th_f = th if theta_p_fail is None else check_array("theta_p_fail", theta_p_fail,
+                                                       (len(regressor),))
+    noise = check_array("noise_std", noise_std, (n_p,))
+    for i, v in enumerate(noise):
+        if v < 0:
+            raise ParameterError(f"noise_std[{i + 1}]: expected >= 0, got {v:g}")
+    if isinstance(noise_seed, bool) or int(noise_seed) != noise_seed or \
+            not 0 <= int(noise_seed) < 2**31:
+        raise ParameterError(f"noise_seed: expected an integer in [0, 2^31 - 1], got "
+                             f"{noise_seed}")
+    cfg = PlantConfig(
         Ap=tuple(tuple(float(v) for v in row) for row in Ap_), Bp=tuple(float(v) for v in Bp_),
         Lambda=lam, theta_p=tuple(float(v) for v in th), regressor=tuple(regressor),
         disturbance=tuple((k, float(a), float(w)) for k, a, w in disturbance), d_scale=ds,
-        max_step=hmax, tau_act=tau,
+        max_step=hmax, tau_act=tau, u_limit=check_limit("u_limit", u_limit),
+        u_rate_limit=check_limit("u_rate_limit", u_rate_limit),
+        noise_std=tuple(float(v) for v in noise), noise_seed=int(noise_seed),
     )
+    if tf == math.inf:
+        return cfg
+    failed = replace(cfg, Lambda=lam_f, theta_p=tuple(float(v) for v in th_f), kernel={})
+    return replace(cfg, t_fail=tf, failed=failed, kernel={})
 
 
 def initial_state(cfg: PlantConfig, xp0: Vec) -> Vec:
@@ -167,7 +215,10 @@ def derivatives(cfg: PlantConfig, t: float, xp: Vec, u: float) -> Vec:
 
 def step(cfg: PlantConfig, t: float, xp: Vec, u: float, h: float) -> Vec:
     """Integrate eq. 32 over [t, t + h] with u held (classical RK4, equal substeps of at
-    most ``max_step``; d_p is evaluated once per distinct stage time)."""
+    most ``max_step``; d_p is evaluated once per distinct stage time). From t_fail on the
+    failed plant's Lambda and theta_p act."""
+    if cfg.failed is not None and t >= cfg.t_fail - 1e-9 * max(1.0, abs(cfg.t_fail)):
+        cfg = cfg.failed  # (a step starting at t_fail, to round-off, is after the failure)
     m = substeps(h, cfg.max_step)
     lam, tau = cfg.Lambda, cfg.tau_act
     k = _kernel(cfg)
@@ -203,6 +254,40 @@ def step(cfg: PlantConfig, t: float, xp: Vec, u: float, h: float) -> Vec:
         x2 = x2 + s6 * (k12 + 2.0 * k22 + 2.0 * k32 + k42)
         x3 = x3 + s6 * (k13 + 2.0 * k23 + 2.0 * k33 + k43)
     return (x1, x2, x3, dl) if act else (x1, x2, x3)
+
+
+def actuate(cfg: PlantConfig, u: float, u_prev: float | None, h_prev: float) -> float:
+    """The deflection the physical actuator delivers for the command u: within +-u_limit and
+    within u_rate_limit h_prev of its previous value u_prev (None: no previous point)."""
+    return limit(u, cfg.u_limit, cfg.u_rate_limit, u_prev, h_prev)
+
+
+_M64 = (1 << 64) - 1
+
+
+def _mix(x: int) -> int:
+    """splitmix64's finalizer: a bijective scramble of 64-bit integers."""
+    x = (x + 0x9E3779B97F4A7C15) & _M64
+    x = ((x ^ (x >> 30)) * 0xBF58476D1CE4E5B9) & _M64
+    x = ((x ^ (x >> 27)) * 0x94D049BB133111EB) & _M64
+    return x ^ (x >> 31)
+
+
+def sensor_noise(cfg: PlantConfig, t: float) -> Vec:
+    """Noise on the measured alpha, theta, q at time t: normal, std ``noise_std``, a pure
+    function of (noise_seed, t, channel) (counter-based, so a reset, a restored state or
+    another run at the same communication points gives the same noise)."""
+    if not any(cfg.noise_std):
+        return (0.0, 0.0, 0.0)
+    tb = struct.unpack("<Q", struct.pack("<d", float(t)))[0]
+    out = []
+    for ch, std in enumerate(cfg.noise_std):
+        k1 = _mix(_mix(_mix(cfg.noise_seed) ^ tb) ^ ch)
+        k2 = _mix(k1)
+        u1 = ((k1 >> 11) + 0.5) / 2.0**53  # in (0, 1)
+        u2 = (k2 >> 11) / 2.0**53
+        out.append(std * math.sqrt(-2.0 * math.log(u1)) * math.cos(2.0 * math.pi * u2))
+    return tuple(out)
 
 
 def plant_from_model(plant_data: object, *, Lambda: float | None = None, d_scale: float = 1.0,

@@ -50,15 +50,22 @@ def run(setup: LoopSetup, stop_time: float, h: float) -> np.ndarray:
     s = core.initial_state(ccfg)
     xp = plant.initial_state(pcfg, setup.xp0)
     n, n_p = ccfg.n, pcfg.n_p
+    noisy = any(pcfg.noise_std)
+    u_prev = ua_prev = None  # the last command and the last deflection (rate limits)
+    h_prev = 0.0
     for k in range(N + 1):
         t = k * h
         r = cmd.pitch_command(rcfg, t)
         y = xp[:n_p]  # measured aircraft states (not the actuator)
-        co = core.control(ccfg, s, y)
+        if noisy:
+            y = tuple(a + b for a, b in zip(y, plant.sensor_noise(pcfg, t), strict=True))
+        co = core.control(ccfg, s, y, u_prev, h_prev)
         out[k] = (t, r, *y, co.u, co.u_bl, co.u_ad, co.u_rc, s[0], *s[1 : 1 + n], *co.e,
                   *s[1 + n :])
         if k == N:
             break
-        s = core.step(ccfg, s, r, y, h)
-        xp = plant.step(pcfg, t, xp, co.u, h)
+        s = core.step(ccfg, s, r, y, h, co.u_unlimited - co.u)
+        ua = plant.actuate(pcfg, co.u, ua_prev, h_prev)
+        xp = plant.step(pcfg, t, xp, ua, h)
+        u_prev, ua_prev, h_prev = co.u, ua, h
     return np.rec.fromarrays(out.T, names=[c for c in COLUMNS])

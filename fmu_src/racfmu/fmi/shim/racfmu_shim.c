@@ -403,9 +403,11 @@ static int check_refs(Instance *s, const char *call, const fmi2ValueReference vr
             }
             continue;
         } else continue;
-        if (!isfinite(x)) {
-            host_log(s, fmi2Error, "logStatusError", "%s: %s: expected a finite number, got %g",
-                     call, v->name, x);
+        /* +inf is a value only where the declared max is INF ("no limit", "never") */
+        int inf_ok = v->has_max && isinf(v->max) && v->max > 0 && isinf(x) && x > 0;
+        if (!isfinite(x) && !inf_ok) {
+            host_log(s, fmi2Error, "logStatusError", "%s: %s: expected a finite number%s, "
+                     "got %g", call, v->name, v->has_max && isinf(v->max) ? " or +inf" : "", x);
             return 0;
         }
         if ((v->has_min && x < v->min) || (v->has_max && x > v->max)) {

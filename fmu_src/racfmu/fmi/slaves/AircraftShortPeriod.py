@@ -36,6 +36,11 @@ class AircraftShortPeriod(AdapterSlave):
         self.states = list(p.states)
         self.cfg: plant.PlantConfig | None = None
         self.xp: tuple[float, ...] = (0.0,) * self.n_p
+        self.t0 = self.t = 0.0  # start time, and the time of the state xp
+        self.ua_prev, self.h_prev = 0.0, 0.0  # the last deflection and the time since (0: none)
+
+    def setup_experiment(self, start_time, stop_time, tolerance):
+        self.t0 = float(start_time)
 
     def configure(self):
         n_p, v = self.n_p, self.values
@@ -46,16 +51,28 @@ class AircraftShortPeriod(AdapterSlave):
             regressor=self.data.regressor,
             disturbance=tuple((d.kind, d.amplitude, d.omega) for d in self.data.disturbance),
             d_scale=v["d_scale"], max_step=v["max_step"], tau_act=v["tau_act"],
+            t_fail=v["t_fail"], Lambda_fail=v["Lambda_fail"],
+            theta_p_fail=self.vector(matrix_names("theta_p_fail", len(self.data.regressor))),
+            u_limit=v["u_limit"], u_rate_limit=v["u_rate_limit"],
+            noise_std=self.vector(matrix_names("noise_std", n_p)), noise_seed=v["noise_seed"],
         )
+        self.t = self.t0
+        self.ua_prev, self.h_prev = 0.0, 0.0
         x0 = self.vector([f"{s}0" for s in self.states])
         bad = self.check_inputs([f"{s}0" for s in self.states])
         if bad:
             raise plant.ParameterError(bad.replace("input ", ""))
         self.xp = plant.initial_state(self.cfg, tuple(x0))
 
+    def _applied(self) -> float:
+        """The deflection the actuator delivers for the command u now (its limits)."""
+        return plant.actuate(self.cfg, self.values["u"],
+                             self.ua_prev if self.h_prev > 0 else None, self.h_prev)
+
     def advance(self, t, h):
+        ua = self._applied()
         try:
-            xp = plant.step(self.cfg, t, self.xp, self.values["u"], h)
+            xp = plant.step(self.cfg, t, self.xp, ua, h)
         except OverflowError:
             xp = (math.inf,)
         # (max may pass over a nan: the sum does not)
@@ -65,14 +82,20 @@ class AircraftShortPeriod(AdapterSlave):
                 f"[{t:.6g}, {t + h:.6g}] s (last alpha = {self.xp[0]:.3g} rad); the state "
                 "stays at t and the simulation ends (fmi2Discard, fmi2Terminated)")
         self.xp = xp
+        self.t, self.ua_prev, self.h_prev = t + h, ua, h
 
     def compute_outputs(self):
-        # the table's order: alpha, theta, q, delta_e
-        delta = self.xp[-1] if self.cfg.tau_act > 0 else self.values["u"]
-        return (*self.xp[: self.n_p], delta)
+        # the table's order: alpha, theta, q (measured: with the sensor noise), delta_e
+        delta = self.xp[-1] if self.cfg.tau_act > 0 else self._applied()
+        y = self.xp[: self.n_p]
+        if any(self.cfg.noise_std):
+            y = tuple(a + b for a, b in zip(y, plant.sensor_noise(self.cfg, self.t),
+                                            strict=True))
+        return (*y, delta)
 
     def internal_state(self):
-        return list(self.xp)
+        return [*self.xp, self.t, self.ua_prev, self.h_prev]
 
     def restore_internal_state(self, data):
-        self.xp = tuple(float(x) for x in data)
+        *xp, self.t, self.ua_prev, self.h_prev = (float(x) for x in data)
+        self.xp = tuple(xp)

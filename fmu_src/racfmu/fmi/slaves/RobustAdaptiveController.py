@@ -23,6 +23,10 @@ from racfmu.runtime import core
 
 PACKAGE_DIGEST = "@@PACKAGE_DIGEST@@"  # replaced by racfmu build
 
+#: The parameters of core.make_mods (robustness modifications and limits of u).
+MODS = ("projection", "lambda_hat_max", "theta_hat_max", "projection_eps", "sigma_mod",
+        "e_mod", "dead_zone", "u_max", "u_rate_max", "anti_windup")
+
 
 class RobustAdaptiveController(AdapterSlave):
     """Robust MRAC (eq. 6): u = u_bl + u_ad + u_rc, with baseline, MRAC and CRM modes."""
@@ -44,6 +48,8 @@ class RobustAdaptiveController(AdapterSlave):
         self.cfg: core.ControllerConfig | None = None
         self.state: tuple[float, ...] = ()
         self.xp_of = itemgetter(*p.states)  # the measured plant state from self.values
+        self.co: core.ControlOutput | None = None  # the outputs at the current point
+        self.u_prev, self.h_prev = 0.0, 0.0  # the last command and the time since (0: none)
 
     def configure(self):
         n, n_p = self.n, self.n_p
@@ -55,21 +61,31 @@ class RobustAdaptiveController(AdapterSlave):
             Kx=self.vector(matrix_names("Kx", n)), Krc=self.vector(matrix_names("Krc", n)),
             rho_lambda=v["rho_lambda"], rho_theta=v["rho_theta"], mode=v["mode"],
             crm_gain=v["crm_gain"], P=P, q_P=v["q_P"], regressor=self.regressor,
+            mods=core.make_mods(**{k: v[k] for k in MODS}),
         )
         self.state = core.initial_state(self.cfg)
+        self.u_prev, self.h_prev = 0.0, 0.0
 
     def advance(self, t, h):
+        if self.stale or self.co is None:  # the command u sent at t, and its limiting
+            self.compute_checked()
+        co = self.co
         self.state = core.step(self.cfg, self.state, self.values["r"], self.xp_of(self.values),
-                               h)
+                               h, co.u_unlimited - co.u)
+        self.u_prev, self.h_prev = co.u, h
 
     def compute_outputs(self):
         s, n = self.state, self.n
-        co = core.control(self.cfg, s, self.xp_of(self.values))
-        # the table's order: u, u_bl, u_ad, u_rc, xe, xm, e, lambda_hat, theta_hat
-        return (*co[:4], *s[: 1 + n], *co.e, *s[1 + n :])
+        self.co = co = core.control(self.cfg, s, self.xp_of(self.values),
+                                    self.u_prev if self.h_prev > 0 else None, self.h_prev)
+        # the table's order: u, u_bl, u_ad, u_rc, xe, xm, e, lambda_hat, theta_hat,
+        # u_unlimited, limited
+        return (*co[:4], *s[: 1 + n], *co.e, *s[1 + n :], co.u_unlimited, float(co.limited))
 
     def internal_state(self):
-        return list(self.state)
+        return [*self.state, self.u_prev, self.h_prev]
 
     def restore_internal_state(self, data):
-        self.state = tuple(float(x) for x in data)
+        *state, self.u_prev, self.h_prev = (float(x) for x in data)
+        self.state = tuple(state)
+        self.co = None
