@@ -52,7 +52,10 @@ def test_reproduce_writes_the_report(ssp, tmp_path, design):
     assert values[2] == pytest.approx(metrics["lambda0.8-rho1"]["mrac"]["hf_fraction"])
     page = (out / "index.html").read_text()
     assert "The paper's claims" in page and "Theorem 1 as printed" in page
-    assert page.count("<img") == 18
+    assert page.count("<img") == 19
+    assert "Beyond the paper: failure, sensor noise, a saturating actuator" in page
+    assert set(beyond["robustness"]) == {"failure", "noise", "saturation"}
+    assert len(beyond["robustness"]["saturation"]) == 8
     assert "How hf_fraction depends on the cutoff" in page
     assert "report:" in res.stdout and "claims:" in res.stdout
     # the verdicts on the page are the rules applied to the metrics the page was made from

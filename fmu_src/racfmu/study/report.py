@@ -218,7 +218,8 @@ def collect_metrics(results: dict[str, JobResult]) -> dict[str, Any]:
     (written to beyond.json)."""
     paper: dict[str, Any] = {}
     beyond: dict[str, Any] = {"rho_sweep": {}, "synthesized_krc": {}, "oscillation": {},
-                              "hf_cutoff": cutoff_sensitivity(results), "failed": {}}
+                              "hf_cutoff": cutoff_sensitivity(results), "failed": {},
+                              "robustness": {}}
     for key, r in results.items():
         j = r.job
         if r.error is not None:
@@ -230,6 +231,9 @@ def collect_metrics(results: dict[str, JobResult]) -> dict[str, Any]:
             beyond["rho_sweep"].setdefault(key.split("/")[1], {})[j.mode] = r.metrics
         elif j.group == "synthesized_krc":
             beyond["synthesized_krc"].setdefault(j.scenario, {})[j.mode] = r.metrics
+        elif j.group == "robustness":
+            beyond["robustness"].setdefault(j.label["condition"], {})[
+                j.label["variant"]] = r.metrics
         else:
             entry = beyond["oscillation"].setdefault(j.label["factor"], {})
             entry[j.mode] = r.metrics
@@ -392,6 +396,7 @@ paper's model does not have.</p>
 runs' fraction of u's power above other cutoffs, so a reader can judge a different choice.
 The spectra of u are in the figure spectrum_u.png below. {esc(cut_note)}</p>
 {_table(cut_rows, ["scenario", "mode"] + [f"above {c:g} rad/s" for c in HF_CUTOFFS_REPORTED])}
+{robustness_html(metrics["beyond"]["robustness"])}
 <h2>Beyond the paper: our synthesized K_rc in the paper's scenarios</h2>
 {_table(syn_rows, ["scenario", "gain", "rms |e|", "rms track [deg]", "TV(u) [deg]",
                    "hf_fraction", "max |u| [deg]"])}
@@ -418,6 +423,91 @@ def summary_table(metrics: dict[str, Any], claims: list[Claim]) -> str:
     return "\n".join(lines)
 
 
+def robustness_figure(results: dict[str, JobResult], out: Path) -> str:
+    """theta against the command, and u, in the failure condition, for each variant."""
+    runs = [(r.job.label["variant"], r.signals) for k, r in sorted(results.items())
+            if r.job.group == "robustness" and r.job.label["condition"] == "failure"
+            and r.signals is not None]
+    fig, (ax1, ax2) = subplots(2, 1, figsize=(10, 7), sharex=True)
+    if runs:
+        s0 = runs[0][1]
+        ax1.plot(s0["time"], s0["command.r"] * DEG, "k--", lw=0.8, label="command r")
+    for name, sig in runs:
+        ax1.plot(sig["time"], sig["plant.theta"] * DEG, lw=0.8, label=name)
+        ax2.plot(sig["time"], sig["controller.u"] * DEG, lw=0.6, label=name)
+    ax1.set_ylabel("theta [deg]")
+    ax2.set_ylabel("u [deg]")
+    ax2.set_xlabel("time [s]")
+    ax1.set_title("Lambda 1 -> 0.4 at t = 60 s (scenario fail-lambda1to0.4-t60)", fontsize=10)
+    for ax in (ax1, ax2):
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=7, ncol=2)
+    fig.tight_layout()
+    fig.savefig(out / "robustness_failure.png", dpi=100)
+    return "robustness_failure.png"
+
+
+def robustness_html(rob: dict[str, dict[str, Any]]) -> str:
+    """The "beyond the paper" section: each condition's table and a reading made from the
+    numbers (best and worst variant, what each modification changed against robust MRAC)."""
+    esc = html.escape
+    if not rob:
+        return ""
+    parts = ["<h2>Beyond the paper: failure, sensor noise, a saturating actuator</h2>",
+             "<p>Scenarios of the SSP (their numbers are in their .ssv files): "
+             "<b>failure</b> fail-lambda1to0.4-t60 (Lambda 1, dropping to 0.4 at 60 s); "
+             "<b>noise</b> noise-lambda0.8-rho1 (0.1 deg on alpha and theta, 0.5 deg/s on q); "
+             "<b>saturation</b> sat3deg-lambda0.8-rho1 (actuator 3 deg and 20 deg/s, the "
+             "controller's u_max and u_rate_max set to the same, anti-windup on). The "
+             "modifications' settings are the study's (projection bound 3, sigma 0.1, e-mod "
+             "1, dead zone 0.002), not tuned. rms |theta - r| measures tracking of the "
+             "command itself (the anti-windup hedges the reference model, so rms track alone "
+             "would flatter a saturated run).</p>"]
+    head = ["variant", "rms |theta - r| [deg]", "rms track [deg]", "rms |e|",
+            "max |u| [deg]", "TV(u) [deg]", "max |lambda_hat|", "result"]
+    for cond, by_var in rob.items():
+        rows = []
+        for name, m in by_var.items():
+            if m is None:
+                rows.append([esc(name), "failed (not evaluated)"] + [""] * 6)
+                continue
+            res = (f"diverged at t = {m['diverged_at']:.3g} s"
+                   if m.get("diverged_at") is not None else "ran to the end")
+            aft = m.get("after_failure")
+            track = f"{m['rms_tracking'] * DEG:.4f}" + (
+                f" (after the failure {aft['rms_tracking'] * DEG:.4f})" if aft else "")
+            rows.append([esc(name), f"{m['rms_command_error'] * DEG:.3f}", track,
+                         f"{m['rms_e']:.2e}", f"{m['max_u'] * DEG:.2f}",
+                         f"{m['tv_u'] * DEG:.0f}", f"{m['max_lambda_hat']:.3g}", res])
+        parts.append(f"<h3>{esc(cond)}</h3>" + _table(rows, head))
+        ok = {k: v for k, v in by_var.items() if v and v.get("diverged_at") is None}
+        if ok:
+            key = "after_failure" if all(v.get("after_failure") for v in ok.values()) else None
+
+            def track(v: dict[str, Any], key: str | None = key) -> float:
+                return (v[key] if key else v)["rms_tracking"]
+
+            best = min(ok, key=lambda k: track(ok[k]))
+            worst = max(ok, key=lambda k: track(ok[k]))
+            ref = ok.get("robust MRAC")
+            notes = [f"lowest rms track{' after the failure' if key else ''}: {best} "
+                     f"({track(ok[best]) * DEG:.4f} deg); highest: {worst} "
+                     f"({track(ok[worst]) * DEG:.4f} deg)"]
+            if ref:
+                for name, v in ok.items():
+                    if name.startswith("robust ") and name != "robust MRAC":
+                        ch = track(v) / track(ref) - 1 if track(ref) else float("nan")
+                        notes.append(f"{name}: rms track {ch:+.1%} against robust MRAC, "
+                                     f"max |lambda_hat| {v['max_lambda_hat']:.3g} vs "
+                                     f"{ref['max_lambda_hat']:.3g}")
+            diverged = [k for k, v in by_var.items() if v and v.get("diverged_at") is not None]
+            if diverged:
+                notes.append("diverged: " + ", ".join(diverged))
+            parts.append("<p>Read from the numbers: " + "; ".join(esc(n) for n in notes)
+                         + ".</p>")
+    return "\n".join(parts)
+
+
 def write_report(out: Path, results: dict[str, JobResult], design: dict[str, Any],
                  info: dict[str, Any]) -> tuple[Path, dict[str, Any], list[Claim]]:
     """Write figures, metrics.json and index.html into ``out``."""
@@ -437,6 +527,9 @@ def write_report(out: Path, results: dict[str, JobResult], design: dict[str, Any
     if metrics["beyond"]["synthesized_krc"]:
         extra.append((synthesized_figure(results, out),
                       "control signal with the paper's and our K_rc in the three scenarios"))
+    if any(r.job.group == "robustness" and r.signals is not None for r in results.values()):
+        extra.append((robustness_figure(results, out),
+                      "beyond the paper: the failure scenario, theta and u for each variant"))
     claims = judge_claims(metrics, design)
     return write_html(out, metrics, claims, design, figs, extra, info), metrics, claims
 

@@ -48,6 +48,27 @@ STEP_SWEEP = (0.005, 0.01, 0.02)
 #: (bandwidths 50 and 20 rad/s; the paper's model has none).
 ACTUATOR_SWEEP = (0.02, 0.05)
 
+#: Beyond the paper (issue 10): each condition is a scenario of the SSP (its numbers are in
+#: its .ssv files) ...
+ROBUSTNESS_CONDITIONS: dict[str, str] = {
+    "failure": "fail-lambda1to0.4-t60",
+    "noise": "noise-lambda0.8-rho1",
+    "saturation": "sat3deg-lambda0.8-rho1",
+}
+#: ... flown by each variant: a mode and the controller parameters it changes.
+ROBUSTNESS_VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
+    "MRAC": ("mrac", {}),
+    "robust MRAC": ("robust", {}),
+    "CRM": ("crm", {}),
+    "robust + projection": ("robust", {"projection": True, "lambda_hat_max": 3.0,
+                                       "theta_hat_max": 3.0}),
+    "robust + sigma-mod": ("robust", {"sigma_mod": 0.1}),
+    "robust + e-mod": ("robust", {"e_mod": 1.0}),
+    "robust + dead zone": ("robust", {"dead_zone": 0.002}),
+}
+#: The saturation condition also flies robust MRAC without its anti-windup.
+NO_ANTI_WINDUP = ("robust, no anti-windup", ("robust", {"anti_windup": False}))
+
 #: Signals returned for figures (besides time).
 KEEP = ("command.r", "plant.alpha", "plant.theta", "plant.q", "controller.u",
         "controller.u_rc", "controller.xm[1]", "controller.xm[2]", "controller.xm[3]",
@@ -178,6 +199,14 @@ def study_jobs(design: dict[str, Any] | None, scenarios: dict[str, tuple[float, 
             jobs.append(Job(f"osc/h{h * 1e3:g}ms/{mode}", "lambda0.5-rho10", mode,
                             "oscillation", step_size=h,
                             label={"factor": f"communication step {h * 1e3:g} ms"}))
+    for cond, sid in ROBUSTNESS_CONDITIONS.items():
+        variants = list(ROBUSTNESS_VARIANTS.items())
+        if cond == "saturation":
+            variants.append(NO_ANTI_WINDUP)
+        for name, (mode, params) in variants:
+            jobs.append(Job(f"robustness/{cond}/{name}", sid, mode, "robustness",
+                            {"controller": dict(params)}, keep=cond == "failure",
+                            label={"condition": cond, "variant": name}))
     return jobs
 
 
@@ -202,6 +231,14 @@ def run_job(ssp: str, job: Job, stop_time: float | None) -> JobResult:
     metrics = cosim_metrics(data)
     # a diverged closed loop is a result: its metrics cover the run up to that time
     metrics["diverged_at"] = res.diverged_at
+    t_fail = float(res.parameters.get("plant", {}).get("t_fail", np.inf))
+    after = data["time"] >= t_fail - 1e-9
+    if np.isfinite(t_fail) and after.sum() > 2:  # the same metrics after the failure alone
+        metrics["after_failure"] = cosim_metrics(data[after])
+    # tracking of the command itself: the hedged reference model of the anti-windup moves
+    # with the limits, so rms_tracking alone would flatter a saturated run
+    metrics["rms_command_error"] = float(np.sqrt(np.mean(
+        (data["plant.theta"] - data["command.r"]) ** 2)))
     return JobResult(job, metrics, None, time.perf_counter() - t0, signals)
 
 
