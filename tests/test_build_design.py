@@ -139,3 +139,60 @@ def test_not_json_is_refused(tmp_path):
     (tmp_path / "d.json").write_text("{not json")
     res = _cli("build", "--design", str(tmp_path / "d.json"), "--out-dir", str(tmp_path / "o"))
     assert res.returncode == 2 and "not JSON" in res.stderr, res.stderr
+
+
+@pytest.fixture(scope="module")
+def rbf_build(tmp_path_factory):
+    """A model copy whose controller regressor is the RBF network of design.toml."""
+    tmp = tmp_path_factory.mktemp("rbf")
+    mdir = tmp / "model"
+    shutil.copytree(DEFAULT_MODEL_DIR, mdir)
+    toml = (mdir / "design.toml").read_text().replace('regressor = "paper"',
+                                                      'regressor = "rbf"')
+    (mdir / "design.toml").write_text(toml)
+    res = _cli("design", str(mdir), "--json")
+    assert res.returncode == 0, res.stderr
+    (tmp / "design.json").write_text(res.stdout)
+    res = _cli("build", "--design", str(tmp / "design.json"), "--out-dir", str(tmp / "out"))
+    assert res.returncode == 0, res.stderr
+    return tmp, load_model(mdir), json.loads((tmp / "design.json").read_text())
+
+
+def test_rbf_regressor_reaches_the_fmu(rbf_build):
+    """issue 10, point 3: theta_hat[1..5] follows the design's five RBFs (unit rad, an RBF
+    being dimensionless); the plant keeps the paper's theta_p; the FMU loop equals the
+    in-process loop with that regressor, on the plant with the matched sin(alpha) term;
+    Theta(x) of an RBF is exp(-((alpha - c) / w)^2 / 2) (written here by hand)."""
+    import math
+
+    from fmpy import read_model_description
+    from racfmu.runtime.common import regressor_values
+
+    tmp, model, design = rbf_build
+    f = design["fmu"]
+    assert f["regressor_source"] == "rbf" and len(f["regressor"]) == 5
+    centres = [math.degrees(b[1]) for b in f["regressor"]]
+    assert centres == pytest.approx([-8.0, -4.0, 0.0, 4.0, 8.0])
+    md = read_model_description(str(tmp / "out" / "RobustAdaptiveController.fmu"))
+    th = [v for v in md.modelVariables if v.name.startswith("theta_hat[")]
+    assert [v.name for v in th] == [f"theta_hat[{i}]" for i in range(1, 6)]
+    assert {v.unit for v in th} == {"rad"}
+    a = 0.03
+    want = [math.exp(-0.5 * ((a - b[1]) / b[2]) ** 2) for b in f["regressor"]]
+    assert regressor_values(tuple(tuple(b) for b in f["regressor"]), (a, 0.0, 0.0)) == \
+        pytest.approx(want, rel=1e-15)
+    res = run_ssp(tmp / "out" / "ClosedLoop.ssp", scenario="sin-lambda0.8-rho1",
+                  stop_time=5.0)
+    p = model.plant
+    cfg = core.make_controller(Ap=p.Ap, Bp=p.Bp, Cp=p.Cp, Kx=f["Kx"], Krc=f["Krc"], P=f["P"],
+                               rho_lambda=1.0, rho_theta=1.0, mode=core.ROBUST,
+                               regressor=tuple(tuple(b) for b in f["regressor"]))
+    pc = plant.make_plant(Ap=p.Ap, Bp=p.Bp, Lambda=0.8, theta_p=p.theta_p,
+                          regressor=p.regressor, theta_sin=1.0,
+                          disturbance=tuple((d.kind, d.amplitude, d.omega)
+                                            for d in p.disturbance))
+    ref = simulate.run(simulate.LoopSetup(cfg, pc, command.make_command()), 5.0, 1e-3)
+    for col in ("theta", "u", "theta_hat[5]"):
+        key = ("plant." if col == "theta" else "controller.") + col
+        np.testing.assert_array_equal(res.data[key], ref[col])
+    assert np.max(np.abs(ref["theta_hat[3]"])) > 0  # the RBF at 0 deg adapts

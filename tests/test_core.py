@@ -322,8 +322,10 @@ def test_controller_p_and_regressor_checks(ctrl, model):
     with pytest.raises(ParameterError, match="q_P: expected a finite number, got nan"):
         ctrl(q_P=float("nan"))
     ctrl(regressor=((0, 0), (2, 1)))
-    for bad in (((3, 2),), ((0, -1),)):
-        with pytest.raises(ParameterError, match="regressor: invalid monomial"):
+    ctrl(regressor=((0, -0.1, 0.05), (0, 0.1, 0.05)))  # Gaussian RBFs over alpha
+    for bad in (((3, 2),), ((0, -1),), ((0, 0.0, 0.0),), ((0, float("nan"), 1.0),),
+                ((0, 1, 2, 3),)):
+        with pytest.raises(ParameterError, match=r"regressor\[1\]: expected \(state, power"):
             ctrl(regressor=bad)
     s = (0.0, 0.01, -0.02, 0.03, 0.0) + (0.0,) * 6
     xp = (0.02, 0.01, -0.03)

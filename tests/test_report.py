@@ -56,6 +56,9 @@ def test_reproduce_writes_the_report(ssp, tmp_path, design):
     assert "Beyond the paper: failure, sensor noise, a saturating actuator" in page
     assert set(beyond["robustness"]) == {"failure", "noise", "saturation"}
     assert len(beyond["robustness"]["saturation"]) == 8
+    assert "Beyond the paper: the controller's regressor" in page
+    assert set(beyond["regressor"]) == {"paper", "rbf"}
+    assert (out / "rbf_fmus" / "ClosedLoop.ssp").is_file()  # the RBF controller's build
     assert "How hf_fraction depends on the cutoff" in page
     assert "report:" in res.stdout and "claims:" in res.stdout
     # the verdicts on the page are the rules applied to the metrics the page was made from

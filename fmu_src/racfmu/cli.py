@@ -194,8 +194,23 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 
     ssd = SSPArchive(ssp).ssd  # the default experiment of the study: the SSD's
     stop_time = args.stop_time if args.stop_time is not None else ssd.stop_time
-    design = run_design(load_model(args.model_dir)).to_dict()
-    jobs = study_jobs(design, scenario_values(ssp), sweeps=not args.no_sweeps)
+    model = load_model(args.model_dir)
+    design = run_design(model).to_dict()
+    rbf_ssp, rbf = None, None
+    if not args.no_sweeps and model.design.rbf_centres:  # the regressor comparison needs
+        import dataclasses  # a controller FMU with the RBFs of design.toml
+
+        from racfmu.fmi.build import build_all
+
+        rbf_model = dataclasses.replace(model, design=dataclasses.replace(
+            model.design, regressor="rbf"))
+        rbf_design = run_design(rbf_model).to_dict()
+        rbf = rbf_design["fmu"]["regressor"]
+        rbf_dir = Path(args.out) / "rbf_fmus"
+        build_all(rbf_dir, rbf_design)
+        rbf_ssp = rbf_dir / "ClosedLoop.ssp"
+    jobs = study_jobs(design, scenario_values(ssp), sweeps=not args.no_sweeps,
+                      rbf_ssp=rbf_ssp)
     sys.stderr.write(f"racfmu reproduce: {len(jobs)} co-simulations of {ssp}, "
                      f"{stop_time:g} s each, {args.workers} workers\n")
     results = run_study(ssp, jobs, stop_time=stop_time, workers=args.workers,
@@ -203,7 +218,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     wall = time.perf_counter() - t0
     omegas = sorted({d.omega for d in plant_disturbance(ssp) if d.kind != "const" and d.omega > 0})
     info = {"stop_time": stop_time, "step_size": ssd.step_size, "n_runs": len(jobs), "wall": wall,
-            "workers": args.workers, "disturbance_omegas": omegas}
+            "workers": args.workers, "disturbance_omegas": omegas, "rbf_regressor": rbf}
     index, metrics, claims = write_report(Path(args.out), results, design, info)
     sys.stdout.write(summary_table(metrics, claims) + "\n")
     sys.stdout.write(f"report: {index.resolve()}  ({wall:.0f} s)\n")

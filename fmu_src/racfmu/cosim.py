@@ -34,13 +34,6 @@ from racfmu.ssp import SSPArchive, SystemDescription
 
 logger = logging.getLogger(__name__)
 
-#: Controller outputs recorded besides the connectors.
-DIAGNOSTICS = (
-    "u_bl", "u_ad", "u_rc", "xe", "xm[1]", "xm[2]", "xm[3]", "xm[4]",
-    "e[1]", "e[2]", "e[3]", "e[4]", "lambda_hat[1]", "lambda_hat[2]", "lambda_hat[3]",
-    "lambda_hat[4]", "theta_hat[1]", "theta_hat[2]", "u_unlimited",
-)
-
 MODES = {name: code for code, name in MODE_NAMES.items()}
 
 
@@ -239,7 +232,10 @@ def _loop(ssd: SystemDescription, slaves: dict[str, _Slave], params: dict[str, d
     plant_out = [k for k, kind in ssd.components["plant"].connectors.items() if kind == "output"]
     ctrl_out = [k for k, kind in ssd.components["controller"].connectors.items()
                 if kind == "output"]
-    ctrl_rec = ctrl_out + [d for d in DIAGNOSTICS if d in ctrl.vars and d not in ctrl_out]
+    # every Real output of the controller (its table's order: theta_hat follows the design's
+    # regressor), after the connected ones
+    ctrl_rec = ctrl_out + [k for k, v in ctrl.vars.items() if v.causality == "output"
+                           and v.type == "Real" and k not in ctrl_out]
 
     cmd_vr, cmd_buf, n_cmd = io(command, cmd_out)
     pl_vr, pl_buf, n_pl = io(plant, plant_out)

@@ -121,6 +121,11 @@ class DesignSettings:
     parameter_error_bounds: str
     rho_lambda: float
     rho_theta: float
+    #: Theta(x) of the controller (eq. 8): "paper" (the plant's monomials, eq. 32) or "rbf"
+    regressor: str = "paper"
+    #: centres and width [rad] of the Gaussian RBFs over alpha (regressor = "rbf")
+    rbf_centres: tuple[float, ...] = ()
+    rbf_width: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -282,6 +287,22 @@ def load_design(path: Path, n: int) -> DesignSettings:
         for k, v in data["solver"].items()
         if k != "name"
     }
+    law = data.get("adaptive_law", {})
+    regressor = law.get("regressor", "paper")
+    if regressor not in ("paper", "rbf"):
+        raise ModelError(f"{w}: adaptive_law.regressor must be 'paper' or 'rbf', got "
+                         f"{regressor!r}")
+    centres: tuple[float, ...] = ()
+    width = 0.0
+    if regressor == "rbf" or "rbf_centres_deg" in law:  # (also for racfmu reproduce)
+        raw = _get(data, "adaptive_law.rbf_centres_deg", w)
+        if not isinstance(raw, list) or not raw:
+            raise ModelError(f"{w}: adaptive_law.rbf_centres_deg must be a non-empty list, "
+                             f"got {raw!r}")
+        centres = tuple(math.radians(float(c)) for c in as_array(
+            raw, (len(raw),), f"{w}: adaptive_law.rbf_centres_deg"))
+        width = math.radians(_as_float(_get(data, "adaptive_law.rbf_width_deg", w),
+                                       f"{w}: adaptive_law.rbf_width_deg", positive=True))
     peb = _get(data, "ultimate_bound.parameter_error_bounds", w)
     if peb != "ideal":
         if not isinstance(peb, list):
@@ -322,7 +343,17 @@ def load_design(path: Path, n: int) -> DesignSettings:
             _get(data, "ultimate_bound.rho_theta", w), f"{w}: ultimate_bound.rho_theta",
             positive=True,
         ),
+        regressor=regressor, rbf_centres=centres, rbf_width=width,
     )
+
+
+def controller_regressor(model: Model) -> tuple[tuple, ...]:
+    """Theta(x) of the controller: the plant's monomials (the paper, eq. 32) or Gaussian
+    RBFs (alpha index, centre, width) over alpha (design.toml adaptive_law.regressor)."""
+    if model.design.regressor == "paper":
+        return tuple(model.plant.regressor)
+    i = model.plant.states.index("alpha")
+    return tuple((i, c, model.design.rbf_width) for c in model.design.rbf_centres)
 
 
 def load_model(model_dir: str | Path | None = None) -> Model:

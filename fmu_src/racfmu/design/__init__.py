@@ -23,7 +23,7 @@ import scipy.linalg as sla
 
 from racfmu.design.norms import hinf_norm, hinf_norm_sweep
 from racfmu.errors import DesignInfeasible, UncontrollableError
-from racfmu.model import Model, PlantData
+from racfmu.model import Model, PlantData, controller_regressor
 from racfmu.runtime.linear import (  # noqa: F401  (part of the design API)
     Augmented,
     augment,
@@ -608,7 +608,8 @@ def parameter_error_bounds(plant: PlantData, Kx: np.ndarray, settings: Any) -> t
 
 
 def fmu_parameters(plant: PlantData, Kx: np.ndarray, Krc: np.ndarray, P: np.ndarray,
-                   settings: Any) -> dict[str, Any]:
+                   settings: Any, regressor: tuple[tuple, ...] | None = None
+                   ) -> dict[str, Any]:
     """What the controller FMU starts from (``racfmu build --design``): the nominal plant
     A_p, B_p, C_p (eq. 33), K_x (eq. 7), K_rc (eq. 11), P (eq. 10, with ``P_auto`` false)
     and where each came from. JSON-ready; read back by :func:`racfmu.fmi.build.read_design`.
@@ -618,6 +619,8 @@ def fmu_parameters(plant: PlantData, Kx: np.ndarray, Krc: np.ndarray, P: np.ndar
         "Kx": [float(v) for v in Kx], "Kx_source": settings.baseline_source,
         "Krc": [float(v) for v in Krc], "Krc_source": settings.fmu_Krc,
         "P": np.asarray(P).tolist(), "P_source": settings.P_source, "q_P": settings.q_P,
+        "regressor": [list(b) for b in (plant.regressor if regressor is None else regressor)],
+        "regressor_source": getattr(settings, "regressor", "paper"),
     }
 
 
@@ -690,7 +693,8 @@ def run_design(model: Model, solver: str | None = None) -> Design:
         "paper_Krc_with_adaptive_law_P": ultimate_bound(P, Am, aug.B, s.Krc_paper, **ub_args),
     }
     Krc_fmu = s.Krc_paper if s.fmu_Krc == "paper" else syn.Krc
-    fmu = {"model_dir": str(model.path), **fmu_parameters(p, Kx, Krc_fmu, P, s)}
+    fmu = {"model_dir": str(model.path),
+           **fmu_parameters(p, Kx, Krc_fmu, P, s, controller_regressor(model))}
     ultimate["fmu"] = ultimate_bound(P, Am, aug.B, Krc_fmu, **ub_args)
     timings["total"] = time.perf_counter() - t0
     logger.info("design of %s done in %.3f s", p.name, timings["total"])

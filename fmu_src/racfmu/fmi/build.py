@@ -188,7 +188,7 @@ def check_against_table(xml_text: bytes, iface: Interface) -> None:
 
 #: Keys of a design's ``fmu`` block (:func:`racfmu.design.fmu_parameters`).
 DESIGN_KEYS = ("model_dir", "Ap", "Bp", "Cp", "Kx", "Kx_source", "Krc", "Krc_source", "P",
-               "P_source", "q_P")
+               "P_source", "q_P", "regressor", "regressor_source")
 
 
 def read_design(source: Path | dict[str, Any]) -> dict[str, Any]:
@@ -226,7 +226,8 @@ def read_design(source: Path | dict[str, Any]) -> dict[str, Any]:
                           f"got {fmu['model_dir']}")
     try:
         core.make_controller(Ap=fmu["Ap"], Bp=fmu["Bp"], Cp=fmu["Cp"], Kx=fmu["Kx"],
-                             Krc=fmu["Krc"], P=fmu["P"], rho_lambda=1.0, rho_theta=1.0)
+                             Krc=fmu["Krc"], P=fmu["P"], rho_lambda=1.0, rho_theta=1.0,
+                             regressor=tuple(tuple(b) for b in fmu["regressor"]))
     except (RacfmuError, TypeError, ValueError) as exc:
         raise RacfmuError(f"{where}: fmu.{exc}") from None
     return {k: fmu[k] for k in DESIGN_KEYS}

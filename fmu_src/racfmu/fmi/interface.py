@@ -177,10 +177,18 @@ def _gain_units(n_p: int) -> list[str]:
     return [unit_name(div(RAD, dim)) for dim in x_dims]  # u = K . x
 
 
-def _theta_units(regressor: tuple[tuple[int, int], ...]) -> list[str]:
-    """Units of theta_hat / theta_p: theta . Theta(x) is an angle like u (eq. 8, 32)."""
-    return [unit_name(div(RAD, (STATE_DIMS[i][0] * pw, STATE_DIMS[i][1] * pw)))
-            for i, pw in regressor]
+def _theta_units(regressor: tuple[tuple, ...]) -> list[str]:
+    """Units of theta_hat / theta_p: theta . Theta(x) is an angle like u (eq. 8, 32); an RBF
+    is dimensionless."""
+    return [unit_name(div(RAD, (STATE_DIMS[b[0]][0] * b[1], STATE_DIMS[b[0]][1] * b[1])))
+            if len(b) == 2 else "rad" for b in regressor]
+
+
+def _basis_text(states: tuple[str, ...], regressor: tuple[tuple, ...]) -> str:
+    """Theta(x) in words: alpha^2, exp(-((alpha - c) / w)^2 / 2), ..."""
+    return ", ".join(f"{states[b[0]]}^{b[1]}" if len(b) == 2 else
+                     f"exp(-(({states[b[0]]} - {b[1]:.4g}) / {b[2]:.4g})^2 / 2)"
+                     for b in regressor)
 
 
 def _state_units(n_p: int) -> list[str]:
@@ -314,7 +322,7 @@ def controller(states: tuple[str, ...], regressor: tuple[tuple[int, int], ...],
             "x = [x_p; x_e], x_e' = r - C_p x_p (eq. 2-4)",
             "u = u_bl + u_ad + u_rc (eq. 6); u_bl = Kx^T x (eq. 7)",
             "u_ad = lambda_hat^T x + theta_hat^T Theta(x), Theta(x) = "
-            + ", ".join(f"{states[i]}^{p}" for i, p in regressor) + " (eq. 8, 32)",
+            + _basis_text(states, regressor) + " (eq. 8, 32)",
             "xm' = A_m xm + B_r r, A_m = A + B Kx^T (eq. 5/7); mode 3 adds l (x - xm)",
             "lambda_hat' = -rho_lambda x e^T P B, theta_hat' = -rho_theta Theta(x) e^T P B, "
             "e = x - xm (eq. 10, 14)",
@@ -381,13 +389,15 @@ def plant(states: tuple[str, ...], regressor: tuple[tuple[int, int], ...], Ap: A
     v.append(Var("noise_seed", "parameter", "Integer", start=0, min=0, max=2**31 - 1,
                   description="seed of the sensor noise (a function of the seed and the "
                   "communication point)"))
+    v.append(Var("theta_sin", "parameter", start=0.0, unit="rad",
+                 description="weight of a matched theta_sin sin(alpha) term added to "
+                 "theta_p^T Theta(x_p) (outside the paper's span)"))
     return Interface(
         model="AircraftShortPeriod",
         description="NASA GTM short-period dynamics, Mach 0.8, 30,000 ft, with uncertainties",
         equations=(
             "x_p' = A_p x_p + B_p (Lambda u + theta_p^T Theta(x_p)) + d_scale d_p(t) (eq. 1, 32)",
-            "Theta(x_p) = " + ", ".join(f"{states[i]}^{p}" for i, p in regressor)
-            + " (eq. 32)",
+            "Theta(x_p) = " + _basis_text(states, regressor) + " (eq. 32)",
             f"d_p(t) = {disturbance} (eq. 34)",
             "with tau_act > 0: delta_e' = (u - delta_e) / tau_act replaces u (not in the paper)",
         ),
@@ -448,8 +458,8 @@ def of_model(name: str, model: Any, design: dict[str, Any] | None = None) -> Int
     if name == "RobustAdaptiveController":
         if design is None:
             raise ValueError("RobustAdaptiveController: the interface needs a design")
-        return controller(tuple(p.states), tuple(p.regressor), design,
-                          model.design.rho_lambda, model.design.rho_theta)
+        return controller(tuple(p.states), tuple(tuple(b) for b in design["regressor"]),
+                          design, model.design.rho_lambda, model.design.rho_theta)
     if name == "AircraftShortPeriod":
         dist = "[" + ", ".join(
             (f"{d.amplitude:g} {d.kind} {d.omega:g}t" if d.kind != "const" else f"{d.amplitude:g}")

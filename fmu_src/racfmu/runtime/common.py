@@ -117,6 +117,36 @@ def n_steps(stop_time: float, h: float) -> int:
     return k
 
 
-def regressor_values(regressor: tuple[tuple[int, int], ...], x: Vec) -> Vec:
-    """Theta(x) = [x_i ** p for (i, p) in regressor] (eq. 32: [alpha^2, alpha^3])."""
-    return tuple([x[i] ** p for i, p in regressor])
+#: A basis function of Theta(x): a monomial (i, p): x_i ** p (eq. 32), or a Gaussian radial
+#: basis function (i, c, w): exp(-((x_i - c) / w)^2 / 2).
+Basis = tuple
+
+
+def regressor_values(regressor: tuple[Basis, ...], x: Vec) -> Vec:
+    """Theta(x) (eq. 32: the paper's [alpha^2, alpha^3] are the monomials (0, 2), (0, 3)).
+
+    Examples
+    --------
+    >>> regressor_values(((0, 2), (0, 0.0, 0.5)), (0.5, 1.0))
+    (0.25, 0.6065306597126334)
+    """
+    return tuple([x[b[0]] ** b[1] if len(b) == 2 else
+                  math.exp(-0.5 * ((x[b[0]] - b[1]) / b[2]) ** 2) for b in regressor])
+
+
+def check_regressor(regressor: object, n_states: int) -> tuple[Basis, ...]:
+    """Validate a regressor: each entry a monomial (state index, power >= 0) or an RBF
+    (state index, finite centre, width > 0); raises ParameterError naming the entry."""
+    out = []
+    for k, b in enumerate(regressor):  # type: ignore[arg-type]
+        b = tuple(b)
+        ok = len(b) in (2, 3) and isinstance(b[0], int) and 0 <= b[0] < n_states
+        if ok and len(b) == 2:
+            ok = b[1] >= 0
+        elif ok:
+            ok = math.isfinite(b[1]) and math.isfinite(b[2]) and b[2] > 0
+        if not ok:
+            raise ParameterError(f"regressor[{k + 1}]: expected (state, power >= 0) or "
+                                 f"(state, centre, width > 0) with state < {n_states}, got {b}")
+        out.append(b if len(b) == 2 else (b[0], float(b[1]), float(b[2])))
+    return tuple(out)

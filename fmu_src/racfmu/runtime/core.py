@@ -36,6 +36,7 @@ from racfmu.runtime.common import (  # noqa: F401  (re-exported: the step bookke
     check_array,
     check_flag,
     check_limit,
+    check_regressor,
     check_scalar,
     limit,
     regressor_values,
@@ -149,8 +150,9 @@ class ControllerConfig:
         Adaptation gains, Gamma = rho I (eq. 10).
     crm_gain : float
         l >= 0 of the closed-loop reference model (mode 3).
-    regressor : tuple of (int, int)
-        Theta(x) as (state index, power) monomials of the plant states (eq. 32).
+    regressor : tuple of Basis
+        Theta(x): monomials (state index, power) (eq. 32) or Gaussian RBFs (state index,
+        centre, width) of the plant states (:func:`racfmu.runtime.common.regressor_values`).
     mods : AdaptiveMods
         The robustness modifications of the adaptive law and the command limits (not in
         the paper; the defaults are the paper's law without limits).
@@ -234,9 +236,7 @@ def make_controller(
             raise ParameterError(
                 f"P: expected positive definite, got smallest eigenvalue {lam_min:g}"
             )
-    for idx, power in regressor:
-        if not 0 <= idx < n_p or power < 0:
-            raise ParameterError(f"regressor: invalid monomial (state {idx}, power {power})")
+    regressor = check_regressor(regressor, n_p)
 
     def tup(v: np.ndarray) -> Vec:
         return tuple(float(x) for x in v)

@@ -81,6 +81,8 @@ class PlantConfig:
     u_rate_limit: float = math.inf
     noise_std: Vec = (0.0, 0.0, 0.0)
     noise_seed: int = 0
+    #: weight of a matched sin(alpha) term, B_p theta_sin sin(alpha) (not in the paper)
+    theta_sin: float = 0.0
     #: the per-step functions built from these numbers (see :func:`_kernel`)
     kernel: dict[str, Callable[..., Vec]] = field(default_factory=dict, compare=False,
                                                   repr=False)
@@ -106,7 +108,7 @@ def make_plant(
     d_scale: float = 1.0, max_step: float = 1e-3, tau_act: float = 0.0,
     t_fail: float = math.inf, Lambda_fail: float | None = None, theta_p_fail: object = None,
     u_limit: float = math.inf, u_rate_limit: float = math.inf,
-    noise_std: object = (0.0, 0.0, 0.0), noise_seed: int = 0,
+    noise_std: object = (0.0, 0.0, 0.0), noise_seed: int = 0, theta_sin: float = 0.0,
 ) -> PlantConfig:
     """Validate plant parameters; raises :class:`ParameterError` naming the bad one.
 
@@ -147,6 +149,7 @@ def make_plant(
         max_step=hmax, tau_act=tau, u_limit=check_limit("u_limit", u_limit),
         u_rate_limit=check_limit("u_rate_limit", u_rate_limit),
         noise_std=tuple(float(v) for v in noise), noise_seed=int(noise_seed),
+        theta_sin=check_scalar("theta_sin", theta_sin),
     )
     if tf == math.inf:
         return cfg
@@ -178,12 +181,17 @@ def _kernel(cfg: PlantConfig) -> dict[str, Callable[..., Vec]]:
     (a11, a12, a13), (a21, a22, a23), (a31, a32, a33) = cfg.Ap
     b1, b2, b3 = cfg.Bp
 
+    ts = cfg.theta_sin
+    sin = math.sin
+
     def rhs(lu: float, x1: float, x2: float, x3: float, d: Vec) -> Vec:
         """eq. 32 for the three states, with Lambda u (or Lambda delta) given as ``lu``."""
         x = (x1, x2, x3)
         acc = 0.0
         for c, i, p in terms:
             acc += c * x[i] ** p
+        if ts:  # (beyond the paper: a matched term outside the span of its Theta)
+            acc += ts * sin(x1)
         v = lu + acc
         return (a11 * x1 + a12 * x2 + a13 * x3 + b1 * v + d[0],
                 a21 * x1 + a22 * x2 + a23 * x3 + b2 * v + d[1],

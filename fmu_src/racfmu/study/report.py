@@ -219,7 +219,7 @@ def collect_metrics(results: dict[str, JobResult]) -> dict[str, Any]:
     paper: dict[str, Any] = {}
     beyond: dict[str, Any] = {"rho_sweep": {}, "synthesized_krc": {}, "oscillation": {},
                               "hf_cutoff": cutoff_sensitivity(results), "failed": {},
-                              "robustness": {}}
+                              "robustness": {}, "regressor": {}}
     for key, r in results.items():
         j = r.job
         if r.error is not None:
@@ -231,6 +231,8 @@ def collect_metrics(results: dict[str, JobResult]) -> dict[str, Any]:
             beyond["rho_sweep"].setdefault(key.split("/")[1], {})[j.mode] = r.metrics
         elif j.group == "synthesized_krc":
             beyond["synthesized_krc"].setdefault(j.scenario, {})[j.mode] = r.metrics
+        elif j.group == "regressor":
+            beyond["regressor"].setdefault(j.label["regressor"], {})[j.mode] = r.metrics
         elif j.group == "robustness":
             beyond["robustness"].setdefault(j.label["condition"], {})[
                 j.label["variant"]] = r.metrics
@@ -397,6 +399,7 @@ runs' fraction of u's power above other cutoffs, so a reader can judge a differe
 The spectra of u are in the figure spectrum_u.png below. {esc(cut_note)}</p>
 {_table(cut_rows, ["scenario", "mode"] + [f"above {c:g} rad/s" for c in HF_CUTOFFS_REPORTED])}
 {robustness_html(metrics["beyond"]["robustness"])}
+{regressor_html(metrics["beyond"]["regressor"], info.get("rbf_regressor"))}
 <h2>Beyond the paper: our synthesized K_rc in the paper's scenarios</h2>
 {_table(syn_rows, ["scenario", "gain", "rms |e|", "rms track [deg]", "TV(u) [deg]",
                    "hf_fraction", "max |u| [deg]"])}
@@ -459,10 +462,11 @@ def robustness_html(rob: dict[str, dict[str, Any]]) -> str:
              "<b>noise</b> noise-lambda0.8-rho1 (0.1 deg on alpha and theta, 0.5 deg/s on q); "
              "<b>saturation</b> sat3deg-lambda0.8-rho1 (actuator 3 deg and 20 deg/s, the "
              "controller's u_max and u_rate_max set to the same, anti-windup on). The "
-             "modifications' settings are the study's (projection bound 3, sigma 0.1, e-mod "
-             "1, dead zone 0.002), not tuned. rms |theta - r| measures tracking of the "
-             "command itself (the anti-windup hedges the reference model, so rms track alone "
-             "would flatter a saturated run).</p>"]
+             "modifications act on MRAC (robust MRAC with the paper's K_rc barely adapts); "
+             "their settings are the study's (projection bounds 0.1 on lambda_hat and 3 on "
+             "theta_hat, sigma 0.1, e-mod 1, dead zone 0.002), not tuned. rms |theta - r| "
+             "measures tracking of the command itself (the anti-windup hedges the reference "
+             "model, so rms track alone would flatter a saturated run).</p>"]
     head = ["variant", "rms |theta - r| [deg]", "rms track [deg]", "rms |e|",
             "max |u| [deg]", "TV(u) [deg]", "max |lambda_hat|", "result"]
     for cond, by_var in rob.items():
@@ -487,25 +491,71 @@ def robustness_html(rob: dict[str, dict[str, Any]]) -> str:
             def track(v: dict[str, Any], key: str | None = key) -> float:
                 return (v[key] if key else v)["rms_tracking"]
 
-            best = min(ok, key=lambda k: track(ok[k]))
-            worst = max(ok, key=lambda k: track(ok[k]))
-            ref = ok.get("robust MRAC")
-            notes = [f"lowest rms track{' after the failure' if key else ''}: {best} "
-                     f"({track(ok[best]) * DEG:.4f} deg); highest: {worst} "
-                     f"({track(ok[worst]) * DEG:.4f} deg)"]
-            if ref:
-                for name, v in ok.items():
-                    if name.startswith("robust ") and name != "robust MRAC":
-                        ch = track(v) / track(ref) - 1 if track(ref) else float("nan")
-                        notes.append(f"{name}: rms track {ch:+.1%} against robust MRAC, "
-                                     f"max |lambda_hat| {v['max_lambda_hat']:.3g} vs "
-                                     f"{ref['max_lambda_hat']:.3g}")
+            def cmd(v: dict[str, Any]) -> float:
+                return v["rms_command_error"]
+
+            best = min(ok, key=lambda k: cmd(ok[k]))
+            worst = max(ok, key=lambda k: cmd(ok[k]))
+            loud = max(ok, key=lambda k: ok[k]["max_u"])
+            notes = [f"rms |theta - r| lowest with {best} ({cmd(ok[best]) * DEG:.3f} deg), "
+                     f"highest with {worst} ({cmd(ok[worst]) * DEG:.3f} deg)",
+                     f"largest |u|: {loud} ({ok[loud]['max_u'] * DEG:.1f} deg, TV(u) "
+                     f"{ok[loud]['tv_u'] * DEG:.0f} deg)"]
+            for name, v in ok.items():
+                base_name = name.split(" + ")[0] if " + " in name else (
+                    "robust MRAC" if name.startswith("robust,") else None)
+                ref = ok.get(base_name) if base_name else None
+                if ref is None:
+                    continue
+                ch = track(v) / track(ref) - 1 if track(ref) else float("nan")
+                notes.append(f"{name} against {base_name}: rms track"
+                             f"{' after the failure' if key else ''} {ch:+.1%}, rms "
+                             f"|theta - r| {cmd(v) * DEG:.3f} vs {cmd(ref) * DEG:.3f} deg, max "
+                             f"|lambda_hat| {v['max_lambda_hat']:.3g} vs "
+                             f"{ref['max_lambda_hat']:.3g}")
             diverged = [k for k, v in by_var.items() if v and v.get("diverged_at") is not None]
             if diverged:
                 notes.append("diverged: " + ", ".join(diverged))
             parts.append("<p>Read from the numbers: " + "; ".join(esc(n) for n in notes)
                          + ".</p>")
     return "\n".join(parts)
+
+
+def regressor_html(reg: dict[str, dict[str, Any]], rbf: list[list[float]] | None) -> str:
+    """The comparison of the controller's Theta(x): the paper's monomials against the RBF
+    network, on the plant with the matched sin(alpha) term, with a reading of the numbers."""
+    esc = html.escape
+    if not reg:
+        return ""
+    rows = []
+    for name, by_mode in reg.items():
+        for mode, m in by_mode.items():
+            rows.append([esc(name), mode] + (
+                [f"{m['rms_tracking'] * DEG:.4f}", f"{m['rms_e']:.2e}",
+                 f"{m['max_theta_hat']:.3g}", f"{m['tv_u'] * DEG:.0f}",
+                 "ran to the end" if m.get("diverged_at") is None else
+                 f"diverged at t = {m['diverged_at']:.3g} s"]
+                if m else ["failed (not evaluated)", "", "", "", ""]))
+    notes = []
+    for mode in ("mrac", "robust"):
+        a, b = reg.get("paper", {}).get(mode), reg.get("rbf", {}).get(mode)
+        if a and b and a["rms_tracking"] > 0:
+            notes.append(f"{mode}: rms track with the RBF network "
+                         f"{b['rms_tracking'] / a['rms_tracking'] - 1:+.1%} against the "
+                         "paper's regressor")
+    centres = (", ".join(f"{math.degrees(b[1]):g}" for b in rbf) + f" deg, width "
+               f"{math.degrees(rbf[0][2]):g} deg") if rbf else "see design.toml"
+    return ("<h2>Beyond the paper: the controller's regressor</h2><p>Scenario "
+            "sin-lambda0.8-rho1: the plant gets a matched term theta_sin sin(alpha) "
+            "(theta_sin = 1 rad) besides eq. 34's theta_p. The paper's Theta(x) = [alpha^2, "
+            "alpha^3] against a Gaussian RBF network over alpha (centres " + esc(centres)
+            + "; a second controller FMU that racfmu reproduce builds from design.toml's "
+            "RBF settings). At these angles sin(alpha) = alpha - alpha^3/6 + ... lies almost "
+            "in the span of lambda_hat^T x and the paper's alpha^3, so a large difference is "
+            "not expected.</p>" + _table(rows, ["regressor", "mode", "rms track [deg]",
+                                                  "rms |e|", "max |theta_hat|", "TV(u) [deg]",
+                                                  "result"])
+            + ("<p>Read from the numbers: " + esc("; ".join(notes)) + ".</p>" if notes else ""))
 
 
 def write_report(out: Path, results: dict[str, JobResult], design: dict[str, Any],

@@ -60,11 +60,13 @@ ROBUSTNESS_VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
     "MRAC": ("mrac", {}),
     "robust MRAC": ("robust", {}),
     "CRM": ("crm", {}),
-    "robust + projection": ("robust", {"projection": True, "lambda_hat_max": 3.0,
-                                       "theta_hat_max": 3.0}),
-    "robust + sigma-mod": ("robust", {"sigma_mod": 0.1}),
-    "robust + e-mod": ("robust", {"e_mod": 1.0}),
-    "robust + dead zone": ("robust", {"dead_zone": 0.002}),
+    # the modifications on MRAC: with the paper's K_rc robust MRAC barely adapts
+    # (|lambda_hat| stays near 2e-3 in the failure case), so there they change nothing
+    "MRAC + projection": ("mrac", {"projection": True, "lambda_hat_max": 0.1,
+                                   "theta_hat_max": 3.0}),
+    "MRAC + sigma-mod": ("mrac", {"sigma_mod": 0.1}),
+    "MRAC + e-mod": ("mrac", {"e_mod": 1.0}),
+    "MRAC + dead zone": ("mrac", {"dead_zone": 0.002}),
 }
 #: The saturation condition also flies robust MRAC without its anti-windup.
 NO_ANTI_WINDUP = ("robust, no anti-windup", ("robust", {"anti_windup": False}))
@@ -88,6 +90,7 @@ class Job:
     step_size: float | None = None  # None: the SSD's DefaultExperiment
     keep: bool = False
     label: dict[str, Any] = field(default_factory=dict)
+    ssp: str | None = None  # another SSP than the study's (e.g. the RBF controller's)
 
 
 @dataclass
@@ -156,11 +159,17 @@ def plant_disturbance(ssp: str | Path) -> tuple[Any, ...]:
         return load_plant(path).disturbance
 
 
+#: The regressor comparison (issue 10): a plant with a matched sin(alpha) term, flown with
+#: the paper's Theta(x) and with the RBF network of design.toml (built by racfmu reproduce).
+REGRESSOR_SCENARIO = "sin-lambda0.8-rho1"
+
+
 def study_jobs(design: dict[str, Any] | None, scenarios: dict[str, tuple[float, float]],
-               sweeps: bool = True) -> list[Job]:
+               sweeps: bool = True, rbf_ssp: str | Path | None = None) -> list[Job]:
     """All runs of the study; ``design`` is :meth:`racfmu.design.Design.to_dict`
     (needed only for the sweeps: our K_rc and the LMI's P), ``scenarios`` the
-    (Lambda, rho) of each scenario (:func:`scenario_values`)."""
+    (Lambda, rho) of each scenario (:func:`scenario_values`), ``rbf_ssp`` the SSP whose
+    controller has the RBF regressor (the comparison of regressors; None: not run)."""
     jobs = [Job(f"{sid}/{mode}", sid, mode, "paper", keep=True,
                 label={"Lambda": scenarios[sid][0], "rho": scenarios[sid][1]})
             for sid, modes in SCENARIOS.items() for mode in modes]
@@ -207,6 +216,11 @@ def study_jobs(design: dict[str, Any] | None, scenarios: dict[str, tuple[float, 
             jobs.append(Job(f"robustness/{cond}/{name}", sid, mode, "robustness",
                             {"controller": dict(params)}, keep=cond == "failure",
                             label={"condition": cond, "variant": name}))
+    if rbf_ssp is not None:
+        for reg, path in (("paper", None), ("rbf", str(rbf_ssp))):
+            for mode in ("mrac", "robust"):
+                jobs.append(Job(f"regressor/{reg}/{mode}", REGRESSOR_SCENARIO, mode,
+                                "regressor", label={"regressor": reg}, ssp=path))
     return jobs
 
 
@@ -216,7 +230,7 @@ def run_job(ssp: str, job: Job, stop_time: float | None) -> JobResult:
 
     t0 = time.perf_counter()
     try:
-        res = run_ssp(ssp, scenario=job.scenario, mode=job.mode, stop_time=stop_time,
+        res = run_ssp(job.ssp or ssp, scenario=job.scenario, mode=job.mode, stop_time=stop_time,
                       step_size=job.step_size, overrides=job.overrides)
     except RacfmuError as exc:
         return JobResult(job, None, str(exc), time.perf_counter() - t0)

@@ -16,13 +16,18 @@ from racfmu.runtime import command as cmd
 from racfmu.runtime import core, plant
 from racfmu.runtime.common import n_steps
 
-#: Recorded signals, in column order (time first).
-COLUMNS = (
-    "time", "r", "alpha", "theta", "q", "u", "u_bl", "u_ad", "u_rc", "xe",
-    "xm[1]", "xm[2]", "xm[3]", "xm[4]", "e[1]", "e[2]", "e[3]", "e[4]",
-    "lambda_hat[1]", "lambda_hat[2]", "lambda_hat[3]", "lambda_hat[4]",
-    "theta_hat[1]", "theta_hat[2]",
-)
+
+def columns(n: int, n_theta: int) -> tuple[str, ...]:
+    """The recorded signals for an augmented state of size n and n_theta basis functions
+    (time first)."""
+    return ("time", "r", "alpha", "theta", "q", "u", "u_bl", "u_ad", "u_rc", "xe",
+            *(f"xm[{i}]" for i in range(1, n + 1)), *(f"e[{i}]" for i in range(1, n + 1)),
+            *(f"lambda_hat[{i}]" for i in range(1, n + 1)),
+            *(f"theta_hat[{i}]" for i in range(1, n_theta + 1)))
+
+
+#: The signals of the paper's loop (n = 4, Theta = [alpha^2, alpha^3]).
+COLUMNS = columns(4, 2)
 
 
 @dataclass(frozen=True)
@@ -41,12 +46,13 @@ def run(setup: LoopSetup, stop_time: float, h: float) -> np.ndarray:
     Returns
     -------
     ndarray
-        Structured array with the fields :data:`COLUMNS` (time first), one
+        Structured array with the fields of :func:`columns` (time first), one
         row per communication point; angles in rad.
     """
     N = n_steps(stop_time, h)
     ccfg, pcfg, rcfg = setup.controller, setup.plant, setup.command
-    out = np.zeros((N + 1, len(COLUMNS)))
+    names = columns(ccfg.n, len(ccfg.regressor))
+    out = np.zeros((N + 1, len(names)))
     s = core.initial_state(ccfg)
     xp = plant.initial_state(pcfg, setup.xp0)
     n, n_p = ccfg.n, pcfg.n_p
@@ -68,4 +74,4 @@ def run(setup: LoopSetup, stop_time: float, h: float) -> np.ndarray:
         ua = plant.actuate(pcfg, co.u, ua_prev, h_prev)
         xp = plant.step(pcfg, t, xp, ua, h)
         u_prev, ua_prev, h_prev = co.u, ua, h
-    return np.rec.fromarrays(out.T, names=[c for c in COLUMNS])
+    return np.rec.fromarrays(out.T, names=list(names))

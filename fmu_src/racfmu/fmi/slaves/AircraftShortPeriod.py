@@ -55,6 +55,7 @@ class AircraftShortPeriod(AdapterSlave):
             theta_p_fail=self.vector(matrix_names("theta_p_fail", len(self.data.regressor))),
             u_limit=v["u_limit"], u_rate_limit=v["u_rate_limit"],
             noise_std=self.vector(matrix_names("noise_std", n_p)), noise_seed=v["noise_seed"],
+            theta_sin=v["theta_sin"],
         )
         self.t = self.t0
         self.ua_prev, self.h_prev = 0.0, 0.0

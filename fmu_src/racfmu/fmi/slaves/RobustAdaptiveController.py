@@ -40,11 +40,11 @@ class RobustAdaptiveController(AdapterSlave):
         super().__init__(**kwargs)
         check_package(PACKAGE_DIGEST, "RobustAdaptiveController", self.resources)
         m = bundled_model(self.resources)
-        self.register(interface.of_model("RobustAdaptiveController", m,
-                                         bundled_design(self.resources)))
+        g = bundled_design(self.resources)
+        self.register(interface.of_model("RobustAdaptiveController", m, g))
         p = m.plant
         self.n_p, self.n = len(p.states), len(p.states) + 1
-        self.regressor = p.regressor
+        self.regressor = tuple(tuple(b) for b in g["regressor"])  # the design's Theta(x)
         self.cfg: core.ControllerConfig | None = None
         self.state: tuple[float, ...] = ()
         self.xp_of = itemgetter(*p.states)  # the measured plant state from self.values
