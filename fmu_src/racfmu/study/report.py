@@ -550,11 +550,11 @@ def regressor_html(reg: dict[str, dict[str, Any]], rbf: list[list[float]] | None
             "(theta_sin = 1 rad) besides eq. 34's theta_p. The paper's Theta(x) = [alpha^2, "
             "alpha^3] against a Gaussian RBF network over alpha (centres " + esc(centres)
             + "; a second controller FMU that racfmu reproduce builds from design.toml's "
-            "RBF settings). At these angles sin(alpha) = alpha - alpha^3/6 + ... lies almost "
-            "in the span of lambda_hat^T x and the paper's alpha^3, so a large difference is "
-            "not expected.</p>" + _table(rows, ["regressor", "mode", "rms track [deg]",
-                                                  "rms |e|", "max |theta_hat|", "TV(u) [deg]",
-                                                  "result"])
+            "RBF settings). At these angles sin(alpha) = alpha - alpha^3/6 + ... is close to "
+            "the span of lambda_hat^T x and the paper's alpha^3; how much either basis helps "
+            "is what these runs measure.</p>"
+            + _table(rows, ["regressor", "mode", "rms track [deg]", "rms |e|",
+                            "max |theta_hat|", "TV(u) [deg]", "result"])
             + ("<p>Read from the numbers: " + esc("; ".join(notes)) + ".</p>" if notes else ""))
 
 
