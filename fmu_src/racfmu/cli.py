@@ -67,6 +67,7 @@ def _design_summary(d: dict[str, Any]) -> str:
         if ub["valid"]:
             lines.append(
                 f"  ultimate bound ({name}): alpha = {ub['alpha']:.4f}, beta = {ub['beta']:.4f}"
+                + (f" ({ub['assumption']})" if "assumption" in ub else "")
             )
         else:
             lines.append(
@@ -77,7 +78,8 @@ def _design_summary(d: dict[str, Any]) -> str:
     lines += [
         "",
         "  the controller FMU (racfmu build) starts from:",
-        f"    Kx ({f['Kx_source']}), K_rc ({f['Krc_source']}) {_fmt_vec(f['Krc'])},",
+        f"    Kx ({f['Kx_source']}), K_rc ({f['Krc_source']}) {_fmt_vec(f['Krc'])}, "
+        f"Theta(x) ({f['regressor_source']}, {len(f['regressor'])} functions),",
         f"    P ({f['P_source']}" + (f", q_P = {f['q_P']:g}" if f["P_source"] == "lyapunov"
                                     else "") + "); the ultimate bound 'fmu' above is for these",
     ]

@@ -696,6 +696,11 @@ def run_design(model: Model, solver: str | None = None) -> Design:
     fmu = {"model_dir": str(model.path),
            **fmu_parameters(p, Kx, Krc_fmu, P, s, controller_regressor(model))}
     ultimate["fmu"] = ultimate_bound(P, Am, aug.B, Krc_fmu, **ub_args)
+    if s.regressor != "paper" and s.parameter_error_bounds == "ideal":
+        # the ideal weights of another basis are not known: say what the bound assumed
+        ultimate["fmu"]["assumption"] = (
+            "theta_tilde_0 is the paper regressor's ideal ||theta_p|| / Lambda_min; for the "
+            f"'{s.regressor}' regressor the ideal weights are unknown, so it is an assumption")
     timings["total"] = time.perf_counter() - t0
     logger.info("design of %s done in %.3f s", p.name, timings["total"])
     return Design(
