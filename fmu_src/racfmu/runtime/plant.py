@@ -94,7 +94,8 @@ class PlantConfig:
 
 
 #: The short-period model's states: alpha, theta, q (eq. 33). The per-step path is written
-#: out for them (four times faster than loops over a general n_p, measured in tests/bench).
+#: out for them (about twice as fast as loops over a general n_p: 9.5 against 20 us a step,
+#: measured when it was written).
 N_P = 3
 
 #: A plant state beyond this magnitude (rad, rad/s) means the closed loop diverged: the
