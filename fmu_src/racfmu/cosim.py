@@ -220,9 +220,6 @@ def _loop(ssd: SystemDescription, slaves: dict[str, _Slave], params: dict[str, d
     conns = ssd.connections
     ctrl, plant, command = slaves["controller"], slaves["plant"], slaves["command"]
 
-    def io(slave: _Slave, names: list[str]) -> tuple[Any, Any, int]:
-        n = len(names)
-        return (c_uint * n)(*[slave.vr(x) for x in names]), (c_double * n)(), n
 
     ctrl_in = [dc for (_, _, de, dc) in conns if de == "controller"]
     ctrl_src = [(se, sc) for (se, sc, de, _) in conns if de == "controller"]
@@ -237,16 +234,26 @@ def _loop(ssd: SystemDescription, slaves: dict[str, _Slave], params: dict[str, d
     ctrl_rec = ctrl_out + [k for k, v in ctrl.vars.items() if v.causality == "output"
                            and v.type == "Real" and k not in ctrl_out]
 
+    columns = (["time"] + [f"command.{x}" for x in cmd_out] + [f"plant.{x}" for x in plant_out]
+               + [f"controller.{x}" for x in ctrl_in] + [f"controller.{x}" for x in ctrl_rec]
+               + [f"plant.{x}" for x in plant_in])
+    out = np.empty((N + 1, len(columns)))
+    # one record row; every value buffer of the FMI calls is a view into it, so the FMUs
+    # write their outputs straight into the row and a step is recorded by one copy
+    row = np.zeros(len(columns))
+    at = [1]
+
+    def io(slave: _Slave, names: list[str]) -> tuple[Any, Any, int]:
+        n = len(names)
+        buf = (c_double * n).from_buffer(row, at[0] * row.itemsize)
+        at[0] += n
+        return (c_uint * n)(*[slave.vr(x) for x in names]), buf, n
+
     cmd_vr, cmd_buf, n_cmd = io(command, cmd_out)
     pl_vr, pl_buf, n_pl = io(plant, plant_out)
     ci_vr, ci_buf, n_ci = io(ctrl, ctrl_in)
     co_vr, co_buf, n_co = io(ctrl, ctrl_rec)
     pi_vr, pi_buf, n_pi = io(plant, plant_in)
-
-    columns = (["time"] + [f"command.{x}" for x in cmd_out] + [f"plant.{x}" for x in plant_out]
-               + [f"controller.{x}" for x in ctrl_in] + [f"controller.{x}" for x in ctrl_rec]
-               + [f"plant.{x}" for x in plant_in])
-    out = np.empty((N + 1, len(columns)))
     # where each connected input reads from: (buffer of the source outputs, index)
     source = {("command", x): (cmd_buf, i) for i, x in enumerate(cmd_out)}
     source.update({("plant", x): (pl_buf, i) for i, x in enumerate(plant_out)})
@@ -255,13 +262,6 @@ def _loop(ssd: SystemDescription, slaves: dict[str, _Slave], params: dict[str, d
         if src not in source:
             raise CosimError(f"SSD connection from {src[0]}.{src[1]}: not an output connector "
                              "of command, plant or controller")
-    # numpy views of the buffers and the columns of the record they go to
-    views, j = [], 1
-    for buf, n in ((cmd_buf, n_cmd), (pl_buf, n_pl), (ci_buf, n_ci), (co_buf, n_co),
-                   (pi_buf, n_pi)):
-        if n:
-            views.append((slice(j, j + n), np.ctypeslib.as_array(buf)))
-        j += n
     ctrl_from = [source[src] for src in ctrl_src]
     plant_from = [source[src] for src in plant_src]
     fm_c, fm_p, fm_k = ctrl.fmu, plant.fmu, command.fmu
@@ -298,10 +298,8 @@ def _loop(ssd: SystemDescription, slaves: dict[str, _Slave], params: dict[str, d
                 pi_buf[i] = buf[j]
             stage, who = "setReal", plant
             check(set_p(c_p, pi_vr, n_pi, pi_buf), plant, stage, t)
-            row = out[k]
             row[0] = t
-            for sl, view in views:
-                row[sl] = view
+            out[k] = row
             if k == N:
                 break
             stage = "doStep"

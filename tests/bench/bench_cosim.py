@@ -44,7 +44,8 @@ def per_step_costs(fmu: Path, inputs: dict[str, float], n: int = 20000
     of three rounds of n calls each."""
     md = read_model_description(str(fmu))
     vr = {v.name: v.valueReference for v in md.modelVariables}
-    outs = [v.valueReference for v in md.modelVariables if v.causality == "output"]
+    outs = [v.valueReference for v in md.modelVariables
+            if v.causality == "output" and v.type == "Real"]
     f = FMU2Slave(guid=md.guid, unzipDirectory=extract(str(fmu)),
                   modelIdentifier=md.coSimulation.modelIdentifier, instanceName="bench")
     f.instantiate()

@@ -268,6 +268,8 @@ def step(cfg: PlantConfig, t: float, xp: Vec, u: float, h: float) -> Vec:
 def actuate(cfg: PlantConfig, u: float, u_prev: float | None, h_prev: float) -> float:
     """The deflection the physical actuator delivers for the command u: within +-u_limit and
     within u_rate_limit h_prev of its previous value u_prev (None: no previous point)."""
+    if cfg.u_limit == math.inf and cfg.u_rate_limit == math.inf:
+        return u  # (the paper's plant: no limits, nothing to compute per step)
     return limit(u, cfg.u_limit, cfg.u_rate_limit, u_prev, h_prev)
 
 

@@ -67,12 +67,16 @@ class RobustAdaptiveController(AdapterSlave):
         self.u_prev, self.h_prev = 0.0, 0.0
 
     def advance(self, t, h):
-        if self.stale or self.co is None:  # the command u sent at t, and its limiting
-            self.compute_checked()
-        co = self.co
+        hedge = 0.0
+        if self.cfg.mods.limited:  # the command u sent at t, its limiting and the hedge
+            if self.stale or self.co is None:
+                self.compute_checked()
+            co = self.co
+            hedge = co.u_unlimited - co.u
+            self.u_prev = co.u
         self.state = core.step(self.cfg, self.state, self.values["r"], self.xp_of(self.values),
-                               h, co.u_unlimited - co.u)
-        self.u_prev, self.h_prev = co.u, h
+                               h, hedge)
+        self.h_prev = h
 
     def compute_outputs(self):
         s, n = self.state, self.n
