@@ -48,7 +48,15 @@ PARTS: dict[str, tuple[list[str], list[str]]] = {
          "tests/test_design.py::test_non_hurwitz_Am_is_rejected",
          "tests/test_design.py::test_certify_gain_closed_form",
          "tests/test_design.py::test_ultimate_bound_closed_form",
-         "tests/test_design.py::test_run_design_with_lqr_kx_and_q_p"]),
+         "tests/test_design.py::test_run_design_with_lqr_kx_and_q_p",
+         # the options beyond the paper, in process (the FMU tests cannot run here)
+         *(f"tests/test_robustness.py::{t}" for t in (
+             "test_projection_keeps_the_bound_where_the_plain_law_drifts",
+             "test_projection_operator_closed_form",
+             "test_sigma_and_e_modification_against_the_closed_form",
+             "test_dead_zone_stops_adaptation_below_its_threshold", "test_limits_are_checked",
+             "test_actuator_limits_on_the_deflection",
+             "test_sensor_noise_statistics_and_reproducibility"))]),
     "design and study": (
         ["src/racfmu/design/*", "src/racfmu/study/metrics.py", "src/racfmu/study/claims.py"],
         ["tests/test_design.py", "tests/test_metrics.py", "tests/test_verdicts.py"]),

@@ -477,30 +477,22 @@ def step(cfg: ControllerConfig, state: Vec, r: float, xp: Vec, h: float,
         w0, w1 = w0 + hv[n] * hedge, w1 + hv[n + 1] * hedge
     if cfg.mode == BASELINE:
         return (xe + c * h, *xm, *state[1 + n :])
-    lam0 = state[1 + n : 1 + 2 * n]
-    th0 = state[1 + 2 * n :]
-    if not mods.law_modified:
-        gl = -cfg.rho_lambda * w0
-        gt = -cfg.rho_theta * w0
-        return (xe + c * h, *xm, *[a + gl * v for a, v in zip(lam0[:-1], xp, strict=True)],
-                lam0[-1] - cfg.rho_lambda * (xe * w0 + c * w1),
-                *[a + gt * p for a, p in zip(th0, regressor_values(cfg.regressor, xp),
-                                             strict=True)])
-    e0 = [a - b for a, b in zip((*xp, xe), state[1 : 1 + n], strict=True)]
-    if mods.dead_zone and math.sqrt(sum(a * a for a in e0)) <= mods.dead_zone:
-        return (xe + c * h, *xm, *lam0, *th0)  # no adaptation inside the dead zone
+    lam, th = state[1 + n : 1 + 2 * n], state[1 + 2 * n :]
     gl, gt = -cfg.rho_lambda * w0, -cfg.rho_theta * w0
     dlam = [gl * v for v in xp] + [-cfg.rho_lambda * (xe * w0 + c * w1)]
     dth = [gt * p for p in regressor_values(cfg.regressor, xp)]
-    leak = mods.sigma_mod + mods.e_mod * abs(sum(map(mul, e0, cfg.PB)))
-    lam, th = list(lam0), list(th0)
+    leak = 0.0
+    if mods.law_modified:
+        e0 = [a - b for a, b in zip((*xp, xe), state[1 : 1 + n], strict=True)]
+        if mods.dead_zone and math.sqrt(sum(a * a for a in e0)) <= mods.dead_zone:
+            return (xe + c * h, *xm, *lam, *th)  # no adaptation inside the dead zone
+        leak = mods.sigma_mod + mods.e_mod * abs(sum(map(mul, e0, cfg.PB)))
     if leak:
         kl, kt = math.exp(-cfg.rho_lambda * leak * h), math.exp(-cfg.rho_theta * leak * h)
         lam, th = [a * kl for a in lam], [a * kt for a in th]
     if mods.projection:
-        lam = _project(lam, dlam, mods.lambda_hat_max, mods.projection_eps)
-        th = _project(th, dth, mods.theta_hat_max, mods.projection_eps)
-    else:
-        lam = [a + d for a, d in zip(lam, dlam, strict=True)]
-        th = [a + d for a, d in zip(th, dth, strict=True)]
-    return (xe + c * h, *xm, *lam, *th)
+        return (xe + c * h, *xm,
+                *_project(lam, dlam, mods.lambda_hat_max, mods.projection_eps),
+                *_project(th, dth, mods.theta_hat_max, mods.projection_eps))
+    return (xe + c * h, *xm, *[a + d for a, d in zip(lam, dlam, strict=True)],
+            *[a + d for a, d in zip(th, dth, strict=True)])
