@@ -301,6 +301,15 @@ def sensor_noise(cfg: PlantConfig, t: float) -> Vec:
     return tuple(out)
 
 
+def measure(cfg: PlantConfig, xp: Vec, t: float) -> Vec:
+    """The measured alpha, theta, q at time t: the plant state (without the actuator) plus
+    the sensor noise (:func:`sensor_noise`; none by default)."""
+    y = tuple(xp[:N_P])
+    if not any(cfg.noise_std):
+        return y
+    return tuple([a + b for a, b in zip(y, sensor_noise(cfg, t), strict=True)])
+
+
 def plant_from_model(plant_data: object, *, Lambda: float | None = None, d_scale: float = 1.0,
                      max_step: float = 1e-3, tau_act: float = 0.0) -> PlantConfig:
     """Build a :class:`PlantConfig` from :class:`racfmu.model.PlantData`."""

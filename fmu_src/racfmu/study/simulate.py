@@ -55,16 +55,13 @@ def run(setup: LoopSetup, stop_time: float, h: float) -> np.ndarray:
     out = np.zeros((N + 1, len(names)))
     s = core.initial_state(ccfg)
     xp = plant.initial_state(pcfg, setup.xp0)
-    n, n_p = ccfg.n, pcfg.n_p
-    noisy = any(pcfg.noise_std)
+    n = ccfg.n
     u_prev = ua_prev = None  # the last command and the last deflection (rate limits)
     h_prev = 0.0
     for k in range(N + 1):
         t = k * h
         r = cmd.pitch_command(rcfg, t)
-        y = xp[:n_p]  # measured aircraft states (not the actuator)
-        if noisy:
-            y = tuple(a + b for a, b in zip(y, plant.sensor_noise(pcfg, t), strict=True))
+        y = plant.measure(pcfg, xp, t)  # measured aircraft states (not the actuator)
         co = core.control(ccfg, s, y, u_prev, h_prev)
         out[k] = (t, r, *y, co.u, co.u_bl, co.u_ad, co.u_rc, s[0], *s[1 : 1 + n], *co.e,
                   *s[1 + n :])

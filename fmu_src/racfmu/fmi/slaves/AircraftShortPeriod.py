@@ -37,7 +37,6 @@ class AircraftShortPeriod(AdapterSlave):
         self.cfg: plant.PlantConfig | None = None
         self.xp: tuple[float, ...] = (0.0,) * self.n_p
         self.t0 = self.t = 0.0  # start time, and the time of the state xp
-        self.noisy = False
         self.ua_prev, self.h_prev = 0.0, 0.0  # the last deflection and the time since (0: none)
 
     def setup_experiment(self, start_time, stop_time, tolerance):
@@ -60,7 +59,6 @@ class AircraftShortPeriod(AdapterSlave):
         )
         self.t = self.t0
         self.ua_prev, self.h_prev = 0.0, 0.0
-        self.noisy = any(self.cfg.noise_std)
         x0 = self.vector([f"{s}0" for s in self.states])
         bad = self.check_inputs([f"{s}0" for s in self.states])
         if bad:
@@ -90,11 +88,7 @@ class AircraftShortPeriod(AdapterSlave):
     def compute_outputs(self):
         # the table's order: alpha, theta, q (measured: with the sensor noise), delta_e
         delta = self.xp[-1] if self.cfg.tau_act > 0 else self._applied()
-        y = self.xp[: self.n_p]
-        if self.noisy:
-            y = tuple(a + b for a, b in zip(y, plant.sensor_noise(self.cfg, self.t),
-                                            strict=True))
-        return (*y, delta)
+        return (*plant.measure(self.cfg, self.xp, self.t), delta)
 
     def internal_state(self):
         return [*self.xp, self.t, self.ua_prev, self.h_prev]
