@@ -40,20 +40,28 @@ def _starts(fmu: Path) -> dict[str, str]:
     return out
 
 
-@pytest.fixture(scope="module")
-def lqr_build(tmp_path_factory):
-    """A model copy with LQR Kx and q_P = 4, designed and built with the CLI."""
-    tmp = tmp_path_factory.mktemp("lqr")
+def _build_variant(tmp: Path, edits: dict[str, str]) -> Path:
+    """A copy of the shipped model with ``edits`` made in its design.toml, designed and built
+    with the CLI into ``tmp/out`` (design in ``tmp/design.json``); returns the model folder."""
     mdir = tmp / "model"
     shutil.copytree(DEFAULT_MODEL_DIR, mdir)
     toml = (mdir / "design.toml").read_text()
-    toml = toml.replace('source = "paper"', 'source = "lqr"').replace("q_P = 1.0", "q_P = 4.0")
+    for old, new in edits.items():
+        toml = toml.replace(old, new)
     (mdir / "design.toml").write_text(toml)
     res = _cli("design", str(mdir), "--json")
     assert res.returncode == 0, res.stderr
     (tmp / "design.json").write_text(res.stdout)
     res = _cli("build", "--design", str(tmp / "design.json"), "--out-dir", str(tmp / "out"))
     assert res.returncode == 0, res.stderr
+    return mdir
+
+
+@pytest.fixture(scope="module")
+def lqr_build(tmp_path_factory):
+    """A model copy with LQR Kx and q_P = 4, designed and built with the CLI."""
+    tmp = tmp_path_factory.mktemp("lqr")
+    mdir = _build_variant(tmp, {'source = "paper"': 'source = "lqr"', "q_P = 1.0": "q_P = 4.0"})
     return tmp, load_model(mdir), json.loads(res_text := (tmp / "design.json").read_text()), \
         res_text
 
@@ -145,16 +153,7 @@ def test_not_json_is_refused(tmp_path):
 def rbf_build(tmp_path_factory):
     """A model copy whose controller regressor is the RBF network of design.toml."""
     tmp = tmp_path_factory.mktemp("rbf")
-    mdir = tmp / "model"
-    shutil.copytree(DEFAULT_MODEL_DIR, mdir)
-    toml = (mdir / "design.toml").read_text().replace('regressor = "paper"',
-                                                      'regressor = "rbf"')
-    (mdir / "design.toml").write_text(toml)
-    res = _cli("design", str(mdir), "--json")
-    assert res.returncode == 0, res.stderr
-    (tmp / "design.json").write_text(res.stdout)
-    res = _cli("build", "--design", str(tmp / "design.json"), "--out-dir", str(tmp / "out"))
-    assert res.returncode == 0, res.stderr
+    mdir = _build_variant(tmp, {'regressor = "paper"': 'regressor = "rbf"'})
     return tmp, load_model(mdir), json.loads((tmp / "design.json").read_text())
 
 
