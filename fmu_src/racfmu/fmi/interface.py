@@ -165,12 +165,6 @@ class Interface:
         """Names of the variables of one causality, in order."""
         return [v.name for v in self.of(causality)]
 
-    def __getitem__(self, name: str) -> Var:
-        for v in self.variables:
-            if v.name == name:
-                return v
-        raise KeyError(name)
-
 
 def _gain_units(n_p: int) -> list[str]:
     x_dims = (*STATE_DIMS[:n_p], mul(RAD, (0, 1)))  # x = [alpha, theta, q, xe]

@@ -19,8 +19,6 @@ import numpy as np
 
 from racfmu.errors import NotHurwitzError
 
-Vec = tuple[float, ...]
-
 
 @dataclass(frozen=True)
 class Augmented:
