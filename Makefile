@@ -31,7 +31,7 @@ demo: venv fmus
 	$(BIN)/racfmu design
 	$(BIN)/racfmu reproduce build/ClosedLoop.ssp --out build/report
 
-FMU_DEPS := $(shell find fmu_src -name '*.py' -o -name '*.c') $(wildcard ssp/*.ssd ssp/resources/*.ssv models/gtm_m08_30kft/*)
+FMU_DEPS := $(shell find fmu_src -name '*.py' -o -name '*.c' -o -name '*.h') $(wildcard ssp/*.ssd ssp/resources/*.ssv models/gtm_m08_30kft/*)
 
 fmus: build/ClosedLoop.ssp
 

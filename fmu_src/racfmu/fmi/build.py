@@ -1,4 +1,5 @@
-"""Build the three FMUs, ClosedLoop.ssp and ClosedLoop.fmu (``make fmus``).
+"""Build the three FMUs, ClosedLoop.ssp and ClosedLoop.fmu (``make fmus``), and their native
+twins (:mod:`racfmu.fmi.native`: ``native/fmi2``, ``native/fmi3``, ``native/ClosedLoop.ssp``).
 
 Steps per FMU: copy the slave script with the package digest filled in,
 let pythonfmu 0.7.0 package it with ``racfmu/`` and the model data
@@ -307,15 +308,17 @@ def build_fmu(name: str, out_dir: Path, design: dict[str, Any]) -> Path:
     return dest
 
 
-def build_ssp(out_dir: Path) -> Path:
-    """Zip ssp/ and the built FMUs into ``out_dir/ClosedLoop.ssp``."""
+def build_ssp(out_dir: Path, fmu_dir: Path | None = None) -> Path:
+    """Zip ssp/ and the built FMUs (of ``fmu_dir``, default ``out_dir``) into
+    ``out_dir/ClosedLoop.ssp``."""
     dest = out_dir / "ClosedLoop.ssp"
+    fmu_dir = out_dir if fmu_dir is None else fmu_dir
     with zipfile.ZipFile(dest, "w", zipfile.ZIP_DEFLATED) as z:
         z.write(SSP_SRC / "SystemStructure.ssd", "SystemStructure.ssd")
         for f in sorted((SSP_SRC / "resources").glob("*.ssv")):
             z.write(f, f"resources/{f.name}")
         for name in FMU_NAMES:
-            z.write(out_dir / f"{name}.fmu", f"resources/{name}.fmu")
+            z.write(fmu_dir / f"{name}.fmu", f"resources/{name}.fmu")
     logger.info("built %s", dest)
     return dest
 
@@ -339,4 +342,8 @@ def build_all(out_dir: Path | None = None,
     paths = [build_fmu(name, out, checked) for name in FMU_NAMES]
     paths.append(build_ssp(out))
     paths.append(build_container(out))
+    from racfmu.fmi.native import build_native
+
+    paths += build_native(out / "native", checked,
+                          default_experiment(SSP_SRC / "SystemStructure.ssd"))
     return paths

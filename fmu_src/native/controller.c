@@ -1,0 +1,388 @@
+/*
+ * controller.c: the equations of the native RobustAdaptiveController (paper eq. 2-11).
+ *
+ * The same algorithm as racfmu.runtime.core (the Python FMU's), written again in C:
+ * u = u_bl + u_ad + u_rc (eq. 6) with u_bl = Kx^T x (eq. 7), u_ad = lambda_hat^T x +
+ * theta_hat^T Theta(x) (eq. 8), u_rc = Krc e (eq. 11), e = x - x_m (eq. 14), in modes 0
+ * baseline, 1 MRAC, 2 robust MRAC, 3 CRM; the controller's ODE (x_e of eq. 2, x_m of eq. 5,
+ * the adaptive laws of eq. 10) solved exactly over a step with the inputs held, by one
+ * matrix exponential per step size; the robustness modifications (projection, sigma- and
+ * e-modification, dead zone), the limits of u and the anti-windup (conditional
+ * integration and pseudo-control hedging) by first-order splitting, as in the Python core.
+ */
+#include "fmu_common.h"
+#include "linalg.h"
+
+#include <math.h>
+#include <string.h>
+
+enum { BASELINE = 0, MRAC = 1, ROBUST = 2, CRM = 3 };
+
+static const Basis REGRESSOR[N_THETA > 0 ? N_THETA : 1] = REGRESSOR_INIT;
+
+#define V(c, vr) ((c)->s.v[(vr)])
+#define INIT_ERR(c, ...) (fmu_error((c), __VA_ARGS__), -1)
+
+/* Theta(x) (eq. 32 / the RBFs of the design) of the plant states x[0..N_P-1] */
+static void regressor(const double *x, double *phi)
+{
+    for (int k = 0; k < N_THETA; k++) {
+        const Basis *b = &REGRESSOR[k];
+        double xi = x[b->state];
+        phi[k] = b->kind == 0 ? pow(xi, b->a) : exp(-0.5 * pow((xi - b->a) / b->w, 2.0));
+    }
+}
+
+/* value within +-bound and within rate dt of prev (has_prev false or dt = 0: no rate) */
+static double limit(double value, double bound, double rate, int has_prev, double prev,
+                    double dt)
+{
+    double lo = -bound, hi = bound;
+    if (has_prev && dt > 0) {
+        double d = rate * dt;
+        lo = fmax(lo, prev - d);
+        hi = fmin(hi, prev + d);
+    }
+    return fmin(fmax(value, lo), hi);
+}
+
+static int check_positive(Instance *c, unsigned vr, const char *what)
+{
+    double x = V(c, vr);
+    if (x > 0) return 0;
+    return INIT_ERR(c, "%s: exitInitializationMode: %s: expected > 0%s, got %g", c->name,
+                    VARS[vr].name, what, x);
+}
+
+int model_configure(Instance *c)
+{
+    ModelConfig *k = &c->s.m.cfg;
+    memset(&c->s.m, 0, sizeof c->s.m);
+    /* the modifications first (as the Python adapter evaluates them) */
+    double eps = V(c, VR_projection_eps);
+    if (!(eps > 0 && eps <= 1))
+        return INIT_ERR(c, "%s: exitInitializationMode: projection_eps: expected a value in "
+                        "(0, 1], got %g", c->name, eps);
+    if (check_positive(c, VR_lambda_hat_max, "") || check_positive(c, VR_theta_hat_max, "") ||
+        check_positive(c, VR_u_max, " (inf: none)") ||
+        check_positive(c, VR_u_rate_max, " (inf: none)"))
+        return -1;
+    k->projection = V(c, VR_projection) != 0.0;
+    k->anti_windup = V(c, VR_anti_windup) != 0.0;
+    k->lambda_hat_max = V(c, VR_lambda_hat_max);
+    k->theta_hat_max = V(c, VR_theta_hat_max);
+    k->projection_eps = eps;
+    k->sigma_mod = V(c, VR_sigma_mod);
+    k->e_mod = V(c, VR_e_mod);
+    k->dead_zone = V(c, VR_dead_zone);
+    k->u_max = V(c, VR_u_max);
+    k->u_rate_max = V(c, VR_u_rate_max);
+    k->law_modified = k->projection || k->sigma_mod != 0 || k->e_mod != 0 || k->dead_zone != 0;
+    k->limited = k->u_max < INFINITY || k->u_rate_max < INFINITY;
+
+    int mode = (int)V(c, VR_mode);
+    if (mode < BASELINE || mode > CRM)
+        return INIT_ERR(c, "%s: exitInitializationMode: mode: expected one of 0, 1, 2, 3, got "
+                        "%d", c->name, mode);
+    k->mode = mode;
+    k->rho_lambda = V(c, VR_rho_lambda);
+    k->rho_theta = V(c, VR_rho_theta);
+    k->crm_gain = V(c, VR_crm_gain);
+    if (k->rho_lambda < 0 || k->rho_theta < 0 || k->crm_gain < 0)
+        return INIT_ERR(c, "%s: exitInitializationMode: rho_lambda, rho_theta, crm_gain: "
+                        "expected >= 0, got %g, %g, %g", c->name, k->rho_lambda, k->rho_theta,
+                        k->crm_gain);
+    /* A, B of eq. 4 and A_m = A + B Kx^T (eq. 5/7) */
+    double A[NX][NX];
+    memset(A, 0, sizeof A);
+    for (int i = 0; i < N_P; i++) {
+        for (int j = 0; j < N_P; j++) A[i][j] = V(c, VR_Ap + i * N_P + j);
+        A[N_P][i] = -V(c, VR_Cp + i);
+        k->Cp[i] = V(c, VR_Cp + i);
+        k->B[i] = V(c, VR_Bp + i);
+    }
+    k->B[N_P] = 0.0;
+    for (int i = 0; i < NX; i++) {
+        k->Br[i] = i == N_P ? 1.0 : 0.0;
+        k->Kx[i] = V(c, VR_Kx + i);
+        k->Krc[i] = V(c, VR_Krc + i);
+    }
+    for (int i = 0; i < NX; i++)
+        for (int j = 0; j < NX; j++) k->Am[i][j] = A[i][j] + k->B[i] * k->Kx[j];
+    /* A_m Hurwitz <=> A_m^T X + X A_m = -I has a positive definite solution (Lyapunov) */
+    double X[NX][NX];
+    if (la_lyapunov(NX, &k->Am[0][0], 1.0, &X[0][0]) != 0 || !(la_min_eig_sym(NX, &X[0][0]) > 0))
+        return INIT_ERR(c, "%s: exitInitializationMode: Kx: expected A_m = A + B Kx^T Hurwitz "
+                        "(eq. 5/7), got an A_m with an eigenvalue of real part >= 0 (no "
+                        "positive definite solution of A_m^T X + X A_m = -I) for Kx = [%g, %g, "
+                        "%g, %g]", c->name, k->Kx[0], k->Kx[1], k->Kx[2], k->Kx[NX - 1]);
+    double q = V(c, VR_q_P);
+    if (!(q > 0))
+        return INIT_ERR(c, "%s: exitInitializationMode: q_P: expected > 0, got %g", c->name, q);
+    if (V(c, VR_P_auto) != 0.0) {
+        if (la_lyapunov(NX, &k->Am[0][0], q, &k->P[0][0]) != 0)
+            return INIT_ERR(c, "%s: exitInitializationMode: P: the Lyapunov equation "
+                            "A_m^T P + P A_m = -q_P I is singular", c->name);
+    } else {
+        double pmax = 1.0, asym = 0.0;
+        for (int i = 0; i < NX; i++)
+            for (int j = 0; j < NX; j++) {
+                k->P[i][j] = V(c, VR_P + i * NX + j);
+                pmax = fmax(pmax, fabs(k->P[i][j]));
+            }
+        for (int i = 0; i < NX; i++)
+            for (int j = 0; j < NX; j++) asym = fmax(asym, fabs(k->P[i][j] - k->P[j][i]));
+        if (asym > 1e-9 * pmax)
+            return INIT_ERR(c, "%s: exitInitializationMode: P: expected a symmetric matrix, "
+                            "got P != P^T (largest difference %g)", c->name, asym);
+        double lo = la_min_eig_sym(NX, &k->P[0][0]);
+        if (!(lo > 0))
+            return INIT_ERR(c, "%s: exitInitializationMode: P: expected positive definite, "
+                            "got smallest eigenvalue %g", c->name, lo);
+    }
+    for (int i = 0; i < NX; i++) {
+        double acc = 0.0;
+        for (int j = 0; j < NX; j++) acc += k->P[i][j] * k->B[j];
+        k->PB[i] = acc;
+    }
+    return 0;
+}
+
+static int state_finite(const ModelState *s)
+{
+    double acc = s->xe + s->u_prev + s->h_prev;
+    for (int i = 0; i < NX; i++) acc += s->xm[i] + s->lam[i];
+    for (int i = 0; i < N_THETA; i++) acc += s->th[i];
+    return isfinite(acc) && s->h_prev >= 0;
+}
+
+int model_state_ok(const Instance *c) { return state_finite(&c->s.m.st); }
+
+typedef struct {
+    double u, u_bl, u_ad, u_rc, e[NX], u_unlimited;
+    int limited;
+} Control;
+
+/* the control law (eq. 6-11), then the limits of u */
+static void control(const ModelConfig *k, const ModelState *s, const double *xp, Control *o)
+{
+    double x[NX];
+    for (int i = 0; i < N_P; i++) x[i] = xp[i];
+    x[N_P] = s->xe;
+    double u_bl = 0.0, u_ad = 0.0, u_rc = 0.0;
+    for (int i = 0; i < NX; i++) {
+        o->e[i] = x[i] - s->xm[i];
+        u_bl += k->Kx[i] * x[i];
+    }
+    if (k->mode != BASELINE) {
+        double a = 0.0, b = 0.0, phi[N_THETA > 0 ? N_THETA : 1];
+        for (int i = 0; i < NX; i++) a += s->lam[i] * x[i];
+        regressor(x, phi);
+        for (int i = 0; i < N_THETA; i++) b += s->th[i] * phi[i];
+        u_ad = a + b;
+    }
+    if (k->mode == ROBUST)
+        for (int i = 0; i < NX; i++) u_rc += k->Krc[i] * o->e[i];
+    double u = u_bl + u_ad + u_rc;
+    o->u_bl = u_bl;
+    o->u_ad = u_ad;
+    o->u_rc = u_rc;
+    o->u_unlimited = u;
+    o->u = k->limited ? limit(u, k->u_max, k->u_rate_max, s->h_prev > 0, s->u_prev, s->h_prev)
+                      : u;
+    o->limited = o->u != u;
+}
+
+static void measured(const Instance *c, double *xp)
+{
+    for (int i = 0; i < N_P; i++) xp[i] = c->s.v[INPUT_VRS[1 + i]]; /* inputs: r, x_p */
+}
+
+void model_outputs(Instance *c, double out[])
+{
+    const ModelState *s = &c->s.m.st;
+    double xp[N_P];
+    Control o;
+    measured(c, xp);
+    control(&c->s.m.cfg, s, xp, &o);
+    /* the table's order: u, u_bl, u_ad, u_rc, xe, xm, e, lambda_hat, theta_hat,
+       u_unlimited, limited */
+    int j = 0;
+    out[j++] = o.u;
+    out[j++] = o.u_bl;
+    out[j++] = o.u_ad;
+    out[j++] = o.u_rc;
+    out[j++] = s->xe;
+    for (int i = 0; i < NX; i++) out[j++] = s->xm[i];
+    for (int i = 0; i < NX; i++) out[j++] = o.e[i];
+    for (int i = 0; i < NX; i++) out[j++] = s->lam[i];
+    for (int i = 0; i < N_THETA; i++) out[j++] = s->th[i];
+    out[j++] = o.u_unlimited;
+    out[j++] = o.limited ? 1.0 : 0.0;
+}
+
+/* y = [x_m, x, r, c, I_0, J]: x_m' = (A_m - l I) x_m + l x + B_r r - B v (eq. 5, with the
+   hedge v as column `extra` when >= 0), x' = c e_n (eq. 2), I_0' = e^T P B (eq. 10, 14),
+   J' = I_0; E = e^{F h} */
+static void exact_map(const ModelConfig *k, double h, int hedge, double *E, int N)
+{
+    double F[LA_MAX * LA_MAX];
+    const int n = NX, ir = 2 * NX, ic = 2 * NX + 1, i0 = 2 * NX + 2, ij = 2 * NX + 3;
+    const double l = k->mode == CRM ? k->crm_gain : 0.0;
+    memset(F, 0, sizeof F);
+    for (int i = 0; i < n; i++) {
+        for (int j = 0; j < n; j++) F[i * N + j] = k->Am[i][j] - (i == j ? l : 0.0);
+        F[i * N + n + i] = l;
+        if (hedge) F[i * N + 2 * NX + 4] = -k->B[i];
+        else F[i * N + ir] = k->Br[i];
+        F[i0 * N + n + i] = k->PB[i];
+        F[i0 * N + i] = -k->PB[i];
+    }
+    if (!hedge) F[(2 * n - 1) * N + ic] = 1.0; /* x_e' = c */
+    F[ij * N + i0] = 1.0;
+    for (int i = 0; i < N * N; i++) F[i] *= h;
+    la_expm(N, F, E);
+}
+
+static void step_map(ModelConfig *k, double h)
+{
+    if (k->map_h == h) return;
+    enum { N = 2 * NX + 4 };
+    double E[LA_MAX * LA_MAX];
+    const int i0 = 2 * NX + 2, ij = 2 * NX + 3;
+    exact_map(k, h, 0, E, N);
+    for (int j = 0; j < NZ; j++) {
+        for (int i = 0; i < NX; i++) k->rows[i][j] = E[i * N + j];
+        k->rows[NX][j] = E[i0 * N + j];
+        k->rows[NX + 1][j] = h * E[i0 * N + j] - E[ij * N + j];
+    }
+    k->map_h = h;
+}
+
+static void hedge_map(ModelConfig *k, double h)
+{
+    if (k->hedge_h == h) return;
+    enum { N = 2 * NX + 5 };
+    double E[LA_MAX * LA_MAX];
+    const int i0 = 2 * NX + 2, ij = 2 * NX + 3, iv = 2 * NX + 4;
+    exact_map(k, h, 1, E, N);
+    for (int i = 0; i < NX; i++) k->hedge[i] = E[i * N + iv];
+    k->hedge[NX] = E[i0 * N + iv];
+    k->hedge[NX + 1] = h * E[i0 * N + iv] - E[ij * N + iv];
+    k->hedge_h = h;
+}
+
+/* v0 + Proj(v0, dv) with f(v) = (|v|^2 - vmax^2) / (eps vmax^2), then |v| <= vmax
+   sqrt(1 + eps) (Lavretsky & Wise; racfmu.runtime.core._project) */
+static void project(int n, const double *v0, double *dv, double vmax, double eps, double *v1)
+{
+    double nn = 0.0, out = 0.0, norm2 = 0.0;
+    for (int i = 0; i < n; i++) nn += v0[i] * v0[i];
+    double f = (nn - vmax * vmax) / (eps * vmax * vmax);
+    for (int i = 0; i < n; i++) out += dv[i] * v0[i];
+    if (f > 0 && out > 0) {
+        double kk = f * out / nn;
+        for (int i = 0; i < n; i++) dv[i] = dv[i] - kk * v0[i];
+    }
+    for (int i = 0; i < n; i++) {
+        v1[i] = v0[i] + dv[i];
+        norm2 += v1[i] * v1[i];
+    }
+    double bound = vmax * sqrt(1.0 + eps), norm = sqrt(norm2);
+    if (norm > bound)
+        for (int i = 0; i < n; i++) v1[i] = v1[i] * (bound / norm);
+}
+
+/* the controller state at t + h with r and x_p held (racfmu.runtime.core.step) */
+static void advance(ModelConfig *k, const ModelState *s, double r, const double *xp, double h,
+                    double hedge, ModelState *o)
+{
+    const int n = NX;
+    double xe = s->xe, cs = 0.0;
+    for (int i = 0; i < N_P; i++) cs += k->Cp[i] * xp[i];
+    double c = r - cs; /* x_e' (eq. 2) */
+    int hedging = hedge != 0.0 && k->anti_windup;
+    if (hedging) {
+        double dudxe = k->Kx[n - 1] + (k->mode != BASELINE ? s->lam[n - 1] : 0.0) +
+                       (k->mode == ROBUST ? k->Krc[n - 1] : 0.0);
+        if (hedge * dudxe * c > 0) c = 0.0; /* conditional integration */
+    }
+    double z[NZ];
+    for (int i = 0; i < n; i++) z[i] = s->xm[i];
+    for (int i = 0; i < N_P; i++) z[n + i] = xp[i];
+    z[2 * n - 1] = xe;
+    z[2 * n] = r;
+    z[2 * n + 1] = c;
+    step_map(k, h);
+    double y[NX + 2];
+    for (int i = 0; i < n + 2; i++) {
+        double acc = 0.0;
+        for (int j = 0; j < NZ; j++) acc += k->rows[i][j] * z[j];
+        y[i] = acc;
+    }
+    double w0 = y[n], w1 = y[n + 1];
+    if (hedging) {
+        hedge_map(k, h);
+        for (int i = 0; i < n; i++) y[i] = y[i] + k->hedge[i] * hedge;
+        w0 = w0 + k->hedge[n] * hedge;
+        w1 = w1 + k->hedge[n + 1] * hedge;
+    }
+    *o = *s;
+    o->xe = xe + c * h;
+    for (int i = 0; i < n; i++) o->xm[i] = y[i];
+    if (k->mode == BASELINE) return;
+    double gl = -k->rho_lambda * w0, gt = -k->rho_theta * w0;
+    double dlam[NX], dth[N_THETA > 0 ? N_THETA : 1], phi[N_THETA > 0 ? N_THETA : 1];
+    double lam[NX], th[N_THETA > 0 ? N_THETA : 1];
+    for (int i = 0; i < N_P; i++) dlam[i] = gl * xp[i];
+    dlam[n - 1] = -k->rho_lambda * (xe * w0 + c * w1);
+    regressor(xp, phi);
+    for (int i = 0; i < N_THETA; i++) dth[i] = gt * phi[i];
+    memcpy(lam, s->lam, sizeof lam);
+    memcpy(th, s->th, sizeof(double) * N_THETA);
+    double leak = 0.0;
+    if (k->law_modified) {
+        double e0[NX], en = 0.0, ePB = 0.0;
+        for (int i = 0; i < N_P; i++) e0[i] = xp[i] - s->xm[i];
+        e0[n - 1] = xe - s->xm[n - 1];
+        for (int i = 0; i < n; i++) en += e0[i] * e0[i];
+        if (k->dead_zone != 0 && sqrt(en) <= k->dead_zone) return; /* no adaptation */
+        for (int i = 0; i < n; i++) ePB += e0[i] * k->PB[i];
+        leak = k->sigma_mod + k->e_mod * fabs(ePB);
+    }
+    if (leak != 0.0) {
+        double kl = exp(-k->rho_lambda * leak * h), kt = exp(-k->rho_theta * leak * h);
+        for (int i = 0; i < n; i++) lam[i] = lam[i] * kl;
+        for (int i = 0; i < N_THETA; i++) th[i] = th[i] * kt;
+    }
+    if (k->projection) {
+        project(n, lam, dlam, k->lambda_hat_max, k->projection_eps, o->lam);
+        project(N_THETA, th, dth, k->theta_hat_max, k->projection_eps, o->th);
+        return;
+    }
+    for (int i = 0; i < n; i++) o->lam[i] = lam[i] + dlam[i];
+    for (int i = 0; i < N_THETA; i++) o->th[i] = th[i] + dth[i];
+}
+
+Status model_step(Instance *c, double t, double h)
+{
+    ModelConfig *k = &c->s.m.cfg;
+    ModelState *s = &c->s.m.st, next;
+    double xp[N_P], hedge = 0.0;
+    measured(c, xp);
+    double u_prev = s->u_prev;
+    if (k->limited) { /* the command u sent at t, its limiting and the hedge */
+        Control o;
+        control(k, s, xp, &o);
+        hedge = o.u_unlimited - o.u;
+        u_prev = o.u;
+    }
+    advance(k, s, c->s.v[INPUT_VRS[0]], xp, h, hedge, &next);
+    next.u_prev = u_prev;
+    next.h_prev = h;
+    if (!state_finite(&next))
+        return fmu_error(c, "%s: doStep at t = %.16g: the state would not stay finite over "
+                         "[%.16g, %.16g] s; state unchanged", c->name, t, t, t + h);
+    *s = next;
+    return ST_OK;
+}

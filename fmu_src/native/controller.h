@@ -1,0 +1,34 @@
+/*
+ * controller.h: the model data of the native RobustAdaptiveController (controller.c).
+ * N_P and N_THETA come from model_vars.h (the design's plant and regressor).
+ */
+#ifndef RACFMU_CONTROLLER_H
+#define RACFMU_CONTROLLER_H
+
+#define NX (N_P + 1)          /* x = [x_p; x_e] (eq. 3) */
+#define NZ (2 * NX + 2)       /* z = [x_m, x, r, c] of the step map */
+
+typedef struct {
+    int mode;
+    double Cp[N_P], Am[NX][NX], Kx[NX], Krc[NX], P[NX][NX], PB[NX], Br[NX], B[NX];
+    double rho_lambda, rho_theta, crm_gain;
+    /* the robustness modifications and limits (beyond the paper; defaults: the paper's law) */
+    int projection, anti_windup, law_modified, limited;
+    double lambda_hat_max, theta_hat_max, projection_eps, sigma_mod, e_mod, dead_zone;
+    double u_max, u_rate_max;
+    /* the exact step map of the last step size (0: none yet), and the hedge's column */
+    double map_h, rows[NX + 2][NZ];
+    double hedge_h, hedge[NX + 2];
+} ModelConfig;
+
+typedef struct {
+    double xe, xm[NX], lam[NX], th[N_THETA];
+    double u_prev, h_prev; /* the command at the last point and the time since (0: none) */
+} ModelState;
+
+typedef struct {
+    ModelConfig cfg;
+    ModelState st;
+} ModelData;
+
+#endif

@@ -1,0 +1,374 @@
+/*
+ * fmu_common.c: the FMI semantics racfmu's native FMUs share, whatever the standard's
+ * version: the life cycle, the checks of every value set (type, causality, finiteness,
+ * declared range), the communication-point check, lazy outputs, FMU states and their
+ * serialization. The front ends (fmi2.c, fmi3.c) map their API onto these functions; the
+ * model file (controller.c, plant.c, command.c) holds the equations.
+ *
+ * What a caller gets for bad input: ST_ERROR with one message naming the call, the
+ * variable, what was expected and what was given; the instance keeps its state.
+ */
+#include "fmu_common.h"
+
+#include <float.h>
+#include <math.h>
+#include <stdarg.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+static const char *MODE_NAMES[] = {"Instantiated", "InitializationMode", "StepMode",
+                                   "Discarded (the simulation ended)", "Terminated", "Error"};
+
+static void vlog(Instance *c, Status status, const char *fmt, va_list args)
+{
+    if (c == NULL || c->sink == NULL) return;
+    if (status == ST_OK && !c->logging_on) return;
+    char msg[2 * ERROR_LEN];
+    vsnprintf(msg, sizeof msg, fmt, args);
+    c->sink(c->front, (int)status,
+            status >= ST_ERROR ? "logStatusError" : status == ST_WARNING ? "logStatusWarning"
+            : status == ST_DISCARD ? "logStatusDiscard" : "logAll", msg);
+}
+
+void fmu_log(Instance *c, Status status, const char *fmt, ...)
+{
+    va_list args;
+    va_start(args, fmt);
+    vlog(c, status, fmt, args);
+    va_end(args);
+}
+
+Status fmu_error(Instance *c, const char *fmt, ...)
+{
+    va_list args;
+    va_start(args, fmt);
+    vlog(c, ST_ERROR, fmt, args);
+    va_end(args);
+    return ST_ERROR;
+}
+
+static void defaults(Snapshot *s)
+{
+    memset(s, 0, sizeof *s);
+    for (int i = 0; i < N_VARS; i++) s->v[i] = VARS[i].start;
+    s->mode = M_INSTANTIATED;
+    s->stale = 1;
+}
+
+Instance *fmu_new(const char *name, int fmi_version, LogSink sink, void *front, int logging_on)
+{
+    Instance *c = (Instance *)calloc(1, sizeof *c);
+    if (c == NULL) return NULL;
+    c->magic = INSTANCE_MAGIC;
+    snprintf(c->name, sizeof c->name, "%s", name);
+    c->sink = sink;
+    c->front = front;
+    c->logging_on = logging_on;
+    c->fmi_version = fmi_version;
+    defaults(&c->s);
+    return c;
+}
+
+void fmu_free(Instance *c)
+{
+    if (c == NULL) return;
+    while (c->states != NULL) fmu_free_state(c, c->states);
+    c->magic = 0;
+    free(c);
+}
+
+/* Back to the state after instantiation: every variable at its start value. The FMU states
+   made so far stay valid (a master may restore one after a reset). */
+void fmu_reset(Instance *c) { defaults(&c->s); }
+
+int fmu_allowed(Instance *c, const char *call, unsigned mask)
+{
+    if (mask & (1u << c->s.mode)) return 1;
+    fmu_error(c, "%s must not be called in state %s%s", call, MODE_NAMES[c->s.mode],
+              c->s.mode == M_ERROR ? " (after an error: reset or free the instance)" : "");
+    return 0;
+}
+
+const VarInfo *fmu_var(unsigned vr) { return vr < N_VARS ? &VARS[vr] : NULL; }
+
+static const char *type_name(const Instance *c, VarType t)
+{
+    if (c->fmi_version == 3) return t == T_REAL ? "Float64" : t == T_INTEGER ? "Int32" : "Boolean";
+    return t == T_REAL ? "Real" : t == T_INTEGER ? "Integer" : "Boolean";
+}
+
+int fmu_check_get(Instance *c, const char *call, unsigned vr, VarType type)
+{
+    const VarInfo *v = fmu_var(vr);
+    if (v != NULL && v->type == type) return 1;
+    fmu_error(c, "%s: value reference %u is not a%s %s variable of %s%s%s%s", call, vr,
+              type == T_INTEGER ? "n" : "", type_name(c, type), MODEL_NAME,
+              v ? " (it is " : "", v ? v->name : "", v ? ")" : "");
+    return 0;
+}
+
+int fmu_check_set(Instance *c, const char *call, unsigned vr, VarType type, double x)
+{
+    if (!fmu_check_get(c, call, vr, type)) return 0;
+    const VarInfo *v = &VARS[vr];
+    Mode m = c->s.mode;
+    int ok = v->causality == C_INPUT ? (m == M_INSTANTIATED || m == M_INIT || m == M_STEP)
+           : v->causality == C_PARAMETER ? (m == M_INSTANTIATED || m == M_INIT)
+           : 0;
+    if (!ok) {
+        fmu_error(c, "%s: %s %s", call, v->name,
+                  v->causality == C_PARAMETER
+                  ? "is a fixed parameter: set it before exitInitializationMode (or after reset)"
+                  : v->causality == C_INPUT ? "is an input: settable from instantiation until "
+                  "the simulation ends" : "is an output: not settable");
+        return 0;
+    }
+    if (type == T_BOOLEAN) {
+        if (x != 0.0 && x != 1.0) {
+            fmu_error(c, "%s: %s: expected true (1) or false (0), got %g", call, v->name, x);
+            return 0;
+        }
+        return 1;
+    }
+    /* +inf is a value only where the declared max is INF ("no limit", "never") */
+    int inf_ok = v->has_max && isinf(v->max) && isinf(x) && x > 0;
+    if (!isfinite(x) && !inf_ok) {
+        fmu_error(c, "%s: %s: expected a finite number%s, got %g", call, v->name,
+                  v->has_max && isinf(v->max) ? " or +inf" : "", x);
+        return 0;
+    }
+    if ((v->has_min && x < v->min) || (v->has_max && x > v->max)) {
+        char range[96];
+        if (v->has_min && v->has_max)
+            snprintf(range, sizeof range, "a value in [%.17g, %.17g]", v->min, v->max);
+        else if (v->has_min) snprintf(range, sizeof range, ">= %.17g", v->min);
+        else snprintf(range, sizeof range, "<= %.17g", v->max);
+        fmu_error(c, "%s: %s: expected %s, got %.17g", call, v->name, range, x);
+        return 0;
+    }
+    return 1;
+}
+
+/* "r = 0.0872665, alpha = ..." for messages */
+static void inputs_text(const Instance *c, char *buf, size_t n)
+{
+    buf[0] = '\0';
+    size_t len = 0;
+    for (int i = 0; i < N_INPUTS && len + 1 < n; i++)
+        len += (size_t)snprintf(buf + len, n - len, "%s%s = %.6g", i ? ", " : "",
+                                VARS[INPUT_VRS[i]].name, c->s.v[INPUT_VRS[i]]);
+    if (N_INPUTS == 0) snprintf(buf, n, "(none)");
+}
+
+Status fmu_refresh(Instance *c, const char *call)
+{
+    Snapshot *s = &c->s;
+    if (!s->stale || !s->configured) return ST_OK;
+    double out[N_OUTPUTS > 0 ? N_OUTPUTS : 1];
+    model_outputs(c, out);
+    for (int i = 0; i < N_OUTPUTS; i++) {
+        if (!isfinite(out[i])) {
+            char given[256];
+            inputs_text(c, given, sizeof given);
+            return fmu_error(c, "%s: %s: output %s: expected finite, got %g for the inputs "
+                             "%s at step %lld", c->name, call, VARS[OUTPUT_VRS[i]].name, out[i],
+                             given, s->steps);
+        }
+    }
+    for (int i = 0; i < N_OUTPUTS; i++) s->v[OUTPUT_VRS[i]] = out[i];
+    s->stale = 0;
+    return ST_OK;
+}
+
+Status fmu_setup(Instance *c, const char *call, double start)
+{
+    if (!isfinite(start))
+        return fmu_error(c, "%s: startTime: expected a finite number, got %g", call, start);
+    c->s.start_time = c->s.time = start;
+    c->s.time_known = 1;
+    return ST_OK;
+}
+
+Status fmu_exit_init(Instance *c, const char *call)
+{
+    Snapshot *s = &c->s;
+    s->error[0] = '\0';
+    if (!s->time_known) s->start_time = s->time = 0.0;
+    s->time_known = 1;
+    s->steps = 0;
+    s->configured = 0;
+    if (model_configure(c) != 0) {
+        snprintf(s->error, sizeof s->error, "%s failed", call);
+        s->mode = M_ERROR;
+        return ST_ERROR;
+    }
+    s->configured = 1;
+    s->stale = 1;
+    if (fmu_refresh(c, call) != ST_OK) {
+        snprintf(s->error, sizeof s->error, "%s: the outputs are not finite", call);
+        s->configured = 0;
+        s->mode = M_ERROR;
+        return ST_ERROR;
+    }
+    s->mode = M_STEP;
+    return ST_OK;
+}
+
+Status fmu_do_step(Instance *c, const char *call, double t, double h)
+{
+    Snapshot *s = &c->s;
+    if (s->error[0])
+        return fmu_error(c, "%s: %s refused after an error: %s", c->name, call, s->error);
+    if (!(isfinite(h) && h > 0.0))
+        return fmu_error(c, "%s: communicationStepSize: expected a finite number > 0, got %g",
+                         call, h);
+    const double tol = 1e-6 * h + 16.0 * DBL_EPSILON * fmax(1.0, fabs(s->time));
+    if (!isfinite(t) || fabs(t - s->time) > tol)
+        return fmu_error(c, "%s: Expected currentCommunicationPoint = %.16g, but was %.16g "
+                         "(a step was skipped or repeated; restore an FMU state to go back)",
+                         call, s->time, t);
+    for (int i = 0; i < N_INPUTS; i++) {
+        double x = s->v[INPUT_VRS[i]];
+        if (!isfinite(x))
+            return fmu_error(c, "%s: %s at t = %.16g: input %s: expected a finite number, got "
+                             "%g", c->name, call, t, VARS[INPUT_VRS[i]].name, x);
+    }
+    Status st = model_step(c, t, h);
+    if (st == ST_OK) {
+        s->time = t + h;
+        s->steps++;
+        s->stale = 1;
+    } else if (st == ST_DISCARD) {
+        s->mode = M_FAILED;
+        s->terminated = 1;
+    }
+    return st;
+}
+
+/* ---------------------------------------------------------------- FMU states */
+FmuState *fmu_get_state(Instance *c, FmuState *reuse)
+{
+    fmu_refresh(c, "getFMUState"); /* (outputs of the state: as a get would see them) */
+    FmuState *st = reuse;
+    if (st == NULL) {
+        st = (FmuState *)calloc(1, sizeof *st);
+        if (st == NULL) return NULL;
+        st->magic = STATE_MAGIC;
+        st->owner = c;
+        st->next = c->states;
+        c->states = st;
+    }
+    st->s = c->s;
+    return st;
+}
+
+int fmu_owns_state(const Instance *c, const FmuState *st)
+{
+    for (const FmuState *p = c->states; p != NULL; p = p->next)
+        if (p == st) return p->magic == STATE_MAGIC && p->owner == c;
+    return 0;
+}
+
+void fmu_free_state(Instance *c, FmuState *st)
+{
+    FmuState **p = &c->states;
+    while (*p != NULL && *p != st) p = &(*p)->next;
+    if (*p == st) *p = st->next;
+    st->magic = 0;
+    free(st);
+}
+
+/* A state is applied all or nothing: its values checked as a set would check them, its
+   configuration made again from its parameters, its model state checked. */
+Status fmu_set_state(Instance *c, const char *call, const Snapshot *s)
+{
+    if ((unsigned)s->mode > M_ERROR)
+        return fmu_error(c, "%s: FMU state: mode %d is not a state of the life cycle", call,
+                         (int)s->mode);
+    for (int i = 0; i < N_VARS; i++) {
+        const VarInfo *v = &VARS[i];
+        double x = s->v[i];
+        int inf_ok = v->has_max && isinf(v->max) && isinf(x) && x > 0;
+        if ((!isfinite(x) && !inf_ok) || (v->type == T_BOOLEAN && x != 0.0 && x != 1.0) ||
+            (v->type == T_INTEGER && (x != floor(x) || fabs(x) > 2147483647.0)))
+            return fmu_error(c, "%s: FMU state: %s: expected a finite %s, got %g", call,
+                             v->name, v->type == T_REAL ? "number" : v->type == T_INTEGER
+                             ? "integer" : "Boolean", x);
+    }
+    if (!isfinite(s->time))
+        return fmu_error(c, "%s: FMU state: time: expected a finite number, got %g", call,
+                         s->time);
+    Instance *tmp = (Instance *)malloc(sizeof *tmp);
+    if (tmp == NULL) return fmu_error(c, "%s: out of memory", call);
+    *tmp = *c;
+    tmp->s = *s;
+    tmp->s.error[ERROR_LEN - 1] = '\0';
+    if (s->configured) {
+        /* the configuration from the state's parameters, then the state's own model state */
+        ModelState saved = s->m.st;
+        if (model_configure(tmp) != 0) {
+            free(tmp);
+            return fmu_error(c, "%s: FMU state: its parameters are refused (see above)", call);
+        }
+        tmp->s.m.st = saved;
+        if (!model_state_ok(tmp)) {
+            free(tmp);
+            return fmu_error(c, "%s: FMU state: its model state is not finite", call);
+        }
+    }
+    c->s = tmp->s;
+    free(tmp);
+    return ST_OK;
+}
+
+/* Serialized: "RACFMUN1", the guid (64 bytes, NUL padded), the snapshot's size and an FNV-1a
+   checksum of it (8 bytes each, this platform's byte order), then the snapshot. */
+#define SER_TAG "RACFMUN1"
+#define SER_HEAD (8 + 64 + 8 + 8)
+
+static uint64_t fnv1a(const unsigned char *p, size_t n)
+{
+    uint64_t h = 1469598103934665603ull;
+    for (size_t i = 0; i < n; i++) {
+        h ^= p[i];
+        h *= 1099511628211ull;
+    }
+    return h;
+}
+
+size_t fmu_serialized_size(void) { return SER_HEAD + sizeof(Snapshot); }
+
+void fmu_serialize(const FmuState *st, unsigned char *b)
+{
+    memset(b, 0, SER_HEAD);
+    memcpy(b, SER_TAG, 8);
+    strncpy((char *)b + 8, MODEL_GUID, 63);
+    uint64_t size = sizeof(Snapshot);
+    memcpy(b + 72, &size, 8);
+    memcpy(b + SER_HEAD, &st->s, sizeof(Snapshot));
+    uint64_t sum = fnv1a(b + SER_HEAD, sizeof(Snapshot));
+    memcpy(b + 80, &sum, 8);
+}
+
+Status fmu_deserialize(Instance *c, const char *call, const unsigned char *b, size_t size,
+                       Snapshot *out)
+{
+    if (b == NULL || size < SER_HEAD || memcmp(b, SER_TAG, 8) != 0)
+        return fmu_error(c, "%s: expected a state serialized by a racfmu native FMU (tag %s), "
+                         "got %zu bytes without it", call, SER_TAG, size);
+    char guid[65];
+    memcpy(guid, b + 8, 64);
+    guid[64] = '\0';
+    if (strcmp(guid, MODEL_GUID) != 0)
+        return fmu_error(c, "%s: state of FMU %s, expected one of %s (%s)", call, guid,
+                         MODEL_NAME, MODEL_GUID);
+    uint64_t n, sum;
+    memcpy(&n, b + 72, 8);
+    memcpy(&sum, b + 80, 8);
+    if (n != sizeof(Snapshot) || size != SER_HEAD + n || fnv1a(b + SER_HEAD, n) != sum)
+        return fmu_error(c, "%s: state corrupted (length %zu, checksum or size field wrong; "
+                         "expected %zu bytes)", call, size, fmu_serialized_size());
+    memcpy(out, b + SER_HEAD, sizeof *out);
+    return ST_OK;
+}

@@ -1,0 +1,139 @@
+/*
+ * fmu_common.h: what the FMI 2.0 and FMI 3.0 front ends (fmi2.c, fmi3.c) share with the
+ * model files (controller.c, plant.c, command.c) of racfmu's native FMUs.
+ *
+ * One FMU is compiled from: one front end, fmu_common.c, linalg.c, one model file and the
+ * model table model_vars.h that racfmu build generates from the FMU's interface table
+ * (racfmu.fmi.interface): variables in value-reference order with their type, causality,
+ * start and declared range, and the model's constants (regressor, disturbance).
+ *
+ * An instance holds every variable's value in v[vr] (Integers and Booleans as doubles) and
+ * its model data in plain structs (no pointers), so that an FMU state is one memcpy. Nothing
+ * is global: any number of instances live side by side; nothing is allocated per step.
+ *
+ * Written for racfmu (C99).
+ */
+#ifndef RACFMU_FMU_COMMON_H
+#define RACFMU_FMU_COMMON_H
+
+#include <stddef.h>
+#include <stdint.h>
+
+typedef enum { T_REAL, T_INTEGER, T_BOOLEAN } VarType;
+typedef enum { C_PARAMETER, C_INPUT, C_OUTPUT } Causality;
+
+typedef struct {
+    const char *name;
+    VarType type;
+    Causality causality;
+    int has_min, has_max;
+    double min, max;
+    double start;
+} VarInfo;
+
+/* A basis function of a regressor Theta(x) (eq. 32, or the design's RBFs). */
+typedef struct {
+    int kind;     /* 0: monomial x_i^p, 1: Gaussian RBF exp(-((x_i - c) / w)^2 / 2) */
+    int state;    /* i */
+    double a, w;  /* p, or the centre c and the width w */
+} Basis;
+
+/* The statuses, numbered as fmi2Status and fmi3Status both are. */
+typedef enum { ST_OK = 0, ST_WARNING = 1, ST_DISCARD = 2, ST_ERROR = 3, ST_FATAL = 4 } Status;
+
+/* The life cycle both standards share (for co-simulation without event mode). */
+typedef enum { M_INSTANTIATED, M_INIT, M_STEP, M_FAILED, M_TERMINATED, M_ERROR } Mode;
+
+#include "model_vars.h" /* N_VARS, VARS, VR_*, N_OUTPUTS, OUTPUT_VRS, N_INPUTS, INPUT_VRS, the
+                           model's constants and its ModelData (via the model's header) */
+
+/* How a front end passes a message to its host (status, category, text). */
+typedef void (*LogSink)(void *front, int status, const char *category, const char *message);
+
+#define INSTANCE_MAGIC 0x52414346u /* "RACF" */
+#define STATE_MAGIC 0x52414353u    /* "RACS" */
+#define ERROR_LEN 512
+
+/* Everything an FMU state holds: copied by get/set FMU state, written by serialize. */
+typedef struct {
+    Mode mode;
+    int configured;  /* exitInitializationMode succeeded */
+    int stale;       /* the outputs need computing (inputs set or a step taken) */
+    int terminated;  /* the model ended the simulation (fmi2Discard / terminateSimulation) */
+    int time_known;  /* a start time was given */
+    long long steps;
+    double time;     /* the current communication point */
+    double start_time;
+    char error[ERROR_LEN]; /* non-empty: a failed initialization, doStep refused until reset */
+    double v[N_VARS];
+    ModelData m;
+} Snapshot;
+
+typedef struct Instance {
+    uint32_t magic;
+    char name[128];
+    LogSink sink;
+    void *front;      /* the front end's host callbacks */
+    int logging_on;
+    int fmi_version;  /* 2 or 3 (for the names in messages) */
+    Snapshot s;
+    struct FmuState *states; /* the FMU states this instance made (freed with it) */
+} Instance;
+
+typedef struct FmuState {
+    uint32_t magic;
+    Instance *owner;
+    struct FmuState *next;
+    Snapshot s;
+} FmuState;
+
+/* ---------------------------------------------------------------- the glue (fmu_common.c) */
+void fmu_log(Instance *c, Status status, const char *fmt, ...)
+#if defined(__GNUC__)
+    __attribute__((format(printf, 3, 4)))
+#endif
+    ;
+/* Log at ST_ERROR and return ST_ERROR. */
+Status fmu_error(Instance *c, const char *fmt, ...)
+#if defined(__GNUC__)
+    __attribute__((format(printf, 2, 3)))
+#endif
+    ;
+Instance *fmu_new(const char *name, int fmi_version, LogSink sink, void *front, int logging_on);
+void fmu_free(Instance *c);
+void fmu_reset(Instance *c);
+const VarInfo *fmu_var(unsigned vr);
+/* value checks of a set (type, causality, life cycle, finiteness, declared range) */
+int fmu_check_set(Instance *c, const char *call, unsigned vr, VarType type, double x);
+int fmu_check_get(Instance *c, const char *call, unsigned vr, VarType type);
+/* the outputs, computed first when stale (ST_ERROR when they are not finite) */
+Status fmu_refresh(Instance *c, const char *call);
+Status fmu_setup(Instance *c, const char *call, double start);
+Status fmu_exit_init(Instance *c, const char *call);
+Status fmu_do_step(Instance *c, const char *call, double t, double h);
+FmuState *fmu_get_state(Instance *c, FmuState *reuse);
+int fmu_owns_state(const Instance *c, const FmuState *st);
+Status fmu_set_state(Instance *c, const char *call, const Snapshot *s);
+void fmu_free_state(Instance *c, FmuState *st);
+size_t fmu_serialized_size(void);
+void fmu_serialize(const FmuState *st, unsigned char *bytes);
+Status fmu_deserialize(Instance *c, const char *call, const unsigned char *bytes, size_t size,
+                       Snapshot *out);
+int fmu_allowed(Instance *c, const char *call, unsigned mask);
+#define M(x) (1u << (x))
+#define M_ANY (M(M_INSTANTIATED) | M(M_INIT) | M(M_STEP) | M(M_FAILED) | M(M_TERMINATED) | M(M_ERROR))
+
+/* ---------------------------------------------------------------- the model file */
+/* Validate the parameters in c->s.v and set the model's configuration and initial state;
+   on a bad value log it (fmu_error: variable, expected, got) and return nonzero. */
+int model_configure(Instance *c);
+/* The outputs' values at the current point, in OUTPUT_VRS order (the glue checks that
+   they are finite before storing them). */
+void model_outputs(Instance *c, double out[]);
+/* One communication step [t, t + h] with the inputs held: ST_OK, ST_ERROR (logged, state
+   unchanged) or ST_DISCARD (the model ended the run, logged as a warning). */
+Status model_step(Instance *c, double t, double h);
+/* Nonzero when a restored model state is usable (finite where it must be). */
+int model_state_ok(const Instance *c);
+
+#endif

@@ -1,0 +1,24 @@
+/*
+ * linalg.h: the small dense linear algebra of the native controller (row-major double
+ * arrays, sizes up to LA_MAX): the matrix exponential of its exact step, the Lyapunov
+ * equation of eq. 10 and the symmetric eigenvalues of the checks. The same algorithms as
+ * racfmu.runtime.linear, so that the native and the Python FMUs differ by rounding only.
+ */
+#ifndef RACFMU_LINALG_H
+#define RACFMU_LINALG_H
+
+#define LA_MAX 16
+
+/* E = e^M (n x n, n <= LA_MAX): scaling and squaring of the degree-18 Taylor series, M
+   scaled by 2^-s until its 1-norm is at most 1/2 (racfmu.runtime.linear.expm). */
+void la_expm(int n, const double *M, double *E);
+
+/* P (n x n, n <= 4) solving A^T P + P A = -q I by the Kronecker form and Gaussian
+   elimination with partial pivoting, symmetrized; returns nonzero when the system is
+   singular. */
+int la_lyapunov(int n, const double *A, double q, double *P);
+
+/* The smallest eigenvalue of the symmetric part of S (n x n, n <= LA_MAX; Jacobi). */
+double la_min_eig_sym(int n, const double *S);
+
+#endif

@@ -1,0 +1,236 @@
+/*
+ * plant.c: the equations of the native AircraftShortPeriod (paper eq. 1, 32-34).
+ *
+ * x_p' = A_p x_p + B_p (Lambda u + theta_p^T Theta(x_p)) + d_scale d_p(t), integrated with
+ * u held by classical RK4 in ceil(h / max_step) equal substeps (the Python plant's
+ * racfmu.runtime.plant.step, in the same order of operations), with what the Python
+ * runtime adds beyond the paper: a first-order actuator (tau_act), an in-flight failure
+ * (t_fail), actuator limits, counter-based sensor noise (splitmix64 and Box-Muller, the
+ * same numbers as the Python FMU) and a matched theta_sin sin(alpha) term.
+ */
+#include "fmu_common.h"
+
+#include <math.h>
+#include <stdint.h>
+#include <string.h>
+
+static const Basis REGRESSOR[N_THETA_P > 0 ? N_THETA_P : 1] = PLANT_REGRESSOR_INIT;
+static const DistTerm DIST[N_P] = DISTURBANCE_INIT;
+
+#define V(c, vr) ((c)->s.v[(vr)])
+#define INIT_ERR(c, ...) (fmu_error((c), __VA_ARGS__), -1)
+#define DIVERGENCE_BOUND 1e6
+#define MAX_SUBSTEPS 100000
+
+int model_configure(Instance *c)
+{
+    ModelConfig *k = &c->s.m.cfg;
+    ModelState *s = &c->s.m.st;
+    memset(&c->s.m, 0, sizeof c->s.m);
+    for (int i = 0; i < N_P; i++) {
+        for (int j = 0; j < N_P; j++) k->Ap[i][j] = V(c, VR_Ap + i * N_P + j);
+        k->Bp[i] = V(c, VR_Bp + i);
+    }
+    k->nominal.Lambda = V(c, VR_Lambda);
+    if (!(k->nominal.Lambda > 0))
+        return INIT_ERR(c, "%s: exitInitializationMode: Lambda: expected > 0, got %g", c->name,
+                        k->nominal.Lambda);
+    for (int i = 0; i < N_THETA_P; i++) {
+        k->nominal.theta_p[i] = V(c, VR_theta_p + i);
+        k->failed.theta_p[i] = V(c, VR_theta_p_fail + i);
+    }
+    double ds = V(c, VR_d_scale);
+    for (int i = 0; i < N_P; i++) k->d_amp[i] = ds * DIST[i].amplitude;
+    k->max_step = V(c, VR_max_step);
+    k->tau_act = V(c, VR_tau_act);
+    if (k->tau_act < 0)
+        return INIT_ERR(c, "%s: exitInitializationMode: tau_act: expected >= 0, got %g",
+                        c->name, k->tau_act);
+    k->t_fail = V(c, VR_t_fail);
+    if (isnan(k->t_fail) || k->t_fail == -INFINITY)
+        return INIT_ERR(c, "%s: exitInitializationMode: t_fail: expected a time in s (inf: "
+                        "never), got %g", c->name, k->t_fail);
+    k->failed.Lambda = V(c, VR_Lambda_fail);
+    if (!(k->failed.Lambda > 0))
+        return INIT_ERR(c, "%s: exitInitializationMode: Lambda_fail: expected > 0, got %g",
+                        c->name, k->failed.Lambda);
+    for (int i = 0; i < N_P; i++) {
+        k->noise_std[i] = V(c, VR_noise_std + i);
+        if (k->noise_std[i] < 0)
+            return INIT_ERR(c, "%s: exitInitializationMode: noise_std[%d]: expected >= 0, got "
+                            "%g", c->name, i + 1, k->noise_std[i]);
+    }
+    k->noise_seed = (uint64_t)V(c, VR_noise_seed);
+    k->u_limit = V(c, VR_u_limit);
+    k->u_rate_limit = V(c, VR_u_rate_limit);
+    if (!(k->u_limit > 0))
+        return INIT_ERR(c, "%s: exitInitializationMode: u_limit: expected > 0 (inf: none), "
+                        "got %g", c->name, k->u_limit);
+    if (!(k->u_rate_limit > 0))
+        return INIT_ERR(c, "%s: exitInitializationMode: u_rate_limit: expected > 0 (inf: "
+                        "none), got %g", c->name, k->u_rate_limit);
+    k->theta_sin = V(c, VR_theta_sin);
+    for (int i = 0; i < N_P; i++) s->x[i] = V(c, VR_X0 + i);
+    s->x[N_P] = 0.0; /* the actuator at rest */
+    s->t = c->s.start_time;
+    return 0;
+}
+
+int model_state_ok(const Instance *c)
+{
+    const ModelState *s = &c->s.m.st;
+    double acc = s->t + s->ua_prev + s->h_prev;
+    for (int i = 0; i <= N_P; i++) acc += s->x[i];
+    return isfinite(acc) && s->h_prev >= 0;
+}
+
+static double limit(double value, double bound, double rate, int has_prev, double prev,
+                    double dt)
+{
+    double lo = -bound, hi = bound;
+    if (has_prev && dt > 0) {
+        double d = rate * dt;
+        lo = fmax(lo, prev - d);
+        hi = fmin(hi, prev + d);
+    }
+    return fmin(fmax(value, lo), hi);
+}
+
+/* the deflection the actuator delivers for the command u now (its limits) */
+static double applied(const Instance *c)
+{
+    const ModelConfig *k = &c->s.m.cfg;
+    const ModelState *s = &c->s.m.st;
+    double u = V(c, VR_u);
+    if (k->u_limit == INFINITY && k->u_rate_limit == INFINITY) return u;
+    return limit(u, k->u_limit, k->u_rate_limit, s->h_prev > 0, s->ua_prev, s->h_prev);
+}
+
+static void dist(const ModelConfig *k, double t, double *d)
+{
+    for (int i = 0; i < N_P; i++)
+        d[i] = DIST[i].kind == 0 ? k->d_amp[i] * cos(DIST[i].omega * t)
+             : DIST[i].kind == 1 ? k->d_amp[i] * sin(DIST[i].omega * t) : k->d_amp[i];
+}
+
+/* eq. 32 for the three states, with Lambda u (or Lambda delta) given as lu */
+static void rhs(const ModelConfig *k, const Effect *f, double lu, const double *x,
+                const double *d, double *dx)
+{
+    double acc = 0.0;
+    for (int i = 0; i < N_THETA_P; i++) acc += f->theta_p[i] * pow(x[REGRESSOR[i].state],
+                                                                    REGRESSOR[i].a);
+    if (k->theta_sin != 0.0) acc += k->theta_sin * sin(x[0]);
+    double v = lu + acc;
+    for (int i = 0; i < N_P; i++) {
+        double a = 0.0;
+        for (int j = 0; j < N_P; j++) a += k->Ap[i][j] * x[j];
+        dx[i] = a + k->Bp[i] * v + d[i];
+    }
+}
+
+/* mirror of racfmu.runtime.common.sensor_noise: splitmix64's finalizer */
+static uint64_t mix(uint64_t x)
+{
+    x += 0x9E3779B97F4A7C15ull;
+    x = (x ^ (x >> 30)) * 0xBF58476D1CE4E5B9ull;
+    x = (x ^ (x >> 27)) * 0x94D049BB133111EBull;
+    return x ^ (x >> 31);
+}
+
+void model_outputs(Instance *c, double out[])
+{
+    const ModelConfig *k = &c->s.m.cfg;
+    const ModelState *s = &c->s.m.st;
+    /* the table's order: alpha, theta, q (measured: with the sensor noise), delta_e */
+    int noisy = 0;
+    for (int ch = 0; ch < N_P; ch++) noisy |= k->noise_std[ch] != 0.0;
+    uint64_t tb;
+    memcpy(&tb, &s->t, 8); /* the noise is a function of (seed, t, channel) */
+    for (int ch = 0; ch < N_P; ch++) {
+        if (!noisy) {
+            out[ch] = s->x[ch];
+            continue;
+        }
+        uint64_t k1 = mix(mix(mix(k->noise_seed) ^ tb) ^ (uint64_t)ch), k2 = mix(k1);
+        double u1 = ((double)(k1 >> 11) + 0.5) / 9007199254740992.0; /* in (0, 1) */
+        double u2 = (double)(k2 >> 11) / 9007199254740992.0;
+        out[ch] = s->x[ch] + k->noise_std[ch] * sqrt(-2.0 * log(u1)) *
+                  cos(2.0 * 3.141592653589793 * u2);
+    }
+    out[N_P] = k->tau_act > 0 ? s->x[N_P] : applied(c);
+}
+
+Status model_step(Instance *c, double t, double h)
+{
+    const ModelConfig *k = &c->s.m.cfg;
+    ModelState *s = &c->s.m.st;
+    double m_real = ceil(h / k->max_step - 1e-9);
+    long m = m_real < 1 ? 1 : (long)fmin(m_real, 2.0 * MAX_SUBSTEPS);
+    if (m > MAX_SUBSTEPS)
+        return fmu_error(c, "%s: doStep at t = %.16g: communicationStepSize: expected <= %g s "
+                         "(%d internal steps of max_step = %g s), got %g", c->name, t,
+                         MAX_SUBSTEPS * k->max_step, MAX_SUBSTEPS, k->max_step, h);
+    /* a step starting at t_fail, to round-off, is after the failure */
+    const Effect *f = isfinite(k->t_fail) &&
+                      t >= k->t_fail - 1e-9 * fmax(1.0, fabs(k->t_fail)) ? &k->failed
+                                                                          : &k->nominal;
+    const double ua = applied(c), lam = f->Lambda, tau = k->tau_act;
+    const int act = tau > 0;
+    double x[N_P], dl = act ? s->x[N_P] : ua;
+    for (int i = 0; i < N_P; i++) x[i] = s->x[i];
+    const double dt = h / (double)m, hd = 0.5 * dt, s6 = dt / 6.0;
+    double k1[N_P], k2[N_P], k3[N_P], k4[N_P], y[N_P], d0[N_P], dm[N_P], d1[N_P];
+    for (long i = 0; i < m; i++) {
+        double ti = t + (double)i * dt;
+        dist(k, ti + hd, dm);
+        dist(k, ti, d0);
+        rhs(k, f, lam * dl, x, d0, k1);
+        if (act) {
+            double k14 = (ua - dl) / tau, y4 = dl + hd * k14;
+            for (int j = 0; j < N_P; j++) y[j] = x[j] + hd * k1[j];
+            rhs(k, f, lam * y4, y, dm, k2);
+            double k24 = (ua - y4) / tau;
+            y4 = dl + hd * k24;
+            for (int j = 0; j < N_P; j++) y[j] = x[j] + hd * k2[j];
+            rhs(k, f, lam * y4, y, dm, k3);
+            double k34 = (ua - y4) / tau;
+            y4 = dl + dt * k34;
+            for (int j = 0; j < N_P; j++) y[j] = x[j] + dt * k3[j];
+            dist(k, ti + dt, d1);
+            rhs(k, f, lam * y4, y, d1, k4);
+            dl = dl + s6 * (k14 + 2.0 * k24 + 2.0 * k34 + (ua - y4) / tau);
+        } else {
+            double lu = lam * ua;
+            for (int j = 0; j < N_P; j++) y[j] = x[j] + hd * k1[j];
+            rhs(k, f, lu, y, dm, k2);
+            for (int j = 0; j < N_P; j++) y[j] = x[j] + hd * k2[j];
+            rhs(k, f, lu, y, dm, k3);
+            for (int j = 0; j < N_P; j++) y[j] = x[j] + dt * k3[j];
+            dist(k, ti + dt, d1);
+            rhs(k, f, lu, y, d1, k4);
+        }
+        for (int j = 0; j < N_P; j++) x[j] = x[j] + s6 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j]);
+    }
+    double worst = 0.0, acc = 0.0;
+    for (int j = 0; j < N_P; j++) {
+        worst = fmax(worst, fabs(x[j]));
+        acc += x[j];
+    }
+    if (act) {
+        worst = fmax(worst, fabs(dl));
+        acc += dl;
+    }
+    if (!(worst <= DIVERGENCE_BOUND && isfinite(acc))) {
+        fmu_log(c, ST_WARNING, "%s: diverged at t = %.6g s: |x_p| left %g during [%.6g, %.6g] s "
+                "(last alpha = %.3g rad); the state stays at t and the simulation ends "
+                "(Discard, terminated)", c->name, t + h, DIVERGENCE_BOUND, t, t + h, s->x[0]);
+        return ST_DISCARD;
+    }
+    for (int j = 0; j < N_P; j++) s->x[j] = x[j];
+    s->x[N_P] = act ? dl : 0.0;
+    s->t = t + h;
+    s->ua_prev = ua;
+    s->h_prev = h;
+    return ST_OK;
+}

@@ -1,0 +1,36 @@
+/*
+ * plant.h: the model data of the native AircraftShortPeriod (plant.c). N_P, N_THETA_P and
+ * the disturbance come from model_vars.h (the model folder's plant.toml).
+ */
+#ifndef RACFMU_PLANT_H
+#define RACFMU_PLANT_H
+
+typedef struct {
+    int kind; /* 0 cos, 1 sin, 2 const */
+    double amplitude, omega;
+} DistTerm;
+
+typedef struct {
+    double Lambda, theta_p[N_THETA_P > 0 ? N_THETA_P : 1];
+} Effect; /* what a failure changes */
+
+typedef struct {
+    double Ap[N_P][N_P], Bp[N_P], d_amp[N_P], theta_sin, max_step, tau_act;
+    Effect nominal, failed;
+    double t_fail; /* inf: never */
+    double u_limit, u_rate_limit, noise_std[N_P];
+    uint64_t noise_seed;
+} ModelConfig;
+
+typedef struct {
+    double x[N_P + 1]; /* alpha, theta, q and, with tau_act > 0, the deflection */
+    double t;          /* the time of x */
+    double ua_prev, h_prev; /* the last deflection commanded and the time since (0: none) */
+} ModelState;
+
+typedef struct {
+    ModelConfig cfg;
+    ModelState st;
+} ModelData;
+
+#endif
