@@ -82,3 +82,64 @@ def fmpy_rows(fmu_dir: Path, md, values: dict[int, float], out: list[int],
     s.terminate()
     s.freeInstance()
     return np.array(rows)
+
+
+# ------------------------------------------------------------------ the closed-loop host
+LOOP_HOST = Path(__file__).parent / "c_host" / "loop_host.c"
+#: The closed loop's FMUs in the host's stepping order (that of racfmu.cosim) and its
+#: connections, evaluated in this order at every point (as racfmu.cosim does).
+LOOP_ORDER = ("command", "controller", "plant")
+LOOP_CONNECTIONS = (("command", "r", "controller", "r"), ("plant", "alpha", "controller", "alpha"),
+                    ("plant", "theta", "controller", "theta"), ("plant", "q", "controller", "q"),
+                    ("controller", "u", "plant", "u"))
+LOOP_FILES = {"command": "PitchCommand", "controller": "RobustAdaptiveController",
+              "plant": "AircraftShortPeriod"}
+
+
+def compile_loop_host(dest_dir: Path) -> Path:
+    """Compile tests/c_host/loop_host.c against the FMI 2.0 headers fmpy ships."""
+    import fmpy
+
+    cc = shutil.which("cc") or shutil.which("gcc")
+    if cc is None:
+        raise RuntimeError("no C compiler (cc or gcc)")
+    exe = dest_dir / "loop_host"
+    headers = Path(fmpy.__file__).parent / "c-code"
+    subprocess.run([cc, "-std=c99", "-D_GNU_SOURCE", "-O2", "-Wall", "-Wextra", "-Werror",
+                    f"-I{headers}", str(LOOP_HOST), "-o", str(exe), "-ldl"], check=True)
+    return exe
+
+
+def loop_command(exe: Path, fmu_dirs: dict[str, Path], work: Path,
+                 params: dict[str, dict[str, object]], records: list[tuple[str, str]],
+                 stop: float, h: float = 1e-3, options: tuple[str, ...] = ()) -> list[str]:
+    """The loop_host command line for the closed loop of ``fmu_dirs`` (component -> folder of
+    its .fmu files), with ``params`` (component -> name -> value) and ``records``."""
+    args: list[str] = []
+    vrs, types = {}, {}
+    for comp in LOOP_ORDER:
+        fmu = fmu_dirs[comp] / f"{LOOP_FILES[comp]}.fmu"
+        dest = work / f"{fmu_dirs[comp].name}_{comp}"
+        if not dest.is_dir():
+            with zipfile.ZipFile(fmu) as z:
+                z.extractall(dest)
+        md = read_model_description(str(fmu))
+        vrs[comp] = {v.name: v.valueReference for v in md.modelVariables}
+        types[comp] = {v.name: v.type for v in md.modelVariables}
+        args.append(f"{dest}:{md.coSimulation.modelIdentifier}:{md.guid}")
+    idx = {c: i for i, c in enumerate(LOOP_ORDER)}
+    args.append("--")
+    args += [f"{idx[a]}.{vrs[a][x]}>{idx[b]}.{vrs[b][y]}" for a, x, b, y in LOOP_CONNECTIONS]
+    args.append("--")
+    for comp, values in params.items():
+        for name, value in values.items():
+            t = types[comp][name]
+            if t == "Real":
+                args.append(f"{idx[comp]}.{vrs[comp][name]}={float(value)!r}")
+            elif t == "Boolean":
+                args.append(f"{idx[comp]}.{vrs[comp][name]}?={int(bool(value))}")
+            else:
+                args.append(f"{idx[comp]}.{vrs[comp][name]}:={int(value)}")
+    args.append("--")
+    args += [f"{idx[c]}.{vrs[c][x]}" for c, x in records]
+    return [str(exe), *options, repr(float(stop)), repr(float(h)), *args]

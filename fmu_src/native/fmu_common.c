@@ -113,15 +113,17 @@ int fmu_check_set(Instance *c, const char *call, unsigned vr, VarType type, doub
     if (!fmu_check_get(c, call, vr, type)) return 0;
     const VarInfo *v = &VARS[vr];
     Mode m = c->s.mode;
+    /* outputs (initial exact): their start may be set before initialization ends; it is
+       replaced by the computed value at exitInitializationMode */
     int ok = v->causality == C_INPUT ? (m == M_INSTANTIATED || m == M_INIT || m == M_STEP)
-           : v->causality == C_PARAMETER ? (m == M_INSTANTIATED || m == M_INIT)
-           : 0;
+           : (m == M_INSTANTIATED || m == M_INIT);
     if (!ok) {
         fmu_error(c, "%s: %s %s", call, v->name,
                   v->causality == C_PARAMETER
                   ? "is a fixed parameter: set it before exitInitializationMode (or after reset)"
                   : v->causality == C_INPUT ? "is an input: settable from instantiation until "
-                  "the simulation ends" : "is an output: not settable");
+                  "the simulation ends" : "is an output: its start can be set only before "
+                  "exitInitializationMode");
         return 0;
     }
     if (type == T_BOOLEAN) {

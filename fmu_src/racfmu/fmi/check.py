@@ -59,6 +59,8 @@ def _schema(kind: str):  # noqa: ANN202 - lxml types
     root = Path(fmpy.__file__).parent
     path = {
         "fmi2": root / "schema" / "fmi2" / "fmi2ModelDescription.xsd",
+        "fmi3": root / "schema" / "fmi3" / "fmi3ModelDescription.xsd",
+        "fmi3build": root / "schema" / "fmi3" / "fmi3BuildDescription.xsd",
         "ssd": root / "ssp" / "schema" / "SystemStructureDescription.xsd",
         "ssv": root / "ssp" / "schema" / "SystemStructureParameterValues.xsd",
     }[kind]
@@ -246,6 +248,40 @@ def check_build(build_dir: Path) -> list[str]:
         problems += ssp_problems(ssp) + binary_problems(ssp)
     else:
         problems.append(f"{ssp}: missing (run make fmus)")
+    return problems + native_problems(build_dir / "native")
+
+
+def native_problems(native_dir: Path) -> list[str]:
+    """Every problem of the native FMUs (FMI 2.0 and 3.0), their SSP and their container."""
+    from fmpy.validation import validate_fmu
+
+    problems: list[str] = []
+    for version in (2, 3):
+        for name in FMU_NAMES:
+            fmu = native_dir / f"fmi{version}" / f"{name}.fmu"
+            where = f"native/fmi{version}/{name}.fmu"
+            if not fmu.is_file():
+                problems.append(f"{fmu}: missing (run make fmus)")
+                continue
+            problems += [f"{where}: fmpy validate: {p.strip()}" for p in validate_fmu(str(fmu))]
+            with zipfile.ZipFile(fmu) as z:
+                md = z.read("modelDescription.xml")
+                problems += xsd_problems(md, f"fmi{version}", f"{where}/modelDescription.xml")
+                if version == 3:
+                    problems += xsd_problems(z.read("sources/buildDescription.xml"),
+                                             "fmi3build", f"{where}/sources/buildDescription.xml")
+            if version == 2:
+                problems += model_description_problems(md, f"{where}/modelDescription.xml")
+                problems += fmutool_problems(fmu)
+    for name in ("ClosedLoop.ssp", "ClosedLoop.fmu"):
+        path = native_dir / name
+        if not path.is_file():
+            problems.append(f"{path}: missing (run make fmus)")
+        elif name.endswith(".ssp"):
+            problems += [f"native/{p}" for p in ssp_problems(path)]
+        else:
+            problems += [f"native/{name}: fmpy validate: {p.strip()}"
+                         for p in validate_fmu(str(path))]
     return problems
 
 

@@ -42,8 +42,10 @@ EXPOSED: dict[str, tuple[str, list[tuple[str, str]]]] = {
 }
 
 
-def build_container(build_dir: Path, ssp_path: Path | None = None) -> Path:
-    """Write ``build_dir/ClosedLoop.fmu`` from the FMUs and the SSP in ``build_dir``."""
+def build_container(build_dir: Path, ssp_path: Path | None = None,
+                    fmu_dir: Path | None = None) -> Path:
+    """Write ``build_dir/ClosedLoop.fmu`` from the FMUs (in ``fmu_dir``, default
+    ``build_dir``) and the SSP in ``build_dir``."""
     import attrs
     from fmpy import read_model_description
     from fmpy.container_fmu.cli import create_container_fmu
@@ -60,7 +62,7 @@ def build_container(build_dir: Path, ssp_path: Path | None = None) -> Path:
     defaults = arch.parameters(None)  # the SSD's default parameter set
     comps: dict[str, Any] = {}
     for c in arch.ssd.components.values():
-        fmu = build_dir / Path(c.source).name
+        fmu = (fmu_dir or build_dir) / Path(c.source).name
         comps[c.name] = Component(name=c.name, filename=fmu,
                                   modelDescription=read_model_description(str(fmu)))
     var_of = {n: {v.name: v for v in c.modelDescription.modelVariables} for n, c in comps.items()}

@@ -325,10 +325,13 @@ def build_native_fmu(name: str, version: int, out_dir: Path, design: dict[str, A
 def build_native(out_dir: Path, design: dict[str, Any],
                  experiment: tuple[float, float, float] | None = None) -> list[Path]:
     """The six native FMUs in ``out_dir/fmi2`` and ``out_dir/fmi3``, and
-    ``out_dir/ClosedLoop.ssp`` with the FMI 2.0 ones."""
+    ``out_dir/ClosedLoop.ssp`` and ``out_dir/ClosedLoop.fmu`` (fmpy's container) with the
+    FMI 2.0 ones."""
     from racfmu.fmi.build import FMU_NAMES, build_ssp
+    from racfmu.fmi.container import build_container
 
     paths = [build_native_fmu(name, version, out_dir / f"fmi{version}", design, experiment)
              for version in (2, 3) for name in FMU_NAMES]
     paths.append(build_ssp(out_dir, out_dir / "fmi2"))
+    paths.append(build_container(out_dir, fmu_dir=out_dir / "fmi2"))
     return paths
