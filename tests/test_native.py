@@ -172,7 +172,7 @@ def test_native_closed_loop_equals_the_python_fmus(built, native, case):
     _cross(built, native, scenario, mode, overrides)
 
 
-@pytest.mark.parametrize("seed", [1, 2, 3])
+@pytest.mark.parametrize("seed", [1, 2, 4, 11])  # modes 1, 3, 2 and 0
 def test_native_equals_python_on_random_parameter_sets(built, native, seed):
     """Random sets over every modification, limit, failure and noise parameter."""
     _cross(built, native, None, None, _random_case(seed))
