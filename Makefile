@@ -47,6 +47,7 @@ check: venv fmus
 bench: venv fmus
 	$(BIN)/python tests/bench/bench_design.py
 	$(BIN)/python tests/bench/bench_cosim.py $(if $(BASELINE),--baseline $(BASELINE))
+	$(BIN)/python tests/bench/bench_native.py
 
 # 1 hour simulated at 1 ms with RSS sampled, and 500 instantiate/free cycles per FMU
 soak: venv fmus
