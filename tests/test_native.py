@@ -305,21 +305,34 @@ def test_c_host_with_an_empty_environment(native, loop_host, tmp_path):
         assert np.array_equal(rows[:, j + 1], ref[f"{c}.{n}"]), n
 
 
-def test_valgrind_clean(native, loop_host, tmp_path):
-    """Two instantiate/run/reset/run/free cycles of the closed loop with an FMU-state round
-    trip (get, serialize, deserialize, set, free) half-way: no memory error, no leak."""
-    if shutil.which("valgrind") is None:
-        pytest.skip("valgrind not installed")
-    params = SSPArchive(native / "ClosedLoop.ssp").parameters("sat3deg-lambda0.8-rho1")
-    cmd = loop_command(loop_host, {c: native / "fmi2" for c in ("command", "controller",
-                                                                 "plant")},
-                       tmp_path, params, [("plant", "theta")], 0.5,
-                       options=("--cycles", "2", "--state", "--quiet"))
+def _valgrind(cmd: list[str]) -> str:
     res = subprocess.run(["valgrind", "--error-exitcode=3", "--leak-check=full",
                           "--errors-for-leak-kinds=definite,indirect", *cmd],
                          capture_output=True, text=True, env={}, timeout=600)
     assert res.returncode == 0, res.stderr[-3000:]
     assert "ERROR SUMMARY: 0 errors" in res.stderr
+    return res.stderr
+
+
+def test_valgrind_clean_and_no_allocation_per_step(native, loop_host, tmp_path):
+    """Two instantiate/run/reset/run/free cycles of the closed loop (saturation and
+    anti-windup on) with an FMU-state round trip (get, serialize, deserialize, set, free)
+    half-way: no memory error, no leak; and the same number of heap allocations for 200
+    and for 600 steps (nothing is allocated per step)."""
+    import re
+
+    if shutil.which("valgrind") is None:
+        pytest.skip("valgrind not installed")
+    params = SSPArchive(native / "ClosedLoop.ssp").parameters("sat3deg-lambda0.8-rho1")
+    dirs = {c: native / "fmi2" for c in ("command", "controller", "plant")}
+    allocs = []
+    for stop in (0.2, 0.6):
+        cmd = loop_command(loop_host, dirs, tmp_path, params, [("plant", "theta")], stop,
+                           options=("--cycles", "2", "--state", "--quiet"))
+        log = _valgrind(cmd)
+        allocs.append(int(re.search(r"total heap usage: ([\d,]+) allocs", log)
+                          .group(1).replace(",", "")))
+    assert allocs[0] == allocs[1], allocs
 
 
 def test_native_container_equals_the_python_container(built, native):
