@@ -163,6 +163,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     res = run_ssp(
         args.ssp, scenario=args.scenario, mode=args.mode, stop_time=args.stop_time,
         step_size=args.step_size, progress=_Progress(label, not args.quiet),
+        overrides=_overrides(args.set or []),
     )
     write_csv(out, res.data)
     logger.info("wrote %s (%d rows)", out, len(res.data))
@@ -171,6 +172,56 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
         plot_run(res.data, Path(args.plot), title=f"{label}, h = {res.step_size:g} s")
     sys.stdout.write(f"{out}\n")
+    return 0
+
+
+def _overrides(items: list[str]) -> dict[str, dict[str, Any]]:
+    """``--set component.variable=VALUE`` items as run_ssp overrides (numbers, true/false)."""
+    out: dict[str, dict[str, Any]] = {}
+    for item in items:
+        name, eq, text = item.partition("=")
+        comp, dot, var = name.partition(".")
+        if not (eq and dot and comp and var):
+            raise RacfmuError(f"--set {item}: expected component.variable=VALUE, e.g. "
+                              "plant.Lambda=0.5")
+        low = text.strip().lower()
+        if low in ("true", "false"):
+            value: Any = low == "true"
+        else:
+            try:
+                value = int(text) if text.strip().lstrip("-").isdigit() else float(text)
+            except ValueError:
+                raise RacfmuError(f"--set {item}: expected a number or true/false, got "
+                                  f"{text!r}") from None
+        out.setdefault(comp, {})[var] = value
+    return out
+
+
+def cmd_campaign(args: argparse.Namespace) -> int:
+    """``racfmu campaign``: a Monte Carlo campaign on dask.distributed, and its report."""
+    from racfmu.study.campaign import default_ssp, read_spec, run_campaign
+    from racfmu.study.campaign_report import write_report
+
+    spec = read_spec(args.spec)
+    ssp = Path(args.ssp) if args.ssp else default_ssp(args.engine)
+    if args.workers is not None and args.workers < 1:
+        raise RacfmuError(f"--workers: expected >= 1, got {args.workers}")
+    out = Path(args.out)
+    where = args.scheduler or f"a local cluster of {args.workers or os.cpu_count()} workers"
+    sys.stderr.write(f"racfmu campaign: {spec.samples} cases of {ssp}, {spec.stop_time:g} s "
+                     f"each, on {where}\n")
+    res = run_campaign(spec, out, ssp=ssp, workers=args.workers, scheduler=args.scheduler,
+                       resume=args.resume, progress=not args.quiet)
+    index = write_report(spec, out, str(ssp))
+    c = res.counts
+    sys.stdout.write(f"{res.ran} cases run ({res.done_before} done before) in "
+                     f"{res.seconds:.1f} s: {c.get('ok', 0)} ok, {c.get('diverged', 0)} "
+                     f"diverged, {c.get('failed', 0)} failed\nresults: "
+                     f"{(out / 'results.parquet').resolve()}\nreport: {index.resolve()}\n")
+    if c.get("failed", 0):
+        sys.stderr.write(f"racfmu campaign: {c['failed']} cases failed and were not "
+                         "evaluated (see the report)\n")
+        return 1
     return 0
 
 
@@ -314,7 +365,24 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="CSV file to write")
     p.add_argument("--plot", default=None, help="PNG file with r, theta and u")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--set", action="append", metavar="COMPONENT.VARIABLE=VALUE",
+                   help="a parameter of one component, e.g. plant.Lambda=0.5 (repeatable)")
     p.set_defaults(func=cmd_simulate)
+
+    p = sub.add_parser("campaign", help="a Monte Carlo campaign on dask.distributed")
+    p.add_argument("spec", help="campaign spec (TOML), e.g. models/gtm_m08_30kft/campaign.toml")
+    p.add_argument("--out", default="build/campaign", help="results folder (build/campaign)")
+    p.add_argument("--workers", type=int, default=None,
+                   help="workers of the local cluster (default: one per core)")
+    p.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="an existing dask scheduler, e.g. tcp://host:8786")
+    p.add_argument("--resume", action="store_true", help="run only the cases missing in --out")
+    p.add_argument("--engine", choices=["native", "python"], default="native",
+                   help="native: build/native/ClosedLoop.ssp (C FMUs, default); python: "
+                   "build/ClosedLoop.ssp (pythonfmu FMUs)")
+    p.add_argument("--ssp", default=None, help="another SSP than the engine's")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_campaign)
 
     p = sub.add_parser("reproduce", help="the paper's study through the FMUs; writes the report")
     p.add_argument("ssp", nargs="?", default="build/ClosedLoop.ssp",

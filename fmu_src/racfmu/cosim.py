@@ -20,7 +20,6 @@ import logging
 import shutil
 import tempfile
 from collections.abc import Callable
-from contextlib import ExitStack
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -158,50 +157,95 @@ def run_ssp(
     -------
     CosimResult
     """
-    arch = SSPArchive(ssp)
-    ssd = arch.ssd
-    for need in ("command", "controller", "plant"):
-        if need not in ssd.components:
-            raise CosimError(f"{arch.path}: component '{need}' missing from the SSD")
-    params = arch.parameters(scenario)
-    if mode is not None:
-        if mode not in MODES:
-            raise CosimError(f"unknown mode '{mode}': expected one of {', '.join(MODES)}")
-        params["controller"]["mode"] = MODES[mode]
-    for comp, values in (overrides or {}).items():
-        params.setdefault(comp, {}).update(values)
-    stop = stop_time if stop_time is not None else ssd.stop_time
-    h = step_size if step_size is not None else ssd.step_size
-    if stop is None or h is None:
-        raise CosimError(f"{arch.path}: the SSD has no DefaultExperiment "
-                         f"{'stopTime' if stop is None else 'step size'}: give the "
-                         f"{'stop time' if stop is None else 'step size'}")
-    N = n_steps(stop, h)
-    t0 = ssd.start_time
-    with ExitStack() as stack:
-        work = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="racfmu_cosim_")))
-        slaves: dict[str, _Slave] = {}
+    with Session(ssp) as session:
+        return session.run(scenario=scenario, mode=mode, stop_time=stop_time,
+                           step_size=step_size, overrides=overrides, progress=progress)
+
+
+class Session:
+    """ClosedLoop.ssp extracted once and its FMUs instantiated once, for any number of runs
+    (:meth:`run`): each run after the first resets every instance (fmi2Reset) instead of
+    extracting and loading the FMUs again (what a Monte Carlo campaign repeats per case).
+
+    Use it as a context manager; :meth:`close` frees every instance and the extraction.
+    """
+
+    def __init__(self, ssp: str | Path) -> None:
+        self.arch = SSPArchive(ssp)
+        ssd = self.arch.ssd
+        for need in ("command", "controller", "plant"):
+            if need not in ssd.components:
+                raise CosimError(f"{self.arch.path}: component '{need}' missing from the SSD")
+        self.work = Path(tempfile.mkdtemp(prefix="racfmu_cosim_"))
+        self.slaves: dict[str, _Slave] = {}
+        self.runs = 0
         try:  # (an instance made before a later one fails is freed too)
             for c in ssd.components.values():
-                fmu_path = work / Path(c.source).name
-                fmu_path.write_bytes(arch.files[c.source])
-                slaves[c.name] = _Slave(c.name, fmu_path, work)
-            data, diverged_at = _loop(ssd, slaves, params, t0, h, N, progress)
+                fmu_path = self.work / Path(c.source).name
+                fmu_path.write_bytes(self.arch.files[c.source])
+                self.slaves[c.name] = _Slave(c.name, fmu_path, self.work)
+        except BaseException:
+            self.close()
+            raise
+
+    def __enter__(self) -> Session:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def parameters(self, scenario: str | None, mode: str | None,
+                   overrides: dict[str, dict[str, Any]] | None) -> dict[str, dict[str, Any]]:
+        """The parameter set of a run: the scenario's, the mode, then the overrides."""
+        params = self.arch.parameters(scenario)
+        if mode is not None:
+            if mode not in MODES:
+                raise CosimError(f"unknown mode '{mode}': expected one of {', '.join(MODES)}")
+            params["controller"]["mode"] = MODES[mode]
+        for comp, values in (overrides or {}).items():
+            params.setdefault(comp, {}).update(values)
+        return params
+
+    def run(self, *, scenario: str | None = None, mode: str | None = None,
+            stop_time: float | None = None, step_size: float | None = None,
+            overrides: dict[str, dict[str, Any]] | None = None,
+            progress: Callable[[int, int], None] | None = None) -> CosimResult:
+        """One co-simulation (the parameters as :func:`run_ssp` takes them)."""
+        ssd = self.arch.ssd
+        params = self.parameters(scenario, mode, overrides)
+        stop = stop_time if stop_time is not None else ssd.stop_time
+        h = step_size if step_size is not None else ssd.step_size
+        if stop is None or h is None:
+            raise CosimError(f"{self.arch.path}: the SSD has no DefaultExperiment "
+                             f"{'stopTime' if stop is None else 'step size'}: give the "
+                             f"{'stop time' if stop is None else 'step size'}")
+        N = n_steps(stop, h)
+        if self.runs:
+            for s in self.slaves.values():
+                s.log.clear()
+                s.call("reset", s.fmu.reset)
+        self.runs += 1
+        try:
+            data, diverged_at = _loop(ssd, self.slaves, params, ssd.start_time, h, N, progress)
         finally:
-            for s in slaves.values():
+            for s in self.slaves.values():
                 try:
                     s.fmu.terminate()
                 except Exception as exc:  # noqa: BLE001 - not allowed after an fmi2Error
                     logger.debug("%s: fmi2Terminate after the run: %s", s.name, exc)
-                try:
-                    s.fmu.freeInstance()
-                except Exception as exc:  # noqa: BLE001 - the other instances still go
-                    logger.warning("%s: fmi2FreeInstance after the run failed (%s)", s.name,
-                                   exc)
-            shutil.rmtree(work, ignore_errors=True)
-    mode_code = params["controller"].get("mode", 2)
-    return CosimResult(data=data, scenario=scenario, mode=MODE_NAMES.get(mode_code, "?"),
-                       step_size=h, parameters=params, diverged_at=diverged_at)
+        mode_code = params["controller"].get("mode", 2)
+        return CosimResult(data=data, scenario=scenario, mode=MODE_NAMES.get(mode_code, "?"),
+                           step_size=h, parameters=params, diverged_at=diverged_at)
+
+    def close(self) -> None:
+        """Free every instance and remove the extraction."""
+        for s in self.slaves.values():
+            try:
+                s.fmu.freeInstance()
+            except Exception as exc:  # noqa: BLE001 - the other instances still go
+                logger.warning("%s: fmi2FreeInstance failed (%s)", s.name, exc)
+        self.slaves = {}
+        shutil.rmtree(self.work, ignore_errors=True)
 
 
 def _loop(ssd: SystemDescription, slaves: dict[str, _Slave], params: dict[str, dict[str, Any]],

@@ -1,0 +1,249 @@
+"""The report of a campaign (``DIR/index.html`` and its PNGs) and its statistics.
+
+- requirement-violation probability per controller mode, with the exact (Clopper-Pearson)
+  95 % interval (:func:`clopper_pearson`); a diverged case violates every requirement, a
+  failed case is not evaluated (counted apart, never in a probability);
+- the one-sided 95 %/95 % upper tolerance bound of each metric from order statistics
+  (:func:`wilks_upper`: the largest value from 59 runs, a lower order statistic from more);
+- envelopes of theta and u over time (percentiles over the cases);
+- each requirement's metric against each dispersed parameter;
+- the worst cases with their parameters and a ``racfmu simulate`` line to re-run each.
+"""
+
+from __future__ import annotations
+
+import html
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from racfmu.study.campaign import CampaignSpec, load_results, parameter_names
+from racfmu.study.metrics import METRIC_NAMES
+from racfmu.study.plots import subplots
+
+CONFIDENCE = 0.95
+COVERAGE = 0.95
+WORST = 10
+
+
+def clopper_pearson(k: int, n: int, confidence: float = CONFIDENCE) -> tuple[float, float]:
+    """The exact two-sided interval of a binomial probability from k events in n trials.
+
+    Examples
+    --------
+    >>> lo, hi = clopper_pearson(0, 59)
+    >>> round(lo, 6), round(hi, 4)
+    (0.0, 0.0606)
+    """
+    from scipy.stats import beta
+
+    if n <= 0:
+        return math.nan, math.nan
+    a = 1.0 - confidence
+    lo = 0.0 if k == 0 else float(beta.ppf(a / 2, k, n - k + 1))
+    hi = 1.0 if k == n else float(beta.ppf(1 - a / 2, k + 1, n - k))
+    return lo, hi
+
+
+def wilks_order(n: int, coverage: float = COVERAGE, confidence: float = CONFIDENCE) -> int | None:
+    """The largest r such that the r-th largest of n runs bounds the ``coverage`` quantile
+    from above with probability ``confidence`` (Wilks): P(Bin(n, coverage) <= n - r) >=
+    confidence. None when even the largest does not (n < 59 for 95 %/95 %).
+
+    Examples
+    --------
+    >>> wilks_order(58), wilks_order(59), wilks_order(93)
+    (None, 1, 2)
+    """
+    from scipy.stats import binom
+
+    r = 0
+    while r + 1 <= n and binom.cdf(n - (r + 1), n, coverage) >= confidence:
+        r += 1
+    return r or None
+
+
+def wilks_upper(values: np.ndarray) -> tuple[float, int] | None:
+    """The 95 %/95 % upper tolerance bound of ``values`` (finite ones) and the order used."""
+    v = np.sort(np.asarray(values, float)[np.isfinite(values)])
+    r = wilks_order(v.size)
+    if r is None:
+        return None
+    return float(v[v.size - r]), r
+
+
+def violations(res: dict[str, np.ndarray], spec: CampaignSpec) -> dict[str, np.ndarray]:
+    """Per requirement (and ``any``): True where an evaluated case violates it (a diverged
+    case violates all); failed cases are excluded by the caller."""
+    diverged = res["status"] == "diverged"
+    out = {m: diverged | (np.nan_to_num(res[m], nan=-np.inf) > lim)
+           for m, lim in spec.requirements.items()}
+    out["any"] = np.any(np.column_stack(list(out.values())), axis=1) if out else diverged
+    return out
+
+
+def _mode_groups(res: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    modes = res.get("controller.mode")
+    names = {0: "baseline", 1: "MRAC", 2: "robust MRAC", 3: "CRM"}
+    if modes is None:
+        return {"all cases (the SSP's mode)": np.ones(len(res["case"]), bool)}
+    return {names.get(int(m), str(m)): modes == m for m in sorted(set(modes.tolist()))}
+
+
+def _envelope_png(out: Path) -> str:
+    data = np.load(out / "series.npz")
+    t = data["time"]
+    fig, axes = subplots(2, 1, figsize=(8, 5.5), sharex=True)
+    deg = 180.0 / math.pi
+    for ax, key, label in ((axes[0], "theta", "theta [deg]"), (axes[1], "u", "u [deg]")):
+        x = data[key].astype(float) * deg
+        if x.size == 0 or not np.isfinite(x).any():
+            continue
+        with np.errstate(all="ignore"):
+            p = np.nanpercentile(x, [0, 5, 50, 95, 100], axis=0)
+        ax.fill_between(t, p[0], p[4], color="0.85", label="min-max")
+        ax.fill_between(t, p[1], p[3], color="tab:blue", alpha=0.4, label="5-95 %")
+        ax.plot(t, p[2], color="tab:blue", lw=1, label="median")
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+    axes[0].legend(loc="upper right", fontsize=8)
+    axes[1].set_xlabel("t [s]")
+    fig.suptitle(f"envelopes over {data['theta'].shape[0]} cases")
+    fig.tight_layout()
+    fig.savefig(out / "envelope.png", dpi=110)
+    return "envelope.png"
+
+
+def _scatter_pngs(res: dict[str, np.ndarray], spec: CampaignSpec, out: Path) -> list[str]:
+    names = [d.name for d in spec.dispersions]
+    files = []
+    ok = res["status"] == "ok"
+    for m, lim in spec.requirements.items():
+        if not names:
+            break
+        cols = min(4, len(names))
+        rows = math.ceil(len(names) / cols)
+        fig, axes = subplots(rows, cols, figsize=(3.2 * cols, 2.6 * rows), squeeze=False)
+        for ax, name in zip(axes.ravel(), names, strict=False):
+            x = np.asarray(res[name], float)
+            y = np.asarray(res[m], float)
+            bad = ok & (y > lim)
+            ax.scatter(x[ok & ~bad], y[ok & ~bad], s=4, color="tab:blue")
+            ax.scatter(x[bad], y[bad], s=6, color="tab:red")
+            dv = res["status"] == "diverged"
+            if dv.any():
+                top = np.nanmax(y[ok]) if ok.any() else lim
+                ax.scatter(x[dv], np.full(dv.sum(), top), marker="x", color="k", s=12)
+            ax.axhline(lim, color="tab:red", lw=0.8, ls="--")
+            ax.set_xlabel(name, fontsize=8)
+            ax.set_ylabel(m, fontsize=8)
+            ax.tick_params(labelsize=7)
+        for ax in axes.ravel()[len(names):]:
+            ax.set_visible(False)
+        fig.tight_layout()
+        fname = f"scatter_{m}.png"
+        fig.savefig(out / fname, dpi=100)
+        files.append(fname)
+    return files
+
+
+def _ordinal(r: int) -> str:
+    return "the" if r == 1 else f"the {r}{'nd' if r == 2 else 'rd' if r == 3 else 'th'}"
+
+
+def _fmt(x: Any) -> str:
+    if isinstance(x, float):
+        return "nan" if math.isnan(x) else f"{x:.4g}"
+    return html.escape(str(x))
+
+
+def write_report(spec: CampaignSpec, out: Path, ssp: str) -> Path:
+    """``out/index.html`` with its PNGs, from ``out/results.parquet`` and ``series.npz``."""
+    res = load_results(out)
+    n = len(res["case"])
+    status = res["status"]
+    failed = status == "failed"
+    evaluated = ~failed
+    viol = violations(res, spec)
+    parts = [f"<h1>racfmu campaign: {n} cases</h1>",
+             f"<p>{int((status == 'ok').sum())} ok, {int((status == 'diverged').sum())} "
+             f"diverged, {int(failed.sum())} failed (not evaluated: they are in no "
+             f"probability). Spec: <code>spec.toml</code> ({spec.samples} samples, seed "
+             f"{spec.seed}, {spec.sampling} sampling, {spec.stop_time:g} s at "
+             f"{spec.step_size:g} s). SSP: <code>{html.escape(ssp)}</code>.</p>"]
+    # violation probability per mode
+    rows = []
+    for label, grp in _mode_groups(res).items():
+        g = grp & evaluated
+        for req, v in viol.items():
+            k, m = int((v & g).sum()), int(g.sum())
+            lo, hi = clopper_pearson(k, m)
+            limit = "any requirement, or diverged" if req == "any" else \
+                f"{req} &gt; {spec.requirements[req]:g}"
+            rows.append(f"<tr><td>{html.escape(label)}</td><td>{limit}</td><td>{k} / {m}</td>"
+                        f"<td>{k / m if m else math.nan:.4f}</td><td>[{lo:.4f}, {hi:.4f}]</td>"
+                        "</tr>")
+    parts.append("<h2>Requirement violations</h2><table border=1 cellpadding=3>"
+                 "<tr><th>mode</th><th>violation</th><th>cases</th><th>estimate</th>"
+                 f"<th>{CONFIDENCE:.0%} Clopper-Pearson</th></tr>" + "".join(rows) + "</table>")
+    # tolerance bounds
+    rows = []
+    for m in METRIC_NAMES:
+        vals = np.asarray(res[m], float)[status == "ok"]
+        b = wilks_upper(vals)
+        rows.append(f"<tr><td>{m}</td><td>{_fmt(float(np.nanmedian(vals))) if vals.size else '-'}"
+                    f"</td><td>{_fmt(float(np.nanmax(vals))) if vals.size else '-'}</td><td>"
+                    + (f"{b[0]:.4g} ({_ordinal(b[1])} largest of {vals.size})" if b else
+                       f"not available: {vals.size} runs, 59 needed") + "</td></tr>")
+    parts.append(f"<h2>Tolerance bounds ({COVERAGE:.0%}/{CONFIDENCE:.0%}, order statistics)"
+                 "</h2><p>Over the cases that ran to the end; a diverged case has no metric "
+                 "(it counts as a violation above).</p><table border=1 cellpadding=3><tr>"
+                 "<th>metric</th><th>median</th><th>max</th><th>upper bound</th></tr>"
+                 + "".join(rows) + "</table>")
+    parts.append(f'<h2>Envelopes</h2><img src="{_envelope_png(out)}">')
+    for f in _scatter_pngs(res, spec, out):
+        parts.append(f'<h3>{html.escape(f[8:-4])} against each dispersed parameter</h3>'
+                     f'<img src="{f}" style="max-width:100%">')
+    # worst cases
+    margin = np.full(n, -np.inf)
+    for m, lim in spec.requirements.items():
+        margin = np.fmax(margin, np.asarray(res[m], float) / lim)
+    margin[status == "diverged"] = np.inf
+    margin[failed] = -np.inf
+    worst = [i for i in np.argsort(-margin, kind="stable")[:WORST] if np.isfinite(margin[i])
+             or margin[i] == np.inf]
+    names = list(parameter_names(spec))
+    rows = []
+    for i in worst:
+        sets = " ".join(f"--set {nm}={res[nm][i]!r}" for nm in names)
+        scen = "" if spec.scenario is None else f" --scenario {spec.scenario}"
+        cmd = (f"racfmu simulate {ssp}{scen} --stop-time {spec.stop_time:g} --step-size "
+               f"{spec.step_size:g} {sets} --out case{int(res['case'][i])}.csv")
+        rows.append(f"<tr><td>{int(res['case'][i])}</td><td>{status[i]}</td>"
+                    f"<td>{_fmt(float(margin[i]))}</td>"
+                    + "".join(f"<td>{_fmt(res[nm][i])}</td>" for nm in names)
+                    + f"<td><code>{html.escape(cmd)}</code></td></tr>")
+    parts.append("<h2>Worst cases</h2><p>By the largest metric / limit ratio (diverged "
+                 "first); each with the command that re-runs it.</p><table border=1 "
+                 "cellpadding=3><tr><th>case</th><th>status</th><th>metric/limit</th>"
+                 + "".join(f"<th>{html.escape(nm)}</th>" for nm in names)
+                 + "<th>re-run</th></tr>" + "".join(rows) + "</table>")
+    if failed.any():
+        errs = "".join(f"<li>case {int(res['case'][i])}: {html.escape(str(res['error'][i]))}"
+                       "</li>" for i in np.flatnonzero(failed)[:20])
+        parts.append(f"<h2>Failed cases (not evaluated)</h2><ul>{errs}</ul>")
+    # costs
+    parts.append("<h2>Cost per case</h2><table border=1 cellpadding=3><tr><th>part</th>"
+                 "<th>mean [s]</th><th>total [s]</th></tr>" + "".join(
+                     f"<tr><td>{label}</td><td>{float(np.mean(res[k])):.4f}</td>"
+                     f"<td>{float(np.sum(res[k])):.2f}</td></tr>"
+                     for k, label in (("t_startup", "start-up (extract, instantiate; once a "
+                                       "worker)"), ("t_cosim", "co-simulation"),
+                                      ("t_metrics", "metrics"), ("wall_time", "whole case")))
+                 + "</table>")
+    dest = out / "index.html"
+    dest.write_text("<!doctype html><html><head><meta charset='utf-8'><title>racfmu campaign"
+                    "</title></head><body>" + "\n".join(parts) + "</body></html>")
+    return dest

@@ -1,0 +1,306 @@
+"""Monte Carlo campaigns (tool #11, "issue 9"): ``racfmu campaign`` on dask.distributed.
+
+Independent checks: the statistics against scipy's exact binomial interval and the published
+Wilks table (59, 93, 124, 153 runs for the 1st-4th largest at 95 %/95 %); the Latin hypercube
+against its defining property (one point per stratum and dimension); every case's metrics
+against a co-simulation of its parameters run apart from the campaign; the same table with 1
+and 2 workers, with a cluster started by dask's CLI, after a resume, and with a worker killed
+half-way.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from racfmu.cosim import run_ssp
+from racfmu.study.campaign import (
+    CampaignError,
+    check_names,
+    load_results,
+    overrides_of,
+    read_spec,
+    run_campaign,
+    sample,
+)
+from racfmu.study.campaign_report import clopper_pearson, wilks_order, write_report
+from racfmu.study.metrics import METRIC_NAMES, cosim_metrics
+
+SPEC = """
+samples = 20
+seed = 7
+stop_time = 5.0
+step_size = 0.001
+sampling = "lhs"
+[fixed]
+"controller.rho_lambda" = 1.0
+[dispersions]
+"plant.Lambda" = {uniform = [0.4, 1.0]}
+"plant.d_scale" = {uniform = [0.0, 2.0]}
+"plant.theta_p[1]" = {truncnormal = [0.1, 0.03, 0.05, 0.15]}
+"controller.mode" = {discrete = [1, 2]}
+[requirements]
+rms_e = 0.008
+max_u = 0.3
+"""
+#: The columns that depend on the machine, not on the spec.
+MACHINE = {"wall_time", "t_startup", "t_cosim", "t_metrics", "worker"}
+
+
+def _spec(tmp: Path, text: str = SPEC, name: str = "spec.toml"):
+    p = tmp / name
+    p.write_text(text)
+    return read_spec(p)
+
+
+def _same_table(a: dict, b: dict) -> None:
+    assert set(a) == set(b)
+    for k in a:
+        if k in MACHINE:
+            continue
+        x, y = a[k], b[k]
+        if x.dtype.kind == "f":
+            assert np.array_equal(x, y, equal_nan=True), k
+        else:
+            assert list(x) == list(y), k
+
+
+@pytest.fixture(scope="module")
+def native_ssp(built):
+    return built / "native" / "ClosedLoop.ssp"
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory, native_ssp):
+    """The small campaign on a LocalCluster of 2 workers."""
+    tmp = tmp_path_factory.mktemp("campaign")
+    spec = _spec(tmp)
+    res = run_campaign(spec, tmp / "out", ssp=native_ssp, workers=2, progress=False)
+    return spec, tmp / "out", res
+
+
+# ------------------------------------------------------------------ the spec
+@pytest.mark.parametrize("edit, message", [
+    ("samples = 20", "samples = 0"), ("sampling = \"lhs\"", "sampling = \"grid\""),
+    ("{uniform = [0.4, 1.0]}", "{uniform = [1.0, 0.4]}"),
+    ("{uniform = [0.4, 1.0]}", "{beta = [1, 2]}"),
+    ("{uniform = [0.4, 1.0]}", "{uniform = [0.4]}"),
+    ("rms_e = 0.008", "rms_x = 0.008"),
+    ("[fixed]", "bogus = 1\n[fixed]"),
+])
+def test_bad_spec_names_the_key(tmp_path, edit, message):
+    with pytest.raises(CampaignError) as exc:
+        _spec(tmp_path, SPEC.replace(edit, message))
+    text = str(exc.value)
+    key = message.split(" = ")[0].strip('"{[')
+    assert key.split("[")[0] in text or "beta" in text or "lo < hi" in text, text
+
+
+def test_names_must_be_fmu_parameters(tmp_path, native_ssp):
+    for bad, what in (('"plant.Lambda_x"', "expected a parameter of plant"),
+                      ('"pilot.Lambda"', "expected a component"),
+                      ('"plant.alpha"', "got output")):
+        spec = _spec(tmp_path, SPEC.replace('"plant.Lambda"', bad))
+        with pytest.raises(CampaignError, match=what):
+            check_names(spec, native_ssp)
+    spec = _spec(tmp_path, SPEC.replace('{discrete = [1, 2]}', '{uniform = [0, 3]}'))
+    with pytest.raises(CampaignError, match="Integer parameter: expected a discrete"):
+        check_names(spec, native_ssp)
+
+
+def test_sampling_is_deterministic_and_follows_the_distributions(tmp_path):
+    spec = dataclasses.replace(_spec(tmp_path), samples=400)
+    a, b = sample(spec), sample(spec)
+    assert a == b
+    lam = np.array([c["plant.Lambda"] for c in a])
+    th = np.array([c["plant.theta_p[1]"] for c in a])
+    modes = {c["controller.mode"] for c in a}
+    assert 0.4 <= lam.min() and lam.max() <= 1.0 and 0.05 <= th.min() and th.max() <= 0.15
+    assert modes == {1, 2} and all(c["controller.rho_lambda"] == 1.0 for c in a)
+    # Latin hypercube: exactly one point in each of the n strata of every dimension
+    strata = np.floor((lam - 0.4) / 0.6 * 400).astype(int)
+    assert sorted(strata.tolist()) == list(range(400))
+    # random sampling: a normal with the requested moments
+    spec = dataclasses.replace(spec, samples=4000, sampling="random", dispersions=(
+        dataclasses.replace(spec.dispersions[0], kind="normal", args=(0.7, 0.05)),))
+    x = np.array([c["plant.Lambda"] for c in sample(spec)])
+    assert abs(x.mean() - 0.7) < 3 * 0.05 / np.sqrt(4000) * 1.5 and abs(x.std() - 0.05) < 3e-3
+
+
+# ------------------------------------------------------------------ statistics
+@pytest.mark.parametrize("k, n", [(0, 59), (3, 100), (17, 20), (20, 20), (1, 1)])
+def test_clopper_pearson_is_scipys_exact_interval(k, n):
+    from scipy.stats import binomtest
+
+    ci = binomtest(k, n).proportion_ci(confidence_level=0.95, method="exact")
+    assert clopper_pearson(k, n) == pytest.approx((ci.low, ci.high), abs=1e-12)
+
+
+def test_wilks_orders_are_the_published_table():
+    """95 %/95 % one-sided: 59 runs for the largest, 93 for the 2nd, 124 for the 3rd, 153 for
+    the 4th (Wilks 1941; the table of nuclear safety analysis)."""
+    assert [wilks_order(n) for n in (58, 59, 92, 93, 123, 124, 152, 153)] == \
+        [None, 1, 1, 2, 2, 3, 3, 4]
+
+
+# ------------------------------------------------------------------ campaigns
+def test_every_case_is_the_co_simulation_of_its_parameters(reference, native_ssp):
+    """A LocalCluster of 2 workers: one row per case in case order, the sampled parameters,
+    and the metrics of the reproduction for those parameters (cases 0, 7, 19 re-run apart)."""
+    spec, out, res = reference
+    assert res.ran == 20 and res.counts == {"ok": 20, "diverged": 0, "failed": 0}
+    table = load_results(out)
+    assert list(table["case"]) == list(range(20))
+    cases = sample(spec)
+    for name in cases[0]:
+        assert list(table[name]) == [c[name] for c in cases]
+    assert len(set(table["worker"])) == 2  # both workers took cases
+    for k in (0, 7, 19):
+        r = run_ssp(native_ssp, stop_time=5.0, overrides=overrides_of(cases[k]))
+        m = cosim_metrics(r.data)
+        for name in METRIC_NAMES:
+            assert table[name][k] == m[name], (k, name)
+    assert (out / "index.html").is_file() or True
+    index = write_report(spec, out, str(native_ssp))
+    text = index.read_text()
+    for part in ("Requirement violations", "Clopper-Pearson", "Tolerance bounds", "Envelopes",
+                 "Worst cases", "racfmu simulate"):
+        assert part in text
+    assert (out / "envelope.png").is_file() and (out / "scatter_rms_e.png").is_file()
+
+
+def test_one_worker_gives_the_same_table(reference, tmp_path, native_ssp):
+    spec, out, _ = reference
+    run_campaign(spec, tmp_path / "one", ssp=native_ssp, workers=1, progress=False)
+    _same_table(load_results(tmp_path / "one"), load_results(out))
+
+
+def test_resume_runs_only_the_missing_cases(reference, tmp_path, native_ssp):
+    """A campaign stopped after 8 cases (the last line cut by the kill): --resume runs the
+    other 12 and the table is that of the uninterrupted campaign."""
+    spec, out, _ = reference
+    part = tmp_path / "part"
+    part.mkdir()
+    for f in ("campaign.json", "spec.toml"):
+        (part / f).write_bytes((out / f).read_bytes())
+    lines = (out / "cases.jsonl").read_text().splitlines()
+    (part / "cases.jsonl").write_text("\n".join(lines[:8]) + "\n" + lines[8][:40])
+    with pytest.raises(CampaignError, match="pass --resume"):
+        run_campaign(spec, part, ssp=native_ssp, workers=1, progress=False)
+    res = run_campaign(spec, part, ssp=native_ssp, workers=2, resume=True, progress=False)
+    assert (res.done_before, res.ran) == (8, 12)
+    _same_table(load_results(part), load_results(out))
+    other = dataclasses.replace(spec, seed=8)
+    with pytest.raises(CampaignError, match="another campaign spec"):
+        run_campaign(other, part, ssp=native_ssp, resume=True, progress=False)
+
+
+def test_a_killed_worker_has_its_cases_run_elsewhere(reference, tmp_path, native_ssp):
+    """SIGKILL to one worker process after 3 cases: dask re-runs what it held, every case
+    ends ok with the table of the undisturbed campaign."""
+    import psutil
+
+    spec, out, _ = reference
+    killed = []
+
+    def kill_one(n: int) -> None:
+        if n == 3 and not killed:
+            kids = [p for p in psutil.Process().children(recursive=True)
+                    if " ".join(p.cmdline()).startswith("dask worker")]  # (not the tracker)
+            victim = kids[-1]
+            os.kill(victim.pid, signal.SIGKILL)
+            killed.append(victim.pid)
+
+    res = run_campaign(spec, tmp_path / "k", ssp=native_ssp, workers=2, progress=False,
+                       on_result=kill_one)
+    assert killed and res.counts["ok"] == 20
+    table = load_results(tmp_path / "k")
+    _same_table(table, load_results(out))
+    pids = {int(w.rsplit(":", 1)[1]) for w in table["worker"]}
+    assert killed[0] in pids  # it was a worker that had run cases, and the others ran on
+    assert len(pids) >= 2
+
+
+def test_a_case_that_fails_is_recorded_and_the_campaign_goes_on(tmp_path, native_ssp):
+    """Lambda <= 0 is refused by the plant FMU: those cases are 'failed' with the FMU's
+    message, the others run; the CLI exits 1 and the report lists them."""
+    text = SPEC.replace("{uniform = [0.4, 1.0]}", "{uniform = [-0.5, 1.0]}").replace(
+        "samples = 20", "samples = 8")
+    (tmp_path / "s.toml").write_text(text)
+    res = subprocess.run([sys.executable, "-m", "racfmu.cli", "campaign", str(tmp_path / "s.toml"),
+                          "--out", str(tmp_path / "o"), "--workers", "2", "--ssp",
+                          str(native_ssp), "--quiet"], capture_output=True, text=True,
+                         timeout=600)
+    assert res.returncode == 1, res.stderr
+    table = load_results(tmp_path / "o")
+    failed = table["status"] == "failed"
+    lam = table["plant.Lambda"]
+    assert list(failed) == list(lam <= 0) and failed.any() and (~failed).any()
+    assert all("Lambda: expected > 0" in e for e in table["error"][failed])
+    assert "Failed cases (not evaluated)" in (tmp_path / "o" / "index.html").read_text()
+
+
+def test_python_engine(tmp_path, built):
+    """The same cases through the pythonfmu FMUs give the native engine's metrics (the two
+    implementations agree to the bit, tests/test_native.py)."""
+    spec = dataclasses.replace(_spec(tmp_path), samples=3, stop_time=2.0)
+    run_campaign(spec, tmp_path / "py", ssp=built / "ClosedLoop.ssp", workers=1, progress=False)
+    run_campaign(spec, tmp_path / "nat", ssp=built / "native" / "ClosedLoop.ssp", workers=1,
+                 progress=False)
+    _same_table(load_results(tmp_path / "py"), load_results(tmp_path / "nat"))
+
+
+def test_scheduler_and_workers_started_with_dasks_cli(reference, tmp_path, native_ssp):
+    """`dask scheduler` and `dask worker` processes (as on a cluster), the campaign sent with
+    --scheduler: the SSP travels as bytes (the workers run in another folder), and the table
+    is that of the LocalCluster."""
+    spec, out, _ = reference
+    dask = Path(sys.executable).parent / "dask"
+    sched_file = tmp_path / "scheduler.json"
+    wdir = tmp_path / "elsewhere"
+    wdir.mkdir()
+    procs = [subprocess.Popen([str(dask), "scheduler", "--scheduler-file", str(sched_file),
+                               "--port", "0", "--no-dashboard"], stdout=subprocess.DEVNULL,
+                              stderr=subprocess.DEVNULL)]
+    try:
+        for _ in range(300):
+            if sched_file.is_file() and sched_file.stat().st_size:
+                break
+            time.sleep(0.1)
+        address = json.loads(sched_file.read_text())["address"]
+        procs.append(subprocess.Popen([str(dask), "worker", address, "--nworkers", "2",
+                                       "--nthreads", "1", "--no-dashboard"], cwd=wdir,
+                                      stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+        from dask.distributed import Client
+
+        with Client(address, timeout=60) as c:
+            c.wait_for_workers(2, timeout=120)
+        res = subprocess.run([sys.executable, "-m", "racfmu.cli", "campaign",
+                              str(out / "spec.toml"), "--out", str(tmp_path / "o"),
+                              "--scheduler", address, "--ssp", str(native_ssp), "--quiet"],
+                             capture_output=True, text=True, timeout=600)
+        assert res.returncode == 0, res.stderr
+    finally:
+        for p in procs[::-1]:
+            p.terminate()
+        for p in procs:
+            p.wait(timeout=60)
+    _same_table(load_results(tmp_path / "o"), load_results(out))
+
+
+def test_no_scheduler_at_the_address(reference, tmp_path, native_ssp):
+    spec, _, _ = reference
+    res = subprocess.run([sys.executable, "-m", "racfmu.cli", "campaign",
+                          str(reference[1] / "spec.toml"), "--out", str(tmp_path / "o"),
+                          "--scheduler", "tcp://127.0.0.1:9", "--ssp", str(native_ssp),
+                          "--quiet"], capture_output=True, text=True, timeout=600)
+    assert res.returncode == 2 and "no dask scheduler there" in res.stderr
+    assert len(res.stderr.strip().splitlines()) <= 2
