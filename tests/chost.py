@@ -97,8 +97,10 @@ LOOP_FILES = {"command": "PitchCommand", "controller": "RobustAdaptiveController
 
 
 def compile_loop_host(dest_dir: Path) -> Path:
-    """Compile tests/c_host/loop_host.c against the FMI 2.0 headers fmpy ships."""
+    """Compile tests/c_host/loop_host.c with racfmu's C loop (fmu_src/native/loop.c)
+    against the FMI 2.0 headers fmpy ships."""
     import fmpy
+    from racfmu.cloop import LOOP_SRC
 
     cc = shutil.which("cc") or shutil.which("gcc")
     if cc is None:
@@ -106,7 +108,8 @@ def compile_loop_host(dest_dir: Path) -> Path:
     exe = dest_dir / "loop_host"
     headers = Path(fmpy.__file__).parent / "c-code"
     subprocess.run([cc, "-std=c99", "-D_GNU_SOURCE", "-O2", "-Wall", "-Wextra", "-Werror",
-                    f"-I{headers}", str(LOOP_HOST), "-o", str(exe), "-ldl"], check=True)
+                    f"-I{headers}", f"-I{LOOP_SRC}", str(LOOP_HOST), str(LOOP_SRC / "loop.c"),
+                    "-o", str(exe), "-ldl"], check=True)
     return exe
 
 

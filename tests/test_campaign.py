@@ -79,11 +79,18 @@ def native_ssp(built):
 
 
 @pytest.fixture(scope="module")
-def reference(tmp_path_factory, native_ssp):
-    """The small campaign on a LocalCluster of 2 workers."""
+def native_loop(built):
+    return built / "native" / "racloop.so"
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory, native_ssp, native_loop):
+    """The small campaign on a LocalCluster of 2 workers (the native engine: the C FMUs
+    under the C loop)."""
     tmp = tmp_path_factory.mktemp("campaign")
     spec = _spec(tmp)
-    res = run_campaign(spec, tmp / "out", ssp=native_ssp, workers=2, progress=False)
+    res = run_campaign(spec, tmp / "out", ssp=native_ssp, loop=native_loop, workers=2,
+                       progress=False)
     return spec, tmp / "out", res
 
 
@@ -177,13 +184,14 @@ def test_every_case_is_the_co_simulation_of_its_parameters(reference, native_ssp
     assert (out / "envelope.png").is_file() and (out / "scatter_rms_e.png").is_file()
 
 
-def test_one_worker_gives_the_same_table(reference, tmp_path, native_ssp):
+def test_one_worker_gives_the_same_table(reference, tmp_path, native_ssp, native_loop):
     spec, out, _ = reference
-    run_campaign(spec, tmp_path / "one", ssp=native_ssp, workers=1, progress=False)
+    run_campaign(spec, tmp_path / "one", ssp=native_ssp, loop=native_loop, workers=1,
+                 progress=False)
     _same_table(load_results(tmp_path / "one"), load_results(out))
 
 
-def test_resume_runs_only_the_missing_cases(reference, tmp_path, native_ssp):
+def test_resume_runs_only_the_missing_cases(reference, tmp_path, native_ssp, native_loop):
     """A campaign stopped after 8 cases (the last line cut by the kill): --resume runs the
     other 12 and the table is that of the uninterrupted campaign."""
     spec, out, _ = reference
@@ -194,16 +202,19 @@ def test_resume_runs_only_the_missing_cases(reference, tmp_path, native_ssp):
     lines = (out / "cases.jsonl").read_text().splitlines()
     (part / "cases.jsonl").write_text("\n".join(lines[:8]) + "\n" + lines[8][:40])
     with pytest.raises(CampaignError, match="pass --resume"):
-        run_campaign(spec, part, ssp=native_ssp, workers=1, progress=False)
-    res = run_campaign(spec, part, ssp=native_ssp, workers=2, resume=True, progress=False)
+        run_campaign(spec, part, ssp=native_ssp, loop=native_loop, workers=1, progress=False)
+    res = run_campaign(spec, part, ssp=native_ssp, loop=native_loop, workers=2, resume=True,
+                       progress=False)
     assert (res.done_before, res.ran) == (8, 12)
     _same_table(load_results(part), load_results(out))
     other = dataclasses.replace(spec, seed=8)
     with pytest.raises(CampaignError, match="another campaign spec"):
-        run_campaign(other, part, ssp=native_ssp, resume=True, progress=False)
+        run_campaign(other, part, ssp=native_ssp, loop=native_loop, resume=True,
+                     progress=False)
 
 
-def test_a_killed_worker_has_its_cases_run_elsewhere(reference, tmp_path, native_ssp):
+def test_a_killed_worker_has_its_cases_run_elsewhere(reference, tmp_path, native_ssp,
+                                                     native_loop):
     """SIGKILL to one worker process after 3 cases: dask re-runs what it held, every case
     ends ok with the table of the undisturbed campaign."""
     import psutil
@@ -219,8 +230,8 @@ def test_a_killed_worker_has_its_cases_run_elsewhere(reference, tmp_path, native
             os.kill(victim.pid, signal.SIGKILL)
             killed.append(victim.pid)
 
-    res = run_campaign(spec, tmp_path / "k", ssp=native_ssp, workers=2, progress=False,
-                       on_result=kill_one)
+    res = run_campaign(spec, tmp_path / "k", ssp=native_ssp, loop=native_loop, workers=2,
+                       progress=False, on_result=kill_one)
     assert killed and res.counts["ok"] == 20
     table = load_results(tmp_path / "k")
     _same_table(table, load_results(out))
@@ -229,15 +240,15 @@ def test_a_killed_worker_has_its_cases_run_elsewhere(reference, tmp_path, native
     assert len(pids) >= 2
 
 
-def test_a_case_that_fails_is_recorded_and_the_campaign_goes_on(tmp_path, native_ssp):
+def test_a_case_that_fails_is_recorded_and_the_campaign_goes_on(tmp_path, built):
     """Lambda <= 0 is refused by the plant FMU: those cases are 'failed' with the FMU's
     message, the others run; the CLI exits 1 and the report lists them."""
     text = SPEC.replace("{uniform = [0.4, 1.0]}", "{uniform = [-0.5, 1.0]}").replace(
         "samples = 20", "samples = 8")
     (tmp_path / "s.toml").write_text(text)
     res = subprocess.run([sys.executable, "-m", "racfmu.cli", "campaign", str(tmp_path / "s.toml"),
-                          "--out", str(tmp_path / "o"), "--workers", "2", "--ssp",
-                          str(native_ssp), "--quiet"], capture_output=True, text=True,
+                          "--out", str(tmp_path / "o"), "--workers", "2", "--build-dir",
+                          str(built), "--quiet"], capture_output=True, text=True,
                          timeout=600)
     assert res.returncode == 1, res.stderr
     table = load_results(tmp_path / "o")
@@ -248,17 +259,21 @@ def test_a_case_that_fails_is_recorded_and_the_campaign_goes_on(tmp_path, native
     assert "Failed cases (not evaluated)" in (tmp_path / "o" / "index.html").read_text()
 
 
-def test_python_engine(tmp_path, built):
-    """The same cases through the pythonfmu FMUs give the native engine's metrics (the two
-    implementations agree to the bit, tests/test_native.py)."""
+def test_python_engine_and_masters_agree(tmp_path, built):
+    """The same cases through the pythonfmu FMUs under the Python master, the native FMUs
+    under the Python master and the native FMUs under the C loop: one table (the two
+    implementations agree to the bit, tests/test_native.py, and so do the two masters)."""
     spec = dataclasses.replace(_spec(tmp_path), samples=3, stop_time=2.0)
-    run_campaign(spec, tmp_path / "py", ssp=built / "ClosedLoop.ssp", workers=1, progress=False)
-    run_campaign(spec, tmp_path / "nat", ssp=built / "native" / "ClosedLoop.ssp", workers=1,
-                 progress=False)
-    _same_table(load_results(tmp_path / "py"), load_results(tmp_path / "nat"))
+    nat = built / "native"
+    for name, ssp, loop in (("py", built / "ClosedLoop.ssp", None),
+                            ("nat-py", nat / "ClosedLoop.ssp", None),
+                            ("nat-c", nat / "ClosedLoop.ssp", nat / "racloop.so")):
+        run_campaign(spec, tmp_path / name, ssp=ssp, loop=loop, workers=1, progress=False)
+    _same_table(load_results(tmp_path / "py"), load_results(tmp_path / "nat-c"))
+    _same_table(load_results(tmp_path / "nat-py"), load_results(tmp_path / "nat-c"))
 
 
-def test_scheduler_and_workers_started_with_dasks_cli(reference, tmp_path, native_ssp):
+def test_scheduler_and_workers_started_with_dasks_cli(reference, tmp_path, built):
     """`dask scheduler` and `dask worker` processes (as on a cluster), the campaign sent with
     --scheduler: the SSP travels as bytes (the workers run in another folder), and the table
     is that of the LocalCluster."""
@@ -285,7 +300,7 @@ def test_scheduler_and_workers_started_with_dasks_cli(reference, tmp_path, nativ
             c.wait_for_workers(2, timeout=120)
         res = subprocess.run([sys.executable, "-m", "racfmu.cli", "campaign",
                               str(out / "spec.toml"), "--out", str(tmp_path / "o"),
-                              "--scheduler", address, "--ssp", str(native_ssp), "--quiet"],
+                              "--scheduler", address, "--build-dir", str(built), "--quiet"],
                              capture_output=True, text=True, timeout=600)
         assert res.returncode == 0, res.stderr
     finally:
@@ -296,11 +311,11 @@ def test_scheduler_and_workers_started_with_dasks_cli(reference, tmp_path, nativ
     _same_table(load_results(tmp_path / "o"), load_results(out))
 
 
-def test_no_scheduler_at_the_address(reference, tmp_path, native_ssp):
+def test_no_scheduler_at_the_address(reference, tmp_path, built):
     spec, _, _ = reference
     res = subprocess.run([sys.executable, "-m", "racfmu.cli", "campaign",
                           str(reference[1] / "spec.toml"), "--out", str(tmp_path / "o"),
-                          "--scheduler", "tcp://127.0.0.1:9", "--ssp", str(native_ssp),
+                          "--scheduler", "tcp://127.0.0.1:9", "--build-dir", str(built),
                           "--quiet"], capture_output=True, text=True, timeout=600)
     assert res.returncode == 2 and "no dask scheduler there" in res.stderr
     assert len(res.stderr.strip().splitlines()) <= 2

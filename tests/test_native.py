@@ -631,3 +631,31 @@ def test_battery_finds_no_problem_in_the_native_fmus(native, name):
     from racfmu.fmi.battery import run_battery
 
     assert run_battery(native / "fmi2" / f"{name}.fmu") == []
+
+
+# ------------------------------------------------------------------ the C loop
+def test_c_loop_is_our_master_in_c(native):
+    """racfmu.cloop (fmu_src/native/loop.c under ctypes): every recorded signal equals our
+    Python master's, bit for bit, in a normal run, with saturation and an FMU-state round
+    trip half-way, and in a loop that diverges (the plant's Bp reversed: the same
+    'diverged at t'); a run that fails at initialization leaves the session usable."""
+    from racfmu.cloop import CSession
+    from racfmu.cosim import CosimError
+
+    ssp = native / "ClosedLoop.ssp"
+    with CSession(ssp, native / "racloop.so") as s:
+        bp = {f"Bp[{i}]": -float(s.vars["plant"][f"Bp[{i}]"].start) for i in (1, 2, 3)}
+        runs = [({"scenario": "lambda0.8-rho1"}, False),
+                ({"scenario": "sat3deg-lambda0.8-rho1"}, True),
+                ({"overrides": {"plant": bp, "controller": {"mode": 0}}}, False)]
+        for kw, trip in runs:
+            got = s.run(stop_time=30.0, round_trip=trip, **kw)
+            ref = run_ssp(ssp, stop_time=30.0, **kw)
+            assert got.diverged_at == ref.diverged_at
+            assert got.data.dtype.names == ref.data.dtype.names
+            assert np.array_equal(got.data, ref.data), kw
+        assert got.diverged_at is not None and got.diverged_at < 30.0
+        with pytest.raises(CosimError, match="Lambda: expected > 0, got -1"):
+            s.run(stop_time=1.0, overrides={"plant": {"Lambda": -1.0}})
+        again = s.run(stop_time=1.0)
+        assert np.array_equal(again.data, run_ssp(ssp, stop_time=1.0).data)

@@ -199,19 +199,19 @@ def _overrides(items: list[str]) -> dict[str, dict[str, Any]]:
 
 def cmd_campaign(args: argparse.Namespace) -> int:
     """``racfmu campaign``: a Monte Carlo campaign on dask.distributed, and its report."""
-    from racfmu.study.campaign import default_ssp, read_spec, run_campaign
+    from racfmu.study.campaign import engine_files, read_spec, run_campaign
     from racfmu.study.campaign_report import write_report
 
     spec = read_spec(args.spec)
-    ssp = Path(args.ssp) if args.ssp else default_ssp(args.engine)
+    ssp, loop = engine_files(args.engine, Path(args.build_dir))
     if args.workers is not None and args.workers < 1:
         raise RacfmuError(f"--workers: expected >= 1, got {args.workers}")
     out = Path(args.out)
     where = args.scheduler or f"a local cluster of {args.workers or os.cpu_count()} workers"
     sys.stderr.write(f"racfmu campaign: {spec.samples} cases of {ssp}, {spec.stop_time:g} s "
                      f"each, on {where}\n")
-    res = run_campaign(spec, out, ssp=ssp, workers=args.workers, scheduler=args.scheduler,
-                       resume=args.resume, progress=not args.quiet)
+    res = run_campaign(spec, out, ssp=ssp, loop=loop, workers=args.workers,
+                       scheduler=args.scheduler, resume=args.resume, progress=not args.quiet)
     index = write_report(spec, out, str(ssp))
     c = res.counts
     sys.stdout.write(f"{res.ran} cases run ({res.done_before} done before) in "
@@ -378,9 +378,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="an existing dask scheduler, e.g. tcp://host:8786")
     p.add_argument("--resume", action="store_true", help="run only the cases missing in --out")
     p.add_argument("--engine", choices=["native", "python"], default="native",
-                   help="native: build/native/ClosedLoop.ssp (C FMUs, default); python: "
-                   "build/ClosedLoop.ssp (pythonfmu FMUs)")
-    p.add_argument("--ssp", default=None, help="another SSP than the engine's")
+                   help="native: build/native/ClosedLoop.ssp (C FMUs) under the C loop "
+                   "(default); python: build/ClosedLoop.ssp (pythonfmu FMUs) under the "
+                   "Python master")
+    p.add_argument("--build-dir", default="build",
+                   help="where make fmus / racfmu build wrote the FMUs (default build)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_campaign)
 

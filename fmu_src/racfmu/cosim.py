@@ -248,6 +248,24 @@ class Session:
         shutil.rmtree(self.work, ignore_errors=True)
 
 
+def record_plan(ssd: SystemDescription, ctrl_vars: dict[str, Any]
+                ) -> tuple[list[str], list[str], list[str], list[str], list[str]]:
+    """What a run records, in column order after the time: the command's and the plant's
+    output connectors, the controller's inputs, every Real output of the controller (the
+    connected ones first, then its table's order: theta_hat follows the design's regressor)
+    and the plant's inputs (columns ``component.variable``)."""
+    conns = ssd.connections
+    ctrl_in = [dc for (_, _, de, dc) in conns if de == "controller"]
+    plant_in = [dc for (_, _, de, dc) in conns if de == "plant"]
+    cmd_out = [k for k, kind in ssd.components["command"].connectors.items() if kind == "output"]
+    plant_out = [k for k, kind in ssd.components["plant"].connectors.items() if kind == "output"]
+    ctrl_out = [k for k, kind in ssd.components["controller"].connectors.items()
+                if kind == "output"]
+    ctrl_rec = ctrl_out + [k for k, v in ctrl_vars.items() if v.causality == "output"
+                           and v.type == "Real" and k not in ctrl_out]
+    return cmd_out, plant_out, ctrl_in, ctrl_rec, plant_in
+
+
 def _loop(ssd: SystemDescription, slaves: dict[str, _Slave], params: dict[str, dict[str, Any]],
           t0: float, h: float, N: int, progress: Callable[[int, int], None] | None
           ) -> tuple[np.ndarray, float | None]:
@@ -265,19 +283,9 @@ def _loop(ssd: SystemDescription, slaves: dict[str, _Slave], params: dict[str, d
     ctrl, plant, command = slaves["controller"], slaves["plant"], slaves["command"]
 
 
-    ctrl_in = [dc for (_, _, de, dc) in conns if de == "controller"]
     ctrl_src = [(se, sc) for (se, sc, de, _) in conns if de == "controller"]
-    plant_in = [dc for (_, _, de, dc) in conns if de == "plant"]
     plant_src = [(se, sc) for (se, sc, de, _) in conns if de == "plant"]
-    cmd_out = [k for k, kind in ssd.components["command"].connectors.items() if kind == "output"]
-    plant_out = [k for k, kind in ssd.components["plant"].connectors.items() if kind == "output"]
-    ctrl_out = [k for k, kind in ssd.components["controller"].connectors.items()
-                if kind == "output"]
-    # every Real output of the controller (its table's order: theta_hat follows the design's
-    # regressor), after the connected ones
-    ctrl_rec = ctrl_out + [k for k, v in ctrl.vars.items() if v.causality == "output"
-                           and v.type == "Real" and k not in ctrl_out]
-
+    cmd_out, plant_out, ctrl_in, ctrl_rec, plant_in = record_plan(ssd, ctrl.vars)
     columns = (["time"] + [f"command.{x}" for x in cmd_out] + [f"plant.{x}" for x in plant_out]
                + [f"controller.{x}" for x in ctrl_in] + [f"controller.{x}" for x in ctrl_rec]
                + [f"plant.{x}" for x in plant_in])

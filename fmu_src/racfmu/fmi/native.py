@@ -324,9 +324,9 @@ def build_native_fmu(name: str, version: int, out_dir: Path, design: dict[str, A
 
 def build_native(out_dir: Path, design: dict[str, Any],
                  experiment: tuple[float, float, float] | None = None) -> list[Path]:
-    """The six native FMUs in ``out_dir/fmi2`` and ``out_dir/fmi3``, and
+    """The six native FMUs in ``out_dir/fmi2`` and ``out_dir/fmi3``,
     ``out_dir/ClosedLoop.ssp`` and ``out_dir/ClosedLoop.fmu`` (fmpy's container) with the
-    FMI 2.0 ones."""
+    FMI 2.0 ones, and the C loop ``out_dir/racloop.so`` (:mod:`racfmu.cloop`)."""
     from racfmu.fmi.build import FMU_NAMES, build_ssp
     from racfmu.fmi.container import build_container
 
@@ -334,4 +334,7 @@ def build_native(out_dir: Path, design: dict[str, Any],
              for version in (2, 3) for name in FMU_NAMES]
     paths.append(build_ssp(out_dir, out_dir / "fmi2"))
     paths.append(build_container(out_dir, fmu_dir=out_dir / "fmi2"))
+    from racfmu.cloop import compile_loop
+
+    paths.append(compile_loop(out_dir / "racloop.so"))  # the C master (racfmu.cloop)
     return paths

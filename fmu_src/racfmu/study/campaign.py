@@ -51,7 +51,7 @@ SAMPLING = ("random", "sobol", "lhs")
 #: The metrics a requirement may name (those of the reproduction).
 METRICS = METRIC_NAMES
 #: Time step [s] of the stored theta and u series (the envelopes).
-SERIES_DT = 0.1
+SERIES_DT = 0.5
 ENGINES = ("native", "python")
 
 
@@ -296,14 +296,16 @@ def check_names(spec: CampaignSpec, ssp: Path) -> None:
 _SESSIONS: dict[str, Any] = {}
 
 
-def _session(ssp_bytes: bytes) -> tuple[Any, float]:
-    """The Session of this worker for the SSP ``ssp_bytes`` (and the start-up time it cost
-    now: 0 when it existed)."""
+def _session(ssp_bytes: bytes, loop_bytes: bytes | None) -> tuple[Any, float]:
+    """The session of this worker for the SSP ``ssp_bytes`` (and the start-up time it cost
+    now: 0 when it existed): under the C loop when ``loop_bytes`` (racloop.so) is given,
+    else under the Python master."""
     import tempfile
 
+    from racfmu.cloop import CSession
     from racfmu.cosim import Session
 
-    key = hashlib.sha256(ssp_bytes).hexdigest()
+    key = hashlib.sha256(ssp_bytes + (loop_bytes or b"")).hexdigest()
     s = _SESSIONS.get(key)
     if s is not None:
         return s, 0.0
@@ -311,9 +313,27 @@ def _session(ssp_bytes: bytes) -> tuple[Any, float]:
     d = Path(tempfile.mkdtemp(prefix="racfmu_campaign_worker_"))
     path = d / "ClosedLoop.ssp"
     path.write_bytes(ssp_bytes)
-    s = Session(path)
+    if loop_bytes is not None:
+        lib = d / "racloop.so"
+        lib.write_bytes(loop_bytes)
+        s = CSession(path, lib)
+    else:
+        s = Session(path)
     _SESSIONS[key] = s
     return s, time.perf_counter() - t0
+
+
+def _pack(x: np.ndarray) -> str:
+    """A float series as base64 float32 (the JSONL stays small: 1.3 KB for 241 points)."""
+    import base64
+
+    return base64.b64encode(np.asarray(x, np.float32).tobytes()).decode()
+
+
+def _unpack(text: str) -> np.ndarray:
+    import base64
+
+    return np.frombuffer(base64.b64decode(text), np.float32)
 
 
 def series_grid(spec: CampaignSpec) -> np.ndarray:
@@ -322,7 +342,7 @@ def series_grid(spec: CampaignSpec) -> np.ndarray:
 
 
 def run_case(case: int, params: dict[str, Any], spec: CampaignSpec,
-             ssp_bytes: bytes) -> dict[str, Any]:
+             ssp_bytes: bytes, loop_bytes: bytes | None = None) -> dict[str, Any]:
     """One case: the co-simulation, its metrics, the coarse series (never raises: a
     failure is a row with status ``failed`` and the error)."""
     from racfmu.study.metrics import cosim_metrics
@@ -334,7 +354,7 @@ def run_case(case: int, params: dict[str, Any], spec: CampaignSpec,
     n = len(series_grid(spec))
     theta_s, u_s = np.full(n, np.nan), np.full(n, np.nan)
     try:
-        session, t_start = _session(ssp_bytes)
+        session, t_start = _session(ssp_bytes, loop_bytes)
         t0 = time.perf_counter()
         res = session.run(scenario=spec.scenario, stop_time=spec.stop_time,
                           step_size=spec.step_size, overrides=overrides_of(params))
@@ -358,8 +378,8 @@ def run_case(case: int, params: dict[str, Any], spec: CampaignSpec,
     row.update({"t_startup": t_start, "t_cosim": t_cosim, "t_metrics": t_metrics,
                 "wall_time": time.perf_counter() - t_all})
     row["params"] = params
-    row["theta_series"] = theta_s.tolist()
-    row["u_series"] = u_s.tolist()
+    row["theta_series"] = _pack(theta_s)
+    row["u_series"] = _pack(u_s)
     return row
 
 
@@ -375,13 +395,15 @@ class CampaignResult:
     seconds: float
 
 
-def default_ssp(engine: str, build_dir: Path = Path("build")) -> Path:
-    """The SSP of an engine: ``native`` build/native/ClosedLoop.ssp (the C FMUs), ``python``
-    build/ClosedLoop.ssp (the pythonfmu FMUs)."""
+def engine_files(engine: str, build_dir: Path = Path("build")) -> tuple[Path, Path | None]:
+    """The SSP and the C loop of an engine: ``native`` build/native/ClosedLoop.ssp (the C
+    FMUs) under build/native/racloop.so (the C loop); ``python`` build/ClosedLoop.ssp (the
+    pythonfmu FMUs) under our Python master."""
     if engine not in ENGINES:
         raise CampaignError(f"--engine: expected one of {', '.join(ENGINES)}, got {engine!r}")
-    return build_dir / "native" / "ClosedLoop.ssp" if engine == "native" else \
-        build_dir / "ClosedLoop.ssp"
+    if engine == "native":
+        return build_dir / "native" / "ClosedLoop.ssp", build_dir / "native" / "racloop.so"
+    return build_dir / "ClosedLoop.ssp", None
 
 
 def _read_done(path: Path) -> dict[int, dict[str, Any]]:
@@ -427,8 +449,9 @@ class Progress:
         sys.stderr.flush()
 
 
-def run_campaign(spec: CampaignSpec, out: Path, *, ssp: Path, workers: int | None = None,
-                 scheduler: str | None = None, resume: bool = False, progress: bool = True,
+def run_campaign(spec: CampaignSpec, out: Path, *, ssp: Path, loop: Path | None = None,
+                 workers: int | None = None, scheduler: str | None = None,
+                 resume: bool = False, progress: bool = True,
                  on_result: Callable[[int], None] | None = None) -> CampaignResult:
     """Run the cases of ``spec`` not yet in ``out/cases.jsonl`` on a dask cluster.
 
@@ -439,6 +462,9 @@ def run_campaign(spec: CampaignSpec, out: Path, *, ssp: Path, workers: int | Non
         The results folder.
     ssp : Path
         The SSP every case co-simulates (its bytes go to the workers).
+    loop : Path, optional
+        The C loop (racloop.so, :mod:`racfmu.cloop`) to co-simulate with; its bytes go to the
+        workers too. None: our Python master (:class:`racfmu.cosim.Session`).
     workers : int, optional
         Workers of the LocalCluster (default: one per core); ignored with ``scheduler``.
     scheduler : str, optional
@@ -461,7 +487,8 @@ def run_campaign(spec: CampaignSpec, out: Path, *, ssp: Path, workers: int | Non
         logging.getLogger("distributed").setLevel(logging.WARNING)
     out.mkdir(parents=True, exist_ok=True)
     meta_path, jsonl = out / "campaign.json", out / "cases.jsonl"
-    meta = {"digest": spec.digest, "samples": spec.samples, "ssp": str(ssp)}
+    meta = {"digest": spec.digest, "samples": spec.samples, "ssp": str(ssp),
+            "loop": None if loop is None else str(loop)}
     if meta_path.is_file():
         old = json.loads(meta_path.read_text())
         if old.get("digest") != spec.digest:
@@ -471,8 +498,9 @@ def run_campaign(spec: CampaignSpec, out: Path, *, ssp: Path, workers: int | Non
         if not resume and jsonl.is_file() and jsonl.stat().st_size:
             raise CampaignError(f"{out}: holds results of this campaign already: pass --resume "
                                 "to run the missing cases, or use another --out")
-    if not Path(ssp).is_file():
-        raise CampaignError(f"{ssp}: SSP not found (run make fmus)")
+    for f in (ssp, loop):
+        if f is not None and not Path(f).is_file():
+            raise CampaignError(f"{f}: not found (run make fmus)")
     check_names(spec, Path(ssp))
     meta_path.write_text(json.dumps(meta, indent=1))
     (out / "spec.toml").write_text(spec.text)
@@ -487,6 +515,7 @@ def run_campaign(spec: CampaignSpec, out: Path, *, ssp: Path, workers: int | Non
                 len(todo))
     t0 = time.perf_counter()
     ssp_bytes = Path(ssp).read_bytes()
+    loop_bytes = Path(loop).read_bytes() if loop is not None else None
     counts = {"ok": 0, "diverged": 0, "failed": 0}
     for row in done.values():
         counts[row["status"]] = counts.get(row["status"], 0) + 1
@@ -508,8 +537,9 @@ def run_campaign(spec: CampaignSpec, out: Path, *, ssp: Path, workers: int | Non
                 client = Client(cluster)
             with client, jsonl.open("a") as f:
                 blob = client.scatter(ssp_bytes, broadcast=True)
-                futures = [client.submit(run_case, k, cases[k], spec, blob, key=f"case-{k}",
-                                         pure=False) for k in todo]
+                lib = client.scatter(loop_bytes, broadcast=True) if loop_bytes else None
+                futures = [client.submit(run_case, k, cases[k], spec, blob, lib,
+                                         key=f"case-{k}", pure=False) for k in todo]
                 for fut in as_completed(futures):
                     row = fut.result()
                     f.write(json.dumps(row) + "\n")
@@ -552,9 +582,9 @@ def write_results(spec: CampaignSpec, out: Path) -> Path:
     dest = out / "results.parquet"
     pq.write_table(pa.table(cols), dest)
     grid = series_grid(spec)
-    theta = np.array([rows[k]["theta_series"] for k in order], dtype=np.float32).reshape(
-        len(order), len(grid))
-    u = np.array([rows[k]["u_series"] for k in order], dtype=np.float32).reshape(
+    theta = np.array([_unpack(rows[k]["theta_series"]) for k in order],
+                     dtype=np.float32).reshape(len(order), len(grid))
+    u = np.array([_unpack(rows[k]["u_series"]) for k in order], dtype=np.float32).reshape(
         len(order), len(grid))
     np.savez_compressed(out / "series.npz", time=grid, case=np.array(order), theta=theta, u=u)
     return dest

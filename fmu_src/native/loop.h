@@ -1,0 +1,40 @@
+/*
+ * loop.h: a Gauss-Seidel co-simulation loop over FMI 2.0 co-simulation FMUs, in C.
+ *
+ * The scheme of racfmu.cosim (the Python master), for hosts that want the FMUs' own speed:
+ * at each point t_k = t0 + k h every connection is evaluated in the order given (get the
+ * source output, set the destination input), the recorded Reals are read, and every FMU
+ * steps in the order given. Used by racfmu campaign (the native engine, through ctypes) and
+ * by the C host of the tests (tests/c_host/loop_host.c). The FMUs are loaded once
+ * (racloop_open) and reset between runs (racloop_run).
+ */
+#ifndef RACFMU_LOOP_H
+#define RACFMU_LOOP_H
+
+#include <stddef.h>
+
+typedef struct RacLoop RacLoop;
+
+/* Load and instantiate nf unzipped FMUs (folder, model identifier, guid each); NULL and a
+   message in err on failure. */
+RacLoop *racloop_open(int nf, const char *const dirs[], const char *const models[],
+                      const char *const guids[], char *err, size_t errlen);
+
+/* One run of n steps of size h from t0 (every instance reset first when it ran before).
+ *   conns  nc rows of 4 ints: source FMU, source vr, destination FMU, destination vr
+ *   params np parameters: FMU, vr, kind (0 Real, 1 Integer, 2 Boolean), value
+ *   recs   nr Reals recorded at every point: FMU, vr; out holds (n + 1) rows of 1 + nr
+ *          doubles (time first)
+ *   round_trip: get, serialize, deserialize and set every FMU's state half-way
+ * Returns the number of rows written (n + 1 for a complete run); fewer when an FMU ended
+ * the run with Discard and terminated (then *diverged_at is the time it reached); -1 on an
+ * error, with the call, the FMU and its last logged message in err. */
+long racloop_run(RacLoop *L, double t0, double h, long n, int nc, const int conns[],
+                 int np, const int pfmu[], const unsigned pvr[], const int pkind[],
+                 const double pval[], int nr, const int rfmu[], const unsigned rvr[],
+                 double out[], int round_trip, double *diverged_at, char *err, size_t errlen);
+
+/* Free every instance and unload the binaries. */
+void racloop_close(RacLoop *L);
+
+#endif

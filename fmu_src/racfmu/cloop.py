@@ -1,0 +1,205 @@
+"""The C co-simulation loop (``fmu_src/native/loop.c``) for native FMUs, from Python.
+
+:class:`CSession` runs ClosedLoop.ssp like :class:`racfmu.cosim.Session` (the same
+Gauss-Seidel scheme, the same connections, parameters, columns and result) but with the
+stepping loop in C (``racloop.so``, loaded with ctypes): the FMUs' own cost per step, about
+1 us for the three native FMUs against the Python master's 12 us. The master for the native
+engine of ``racfmu campaign``; any FMI 2.0 co-simulation FMU with a linux64 binary works.
+
+``racfmu build`` compiles ``build/native/racloop.so`` (:func:`compile_loop`).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import shutil
+import subprocess
+import tempfile
+import zipfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from racfmu.cosim import CosimError, CosimResult, record_plan
+from racfmu.runtime.common import n_steps
+from racfmu.runtime.core import MODE_NAMES
+from racfmu.ssp import SSPArchive
+
+#: The loop's source (``fmu_src/native`` in a checkout, ``racfmu/native`` in a wheel).
+_HERE = Path(__file__).resolve().parent
+LOOP_SRC = (_HERE.parent / "native") if (_HERE.parent / "native" / "loop.c").is_file() \
+    else _HERE / "native"
+KINDS = {"Real": 0, "Integer": 1, "Boolean": 2}
+
+
+def compile_loop(dest: Path) -> Path:
+    """Compile ``loop.c`` into the shared library ``dest`` with the system C compiler.
+
+    Raises
+    ------
+    CosimError
+        No C compiler, or the compilation failed.
+    """
+    from racfmu.fmi.native import CFLAGS, fmi_headers_dir
+
+    cc = shutil.which("cc") or shutil.which("gcc")
+    if cc is None:
+        raise CosimError("the C loop needs a C compiler (cc or gcc)")
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    res = subprocess.run([cc, *CFLAGS, "-D_GNU_SOURCE", f"-I{fmi_headers_dir()}",
+                          str(LOOP_SRC / "loop.c"), "-o", str(dest), "-ldl"],
+                         capture_output=True, text=True)
+    if res.returncode != 0:
+        raise CosimError(f"compiling the C loop failed: {res.stderr.strip()[:2000]}")
+    return dest
+
+
+def _bind(lib: ctypes.CDLL) -> ctypes.CDLL:
+    P, I, D, U = ctypes.c_void_p, ctypes.c_int, ctypes.c_double, ctypes.c_uint
+    pp = ctypes.POINTER(ctypes.c_char_p)
+    lib.racloop_open.argtypes = [I, pp, pp, pp, ctypes.c_char_p, ctypes.c_size_t]
+    lib.racloop_open.restype = P
+    lib.racloop_run.argtypes = [P, D, D, ctypes.c_long, I, ctypes.POINTER(I), I,
+                                ctypes.POINTER(I), ctypes.POINTER(U), ctypes.POINTER(I),
+                                ctypes.POINTER(D), I, ctypes.POINTER(I), ctypes.POINTER(U),
+                                ctypes.POINTER(D), I, ctypes.POINTER(D), ctypes.c_char_p,
+                                ctypes.c_size_t]
+    lib.racloop_run.restype = ctypes.c_long
+    lib.racloop_close.argtypes = [P]
+    lib.racloop_close.restype = None
+    return lib
+
+
+class CSession:
+    """ClosedLoop.ssp under the C loop: extracted and instantiated once, reset between runs
+    (the API of :class:`racfmu.cosim.Session`)."""
+
+    def __init__(self, ssp: str | Path, library: str | Path) -> None:
+        from fmpy import read_model_description
+
+        self.arch = SSPArchive(ssp)
+        ssd = self.arch.ssd
+        self.order = list(ssd.components)  # the SSD's order: command, controller, plant
+        for need in ("command", "controller", "plant"):
+            if need not in ssd.components:
+                raise CosimError(f"{self.arch.path}: component '{need}' missing from the SSD")
+        self.work = Path(tempfile.mkdtemp(prefix="racfmu_cloop_"))
+        self.handle = None
+        try:
+            self.lib = _bind(ctypes.CDLL(str(library)))
+            self.vars: dict[str, dict[str, Any]] = {}
+            dirs, models, guids = [], [], []
+            for name in self.order:
+                c = ssd.components[name]
+                fmu = self.work / Path(c.source).name
+                fmu.write_bytes(self.arch.files[c.source])
+                md = read_model_description(str(fmu), validate=False)
+                d = self.work / name
+                with zipfile.ZipFile(fmu) as z:
+                    z.extractall(d)
+                self.vars[name] = {v.name: v for v in md.modelVariables}
+                dirs.append(str(d).encode())
+                models.append(md.coSimulation.modelIdentifier.encode())
+                guids.append(md.guid.encode())
+            arr = ctypes.c_char_p * len(dirs)
+            err = ctypes.create_string_buffer(2048)
+            self.handle = self.lib.racloop_open(len(dirs), arr(*dirs), arr(*models),
+                                                arr(*guids), err, len(err))
+            if not self.handle:
+                raise CosimError(f"{self.arch.path}: {err.value.decode(errors='replace')}")
+        except BaseException:
+            self.close()
+            raise
+        self._plan()
+
+    def _plan(self) -> None:
+        ssd, idx = self.arch.ssd, {n: i for i, n in enumerate(self.order)}
+        # the stepping order of racfmu.cosim: command, controller, plant (the SSD lists them so)
+        if self.order != ["command", "controller", "plant"]:
+            raise CosimError(f"{self.arch.path}: expected the components command, controller, "
+                             f"plant in this order, got {', '.join(self.order)}")
+        # racfmu.cosim's evaluation order: the controller's inputs, then the plant's
+        conns = sorted(ssd.connections, key=lambda c: c[2] != "controller")
+        flat = []
+        for se, sc, de, dc in conns:
+            flat += [idx[se], self._vr(se, sc), idx[de], self._vr(de, dc)]
+        self.conns = (ctypes.c_int * len(flat))(*flat)
+        self.nc = len(conns)
+        cmd_out, plant_out, ctrl_in, ctrl_rec, plant_in = record_plan(ssd, self.vars["controller"])
+        recs = ([("command", x) for x in cmd_out] + [("plant", x) for x in plant_out]
+                + [("controller", x) for x in ctrl_in] + [("controller", x) for x in ctrl_rec]
+                + [("plant", x) for x in plant_in])
+        self.columns = ["time"] + [f"{c}.{x}" for c, x in recs]
+        self.rfmu = (ctypes.c_int * len(recs))(*[idx[c] for c, _ in recs])
+        self.rvr = (ctypes.c_uint * len(recs))(*[self._vr(c, x) for c, x in recs])
+
+    def _vr(self, comp: str, name: str) -> int:
+        v = self.vars[comp].get(name)
+        if v is None:
+            raise CosimError(f"{comp}: no variable '{name}' in the FMU")
+        return v.valueReference
+
+    def __enter__(self) -> CSession:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def run(self, *, scenario: str | None = None, mode: str | None = None,
+            stop_time: float | None = None, step_size: float | None = None,
+            overrides: dict[str, dict[str, Any]] | None = None,
+            round_trip: bool = False) -> CosimResult:
+        """One co-simulation (the parameters of :func:`racfmu.cosim.run_ssp`)."""
+        from racfmu.cosim import MODES
+
+        ssd = self.arch.ssd
+        params = self.arch.parameters(scenario)
+        if mode is not None:
+            if mode not in MODES:
+                raise CosimError(f"unknown mode '{mode}': expected one of {', '.join(MODES)}")
+            params["controller"]["mode"] = MODES[mode]
+        for comp, values in (overrides or {}).items():
+            params.setdefault(comp, {}).update(values)
+        stop = stop_time if stop_time is not None else ssd.stop_time
+        h = step_size if step_size is not None else ssd.step_size
+        if stop is None or h is None:
+            raise CosimError(f"{self.arch.path}: the SSD has no DefaultExperiment: give the "
+                             "stop time and the step size")
+        N = n_steps(stop, h)
+        idx = {n: i for i, n in enumerate(self.order)}
+        pf, pv, pk, pval = [], [], [], []
+        for comp, values in params.items():
+            if comp not in self.vars:
+                raise CosimError(f"parameters for '{comp}': no such component in the SSD")
+            for name, value in values.items():
+                v = self.vars[comp].get(name)
+                if v is None:
+                    raise CosimError(f"{comp}: parameter '{name}' does not exist in the FMU")
+                pf.append(idx[comp])
+                pv.append(v.valueReference)
+                pk.append(KINDS[v.type])
+                pval.append(float(value))
+        n = len(pf)
+        out = np.empty((N + 1, len(self.columns)))
+        div = ctypes.c_double(0.0)
+        err = ctypes.create_string_buffer(2048)
+        rows = self.lib.racloop_run(
+            self.handle, ssd.start_time, h, N, self.nc, self.conns, n, (ctypes.c_int * n)(*pf),
+            (ctypes.c_uint * n)(*pv), (ctypes.c_int * n)(*pk), (ctypes.c_double * n)(*pval),
+            len(self.rvr), self.rfmu, self.rvr, out.ctypes.data_as(ctypes.POINTER(ctypes.c_double)),
+            int(round_trip), ctypes.byref(div), err, len(err))
+        if rows < 0:
+            raise CosimError(err.value.decode(errors="replace"))
+        data = np.rec.fromarrays(out[:rows].T, names=self.columns)
+        mode_code = params["controller"].get("mode", 2)
+        return CosimResult(data=data, scenario=scenario, mode=MODE_NAMES.get(mode_code, "?"),
+                           step_size=h, parameters=params,
+                           diverged_at=div.value if rows <= N else None)
+
+    def close(self) -> None:
+        """Free the instances, unload the binaries, remove the extraction."""
+        if self.handle:
+            self.lib.racloop_close(self.handle)
+            self.handle = None
+        shutil.rmtree(self.work, ignore_errors=True)
