@@ -149,8 +149,11 @@ class CSession:
     def run(self, *, scenario: str | None = None, mode: str | None = None,
             stop_time: float | None = None, step_size: float | None = None,
             overrides: dict[str, dict[str, Any]] | None = None,
-            round_trip: bool = False) -> CosimResult:
-        """One co-simulation (the parameters of :func:`racfmu.cosim.run_ssp`)."""
+            round_trip: bool = False, record: list[str] | None = None) -> CosimResult:
+        """One co-simulation (the parameters of :func:`racfmu.cosim.run_ssp`).
+
+        ``record``: the columns to record (``component.variable``; default all of
+        :func:`racfmu.cosim.record_plan`): fewer columns, a faster run."""
         from racfmu.cosim import MODES
 
         ssd = self.arch.ssd
@@ -181,17 +184,29 @@ class CSession:
                 pk.append(KINDS[v.type])
                 pval.append(float(value))
         n = len(pf)
-        out = np.empty((N + 1, len(self.columns)))
+        columns, rfmu, rvr = self.columns, self.rfmu, self.rvr
+        if record is not None:
+            unknown = [c for c in record if c not in self.columns]
+            if unknown:
+                raise CosimError(f"record: no column {unknown[0]!r}: expected some of "
+                                 f"{', '.join(self.columns[1:])}")
+            pick = [self.columns.index(c) - 1 for c in record]
+            columns = ["time", *record]
+            rfmu = (ctypes.c_int * len(pick))(*[self.rfmu[i] for i in pick])
+            rvr = (ctypes.c_uint * len(pick))(*[self.rvr[i] for i in pick])
+        out = np.empty((N + 1, len(columns)))
         div = ctypes.c_double(0.0)
         err = ctypes.create_string_buffer(2048)
         rows = self.lib.racloop_run(
             self.handle, ssd.start_time, h, N, self.nc, self.conns, n, (ctypes.c_int * n)(*pf),
             (ctypes.c_uint * n)(*pv), (ctypes.c_int * n)(*pk), (ctypes.c_double * n)(*pval),
-            len(self.rvr), self.rfmu, self.rvr, out.ctypes.data_as(ctypes.POINTER(ctypes.c_double)),
+            len(rvr), rfmu, rvr, out.ctypes.data_as(ctypes.POINTER(ctypes.c_double)),
             int(round_trip), ctypes.byref(div), err, len(err))
         if rows < 0:
             raise CosimError(err.value.decode(errors="replace"))
-        data = np.rec.fromarrays(out[:rows].T, names=self.columns)
+        # the rows as records without a copy (every field a float64, a row per point)
+        data = out[:rows].view(np.dtype([(c, "f8") for c in columns])).reshape(rows).view(
+            np.recarray)
         mode_code = params["controller"].get("mode", 2)
         return CosimResult(data=data, scenario=scenario, mode=MODE_NAMES.get(mode_code, "?"),
                            step_size=h, parameters=params,

@@ -41,7 +41,7 @@ import numpy as np
 
 from racfmu.errors import RacfmuError
 from racfmu.model import tomllib
-from racfmu.study.metrics import METRIC_NAMES
+from racfmu.study.metrics import METRIC_COLUMNS, METRIC_NAMES
 
 logger = logging.getLogger(__name__)
 
@@ -356,8 +356,12 @@ def run_case(case: int, params: dict[str, Any], spec: CampaignSpec,
     try:
         session, t_start = _session(ssp_bytes, loop_bytes)
         t0 = time.perf_counter()
+        kw = {}
+        if hasattr(session, "columns"):  # the C loop: record only what the metrics read
+            kw["record"] = [*METRIC_COLUMNS, *(c for c in session.columns
+                                               if c.startswith("controller.theta_hat["))]
         res = session.run(scenario=spec.scenario, stop_time=spec.stop_time,
-                          step_size=spec.step_size, overrides=overrides_of(params))
+                          step_size=spec.step_size, overrides=overrides_of(params), **kw)
         t_cosim = time.perf_counter() - t0
         t0 = time.perf_counter()
         data = res.data

@@ -123,12 +123,20 @@ def run_metrics(time: np.ndarray, theta: np.ndarray, u: np.ndarray, x: np.ndarra
     }
 
 
+#: The columns of a co-simulation record that :func:`cosim_metrics` reads (theta_hat: as
+#: many as the controller has).
+METRIC_COLUMNS = ("plant.alpha", "plant.theta", "plant.q", "controller.xe",
+                  *(f"controller.xm[{i}]" for i in range(1, 5)),
+                  *(f"controller.lambda_hat[{i}]" for i in range(1, 5)), "controller.u")
+
+
 def cosim_metrics(data: np.ndarray, ym: np.ndarray | None = None) -> dict[str, float]:
-    """:func:`run_metrics` from a :func:`racfmu.cosim.run_ssp` record."""
+    """:func:`run_metrics` from a :func:`racfmu.cosim.run_ssp` record (every theta_hat
+    column it has: the paper's two or the design's RBFs)."""
     c = "controller."
     x = np.column_stack([data["plant.alpha"], data["plant.theta"], data["plant.q"],
                          data[c + "xe"]])
     xm = np.column_stack([data[f"{c}xm[{i}]"] for i in range(1, 5)])
     lam = np.column_stack([data[f"{c}lambda_hat[{i}]"] for i in range(1, 5)])
-    th = np.column_stack([data[f"{c}theta_hat[{i}]"] for i in range(1, 3)])
+    th = np.column_stack([data[k] for k in data.dtype.names if k.startswith(c + "theta_hat[")])
     return run_metrics(data["time"], data["plant.theta"], data[c + "u"], x, xm, lam, th, ym)
