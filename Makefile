@@ -48,6 +48,7 @@ bench: venv fmus
 	$(BIN)/python tests/bench/bench_design.py
 	$(BIN)/python tests/bench/bench_cosim.py $(if $(BASELINE),--baseline $(BASELINE))
 	$(BIN)/python tests/bench/bench_native.py
+	$(BIN)/python tests/bench/bench_campaign.py
 
 # 1 hour simulated at 1 ms with RSS sampled, and 500 instantiate/free cycles per FMU
 soak: venv fmus

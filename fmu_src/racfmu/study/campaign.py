@@ -488,6 +488,8 @@ def run_campaign(spec: CampaignSpec, out: Path, *, ssp: Path, loop: Path | None 
     from dask.distributed import Client, LocalCluster, as_completed
 
     if not logger.isEnabledFor(logging.INFO):  # dask's own INFO lines only with --verbose
+        for name in [n for n in logging.root.manager.loggerDict if n.startswith("distributed")]:
+            logging.getLogger(name).setLevel(logging.WARNING)
         logging.getLogger("distributed").setLevel(logging.WARNING)
     out.mkdir(parents=True, exist_ok=True)
     meta_path, jsonl = out / "campaign.json", out / "cases.jsonl"
@@ -525,6 +527,7 @@ def run_campaign(spec: CampaignSpec, out: Path, *, ssp: Path, loop: Path | None 
         counts[row["status"]] = counts.get(row["status"], 0) + 1
     bar = Progress(spec.samples, progress)
     finished = len(done)
+    t_write = 0.0
     if todo:
         cluster = None
         try:
@@ -535,6 +538,10 @@ def run_campaign(spec: CampaignSpec, out: Path, *, ssp: Path, loop: Path | None 
                     raise CampaignError(f"--scheduler {scheduler}: no dask scheduler there "
                                         f"({exc})") from None
             else:
+                import dask
+
+                if not logger.isEnabledFor(logging.INFO):  # (the workers' logs too)
+                    dask.config.set({"logging.distributed": "warning"})
                 cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1,
                                        threads_per_worker=1, processes=True,
                                        dashboard_address=None, silence_logs=logging.WARNING)
@@ -546,19 +553,27 @@ def run_campaign(spec: CampaignSpec, out: Path, *, ssp: Path, loop: Path | None 
                                          key=f"case-{k}", pure=False) for k in todo]
                 for fut in as_completed(futures):
                     row = fut.result()
+                    tw = time.perf_counter()
                     f.write(json.dumps(row) + "\n")
                     f.flush()
                     os.fsync(f.fileno())
+                    t_write += time.perf_counter() - tw
                     counts[row["status"]] = counts.get(row["status"], 0) + 1
                     finished += 1
                     bar.update(finished, counts["failed"])
                     if on_result is not None:
                         on_result(finished)
+                if cluster is not None:  # scheduler and workers down together, quietly
+                    client.retire_workers(close_workers=True)
         finally:
             if cluster is not None:
                 cluster.close()
     if not todo:
         bar.update(finished, counts["failed"])
+    if todo:  # (what writing a case cost the driver, for the report)
+        meta["write_seconds_per_case"] = t_write / len(todo)
+        meta["seconds"] = time.perf_counter() - t0
+        meta_path.write_text(json.dumps(meta, indent=1))
     write_results(spec, out)
     return CampaignResult(out=out, done_before=len(done), ran=len(todo), counts=counts,
                           seconds=time.perf_counter() - t0)

@@ -149,6 +149,14 @@ def _scatter_pngs(res: dict[str, np.ndarray], spec: CampaignSpec, out: Path) -> 
     return files
 
 
+def _plain(x: Any) -> str:
+    """A parameter value as racfmu simulate --set takes it (numbers exact, true/false)."""
+    x = x.item() if hasattr(x, "item") else x
+    if isinstance(x, bool):
+        return "true" if x else "false"
+    return repr(x)
+
+
 def _ordinal(r: int) -> str:
     return "the" if r == 1 else f"the {r}{'nd' if r == 2 else 'rd' if r == 3 else 'th'}"
 
@@ -217,7 +225,7 @@ def write_report(spec: CampaignSpec, out: Path, ssp: str) -> Path:
     names = list(parameter_names(spec))
     rows = []
     for i in worst:
-        sets = " ".join(f"--set {nm}={res[nm][i]!r}" for nm in names)
+        sets = " ".join(f"--set {nm}={_plain(res[nm][i])}" for nm in names)
         scen = "" if spec.scenario is None else f" --scenario {spec.scenario}"
         cmd = (f"racfmu simulate {ssp}{scen} --stop-time {spec.stop_time:g} --step-size "
                f"{spec.step_size:g} {sets} --out case{int(res['case'][i])}.csv")
@@ -235,14 +243,24 @@ def write_report(spec: CampaignSpec, out: Path, ssp: str) -> Path:
                        "</li>" for i in np.flatnonzero(failed)[:20])
         parts.append(f"<h2>Failed cases (not evaluated)</h2><ul>{errs}</ul>")
     # costs
+    import json
+
+    meta = json.loads((out / "campaign.json").read_text())
+    write = meta.get("write_seconds_per_case")
     parts.append("<h2>Cost per case</h2><table border=1 cellpadding=3><tr><th>part</th>"
                  "<th>mean [s]</th><th>total [s]</th></tr>" + "".join(
                      f"<tr><td>{label}</td><td>{float(np.mean(res[k])):.4f}</td>"
                      f"<td>{float(np.sum(res[k])):.2f}</td></tr>"
                      for k, label in (("t_startup", "start-up (extract, instantiate; once a "
                                        "worker)"), ("t_cosim", "co-simulation"),
-                                      ("t_metrics", "metrics"), ("wall_time", "whole case")))
-                 + "</table>")
+                                      ("t_metrics", "metrics"),
+                                      ("wall_time", "whole case, on its worker")))
+                 + ("" if write is None else
+                    f"<tr><td>writing it (the driver: cases.jsonl, synced)</td>"
+                    f"<td>{write:.4f}</td><td>{write * n:.2f}</td></tr>")
+                 + "</table>"
+                 + ("" if "seconds" not in meta else
+                    f"<p>The last session of this campaign took {meta['seconds']:.0f} s.</p>"))
     dest = out / "index.html"
     dest.write_text("<!doctype html><html><head><meta charset='utf-8'><title>racfmu campaign"
                     "</title></head><body>" + "\n".join(parts) + "</body></html>")

@@ -1,0 +1,81 @@
+"""Benchmark of ``racfmu campaign`` (``make bench``): prints figures, asserts nothing.
+
+1. the per-case cost of each part (start-up, co-simulation, metrics, the rest) of the
+   default campaign's cases (120 s at 1 ms, the native engine: the C FMUs under the C loop);
+2. the per-case overhead of dask: the same cases in a plain loop in this process against a
+   LocalCluster of one worker;
+3. scaling from 1 to 2 workers (efficiency = t1 / (2 t2), goal >= 90 %);
+4. what the full default campaign (10^4 cases) takes at the 2-worker rate (goal <= 15 min);
+   the campaign itself: ``racfmu campaign models/gtm_m08_30kft/campaign.toml``.
+
+usage: bench_campaign.py [N]   (N cases per measurement, default 100)
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[2]
+NATIVE = ROOT / "build" / "native"
+
+
+def main() -> None:
+    from racfmu.study.campaign import load_results, read_spec, run_campaign, run_case, sample
+
+    n = int(sys.argv[1]) if len(sys.argv) > 1 else 100
+    full = read_spec(ROOT / "models" / "gtm_m08_30kft" / "campaign.toml")
+    spec = dataclasses.replace(full, samples=n)
+    ssp, loop = NATIVE / "ClosedLoop.ssp", NATIVE / "racloop.so"
+    ssp_bytes, loop_bytes = ssp.read_bytes(), loop.read_bytes()
+    cases = sample(spec)
+    print(f"racfmu campaign: {n} cases of the default campaign ({spec.stop_time:g} s at "
+          f"{spec.step_size:g} s), native engine")
+    t0 = time.perf_counter()
+    rows = [run_case(k, cases[k], spec, ssp_bytes, loop_bytes) for k in range(n)]
+    t_plain = time.perf_counter() - t0
+    parts = {k: float(np.mean([r[k] for r in rows])) for k in
+             ("t_startup", "t_cosim", "t_metrics", "wall_time")}
+    print("  per case, in this process (a plain loop):")
+    print(f"    start-up (extract, load, instantiate; once)  {rows[0]['t_startup']:.3f} s")
+    print(f"    co-simulation (C loop, 120 000 steps)       {parts['t_cosim']:.3f} s")
+    print(f"    metrics                                      {parts['t_metrics']:.3f} s")
+    print(f"    whole case                                   {t_plain / n:.3f} s")
+    from dask.distributed import Client, LocalCluster
+
+    t0 = time.perf_counter()
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True,
+                      dashboard_address=None) as cluster, Client(cluster):
+        pass
+    t_cluster = time.perf_counter() - t0
+    print(f"  a LocalCluster of 1 worker: start and stop {t_cluster:.1f} s (once a campaign)")
+    times = {}
+    with tempfile.TemporaryDirectory(prefix="racfmu_bench_campaign_") as tmp:
+        for w in (1, 2):
+            t0 = time.perf_counter()
+            run_campaign(spec, Path(tmp) / f"w{w}", ssp=ssp, loop=loop, workers=w,
+                         progress=False)
+            times[w] = time.perf_counter() - t0
+            write = load_results(Path(tmp) / f"w{w}")["wall_time"].mean()
+            print(f"  LocalCluster, {w} worker{'s' if w > 1 else ''}: {times[w]:.1f} s "
+                  f"({n / times[w]:.2f} cases/s; a case {write:.3f} s on its worker)")
+    over = (times[1] - t_cluster - t_plain) / n
+    print(f"  dask's overhead per case (scheduling, results, writing; without the cluster's "
+          f"start): {over * 1e3:.0f} ms")
+    eff = (times[1] - t_cluster) / (2 * (times[2] - t_cluster))
+    print(f"  scaling 1 -> 2 workers (without the cluster's start): efficiency {eff:.0%}   "
+          "goal >= 90 %: "
+          f"{'met' if eff >= 0.9 else 'NOT met'} (2 workers on 2 cores share them with the "
+          "driver and the scheduler)")
+    est = full.samples * times[2] / n
+    print(f"  the full default campaign ({full.samples} cases) at this rate: {est / 60:.1f} "
+          f"min   goal <= 15 min: {'met' if est <= 900 else 'NOT met'}")
+
+
+if __name__ == "__main__":
+    main()
