@@ -215,20 +215,18 @@ def test_resume_runs_only_the_missing_cases(reference, tmp_path, native_ssp, nat
 
 def test_a_killed_worker_has_its_cases_run_elsewhere(reference, tmp_path, native_ssp,
                                                      native_loop):
-    """SIGKILL to one worker process after 3 cases: dask re-runs what it held, every case
-    ends ok with the table of the undisturbed campaign."""
-    import psutil
-
+    """SIGKILL to a worker process once both workers have finished a case (the victim is the
+    one that just finished one, so it holds the next): dask re-runs what it held, every
+    case ends ok with the table of the undisturbed campaign."""
     spec, out, _ = reference
-    killed = []
+    killed, seen = [], set()
 
-    def kill_one(n: int) -> None:
-        if n == 3 and not killed:
-            kids = [p for p in psutil.Process().children(recursive=True)
-                    if " ".join(p.cmdline()).startswith("dask worker")]  # (not the tracker)
-            victim = kids[-1]
-            os.kill(victim.pid, signal.SIGKILL)
-            killed.append(victim.pid)
+    def kill_one(n: int, row: dict) -> None:
+        seen.add(row["worker"])
+        if len(seen) == 2 and not killed:
+            pid = int(row["worker"].rsplit(":", 1)[1])
+            os.kill(pid, signal.SIGKILL)
+            killed.append(pid)
 
     res = run_campaign(spec, tmp_path / "k", ssp=native_ssp, loop=native_loop, workers=2,
                        progress=False, on_result=kill_one)
@@ -236,8 +234,7 @@ def test_a_killed_worker_has_its_cases_run_elsewhere(reference, tmp_path, native
     table = load_results(tmp_path / "k")
     _same_table(table, load_results(out))
     pids = {int(w.rsplit(":", 1)[1]) for w in table["worker"]}
-    assert killed[0] in pids  # it was a worker that had run cases, and the others ran on
-    assert len(pids) >= 2
+    assert killed[0] in pids and len(pids) >= 2
 
 
 def test_a_case_that_fails_is_recorded_and_the_campaign_goes_on(tmp_path, built):

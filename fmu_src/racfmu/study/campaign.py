@@ -456,7 +456,8 @@ class Progress:
 def run_campaign(spec: CampaignSpec, out: Path, *, ssp: Path, loop: Path | None = None,
                  workers: int | None = None, scheduler: str | None = None,
                  resume: bool = False, progress: bool = True,
-                 on_result: Callable[[int], None] | None = None) -> CampaignResult:
+                 on_result: Callable[[int, dict[str, Any]], None] | None = None
+                 ) -> CampaignResult:
     """Run the cases of ``spec`` not yet in ``out/cases.jsonl`` on a dask cluster.
 
     Parameters
@@ -477,7 +478,8 @@ def run_campaign(spec: CampaignSpec, out: Path, *, ssp: Path, loop: Path | None 
         Keep the cases already in ``out`` and run the others. Without it, ``out`` must not
         hold results of a campaign yet.
     on_result : callable, optional
-        Called with the number of cases finished so far (tests use it).
+        Called with the number of cases finished so far and the last case's row (tests use
+        it).
 
     Raises
     ------
@@ -562,7 +564,7 @@ def run_campaign(spec: CampaignSpec, out: Path, *, ssp: Path, loop: Path | None 
                     finished += 1
                     bar.update(finished, counts["failed"])
                     if on_result is not None:
-                        on_result(finished)
+                        on_result(finished, row)
                 if cluster is not None:  # scheduler and workers down together, quietly
                     client.retire_workers(close_workers=True)
         finally:
