@@ -33,19 +33,6 @@ static void regressor(const double *x, double *phi)
     }
 }
 
-/* value within +-bound and within rate dt of prev (has_prev false or dt = 0: no rate) */
-static double limit(double value, double bound, double rate, int has_prev, double prev,
-                    double dt)
-{
-    double lo = -bound, hi = bound;
-    if (has_prev && dt > 0) {
-        double d = rate * dt;
-        lo = fmax(lo, prev - d);
-        hi = fmin(hi, prev + d);
-    }
-    return fmin(fmax(value, lo), hi);
-}
-
 static int check_positive(Instance *c, unsigned vr, const char *what)
 {
     double x = V(c, vr);
@@ -188,8 +175,8 @@ static void control(const ModelConfig *k, const ModelState *s, const double *xp,
     o->u_ad = u_ad;
     o->u_rc = u_rc;
     o->u_unlimited = u;
-    o->u = k->limited ? limit(u, k->u_max, k->u_rate_max, s->h_prev > 0, s->u_prev, s->h_prev)
-                      : u;
+    o->u = k->limited
+        ? fmu_limit(u, k->u_max, k->u_rate_max, s->h_prev > 0, s->u_prev, s->h_prev) : u;
     o->limited = o->u != u;
 }
 

@@ -90,6 +90,18 @@ int fmu_allowed(Instance *c, const char *call, unsigned mask)
     return 0;
 }
 
+double fmu_limit(double value, double bound, double rate, int has_prev, double prev,
+                 double dt)
+{
+    double lo = -bound, hi = bound;
+    if (has_prev && dt > 0) {
+        double d = rate * dt;
+        lo = fmax(lo, prev - d);
+        hi = fmin(hi, prev + d);
+    }
+    return fmin(fmax(value, lo), hi);
+}
+
 const VarInfo *fmu_var(unsigned vr) { return vr < N_VARS ? &VARS[vr] : NULL; }
 
 static const char *type_name(const Instance *c, VarType t)

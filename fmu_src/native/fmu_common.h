@@ -120,6 +120,10 @@ void fmu_serialize(const FmuState *st, unsigned char *bytes);
 Status fmu_deserialize(Instance *c, const char *call, const unsigned char *bytes, size_t size,
                        Snapshot *out);
 int fmu_allowed(Instance *c, const char *call, unsigned mask);
+/* value within +-bound and within rate dt of prev (has_prev false or dt = 0: no rate
+   limit; inf: no limit), racfmu.runtime.common.limit */
+double fmu_limit(double value, double bound, double rate, int has_prev, double prev,
+                 double dt);
 #define M(x) (1u << (x))
 #define M_ANY (M(M_INSTANTIATED) | M(M_INIT) | M(M_STEP) | M(M_FAILED) | M(M_TERMINATED) | M(M_ERROR))
 

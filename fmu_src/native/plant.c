@@ -84,18 +84,6 @@ int model_state_ok(const Instance *c)
     return isfinite(acc) && s->h_prev >= 0;
 }
 
-static double limit(double value, double bound, double rate, int has_prev, double prev,
-                    double dt)
-{
-    double lo = -bound, hi = bound;
-    if (has_prev && dt > 0) {
-        double d = rate * dt;
-        lo = fmax(lo, prev - d);
-        hi = fmin(hi, prev + d);
-    }
-    return fmin(fmax(value, lo), hi);
-}
-
 /* the deflection the actuator delivers for the command u now (its limits) */
 static double applied(const Instance *c)
 {
@@ -103,7 +91,7 @@ static double applied(const Instance *c)
     const ModelState *s = &c->s.m.st;
     double u = V(c, VR_u);
     if (k->u_limit == INFINITY && k->u_rate_limit == INFINITY) return u;
-    return limit(u, k->u_limit, k->u_rate_limit, s->h_prev > 0, s->ua_prev, s->h_prev);
+    return fmu_limit(u, k->u_limit, k->u_rate_limit, s->h_prev > 0, s->ua_prev, s->h_prev);
 }
 
 static void dist(const ModelConfig *k, double t, double *d)

@@ -21,8 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from racfmu.cosim import CosimError, CosimResult, record_plan
-from racfmu.runtime.common import n_steps
+from racfmu.cosim import CosimError, CosimResult, record_plan, run_grid, run_parameters
 from racfmu.runtime.core import MODE_NAMES
 from racfmu.ssp import SSPArchive
 
@@ -154,22 +153,9 @@ class CSession:
 
         ``record``: the columns to record (``component.variable``; default all of
         :func:`racfmu.cosim.record_plan`): fewer columns, a faster run."""
-        from racfmu.cosim import MODES
-
         ssd = self.arch.ssd
-        params = self.arch.parameters(scenario)
-        if mode is not None:
-            if mode not in MODES:
-                raise CosimError(f"unknown mode '{mode}': expected one of {', '.join(MODES)}")
-            params["controller"]["mode"] = MODES[mode]
-        for comp, values in (overrides or {}).items():
-            params.setdefault(comp, {}).update(values)
-        stop = stop_time if stop_time is not None else ssd.stop_time
-        h = step_size if step_size is not None else ssd.step_size
-        if stop is None or h is None:
-            raise CosimError(f"{self.arch.path}: the SSD has no DefaultExperiment: give the "
-                             "stop time and the step size")
-        N = n_steps(stop, h)
+        params = run_parameters(self.arch, scenario, mode, overrides)
+        h, N = run_grid(self.arch, stop_time, step_size)
         idx = {n: i for i, n in enumerate(self.order)}
         pf, pv, pk, pval = [], [], [], []
         for comp, values in params.items():

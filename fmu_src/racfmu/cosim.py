@@ -162,6 +162,33 @@ def run_ssp(
                            step_size=step_size, overrides=overrides, progress=progress)
 
 
+def run_parameters(arch: SSPArchive, scenario: str | None, mode: str | None,
+                   overrides: dict[str, dict[str, Any]] | None) -> dict[str, dict[str, Any]]:
+    """The parameter set of a run: the scenario's (the SSD's own without one), the mode,
+    then the overrides (component -> name -> value)."""
+    params = arch.parameters(scenario)
+    if mode is not None:
+        if mode not in MODES:
+            raise CosimError(f"unknown mode '{mode}': expected one of {', '.join(MODES)}")
+        params["controller"]["mode"] = MODES[mode]
+    for comp, values in (overrides or {}).items():
+        params.setdefault(comp, {}).update(values)
+    return params
+
+
+def run_grid(arch: SSPArchive, stop_time: float | None, step_size: float | None
+             ) -> tuple[float, int]:
+    """The step size and the number of steps of a run (default: the SSD's experiment)."""
+    ssd = arch.ssd
+    stop = stop_time if stop_time is not None else ssd.stop_time
+    h = step_size if step_size is not None else ssd.step_size
+    if stop is None or h is None:
+        raise CosimError(f"{arch.path}: the SSD has no DefaultExperiment "
+                         f"{'stopTime' if stop is None else 'step size'}: give the "
+                         f"{'stop time' if stop is None else 'step size'}")
+    return h, n_steps(stop, h)
+
+
 class Session:
     """ClosedLoop.ssp extracted once and its FMUs instantiated once, for any number of runs
     (:meth:`run`): each run after the first resets every instance (fmi2Reset) instead of
@@ -196,15 +223,8 @@ class Session:
 
     def parameters(self, scenario: str | None, mode: str | None,
                    overrides: dict[str, dict[str, Any]] | None) -> dict[str, dict[str, Any]]:
-        """The parameter set of a run: the scenario's, the mode, then the overrides."""
-        params = self.arch.parameters(scenario)
-        if mode is not None:
-            if mode not in MODES:
-                raise CosimError(f"unknown mode '{mode}': expected one of {', '.join(MODES)}")
-            params["controller"]["mode"] = MODES[mode]
-        for comp, values in (overrides or {}).items():
-            params.setdefault(comp, {}).update(values)
-        return params
+        """The parameter set of a run (:func:`run_parameters`)."""
+        return run_parameters(self.arch, scenario, mode, overrides)
 
     def run(self, *, scenario: str | None = None, mode: str | None = None,
             stop_time: float | None = None, step_size: float | None = None,
@@ -213,13 +233,7 @@ class Session:
         """One co-simulation (the parameters as :func:`run_ssp` takes them)."""
         ssd = self.arch.ssd
         params = self.parameters(scenario, mode, overrides)
-        stop = stop_time if stop_time is not None else ssd.stop_time
-        h = step_size if step_size is not None else ssd.step_size
-        if stop is None or h is None:
-            raise CosimError(f"{self.arch.path}: the SSD has no DefaultExperiment "
-                             f"{'stopTime' if stop is None else 'step size'}: give the "
-                             f"{'stop time' if stop is None else 'step size'}")
-        N = n_steps(stop, h)
+        h, N = run_grid(self.arch, stop_time, step_size)
         if self.runs:
             for s in self.slaves.values():
                 s.log.clear()
