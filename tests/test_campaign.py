@@ -316,3 +316,33 @@ def test_no_scheduler_at_the_address(reference, tmp_path, built):
                           "--quiet"], capture_output=True, text=True, timeout=600)
     assert res.returncode == 2 and "no dask scheduler there" in res.stderr
     assert len(res.stderr.strip().splitlines()) <= 2
+
+
+def test_an_interrupted_campaign_keeps_a_table_of_what_finished(reference, tmp_path,
+                                                                 native_ssp, native_loop,
+                                                                 monkeypatch):
+    """results.parquet is rewritten while the campaign runs (here after every case) and
+    when it is interrupted (Ctrl-C after 6 cases): the cases finished are in it; --resume
+    then completes the table of the uninterrupted campaign."""
+    import racfmu.study.campaign as campaign
+
+    spec, out, _ = reference
+    monkeypatch.setattr(campaign, "TABLE_EVERY", 0.0)
+    seen = []
+
+    def interrupt(n: int, row: dict) -> None:
+        if n >= 3 and (tmp_path / "i" / "results.parquet").is_file():
+            seen.append(len(load_results(tmp_path / "i")["case"]))
+        if n == 6:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        run_campaign(spec, tmp_path / "i", ssp=native_ssp, loop=native_loop, workers=2,
+                     progress=False, on_result=interrupt)
+    assert seen and seen[0] >= 2  # a table while it ran
+    kept = load_results(tmp_path / "i")
+    assert len(kept["case"]) >= 6 and set(kept["status"]) == {"ok"}
+    res = run_campaign(spec, tmp_path / "i", ssp=native_ssp, loop=native_loop, workers=2,
+                       resume=True, progress=False)
+    assert res.done_before == len(kept["case"])
+    _same_table(load_results(tmp_path / "i"), load_results(out))

@@ -10,8 +10,10 @@ metrics those of the reproduction (:func:`racfmu.study.metrics.cosim_metrics`).
   (:func:`sample`), and a case is a deterministic co-simulation: the same spec gives the same
   table whatever the number of workers.
 - **Nothing lost**: each finished case is appended to ``DIR/cases.jsonl`` at once (flushed
-  and synced); ``--resume`` runs only the cases missing there; a case that raises is a row
-  with status ``failed`` and its error; dask re-runs the cases of a worker that dies.
+  and synced), and ``DIR/results.parquet`` is rewritten from it every minute, at the end
+  and when the campaign is interrupted; ``--resume`` runs only the cases missing there; a
+  case that raises is a row with status ``failed`` and its error; dask re-runs the cases of
+  a worker that dies.
 - **Workers**: without a scheduler address a LocalCluster (processes, one per core);
   with one, an existing cluster (``dask scheduler`` / ``dask worker``). The SSP travels to
   the workers as bytes: no shared file system is assumed. Each worker extracts it once and
@@ -53,6 +55,9 @@ METRICS = METRIC_NAMES
 #: Time step [s] of the stored theta and u series (the envelopes).
 SERIES_DT = 0.5
 ENGINES = ("native", "python")
+#: Seconds between two writes of results.parquet while a campaign runs (cases.jsonl gets
+#: every case at once).
+TABLE_EVERY = 60.0
 
 
 class CampaignError(RacfmuError):
@@ -530,6 +535,7 @@ def run_campaign(spec: CampaignSpec, out: Path, *, ssp: Path, loop: Path | None 
     bar = Progress(spec.samples, progress)
     finished = len(done)
     t_write = 0.0
+    last_table = time.perf_counter()
     if todo:
         cluster = None
         try:
@@ -565,8 +571,15 @@ def run_campaign(spec: CampaignSpec, out: Path, *, ssp: Path, loop: Path | None 
                     bar.update(finished, counts["failed"])
                     if on_result is not None:
                         on_result(finished, row)
+                    if time.perf_counter() - last_table > TABLE_EVERY:  # readable meanwhile
+                        write_results(spec, out)
+                        last_table = time.perf_counter()
                 if cluster is not None:  # scheduler and workers down together, quietly
                     client.retire_workers(close_workers=True)
+        except BaseException:  # (Ctrl-C, a lost scheduler): the table of what finished
+            if jsonl.is_file():
+                write_results(spec, out)
+            raise
         finally:
             if cluster is not None:
                 cluster.close()
