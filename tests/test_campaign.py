@@ -346,3 +346,31 @@ def test_an_interrupted_campaign_keeps_a_table_of_what_finished(reference, tmp_p
                        resume=True, progress=False)
     assert res.done_before == len(kept["case"])
     _same_table(load_results(tmp_path / "i"), load_results(out))
+
+
+def test_worst_case_command_reruns_the_case(reference, tmp_path, native_ssp):
+    """The report's re-run line of the worst case, run as it stands (racfmu simulate with
+    --set), gives that case's metrics (its CSV keeps 17 significant digits)."""
+    import html as _html
+    import re
+    import shlex
+
+    spec, out, _ = reference
+    write_report(spec, out, str(native_ssp))
+    cmd = _html.unescape(re.search(r"<code>(racfmu simulate [^<]+)</code>",
+                                   (out / "index.html").read_text()).group(1))
+    args = shlex.split(cmd)
+    case = int(re.search(r"--out case(\d+)\.csv", cmd).group(1))
+    args[args.index("--out") + 1] = str(tmp_path / "case.csv")
+    res = subprocess.run([sys.executable, "-m", "racfmu.cli", *args[1:], "--quiet"],
+                         capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr
+    data = np.genfromtxt(tmp_path / "case.csv", delimiter=",", names=True, deletechars="")
+    m = cosim_metrics(data)
+    row = load_results(out)
+    for name in METRIC_NAMES:
+        assert m[name] == pytest.approx(row[name][case], rel=1e-12), name
+    bad = subprocess.run([sys.executable, "-m", "racfmu.cli", *args[1:3], "--set",
+                          "plant.Lambda", "--out", str(tmp_path / "x.csv")],
+                         capture_output=True, text=True, timeout=300)
+    assert bad.returncode == 2 and "expected component.variable=VALUE" in bad.stderr
