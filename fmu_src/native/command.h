@@ -11,9 +11,4 @@ typedef struct {
     double t;
 } ModelState;
 
-typedef struct {
-    ModelConfig cfg;
-    ModelState st;
-} ModelData;
-
 #endif

@@ -26,9 +26,4 @@ typedef struct {
     double u_prev, h_prev; /* the command at the last point and the time since (0: none) */
 } ModelState;
 
-typedef struct {
-    ModelConfig cfg;
-    ModelState st;
-} ModelData;
-
 #endif

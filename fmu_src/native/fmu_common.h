@@ -45,7 +45,14 @@ typedef enum { ST_OK = 0, ST_WARNING = 1, ST_DISCARD = 2, ST_ERROR = 3, ST_FATAL
 typedef enum { M_INSTANTIATED, M_INIT, M_STEP, M_FAILED, M_TERMINATED, M_ERROR } Mode;
 
 #include "model_vars.h" /* N_VARS, VARS, VR_*, N_OUTPUTS, OUTPUT_VRS, N_INPUTS, INPUT_VRS, the
-                           model's constants and its ModelData (via the model's header) */
+                           model's constants, its ModelConfig and ModelState (via its header) */
+
+/* The model's data: its configuration (made from the parameters at initialization) and its
+   state (ModelConfig and ModelState come from the model's header). */
+typedef struct {
+    ModelConfig cfg;
+    ModelState st;
+} ModelData;
 
 /* How a front end passes a message to its host (status, category, text). */
 typedef void (*LogSink)(void *front, int status, const char *category, const char *message);

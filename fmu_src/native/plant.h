@@ -28,9 +28,4 @@ typedef struct {
     double ua_prev, h_prev; /* the last deflection commanded and the time since (0: none) */
 } ModelState;
 
-typedef struct {
-    ModelConfig cfg;
-    ModelState st;
-} ModelData;
-
 #endif

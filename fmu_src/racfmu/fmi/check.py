@@ -226,63 +226,51 @@ def fmutool_problems(fmu: Path) -> list[str]:
     return [f"{fmu.name}: fmu-manipulation-toolbox: {b}" for b in bad]
 
 
-def check_build(build_dir: Path) -> list[str]:
-    """Every problem of the built FMUs and SSP in ``build_dir`` (empty list: all good)."""
+def fmu_problems(fmu: Path, where: str, version: int = 2) -> list[str]:
+    """Every problem of one FMU: fmpy's validator, the FMI schema of its version (and for
+    FMI 3.0 of sources/buildDescription.xml), our modelDescription checks, pythonfmu's exit
+    hook and fmu-manipulation-toolbox (FMI 2.0)."""
     from fmpy.validation import validate_fmu
 
+    if not fmu.is_file():
+        return [f"{fmu}: missing (run make fmus)"]
+    problems = [f"{where}: fmpy validate: {p.strip()}" for p in validate_fmu(str(fmu))]
+    with zipfile.ZipFile(fmu) as z:
+        md = z.read("modelDescription.xml")
+        problems += xsd_problems(md, f"fmi{version}", f"{where}/modelDescription.xml")
+        if version == 3:
+            problems += xsd_problems(z.read("sources/buildDescription.xml"), "fmi3build",
+                                     f"{where}/sources/buildDescription.xml")
+    if version == 2:
+        problems += model_description_problems(md, f"{where}/modelDescription.xml")
+        problems += binary_problems(fmu) + fmutool_problems(fmu)
+    return problems
+
+
+def _ssp_problems(ssp: Path, prefix: str = "") -> list[str]:
+    if not ssp.is_file():
+        return [f"{ssp}: missing (run make fmus)"]
+    return [prefix + p for p in ssp_problems(ssp) + binary_problems(ssp)]
+
+
+def check_build(build_dir: Path) -> list[str]:
+    """Every problem of the built FMUs and SSP in ``build_dir`` (empty list: all good)."""
     problems: list[str] = []
     for name in ALL_FMUS:
-        fmu = build_dir / f"{name}.fmu"
-        if not fmu.is_file():
-            problems.append(f"{fmu}: missing (run make fmus)")
-            continue
-        problems += [f"{fmu.name}: fmpy validate: {p.strip()}" for p in validate_fmu(str(fmu))]
-        with zipfile.ZipFile(fmu) as z:
-            md = z.read("modelDescription.xml")
-        problems += xsd_problems(md, "fmi2", f"{fmu.name}/modelDescription.xml")
-        problems += model_description_problems(md, f"{fmu.name}/modelDescription.xml")
-        problems += binary_problems(fmu)
-        problems += fmutool_problems(fmu)
-    ssp = build_dir / "ClosedLoop.ssp"
-    if ssp.is_file():
-        problems += ssp_problems(ssp) + binary_problems(ssp)
-    else:
-        problems.append(f"{ssp}: missing (run make fmus)")
+        problems += fmu_problems(build_dir / f"{name}.fmu", f"{name}.fmu")
+    problems += _ssp_problems(build_dir / "ClosedLoop.ssp")
     return problems + native_problems(build_dir / "native")
 
 
 def native_problems(native_dir: Path) -> list[str]:
     """Every problem of the native FMUs (FMI 2.0 and 3.0), their SSP and their container."""
-    from fmpy.validation import validate_fmu
-
     problems: list[str] = []
     for version in (2, 3):
         for name in FMU_NAMES:
-            fmu = native_dir / f"fmi{version}" / f"{name}.fmu"
-            where = f"native/fmi{version}/{name}.fmu"
-            if not fmu.is_file():
-                problems.append(f"{fmu}: missing (run make fmus)")
-                continue
-            problems += [f"{where}: fmpy validate: {p.strip()}" for p in validate_fmu(str(fmu))]
-            with zipfile.ZipFile(fmu) as z:
-                md = z.read("modelDescription.xml")
-                problems += xsd_problems(md, f"fmi{version}", f"{where}/modelDescription.xml")
-                if version == 3:
-                    problems += xsd_problems(z.read("sources/buildDescription.xml"),
-                                             "fmi3build", f"{where}/sources/buildDescription.xml")
-            if version == 2:
-                problems += model_description_problems(md, f"{where}/modelDescription.xml")
-                problems += fmutool_problems(fmu)
-    for name in ("ClosedLoop.ssp", "ClosedLoop.fmu"):
-        path = native_dir / name
-        if not path.is_file():
-            problems.append(f"{path}: missing (run make fmus)")
-        elif name.endswith(".ssp"):
-            problems += [f"native/{p}" for p in ssp_problems(path)]
-        else:
-            problems += [f"native/{name}: fmpy validate: {p.strip()}"
-                         for p in validate_fmu(str(path))]
-    return problems
+            problems += fmu_problems(native_dir / f"fmi{version}" / f"{name}.fmu",
+                                     f"native/fmi{version}/{name}.fmu", version)
+    problems += _ssp_problems(native_dir / "ClosedLoop.ssp", "native/")
+    return problems + fmu_problems(native_dir / "ClosedLoop.fmu", "native/ClosedLoop.fmu")
 
 
 # --------------------------------------------------------------------------- cross-check
