@@ -21,17 +21,17 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from racfmu.cosim import run_ssp
-from racfmu.study.campaign import (
+from racfmu.campaign import (
     CampaignError,
-    check_names,
+    check_spec,
     load_results,
     overrides_of,
     read_spec,
     run_campaign,
     sample,
 )
-from racfmu.study.campaign_report import clopper_pearson, wilks_order, write_report
+from racfmu.campaign.report import clopper_pearson, wilks_order, write_report
+from racfmu.cosim import run_ssp
 from racfmu.study.metrics import METRIC_NAMES, cosim_metrics
 
 SPEC = """
@@ -117,10 +117,10 @@ def test_names_must_be_fmu_parameters(tmp_path, native_ssp):
                       ('"plant.alpha"', "got output")):
         spec = _spec(tmp_path, SPEC.replace('"plant.Lambda"', bad))
         with pytest.raises(CampaignError, match=what):
-            check_names(spec, native_ssp)
+            check_spec(spec, native_ssp)
     spec = _spec(tmp_path, SPEC.replace('{discrete = [1, 2]}', '{uniform = [0, 3]}'))
     with pytest.raises(CampaignError, match="Integer parameter: expected a discrete"):
-        check_names(spec, native_ssp)
+        check_spec(spec, native_ssp)
 
 
 def test_sampling_is_deterministic_and_follows_the_distributions(tmp_path):
@@ -208,7 +208,7 @@ def test_resume_runs_only_the_missing_cases(reference, tmp_path, native_ssp, nat
     assert (res.done_before, res.ran) == (8, 12)
     _same_table(load_results(part), load_results(out))
     other = dataclasses.replace(spec, seed=8)
-    with pytest.raises(CampaignError, match="another campaign spec"):
+    with pytest.raises(CampaignError, match="the campaign spec changed"):
         run_campaign(other, part, ssp=native_ssp, loop=native_loop, resume=True,
                      progress=False)
 
@@ -324,7 +324,7 @@ def test_an_interrupted_campaign_keeps_a_table_of_what_finished(reference, tmp_p
     """results.parquet is rewritten while the campaign runs (here after every case) and
     when it is interrupted (Ctrl-C after 6 cases): the cases finished are in it; --resume
     then completes the table of the uninterrupted campaign."""
-    import racfmu.study.campaign as campaign
+    import racfmu.campaign.runner as campaign
 
     spec, out, _ = reference
     monkeypatch.setattr(campaign, "TABLE_EVERY", 0.0)

@@ -350,34 +350,39 @@ def test_plant_step_is_rk4_of_eq32(model):
     numpy stages (with the nonlinear regressor and the time-varying d_p of eq. 34 and the
     actuator), it agrees to rounding for one and for three substeps. The matrices have no
     zero entry and every disturbance component varies (the GTM's theta column and its
-    constant d_3 would hide a wrong term)."""
+    constant d_3 would hide a wrong term). The actuator lag is integrated exactly (issue
+    19): each stage takes its closed form delta(s) = u + (delta_0 - u) e^(-s / tau)."""
     rng = np.random.default_rng(5)
     A, B, th = rng.normal(size=(3, 3)), rng.normal(size=3), np.array([0.1, 0.2])
     dist = (("sin", 0.03, 4.0), ("cos", 0.02, 10.0), ("cos", 0.05, 2.0))
-    for tau in (0.0, 0.05):
+    for tau in (0.0, 0.05, 1e-6):
         cfg = plant.make_plant(Ap=A, Bp=B, Lambda=0.7, theta_p=th, regressor=((0, 2), (0, 3)),
                                disturbance=dist, tau_act=tau, max_step=1e-3)
 
-        def f(t, x, u, tau=tau, A=A, B=B, th=th):
-            dl = x[3] if tau else u
+        def f(t, x, dl, A=A, B=B, th=th):
             a = x[0]
             v = 0.7 * dl + th @ np.array([a ** 2, a ** 3])
             d = np.array([0.03 * math.sin(4 * t), 0.02 * math.cos(10 * t),
                           0.05 * math.cos(2 * t)])
-            dx = A @ x[:3] + B * v + d
-            return np.append(dx, (u - dl) / tau) if tau else dx
+            return A @ x[:3] + B * v + d
 
         x0 = np.array([0.05, -0.02, 0.3] + ([0.01] if tau else []))
         for h in (1e-3, 3e-3):
-            t, u, x, m = 1.234, -0.04, x0.copy(), round(h / 1e-3)
+            t, u, x, m = 1.234, -0.04, x0[:3].copy(), round(h / 1e-3)
+            d0 = x0[3] if tau else u
             for i in range(m):
                 dt, ti = h / m, t + i * h / m
-                k1 = f(ti, x, u)
-                k2 = f(ti + dt / 2, x + dt / 2 * k1, u)
-                k3 = f(ti + dt / 2, x + dt / 2 * k2, u)
-                k4 = f(ti + dt, x + dt * k3, u)
+                def delta(s, d0=d0, u=u, tau=tau):
+                    return u + (d0 - u) * math.exp(-s / tau) if tau else u
+
+                k1 = f(ti, x, delta(0.0))
+                k2 = f(ti + dt / 2, x + dt / 2 * k1, delta(dt / 2))
+                k3 = f(ti + dt / 2, x + dt / 2 * k2, delta(dt / 2))
+                k4 = f(ti + dt, x + dt * k3, delta(dt))
                 x = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-            np.testing.assert_allclose(plant.step(cfg, t, tuple(x0), u, h), x, rtol=0,
+                d0 = delta(dt)
+            want = np.append(x, d0) if tau else x
+            np.testing.assert_allclose(plant.step(cfg, t, tuple(x0), u, h), want, rtol=0,
                                        atol=1e-15)
 
 

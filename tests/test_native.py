@@ -23,6 +23,7 @@ What is checked, and which mutation each check catches:
 from __future__ import annotations
 
 import shutil
+import struct
 import subprocess
 import sys
 import zipfile
@@ -659,3 +660,87 @@ def test_c_loop_is_our_master_in_c(native):
             s.run(stop_time=1.0, overrides={"plant": {"Lambda": -1.0}})
         again = s.run(stop_time=1.0)
         assert np.array_equal(again.data, run_ssp(ssp, stop_time=1.0).data)
+
+
+def _fnv1a(data: bytes) -> int:
+    """FNV-1a 64 (the checksum of a serialized native state, fmu_common.c)."""
+    h = 1469598103934665603
+    for b in data:
+        h = ((h ^ b) * 1099511628211) & (2**64 - 1)
+    return h
+
+
+@pytest.mark.parametrize("version", [2, 3])
+def test_communication_point_to_a_few_ulps(native, tmp_path, version):
+    """Issue 19, item 7: the communication point must be the last one plus the step to a few
+    ulps of t, not to a fraction of h: at h = 1e6 s a point off by 1 s is refused (the old
+    tolerance, 1e-6 h, took it), at h = 1 ms one off by 1e-9 s too; one ulp off (a master that
+    computes t0 + k h, or sums the steps) is taken."""
+    fmu = native / f"fmi{version}" / "PitchCommand.fmu"
+    a = Raw(fmu, version, tmp_path, "a")
+    assert a.init() == 0
+    assert a.step(0.0, 1e6) == 0
+    assert a.step(1e6 + 1.0, 1e6) == 3 and "Expected currentCommunicationPoint = 1000000," \
+        in a.log[-1][1]
+    assert a.f("Reset")(a.c) == 0 and a.init() == 0
+    assert a.step(0.0) == 0
+    assert a.step(1e-3 + 1e-9) == 3
+    assert a.f("Reset")(a.c) == 0 and a.init() == 0
+    t = 0.0
+    for k in range(1, 2001):  # t_k = k h (a product), the FMU's t_(k-1) + h (a sum)
+        assert a.step(t) == 0, a.log[-1:]
+        t = k * 1e-3 if k % 2 else float(np.nextafter(k * 1e-3, 1.0))
+    a.free()
+
+
+@pytest.mark.parametrize("version", [2, 3])
+def test_a_forged_state_is_refused(native, tmp_path, version):
+    """Issue 19, item 7: a serialized state whose checksum was recomputed after an edit is
+    restored only if its life-cycle fields agree (mode vs configured vs steps vs time); a
+    forged one is an error naming why, and doStep does not return OK on it."""
+    from ctypes import byref, c_char, c_size_t, c_ubyte, c_void_p
+
+    fmu = native / f"fmi{version}" / "AircraftShortPeriod.fmu"
+    a = Raw(fmu, version, tmp_path, "a")
+    assert a.init() == 0
+    for k in range(10):
+        assert a.step(k * 1e-3) == 0
+    S = "FMUstate" if version == 2 else "FMUState"
+    deser = "DeSerializeFMUstate" if version == 2 else "DeserializeFMUState"
+    st = c_void_p()
+    assert a.f(f"Get{S}")(a.c, byref(st)) == 0
+    n = c_size_t()
+    assert a.f(f"Serialized{S}Size")(a.c, st, byref(n)) == 0
+    byte = c_char if version == 2 else c_ubyte
+    buf = (byte * n.value)()
+    assert a.f(f"Serialize{S}")(a.c, st, buf, n) == 0
+    good = bytes(buf)
+    head = 88  # tag 8, guid 64, size 8, checksum 8 (fmu_common.c)
+
+    def forged(offset: int, value: int) -> bytes:
+        b = bytearray(good)
+        b[head + offset: head + offset + 4] = struct.pack("<i", value)
+        b[80:88] = struct.pack("<Q", _fnv1a(bytes(b[head:])))
+        return bytes(b)
+
+    # Snapshot: mode (0), configured (4), stale (8), terminated (12), time_known (16)
+    for offset, value, why in ((4, 0, "stepping but not initialized"),
+                               (0, 0, "not initialized but configured"),
+                               (12, 1, "terminated by the model"),
+                               (8, 7, "neither 0 nor 1")):
+        b = Raw(fmu, version, tmp_path, "b")
+        assert b.init() == 0
+        bst = c_void_p()
+        data = (byte * n.value).from_buffer_copy(forged(offset, value))
+        assert b.f(deser)(b.c, data, n, byref(bst)) == 0  # the checksum is right
+        assert b.f(f"Set{S}")(b.c, bst) == 3 and why in b.log[-1][1], b.log[-1:]
+        assert b.step(10e-3) != 0
+        b.free()
+    b = Raw(fmu, version, tmp_path, "b")  # the state as it was: restored, and it steps
+    assert b.init() == 0
+    bst = c_void_p()
+    data = (byte * n.value).from_buffer_copy(good)
+    assert b.f(deser)(b.c, data, n, byref(bst)) == 0 and b.f(f"Set{S}")(b.c, bst) == 0
+    assert b.step(10e-3) == 0
+    b.free()
+    a.free()

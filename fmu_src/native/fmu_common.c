@@ -237,7 +237,10 @@ Status fmu_do_step(Instance *c, const char *call, double t, double h)
     if (!(isfinite(h) && h > 0.0))
         return fmu_error(c, "%s: communicationStepSize: expected a finite number > 0, got %g",
                          call, h);
-    const double tol = 1e-6 * h + 16.0 * DBL_EPSILON * fmax(1.0, fabs(s->time));
+    /* the point the master gives is the last one plus the last step, to a few ulps of the
+       larger of the two times and the step (a master may compute t_k = t_0 + k h, or sum the
+       steps, or convert integer nanoseconds): never a fraction of h */
+    const double tol = 8.0 * DBL_EPSILON * fmax(fmax(fabs(t), fabs(s->time)), h);
     if (!isfinite(t) || fabs(t - s->time) > tol)
         return fmu_error(c, "%s: Expected currentCommunicationPoint = %.16g, but was %.16g "
                          "(a step was skipped or repeated; restore an FMU state to go back)",
@@ -293,6 +296,31 @@ void fmu_free_state(Instance *c, FmuState *st)
     free(st);
 }
 
+/* What makes a snapshot one that the life cycle cannot reach (NULL: none): a state is
+   restored only if its mode, its flags, its time and its step count agree (a state with a
+   recomputed checksum is still checked). */
+static const char *state_inconsistency(const Snapshot *s)
+{
+    const int stepping = s->mode == M_STEP || s->mode == M_FAILED || s->mode == M_TERMINATED;
+    if ((s->configured | s->stale | s->terminated | s->time_known) & ~1)
+        return "a flag that is neither 0 nor 1";
+    if (stepping && !(s->configured && s->time_known))
+        return "stepping but not initialized";
+    if ((s->mode == M_INSTANTIATED || s->mode == M_INIT) && (s->configured || s->steps != 0))
+        return "not initialized but configured or stepped";
+    if (s->terminated && !(s->mode == M_FAILED || s->mode == M_TERMINATED || s->mode == M_ERROR))
+        return "terminated by the model but not in a state after it";
+    if (s->mode == M_FAILED && !s->terminated)
+        return "failed without the model ending the run";
+    if (s->error[0] != '\0' && s->mode != M_ERROR)
+        return "an initialization error outside the error state";
+    if (memchr(s->error, '\0', ERROR_LEN) == NULL) return "an unterminated error message";
+    if (s->steps < 0 || !isfinite(s->start_time)) return "a negative step count";
+    if (s->steps == 0 && s->time != s->start_time) return "time != start time before any step";
+    if (s->steps > 0 && !(s->time > s->start_time)) return "stepped but time <= start time";
+    return NULL;
+}
+
 /* A state is applied all or nothing: its values checked as a set would check them, its
    configuration made again from its parameters, its model state checked. */
 Status fmu_set_state(Instance *c, const char *call, const Snapshot *s)
@@ -313,6 +341,10 @@ Status fmu_set_state(Instance *c, const char *call, const Snapshot *s)
     if (!isfinite(s->time))
         return fmu_error(c, "%s: FMU state: time: expected a finite number, got %g", call,
                          s->time);
+    const char *bad = state_inconsistency(s);
+    if (bad != NULL)
+        return fmu_error(c, "%s: FMU state: not a state this FMU can be in (%s): refused", call,
+                         bad);
     Instance *tmp = (Instance *)malloc(sizeof *tmp);
     if (tmp == NULL) return fmu_error(c, "%s: out of memory", call);
     *tmp = *c;

@@ -169,25 +169,24 @@ Status model_step(Instance *c, double t, double h)
     for (int i = 0; i < N_P; i++) x[i] = s->x[i];
     const double dt = h / (double)m, hd = 0.5 * dt, s6 = dt / 6.0;
     double k1[N_P], k2[N_P], k3[N_P], k4[N_P], y[N_P], d0[N_P], dm[N_P], d1[N_P];
+    /* the lag is linear: with u held it decays exactly, e^(-s/tau), to u over a substep
+       (an explicit RK4 of it diverges for dt / tau > 2.78) */
+    const double e_half = act ? exp(-hd / tau) : 0.0, e_full = act ? exp(-dt / tau) : 0.0;
     for (long i = 0; i < m; i++) {
         double ti = t + (double)i * dt;
         dist(k, ti + hd, dm);
         dist(k, ti, d0);
         rhs(k, f, lam * dl, x, d0, k1);
-        if (act) {
-            double k14 = (ua - dl) / tau, y4 = dl + hd * k14;
+        if (act) { /* RK4 for the aircraft, fed the actuator's exact value at each stage */
+            double lm = lam * (ua + (dl - ua) * e_half);
             for (int j = 0; j < N_P; j++) y[j] = x[j] + hd * k1[j];
-            rhs(k, f, lam * y4, y, dm, k2);
-            double k24 = (ua - y4) / tau;
-            y4 = dl + hd * k24;
+            rhs(k, f, lm, y, dm, k2);
             for (int j = 0; j < N_P; j++) y[j] = x[j] + hd * k2[j];
-            rhs(k, f, lam * y4, y, dm, k3);
-            double k34 = (ua - y4) / tau;
-            y4 = dl + dt * k34;
+            rhs(k, f, lm, y, dm, k3);
+            dl = ua + (dl - ua) * e_full;
             for (int j = 0; j < N_P; j++) y[j] = x[j] + dt * k3[j];
             dist(k, ti + dt, d1);
-            rhs(k, f, lam * y4, y, d1, k4);
-            dl = dl + s6 * (k14 + 2.0 * k24 + 2.0 * k34 + (ua - y4) / tau);
+            rhs(k, f, lam * dl, y, d1, k4);
         } else {
             double lu = lam * ua;
             for (int j = 0; j < N_P; j++) y[j] = x[j] + hd * k1[j];

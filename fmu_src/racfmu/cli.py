@@ -176,31 +176,24 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def _overrides(items: list[str]) -> dict[str, dict[str, Any]]:
-    """``--set component.variable=VALUE`` items as run_ssp overrides (numbers, true/false)."""
+    """``--set component.variable=VALUE`` items as run_ssp overrides; each value is checked
+    against its variable's type and range by the master (:func:`racfmu.cosim.run_parameters`),
+    so ``controller.mode=2.7`` is refused, never cut to 2."""
     out: dict[str, dict[str, Any]] = {}
     for item in items:
         name, eq, text = item.partition("=")
         comp, dot, var = name.partition(".")
-        if not (eq and dot and comp and var):
+        if not (eq and dot and comp and var and text.strip()):
             raise RacfmuError(f"--set {item}: expected component.variable=VALUE, e.g. "
                               "plant.Lambda=0.5")
-        low = text.strip().lower()
-        if low in ("true", "false"):
-            value: Any = low == "true"
-        else:
-            try:
-                value = int(text) if text.strip().lstrip("-").isdigit() else float(text)
-            except ValueError:
-                raise RacfmuError(f"--set {item}: expected a number or true/false, got "
-                                  f"{text!r}") from None
-        out.setdefault(comp, {})[var] = value
+        out.setdefault(comp, {})[var] = text.strip()
     return out
 
 
 def cmd_campaign(args: argparse.Namespace) -> int:
     """``racfmu campaign``: a Monte Carlo campaign on dask.distributed, and its report."""
-    from racfmu.study.campaign import engine_files, read_spec, run_campaign
-    from racfmu.study.campaign_report import write_report
+    from racfmu.campaign import engine_files, read_spec, run_campaign
+    from racfmu.campaign.report import write_report
 
     spec = read_spec(args.spec)
     ssp, loop = engine_files(args.engine, Path(args.build_dir))

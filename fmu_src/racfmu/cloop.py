@@ -15,7 +15,6 @@ import ctypes
 import shutil
 import subprocess
 import tempfile
-import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -23,7 +22,7 @@ import numpy as np
 
 from racfmu.cosim import CosimError, CosimResult, record_plan, run_grid, run_parameters
 from racfmu.runtime.core import MODE_NAMES
-from racfmu.ssp import SSPArchive
+from racfmu.ssp import SSPArchive, extract_fmu
 
 #: The loop's source (``fmu_src/native`` in a checkout, ``racfmu/native`` in a wheel).
 _HERE = Path(__file__).resolve().parent
@@ -94,9 +93,7 @@ class CSession:
                 fmu = self.work / Path(c.source).name
                 fmu.write_bytes(self.arch.files[c.source])
                 md = read_model_description(str(fmu), validate=False)
-                d = self.work / name
-                with zipfile.ZipFile(fmu) as z:
-                    z.extractall(d)
+                d = extract_fmu(fmu, self.work / name, f"{name}: {fmu.name}")
                 self.vars[name] = {v.name: v for v in md.modelVariables}
                 dirs.append(str(d).encode())
                 models.append(md.coSimulation.modelIdentifier.encode())
@@ -154,17 +151,13 @@ class CSession:
         ``record``: the columns to record (``component.variable``; default all of
         :func:`racfmu.cosim.record_plan`): fewer columns, a faster run."""
         ssd = self.arch.ssd
-        params = run_parameters(self.arch, scenario, mode, overrides)
+        params = run_parameters(self.arch, scenario, mode, overrides, self.vars)
         h, N = run_grid(self.arch, stop_time, step_size)
         idx = {n: i for i, n in enumerate(self.order)}
         pf, pv, pk, pval = [], [], [], []
         for comp, values in params.items():
-            if comp not in self.vars:
-                raise CosimError(f"parameters for '{comp}': no such component in the SSD")
-            for name, value in values.items():
-                v = self.vars[comp].get(name)
-                if v is None:
-                    raise CosimError(f"{comp}: parameter '{name}' does not exist in the FMU")
+            for name, value in values.items():  # (checked and typed by run_parameters)
+                v = self.vars[comp][name]
                 pf.append(idx[comp])
                 pv.append(v.valueReference)
                 pk.append(KINDS[v.type])

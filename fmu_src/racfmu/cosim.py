@@ -30,6 +30,7 @@ from racfmu.errors import RacfmuError
 from racfmu.runtime.common import n_steps
 from racfmu.runtime.core import MODE_NAMES
 from racfmu.ssp import SSPArchive, SystemDescription
+from racfmu.values import ValueRefused, parameter_value
 
 logger = logging.getLogger(__name__)
 
@@ -61,8 +62,10 @@ class _Slave:
     (so that an error message quotes this FMU's last message, never another's)."""
 
     def __init__(self, name: str, fmu_path: Path, workdir: Path) -> None:
-        from fmpy import extract, read_model_description
+        from fmpy import read_model_description
         from fmpy.fmi2 import FMU2Slave
+
+        from racfmu.ssp import extract_fmu
 
         try:
             md = read_model_description(str(fmu_path), validate=False)
@@ -70,7 +73,7 @@ class _Slave:
             raise CosimError(f"{name}: cannot read {fmu_path.name} ({exc})") from None
         self.name = name
         self.vars = {v.name: v for v in md.modelVariables}
-        unzip = extract(str(fmu_path), unzipdir=str(workdir / name))
+        unzip = str(extract_fmu(fmu_path, workdir / name, f"{name}: {fmu_path.name}"))
         self.log: list[str] = []
         log = self.log
 
@@ -100,19 +103,12 @@ class _Slave:
             raise CosimError(f"{self.name}: no variable '{name}' in the FMU")
         return self.vars[name].valueReference
 
-    def set_parameter(self, name: str, value: Any) -> None:
-        v = self.vars.get(name)
-        if v is None:
-            raise CosimError(f"{self.name}: parameter '{name}' does not exist in the FMU")
-        if v.type == "Real":
-            self.call(f"setReal({name})",
-                      lambda: self.fmu.setReal([v.valueReference], [float(value)]))
-        elif v.type == "Integer":
-            self.call(f"setInteger({name})",
-                      lambda: self.fmu.setInteger([v.valueReference], [int(value)]))
-        elif v.type == "Boolean":
-            self.call(f"setBoolean({name})",
-                      lambda: self.fmu.setBoolean([v.valueReference], [bool(value)]))
+    def set_parameter(self, name: str, value: bool | int | float) -> None:
+        """Set a parameter to a value :func:`run_parameters` checked (in its type)."""
+        v = self.vars[name]
+        setter = {"Real": self.fmu.setReal, "Integer": self.fmu.setInteger,
+                  "Boolean": self.fmu.setBoolean}[v.type]
+        self.call(f"set{v.type}({name})", lambda: setter([v.valueReference], [value]))
 
 
 @dataclass(frozen=True)
@@ -163,9 +159,18 @@ def run_ssp(
 
 
 def run_parameters(arch: SSPArchive, scenario: str | None, mode: str | None,
-                   overrides: dict[str, dict[str, Any]] | None) -> dict[str, dict[str, Any]]:
+                   overrides: dict[str, dict[str, Any]] | None,
+                   variables: dict[str, dict[str, Any]]) -> dict[str, dict[str, Any]]:
     """The parameter set of a run: the scenario's (the SSD's own without one), the mode,
-    then the overrides (component -> name -> value)."""
+    then the overrides (component -> name -> value), each value checked against the
+    variable its FMU declares (``variables``: component -> name -> ScalarVariable) by
+    :func:`racfmu.values.parameter_value` and given in its type (both engines call this).
+
+    Raises
+    ------
+    CosimError
+        An unknown mode, component or variable, or a value its variable cannot take.
+    """
     params = arch.parameters(scenario)
     if mode is not None:
         if mode not in MODES:
@@ -173,7 +178,21 @@ def run_parameters(arch: SSPArchive, scenario: str | None, mode: str | None,
         params["controller"]["mode"] = MODES[mode]
     for comp, values in (overrides or {}).items():
         params.setdefault(comp, {}).update(values)
-    return params
+    checked: dict[str, dict[str, Any]] = {}
+    for comp, values in params.items():
+        if comp not in variables:
+            raise CosimError(f"parameters for '{comp}': expected a component among "
+                             f"{', '.join(variables)}, got {comp!r}")
+        out = checked[comp] = {}
+        for name, value in values.items():
+            v = variables[comp].get(name)
+            if v is None:
+                raise CosimError(f"{comp}.{name}: no such variable in the FMU of {comp}")
+            try:
+                out[name] = parameter_value(f"{comp}.{name}", v, value)
+            except ValueRefused as exc:
+                raise CosimError(str(exc)) from None
+    return checked
 
 
 def run_grid(arch: SSPArchive, stop_time: float | None, step_size: float | None
@@ -224,7 +243,8 @@ class Session:
     def parameters(self, scenario: str | None, mode: str | None,
                    overrides: dict[str, dict[str, Any]] | None) -> dict[str, dict[str, Any]]:
         """The parameter set of a run (:func:`run_parameters`)."""
-        return run_parameters(self.arch, scenario, mode, overrides)
+        return run_parameters(self.arch, scenario, mode, overrides,
+                              {n: s.vars for n, s in self.slaves.items()})
 
     def run(self, *, scenario: str | None = None, mode: str | None = None,
             stop_time: float | None = None, step_size: float | None = None,

@@ -28,6 +28,63 @@ class SSPError(RacfmuError):
     """An SSP archive, SSD or SSV is missing, malformed or inconsistent."""
 
 
+#: Largest member of an SSP or FMU that is read or extracted [bytes] (our largest, an FMU
+#: with its Python sources, is under 2 MiB); a member that claims or inflates to more is
+#: refused before it reaches the memory or the disk.
+MAX_MEMBER_BYTES = 64 << 20
+#: Largest sum of the members of one FMU that is extracted [bytes].
+MAX_EXTRACT_BYTES = 256 << 20
+
+
+def read_member(z: zipfile.ZipFile, name: str, where: str,
+                cap: int = MAX_MEMBER_BYTES) -> bytes:
+    """A zip member's bytes, refused past ``cap`` (by its header and while it inflates)."""
+    info = z.getinfo(name)
+    if info.file_size > cap:
+        raise SSPError(f"{where}: member {name} is {info.file_size} bytes: expected at most "
+                       f"{cap} ({cap >> 20} MiB)")
+    with z.open(info) as f:
+        data = f.read(cap + 1)
+    if len(data) > cap:
+        raise SSPError(f"{where}: member {name} inflates past {cap} bytes ({cap >> 20} MiB): "
+                       "refused")
+    return data
+
+
+def extract_fmu(fmu: Path | bytes, dest: Path, where: str) -> Path:
+    """Extract an FMU into ``dest``: every member name relative and inside it, every member
+    and their sum under the caps (:data:`MAX_MEMBER_BYTES`, :data:`MAX_EXTRACT_BYTES`).
+
+    Raises
+    ------
+    SSPError
+        Not a zip archive, a member name that leaves the folder, a member too large.
+    """
+    import io
+
+    try:
+        z = zipfile.ZipFile(io.BytesIO(fmu) if isinstance(fmu, bytes) else fmu)
+    except (zipfile.BadZipFile, OSError) as exc:
+        raise SSPError(f"{where}: not an FMU (zip) archive ({exc})") from None
+    with z:
+        infos = z.infolist()
+        total = 0
+        for info in infos:
+            _member(info.filename.rstrip("/") or "/", f"{where}: member")
+            total += info.file_size
+        if total > MAX_EXTRACT_BYTES:
+            raise SSPError(f"{where}: {total} bytes when extracted: expected at most "
+                           f"{MAX_EXTRACT_BYTES} ({MAX_EXTRACT_BYTES >> 20} MiB)")
+        for info in infos:
+            target = dest / info.filename
+            if info.is_dir():
+                target.mkdir(parents=True, exist_ok=True)
+                continue
+            target.parent.mkdir(parents=True, exist_ok=True)
+            target.write_bytes(read_member(z, info.filename, where))
+    return dest
+
+
 @dataclass(frozen=True)
 class Component:
     name: str
@@ -146,7 +203,7 @@ class _Members(Mapping[str, bytes]):
         if name not in self.names:
             raise KeyError(name)
         with zipfile.ZipFile(self.path) as z:
-            return z.read(name)
+            return read_member(z, name, str(self.path))
 
     def __iter__(self) -> Iterator[str]:
         return iter(self.names)
@@ -174,6 +231,21 @@ class SSPArchive:
         for c in self.ssd.components.values():
             if c.source not in self.files:
                 raise SSPError(f"{self.path}: component {c.name}: {c.source} not in the archive")
+
+    def fmu_guids(self) -> dict[str, str]:
+        """component -> its FMU's guid (FMI 2.0) or instantiationToken (FMI 3.0)."""
+        import io
+
+        out = {}
+        for c in self.ssd.components.values():
+            where = f"{self.path}: {c.source}"
+            try:
+                with zipfile.ZipFile(io.BytesIO(self.files[c.source])) as z:
+                    root = ET.fromstring(read_member(z, "modelDescription.xml", where))
+            except (zipfile.BadZipFile, KeyError, ET.ParseError) as exc:
+                raise SSPError(f"{where}: no readable modelDescription.xml ({exc})") from None
+            out[c.name] = root.get("guid") or root.get("instantiationToken") or ""
+        return out
 
     def scenarios(self) -> list[str]:
         """Scenario ids: every ``resources/<id>.<component>.ssv`` in the archive."""

@@ -26,7 +26,7 @@ NATIVE = ROOT / "build" / "native"
 
 
 def main() -> None:
-    from racfmu.study.campaign import load_results, read_spec, run_campaign, run_case, sample
+    from racfmu.campaign import load_results, read_spec, run_campaign, run_case, sample
 
     n = int(sys.argv[1]) if len(sys.argv) > 1 else 100
     full = read_spec(ROOT / "models" / "gtm_m08_30kft" / "campaign.toml")

@@ -225,7 +225,12 @@ def derivatives(cfg: PlantConfig, t: float, xp: Vec, u: float) -> Vec:
 def step(cfg: PlantConfig, t: float, xp: Vec, u: float, h: float) -> Vec:
     """Integrate eq. 32 over [t, t + h] with u held (classical RK4, equal substeps of at
     most ``max_step``; d_p is evaluated once per distinct stage time). From t_fail on the
-    failed plant's Lambda and theta_p act."""
+    failed plant's Lambda and theta_p act.
+
+    The actuator lag (tau_act > 0) is integrated exactly: with u held it is
+    delta(s) = u + (delta_0 - u) e^(-s / tau) over a substep, and the aircraft's RK4 stages
+    take that value at their times. Any tau_act >= 0 is stable at any step (an explicit RK4
+    of the lag diverges for h / tau > 2.78)."""
     if cfg.failed is not None and t >= cfg.t_fail - 1e-9 * max(1.0, abs(cfg.t_fail)):
         cfg = cfg.failed  # (a step starting at t_fail, to round-off, is after the failure)
     m = substeps(h, cfg.max_step)
@@ -238,22 +243,19 @@ def step(cfg: PlantConfig, t: float, xp: Vec, u: float, h: float) -> Vec:
     dt = h / m
     hd = 0.5 * dt
     s6 = dt / 6.0
+    if act:  # the lag is linear: over a substep it decays exactly, e^(-s/tau), to u
+        e_half, e_full = math.exp(-hd / tau), math.exp(-dt / tau)
     for i in range(m):
         ti = t + i * dt
         dm = dist(ti + hd)
         k11, k12, k13 = rhs(lam * dl, x1, x2, x3, dist(ti))
-        if act:
-            k14 = (u - dl) / tau
-            y4 = dl + hd * k14
-            k21, k22, k23 = rhs(lam * y4, x1 + hd * k11, x2 + hd * k12, x3 + hd * k13, dm)
-            k24 = (u - y4) / tau
-            y4 = dl + hd * k24
-            k31, k32, k33 = rhs(lam * y4, x1 + hd * k21, x2 + hd * k22, x3 + hd * k23, dm)
-            k34 = (u - y4) / tau
-            y4 = dl + dt * k34
-            k41, k42, k43 = rhs(lam * y4, x1 + dt * k31, x2 + dt * k32, x3 + dt * k33,
+        if act:  # (RK4 for the aircraft, fed the actuator's exact value at each stage time)
+            lm = lam * (u + (dl - u) * e_half)
+            k21, k22, k23 = rhs(lm, x1 + hd * k11, x2 + hd * k12, x3 + hd * k13, dm)
+            k31, k32, k33 = rhs(lm, x1 + hd * k21, x2 + hd * k22, x3 + hd * k23, dm)
+            dl = u + (dl - u) * e_full
+            k41, k42, k43 = rhs(lam * dl, x1 + dt * k31, x2 + dt * k32, x3 + dt * k33,
                                 dist(ti + dt))
-            dl = dl + s6 * (k14 + 2.0 * k24 + 2.0 * k34 + (u - y4) / tau)
         else:
             lu = lam * u
             k21, k22, k23 = rhs(lu, x1 + hd * k11, x2 + hd * k12, x3 + hd * k13, dm)

@@ -621,7 +621,10 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean noSet
     if (!(isfinite(h) && h > 0.0))
         return ERR(s, "fmi2DoStep: communicationStepSize: expected a finite number > 0, got %g",
                    h);
-    const double tol = 1e-6 * h + 16.0 * DBL_EPSILON * fmax(1.0, fabs(s->time));
+    /* the point the master gives is the last one plus the last step, to a few ulps of the
+       larger of the two times and the step (a master may compute t_k = t_0 + k h, or sum the
+       steps, or convert integer nanoseconds): never a fraction of h */
+    const double tol = 8.0 * DBL_EPSILON * fmax(fmax(fabs(t), fabs(s->time)), h);
     if (!isfinite(t) || fabs(t - s->time) > tol)
         return ERR(s, "fmi2DoStep: Expected currentCommunicationPoint = %.16g, but was %.16g "
                    "(a step was skipped or repeated; restore an FMU state to go back)",

@@ -19,7 +19,8 @@ from typing import Any
 
 import numpy as np
 
-from racfmu.study.campaign import CampaignSpec, load_results, parameter_names
+from racfmu.campaign.spec import CampaignSpec, parameter_names
+from racfmu.campaign.store import load_results
 from racfmu.study.metrics import METRIC_NAMES
 from racfmu.study.plots import subplots
 

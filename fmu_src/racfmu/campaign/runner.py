@@ -1,0 +1,461 @@
+"""Running a campaign on dask.distributed (``racfmu campaign SPEC.toml``).
+
+Every case is one co-simulation of the shipped SSP with our master
+(:class:`racfmu.cosim.Session`, or the C loop :class:`racfmu.cloop.CSession`), its metrics
+those of the reproduction (:func:`racfmu.study.metrics.cosim_metrics`).
+
+- **Deterministic**: the parameters of every case are drawn up front from the seed
+  (:func:`racfmu.campaign.spec.case_table`), and a case is a deterministic co-simulation: the
+  same spec gives the same table whatever the number of workers.
+- **Nothing lost** (:mod:`racfmu.campaign.store`): one campaign per folder (an OS lock);
+  each finished case is appended to ``DIR/cases.jsonl`` at once (flushed and synced), and
+  ``DIR/results.parquet`` is replaced from it every minute, at the end and when the campaign
+  is interrupted; ``--resume`` validates what is there and runs only the missing cases; a
+  case that raises is a row with status ``failed`` and its error; dask re-runs the cases of a
+  worker that dies.
+- **Bounded**: cases go to the cluster through a window of a few per worker (the driver's
+  memory does not grow with the number of samples); without a scheduler address a
+  LocalCluster of at most one worker per core; with one, an existing cluster, reached within
+  :data:`CONNECT_TIMEOUT` or refused. The SSP travels to the workers as bytes: no shared
+  file system is assumed. Each worker extracts it once and keeps its FMU instances for all
+  its cases (fmi2Reset between cases), and removes its folders when it closes.
+
+Results: ``DIR/results.parquet`` (one row per case), ``DIR/series.npz`` (theta and u of
+each case on a coarse grid, for the envelopes) and the report ``DIR/index.html``
+(:mod:`racfmu.campaign.report`).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import math
+import os
+import re
+import shutil
+import socket
+import sys
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from distributed.diagnostics.plugin import WorkerPlugin
+
+from racfmu.campaign.spec import (
+    METRICS,
+    SERIES_DT,
+    CampaignError,
+    CampaignSpec,
+    case_table,
+    check_spec,
+    overrides_of,
+)
+from racfmu.campaign.store import (
+    FolderLock,
+    append_row,
+    check_identity,
+    identity,
+    pack,
+    read_rows,
+    series_grid,
+    write_results,
+)
+from racfmu.study.metrics import METRIC_COLUMNS
+
+logger = logging.getLogger(__name__)
+
+ENGINES = ("native", "python")
+#: Seconds between two writes of results.parquet while a campaign runs (cases.jsonl gets
+#: every case at once).
+TABLE_EVERY = 60.0
+#: Seconds within which a scheduler at ``--scheduler`` must answer as dask does.
+CONNECT_TIMEOUT = 10.0
+#: Cases in flight per worker thread (the submission window).
+WINDOW_PER_WORKER = 4
+
+
+# ---------------------------------------------------------------- one case (on a worker)
+#: The worker's Session per SSP digest: extracted once, instances kept between cases.
+_SESSIONS: dict[str, Any] = {}
+
+
+class Cleanup(WorkerPlugin):
+    """A dask worker plugin: when the worker closes, its sessions are closed and their
+    folders removed (a worker leaves no temporary folder behind; one killed with SIGKILL
+    cannot run it)."""
+
+    name = "racfmu-campaign-cleanup"
+
+    def teardown(self, worker: Any) -> None:
+        close_sessions()
+
+
+def close_sessions() -> None:
+    """Close this process's campaign sessions and remove their folders."""
+    import shutil
+
+    while _SESSIONS:
+        _, (s, d) = _SESSIONS.popitem()
+        try:
+            s.close()
+        finally:
+            shutil.rmtree(d, ignore_errors=True)
+
+
+def _session(ssp_bytes: bytes, loop_bytes: bytes | None) -> tuple[Any, float]:
+    """The session of this worker for the SSP ``ssp_bytes`` (and the start-up time it cost
+    now: 0 when it existed): under the C loop when ``loop_bytes`` (racloop.so) is given,
+    else under the Python master."""
+    import tempfile
+
+    from racfmu.cloop import CSession
+    from racfmu.cosim import Session
+
+    key = hashlib.sha256(ssp_bytes + (loop_bytes or b"")).hexdigest()
+    if key in _SESSIONS:
+        return _SESSIONS[key][0], 0.0
+    t0 = time.perf_counter()
+    d = Path(tempfile.mkdtemp(prefix="racfmu_campaign_worker_"))
+    path = d / "ClosedLoop.ssp"
+    path.write_bytes(ssp_bytes)
+    try:
+        if loop_bytes is not None:
+            lib = d / "racloop.so"
+            lib.write_bytes(loop_bytes)
+            s = CSession(path, lib)
+        else:
+            s = Session(path)
+    except BaseException:
+        import shutil
+
+        shutil.rmtree(d, ignore_errors=True)
+        raise
+    _SESSIONS[key] = (s, d)
+    return s, time.perf_counter() - t0
+
+
+def run_case(case: int, params: dict[str, Any], spec: CampaignSpec,
+             ssp_bytes: bytes, loop_bytes: bytes | None = None) -> dict[str, Any]:
+    """One case: the co-simulation, its metrics, the coarse series (never raises: a
+    failure is a row with status ``failed`` and the error)."""
+    from racfmu.study.metrics import cosim_metrics
+
+    row: dict[str, Any] = {"case": case, "status": "ok", "error": "", "diverged_at": math.nan,
+                           "worker": f"{socket.gethostname()}:{os.getpid()}"}
+    t_all = time.perf_counter()
+    t_start = t_cosim = t_metrics = 0.0
+    n = len(series_grid(spec))
+    theta_s, u_s = np.full(n, np.nan), np.full(n, np.nan)
+    try:
+        session, t_start = _session(ssp_bytes, loop_bytes)
+        t0 = time.perf_counter()
+        kw = {}
+        if hasattr(session, "columns"):  # the C loop: record only what the metrics read
+            kw["record"] = [*METRIC_COLUMNS, *(c for c in session.columns
+                                               if c.startswith("controller.theta_hat["))]
+        res = session.run(scenario=spec.scenario, stop_time=spec.stop_time,
+                          step_size=spec.step_size, overrides=overrides_of(params), **kw)
+        t_cosim = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        data = res.data
+        stride = max(1, round(SERIES_DT / spec.step_size))
+        theta_s[: len(data[::stride])] = data["plant.theta"][::stride][:n]
+        u_s[: len(data[::stride])] = data["controller.u"][::stride][:n]
+        if res.diverged_at is not None:
+            row["status"] = "diverged"
+            row["diverged_at"] = float(res.diverged_at)
+            row.update({m: math.nan for m in METRICS})
+        else:
+            row.update(cosim_metrics(data))
+        t_metrics = time.perf_counter() - t0
+    except Exception as exc:  # noqa: BLE001 - a case that fails is a row, not a crash
+        row["status"] = "failed"
+        row["error"] = " ".join(str(exc).split())[:2000] or type(exc).__name__
+        row.update({m: math.nan for m in METRICS})
+    row.update({"t_startup": t_start, "t_cosim": t_cosim, "t_metrics": t_metrics,
+                "wall_time": time.perf_counter() - t_all})
+    row["params"] = params
+    row["theta_series"] = pack(theta_s)
+    row["u_series"] = pack(u_s)
+    return row
+
+
+# ---------------------------------------------------------------- the campaign (driver)
+@dataclass
+class CampaignResult:
+    """What :func:`run_campaign` did."""
+
+    out: Path
+    done_before: int
+    ran: int
+    counts: dict[str, int]
+    seconds: float
+
+
+def engine_files(engine: str, build_dir: Path = Path("build")) -> tuple[Path, Path | None]:
+    """The SSP and the C loop of an engine: ``native`` build/native/ClosedLoop.ssp (the C
+    FMUs) under build/native/racloop.so (the C loop); ``python`` build/ClosedLoop.ssp (the
+    pythonfmu FMUs) under our Python master."""
+    if engine not in ENGINES:
+        raise CampaignError(f"--engine: expected one of {', '.join(ENGINES)}, got {engine!r}")
+    if engine == "native":
+        return build_dir / "native" / "ClosedLoop.ssp", build_dir / "native" / "racloop.so"
+    return build_dir / "ClosedLoop.ssp", None
+
+
+class Progress:
+    """A progress line on stderr: count, rate, ETA (redrawn at most every 0.5 s)."""
+
+    def __init__(self, total: int, enabled: bool) -> None:
+        self.total, self.enabled = total, enabled
+        self.t0 = time.perf_counter()
+        self.last = 0.0
+        self.n = 0
+
+    def update(self, n: int, failed: int) -> None:
+        self.n = n
+        now = time.perf_counter()
+        if not self.enabled or (now - self.last < 0.5 and n < self.total):
+            return
+        self.last = now
+        rate = n / max(now - self.t0, 1e-9)
+        eta = (self.total - n) / rate if rate > 0 else math.inf
+        width = 30
+        fill = int(width * n / max(self.total, 1))
+        sys.stderr.write(f"\r[{'#' * fill}{'.' * (width - fill)}] {n}/{self.total} cases, "
+                         f"{rate:.1f}/s, ETA {eta:.0f} s, {failed} failed ")
+        if n >= self.total:
+            sys.stderr.write("\n")
+        sys.stderr.flush()
+
+
+_ADDRESS = re.compile(r"^(?:(?P<scheme>[a-z]+)://)?(?P<host>\[[0-9a-fA-F:]+\]|[^\s/:\[\]]+)"
+                      r":(?P<port>\d{1,5})$")
+
+
+def connect(address: str, timeout: float = CONNECT_TIMEOUT) -> Any:
+    """A dask Client of the scheduler at ``address`` (``tcp://host:port``), or one line.
+
+    The address is parsed first; a TCP port that refuses is said at once; a port that
+    answers but not as a dask scheduler (another server, nothing) is given up after
+    ``timeout`` s.
+
+    Raises
+    ------
+    CampaignError
+        Naming the address and what happened.
+    """
+    from dask.distributed import Client
+
+    m = _ADDRESS.match(address.strip())
+    if m is None or not 0 < int(m["port"]) < 65536 or (m["scheme"] or "tcp") not in (
+            "tcp", "tls"):
+        raise CampaignError(f"--scheduler: expected an address tcp://HOST:PORT (or tls://), "
+                            f"got {address!r}")
+    host, port = m["host"].strip("[]"), int(m["port"])
+    try:
+        socket.create_connection((host, port), timeout=timeout).close()
+    except OSError as exc:
+        raise CampaignError(f"--scheduler {address}: no dask scheduler there "
+                            f"({exc.strerror or exc})") from None
+    box: dict[str, Any] = {}
+
+    def attempt() -> None:  # (a thread: dask's handshake with a foreign server can hang)
+        try:
+            box["client"] = Client(address, timeout=timeout)
+        except BaseException as exc:  # noqa: BLE001 - reported below, in one line
+            box["error"] = exc
+
+    th = threading.Thread(target=attempt, name="racfmu-connect", daemon=True)
+    th.start()
+    th.join(timeout + 5.0)
+    if "client" in box:
+        return box["client"]
+    why = box.get("error")
+    detail = f"{type(why).__name__}: {' '.join(str(why).split())[:200]}" if why is not None \
+        else f"no answer within {timeout:g} s"
+    raise CampaignError(f"--scheduler {address}: no dask scheduler there ({detail})")
+
+
+def _quiet_dask() -> None:
+    """dask's own INFO lines only with --verbose."""
+    if logger.isEnabledFor(logging.INFO):
+        return
+    for name in [n for n in logging.root.manager.loggerDict if n.startswith("distributed")]:
+        logging.getLogger(name).setLevel(logging.WARNING)
+    logging.getLogger("distributed").setLevel(logging.WARNING)
+
+
+def run_campaign(spec: CampaignSpec, out: Path, *, ssp: Path, loop: Path | None = None,
+                 workers: int | None = None, scheduler: str | None = None,
+                 resume: bool = False, progress: bool = True,
+                 on_result: Callable[[int, dict[str, Any]], None] | None = None
+                 ) -> CampaignResult:
+    """Run the cases of ``spec`` not yet in ``out/cases.jsonl`` on a dask cluster.
+
+    Parameters
+    ----------
+    spec : CampaignSpec
+    out : Path
+        The results folder (held with an OS lock while the campaign runs).
+    ssp : Path
+        The SSP every case co-simulates (its bytes go to the workers).
+    loop : Path, optional
+        The C loop (racloop.so, :mod:`racfmu.cloop`) to co-simulate with; its bytes go to the
+        workers too. None: our Python master (:class:`racfmu.cosim.Session`).
+    workers : int, optional
+        Workers of the LocalCluster (default and at most: one per core); ignored with
+        ``scheduler``.
+    scheduler : str, optional
+        Address of an existing dask scheduler (``tcp://host:port``).
+    resume : bool
+        Keep the cases already in ``out`` (validated against this spec, SSP and master) and
+        run the others. Without it, ``out`` must not hold results of a campaign yet.
+    on_result : callable, optional
+        Called with the number of cases finished so far and the last case's row (tests use
+        it).
+
+    Raises
+    ------
+    CampaignError
+        ``out`` is in use by another campaign, holds another campaign's results, or results
+        without ``resume``, or damaged results; no cluster at ``scheduler``; a parameter
+        name or value that the FMUs do not take; more workers than cores.
+    """
+    cores = os.cpu_count() or 1
+    if workers is not None and not (1 <= workers <= cores) and scheduler is None:
+        raise CampaignError(f"--workers: expected 1 to {cores} (the cores of this machine; "
+                            f"more need a cluster: --scheduler), got {workers}")
+    for f in (ssp, loop):
+        if f is not None and not Path(f).is_file():
+            raise CampaignError(f"{f}: not found (run make fmus)")
+    types = check_spec(spec, Path(ssp))  # (names, scenario, values: before anything starts)
+    from racfmu.ssp import SSPArchive
+
+    ident = identity(spec, Path(ssp), None if loop is None else Path(loop),
+                     SSPArchive(ssp).fmu_guids())
+    lock = FolderLock(out)
+    with lock:
+        try:
+            return _run_locked(spec, out, ssp, loop, types, ident, workers or cores, scheduler,
+                               resume, progress, on_result)
+        except CampaignError:
+            if lock.created and not (out / "cases.jsonl").is_file():
+                shutil.rmtree(out, ignore_errors=True)  # (a run that never started)
+            raise
+
+
+def _run_locked(spec: CampaignSpec, out: Path, ssp: Path, loop: Path | None,
+                types: dict[str, str], ident: dict[str, Any], workers: int,
+                scheduler: str | None, resume: bool, progress: bool,
+                on_result: Callable[[int, dict[str, Any]], None] | None) -> CampaignResult:
+    meta_path, jsonl = out / "campaign.json", out / "cases.jsonl"
+    has_rows = jsonl.is_file() and jsonl.stat().st_size > 0
+    if meta_path.is_file():
+        check_identity(out, ident)
+        if has_rows and not resume:
+            raise CampaignError(f"{out}: holds results of this campaign already: pass --resume "
+                                "to run the missing cases, or use another --out")
+    elif has_rows:
+        raise CampaignError(f"{out}: holds cases.jsonl without campaign.json: expected an "
+                            "empty folder or a campaign's results folder")
+    cases = case_table(spec, types)
+    counts = {"ok": 0, "diverged": 0, "failed": 0}
+    done: set[int] = set()
+    if resume:
+        for row in read_rows(out, spec, cases, repair=True):
+            done.add(row["case"])
+            counts[row["status"]] += 1
+    meta = dict(ident, samples=spec.samples, ssp=str(ssp),
+                loop=None if loop is None else str(loop))
+    meta_path.write_text(json.dumps(meta, indent=1))
+    (out / "spec.toml").write_text(spec.text)
+    todo = (k for k in range(spec.samples) if k not in done)
+    n_todo = spec.samples - len(done)
+    logger.info("campaign: %d cases, %d done before, %d to run", spec.samples, len(done),
+                n_todo)
+    t0 = time.perf_counter()
+    bar = Progress(spec.samples, progress)
+    stats = {"finished": len(done), "t_write": 0.0}
+    if n_todo:
+        try:
+            _collect(spec, out, cases, todo, Path(ssp), loop, workers, scheduler, counts, bar,
+                     stats, on_result)
+        except BaseException:  # (Ctrl-C, a lost scheduler): the table of what finished
+            if jsonl.is_file():
+                write_results(spec, out, cases)
+            raise
+    else:
+        bar.update(stats["finished"], counts["failed"])
+    if n_todo:  # (what writing a case cost the driver, for the report)
+        meta["write_seconds_per_case"] = stats["t_write"] / n_todo
+        meta["seconds"] = time.perf_counter() - t0
+        meta_path.write_text(json.dumps(meta, indent=1))
+    if jsonl.is_file():
+        write_results(spec, out, cases)
+    return CampaignResult(out=out, done_before=len(done), ran=n_todo, counts=counts,
+                          seconds=time.perf_counter() - t0)
+
+
+def _collect(spec: CampaignSpec, out: Path, cases: Any, todo: Any, ssp: Path,
+             loop: Path | None, workers: int, scheduler: str | None, counts: dict[str, int],
+             bar: Progress, stats: dict[str, Any],
+             on_result: Callable[[int, dict[str, Any]], None] | None) -> None:
+    """Submit the cases ``todo`` through a bounded window and append each row as it ends."""
+    from dask.distributed import Client, LocalCluster, as_completed
+
+    _quiet_dask()
+    cluster = None
+    try:
+        if scheduler:
+            client = connect(scheduler)
+        else:
+            import dask
+
+            if not logger.isEnabledFor(logging.INFO):  # (the workers' logs too)
+                dask.config.set({"logging.distributed": "warning"})
+            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                   dashboard_address=None, silence_logs=logging.WARNING)
+            client = Client(cluster)
+        with client, (out / "cases.jsonl").open("a") as f:
+            client.register_plugin(Cleanup(), name=Cleanup.name)
+            blob = client.scatter(Path(ssp).read_bytes(), broadcast=True)
+            lib = client.scatter(Path(loop).read_bytes(), broadcast=True) if loop else None
+            threads = sum(client.nthreads().values()) or workers
+            window = WINDOW_PER_WORKER * threads + 4
+            pending = as_completed()
+
+            def submit_next() -> None:
+                k = next(todo, None)
+                if k is not None:
+                    pending.add(client.submit(run_case, k, cases[k], spec, blob, lib,
+                                              key=f"case-{k}", pure=False))
+
+            for _ in range(window):
+                submit_next()
+            last_table = time.perf_counter()
+            for fut in pending:
+                row = fut.result()
+                fut.release()
+                submit_next()
+                tw = time.perf_counter()
+                append_row(f, row)
+                stats["t_write"] += time.perf_counter() - tw
+                counts[row["status"]] += 1
+                stats["finished"] += 1
+                bar.update(stats["finished"], counts["failed"])
+                if on_result is not None:
+                    on_result(stats["finished"], row)
+                if time.perf_counter() - last_table > TABLE_EVERY:  # readable meanwhile
+                    write_results(spec, out, cases)
+                    last_table = time.perf_counter()
+            if cluster is not None:  # scheduler and workers down together, quietly
+                client.retire_workers(close_workers=True)
+    finally:
+        if cluster is not None:
+            cluster.close()

@@ -1,0 +1,378 @@
+"""Campaign specs: read, check against the SSP, and the cases they draw.
+
+A campaign is a TOML spec: how many cases, the seed, the run's stop time and step, the
+parameters held fixed and the dispersed ones (``component.variable`` names of the FMUs),
+the sampling plan and the requirements (a metric and its limit). :func:`read_spec` checks
+everything the spec alone decides; :func:`check_spec` what needs the SSP (names, scenario,
+every fixed and discrete value against its variable's type and range, through the check of
+:mod:`racfmu.values` that the masters apply too). Both run before any cluster starts, so a
+typo is one line and exit 2, never a campaign of failed cases.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from racfmu.errors import RacfmuError
+from racfmu.model import tomllib
+from racfmu.study.metrics import METRIC_COLUMNS, METRIC_NAMES
+
+#: Distributions of a dispersion: name -> the number of arguments it takes.
+DISTRIBUTIONS = {"uniform": 2, "normal": 2, "truncnormal": 4, "discrete": None}
+SAMPLING = ("random", "sobol", "lhs")
+#: The metrics a requirement may name (those of the reproduction).
+METRICS = METRIC_NAMES
+#: Time step [s] of the stored theta and u series (the envelopes).
+SERIES_DT = 0.5
+#: Largest spec file read [bytes] (a spec is a page of TOML).
+MAX_SPEC_BYTES = 1 << 20
+#: Largest record of one case [bytes]: the metrics' columns over every step.
+MAX_CASE_RECORD_BYTES = 2 << 30
+#: Columns the C loop records for a case (the metrics' and two theta_hat).
+CASE_COLUMNS = len(METRIC_COLUMNS) + 3
+
+
+class CampaignError(RacfmuError):
+    """A campaign spec, its results folder or its cluster is not usable."""
+
+
+@dataclass(frozen=True)
+class Dispersion:
+    """One dispersed parameter: ``name`` (component.variable), its distribution and its
+    arguments (uniform [lo, hi], normal [mean, std], truncnormal [mean, std, lo, hi],
+    discrete [values...])."""
+
+    name: str
+    kind: str
+    args: tuple[float, ...]
+
+    def transform(self, u: np.ndarray) -> np.ndarray:
+        """The values at the unit-interval points ``u`` (inverse CDF)."""
+        from scipy import stats
+
+        a = self.args
+        if self.kind == "uniform":
+            return a[0] + (a[1] - a[0]) * u
+        if self.kind == "normal":
+            return stats.norm.ppf(u, loc=a[0], scale=a[1])
+        if self.kind == "truncnormal":
+            lo, hi = (a[2] - a[0]) / a[1], (a[3] - a[0]) / a[1]
+            return stats.truncnorm.ppf(u, lo, hi, loc=a[0], scale=a[1])
+        idx = np.minimum((u * len(a)).astype(int), len(a) - 1)
+        return np.asarray(a)[idx]
+
+
+@dataclass(frozen=True)
+class CampaignSpec:
+    """A validated campaign spec (:func:`read_spec`)."""
+
+    samples: int
+    seed: int
+    stop_time: float
+    step_size: float
+    sampling: str = "random"
+    scenario: str | None = None
+    fixed: dict[str, Any] = field(default_factory=dict)
+    dispersions: tuple[Dispersion, ...] = ()
+    requirements: dict[str, float] = field(default_factory=dict)
+    text: str = ""
+
+    @property
+    def digest(self) -> str:
+        """SHA-256 of what determines the results (the spec without comments)."""
+        key = json.dumps([self.samples, self.seed, self.stop_time, self.step_size, self.sampling,
+                          self.scenario, sorted(self.fixed.items()),
+                          [(d.name, d.kind, d.args) for d in self.dispersions]], default=str)
+        return hashlib.sha256(key.encode()).hexdigest()
+
+
+def _number(where: str, value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise CampaignError(f"{where}: expected a finite number, got {value!r}")
+    return float(value)
+
+
+def _component_variable(where: str, name: str) -> tuple[str, str]:
+    comp, dot, var = name.partition(".")
+    if not dot or not comp or not var:
+        raise CampaignError(f"{where}: expected a name component.variable (e.g. "
+                            f"plant.Lambda), got {name!r}")
+    return comp, var
+
+
+def _read_text(p: Path) -> str:
+    try:
+        size = p.stat().st_size
+        if p.is_dir():
+            raise CampaignError(f"{p}: is a folder: expected a campaign spec (TOML)")
+        if size > MAX_SPEC_BYTES:
+            raise CampaignError(f"{p}: {size} bytes: expected a TOML spec of at most "
+                                f"{MAX_SPEC_BYTES} bytes")
+        return p.read_bytes().decode("utf-8")
+    except OSError as exc:
+        raise CampaignError(f"{p}: cannot read ({exc.strerror})") from None
+    except UnicodeDecodeError as exc:
+        raise CampaignError(f"{p}: not a text file (byte {exc.start} is not UTF-8): expected "
+                            "a campaign spec (TOML)") from None
+
+
+def read_spec(path: str | Path) -> CampaignSpec:
+    """Read and check a campaign spec (TOML).
+
+    Raises
+    ------
+    CampaignError
+        Not TOML, a key missing or unknown, a distribution unknown or with the wrong
+        arguments, a metric unknown: the message names the key, what was expected and what
+        was given.
+    """
+    p = Path(path)
+    text = _read_text(p)
+    try:
+        raw = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise CampaignError(f"{p}: not TOML ({exc})") from None
+    known = {"samples", "seed", "stop_time", "step_size", "sampling", "scenario", "fixed",
+             "dispersions", "requirements"}
+    extra = sorted(set(raw) - known)
+    if extra:
+        raise CampaignError(f"{p}: unknown key {extra[0]!r}: expected some of "
+                            f"{', '.join(sorted(known))}")
+    for key in ("samples", "seed", "stop_time", "step_size"):
+        if key not in raw:
+            raise CampaignError(f"{p}: {key}: expected a value, got none")
+    samples, seed = raw["samples"], raw["seed"]
+    if isinstance(samples, bool) or not isinstance(samples, int) or not 1 <= samples <= 10**7:
+        raise CampaignError(f"{p}: samples: expected an integer in [1, 10^7], got {samples!r}")
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise CampaignError(f"{p}: seed: expected an integer >= 0, got {seed!r}")
+    stop, h = _number(f"{p}: stop_time", raw["stop_time"]), _number(f"{p}: step_size",
+                                                                     raw["step_size"])
+    if not (stop > 0 and h > 0):
+        raise CampaignError(f"{p}: stop_time, step_size: expected > 0, got {stop:g}, {h:g}")
+    check_grid(f"{p}: ", stop, h)
+    sampling = raw.get("sampling", "random")
+    if sampling not in SAMPLING:
+        raise CampaignError(f"{p}: sampling: expected one of {', '.join(SAMPLING)}, got "
+                            f"{sampling!r}")
+    fixed = dict(raw.get("fixed", {}))
+    for name, value in fixed.items():
+        _component_variable(f"{p}: [fixed] {name!r}", name)
+        if not isinstance(value, (bool, int, float)) or (isinstance(value, float)
+                                                         and math.isnan(value)):
+            raise CampaignError(f"{p}: [fixed] {name!r}: expected a number or a Boolean, got "
+                                f"{value!r}")
+    disp = []
+    for name, d in raw.get("dispersions", {}).items():
+        where = f"{p}: [dispersions] {name!r}"
+        _component_variable(where, name)
+        if name in fixed:
+            raise CampaignError(f"{where}: expected either fixed or dispersed, got both")
+        if not isinstance(d, dict) or len(d) != 1:
+            raise CampaignError(f"{where}: expected one distribution, e.g. "
+                                f"{{uniform = [0.4, 1.0]}}, got {d!r}")
+        (kind, args), = d.items()
+        if kind not in DISTRIBUTIONS:
+            raise CampaignError(f"{where}: expected a distribution among "
+                                f"{', '.join(DISTRIBUTIONS)}, got {kind!r}")
+        if not isinstance(args, list) or not args:
+            raise CampaignError(f"{where}: {kind}: expected a list of numbers, got {args!r}")
+        vals = tuple(_number(f"{where}: {kind}", a) for a in args)
+        n = DISTRIBUTIONS[kind]
+        if n is not None and len(vals) != n:
+            raise CampaignError(f"{where}: {kind}: expected {n} numbers, got {len(vals)}")
+        if kind == "uniform" and not vals[0] < vals[1]:
+            raise CampaignError(f"{where}: uniform: expected lo < hi, got {list(vals)}")
+        if kind in ("normal", "truncnormal") and not vals[1] > 0:
+            raise CampaignError(f"{where}: {kind}: expected a std > 0, got {vals[1]:g}")
+        if kind == "truncnormal" and not vals[2] < vals[3]:
+            raise CampaignError(f"{where}: truncnormal: expected lo < hi, got {list(vals[2:])}")
+        disp.append(Dispersion(name, kind, vals))
+    reqs = {}
+    for metric, limit in raw.get("requirements", {}).items():
+        if metric not in METRICS:
+            raise CampaignError(f"{p}: [requirements] {metric!r}: expected a metric among "
+                                f"{', '.join(METRICS)}, got {metric!r}")
+        reqs[metric] = _number(f"{p}: [requirements] {metric}", limit)
+    scenario = raw.get("scenario")
+    if scenario is not None and not isinstance(scenario, str):
+        raise CampaignError(f"{p}: scenario: expected a scenario id, got {scenario!r}")
+    return CampaignSpec(samples=samples, seed=seed, stop_time=stop, step_size=h,
+                        sampling=sampling, scenario=scenario, fixed=fixed,
+                        dispersions=tuple(disp), requirements=reqs, text=text)
+
+
+class CaseTable(Sequence[dict[str, Any]]):
+    """The parameters of every case, drawn up front as columns (8 bytes a case and
+    dispersion) and made into a dict only when a case is asked for: a spec of 10^6 samples
+    costs megabytes, not the gigabyte of a million dicts."""
+
+    def __init__(self, spec: CampaignSpec, columns: list[np.ndarray],
+                 types: dict[str, str] | None = None) -> None:
+        self.spec, self.columns, self.types = spec, columns, types or {}
+
+    def __len__(self) -> int:
+        return self.spec.samples
+
+    def _typed(self, name: str, v: Any) -> Any:
+        v = v.item() if hasattr(v, "item") else v
+        kind = self.types.get(name)
+        if kind == "Integer":
+            return int(v)
+        if kind == "Boolean":
+            return bool(v)
+        return v
+
+    def __getitem__(self, k: int) -> dict[str, Any]:  # type: ignore[override]
+        if not 0 <= k < len(self):
+            raise IndexError(k)
+        case = {name: self._typed(name, v) for name, v in self.spec.fixed.items()}
+        for disp, col in zip(self.spec.dispersions, self.columns, strict=True):
+            case[disp.name] = self._typed(disp.name, col[k])
+        return case
+
+    def __iter__(self) -> Iterator[dict[str, Any]]:
+        return (self[k] for k in range(len(self)))
+
+
+def case_table(spec: CampaignSpec, types: dict[str, str] | None = None) -> CaseTable:
+    """The parameters of every case: the fixed ones and a draw of the dispersed ones.
+
+    ``random``: numpy's default generator seeded by ``seed``; ``sobol`` (scrambled) and
+    ``lhs``: scipy.stats.qmc with the same seed. Each dispersion maps its column of unit
+    points through its inverse CDF. ``types`` (name -> FMI type, from :func:`check_spec`)
+    gives Integer and Boolean parameters their type, so that the table records the value
+    that ran (2, not 2.0).
+    """
+    from scipy.stats import qmc
+
+    n, d = spec.samples, len(spec.dispersions)
+    if d == 0:
+        u = np.zeros((n, 0))
+    elif spec.sampling == "random":
+        u = np.random.default_rng(spec.seed).random((n, d))
+    elif spec.sampling == "sobol":
+        import warnings
+
+        with warnings.catch_warnings():  # (exact balance needs n = 2^k; any n is usable)
+            warnings.simplefilter("ignore", UserWarning)
+            u = qmc.Sobol(d, scramble=True, seed=spec.seed).random(n)
+    else:
+        u = qmc.LatinHypercube(d, seed=spec.seed).random(n)
+    return CaseTable(spec, [disp.transform(u[:, j]) for j, disp in enumerate(spec.dispersions)],
+                     types)
+
+
+def sample(spec: CampaignSpec, types: dict[str, str] | None = None) -> list[dict[str, Any]]:
+    """Every case's parameters as a list (:func:`case_table`, for small specs)."""
+    return list(case_table(spec, types))
+
+
+def check_grid(where: str, stop: float, h: float, columns: int = CASE_COLUMNS) -> int:
+    """The number of steps of a run of ``stop`` s at ``h`` s, checked before anything is
+    allocated: h divides stop and does not exceed it, and the record of a case
+    (``columns`` doubles a step) stays under :data:`MAX_CASE_RECORD_BYTES`.
+
+    Raises
+    ------
+    CampaignError
+        Naming stop_time and step_size.
+    """
+    from racfmu.runtime.common import n_steps
+    from racfmu.values import number_text
+
+    if h > stop:
+        raise CampaignError(f"{where}step_size: expected at most stop_time = "
+                            f"{number_text(stop)} s, got {number_text(h)} s")
+    try:
+        n = n_steps(stop, h)
+    except RacfmuError as exc:
+        raise CampaignError(f"{where}stop_time = {number_text(stop)} s, step_size = "
+                            f"{number_text(h)} s: {exc}") from None
+    need = (n + 1) * columns * 8
+    if need > MAX_CASE_RECORD_BYTES:
+        raise CampaignError(f"{where}stop_time / step_size = {n} steps: a case would record "
+                            f"{need / 2**30:.1f} GiB (limit {MAX_CASE_RECORD_BYTES / 2**30:g} "
+                            "GiB): shorten stop_time or enlarge step_size")
+    return n
+
+
+def overrides_of(params: dict[str, Any]) -> dict[str, dict[str, Any]]:
+    """{"plant.Lambda": 0.8} -> {"plant": {"Lambda": 0.8}}."""
+    out: dict[str, dict[str, Any]] = {}
+    for name, value in params.items():
+        comp, var = _component_variable(name, name)
+        out.setdefault(comp, {})[var] = value
+    return out
+
+
+def check_spec(spec: CampaignSpec, ssp: Path) -> dict[str, str]:
+    """Check the spec against the SSP, before any cluster starts: every fixed or dispersed
+    name is a parameter of its component's FMU, the scenario exists, every fixed value and
+    every value of a discrete dispersion is one its variable takes
+    (:func:`racfmu.values.parameter_value`, the masters' own check), an Integer or Boolean
+    parameter is dispersed only by a discrete distribution.
+
+    Returns
+    -------
+    dict
+        name -> the variable's FMI type (Real, Integer, Boolean).
+
+    Raises
+    ------
+    CampaignError
+        Naming the variable, what the FMU offers and what was given.
+    """
+    import io
+
+    from fmpy import read_model_description
+
+    from racfmu.ssp import SSPArchive
+    from racfmu.values import ValueRefused, parameter_value
+
+    arch = SSPArchive(ssp)
+    if spec.scenario is not None and spec.scenario not in arch.scenarios():
+        raise CampaignError(f"scenario: expected one of {', '.join(arch.scenarios())}, got "
+                            f"{spec.scenario!r}")
+    variables = {}
+    for c in arch.ssd.components.values():
+        md = read_model_description(io.BytesIO(arch.files[c.source]), validate=False)
+        variables[c.name] = {v.name: v for v in md.modelVariables}
+    types = {}
+    for name in parameter_names(spec):
+        comp, var = _component_variable(name, name)
+        if comp not in variables:
+            raise CampaignError(f"{name}: expected a component among "
+                                f"{', '.join(variables)}, got {comp!r}")
+        v = variables[comp].get(var)
+        if v is None or v.causality != "parameter":
+            raise CampaignError(f"{name}: expected a parameter of {comp} "
+                                f"({arch.ssd.components[comp].source}), got "
+                                f"{'none' if v is None else v.causality}")
+        types[name] = v.type
+        disp = next((d for d in spec.dispersions if d.name == name), None)
+        if v.type in ("Integer", "Boolean") and disp is not None and disp.kind != "discrete":
+            raise CampaignError(f"[dispersions] {name!r}: {v.type} parameter: expected a "
+                                f"discrete distribution, got {disp.kind}")
+        given = [spec.fixed[name]] if disp is None else (
+            list(disp.args) if disp.kind == "discrete" else [])
+        where = f"[fixed] {name}" if disp is None else f"[dispersions] {name}"
+        for value in given:
+            try:
+                parameter_value(where, v, value)
+            except ValueRefused as exc:
+                raise CampaignError(str(exc)) from None
+    return types
+
+
+def parameter_names(spec: CampaignSpec) -> list[str]:
+    """The fixed and the dispersed parameters' names, in spec order."""
+    return [*spec.fixed, *(d.name for d in spec.dispersions)]
