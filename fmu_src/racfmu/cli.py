@@ -201,10 +201,27 @@ def cmd_campaign(args: argparse.Namespace) -> int:
         raise RacfmuError(f"--workers: expected >= 1, got {args.workers}")
     out = Path(args.out)
     where = args.scheduler or f"a local cluster of {args.workers or os.cpu_count()} workers"
-    sys.stderr.write(f"racfmu campaign: {spec.samples} cases of {ssp}, {spec.stop_time:g} s "
-                     f"each, on {where}\n")
-    res = run_campaign(spec, out, ssp=ssp, loop=loop, workers=args.workers,
-                       scheduler=args.scheduler, resume=args.resume, progress=not args.quiet)
+
+    def announce(todo: int, before: int) -> None:
+        sys.stderr.write(f"racfmu campaign: {todo} cases of {ssp} ({before} done before), "
+                         f"{spec.stop_time:g} s each, on {where}\n")
+
+    def stop(signum: int, frame: Any) -> None:  # (a job scheduler's SIGTERM: as Ctrl-C)
+        raise KeyboardInterrupt
+
+    import signal
+
+    signal.signal(signal.SIGTERM, stop)
+    try:
+        res = run_campaign(spec, out, ssp=ssp, loop=loop, workers=args.workers,
+                           scheduler=args.scheduler, resume=args.resume,
+                           progress=not args.quiet, on_start=None if args.quiet else announce)
+    except KeyboardInterrupt:
+        kept = (out / "cases.jsonl").read_bytes().count(b"\n") if (out / "cases.jsonl").is_file() \
+            else 0
+        sys.stderr.write(f"\nracfmu campaign: interrupted: {kept} cases kept in {out}; the same "
+                         "command with --resume runs the others\n")
+        return 130
     index = write_report(spec, out, str(ssp))
     c = res.counts
     sys.stdout.write(f"{res.ran} cases run ({res.done_before} done before) in "

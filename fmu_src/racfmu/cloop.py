@@ -20,7 +20,14 @@ from typing import Any
 
 import numpy as np
 
-from racfmu.cosim import CosimError, CosimResult, record_plan, run_grid, run_parameters
+from racfmu.cosim import (
+    CosimError,
+    CosimResult,
+    check_record,
+    record_plan,
+    run_grid,
+    run_parameters,
+)
 from racfmu.runtime.core import MODE_NAMES
 from racfmu.ssp import SSPArchive, extract_fmu
 
@@ -173,6 +180,7 @@ class CSession:
             columns = ["time", *record]
             rfmu = (ctypes.c_int * len(pick))(*[self.rfmu[i] for i in pick])
             rvr = (ctypes.c_uint * len(pick))(*[self.rvr[i] for i in pick])
+        check_record(N, len(columns))
         out = np.empty((N + 1, len(columns)))
         div = ctypes.c_double(0.0)
         err = ctypes.create_string_buffer(2048)

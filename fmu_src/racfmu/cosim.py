@@ -195,6 +195,22 @@ def run_parameters(arch: SSPArchive, scenario: str | None, mode: str | None,
     return checked
 
 
+#: Largest record of one run [bytes] (every recorded column a double a point): a longer run
+#: or a finer step is refused before anything is allocated.
+MAX_RECORD_BYTES = 4 << 30
+
+
+def check_record(n: int, columns: int) -> None:
+    """Refuse a run of ``n`` steps recording ``columns`` doubles a point past
+    :data:`MAX_RECORD_BYTES` (one line naming the stop time and step size)."""
+    need = (n + 1) * columns * 8
+    if need > MAX_RECORD_BYTES:
+        raise CosimError(f"stop time / step size = {n} steps: the record of {columns} columns "
+                         f"would need {need / 2**30:.1f} GiB (limit "
+                         f"{MAX_RECORD_BYTES / 2**30:g} GiB): shorten the stop time or enlarge "
+                         "the step size")
+
+
 def run_grid(arch: SSPArchive, stop_time: float | None, step_size: float | None
              ) -> tuple[float, int]:
     """The step size and the number of steps of a run (default: the SSD's experiment)."""
@@ -323,6 +339,7 @@ def _loop(ssd: SystemDescription, slaves: dict[str, _Slave], params: dict[str, d
     columns = (["time"] + [f"command.{x}" for x in cmd_out] + [f"plant.{x}" for x in plant_out]
                + [f"controller.{x}" for x in ctrl_in] + [f"controller.{x}" for x in ctrl_rec]
                + [f"plant.{x}" for x in plant_in])
+    check_record(N, len(columns))
     out = np.empty((N + 1, len(columns)))
     # one record row; every value buffer of the FMI calls is a view into it, so the FMUs
     # write their outputs straight into the row and a step is recorded by one copy

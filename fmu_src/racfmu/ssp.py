@@ -51,6 +51,30 @@ def read_member(z: zipfile.ZipFile, name: str, where: str,
     return data
 
 
+def fmu_members(z: zipfile.ZipFile, where: str) -> list[zipfile.ZipInfo]:
+    """The members of an FMU, checked before anything is extracted: every name relative and
+    inside the FMU's folder, their sum under :data:`MAX_EXTRACT_BYTES`.
+
+    Raises
+    ------
+    SSPError
+        Naming the member or the size.
+    """
+    infos = z.infolist()
+    total = 0
+    for info in infos:
+        try:
+            _member(info.filename.rstrip("/") or "/", f"{where}: member")
+        except SSPError:
+            raise SSPError(f"{where}: member: expected a relative path inside the FMU, got "
+                           f"{info.filename!r}") from None
+        total += info.file_size
+    if total > MAX_EXTRACT_BYTES:
+        raise SSPError(f"{where}: {total} bytes when extracted: expected at most "
+                       f"{MAX_EXTRACT_BYTES} ({MAX_EXTRACT_BYTES >> 20} MiB)")
+    return infos
+
+
 def extract_fmu(fmu: Path | bytes, dest: Path, where: str) -> Path:
     """Extract an FMU into ``dest``: every member name relative and inside it, every member
     and their sum under the caps (:data:`MAX_MEMBER_BYTES`, :data:`MAX_EXTRACT_BYTES`).
@@ -67,14 +91,7 @@ def extract_fmu(fmu: Path | bytes, dest: Path, where: str) -> Path:
     except (zipfile.BadZipFile, OSError) as exc:
         raise SSPError(f"{where}: not an FMU (zip) archive ({exc})") from None
     with z:
-        infos = z.infolist()
-        total = 0
-        for info in infos:
-            _member(info.filename.rstrip("/") or "/", f"{where}: member")
-            total += info.file_size
-        if total > MAX_EXTRACT_BYTES:
-            raise SSPError(f"{where}: {total} bytes when extracted: expected at most "
-                           f"{MAX_EXTRACT_BYTES} ({MAX_EXTRACT_BYTES >> 20} MiB)")
+        infos = fmu_members(z, where)
         for info in infos:
             target = dest / info.filename
             if info.is_dir():
@@ -233,7 +250,9 @@ class SSPArchive:
                 raise SSPError(f"{self.path}: component {c.name}: {c.source} not in the archive")
 
     def fmu_guids(self) -> dict[str, str]:
-        """component -> its FMU's guid (FMI 2.0) or instantiationToken (FMI 3.0)."""
+        """component -> its FMU's guid (FMI 2.0) or instantiationToken (FMI 3.0), each FMU's
+        members checked as :func:`extract_fmu` will check them (a campaign refuses a bad FMU
+        at once, not in every case)."""
         import io
 
         out = {}
@@ -241,6 +260,7 @@ class SSPArchive:
             where = f"{self.path}: {c.source}"
             try:
                 with zipfile.ZipFile(io.BytesIO(self.files[c.source])) as z:
+                    fmu_members(z, where)
                     root = ET.fromstring(read_member(z, "modelDescription.xml", where))
             except (zipfile.BadZipFile, KeyError, ET.ParseError) as exc:
                 raise SSPError(f"{where}: no readable modelDescription.xml ({exc})") from None

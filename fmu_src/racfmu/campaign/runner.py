@@ -294,8 +294,8 @@ def _quiet_dask() -> None:
 def run_campaign(spec: CampaignSpec, out: Path, *, ssp: Path, loop: Path | None = None,
                  workers: int | None = None, scheduler: str | None = None,
                  resume: bool = False, progress: bool = True,
-                 on_result: Callable[[int, dict[str, Any]], None] | None = None
-                 ) -> CampaignResult:
+                 on_result: Callable[[int, dict[str, Any]], None] | None = None,
+                 on_start: Callable[[int, int], None] | None = None) -> CampaignResult:
     """Run the cases of ``spec`` not yet in ``out/cases.jsonl`` on a dask cluster.
 
     Parameters
@@ -319,6 +319,9 @@ def run_campaign(spec: CampaignSpec, out: Path, *, ssp: Path, loop: Path | None 
     on_result : callable, optional
         Called with the number of cases finished so far and the last case's row (tests use
         it).
+    on_start : callable, optional
+        Called with the number of cases to run and of those done before, once everything
+        is checked and before the cluster starts (the CLI announces the campaign there).
 
     Raises
     ------
@@ -343,7 +346,7 @@ def run_campaign(spec: CampaignSpec, out: Path, *, ssp: Path, loop: Path | None 
     with lock:
         try:
             return _run_locked(spec, out, ssp, loop, types, ident, workers or cores, scheduler,
-                               resume, progress, on_result)
+                               resume, progress, on_result, on_start)
         except CampaignError:
             if lock.created and not (out / "cases.jsonl").is_file():
                 shutil.rmtree(out, ignore_errors=True)  # (a run that never started)
@@ -353,7 +356,8 @@ def run_campaign(spec: CampaignSpec, out: Path, *, ssp: Path, loop: Path | None 
 def _run_locked(spec: CampaignSpec, out: Path, ssp: Path, loop: Path | None,
                 types: dict[str, str], ident: dict[str, Any], workers: int,
                 scheduler: str | None, resume: bool, progress: bool,
-                on_result: Callable[[int, dict[str, Any]], None] | None) -> CampaignResult:
+                on_result: Callable[[int, dict[str, Any]], None] | None,
+                on_start: Callable[[int, int], None] | None) -> CampaignResult:
     meta_path, jsonl = out / "campaign.json", out / "cases.jsonl"
     has_rows = jsonl.is_file() and jsonl.stat().st_size > 0
     if meta_path.is_file():
@@ -379,6 +383,8 @@ def _run_locked(spec: CampaignSpec, out: Path, ssp: Path, loop: Path | None,
     n_todo = spec.samples - len(done)
     logger.info("campaign: %d cases, %d done before, %d to run", spec.samples, len(done),
                 n_todo)
+    if on_start is not None:
+        on_start(n_todo, len(done))
     t0 = time.perf_counter()
     bar = Progress(spec.samples, progress)
     stats = {"finished": len(done), "t_write": 0.0}

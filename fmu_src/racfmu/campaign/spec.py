@@ -34,8 +34,6 @@ METRICS = METRIC_NAMES
 SERIES_DT = 0.5
 #: Largest spec file read [bytes] (a spec is a page of TOML).
 MAX_SPEC_BYTES = 1 << 20
-#: Largest record of one case [bytes]: the metrics' columns over every step.
-MAX_CASE_RECORD_BYTES = 2 << 30
 #: Columns the C loop records for a case (the metrics' and two theta_hat).
 CASE_COLUMNS = len(METRIC_COLUMNS) + 3
 
@@ -279,7 +277,7 @@ def sample(spec: CampaignSpec, types: dict[str, str] | None = None) -> list[dict
 def check_grid(where: str, stop: float, h: float, columns: int = CASE_COLUMNS) -> int:
     """The number of steps of a run of ``stop`` s at ``h`` s, checked before anything is
     allocated: h divides stop and does not exceed it, and the record of a case
-    (``columns`` doubles a step) stays under :data:`MAX_CASE_RECORD_BYTES`.
+    (``columns`` doubles a step) stays under :data:`racfmu.cosim.MAX_RECORD_BYTES`.
 
     Raises
     ------
@@ -297,11 +295,13 @@ def check_grid(where: str, stop: float, h: float, columns: int = CASE_COLUMNS) -
     except RacfmuError as exc:
         raise CampaignError(f"{where}stop_time = {number_text(stop)} s, step_size = "
                             f"{number_text(h)} s: {exc}") from None
-    need = (n + 1) * columns * 8
-    if need > MAX_CASE_RECORD_BYTES:
-        raise CampaignError(f"{where}stop_time / step_size = {n} steps: a case would record "
-                            f"{need / 2**30:.1f} GiB (limit {MAX_CASE_RECORD_BYTES / 2**30:g} "
-                            "GiB): shorten stop_time or enlarge step_size")
+    from racfmu.cosim import CosimError, check_record
+
+    try:
+        check_record(n, columns)
+    except CosimError as exc:
+        raise CampaignError(f"{where}stop_time = {number_text(stop)} s, step_size = "
+                            f"{number_text(h)} s: {exc}") from None
     return n
 
 

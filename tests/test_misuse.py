@@ -1,0 +1,509 @@
+"""Issue 19: nothing lost, nothing silently wrong (campaigns, values, the plant under misuse).
+
+Each test is a row of the issue's list, tried through the real CLI (one readable line, exit 2)
+or the real engines. Independent checks: the actuator lag against its closed form
+u (1 - e^(-t / tau)); the campaign's rows against the number of cases it was asked for; the
+lock against a second real process; the driver's memory read from /proc.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+from racfmu.campaign import CampaignError, load_results, read_spec, run_campaign
+from racfmu.cloop import CSession
+from racfmu.cosim import CosimError, Session
+from racfmu.runtime import plant
+
+SPEC = """
+samples = {samples}
+seed = 3
+stop_time = {stop}
+step_size = 0.001
+[dispersions]
+"plant.Lambda" = {{uniform = [0.5, 1.0]}}
+"controller.mode" = {{discrete = [1, 2]}}
+"""
+
+
+def _cli(*args: str, timeout: float = 600, env: dict | None = None
+         ) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "racfmu.cli", *args], capture_output=True,
+                          text=True, timeout=timeout, env=env)
+
+
+def _one_line_exit_2(res: subprocess.CompletedProcess, *words: str) -> None:
+    lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
+    assert res.returncode == 2, (res.returncode, res.stderr[-3000:])
+    assert len(lines) == 1 and ": error: " in lines[0], lines
+    for w in words:
+        assert w in lines[0], lines[0]
+
+
+@pytest.fixture(scope="module")
+def native(built):
+    return built / "native"
+
+
+def _write(tmp: Path, text: str, name: str = "spec.toml") -> Path:
+    p = tmp / name
+    p.write_text(text)
+    return p
+
+
+# ------------------------------------------------------------------ 1. one campaign per folder
+def test_a_second_campaign_in_the_folder_is_refused_and_no_row_is_lost(tmp_path, built):
+    """Campaign A runs; a --resume and a plain campaign into the same folder are refused at
+    once naming A's pid; A ends with exactly one row per case (the race lost 97 of 300)."""
+    spec = _write(tmp_path, SPEC.format(samples=300, stop=20.0))
+    out = tmp_path / "o"
+    a = subprocess.Popen([sys.executable, "-m", "racfmu.cli", "campaign", str(spec), "--out",
+                          str(out), "--build-dir", str(built), "--workers", "1", "--quiet"],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        for _ in range(600):
+            if (out / "cases.jsonl").is_file() and (out / "cases.jsonl").stat().st_size:
+                break
+            time.sleep(0.1)
+        assert a.poll() is None, a.communicate()
+        for extra in (["--resume"], []):
+            res = _cli("campaign", str(spec), "--out", str(out), "--build-dir", str(built),
+                       "--quiet", *extra)
+            _one_line_exit_2(res, "a campaign is running there", f"pid {a.pid}")
+        stdout, stderr = a.communicate(timeout=600)
+    finally:
+        if a.poll() is None:
+            a.kill()
+    assert a.returncode == 0, stderr
+    table = load_results(out)
+    assert sorted(table["case"]) == list(range(300))
+    lines = (out / "cases.jsonl").read_text().splitlines()
+    assert len(lines) == 300
+    # the folder is free again: a resume finds nothing to do and exits 0
+    res = _cli("campaign", str(spec), "--out", str(out), "--build-dir", str(built), "--quiet",
+               "--resume")
+    assert res.returncode == 0 and "0 cases run (300 done before)" in res.stdout, res.stderr
+
+
+# ------------------------------------------------------------------ 2. resume validates
+@pytest.fixture(scope="module")
+def small(tmp_path_factory, native):
+    """A finished 6-case campaign (native engine) to damage copies of."""
+    tmp = tmp_path_factory.mktemp("small")
+    spec = read_spec(_write(tmp, SPEC.format(samples=6, stop=1.0)))
+    run_campaign(spec, tmp / "out", ssp=native / "ClosedLoop.ssp",
+                 loop=native / "racloop.so", workers=1, progress=False)
+    return spec, tmp / "out"
+
+
+def _copy(src: Path, dest: Path, lines: list[bytes]) -> Path:
+    dest.mkdir()
+    for f in ("campaign.json", "spec.toml"):
+        (dest / f).write_bytes((src / f).read_bytes())
+    (dest / "cases.jsonl").write_bytes(b"".join(lines))
+    return dest
+
+
+def _lines(out: Path) -> list[bytes]:
+    return (out / "cases.jsonl").read_bytes().splitlines(keepends=True)
+
+
+def _edit(line: bytes, **changes) -> bytes:
+    row = json.loads(line)
+    row.update(changes)
+    return (json.dumps(row) + "\n").encode()
+
+
+@pytest.mark.parametrize("damage, message", [
+    (lambda ls: ls + [_edit(ls[0], case=999)], "case: expected an integer in [0, 5], got 999"),
+    (lambda ls: ls + [_edit(ls[0], case=-3)], "got -3"),
+    (lambda ls: ls + [_edit(ls[0], case="x")], "got 'x'"),
+    (lambda ls: ls + [b"[1, 2]\n"], "expected a JSON object, got list"),
+    (lambda ls: ls + [b'{"status": "ok"}\n'], "expected the key 'case'"),
+    (lambda ls: ls + [b"\xff\xfe{}\n"], "not UTF-8"),
+    (lambda ls: ls + [b"{not json\n"], "not JSON"),
+    (lambda ls: ls + [_edit(ls[0], theta_series="AAAA")], "theta_series: expected 3 points"),
+    (lambda ls: ls + [_edit(ls[0], u_series="AAAAAAAAAAA=")], "u_series: expected 3 points (base64 "
+                                                          "float32), got 2"),
+    (lambda ls: ls + [_edit(ls[0], status="fine")], "status: expected one of"),
+    (lambda ls: ls + [_edit(ls[0], rms_e=0.5)], "case 0 again, with other results"),
+    (lambda ls: ls + [_edit(ls[1], case=0)], "params: expected case 0's parameters"),
+])
+def test_resume_refuses_damaged_results_naming_the_line(small, tmp_path, native, damage,
+                                                        message):
+    spec, out = small
+    part = _copy(out, tmp_path / "p", damage(_lines(out)[:3]))
+    with pytest.raises(CampaignError) as exc:
+        run_campaign(spec, part, ssp=native / "ClosedLoop.ssp", loop=native / "racloop.so",
+                     workers=1, resume=True, progress=False)
+    assert message in str(exc.value) and "cases.jsonl line 4" in str(exc.value), exc.value
+
+
+def test_resume_keeps_the_first_row_cuts_a_killed_line_and_takes_a_same_duplicate(
+        small, tmp_path, native):
+    """A duplicate that agrees (but for the timings) is taken once; a last line cut by a
+    kill is cut off and its case runs again; the table is that of the whole campaign."""
+    spec, out = small
+    ls = _lines(out)
+    dup = _edit(ls[1], wall_time=99.0, worker="elsewhere:1")
+    part = _copy(out, tmp_path / "p", ls[:3] + [dup, ls[3][:50]])
+    res = run_campaign(spec, part, ssp=native / "ClosedLoop.ssp", loop=native / "racloop.so",
+                       workers=1, resume=True, progress=False)
+    assert (res.done_before, res.ran) == (3, 3)
+    a, b = load_results(part), load_results(out)
+    for k in ("case", "rms_e", "max_u", "plant.Lambda", "controller.mode"):
+        assert list(a[k]) == list(b[k]), k
+    assert a["controller.mode"].dtype.kind == "i"  # the value that ran: 2, not 2.0
+
+
+def test_resume_with_another_engine_or_ssp_is_refused(small, tmp_path, native, built):
+    """The identity covers the master, the SSP's bytes (its FMUs and parameter sets) and the
+    C loop: each change is refused, naming what changed."""
+    spec, out = small
+    ls = _lines(out)
+    part = _copy(out, tmp_path / "p", ls[:3])
+    with pytest.raises(CampaignError, match=r"the master \(--engine\) changed \(C loop there, "
+                       r"Python now\)"):
+        run_campaign(spec, part, ssp=native / "ClosedLoop.ssp", loop=None, resume=True,
+                     progress=False)
+    with pytest.raises(CampaignError, match="the FMUs' GUIDs changed"):
+        run_campaign(spec, part, ssp=built / "ClosedLoop.ssp", loop=native / "racloop.so",
+                     resume=True, progress=False)
+    other = tmp_path / "other.ssp"  # the same FMUs, one parameter set edited
+    with zipfile.ZipFile(native / "ClosedLoop.ssp") as z, zipfile.ZipFile(other, "w") as w:
+        for info in z.infolist():
+            data = z.read(info)
+            if info.filename.endswith("lambda0.8-rho1.plant.ssv"):
+                data = data.replace(b"</ssv:Parameters>", b"</ssv:Parameters>\n<!-- -->")
+            w.writestr(info, data)
+    with pytest.raises(CampaignError, match="the SSP's content"):
+        run_campaign(spec, part, ssp=other, loop=native / "racloop.so", resume=True,
+                     progress=False)
+
+
+# ------------------------------------------------------------------ 3. values are what they say
+@pytest.mark.parametrize("comp, name, value, message", [
+    ("controller", "mode", 2.7, "controller.mode: Integer parameter: expected an integer in "
+                                "[0, 3], got 2.7"),
+    ("controller", "mode", 2**32 + 1, "expected an integer in [0, 3], got 4294967297"),
+    ("plant", "noise_seed", 2**32 + 5, "plant.noise_seed: Integer parameter: expected an "
+                                       "integer in [0, 2147483647], got 4294967301"),
+    ("command", "signal", 3.9, "command.signal: Integer parameter"),
+    ("controller", "projection", 0.5, "controller.projection: Boolean parameter: expected "
+                                      "true or false (1 or 0), got 0.5"),
+    ("controller", "P_auto", 2, "got 2"),
+    ("controller", "u", 1.0, "controller.u: is an output, not a parameter"),
+])
+def test_both_engines_refuse_a_value_its_variable_cannot_take(native, built, comp, name,
+                                                              value, message):
+    """The same one-line refusal from the Python master over the pythonfmu FMUs and from the
+    C loop over the native FMUs (before: 2.7 ran as 2, 2^32 + 5 as 5 in one engine and as
+    -2147483648 in the other)."""
+    got = []
+    for session in (Session(built / "ClosedLoop.ssp"),
+                    CSession(native / "ClosedLoop.ssp", native / "racloop.so")):
+        with session, pytest.raises(CosimError) as exc:
+            session.run(stop_time=0.01, overrides={comp: {name: value}})
+        got.append(str(exc.value))
+    assert got[0] == got[1] and message in got[0], got
+
+
+def test_values_that_are_exact_run(native):
+    """2.0 for an Integer and 1 for a Boolean are the values 2 and true: they run."""
+    with CSession(native / "ClosedLoop.ssp", native / "racloop.so") as s:
+        a = s.run(stop_time=0.05, overrides={"controller": {"mode": 2.0, "P_auto": 1}})
+        b = s.run(stop_time=0.05, overrides={"controller": {"mode": 2, "P_auto": True}})
+    assert np.array_equal(a.data["controller.u"], b.data["controller.u"])
+
+
+@pytest.mark.parametrize("line, words", [
+    ('"controller.mode" = 2.7', ["[fixed] controller.mode", "got 2.7"]),
+    ('"plant.noise_seed" = 4294967301', ["[fixed] plant.noise_seed", "got 4294967301"]),
+    ('"controller.P_auto" = 2', ["[fixed] controller.P_auto", "Boolean"]),
+    ('"plant.d_scale" = nan', ["[fixed] 'plant.d_scale'", "got nan"]),
+    ('"plant.d_scale" = inf', ["[fixed] plant.d_scale", "expected a finite number, got inf"]),
+])
+def test_campaign_refuses_a_fixed_value_at_once(tmp_path, built, line, words):
+    text = SPEC.format(samples=4, stop=1.0).replace('"controller.mode" = {discrete = [1, 2]}',
+                                                    "")
+    spec = _write(tmp_path, text.replace("[dispersions]", f"[fixed]\n{line}\n[dispersions]"))
+    t0 = time.perf_counter()
+    res = _cli("campaign", str(spec), "--out", str(tmp_path / "o"), "--build-dir", str(built),
+               "--quiet")
+    _one_line_exit_2(res, *words)
+    assert not (tmp_path / "o").exists()  # a run that never started leaves no folder
+    assert time.perf_counter() - t0 < 30  # (no cluster was started: typically 2 s)
+
+
+def test_campaign_refuses_a_discrete_value_that_is_not_integral(tmp_path, built):
+    spec = _write(tmp_path, SPEC.format(samples=4, stop=1.0).replace("[1, 2]", "[1.5, 2.5]"))
+    res = _cli("campaign", str(spec), "--out", str(tmp_path / "o"), "--build-dir", str(built),
+               "--quiet")
+    _one_line_exit_2(res, "[dispersions] controller.mode", "got 1.5")
+
+
+def test_simulate_set_refuses_like_the_engines(tmp_path, built):
+    res = _cli("simulate", str(built / "ClosedLoop.ssp"), "--stop-time", "0.01", "--set",
+               "controller.mode=2.7", "--out", str(tmp_path / "x.csv"), "--quiet")
+    _one_line_exit_2(res, "controller.mode: Integer parameter: expected an integer in [0, 3], "
+                     "got 2.7")
+    assert not (tmp_path / "x.csv").exists()
+
+
+# ------------------------------------------------------------------ 4. the actuator lag
+@pytest.mark.parametrize("h", [1e-3, 10e-3, 20e-3])
+@pytest.mark.parametrize("tau", [1e-9, 1e-6, 1e-4, 3.5e-4, 2e-3, 0.05])
+def test_actuator_lag_is_exact_at_any_step(model, tau, h):
+    """The lag delta' = (u - delta) / tau with u held, stepped at h = 1, 10, 20 ms, equals
+    its closed form u (1 - e^(-t / tau)) at every point (RK4 of it diverged for
+    h / tau > 2.78: every tau_act <= 3.5e-4 at 1 ms)."""
+    cfg = plant.plant_from_model(model.plant, tau_act=tau, d_scale=0.0)
+    x = plant.initial_state(cfg, (0.0, 0.0, 0.0))
+    u = 0.01
+    for k in range(1, 51):
+        x = plant.step(cfg, (k - 1) * h, x, u, h)
+        assert x[3] == pytest.approx(u * -math.expm1(-k * h / tau), rel=1e-12, abs=1e-18)
+    assert all(abs(v) < 1.0 for v in x)
+
+
+@pytest.mark.parametrize("engine", ["native", "python"])
+def test_a_fast_actuator_is_not_a_diverged_loop(native, built, engine):
+    """tau_act = 1e-6 s at 1 ms: the closed loop runs to the end (before: diverged at
+    0.002-0.174 s) and is within 1e-5 rad of the loop without actuator."""
+    session = CSession(native / "ClosedLoop.ssp", native / "racloop.so") \
+        if engine == "native" else Session(built / "ClosedLoop.ssp")
+    with session:
+        fast = session.run(stop_time=2.0, overrides={"plant": {"tau_act": 1e-6}})
+        none = session.run(stop_time=2.0)
+    assert fast.diverged_at is None
+    assert np.max(np.abs(fast.data["plant.theta"] - none.data["plant.theta"])) < 1e-5
+
+
+# ------------------------------------------------------------------ 5. bounded by design
+def _rss_mb(pid: int) -> float:
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024
+    return math.nan
+
+
+def test_a_million_samples_start_at_once_in_bounded_memory(tmp_path, built):
+    """samples = 10^6: the first rows within a minute and the driver under 500 MB (before:
+    no case after 3 min, 756 MB); Ctrl-C then stops it and the table has what finished."""
+    spec = _write(tmp_path, SPEC.format(samples=10**6, stop=0.1))
+    out = tmp_path / "o"
+    p = subprocess.Popen([sys.executable, "-m", "racfmu.cli", "campaign", str(spec), "--out",
+                          str(out), "--build-dir", str(built), "--workers", "2", "--quiet"],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        t0, rss = time.perf_counter(), []
+        while time.perf_counter() - t0 < 60:
+            rss.append(_rss_mb(p.pid))
+            f = out / "cases.jsonl"
+            if f.is_file() and len(f.read_bytes().splitlines()) >= 20:
+                break
+            time.sleep(0.5)
+        first = time.perf_counter() - t0
+        for _ in range(10):  # a few seconds more of running: the memory stays flat
+            rss.append(_rss_mb(p.pid))
+            time.sleep(0.5)
+        assert first < 60, "no results within a minute"
+        assert max(rss) < 500, max(rss)
+    finally:
+        p.send_signal(signal.SIGINT)
+        try:
+            _, err = p.communicate(timeout=120)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            err = ""
+    assert p.returncode == 130, err
+    assert "interrupted" in err and "--resume" in err and "Traceback" not in err, err
+    assert len(load_results(out)["case"]) >= 20
+
+
+@pytest.mark.parametrize("args, words", [
+    (["--workers", "100000"], ["--workers: expected 1 to", "got 100000"]),
+    (["--scheduler", "not an address"], ["--scheduler: expected an address tcp://HOST:PORT"]),
+    (["--scheduler", "tcp://127.0.0.1:9"], ["no dask scheduler there"]),
+])
+def test_workers_and_scheduler_misuse(tmp_path, built, args, words):
+    spec = _write(tmp_path, SPEC.format(samples=4, stop=1.0))
+    t0 = time.perf_counter()
+    res = _cli("campaign", str(spec), "--out", str(tmp_path / "o"), "--build-dir", str(built),
+               "--quiet", *args)
+    _one_line_exit_2(res, *words)
+    assert time.perf_counter() - t0 < 20
+
+
+@pytest.mark.parametrize("reply", [b"HTTP/1.1 400 Bad Request\r\nContent-Length: 0\r\n\r\n"
+                                   + b"x" * 64, None])
+def test_a_port_that_is_not_dask_is_refused_within_the_timeout(tmp_path, built, reply):
+    """A server that answers something else (HTTP) or nothing: one line within 10 s plus the
+    start-up (before: past 60 s, or 'Unable to allocate 3.07 EiB')."""
+    srv = socket.socket()
+    srv.bind(("127.0.0.1", 0))
+    srv.listen(8)
+    srv.settimeout(1.0)
+    stop = threading.Event()
+    held = []
+
+    def serve() -> None:
+        while not stop.is_set():
+            try:
+                conn, _ = srv.accept()
+            except OSError:
+                continue
+            held.append(conn)
+            if reply is not None:
+                try:
+                    conn.sendall(reply)
+                except OSError:
+                    pass
+
+    th = threading.Thread(target=serve, daemon=True)
+    th.start()
+    try:
+        spec = _write(tmp_path, SPEC.format(samples=4, stop=1.0))
+        t0 = time.perf_counter()
+        res = _cli("campaign", str(spec), "--out", str(tmp_path / "o"), "--build-dir",
+                   str(built), "--quiet", "--scheduler",
+                   f"tcp://127.0.0.1:{srv.getsockname()[1]}", timeout=120)
+        took = time.perf_counter() - t0
+    finally:
+        stop.set()
+        th.join(5)
+        for c in held:
+            c.close()
+        srv.close()
+    _one_line_exit_2(res, "no dask scheduler there")
+    assert took < 25, took
+    assert not (tmp_path / "o").exists()
+
+
+def test_every_worker_removes_its_temporary_folders(tmp_path, built):
+    """A campaign's workers (and its driver) leave nothing in the temporary folder."""
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    spec = _write(tmp_path, SPEC.format(samples=4, stop=1.0))
+    for engine in ("native", "python"):
+        res = _cli("campaign", str(spec), "--out", str(tmp_path / engine), "--build-dir",
+                   str(built), "--quiet", "--workers", "2", "--engine", engine,
+                   env=dict(os.environ, TMPDIR=str(tmp)))
+        assert res.returncode == 0, res.stderr
+        left = [p.name for p in tmp.iterdir() if p.name.startswith("racfmu")]
+        assert left == [], left
+
+
+# ------------------------------------------------------------------ 6. one line, exit 2
+def _bomb_ssp(src: Path, dest: Path) -> Path:
+    """The SSP with one parameter set that inflates to 70 MB (a few hundred KB packed)."""
+    with zipfile.ZipFile(src) as z, zipfile.ZipFile(dest, "w", zipfile.ZIP_DEFLATED) as w:
+        for info in z.infolist():
+            data = z.read(info)
+            if info.filename.endswith("lambda0.8-rho1.plant.ssv"):
+                data = data + b" " * (70 << 20)
+            w.writestr(info.filename, data)
+    return dest
+
+
+def _absolute_member_ssp(src: Path, dest: Path) -> Path:
+    """The SSP whose plant FMU has a member with an absolute name."""
+    with zipfile.ZipFile(src) as z, zipfile.ZipFile(dest, "w") as w:
+        for info in z.infolist():
+            data = z.read(info)
+            if info.filename.endswith("AircraftShortPeriod.fmu"):
+                buf = io.BytesIO()
+                with zipfile.ZipFile(io.BytesIO(data)) as f, zipfile.ZipFile(buf, "w") as g:
+                    for i in f.infolist():
+                        g.writestr(i, f.read(i))
+                    g.writestr(zipfile.ZipInfo("/tmp/racfmu_absolute.txt"), b"x")
+                data = buf.getvalue()
+            w.writestr(info, data)
+    return dest
+
+
+def test_simulate_refuses_oversized_and_escaping_members(tmp_path, built):
+    import resource
+
+    before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+    bomb = _bomb_ssp(built / "ClosedLoop.ssp", tmp_path / "bomb.ssp")
+    res = _cli("simulate", str(bomb), "--scenario", "lambda0.8-rho1", "--stop-time", "0.01",
+               "--out", str(tmp_path / "x.csv"), "--quiet")
+    _one_line_exit_2(res, "lambda0.8-rho1.plant.ssv", "expected at most 67108864")
+    peak = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+    assert max(peak, before) < 1_000_000  # KB: the 70 MB never reached the memory whole
+    evil = _absolute_member_ssp(built / "ClosedLoop.ssp", tmp_path / "evil.ssp")
+    res = _cli("simulate", str(evil), "--stop-time", "0.01", "--out", str(tmp_path / "x.csv"),
+               "--quiet")
+    _one_line_exit_2(res, "expected a relative path inside the FMU", "/tmp/racfmu_absolute")
+    assert not Path("/tmp/racfmu_absolute.txt").exists()
+    res = _cli("simulate", str(built / "ClosedLoop.ssp"), "--stop-time", "1e5", "--out",
+               str(tmp_path / "x.csv"), "--quiet")
+    _one_line_exit_2(res, "stop time / step size = 100000000 steps", "GiB")
+
+
+def test_campaign_refuses_an_escaping_fmu_at_once(tmp_path, built):
+    """An FMU in the SSP with an absolute member name: refused before the cluster starts
+    (not a campaign of failed cases)."""
+    evil = _absolute_member_ssp(built / "native" / "ClosedLoop.ssp", tmp_path / "evil.ssp")
+    (tmp_path / "b" / "native").mkdir(parents=True)
+    (tmp_path / "b" / "native" / "ClosedLoop.ssp").write_bytes(evil.read_bytes())
+    (tmp_path / "b" / "native" / "racloop.so").write_bytes(
+        (built / "native" / "racloop.so").read_bytes())
+    spec = _write(tmp_path, SPEC.format(samples=4, stop=1.0))
+    res = _cli("campaign", str(spec), "--out", str(tmp_path / "o"), "--build-dir",
+               str(tmp_path / "b"), "--quiet")
+    _one_line_exit_2(res, "expected a relative path inside the FMU")
+
+
+@pytest.mark.parametrize("under", ["", "sub"])
+def test_out_that_is_a_file(tmp_path, built, under):
+    spec = _write(tmp_path, SPEC.format(samples=4, stop=1.0))
+    (tmp_path / "f").write_text("x")
+    res = _cli("campaign", str(spec), "--out", str(tmp_path / "f" / under), "--build-dir",
+               str(built), "--quiet")
+    _one_line_exit_2(res, f"{tmp_path / 'f'} is a file: expected a folder")
+
+
+@pytest.mark.parametrize("text, words", [
+    (None, ["not a text file"]),
+    (SPEC.format(samples=4, stop=1.0).replace("step_size = 0.001", "step_size = 0.0007"),
+     ["expected a divisor of the stop time"]),
+    (SPEC.format(samples=4, stop=1.0).replace("step_size = 0.001", "step_size = 2.0"),
+     ["step_size: expected at most stop_time = 1.0 s, got 2.0 s"]),
+    (SPEC.format(samples=4, stop=1e11), ["stop_time = 100000000000.0 s"]),
+    (SPEC.format(samples=4, stop=1e5), ["stop_time = 100000.0 s", "would need", "GiB"]),
+    ('scenario = "lambda9"\n' + SPEC.format(samples=4, stop=1.0),
+     ["scenario: expected one of", "got 'lambda9'"]),
+])
+def test_spec_misuse_is_refused_at_once(tmp_path, built, text, words):
+    p = tmp_path / "spec.toml"
+    if text is None:
+        p.write_bytes(bytes(range(256)) * 4)
+    else:
+        p.write_text(text)
+    res = _cli("campaign", str(p), "--out", str(tmp_path / "o"), "--build-dir", str(built),
+               "--quiet")
+    _one_line_exit_2(res, *words)
+    assert not (tmp_path / "o").exists()
+
+
+def test_a_damaged_results_file_on_resume_is_one_line(small, tmp_path, built):
+    spec, out = small
+    part = _copy(out, tmp_path / "p", _lines(out)[:2] + [b"\xff\n"])
+    res = _cli("campaign", str(out / "spec.toml"), "--out", str(part), "--build-dir",
+               str(built), "--quiet", "--resume")
+    _one_line_exit_2(res, "cases.jsonl line 3: not UTF-8")
