@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from racfmu.fmi.battery import CHECKS, run_battery
+from racfmu.fmi.battery import CHECKS, findings_of, run_battery
 from racfmu.fmi.build import FMU_NAMES
 from racfmu.runtime import core
 from test_fmus import CTRL_OUT, Instance, drive_controller
@@ -54,33 +54,44 @@ def sloppy(tmp_path_factory) -> Path:
 @pytest.mark.parametrize("name", FMU_NAMES)
 def test_battery_finds_no_problem_in_our_fmus(built, name, monkeypatch):
     monkeypatch.setenv("RACFMU_LEAK_LIMIT", str(OUR_LEAK_LIMIT))
-    assert run_battery(built / f"{name}.fmu") == []
+    assert [f.line() for f in findings_of(run_battery(built / f"{name}.fmu"))] == []
 
 
 def test_battery_reports_every_broken_rule_of_a_sloppy_fmu(sloppy):
-    """Each check but re-use, reset and state round trip (which sloppy keeps) finds it."""
+    """sloppy returns OK to everything: each check but re-use, reset and state round trip
+    (which sloppy keeps) finds it, at the level the standard gives it."""
     res = subprocess.run([sys.executable, "-m", "racfmu.cli", "check", "--battery",
                           str(sloppy)], capture_output=True, text=True, timeout=600)
     assert res.returncode == 1, res.stderr
     out = res.stdout
-    for text in ("fmi2DoStep before initialization returned fmi2OK",
-                 "fmi2DoStep after fmi2Terminate returned fmi2OK",
-                 "(a skipped point) returned fmi2OK", "repeating t = 0 returned fmi2OK",
-                 "step size nan returned fmi2OK", "u = nan accepted with fmi2OK",
-                 "fmi2SetReal on unknown reference", "fmi2SetReal on Integer k",
-                 "fmi2SetReal on output x after initialization",
-                 "fmi2DeSerializeFMUstate of random bytes returned fmi2OK"):
-        assert text in out, (text, out)
-    assert "racfmu check --battery: 18 problem(s)" in out or "19 problem(s)" in out, out
+    for level, text in (
+            ("error", "fmi2DoStep in state Instantiated (before initialization) returned OK"),
+            ("error", "fmi2DoStep in state Terminated returned OK"),
+            ("error", "fmi2EnterInitializationMode in state Terminated returned OK"),
+            ("error", "(a skipped point) returned OK"), ("error", "repeating t = 0"),
+            ("error", "with step size 0 returned OK"),
+            ("warning", "step size nan returned OK"),
+            ("warning", "input u = nan accepted with OK"),
+            ("error", "fmi2SetReal on the unknown value reference"),
+            ("error", "fmi2GetReal on the unknown value reference"),
+            ("error", "fmi2SetReal on Integer k returned OK"),
+            ("warning", "fmi2SetReal on the output x returned OK"),
+            ("warning", "fmi2DeSerializeFMUstate of random bytes")):
+        line = next((ln for ln in out.splitlines() if text in ln), None)
+        assert line is not None and f": {level}: " in line, (text, out)
+    assert ": battery: " not in out, out
+    assert "racfmu check --battery: 11 error(s), 7 warning(s), 0 check(s) not evaluated" \
+        in out, out
 
 
 def test_battery_leak_check_measures_growth(built, sloppy, monkeypatch):
     """The leak check passes a C FMU that frees what it allocates and, at limit 0, reports
     the growth it measured for ours (it measures; it does not assume)."""
-    assert run_battery(sloppy, ["leak"]) == []
+    assert findings_of(run_battery(sloppy, ["leak"])) == []
     monkeypatch.setenv("RACFMU_LEAK_LIMIT", "0")
-    problems = run_battery(built / "PitchCommand.fmu", ["leak"])
-    assert len(problems) == 1 and "bytes per instantiate/free cycle over 500" in problems[0]
+    found = findings_of(run_battery(built / "PitchCommand.fmu", ["leak"]))
+    assert len(found) == 1 and found[0].level == "error"
+    assert "bytes per instantiate/free cycle over 500" in found[0].message
 
 
 def test_battery_cli_errors_are_one_line(tmp_path):

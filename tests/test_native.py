@@ -625,13 +625,18 @@ def test_divergence_is_a_result(native, tmp_path, version):
     x.free()
 
 
+@pytest.mark.parametrize("version", [2, 3])
 @pytest.mark.parametrize("name", FMU_NAMES)
-def test_battery_finds_no_problem_in_the_native_fmus(native, name):
+def test_battery_finds_no_problem_in_the_native_fmus(native, name, version):
     """racfmu check --battery (re-use, reset, states, call sequence, time, non-finite
-    values, wrong references, foreign states, 500 instantiate/free cycles within 1 KB)."""
-    from racfmu.fmi.battery import run_battery
+    values, wrong references, foreign states, 500 instantiate/free cycles within 1 KB of
+    heap), FMI 2.0 and 3.0: no finding at any level."""
+    from racfmu.fmi.battery import findings_of, run_battery
 
-    assert run_battery(native / "fmi2" / f"{name}.fmu") == []
+    results = run_battery(native / f"fmi{version}" / f"{name}.fmu")
+    assert [f.line() for f in findings_of(results)] == []
+    leak = next(r for r in results if r.check == "leak").measured
+    assert leak["heap_bytes_per_cycle"] < 16 and leak["rss_bytes_per_cycle"] < 1024, leak
 
 
 # ------------------------------------------------------------------ the C loop

@@ -301,7 +301,7 @@ def cmd_check(args: argparse.Namespace) -> int:
     if args.battery:
         if args.leak_limit is not None:  # read by the battery's child processes
             os.environ["RACFMU_LEAK_LIMIT"] = repr(args.leak_limit)
-        return _battery(args.battery, args.checks)
+        return _battery(args)
     build = Path(args.build_dir)
     problems = check_build(build)
     folders: list[Path] = []
@@ -317,26 +317,44 @@ def cmd_check(args: argparse.Namespace) -> int:
     return 1 if problems else 0
 
 
-def _battery(fmus: list[str], checks: str | None) -> int:
-    """``racfmu check --battery FMU ...``: the reliability battery on any FMI 2.0 CS FMU."""
+def _battery(args: argparse.Namespace) -> int:
+    """``racfmu check --battery FMU ...``: the reliability battery on any FMI 2.0 or 3.0
+    co-simulation FMU; exit 1 for an error (or a warning with --strict) or a check the
+    battery could not carry out."""
 
-    from racfmu.fmi.battery import CHECKS, run_battery
+    from racfmu.fmi.battery import CHECKS, findings_of, run_battery, write_json, write_junit
 
-    names = checks.split(",") if checks else list(CHECKS)
+    names = args.checks.split(",") if args.checks else list(CHECKS)
     unknown = [n for n in names if n not in CHECKS]
     if unknown:
         raise RacfmuError(f"--checks: unknown check {unknown[0]}: expected some of "
                           f"{', '.join(CHECKS)}")
-    problems: list[str] = []
-    for f in fmus:
+    for f in args.battery:
         if not Path(f).is_file():
             raise RacfmuError(f"{f}: FMU file not found")
-        problems += run_battery(Path(f), names)
-    for p in problems:
-        sys.stdout.write(p + "\n")
-    sys.stdout.write(f"racfmu check --battery: {len(problems)} problem(s) in {len(fmus)} "
-                     f"FMU(s), {len(names)} checks each\n")
-    return 1 if problems else 0
+    for opt, dest in (("--junit", args.junit), ("--json", args.json)):
+        if dest is not None and not Path(dest).parent.is_dir():
+            raise RacfmuError(f"{opt}: folder {Path(dest).parent} does not exist")
+    results = []
+    for f in args.battery:
+        results += run_battery(Path(f), names)
+    found = findings_of(results)
+    for x in found:
+        sys.stdout.write(x.line() + "\n")
+    if args.verbose:
+        for r in results:
+            if r.output.strip():
+                sys.stdout.write(f"--- {r.fmu}: {r.check}: the FMU's output\n{r.output}\n")
+    if args.junit:
+        write_junit(results, Path(args.junit))
+    if args.json:
+        write_json(results, Path(args.json))
+    n = {lv: sum(x.level == lv for x in found) for lv in ("error", "warning", "battery")}
+    sys.stdout.write(f"racfmu check --battery: {n['error']} error(s), {n['warning']} "
+                     f"warning(s), {n['battery']} check(s) not evaluated in "
+                     f"{len(args.battery)} FMU(s), {len(names)} checks each\n")
+    bad = n["error"] + n["battery"] + (n["warning"] if args.strict else 0)
+    return 1 if bad else 0
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -413,14 +431,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-cross-check", action="store_true",
                    help="skip writing build/cross-check/")
     p.add_argument("--battery", nargs="+", metavar="FMU", default=None,
-                   help="instead: the reliability battery on these FMI 2.0 co-simulation FMUs "
-                   "(any FMU: re-use, reset, state, call sequence, communication points, "
-                   "non-finite inputs, value references, foreign states, leaks)")
+                   help="instead: the reliability battery on these FMI 2.0 or 3.0 "
+                   "co-simulation FMUs (any FMU: re-use, reset, state, call sequence, "
+                   "communication points, non-finite inputs, value references, foreign "
+                   "states, heap per instantiate/free cycle)")
     p.add_argument("--checks", default=None,
-                   help="with --battery: comma-separated subset of the checks")
+                   help="with --battery: comma-separated subset of the checks: reuse, reset, "
+                   "state, sequence, time, nonfinite, references, foreign-state, leak")
     p.add_argument("--leak-limit", type=_positive, default=None, metavar="BYTES",
-                   help="with --battery: allowed memory growth per instantiate/free cycle "
+                   help="with --battery: allowed heap growth per instantiate/free cycle "
                    "(default 1024)")
+    p.add_argument("--strict", action="store_true",
+                   help="with --battery: warnings (advice beyond the standard) fail too")
+    p.add_argument("--junit", default=None, metavar="FILE",
+                   help="with --battery: write the findings as JUnit XML (CI test reports)")
+    p.add_argument("--json", default=None, metavar="FILE",
+                   help="with --battery: write the findings and measurements as JSON")
     p.set_defaults(func=cmd_check)
     return parser
 

@@ -1,30 +1,42 @@
-"""Reliability battery for any FMI 2.0 co-simulation FMU (``racfmu check --battery FMU``).
+"""Reliability battery for any FMI 2.0 or 3.0 co-simulation FMU (``racfmu check --battery``).
 
-The checks need no knowledge of the FMU's variables beyond its modelDescription.xml:
-re-use from fresh extraction folders (earlier ones deleted), reset, FMU state round
-trips, the FMI 2.0 call sequence, communication points, non-finite inputs, wrong value
-references and types, foreign or garbage FMU states, and memory growth over
-instantiate/free cycles. Each check runs in a child process of its own, so an FMU that
-crashes its host is reported ("crashed the host: signal 11") instead of taking the
-battery down. A check returns a list of problems; an empty list is a pass.
+The checks need nothing beyond the FMU's modelDescription.xml: re-use from fresh extraction
+folders (earlier ones deleted), reset, FMU state round trips, the call sequence,
+communication points, non-finite inputs, wrong value references and types, foreign or
+garbage FMU states, and the heap allocated per instantiate/free cycle.
 
-What each check demands is what FMI 2.0 (section 2.1.3, the state machine of
-co-simulation, and the status semantics) demands: a call that cannot be carried out
-returns fmi2Error or fmi2Discard, never fmi2OK; a re-used or reset FMU gives the same
-results as a new one.
+**Strict state machine.** Every probe that provokes an error does it on an instance of its
+own, which is then only freed: after an error status the standard allows only the getters,
+reset and free (FMI 2.0 section 2.1.3; FMI 3.0, *Status Returned by Functions*), and the
+battery makes no other call the state machine forbids except the one illegal call it probes.
+
+**Levels.** A finding is an ``error`` when the standard forbids what happened (it names the
+rule and its section) and a ``warning`` when it is advice beyond the standard (a NaN input
+accepted, garbage bytes accepted as a state, an FMU without co-simulation, not checked). A
+check that fails in the battery itself (an exception, a time limit) keeps the findings
+collected before it and adds a ``battery`` finding: never a verdict about the FMU.
+
+**Harness.** Each check runs in a child process of its own (an FMU that crashes its host is
+reported, "crashed the host: signal 11"); the child sends its findings in a file of its own,
+so an FMU that prints on stdout cannot garble them (its output is kept and shown with
+``--verbose``); each check has a time limit, and one that hits it says which FMI call it was
+in; an instantiation that fails quotes the FMU's own last log message.
 """
 
 from __future__ import annotations
 
+import ctypes
+import gc
 import json
 import logging
+import math
 import os
 import shutil
 import subprocess
 import sys
 import tempfile
 from collections.abc import Callable
-from ctypes import byref, c_char, c_size_t, c_void_p
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -32,322 +44,534 @@ logger = logging.getLogger(__name__)
 
 #: Steps of the short runs the checks compare.
 STEPS = 20
-#: Instantiate/free cycles of the leak check and the allowed growth per cycle.
+#: Instantiate/free cycles of the leak check and the heap growth allowed per cycle [bytes].
 LEAK_CYCLES = 500
 LEAK_LIMIT_BYTES = 1024
+#: Seconds a check may take.
+CHECK_TIMEOUT = 300.0
+#: Seconds a doStep with a NaN step size may take before it counts as a hang.
+NAN_STEP_TIMEOUT = 5.0
+LEVELS = ("error", "warning", "battery")
+
+#: The rules the findings cite: FMI 2.0 by section number, FMI 3.0 by section title.
+RULES = {
+    2: {"status": "FMI 2.0 section 2.1.3, status returned by functions",
+        "instance": "FMI 2.0 section 2.1.5, fmi2Instantiate / fmi2FreeInstance",
+        "reset": "FMI 2.0 section 2.1.6, fmi2Reset",
+        "values": "FMI 2.0 section 2.1.7, getting and setting variable values",
+        "state": "FMI 2.0 section 2.1.8, getting and setting the complete FMU state",
+        "step": "FMI 2.0 section 4.2.2, fmi2DoStep",
+        "sequence": "FMI 2.0 section 4.2.4, the co-simulation state machine"},
+    3: {"status": "FMI 3.0, Status Returned by Functions",
+        "instance": "FMI 3.0, fmi3InstantiateCoSimulation / fmi3FreeInstance",
+        "reset": "FMI 3.0, fmi3Reset",
+        "values": "FMI 3.0, Getting and Setting Variable Values",
+        "state": "FMI 3.0, Getting and Setting the Complete FMU State",
+        "step": "FMI 3.0, fmi3DoStep",
+        "sequence": "FMI 3.0, State Machine for Co-Simulation"},
+}
 
 
-class _Run:
-    """One extraction of the FMU and one FMU2Slave on it, with a status-returning API."""
+@dataclass(frozen=True)
+class Finding:
+    """One result of the battery about one FMU."""
 
-    def __init__(self, fmu: Path, work: Path, name: str = "battery") -> None:
-        from fmpy import extract, read_model_description
-        from fmpy.fmi2 import FMU2Slave
+    fmu: str
+    check: str
+    level: str  # error | warning | battery
+    message: str
+    rule: str = ""
 
-        self.md = read_model_description(str(fmu))
-        self.dir = Path(extract(str(fmu), unzipdir=str(work / name)))
-        cs = self.md.coSimulation
+    def line(self) -> str:
+        """The finding as the CLI prints it."""
+        rule = f" [{self.rule}]" if self.rule else ""
+        return f"{self.fmu}: {self.check}: {self.level}: {self.message}{rule}"
+
+
+@dataclass
+class CheckResult:
+    """What one check of one FMU gave: findings, measurements, the FMU's own output."""
+
+    fmu: str
+    check: str
+    findings: list[Finding] = field(default_factory=list)
+    measured: dict[str, Any] = field(default_factory=dict)
+    output: str = ""
+    seconds: float = 0.0
+
+
+class BatteryError(RuntimeError):
+    """The battery could not carry out a step (reported at the ``battery`` level)."""
+
+
+# ---------------------------------------------------------------- one instance
+class _Fmu:
+    """One instance of an FMI 2.0 or 3.0 co-simulation FMU through its binary's own
+    functions: every status returned (never raised), every log message kept, the current
+    call written where the parent can read it when a time limit strikes."""
+
+    def __init__(self, ctx: _Context, name: str, unzip: Path | None = None) -> None:
+        from fmpy import fmi2, fmi3
+
+        self.ctx, self.md, self.v = ctx, ctx.md, ctx.version
+        self.dir = unzip or ctx.unzip
         self.messages: list[str] = []
+        cs = self.md.coSimulation
+        kw = dict(guid=self.md.guid, unzipDirectory=str(self.dir),
+                  modelIdentifier=cs.modelIdentifier, instanceName=name)
+        self.slave = fmi2.FMU2Slave(**kw) if self.v == 2 else fmi3.FMU3Slave(**kw)
+        self.dll = self.slave.dll
+        self.c: Any = None
+        self._cb: Any = None
 
-        def log(_env: Any, _inst: Any, status: int, _cat: Any, msg: bytes) -> None:
-            self.messages.append(msg.decode(errors="replace") if msg else "")
+    # -- bookkeeping
+    def f(self, name: str) -> Any:
+        self.ctx.at(f"fmi{self.v}{name}")
+        return getattr(self.dll, f"fmi{self.v}{name}")
 
-        self.slave = FMU2Slave(guid=self.md.guid, unzipDirectory=str(self.dir),
-                               modelIdentifier=cs.modelIdentifier, instanceName=name)
-        self._log = log
-        self._callbacks: Any = None
+    def last_message(self) -> str:
+        return " ".join(self.messages[-1].split())[:300] if self.messages else "(none)"
+
+    # -- life cycle
+    def instantiate(self) -> None:
+        """Instantiate, or raise BatteryError quoting the FMU's last log message."""
+        self.ctx.at(f"fmi{self.v}Instantiate")
+        try:
+            if self.v == 2:
+                from racfmu.cosim import logging_callbacks
+
+                def log2(_e: Any, _i: Any, status: int, _c: Any, msg: bytes) -> None:
+                    self.messages.append(msg.decode(errors="replace") if msg else "")
+
+                if self._cb is None:
+                    self._cb = logging_callbacks(log2)
+                self.slave.instantiate(callbacks=self._cb, loggingOn=self.ctx.logging)
+            else:
+                def log3(_e: Any, status: int, _c: Any, msg: bytes) -> None:
+                    self.messages.append(msg.decode(errors="replace") if msg else "")
+
+                self.slave.instantiate(loggingOn=self.ctx.logging, logMessage=log3)
+        except Exception:  # noqa: BLE001 - fmpy raises a plain Exception on NULL
+            raise BatteryError(f"fmi{self.v}Instantiate returned NULL; the FMU's last "
+                               f"message: {self.last_message()}") from None
+        self.c = self.slave.component
+
+    def enter_init(self) -> int:
+        t0 = self.ctx.t0
+        if self.v == 2:
+            st = self.f("SetupExperiment")(self.c, 0, 0.0, t0, 0, 0.0)
+            return st if st > 1 else max(st, self.f("EnterInitializationMode")(self.c))
+        return self.f("EnterInitializationMode")(self.c, False, 0.0, t0, False, 0.0)
+
+    def exit_init(self) -> int:
+        return self.f("ExitInitializationMode")(self.c)
+
+    def init(self) -> None:
+        """Initialize with the defaults, or raise BatteryError (a step every check needs)."""
+        st = self.enter_init()
+        if st <= 1:
+            st = self.exit_init()
+        if st > 1:
+            raise BatteryError(f"initialization with the FMU's defaults returned status {st}: "
+                               f"{self.last_message()}")
+
+    def step(self, t: float, h: float) -> int:
+        if self.v == 2:
+            return self.f("DoStep")(self.c, t, h, 1)
+        a, b, e, last = ctypes.c_bool(), ctypes.c_bool(), ctypes.c_bool(), ctypes.c_double()
+        return self.f("DoStep")(self.c, t, h, True, ctypes.byref(a), ctypes.byref(b),
+                                ctypes.byref(e), ctypes.byref(last))
+
+    def terminate(self) -> int:
+        return self.f("Terminate")(self.c)
+
+    def reset(self) -> int:
+        return self.f("Reset")(self.c)
+
+    def free(self) -> None:
+        if self.c is not None:
+            self.f("FreeInstance")(self.c)
+            self.c = None
+
+    # -- values
+    def _real(self) -> str:
+        return "Real" if self.v == 2 else "Float64"
+
+    def get_real(self, vrs: list[int]) -> tuple[int, list[float]]:
+        n = len(vrs)
+        buf = (ctypes.c_double * max(n, 1))()
+        args = (self.c, (ctypes.c_uint32 * max(n, 1))(*vrs), n, buf) + \
+            (() if self.v == 2 else (n,))
+        return self.f(f"Get{self._real()}")(*args), list(buf)[:n]
+
+    def set_real(self, vrs: list[int], values: list[float]) -> int:
+        n = len(vrs)
+        args = (self.c, (ctypes.c_uint32 * n)(*vrs), n, (ctypes.c_double * n)(*values)) + \
+            (() if self.v == 2 else (n,))
+        return self.f(f"Set{self._real()}")(*args)
+
+    def get_int(self, vr: int) -> int:
+        fn = "GetInteger" if self.v == 2 else "GetInt32"
+        args = (self.c, (ctypes.c_uint32 * 1)(vr), 1, (ctypes.c_int32 * 1)()) + \
+            (() if self.v == 2 else (1,))
+        return self.f(fn)(*args)
+
+    # -- FMU states
+    def _S(self) -> str:
+        return "FMUstate" if self.v == 2 else "FMUState"
+
+    def get_state(self) -> tuple[int, ctypes.c_void_p]:
+        st = ctypes.c_void_p()
+        return self.f(f"Get{self._S()}")(self.c, ctypes.byref(st)), st
+
+    def set_state(self, st: ctypes.c_void_p) -> int:
+        return self.f(f"Set{self._S()}")(self.c, st)
+
+    def free_state(self, st: ctypes.c_void_p) -> int:
+        return self.f(f"Free{self._S()}")(self.c, ctypes.byref(st))
+
+    def serialize(self, st: ctypes.c_void_p) -> tuple[int, bytes]:
+        n = ctypes.c_size_t()
+        s = self.f(f"Serialized{self._S()}Size")(self.c, st, ctypes.byref(n))
+        if s > 1:
+            return s, b""
+        byte = ctypes.c_char if self.v == 2 else ctypes.c_ubyte
+        buf = (byte * max(n.value, 1))()
+        return self.f(f"Serialize{self._S()}")(self.c, st, buf, n), bytes(buf)[: n.value]
+
+    def deserialize(self, data: bytes) -> tuple[int, ctypes.c_void_p]:
+        byte = ctypes.c_char if self.v == 2 else ctypes.c_ubyte
+        buf = (byte * max(len(data), 1)).from_buffer_copy(data or b"\0")
+        out = ctypes.c_void_p()
+        fn = "DeSerializeFMUstate" if self.v == 2 else "DeserializeFMUState"
+        return self.f(fn)(self.c, buf, ctypes.c_size_t(len(data)), ctypes.byref(out)), out
+
+    # -- runs
+    def run(self, steps: int, k0: int = 0) -> list[list[float]]:
+        """doStep ``steps`` times from step k0; the Real outputs after each (an error status
+        is the battery's failure: the check's preconditions do not hold)."""
+        vrs = [v.valueReference for v in self.ctx.outputs]
+        rows = []
+        for k in range(k0, k0 + steps):
+            st = self.step(self.ctx.t0 + k * self.ctx.h, self.ctx.h)
+            if st > 1:
+                raise BatteryError(f"doStep at t = {self.ctx.t0 + k * self.ctx.h:g} returned "
+                                   f"status {st}: {self.last_message()}")
+            st, vals = self.get_real(vrs) if vrs else (0, [])
+            if st > 1:
+                t_end = self.ctx.t0 + (k + 1) * self.ctx.h
+                raise BatteryError(f"getting the outputs at t = {t_end:g} returned status "
+                                   f"{st}: {self.last_message()}")
+            rows.append(vals)
+        return rows
+
+
+class _Context:
+    """What the checks of one FMU share: its description, one extraction, the findings."""
+
+    def __init__(self, fmu: Path, work: Path, check: str, where: Path | None) -> None:
+        from fmpy import extract, read_model_description
+
+        self.fmu, self.work, self.check = fmu, work, check
+        self.md = read_model_description(str(fmu))
+        self.version = 2 if self.md.fmiVersion.startswith("2") else 3
+        self.rules = RULES[self.version]
+        self.unzip = Path(extract(str(fmu), unzipdir=str(work / "fmu")))
         de = self.md.defaultExperiment
         self.h = float(de.stepSize) if de is not None and de.stepSize else 1e-3
         self.t0 = float(de.startTime) if de is not None and de.startTime else 0.0
+        #: the scalar Real (Float64) variables (FMI 3.0 arrays are left out: their values
+        #: need the dimensions' sizes)
+        self.scalars = [v for v in self.md.modelVariables if v.type in ("Real", "Float64")
+                        and not getattr(v, "dimensions", None)]
+        self.outputs = [v for v in self.scalars if v.causality == "output"]
+        self.inputs = [v for v in self.scalars if v.causality == "input"]
+        self.result = CheckResult(fmu.name, check)
+        #: an instance was left in a call that never returned: the child exits at once
+        self.abandoned = False
+        #: loggingOn of the instances (off for the leak check: an FMU may keep its log)
+        self.logging = check != "leak"
+        self._where = os.open(where, os.O_WRONLY | os.O_CREAT) if where else None
 
-    def instantiate(self) -> None:
-        from racfmu.cosim import logging_callbacks
+    def at(self, call: str) -> None:
+        """Note the FMI call about to be made (read by the parent when time runs out)."""
+        if self._where is not None:
+            data = call.encode()[:120].ljust(120)
+            os.pwrite(self._where, data, 0)
 
-        # the FMU's messages go to self.messages (fmpy would print them)
-        if self._callbacks is None:
-            self._callbacks = logging_callbacks(self._log)
-        cb = self._callbacks
-        self.slave.instantiate(callbacks=cb, loggingOn=False)
+    def error(self, rule: str, message: str) -> None:
+        self.result.findings.append(Finding(self.fmu.name, self.check, "error", message,
+                                            self.rules[rule]))
 
-    def raw(self, name: str, *args: Any) -> int:
-        """Call fmi2<name> of the binary directly and return its status (no exception)."""
-        # fmpy's wrappers raise on a non-OK status; the binary's function (with the
-        # argtypes fmpy gave it) returns the status
-        return int(getattr(self.slave.dll, f"fmi2{name}")(self.slave.component, *args))
+    def warning(self, message: str) -> None:
+        self.result.findings.append(Finding(self.fmu.name, self.check, "warning", message))
 
-    def inputs(self) -> list[Any]:
-        return [v for v in self.md.modelVariables if v.causality == "input" and v.type == "Real"]
+    def fresh(self, name: str, init: bool = True, steps: int = 0) -> _Fmu:
+        """A new instance (initialized, and stepped ``steps`` times)."""
+        x = _Fmu(self, name)
+        x.instantiate()
+        if init:
+            x.init()
+            if steps:
+                x.run(steps)
+        return x
 
-    def outputs(self) -> list[Any]:
-        return [v for v in self.md.modelVariables
-                if v.causality == "output" and v.type == "Real"]
-
-    def init(self) -> None:
-        s = self.slave
-        s.setupExperiment(startTime=self.t0)
-        s.enterInitializationMode()
-        s.exitInitializationMode()
-
-    def run(self, steps: int, k0: int = 0) -> list[list[float]]:
-        """doStep ``steps`` times from step k0 and return the outputs after each."""
-        vrs = [v.valueReference for v in self.outputs()]
-        rows = []
-        for k in range(k0, k0 + steps):
-            self.slave.doStep(self.t0 + k * self.h, self.h)
-            rows.append(list(self.slave.getReal(vrs)) if vrs else [])
-        return rows
-
-    def free(self) -> None:
-        try:
-            self.slave.terminate()
-        except Exception:  # noqa: BLE001 - a check may have left it in any state
-            logger.debug("terminate failed", exc_info=True)
-        self.slave.freeInstance()
-
-
-def _fresh_run(fmu: Path, work: Path, name: str) -> list[list[float]]:
-    r = _Run(fmu, work, name)
-    r.instantiate()
-    r.init()
-    rows = r.run(STEPS)
-    r.free()
-    shutil.rmtree(r.dir, ignore_errors=True)
-    return rows
+    def fn(self, name: str) -> str:
+        return f"fmi{self.version}{name}"
 
 
 # ---------------------------------------------------------------- the checks
-def check_reuse(fmu: Path, work: Path) -> list[str]:
+def check_reuse(ctx: _Context) -> None:
     """Three runs, each from a new extraction folder, the earlier folders deleted."""
-    runs = [_fresh_run(fmu, work, f"reuse{i}") for i in range(3)]
-    return [f"re-use: run {i + 1} differs from run 1 (earlier extraction folder deleted)"
-            for i in (1, 2) if runs[i] != runs[0]]
+    runs = []
+    for i in range(3):
+        d = ctx.work / f"reuse{i}"
+        shutil.copytree(ctx.unzip, d)
+        x = _Fmu(ctx, f"reuse{i}", unzip=d)
+        x.instantiate()
+        x.init()
+        runs.append(x.run(STEPS))
+        x.terminate()
+        x.free()
+        shutil.rmtree(d, ignore_errors=True)
+    for i in (1, 2):
+        if runs[i] != runs[0]:
+            ctx.error("instance", f"run {i + 1} differs from run 1 (a new instance from a new "
+                      "extraction folder, the earlier one deleted)")
 
 
-def check_reset(fmu: Path, work: Path) -> list[str]:
-    """fmi2Reset, then the same run again: the same results."""
-    r = _Run(fmu, work, "reset")
-    r.instantiate()
-    r.init()
-    first = r.run(STEPS)
-    r.slave.reset()
-    r.init()
-    second = r.run(STEPS)
-    r.free()
-    return [] if first == second else ["reset: the run after fmi2Reset differs from the first"]
+def check_reset(ctx: _Context) -> None:
+    """fmi*Reset, then the same run again: the same results."""
+    x = ctx.fresh("reset")
+    first = x.run(STEPS)
+    st = x.reset()
+    if st > 1:
+        ctx.error("reset", f"{ctx.fn('Reset')} after a run returned status {st}")
+        x.free()
+        return
+    x.init()
+    if x.run(STEPS) != first:
+        ctx.error("reset", f"the run after {ctx.fn('Reset')} differs from the first")
+    x.terminate()
+    x.free()
 
 
-def check_state(fmu: Path, work: Path) -> list[str]:
+def check_state(ctx: _Context) -> None:
     """get/set FMU state and serialize/deserialize round trips give the same continuation."""
-    r = _Run(fmu, work, "state")
-    cs = r.md.coSimulation
+    cs = ctx.md.coSimulation
     if not cs.canGetAndSetFMUstate:
-        return []
-    r.instantiate()
-    r.init()
-    r.run(5)
-    state = r.slave.getFMUstate()
-    a = r.run(10, 5)
-    r.slave.setFMUstate(state)
-    b = r.run(10, 5)
-    problems = [] if a == b else ["FMU state: continuation after fmi2SetFMUstate differs"]
+        ctx.result.measured["skipped"] = "canGetAndSetFMUstate is false"
+        return
+    x = ctx.fresh("state", steps=5)
+    st, state = x.get_state()
+    if st > 1:
+        ctx.error("state", f"{ctx.fn('Get' + x._S())} returned status {st} although "
+                  "canGetAndSetFMUstate is true")
+        x.free()
+        return
+    a = x.run(10, 5)
+    if x.set_state(state) > 1:
+        ctx.error("state", f"{ctx.fn('Set' + x._S())} of its own state returned an error")
+        x.free()
+        return
+    if x.run(10, 5) != a:
+        ctx.error("state", f"the continuation after {ctx.fn('Set' + x._S())} differs")
     if cs.canSerializeFMUstate:
-        data = r.slave.serializeFMUstate(state)
-        state2 = r.slave.deSerializeFMUstate(data)
-        r.slave.setFMUstate(state2)
-        c = r.run(10, 5)
-        if c != a:
-            problems.append("FMU state: continuation after a serialize round trip differs")
-        r.slave.freeFMUstate(state2)
-    r.slave.freeFMUstate(state)
-    r.free()
-    return problems
+        st, data = x.serialize(state)
+        st2, back = x.deserialize(data) if st <= 1 else (st, None)
+        if st > 1 or st2 > 1 or back is None:
+            ctx.error("state", f"serializing its own state returned status {max(st, st2)} "
+                      "although canSerializeFMUstate is true")
+        else:
+            x.set_state(back)
+            if x.run(10, 5) != a:
+                ctx.error("state", "the continuation after a serialize round trip differs")
+            x.free_state(back)
+    x.free_state(state)
+    x.terminate()
+    x.free()
 
 
-def check_sequence(fmu: Path, work: Path) -> list[str]:
-    """Calls the FMI 2.0 state machine forbids must not return fmi2OK."""
-    problems = []
-    r = _Run(fmu, work, "sequence")
-    r.instantiate()
-    if r.raw("DoStep", r.t0, r.h, 1) == 0:
-        problems.append("call sequence: fmi2DoStep before initialization returned fmi2OK")
-    r.init()
-    r.run(2)
-    if r.raw("Terminate") != 0:
-        problems.append("call sequence: fmi2Terminate after steps did not return fmi2OK")
-    if r.raw("DoStep", r.t0 + 2 * r.h, r.h, 1) == 0:
-        problems.append("call sequence: fmi2DoStep after fmi2Terminate returned fmi2OK")
-    if r.raw("EnterInitializationMode") == 0:
-        problems.append("call sequence: fmi2EnterInitializationMode after fmi2Terminate "
-                        "returned fmi2OK")
-    r.slave.freeInstance()
-    return problems
+def check_sequence(ctx: _Context) -> None:
+    """Calls the state machine forbids must not return OK; each on its own instance."""
+    rule = "sequence"
+    x = ctx.fresh("seq1", init=False)
+    if x.step(ctx.t0, ctx.h) == 0:
+        ctx.error(rule, f"{ctx.fn('DoStep')} in state Instantiated (before initialization) "
+                  "returned OK")
+    x.free()
+    x = ctx.fresh("seq2", steps=2)
+    st = x.terminate()
+    if st > 1:
+        ctx.error(rule, f"{ctx.fn('Terminate')} after steps returned status {st}: "
+                  f"{x.last_message()}")
+        x.free()
+        return
+    if x.step(ctx.t0 + 2 * ctx.h, ctx.h) == 0:
+        ctx.error(rule, f"{ctx.fn('DoStep')} in state Terminated returned OK")
+    x.free()
+    x = ctx.fresh("seq3", steps=2)
+    x.terminate()
+    if x.enter_init() == 0:
+        ctx.error(rule, f"{ctx.fn('EnterInitializationMode')} in state Terminated returned OK")
+    x.free()
 
 
-def check_time(fmu: Path, work: Path) -> list[str]:
-    """A skipped or repeated communication point must not return fmi2OK."""
-    problems = []
-    r = _Run(fmu, work, "time")
-    r.instantiate()
-    r.init()
-    r.run(1)
-    t1 = r.t0 + r.h
-    if r.raw("DoStep", t1 + 5 * r.h, r.h, 1) == 0:
-        problems.append(f"communication point: fmi2DoStep at t = {t1 + 5 * r.h:g} after a "
-                        f"step to t = {t1:g} (a skipped point) returned fmi2OK")
-    if r.raw("DoStep", r.t0, r.h, 1) == 0:
-        problems.append(f"communication point: fmi2DoStep repeating t = {r.t0:g} returned "
-                        "fmi2OK")
-    for h in (0.0, -r.h, float("nan")):
-        if r.raw("DoStep", t1, h, 1) == 0:
-            problems.append(f"communication point: fmi2DoStep with step size {h} returned "
-                            "fmi2OK")
-    r.free()
-    return problems
+def check_time(ctx: _Context) -> None:
+    """A skipped or repeated communication point, a step size <= 0: not OK (errors); a NaN
+    step size: not OK and no hang (advice: the standard asks the master for h > 0)."""
+    import threading
+
+    t1 = ctx.t0 + ctx.h
+    cases = [(t1 + 5 * ctx.h, ctx.h, f"at t = {t1 + 5 * ctx.h:g} after a step to t = {t1:g} "
+              "(a skipped point)"),
+             (ctx.t0, ctx.h, f"repeating t = {ctx.t0:g} (no state restored)"),
+             *((t1, h, f"with step size {h:g}") for h in (0.0, -ctx.h))]
+    for i, (t, h, what) in enumerate(cases):
+        x = ctx.fresh(f"time{i}", steps=1)
+        if x.step(t, h) == 0:
+            ctx.error("step", f"{ctx.fn('DoStep')} {what} returned OK")
+        x.free()
+    x = ctx.fresh("time-nan", steps=1)
+    box: list[int] = []
+    th = threading.Thread(target=lambda: box.append(x.step(t1, math.nan)), daemon=True)
+    th.start()
+    th.join(NAN_STEP_TIMEOUT)
+    if th.is_alive():  # (the instance is left to the process's exit)
+        ctx.warning(f"{ctx.fn('DoStep')} with step size nan did not return within "
+                    f"{NAN_STEP_TIMEOUT:g} s (a test h <= 0 lets NaN through)")
+        ctx.abandoned = True
+        return
+    if box and box[0] == 0:
+        ctx.warning(f"{ctx.fn('DoStep')} with step size nan returned OK")
+    x.free()
 
 
-def check_nonfinite(fmu: Path, work: Path) -> list[str]:
-    """A NaN or infinite input must give a non-OK status at setReal or at the next doStep."""
-    from ctypes import c_double, c_uint
-
-    problems = []
-    r = _Run(fmu, work, "nonfinite")
-    r.instantiate()
-    r.init()
-    r.run(1)
-    t = r.t0 + r.h
-    for v in r.inputs():
-        for bad in (float("nan"), float("inf")):
-            state = r.slave.getFMUstate() if r.md.coSimulation.canGetAndSetFMUstate else None
-            st = r.raw("SetReal", (c_uint * 1)(v.valueReference), 1, (c_double * 1)(bad))
+def check_nonfinite(ctx: _Context) -> None:
+    """A NaN or infinite input accepted with OK (advice: FMI does not forbid it)."""
+    for v in ctx.inputs:
+        for bad in (math.nan, math.inf):
+            x = ctx.fresh(f"nonfinite-{v.valueReference}", steps=1)
+            st = x.set_real([v.valueReference], [bad])
             if st == 0:
-                out = [o.valueReference for o in r.outputs()]
-                st = max(r.raw("GetReal", (c_uint * len(out))(*out), len(out),
-                               (c_double * len(out))()) if out else 0,
-                         r.raw("DoStep", t, r.h, 1))
+                out = [o.valueReference for o in ctx.outputs]
+                st = max(x.get_real(out)[0] if out else 0, x.step(ctx.t0 + ctx.h, ctx.h))
             if st == 0:
-                problems.append(f"non-finite input: {v.name} = {bad} accepted with fmi2OK")
-            if state is not None:
-                r.slave.setFMUstate(state)
-                r.slave.freeFMUstate(state)
-    r.free()
-    return problems
+                ctx.warning(f"input {v.name} = {bad} accepted with OK (the standard allows "
+                            "it; a physical model would say what it cannot compute)")
+            x.free()
 
 
-def check_references(fmu: Path, work: Path) -> list[str]:
-    """Unknown value references and wrong types must not return fmi2OK."""
-    from ctypes import c_double, c_int, c_uint
-
-    problems = []
-    r = _Run(fmu, work, "refs")
-    r.instantiate()
-    used = {v.valueReference for v in r.md.modelVariables}
-    unknown = max(used) + 1000
-    one = (c_uint * 1)(unknown)
-    if r.raw("SetReal", one, 1, (c_double * 1)(0.0)) == 0:
-        problems.append(f"value references: fmi2SetReal on unknown reference {unknown} "
-                        "returned fmi2OK")
-    if r.raw("GetReal", one, 1, (c_double * 1)()) == 0:
-        problems.append(f"value references: fmi2GetReal on unknown reference {unknown} "
-                        "returned fmi2OK")
-    ints = [v for v in r.md.modelVariables if v.type == "Integer"]
-    reals = [v for v in r.md.modelVariables if v.type == "Real"]
-    if ints and reals:
-        iv = (c_uint * 1)(ints[0].valueReference)
-        if r.raw("SetReal", iv, 1, (c_double * 1)(1.0)) == 0:
-            problems.append(f"types: fmi2SetReal on Integer {ints[0].name} returned fmi2OK")
-        rv = (c_uint * 1)(reals[0].valueReference)
-        if r.raw("GetInteger", rv, 1, (c_int * 1)()) == 0:
-            problems.append(f"types: fmi2GetInteger on Real {reals[0].name} returned fmi2OK")
-    r.init()
-    fixed = [v for v in r.md.modelVariables
-             if v.causality == "parameter" and v.variability == "fixed" and v.type == "Real"]
+def check_references(ctx: _Context) -> None:
+    """Unknown value references, wrong types, fixed parameters and outputs set after
+    initialization: not OK (each probe on its own instance)."""
+    rule, real = "values", ctx.fn("SetReal" if ctx.version == 2 else "SetFloat64")
+    get_real = ctx.fn("GetReal" if ctx.version == 2 else "GetFloat64")
+    used = {v.valueReference for v in ctx.md.modelVariables}
+    unknown = max(used, default=0) + 1000
+    x = ctx.fresh("refs1", init=False)
+    if x.set_real([unknown], [0.0]) == 0:
+        ctx.error(rule, f"{real} on the unknown value reference {unknown} returned OK")
+    x.free()
+    x = ctx.fresh("refs2")
+    if x.get_real([unknown])[0] == 0:
+        ctx.error(rule, f"{get_real} on the unknown value reference {unknown} returned OK")
+    x.free()
+    # (FMI 2.0 numbers value references per type: a Real may share an Integer's number)
+    real_vrs = {v.valueReference for v in ctx.md.modelVariables if v.type in ("Real",
+                                                                               "Float64")}
+    int_vrs = {v.valueReference for v in ctx.md.modelVariables if v.type in ("Integer",
+                                                                              "Int32")}
+    ints = [v for v in ctx.md.modelVariables if v.type in ("Integer", "Int32")
+            and v.causality in ("parameter", "input") and v.valueReference not in real_vrs]
+    if ints:
+        x = ctx.fresh("refs3", init=False)
+        if x.set_real([ints[0].valueReference], [1.0]) == 0:
+            ctx.error(rule, f"{real} on {ints[0].type} {ints[0].name} returned OK")
+        x.free()
+    reals = [v for v in ctx.scalars if v.valueReference not in int_vrs]
+    if reals:
+        x = ctx.fresh("refs4")
+        fn = ctx.fn("GetInteger" if ctx.version == 2 else "GetInt32")
+        if x.get_int(reals[0].valueReference) == 0:
+            ctx.error(rule, f"{fn} on {reals[0].type} {reals[0].name} returned OK")
+        x.free()
+    # the master may not make these calls; an FMU that carries them out is lenient (advice)
+    fixed = [v for v in ctx.scalars if v.causality == "parameter" and v.variability == "fixed"]
     if fixed:
-        vr = (c_uint * 1)(fixed[0].valueReference)
-        if r.raw("SetReal", vr, 1, (c_double * 1)(float(fixed[0].start or 0.0))) == 0:
-            problems.append(f"causality: fmi2SetReal on fixed parameter {fixed[0].name} after "
-                            "initialization returned fmi2OK (FMI 2.0 forbids it)")
-    outs = r.outputs()
-    if outs:
-        vr = (c_uint * 1)(outs[0].valueReference)
-        if r.raw("SetReal", vr, 1, (c_double * 1)(0.0)) == 0:
-            problems.append(f"causality: fmi2SetReal on output {outs[0].name} after "
-                            "initialization returned fmi2OK")
-    r.free()
-    return problems
+        x = ctx.fresh("refs5", steps=1)
+        start = float(fixed[0].start) if fixed[0].start not in (None, "") else 0.0
+        if x.set_real([fixed[0].valueReference], [start]) == 0:
+            ctx.warning(f"{real} on the fixed parameter {fixed[0].name} after initialization "
+                        f"returned OK (the master may not make this call: "
+                        f"{ctx.rules['values']})")
+        x.free()
+    if ctx.outputs:
+        x = ctx.fresh("refs6", steps=1)
+        if x.set_real([ctx.outputs[0].valueReference], [0.0]) == 0:
+            ctx.warning(f"{real} on the output {ctx.outputs[0].name} returned OK (the master "
+                        f"may not make this call: {ctx.rules['values']})")
+        x.free()
 
 
-def check_foreign_state(fmu: Path, work: Path) -> list[str]:
-    """Garbage serialized states and states of another instance must not return fmi2OK."""
-    r = _Run(fmu, work, "foreign")
-    cs = r.md.coSimulation
+def check_foreign_state(ctx: _Context) -> None:
+    """Garbage serialized states (advice) and another instance's state (its continuation
+    must be that instance's)."""
+    cs = ctx.md.coSimulation
     if not cs.canGetAndSetFMUstate:
-        return []
-    problems = []
-    r.instantiate()
-    r.init()
-    r.run(2)
+        ctx.result.measured["skipped"] = "canGetAndSetFMUstate is false"
+        return
     if cs.canSerializeFMUstate:
-        for what, data in (("random bytes", bytes(range(256)) * 4), ("empty", b"")):
-            buf = (c_char * max(1, len(data))).from_buffer_copy(data or b"\0")
-            out = c_void_p()
-            st = r.raw("DeSerializeFMUstate", buf, c_size_t(len(data)), byref(out))
-            if st == 0:
-                problems.append(f"FMU state: fmi2DeSerializeFMUstate of {what} returned "
-                                "fmi2OK")
-        good = r.slave.serializeFMUstate(r.slave.getFMUstate())
-        cut = bytes(good[: len(good) // 2])
-        buf = (c_char * len(cut)).from_buffer_copy(cut)
-        out = c_void_p()
-        if r.raw("DeSerializeFMUstate", buf, c_size_t(len(cut)), byref(out)) == 0:
-            problems.append("FMU state: fmi2DeSerializeFMUstate of a truncated state "
-                            "returned fmi2OK")
-    other = _Run(fmu, work, "foreign2")
-    other.instantiate()
-    other.init()
-    theirs = other.slave.getFMUstate()
-    st = r.raw("SetFMUstate", theirs)
-    if st == 0:
-        # FMI 2.0 defines an FMU state per instance; accepting another's is lenient, not
-        # wrong, as long as the result equals that instance's continuation
-        mine = r.run(3, 0)
-        other.slave.setFMUstate(theirs)
-        if mine != other.run(3, 0):
-            problems.append("FMU state: a state of another instance was accepted but the "
-                            "continuation differs from that instance's")
-    other.slave.freeFMUstate(theirs)
-    other.free()
-    r.free()
-    return problems
+        x = ctx.fresh("foreign0", steps=2)
+        st, mine = x.get_state()
+        st2, good = x.serialize(mine) if st <= 1 else (st, b"")
+        x.free_state(mine)
+        x.free()
+        for i, (what, data) in enumerate((("random bytes", bytes(range(256)) * 4),
+                                          ("empty", b""),
+                                          ("a truncated state", good[: len(good) // 2]))):
+            if what == "a truncated state" and st2 > 1:
+                continue
+            x = ctx.fresh(f"foreign{i + 1}", steps=2)
+            if x.deserialize(data)[0] == 0:
+                fn = "DeSerializeFMUstate" if ctx.version == 2 else "DeserializeFMUState"
+                ctx.warning(f"{ctx.fn(fn)} of {what} ({len(data)} bytes) returned OK (a "
+                            "checksum or a size check would refuse it)")
+            x.free()
+    a = ctx.fresh("foreign-a", steps=2)
+    b = ctx.fresh("foreign-b")
+    st, theirs = b.get_state()
+    if st <= 1 and a.set_state(theirs) == 0:
+        # a state is defined per instance; taking another's is lenient, not wrong, as long
+        # as the continuation is that instance's
+        mine = a.run(3, 0)
+        b.set_state(theirs)
+        if mine != b.run(3, 0):
+            ctx.error("state", "a state of another instance was accepted but the "
+                      "continuation differs from that instance's")
+    if st <= 1:
+        b.free_state(theirs)
+    a.free()
+    b.free()
 
 
-def check_leak(fmu: Path, work: Path) -> list[str]:
-    """Memory growth per instantiate/free cycle: RSS over LEAK_CYCLES cycles.
+class _MallInfo2(ctypes.Structure):
+    _fields_ = [(n, ctypes.c_size_t) for n in ("arena", "ordblks", "smblks", "hblks",
+                                                "hblkhd", "usmblks", "fsmblks", "uordblks",
+                                                "fordblks", "keepcost")]
 
-    The cycles run on one loaded binary (instantiate, initialize, one step, terminate,
-    free), so that the figure is the FMU's own: reloading the library each time, as
-    fmpy's simulate_fmu does, adds about 2 KB per cycle of fmpy and loader overhead even
-    for an FMU written in C (measured with tests/c_fmu/sloppy.c).
-    """
-    r = _Run(fmu, work, "leak")
 
-    def cycle() -> None:
-        r.instantiate()
-        r.init()
-        r.slave.doStep(r.t0, r.h)
-        r.slave.terminate()
-        r.slave.fmi2FreeInstance(r.slave.component)  # fmpy's freeInstance also unloads
-
-    for _ in range(30):  # warm up caches and allocator pools
-        cycle()
-    before = rss_bytes()
-    for _ in range(LEAK_CYCLES):
-        cycle()
-    per = (rss_bytes() - before) / LEAK_CYCLES
-    limit = float(os.environ.get("RACFMU_LEAK_LIMIT", LEAK_LIMIT_BYTES))
-    if per > limit:
-        return [f"memory: {per:.0f} bytes per instantiate/free cycle over {LEAK_CYCLES} "
-                f"cycles (limit {limit:g})"]
-    return []
+def heap_in_use() -> int | None:
+    """Bytes the C allocator has handed out and not taken back (glibc's mallinfo2: small
+    blocks in use plus mmapped blocks): an allocation counts whether or not its pages were
+    ever touched. None where mallinfo2 does not exist."""
+    libc = ctypes.CDLL(None)
+    fn = getattr(libc, "mallinfo2", None)
+    if fn is None:
+        return None
+    fn.restype = _MallInfo2
+    m = fn()
+    return int(m.uordblks + m.hblkhd)
 
 
 def rss_bytes() -> int:
@@ -356,7 +580,46 @@ def rss_bytes() -> int:
         return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
 
 
-CHECKS: dict[str, Callable[[Path, Path], list[str]]] = {
+def check_leak(ctx: _Context) -> None:
+    """Heap growth per instantiate/free cycle, from the allocator's own counters.
+
+    The cycles run on one loaded binary (instantiate, initialize, one step, terminate,
+    free), so that the figure is the FMU's own (reloading the library each time adds about
+    2 KB per cycle of fmpy and loader overhead even for an FMU written in C)."""
+    x = _Fmu(ctx, "leak")
+
+    def cycle() -> None:
+        x.instantiate()
+        x.init()
+        x.step(ctx.t0, ctx.h)
+        x.terminate()
+        x.f("FreeInstance")(x.c)  # (fmpy's freeInstance would also unload the binary)
+        x.c = None
+        x.messages.clear()
+
+    for _ in range(100):  # warm up caches and allocator pools
+        cycle()
+    gc.collect()
+    heap0, rss0, blocks0 = heap_in_use(), rss_bytes(), sys.getallocatedblocks()
+    for _ in range(LEAK_CYCLES):
+        cycle()
+    gc.collect()
+    heap1, rss1, blocks1 = heap_in_use(), rss_bytes(), sys.getallocatedblocks()
+    ctx.result.measured["python_blocks_per_cycle"] = (blocks1 - blocks0) / LEAK_CYCLES
+    per_rss = (rss1 - rss0) / LEAK_CYCLES
+    per_heap = None if heap0 is None or heap1 is None else (heap1 - heap0) / LEAK_CYCLES
+    per = max(per_rss, per_heap if per_heap is not None else -math.inf)
+    limit = float(os.environ.get("RACFMU_LEAK_LIMIT", LEAK_LIMIT_BYTES))
+    ctx.result.measured.update(cycles=LEAK_CYCLES, heap_bytes_per_cycle=per_heap,
+                               rss_bytes_per_cycle=per_rss, limit_bytes_per_cycle=limit)
+    if per > limit:
+        ctx.error("instance", f"{per:.0f} bytes per instantiate/free cycle over {LEAK_CYCLES} "
+                  f"cycles (heap {per_heap if per_heap is None else round(per_heap)}, RSS "
+                  f"{per_rss:.0f}; limit {limit:g}): {ctx.fn('FreeInstance')} does not give "
+                  "back what the instance took")
+
+
+CHECKS: dict[str, Callable[[_Context], None]] = {
     "reuse": check_reuse, "reset": check_reset, "state": check_state,
     "sequence": check_sequence, "time": check_time, "nonfinite": check_nonfinite,
     "references": check_references, "foreign-state": check_foreign_state,
@@ -364,45 +627,171 @@ CHECKS: dict[str, Callable[[Path, Path], list[str]]] = {
 }
 
 
-def _run_one(name: str, fmu: Path) -> list[str]:
+# ---------------------------------------------------------------- the harness
+def _child(name: str, fmu: Path, result: Path, where: Path) -> None:
+    """Run one check in this (child) process and write its CheckResult to ``result``."""
+    import time
+
+    t0 = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="racfmu_battery_") as tmp:
+        ctx = _Context(fmu, Path(tmp), name, where)
         try:
-            return CHECKS[name](fmu, Path(tmp))
-        except Exception as exc:  # noqa: BLE001 - a failed call is a finding of the check
-            return [f"{name}: {type(exc).__name__}: {exc}"]
+            CHECKS[name](ctx)
+        except BatteryError as exc:
+            ctx.result.findings.append(Finding(fmu.name, name, "battery", str(exc)))
+        except Exception as exc:  # noqa: BLE001 - the battery's own failure, not the FMU's
+            ctx.result.findings.append(Finding(fmu.name, name, "battery",
+                                               f"battery error: {type(exc).__name__}: {exc}"))
+        ctx.result.seconds = time.perf_counter() - t0
+        result.write_text(json.dumps(asdict(ctx.result)))
+        if ctx.abandoned:  # (a call that never returned: no unloading after it)
+            sys.stdout.flush()
+            os._exit(0)
+
+
+def _instantiate_once(fmu: Path, work: Path) -> str | None:
+    """None if the FMU instantiates and initializes with its defaults, else why not."""
+    ctx = _Context(fmu, work, "instantiate", None)
+    try:
+        x = ctx.fresh("battery")
+    except BatteryError as exc:
+        return str(exc)
+    x.terminate()
+    x.free()
+    return None
+
+
+def run_check(fmu: Path, name: str, timeout: float = CHECK_TIMEOUT) -> CheckResult:
+    """One check of ``fmu`` in a child process of its own."""
+    with tempfile.TemporaryDirectory(prefix="racfmu_battery_run_") as tmp:
+        result, where = Path(tmp) / "result.json", Path(tmp) / "where"
+        cmd = [sys.executable, "-m", "racfmu.fmi.battery", name, str(fmu), str(result),
+               str(where)]
+        try:
+            res = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout,
+                                 errors="replace")
+        except subprocess.TimeoutExpired as exc:
+            call = where.read_text(errors="replace").strip() if where.is_file() else "?"
+            out = CheckResult(fmu.name, name, output=_text(exc.stdout) + _text(exc.stderr))
+            out.findings.append(Finding(fmu.name, name, "battery",
+                                        f"no answer within {timeout:g} s (in {call})"))
+            return out
+        output = res.stdout + res.stderr
+        if result.is_file():
+            data = json.loads(result.read_text())
+            data["findings"] = [Finding(**f) for f in data["findings"]]
+            out = CheckResult(**{**data, "output": output})
+            if res.returncode < 0:  # (after the result: while unloading)
+                out.findings.append(Finding(fmu.name, name, "error",
+                                            f"crashed the host while unloading: signal "
+                                            f"{-res.returncode}", RULES[2]["instance"]))
+            return out
+        out = CheckResult(fmu.name, name, output=output)
+        if res.returncode < 0:
+            call = where.read_text(errors="replace").strip() if where.is_file() else "?"
+            out.findings.append(Finding(fmu.name, name, "error",
+                                        f"crashed the host: signal {-res.returncode} (in "
+                                        f"{call})", "a call must return a status"))
+        else:
+            tail = (res.stderr.strip().splitlines() or [f"exit {res.returncode}"])[-1]
+            out.findings.append(Finding(fmu.name, name, "battery",
+                                        f"battery error: the check could not run: "
+                                        f"{tail[:300]}"))
+        return out
+
+
+def _text(x: Any) -> str:
+    return x.decode(errors="replace") if isinstance(x, bytes) else (x or "")
 
 
 def run_battery(fmu: Path, checks: list[str] | None = None,
-                timeout: float = 300.0) -> list[str]:
-    """Run the battery on ``fmu``, each check in a child process; return the problems."""
+                timeout: float = CHECK_TIMEOUT) -> list[CheckResult]:
+    """The battery on ``fmu``: one result per check (an FMU that cannot be checked: one
+    result ``instantiate`` saying why)."""
     from fmpy import read_model_description
 
     fmu = Path(fmu).resolve()
     try:
         md = read_model_description(str(fmu))
     except Exception as exc:  # noqa: BLE001 - fmpy raises plain exceptions for bad files
-        first = str(exc).strip().splitlines()
-        return [f"{fmu.name}: not a readable FMU: {' '.join(first[:2])[:300]}"]
-    if md.fmiVersion != "2.0" or md.coSimulation is None:
-        return [f"{fmu.name}: the battery checks FMI 2.0 co-simulation FMUs only"]
-    problems: list[str] = []
-    for name in checks or list(CHECKS):
-        cmd = [sys.executable, "-m", "racfmu.fmi.battery", name, str(fmu)]
-        try:
-            res = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
-        except subprocess.TimeoutExpired:
-            problems.append(f"{fmu.name}: {name}: no answer within {timeout:g} s")
-            continue
-        lines = res.stdout.strip().splitlines()
-        if res.returncode < 0:
-            problems.append(f"{fmu.name}: {name}: crashed the host: signal {-res.returncode}")
-        elif res.returncode != 0 or not lines:
-            tail = (res.stderr.strip().splitlines() or [f"exit {res.returncode}"])[-1]
-            problems.append(f"{fmu.name}: {name}: the check could not run: {tail[:200]}")
-        else:
-            problems += [f"{fmu.name}: {p}" for p in json.loads(lines[-1])]
-    return problems
+        first = " ".join(str(exc).strip().splitlines()[:2])[:300]
+        return [CheckResult(fmu.name, "read", [Finding(fmu.name, "read", "error",
+                                                       f"not a readable FMU: {first}",
+                                                       "FMI modelDescription.xml schema")])]
+    if md.fmiVersion not in ("2.0",) and not md.fmiVersion.startswith("3."):
+        return [CheckResult(fmu.name, "read", [Finding(
+            fmu.name, "read", "warning", f"FMI {md.fmiVersion}: not checked (the battery "
+            "checks FMI 2.0 and 3.0)")])]
+    if md.coSimulation is None:
+        return [CheckResult(fmu.name, "read", [Finding(
+            fmu.name, "read", "warning", "no co-simulation interface: not checked (the "
+            "battery checks co-simulation)")])]
+    first = run_check(fmu, "instantiate", timeout)
+    if first.findings:
+        return [first]
+    return [run_check(fmu, name, timeout) for name in (checks or list(CHECKS))]
 
 
-if __name__ == "__main__":  # a child process of run_battery
-    print(json.dumps(_run_one(sys.argv[1], Path(sys.argv[2]))))
+def findings_of(results: list[CheckResult]) -> list[Finding]:
+    """Every finding of some results, in order."""
+    return [f for r in results for f in r.findings]
+
+
+def write_junit(results: list[CheckResult], path: Path) -> None:
+    """JUnit XML: a testsuite per FMU, a testcase per check; errors are failures, battery
+    errors are errors, warnings and measurements are properties and system-out."""
+    from xml.etree import ElementTree as ET
+
+    suites = ET.Element("testsuites", name="racfmu check --battery")
+    by_fmu: dict[str, list[CheckResult]] = {}
+    for r in results:
+        by_fmu.setdefault(r.fmu, []).append(r)
+    for fmu, rs in by_fmu.items():
+        fails = sum(any(f.level == "error" for f in r.findings) for r in rs)
+        errs = sum(any(f.level == "battery" for f in r.findings) for r in rs)
+        suite = ET.SubElement(suites, "testsuite", name=fmu, tests=str(len(rs)),
+                              failures=str(fails), errors=str(errs),
+                              time=f"{sum(r.seconds for r in rs):.3f}")
+        for r in rs:
+            case = ET.SubElement(suite, "testcase", classname=fmu, name=r.check,
+                                 time=f"{r.seconds:.3f}")
+            props = ET.SubElement(case, "properties")
+            for k, v in r.measured.items():
+                ET.SubElement(props, "property", name=k, value=str(v))
+            for f in r.findings:
+                if f.level == "warning":
+                    ET.SubElement(props, "property", name="warning", value=f.message)
+            errors = [f for f in r.findings if f.level == "error"]
+            if errors:
+                el = ET.SubElement(case, "failure", message=errors[0].message,
+                                   type=errors[0].rule or "error")
+                el.text = "\n".join(f.line() for f in errors)
+            battery = [f for f in r.findings if f.level == "battery"]
+            if battery:
+                el = ET.SubElement(case, "error", message=battery[0].message, type="battery")
+                el.text = "\n".join(f.line() for f in battery)
+            warnings = [f.line() for f in r.findings if f.level == "warning"]
+            if warnings or r.output:
+                ET.SubElement(case, "system-out").text = "\n".join(
+                    warnings + ([r.output] if r.output else []))
+    ET.indent(suites)
+    path.write_text(ET.tostring(suites, encoding="unicode", xml_declaration=True) + "\n")
+
+
+def write_json(results: list[CheckResult], path: Path) -> None:
+    """Every result as JSON (a list of {fmu, check, findings, measured, output, seconds})."""
+    path.write_text(json.dumps([asdict(r) for r in results], indent=1) + "\n")
+
+
+if __name__ == "__main__":  # a child process of run_check
+    if sys.argv[1] == "instantiate":
+        with tempfile.TemporaryDirectory(prefix="racfmu_battery_") as _tmp:
+            _why = _instantiate_once(Path(sys.argv[2]), Path(_tmp))
+            _res = CheckResult(Path(sys.argv[2]).name, "instantiate")
+            if _why is not None:
+                _res.findings.append(Finding(_res.fmu, "instantiate", "error", _why,
+                                             "the FMU must instantiate and initialize with "
+                                             "the defaults of its modelDescription.xml"))
+            Path(sys.argv[3]).write_text(json.dumps(asdict(_res)))
+    else:
+        _child(sys.argv[1], Path(sys.argv[2]), Path(sys.argv[3]), Path(sys.argv[4]))
