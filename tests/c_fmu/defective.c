@@ -154,6 +154,7 @@ fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t n,
 {
     ENTER(M(S_INSTANTIATED) | M(S_INIT) | M(S_STEP), "fmi2SetReal")
     for (size_t i = 0; i < n; i++) {
+        if (!isfinite(v[i])) return fail(m, "fmi2SetReal: expected a finite number");
         if (vr[i] == 1) m->u = v[i];
         else if (vr[i] == 3 && m->state != S_STEP) m->p = v[i];
 #ifdef DEFECT_UNKNOWN_VR

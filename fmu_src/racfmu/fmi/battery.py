@@ -115,14 +115,15 @@ class _Fmu:
 
         self.ctx, self.md, self.v = ctx, ctx.md, ctx.version
         self.dir = unzip or ctx.unzip
-        self.messages: list[str] = []
+        self.name = name
+        #: this instance's log messages (FMI 2.0: formatted by fmpy's variadic proxy)
+        self.messages: list[str] = ctx.logs.setdefault(name, [])
         cs = self.md.coSimulation
         kw = dict(guid=self.md.guid, unzipDirectory=str(self.dir),
                   modelIdentifier=cs.modelIdentifier, instanceName=name)
         self.slave = fmi2.FMU2Slave(**kw) if self.v == 2 else fmi3.FMU3Slave(**kw)
         self.dll = self.slave.dll
         self.c: Any = None
-        self._cb: Any = None
 
     # -- bookkeeping
     def f(self, name: str) -> Any:
@@ -138,14 +139,8 @@ class _Fmu:
         self.ctx.at(f"fmi{self.v}Instantiate")
         try:
             if self.v == 2:
-                from racfmu.cosim import logging_callbacks
-
-                def log2(_e: Any, _i: Any, status: int, _c: Any, msg: bytes) -> None:
-                    self.messages.append(msg.decode(errors="replace") if msg else "")
-
-                if self._cb is None:
-                    self._cb = logging_callbacks(log2)
-                self.slave.instantiate(callbacks=self._cb, loggingOn=self.ctx.logging)
+                self.slave.instantiate(callbacks=self.ctx.callbacks(),
+                                       loggingOn=self.ctx.logging)
             else:
                 def log3(_e: Any, status: int, _c: Any, msg: bytes) -> None:
                     self.messages.append(msg.decode(errors="replace") if msg else "")
@@ -291,7 +286,32 @@ class _Context:
         self.abandoned = False
         #: loggingOn of the instances (off for the leak check: an FMU may keep its log)
         self.logging = check != "leak"
+        #: instance name -> its log messages
+        self.logs: dict[str, list[str]] = {}
+        self._callbacks: Any = None
         self._where = os.open(where, os.O_WRONLY | os.O_CREAT) if where else None
+
+    def callbacks(self) -> Any:
+        """The fmi2CallbackFunctions of every FMI 2.0 instance of this check: the FMU's
+        printf-style messages formatted by fmpy's native proxy (ctypes cannot take the
+        variadic arguments), each kept under its instance's name."""
+        if self._callbacks is None:
+            from racfmu.cosim import logging_callbacks
+
+            def log(_e: Any, inst: bytes, status: int, _c: Any, msg: bytes) -> None:
+                name = inst.decode(errors="replace") if inst else ""
+                self.logs.setdefault(name, []).append(msg.decode(errors="replace")
+                                                      if msg else "")
+
+            cb = logging_callbacks(log)
+            try:
+                from fmpy.logging import addLoggerProxy
+
+                addLoggerProxy(ctypes.byref(cb))
+            except (ImportError, OSError, AttributeError) as exc:  # (messages unformatted)
+                logger.debug("fmpy's logger proxy is not available: %s", exc)
+            self._callbacks = cb
+        return self._callbacks
 
     def at(self, call: str) -> None:
         """Note the FMI call about to be made (read by the parent when time runs out)."""
@@ -340,6 +360,17 @@ def check_reuse(ctx: _Context) -> None:
                       "extraction folder, the earlier one deleted)")
 
 
+def _continuation(ctx: _Context, x: _Fmu, rule: str, after: str, steps: int, k0: int
+                  ) -> list[list[float]] | None:
+    """The run after a restore or a reset; a doStep that fails there is the FMU's error (the
+    restored point is the one the battery steps from), not the battery's."""
+    try:
+        return x.run(steps, k0)
+    except BatteryError as exc:
+        ctx.error(rule, f"after {after}, stepping on from the restored point failed ({exc})")
+        return None
+
+
 def check_reset(ctx: _Context) -> None:
     """fmi*Reset, then the same run again: the same results."""
     x = ctx.fresh("reset")
@@ -350,7 +381,8 @@ def check_reset(ctx: _Context) -> None:
         x.free()
         return
     x.init()
-    if x.run(STEPS) != first:
+    again = _continuation(ctx, x, "reset", ctx.fn("Reset"), STEPS, 0)
+    if again is not None and again != first:
         ctx.error("reset", f"the run after {ctx.fn('Reset')} differs from the first")
     x.terminate()
     x.free()
@@ -363,6 +395,7 @@ def check_state(ctx: _Context) -> None:
         ctx.result.measured["skipped"] = "canGetAndSetFMUstate is false"
         return
     x = ctx.fresh("state", steps=5)
+    set_fn = ctx.fn("Set" + x._S())
     st, state = x.get_state()
     if st > 1:
         ctx.error("state", f"{ctx.fn('Get' + x._S())} returned status {st} although "
@@ -371,11 +404,15 @@ def check_state(ctx: _Context) -> None:
         return
     a = x.run(10, 5)
     if x.set_state(state) > 1:
-        ctx.error("state", f"{ctx.fn('Set' + x._S())} of its own state returned an error")
+        ctx.error("state", f"{set_fn} of its own state returned an error")
         x.free()
         return
-    if x.run(10, 5) != a:
-        ctx.error("state", f"the continuation after {ctx.fn('Set' + x._S())} differs")
+    b = _continuation(ctx, x, "state", set_fn, 10, 5)
+    if b is None:
+        x.free()
+        return
+    if b != a:
+        ctx.error("state", f"the continuation after {set_fn} differs")
     if cs.canSerializeFMUstate:
         st, data = x.serialize(state)
         st2, back = x.deserialize(data) if st <= 1 else (st, None)
@@ -384,7 +421,8 @@ def check_state(ctx: _Context) -> None:
                       "although canSerializeFMUstate is true")
         else:
             x.set_state(back)
-            if x.run(10, 5) != a:
+            c = _continuation(ctx, x, "state", "a serialize round trip", 10, 5)
+            if c is not None and c != a:
                 ctx.error("state", "the continuation after a serialize round trip differs")
             x.free_state(back)
     x.free_state(state)
@@ -412,7 +450,8 @@ def check_sequence(ctx: _Context) -> None:
     x.free()
     x = ctx.fresh("seq3", steps=2)
     x.terminate()
-    if x.enter_init() == 0:
+    again = x.f("EnterInitializationMode")(x.c) if ctx.version == 2 else x.enter_init()
+    if again == 0:  # (FMI 2.0: the call itself, not fmi2SetupExperiment before it)
         ctx.error(rule, f"{ctx.fn('EnterInitializationMode')} in state Terminated returned OK")
     x.free()
 
@@ -544,9 +583,9 @@ def check_foreign_state(ctx: _Context) -> None:
     if st <= 1 and a.set_state(theirs) == 0:
         # a state is defined per instance; taking another's is lenient, not wrong, as long
         # as the continuation is that instance's
-        mine = a.run(3, 0)
+        mine = _continuation(ctx, a, "state", "taking another instance's state", 3, 0)
         b.set_state(theirs)
-        if mine != b.run(3, 0):
+        if mine is not None and mine != b.run(3, 0):
             ctx.error("state", "a state of another instance was accepted but the "
                       "continuation differs from that instance's")
     if st <= 1:

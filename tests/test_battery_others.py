@@ -1,0 +1,200 @@
+"""Issue 20: the battery on FMUs we did not write, and on FMUs broken one rule at a time.
+
+- The FMI standard's Reference FMUs (test data in ../shared/reference-fmus/, read from the
+  project's root; CI has that folder): FMI 2.0 and 3.0, no error, and the checks keep working
+  on them after each error they provoke.
+- tests/c_fmu/defective.c: a strict FMU that breaks exactly one rule per -DDEFECT_... flag;
+  each defect is named at the error level by the check that covers it, with no battery
+  failure in the output; without a flag, no finding at all.
+- The harness: a wrong GUID quotes the FMU's own message, an FMU that prints while it is
+  unloaded does not garble the results, a hang is stopped naming the FMI call, --junit
+  writes JUnit XML that a CI reads.
+"""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+from xml.etree import ElementTree as ET
+
+import pytest
+from racfmu.fmi.battery import findings_of, run_battery
+
+ROOT = Path(__file__).resolve().parents[1]
+#: The Reference FMUs (shared test data beside the repository).
+REFERENCE = ROOT.parent / "shared" / "reference-fmus"
+C_FMU = Path(__file__).parent / "c_fmu"
+GUID = "{0d3f6c41-7c1e-4b7e-9a55-defec7000001}"
+
+MD = """<?xml version="1.0" encoding="UTF-8"?>
+<fmiModelDescription fmiVersion="2.0" modelName="defective" guid="{guid}"
+  numberOfEventIndicators="0">
+  <CoSimulation modelIdentifier="defective" canGetAndSetFMUstate="true"
+    canSerializeFMUstate="true"/>
+  <DefaultExperiment startTime="0" stopTime="1" stepSize="0.01"/>
+  <ModelVariables>
+    <ScalarVariable name="x" valueReference="0" causality="output" variability="continuous"
+      initial="exact"><Real start="0"/></ScalarVariable>
+    <ScalarVariable name="u" valueReference="1" causality="input" variability="continuous">
+      <Real start="1"/></ScalarVariable>
+    <ScalarVariable name="k" valueReference="2" causality="parameter" variability="fixed">
+      <Integer start="1"/></ScalarVariable>
+    <ScalarVariable name="p" valueReference="3" causality="parameter" variability="fixed">
+      <Real start="1"/></ScalarVariable>
+  </ModelVariables>
+  <ModelStructure>
+    <Outputs><Unknown index="1" dependencies=""/></Outputs>
+  </ModelStructure>
+</fmiModelDescription>
+"""
+
+#: defect -> (the check that must name it, words of its error)
+DEFECTS = {
+    "STEP_BEFORE_INIT": ("sequence", "fmi2DoStep in state Instantiated"),
+    "STEP_AFTER_TERMINATE": ("sequence", "fmi2DoStep in state Terminated returned OK"),
+    "INIT_AFTER_TERMINATE": ("sequence", "fmi2EnterInitializationMode in state Terminated"),
+    "UNKNOWN_VR": ("references", "fmi2SetReal on the unknown value reference"),
+    "WRONG_TYPE": ("references", "fmi2GetInteger on Real x returned OK"),
+    "SKIPPED_POINT": ("time", "(a skipped point) returned OK"),
+    "ZERO_STEP": ("time", "with step size 0 returned OK"),
+    "RESET": ("reset", "the run after fmi2Reset differs from the first"),
+    "STATE": ("state", "after fmi2SetFMUstate, stepping on from the restored point failed"),
+    "LEAK": ("leak", "bytes per instantiate/free cycle"),
+}
+
+
+def _build(tmp: Path, defect: str | None, guid: str = GUID) -> Path:
+    import fmpy
+
+    cc = shutil.which("cc") or shutil.which("gcc")
+    assert cc, "a C compiler is needed (make test checks for one)"
+    d = tmp / (defect or "clean")
+    d.mkdir()
+    so = d / "defective.so"
+    flags = [f"-DDEFECT_{x}" for x in defect.split("+")] if defect else []
+    subprocess.run([cc, "-std=c99", "-shared", "-fPIC", "-O1", "-Wall", "-Werror", *flags,
+                    f"-I{Path(fmpy.__file__).parent / 'c-code'}", str(C_FMU / "defective.c"),
+                    "-o", str(so)], check=True)
+    fmu = d / "defective.fmu"
+    with zipfile.ZipFile(fmu, "w") as z:
+        z.writestr("modelDescription.xml", MD.format(guid=guid))
+        z.write(so, "binaries/linux64/defective.so")
+    return fmu
+
+
+# ------------------------------------------------------------------ the Reference FMUs
+@pytest.mark.parametrize("fmu", sorted(REFERENCE.glob("fmi*/*.fmu")),
+                         ids=lambda p: f"{p.parent.name}-{p.stem}")
+def test_reference_fmus_have_no_error(fmu):
+    """No error and no battery failure on the standard's own FMUs (warnings are advice:
+    a NaN input passed through, a NaN step size that loops, a fixed parameter set after
+    initialization; Clocks has no co-simulation interface: not checked, a warning)."""
+    assert REFERENCE.is_dir(), f"the Reference FMUs are expected in {REFERENCE}"
+    found = findings_of(run_battery(fmu))
+    bad = [f.line() for f in found if f.level != "warning"]
+    assert bad == []
+    if fmu.stem == "Clocks":
+        assert [f.check for f in found] == ["read"]
+
+
+def test_reference_fmus_through_the_cli_exit_0(tmp_path):
+    """The command of the issue's 'done when' (one check set, all FMUs), with --junit."""
+    fmus = sorted(str(p) for p in REFERENCE.glob("fmi*/*.fmu"))
+    res = subprocess.run([sys.executable, "-m", "racfmu.cli", "check", "--battery", *fmus,
+                          "--checks", "sequence,references,state,reset", "--junit",
+                          str(tmp_path / "j.xml")], capture_output=True, text=True,
+                         timeout=900)
+    assert res.returncode == 0, res.stdout + res.stderr
+    root = ET.parse(tmp_path / "j.xml").getroot()
+    assert root.tag == "testsuites"
+    suites = root.findall("testsuite")
+    assert len(suites) == len({Path(f).name for f in fmus})  # (one per FMU name)
+    assert not root.findall(".//failure") and not root.findall(".//error")
+
+
+# ------------------------------------------------------------------ one defect each
+@pytest.fixture(scope="module")
+def clean(tmp_path_factory):
+    return _build(tmp_path_factory.mktemp("clean"), None)
+
+
+def test_the_strict_fmu_without_defect_has_no_finding(clean):
+    assert [f.line() for f in findings_of(run_battery(clean))] == []
+
+
+@pytest.mark.parametrize("defect", list(DEFECTS))
+def test_each_defect_is_an_error_of_the_check_that_covers_it(tmp_path, defect):
+    check, words = DEFECTS[defect]
+    found = findings_of(run_battery(_build(tmp_path, defect)))
+    errors = [f for f in found if f.level == "error"]
+    assert [f.line() for f in found if f.level == "battery"] == []
+    assert any(f.check == check and words in f.message and f.rule for f in errors), \
+        [f.line() for f in found]
+    # the defect is named by its check, and no check accuses the FMU of anything else
+    # (a state restore that restores nothing also fails the foreign-state continuation)
+    allowed = {check, "foreign-state"} if defect == "STATE" else {check}
+    assert {f.check for f in errors} <= allowed, [f.line() for f in errors]
+
+
+def test_garbage_state_accepted_is_a_warning(tmp_path):
+    found = findings_of(run_battery(_build(tmp_path, "GARBAGE_STATE"), ["foreign-state"]))
+    assert found and all(f.level == "warning" and "DeSerializeFMUstate" in f.message
+                         for f in found), [f.line() for f in found]
+
+
+# ------------------------------------------------------------------ the harness
+def test_wrong_guid_quotes_the_fmus_own_message(tmp_path):
+    fmu = _build(tmp_path, None, guid="{00000000-0000-0000-0000-000000000000}")
+    found = findings_of(run_battery(fmu))
+    assert len(found) == 1 and found[0].level == "error" and found[0].check == "instantiate"
+    assert "defective: wrong GUID {00000000-0000-0000-0000-000000000000}" in found[0].message
+
+
+def test_stdout_while_unloading_does_not_garble_the_results(tmp_path):
+    fmu = _build(tmp_path, "STDOUT_UNLOAD")
+    results = run_battery(fmu, ["reset", "sequence"])
+    assert findings_of(results) == []
+    assert all("goodbye" in r.output for r in results)
+    res = subprocess.run([sys.executable, "-m", "racfmu.cli", "-v", "check", "--battery",
+                          str(fmu), "--checks", "reset"], capture_output=True, text=True,
+                         timeout=300)
+    assert res.returncode == 0 and "goodbye" in res.stdout, res.stdout + res.stderr
+
+
+def test_a_hang_is_stopped_naming_the_call(tmp_path):
+    fmu = _build(tmp_path, "HANG")
+    found = findings_of(run_battery(fmu, ["reuse"], timeout=8))
+    assert len(found) == 1 and found[0].level == "battery"
+    assert "no answer within 8 s (in fmi2DoStep)" in found[0].message
+
+
+def test_junit_and_json_carry_the_levels(tmp_path):
+    fmu = _build(tmp_path, "UNKNOWN_VR+GARBAGE_STATE")
+    res = subprocess.run([sys.executable, "-m", "racfmu.cli", "check", "--battery", str(fmu),
+                          "--checks", "references,foreign-state", "--junit",
+                          str(tmp_path / "j.xml"),
+                          "--json", str(tmp_path / "j.json")], capture_output=True, text=True,
+                         timeout=300)
+    assert res.returncode == 1
+    root = ET.parse(tmp_path / "j.xml").getroot()
+    cases = {c.get("name"): c for c in root.iter("testcase")}
+    assert set(cases) == {"references", "foreign-state"}
+    fail = cases["references"].find("failure")
+    assert fail is not None and "unknown value reference" in fail.get("message")
+    assert "FMI 2.0 section 2.1.7" in fail.get("type")
+    warn = [p.get("value") for p in cases["foreign-state"].iter("property")
+            if p.get("name") == "warning"]
+    assert cases["foreign-state"].find("failure") is None
+    assert any("random bytes" in w for w in warn), warn
+    import json
+
+    data = json.loads((tmp_path / "j.json").read_text())
+    assert {r["check"] for r in data} == {"references", "foreign-state"}
+    for strict, rc in (([], 0), (["--strict"], 1)):  # warnings fail only with --strict
+        res = subprocess.run([sys.executable, "-m", "racfmu.cli", "check", "--battery",
+                              str(fmu), "--checks", "foreign-state", *strict],
+                             capture_output=True, text=True, timeout=300)
+        assert res.returncode == rc and ": warning: " in res.stdout, res.stdout
