@@ -1,5 +1,8 @@
 # racfmu: every target bootstraps .venv itself from nothing.
 PYTHON ?= python3
+# (when make started: make demo and make test say how long they took, set-up included)
+START  := $(shell date +%s)
+ELAPSED = t=$$(( $$(date +%s) - $(START) )); echo "make $@: $$((t / 60)) min $$((t % 60)) s"
 VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
@@ -23,13 +26,16 @@ tools:
 test: tools venv fmus check
 	$(BIN)/ruff check fmu_src tests
 	$(BIN)/python -m pytest -q
+	@$(ELAPSED)
 
 lint: venv
 	$(BIN)/ruff check fmu_src tests
+	@$(ELAPSED)
 
 demo: venv fmus
 	$(BIN)/racfmu design
 	$(BIN)/racfmu reproduce build/ClosedLoop.ssp --out build/report
+	@$(ELAPSED)
 
 FMU_DEPS := $(shell find fmu_src -name '*.py' -o -name '*.c' -o -name '*.h') $(wildcard ssp/*.ssd ssp/resources/*.ssv models/gtm_m08_30kft/*)
 

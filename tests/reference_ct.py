@@ -18,7 +18,7 @@ THETA_P = np.array([0.1, 0.2])
 R_AMP = np.deg2rad(5.0)
 
 
-#: Controller modes as the FMU numbers them (DESIGN.md section 3).
+#: Controller modes as the FMU numbers them (docs/design.md section 3).
 BASELINE, MRAC, ROBUST, CRM = 0, 1, 2, 3
 
 

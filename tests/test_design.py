@@ -132,7 +132,7 @@ def test_hinf_bisection_matches_modal_frequency_response(design):
 
 def test_theorem1_as_printed_is_degenerate(design):
     """eq. 16/21 as printed: K_rc = 0 and nu = 1 / ||(sI - A_m)^-1 B||inf^2 (bounded real
-    lemma), so with sigma = eps = 1 gamma^-2 = nu - eps sigma^2 < 0 (DESIGN.md section 6)."""
+    lemma), so with sigma = eps = 1 gamma^-2 = nu - eps sigma^2 < 0 (docs/design.md section 6)."""
     t1 = design.theorem1
     assert np.linalg.norm(t1.Krc) < 1e-6
     B = np.array([[-0.0573], [0.0], [-3.5352], [0.0]])

@@ -1,6 +1,6 @@
 """Built FMUs and ClosedLoop.ssp: validation, then runs under real masters (fmpy's
 FMU2Slave, our Gauss-Seidel runner, fmpy.ssp.simulate_ssp); the FMI behaviours of
-DESIGN.md section 3 (error statuses, state round trip, reset, independence)."""
+docs/design.md section 3 (error statuses, state round trip, reset, independence)."""
 
 from __future__ import annotations
 
@@ -107,7 +107,7 @@ def test_every_real_declares_a_defined_unit(built, name):
 
 
 def test_controller_interface_contract(built):
-    """DESIGN.md section 3: exact names, causalities, defaults; u depends on the inputs."""
+    """docs/design.md section 3: exact names, causalities, defaults; u depends on the inputs."""
     md = read_model_description(str(built / "RobustAdaptiveController.fmu"))
     v = {x.name: x for x in md.modelVariables}
     for n in ("r", "alpha", "theta", "q"):

@@ -1,4 +1,4 @@
-"""Metrics of DESIGN.md section 5 on synthetic signals with known answers."""
+"""Metrics of docs/design.md section 5 on synthetic signals with known answers."""
 
 from __future__ import annotations
 
@@ -72,7 +72,7 @@ def test_run_metrics_constant_errors():
 
 
 def test_run_metrics_by_hand():
-    """DESIGN.md section 5 on hand-made signals: |e| = |x - x_m| row-wise (3-4-5
+    """docs/design.md section 5 on hand-made signals: |e| = |x - x_m| row-wise (3-4-5
     triangles), tracking theta - x_m[:, 1] (or y_m), u's total variation, peak and rms,
     and the sample time taken from the grid (a 10 rad/s cosine at dt = 0.01 s lies above
     the 20 rad/s cutoff only if dt is read wrong)."""

@@ -102,7 +102,7 @@ def _fake_metrics(value: float = 0.01) -> dict:
 
 def test_a_failed_run_makes_its_claims_not_evaluated(design):
     """Claims whose inputs come from a run that failed get "not evaluated" naming what is
-    missing; claims that do not need it keep a verdict (DESIGN.md section 5)."""
+    missing; claims that do not need it keep a verdict (docs/design.md section 5)."""
     from racfmu.study.report import NOT_EVALUATED, judge_claims
 
     full = {sid: {mode: _fake_metrics() for mode in modes}

@@ -259,7 +259,7 @@ def test_every_run_based_claim_has_cases():
 def test_design_claims_follow_the_design(design):
     d = design.to_dict()
     claims = judge_claims(_metrics(), d)
-    assert claims[0].verdict == N  # Theorem 1 as printed is degenerate (DESIGN.md 6)
+    assert claims[0].verdict == N  # Theorem 1 as printed is degenerate (docs/design.md 6)
     d2 = copy.deepcopy(d)
     d2["paper"]["theorem1_as_printed"]["degenerate"] = False
     assert judge_claims(_metrics(), d2)[0].verdict == R

@@ -78,6 +78,18 @@ void fmu_free(Instance *c)
     free(c);
 }
 
+/* x as a user would write it: the fewest digits that read back as x (1e-06, not
+   9.9999999999999995e-07) */
+static const char *shortest(char *buf, double x)
+{
+    for (int p = 1; p < 17; p++) {
+        snprintf(buf, 32, "%.*g", p, x);
+        if (strtod(buf, NULL) == x) return buf;
+    }
+    snprintf(buf, 32, "%.17g", x);
+    return buf;
+}
+
 /* Back to the state after instantiation: every variable at its start value. The FMU states
    made so far stay valid (a master may restore one after a reset). */
 void fmu_reset(Instance *c) { defaults(&c->s); }
@@ -153,12 +165,13 @@ int fmu_check_set(Instance *c, const char *call, unsigned vr, VarType type, doub
         return 0;
     }
     if ((v->has_min && x < v->min) || (v->has_max && x > v->max)) {
-        char range[96];
+        char range[96], lo[32], hi[32], got[32];
         if (v->has_min && v->has_max)
-            snprintf(range, sizeof range, "a value in [%.17g, %.17g]", v->min, v->max);
-        else if (v->has_min) snprintf(range, sizeof range, ">= %.17g", v->min);
-        else snprintf(range, sizeof range, "<= %.17g", v->max);
-        fmu_error(c, "%s: %s: expected %s, got %.17g", call, v->name, range, x);
+            snprintf(range, sizeof range, "a value in [%s, %s]", shortest(lo, v->min),
+                     shortest(hi, v->max));
+        else if (v->has_min) snprintf(range, sizeof range, ">= %s", shortest(lo, v->min));
+        else snprintf(range, sizeof range, "<= %s", shortest(hi, v->max));
+        fmu_error(c, "%s: %s: expected %s, got %s", call, v->name, range, shortest(got, x));
         return 0;
     }
     return 1;

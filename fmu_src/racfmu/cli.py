@@ -136,6 +136,37 @@ class _Progress:
         sys.stderr.flush()
 
 
+def _scenarios() -> list[str]:
+    """The scenario ids of the shipped parameter sets (ssp/resources/<id>.<component>.ssv)."""
+    from racfmu.model import data_dir
+
+    return sorted({f.name.rsplit(".", 2)[0] for f in (data_dir("ssp") / "resources").glob(
+        "*.ssv")})
+
+
+def default_build_dir() -> Path:
+    """``build/`` of the current folder if it has one, else the checkout's (the way
+    ``racfmu design`` finds its model: from any folder)."""
+    here = Path("build")
+    if here.is_dir():
+        return here
+    checkout = Path(__file__).resolve().parents[2] / "build"
+    return checkout if checkout.is_dir() else here
+
+
+def _default_ssp(given: str | None, *parts: str) -> Path:
+    """The SSP given, or the default one under :func:`default_build_dir` (an error saying
+    where it looked when there is none)."""
+    if given is not None:
+        return Path(given)
+    path = default_build_dir().joinpath(*parts)
+    if not path.is_file():
+        checkout = Path(__file__).resolve().parents[2] / "build"
+        raise RacfmuError(f"no {'/'.join(parts)}: looked in {Path('build').resolve()} and "
+                          f"{checkout}: run make fmus, or give the SSP file")
+    return path
+
+
 def _positive(text: str) -> float:
     try:
         v = float(text)
@@ -161,12 +192,24 @@ def cmd_simulate(args: argparse.Namespace) -> int:
             raise RacfmuError(f"{what}: folder {f.parent} does not exist")
     label = f"{args.scenario or 'default'}/{args.mode or 'ssp'}"
     res = run_ssp(
-        args.ssp, scenario=args.scenario, mode=args.mode, stop_time=args.stop_time,
+        _default_ssp(args.ssp, "ClosedLoop.ssp"), scenario=args.scenario, mode=args.mode,
+        stop_time=args.stop_time,
         step_size=args.step_size, progress=_Progress(label, not args.quiet),
         overrides=_overrides(args.set or []),
     )
     write_csv(out, res.data)
     logger.info("wrote %s (%d rows)", out, len(res.data))
+    import json
+
+    meta = {"status": "ok" if res.diverged_at is None else "diverged",
+            "diverged_at": res.diverged_at, "scenario": res.scenario, "mode": res.mode,
+            "step_size": res.step_size, "rows": len(res.data), "parameters": res.parameters}
+    side = out.with_name(out.name + ".json")
+    side.write_text(json.dumps(meta, indent=1) + "\n")
+    if res.diverged_at is not None:  # a result, said where the user looks (exit 0)
+        sys.stderr.write(f"racfmu simulate: the closed loop diverged at t = "
+                         f"{res.diverged_at:.6g} s; {out} holds the run up to then "
+                         f"({side.name}: status diverged)\n")
     if args.plot:
         from racfmu.study.plots import plot_run
 
@@ -196,10 +239,11 @@ def cmd_campaign(args: argparse.Namespace) -> int:
     from racfmu.campaign.report import write_report
 
     spec = read_spec(args.spec)
-    ssp, loop = engine_files(args.engine, Path(args.build_dir))
+    build = Path(args.build_dir) if args.build_dir else default_build_dir()
+    ssp, loop = engine_files(args.engine, build)
     if args.workers is not None and args.workers < 1:
         raise RacfmuError(f"--workers: expected >= 1, got {args.workers}")
-    out = Path(args.out)
+    out = Path(args.out) if args.out else build / "campaign"
     where = args.scheduler or f"a local cluster of {args.workers or os.cpu_count()} workers"
 
     def announce(todo: int, before: int) -> None:
@@ -250,7 +294,9 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     )
 
     t0 = time.perf_counter()
-    ssp = Path(args.ssp)
+    ssp = _default_ssp(args.ssp, "ClosedLoop.ssp")
+    if args.out is None:
+        args.out = str(default_build_dir() / "report")
     if not ssp.is_file():
         raise RacfmuError(f"{ssp}: SSP file not found (run make fmus)")
     from racfmu.ssp import SSPArchive
@@ -302,7 +348,7 @@ def cmd_check(args: argparse.Namespace) -> int:
         if args.leak_limit is not None:  # read by the battery's child processes
             os.environ["RACFMU_LEAK_LIMIT"] = repr(args.leak_limit)
         return _battery(args)
-    build = Path(args.build_dir)
+    build = Path(args.build_dir) if args.build_dir else default_build_dir()
     problems = check_build(build)
     folders: list[Path] = []
     if not args.no_cross_check and not any("missing" in p for p in problems):
@@ -362,9 +408,14 @@ def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="racfmu", description=__doc__.splitlines()[0])
     parser.add_argument("--version", action="version", version=f"racfmu {__version__}")
     parser.add_argument("-v", "--verbose", action="store_true", help="log progress to stderr")
+    # (-v also after the subcommand: its default leaves the one before it alone)
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("-v", "--verbose", action="store_true", default=argparse.SUPPRESS,
+                        help="log progress to stderr")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
-    p = sub.add_parser("design", help="offline design: Kx, P, K_rc and certificates")
+    p = sub.add_parser("design", parents=[common],
+                       help="offline design: Kx, P, K_rc and certificates")
     p.add_argument("model_dir", nargs="?", default=None,
                    help="model folder (default: models/gtm_m08_30kft)")
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")
@@ -372,18 +423,21 @@ def build_parser() -> argparse.ArgumentParser:
                    help="override the SDP solver of design.toml")
     p.set_defaults(func=cmd_design)
 
-    p = sub.add_parser("build", help="build the FMUs and ClosedLoop.ssp")
+    p = sub.add_parser("build", parents=[common],
+                       help="build the FMUs and ClosedLoop.ssp")
     p.add_argument("--out-dir", default=None, help="output folder (default: build/)")
     p.add_argument("--design", default=None, metavar="DESIGN.json",
                    help="start the controller FMU from this design (racfmu design --json); "
                         "default: racfmu design of the shipped model")
     p.set_defaults(func=cmd_build)
 
-    p = sub.add_parser("simulate", help="co-simulate ClosedLoop.ssp with the fmpy master")
-    p.add_argument("ssp", nargs="?", default="build/ClosedLoop.ssp",
+    p = sub.add_parser("simulate", parents=[common],
+                       help="co-simulate ClosedLoop.ssp with the fmpy master")
+    p.add_argument("ssp", nargs="?", default=None,
                    help="SSP archive (default: build/ClosedLoop.ssp)")
     p.add_argument("--scenario", default=None,
-                   help="scenario id, e.g. lambda0.8-rho1 (default: the SSD's own parameters)")
+                   help="scenario id, one of " + ", ".join(_scenarios())
+                   + " (default: the SSD's own parameters)")
     p.add_argument("--mode", choices=["baseline", "mrac", "robust", "crm"], default=None,
                    help="controller mode (default: the parameter set's, robust)")
     p.add_argument("--stop-time", type=_positive, default=None,
@@ -397,9 +451,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="a parameter of one component, e.g. plant.Lambda=0.5 (repeatable)")
     p.set_defaults(func=cmd_simulate)
 
-    p = sub.add_parser("campaign", help="a Monte Carlo campaign on dask.distributed")
+    p = sub.add_parser("campaign", parents=[common],
+                       help="a Monte Carlo campaign on dask.distributed")
     p.add_argument("spec", help="campaign spec (TOML), e.g. models/gtm_m08_30kft/campaign.toml")
-    p.add_argument("--out", default="build/campaign", help="results folder (build/campaign)")
+    p.add_argument("--out", default=None, help="results folder (default: build/campaign)")
     p.add_argument("--workers", type=int, default=None,
                    help="workers of the local cluster (default: one per core)")
     p.add_argument("--scheduler", default=None, metavar="ADDRESS",
@@ -409,15 +464,16 @@ def build_parser() -> argparse.ArgumentParser:
                    help="native: build/native/ClosedLoop.ssp (C FMUs) under the C loop "
                    "(default); python: build/ClosedLoop.ssp (pythonfmu FMUs) under the "
                    "Python master")
-    p.add_argument("--build-dir", default="build",
+    p.add_argument("--build-dir", default=None,
                    help="where make fmus / racfmu build wrote the FMUs (default build)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_campaign)
 
-    p = sub.add_parser("reproduce", help="the paper's study through the FMUs; writes the report")
-    p.add_argument("ssp", nargs="?", default="build/ClosedLoop.ssp",
+    p = sub.add_parser("reproduce", parents=[common],
+                       help="the paper's study through the FMUs; writes the report")
+    p.add_argument("ssp", nargs="?", default=None,
                    help="SSP archive (default: build/ClosedLoop.ssp)")
-    p.add_argument("--out", default="build/report", help="report folder (default build/report)")
+    p.add_argument("--out", default=None, help="report folder (default build/report)")
     p.add_argument("--model-dir", default=None, help="model folder for the design summary")
     p.add_argument("--stop-time", type=_positive, default=None,
                    help="[s], default: the SSD's DefaultExperiment")
@@ -426,8 +482,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="only the paper's runs (no rho sweep, K_rc comparison, oscillation sweep)")
     p.set_defaults(func=cmd_reproduce)
 
-    p = sub.add_parser("check", help="FMU/SSP compliance checks and FMI cross-check artifacts")
-    p.add_argument("build_dir", nargs="?", default="build", help="folder with the built FMUs")
+    p = sub.add_parser("check", parents=[common],
+                       help="FMU/SSP compliance checks and FMI cross-check artifacts")
+    p.add_argument("build_dir", nargs="?", default=None,
+                   help="folder with the built FMUs (default: build/, here or the checkout's)")
     p.add_argument("--no-cross-check", action="store_true",
                    help="skip writing build/cross-check/")
     p.add_argument("--battery", nargs="+", metavar="FMU", default=None,

@@ -80,7 +80,8 @@ class _Slave:
         def on_log(env: Any, inst: bytes, status: int, cat: bytes, msg: bytes) -> None:
             text = " ".join((msg.decode(errors="replace") if msg else "").split())
             if status >= 2:  # kept for the error message; shown live with --verbose
-                log.append(f"{name}: {text}")
+                # (one prefix: our FMUs name themselves, a foreign FMU may not)
+                log.append(text if text.startswith(f"{name}: ") else f"{name}: {text}")
                 logger.info("%s: %s", name, text)
             else:
                 logger.debug("%s: %s", name, text)
@@ -95,8 +96,9 @@ class _Slave:
         try:
             return fn()
         except Exception as exc:  # noqa: BLE001 - FMICallException and friends
-            detail = _last_log(self)
-            raise CosimError(f"{self.name}: {what} failed ({exc}){detail}") from None
+            if self.log:  # the FMU said why: that is the message
+                raise CosimError(self.log[-1]) from None
+            raise CosimError(f"{self.name}: {what} failed ({exc})") from None
 
     def vr(self, name: str) -> int:
         if name not in self.vars:
@@ -138,7 +140,7 @@ def run_ssp(
     ssp : path
         The SSP archive (``make fmus`` writes build/ClosedLoop.ssp).
     scenario : str, optional
-        Scenario id (DESIGN.md section 4); default: the SSD's own bindings.
+        Scenario id (docs/design.md section 4); default: the SSD's own bindings.
     mode : {"baseline", "mrac", "robust", "crm"}, optional
         Overrides the controller's mode of the parameter set.
     stop_time, step_size : float, optional

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import html
 import math
+import shlex
 from pathlib import Path
 from typing import Any
 
@@ -217,8 +218,11 @@ def write_report(spec: CampaignSpec, out: Path, ssp: str) -> Path:
                      f'<img src="{f}" style="max-width:100%">')
     # worst cases
     margin = np.full(n, -np.inf)
+    which = np.full(n, "", dtype=object)  # the metric that sets each case's margin
     for m, lim in spec.requirements.items():
-        margin = np.fmax(margin, np.asarray(res[m], float) / lim)
+        ratio = np.asarray(res[m], float) / lim
+        which = np.where(ratio > margin, m, which)
+        margin = np.fmax(margin, ratio)
     margin[status == "diverged"] = np.inf
     margin[failed] = -np.inf
     worst = [i for i in np.argsort(-margin, kind="stable")[:WORST] if np.isfinite(margin[i])
@@ -226,19 +230,28 @@ def write_report(spec: CampaignSpec, out: Path, ssp: str) -> Path:
     names = list(parameter_names(spec))
     rows = []
     for i in worst:
-        sets = " ".join(f"--set {nm}={_plain(res[nm][i])}" for nm in names)
-        scen = "" if spec.scenario is None else f" --scenario {spec.scenario}"
-        cmd = (f"racfmu simulate {ssp}{scen} --stop-time {spec.stop_time:g} --step-size "
-               f"{spec.step_size:g} {sets} --out case{int(res['case'][i])}.csv")
+        # (each argument quoted for the shell: theta_p[1] is a glob in zsh)
+        sets = " ".join(f"--set {shlex.quote(f'{nm}={_plain(res[nm][i])}')}" for nm in names)
+        scen = "" if spec.scenario is None else f" --scenario {shlex.quote(spec.scenario)}"
+        cmd = (f"racfmu simulate {shlex.quote(ssp)}{scen} --stop-time {spec.stop_time:g} "
+               f"--step-size {spec.step_size:g} {sets} --out case{int(res['case'][i])}.csv")
+        if status[i] == "diverged":
+            verdict = f"diverged at t = {float(res['diverged_at'][i]):.6g} s"
+        else:
+            lim = spec.requirements[which[i]]
+            verdict = (f"{which[i]} = {_fmt(res[which[i]][i])}: {_fmt(float(margin[i]))} "
+                       f"&times; its limit {lim:g}")
         rows.append(f"<tr><td>{int(res['case'][i])}</td><td>{status[i]}</td>"
-                    f"<td>{_fmt(float(margin[i]))}</td>"
-                    + "".join(f"<td>{_fmt(res[nm][i])}</td>" for nm in names)
-                    + f"<td><code>{html.escape(cmd)}</code></td></tr>")
+                    f"<td>{verdict}</td>"
+                    + "".join(f"<td>{_fmt(res[nm][i])}</td>" for nm in names) + "</tr>"
+                    f"<tr class=rerun><td colspan={3 + len(names)}>re-run: <code>"
+                    f"{html.escape(cmd)}</code></td></tr>")
     parts.append("<h2>Worst cases</h2><p>By the largest metric / limit ratio (diverged "
-                 "first); each with the command that re-runs it.</p><table border=1 "
-                 "cellpadding=3><tr><th>case</th><th>status</th><th>metric/limit</th>"
+                 "first), the metric named; each with the command that re-runs it.</p>"
+                 "<table border=1 cellpadding=3><tr><th>case</th><th>status</th>"
+                 "<th>worst metric</th>"
                  + "".join(f"<th>{html.escape(nm)}</th>" for nm in names)
-                 + "<th>re-run</th></tr>" + "".join(rows) + "</table>")
+                 + "</tr>" + "".join(rows) + "</table>")
     if failed.any():
         errs = "".join(f"<li>case {int(res['case'][i])}: {html.escape(str(res['error'][i]))}"
                        "</li>" for i in np.flatnonzero(failed)[:20])
@@ -263,6 +276,10 @@ def write_report(spec: CampaignSpec, out: Path, ssp: str) -> Path:
                  + ("" if "seconds" not in meta else
                     f"<p>The last session of this campaign took {meta['seconds']:.0f} s.</p>"))
     dest = out / "index.html"
+    # (the tables fit a 1280 px window: commands wrap in rows of their own)
+    style = ("<style>body{max-width:1260px;font-family:sans-serif}table{border-collapse:"
+             "collapse;max-width:100%}td,th{vertical-align:top}code{white-space:pre-wrap;"
+             "word-break:break-all}tr.rerun td{font-size:85%;background:#f6f6f6}</style>")
     dest.write_text("<!doctype html><html><head><meta charset='utf-8'><title>racfmu campaign"
-                    "</title></head><body>" + "\n".join(parts) + "</body></html>")
+                    "</title>" + style + "</head><body>" + "\n".join(parts) + "</body></html>")
     return dest

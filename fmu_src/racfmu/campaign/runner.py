@@ -408,12 +408,31 @@ def _run_locked(spec: CampaignSpec, out: Path, ssp: Path, loop: Path | None,
                           seconds=time.perf_counter() - t0)
 
 
+def _local_cluster(workers: int) -> Any:
+    """A LocalCluster of ``workers`` processes that ignore SIGINT: a terminal's Ctrl-C goes
+    to the whole process group, and the driver alone stops the campaign (one line, no
+    worker tracebacks). Python leaves a signal ignored at start-up as it found it, so the
+    workers spawned meanwhile inherit it."""
+    import signal
+
+    from dask.distributed import LocalCluster
+
+    main = threading.current_thread() is threading.main_thread()
+    old = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
+    try:
+        return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                            dashboard_address=None, silence_logs=logging.WARNING)
+    finally:
+        if old is not None:
+            signal.signal(signal.SIGINT, old)
+
+
 def _collect(spec: CampaignSpec, out: Path, cases: Any, todo: Any, ssp: Path,
              loop: Path | None, workers: int, scheduler: str | None, counts: dict[str, int],
              bar: Progress, stats: dict[str, Any],
              on_result: Callable[[int, dict[str, Any]], None] | None) -> None:
     """Submit the cases ``todo`` through a bounded window and append each row as it ends."""
-    from dask.distributed import Client, LocalCluster, as_completed
+    from dask.distributed import Client, as_completed
 
     _quiet_dask()
     cluster = None
@@ -425,8 +444,7 @@ def _collect(spec: CampaignSpec, out: Path, cases: Any, todo: Any, ssp: Path,
 
             if not logger.isEnabledFor(logging.INFO):  # (the workers' logs too)
                 dask.config.set({"logging.distributed": "warning"})
-            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                   dashboard_address=None, silence_logs=logging.WARNING)
+            cluster = _local_cluster(workers)
             client = Client(cluster)
         with client, (out / "cases.jsonl").open("a") as f:
             client.register_plugin(Cleanup(), name=Cleanup.name)

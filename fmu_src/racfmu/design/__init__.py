@@ -181,7 +181,7 @@ def theorem1_as_printed(
     K_rc enters only through the block :math:`\varepsilon^{-1} K_{rc}^T K_{rc}
     \ge 0` of eq. 17, so K_rc = 0 is always the most feasible choice, and the
     optimum is :math:`\nu = 1 / \|(sI - A_m)^{-1} B\|_\infty^2` (bounded real
-    lemma). The problem is degenerate (DESIGN.md section 6).
+    lemma). The problem is degenerate (docs/design.md section 6).
     """
     import cvxpy as cp
 

@@ -204,7 +204,7 @@ def _plant_matrices(Ap: Any, Bp: Any, what: str, origin: str) -> list[Var]:
 
 def controller(states: tuple[str, ...], regressor: tuple[tuple[int, int], ...],
                design: dict[str, Any], rho_lambda: float, rho_theta: float) -> Interface:
-    """The RobustAdaptiveController FMU (eq. 2-11, DESIGN.md section 3).
+    """The RobustAdaptiveController FMU (eq. 2-11, docs/design.md section 3).
 
     Parameters
     ----------

@@ -43,7 +43,7 @@ from racfmu.runtime.common import (  # noqa: F401  (re-exported: the step bookke
     substeps,
 )
 
-#: Modes of the ``mode`` parameter (DESIGN.md section 3).
+#: Modes of the ``mode`` parameter (docs/design.md section 3).
 BASELINE, MRAC, ROBUST, CRM = 0, 1, 2, 3
 MODE_NAMES = {BASELINE: "baseline", MRAC: "mrac", ROBUST: "robust", CRM: "crm"}
 

@@ -5,7 +5,7 @@ its checks. A check holds when all of its conditions hold; a condition compares 
 of one run (:class:`Ref`: scenario, controller mode, metric) with a number or with a factor
 times another metric. The verdict is "reproduced" when every check holds, "partly" when
 some do, "not reproduced" when none does, and "not evaluated" when an input is missing or
-NaN (a run that failed gives no verdict; DESIGN.md section 5). Two claims are about the
+NaN (a run that failed gives no verdict; docs/design.md section 5). Two claims are about the
 design itself (Theorem 1 as printed, eq. 19) and read the design JSON.
 
 Thresholds, with the paper's wording they stand for, live in :data:`RULES` only.

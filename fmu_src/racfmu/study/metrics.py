@@ -1,4 +1,4 @@
-"""Metrics of a closed-loop run (DESIGN.md section 5), numpy only.
+"""Metrics of a closed-loop run (docs/design.md section 5), numpy only.
 
 All angles in rad, computed on the recorded communication grid (1 ms in the
 paper's scenarios) over the whole run.
@@ -82,7 +82,7 @@ def hf_fraction(u: np.ndarray, dt: float, cutoff: float = HF_CUTOFF) -> float:
 def run_metrics(time: np.ndarray, theta: np.ndarray, u: np.ndarray, x: np.ndarray,
                 xm: np.ndarray, lambda_hat: np.ndarray, theta_hat: np.ndarray,
                 ym: np.ndarray | None = None) -> dict[str, float]:
-    """The metrics of DESIGN.md section 5 for one run.
+    """The metrics of docs/design.md section 5 for one run.
 
     Parameters
     ----------

@@ -133,7 +133,7 @@ def sensitivity_figure(metrics: dict[str, Any], out: Path) -> str:
         axes[1, col].set_xlabel("rho_lambda = rho_theta")
         for ax in axes[:, col]:
             ax.grid(True, which="both", alpha=0.3)
-    axes[0, 0].legend(fontsize=8)
+    axes[0, 0].legend(loc="upper right", fontsize=8)
     fig.tight_layout()
     fig.savefig(out / "sensitivity_rho.png", dpi=100)
     return "sensitivity_rho.png"
@@ -152,7 +152,7 @@ def synthesized_figure(results: dict[str, JobResult], out: Path) -> str:
         ax.set_title(sid, fontsize=9)
         ax.set_ylabel("u [deg]")
         ax.grid(True, alpha=0.3)
-    axes[0].legend(fontsize=8)
+    axes[0].legend(loc="upper right", fontsize=8)
     axes[-1].set_xlabel("time [s]")
     fig.tight_layout()
     fig.savefig(out / "synthesized_krc.png", dpi=100)
@@ -191,7 +191,7 @@ def spectrum_figure(results: dict[str, JobResult], out: Path, omegas: list[float
                      f"{HF_CUTOFF:g} rad/s)", fontsize=9)
         ax.set_ylabel("power [deg^2 per bin]")
         ax.grid(True, which="both", alpha=0.3)
-        ax.legend(fontsize=8)
+        ax.legend(loc="upper right", fontsize=8)
     axes[-1].set_xlabel("angular frequency [rad/s]")
     fig.tight_layout()
     fig.savefig(out / "spectrum_u.png", dpi=100)
@@ -279,7 +279,7 @@ def metrics_rows(metrics: dict[str, Any]) -> list[list[str]]:
     return rows
 
 
-METRICS_HEAD = ["scenario", "mode", "rms |e|", "rms track [deg]", "max track [deg]",
+METRICS_HEAD = ["scenario", "mode", "rms |e| [rad]", "rms track [deg]", "max track [deg]",
                 "TV(u) [deg]", "hf_fraction", "max |u| [deg]", "max |lambda_hat|",
                 "max |theta_hat|"]
 
@@ -373,10 +373,12 @@ figure{{margin:1em 0}}</style></head><body>
 RobustAdaptiveController, AircraftShortPeriod and PitchCommand FMUs) with racfmu's fixed-step
 Gauss-Seidel master, {info['stop_time']:g} s at {info['step_size'] * 1e3:g} ms unless stated.
 {info['n_runs']} runs in {info['wall']:.0f} s on {info['workers']} worker processes.
-P of the adaptive law: A_m<sup>T</sup>P + PA<sub>m</sub> = -I. Metrics as in DESIGN.md
-section 5; hf_fraction is the share of u's power above {HF_CUTOFF:g} rad/s, a cutoff above the
-10 rad/s disturbance component so that disturbance rejection does not count as
-oscillation.</p>
+P of the adaptive law: A_m<sup>T</sup>P + PA<sub>m</sub> = -I. Metrics (racfmu's
+docs/design.md, section 5): rms and max of theta - y_m [rad] (y_m = C x_m, the reference
+model's pitch angle), rms of |e| = |x - x_m| [rad, rad/s mixed: the state error norm], total
+variation of u [rad], max and rms of |u| [rad], max |lambda_hat| and |theta_hat|;
+hf_fraction is the share of u's power above {HF_CUTOFF:g} rad/s, a cutoff above the 10 rad/s
+disturbance component so that disturbance rejection does not count as oscillation.</p>
 <h2>The paper's claims</h2>{_table(claim_rows, ["claim (paraphrase)", "rests on", "our numbers",
                                                   "verdict", "why / threshold"])}
 {observations}
@@ -401,7 +403,7 @@ The spectra of u are in the figure spectrum_u.png below. {esc(cut_note)}</p>
 {robustness_html(metrics["beyond"]["robustness"])}
 {regressor_html(metrics["beyond"]["regressor"], info.get("rbf_regressor"))}
 <h2>Beyond the paper: our synthesized K_rc in the paper's scenarios</h2>
-{_table(syn_rows, ["scenario", "gain", "rms |e|", "rms track [deg]", "TV(u) [deg]",
+{_table(syn_rows, ["scenario", "gain", "rms |e| [rad]", "rms track [deg]", "TV(u) [deg]",
                    "hf_fraction", "max |u| [deg]"])}
 {extra_imgs}
 <h2>Figures 1-15</h2>{imgs}
@@ -435,16 +437,19 @@ def robustness_figure(results: dict[str, JobResult], out: Path) -> str:
     if runs:
         s0 = runs[0][1]
         ax1.plot(s0["time"], s0["command.r"] * DEG, "k--", lw=0.8, label="command r")
-    for name, sig in runs:
-        ax1.plot(sig["time"], sig["plant.theta"] * DEG, lw=0.8, label=name)
-        ax2.plot(sig["time"], sig["controller.u"] * DEG, lw=0.6, label=name)
+    # (seven variants: colour and line style both change, so that each reads apart)
+    styles = ["-", "--", "-.", ":"]
+    for i, (name, sig) in enumerate(runs):
+        kw = {"color": f"C{i % 10}", "ls": styles[i % len(styles)], "label": name}
+        ax1.plot(sig["time"], sig["plant.theta"] * DEG, lw=0.9, **kw)
+        ax2.plot(sig["time"], sig["controller.u"] * DEG, lw=0.7, **kw)
     ax1.set_ylabel("theta [deg]")
     ax2.set_ylabel("u [deg]")
     ax2.set_xlabel("time [s]")
     ax1.set_title("Lambda 1 -> 0.4 at t = 60 s (scenario fail-lambda1to0.4-t60)", fontsize=10)
     for ax in (ax1, ax2):
         ax.grid(True, alpha=0.3)
-        ax.legend(fontsize=7, ncol=2)
+        ax.legend(loc="upper right", fontsize=7, ncol=2)
     fig.tight_layout()
     fig.savefig(out / "robustness_failure.png", dpi=100)
     return "robustness_failure.png"
@@ -467,7 +472,7 @@ def robustness_html(rob: dict[str, dict[str, Any]]) -> str:
              "theta_hat, sigma 0.1, e-mod 1, dead zone 0.002), not tuned. rms |theta - r| "
              "measures tracking of the command itself (the anti-windup hedges the reference "
              "model, so rms track alone would flatter a saturated run).</p>"]
-    head = ["variant", "rms |theta - r| [deg]", "rms track [deg]", "rms |e|",
+    head = ["variant", "rms |theta - r| [deg]", "rms track [deg]", "rms |e| [rad]",
             "max |u| [deg]", "TV(u) [deg]", "max |lambda_hat|", "result"]
     for cond, by_var in rob.items():
         rows = []
@@ -553,7 +558,7 @@ def regressor_html(reg: dict[str, dict[str, Any]], rbf: list[list[float]] | None
             "RBF settings). At these angles sin(alpha) = alpha - alpha^3/6 + ... is close to "
             "the span of lambda_hat^T x and the paper's alpha^3; how much either basis helps "
             "is what these runs measure.</p>"
-            + _table(rows, ["regressor", "mode", "rms track [deg]", "rms |e|",
+            + _table(rows, ["regressor", "mode", "rms track [deg]", "rms |e| [rad]",
                             "max |theta_hat|", "TV(u) [deg]", "result"])
             + ("<p>Read from the numbers: " + esc("; ".join(notes)) + ".</p>" if notes else ""))
 

@@ -4,7 +4,7 @@ Every run is a co-simulation of build/ClosedLoop.ssp with :func:`racfmu.cosim.ru
 (the real FMUs, our Gauss-Seidel master), in parallel worker processes. The
 study:
 
-- the paper's runs: each scenario of DESIGN.md section 4 with MRAC and robust
+- the paper's runs: each scenario of docs/design.md section 4 with MRAC and robust
   MRAC, and CRM in the last one (120 s, 1 ms);
 - beyond the paper: a sensitivity sweep over rho at Lambda 0.8 and 0.5, the
   scenarios again with our synthesized K_rc, and a sweep of what could make
@@ -33,7 +33,7 @@ from racfmu.study.metrics import cosim_metrics
 
 logger = logging.getLogger(__name__)
 
-#: The paper's scenarios (DESIGN.md section 4) and the modes the study runs in each; their
+#: The paper's scenarios (docs/design.md section 4) and the modes the study runs in each; their
 #: numbers (Lambda, rho) are those of the SSP's parameter sets (:func:`scenario_values`).
 SCENARIOS: dict[str, tuple[str, ...]] = {
     "lambda0.8-rho0.01": ("mrac", "robust"),

@@ -52,6 +52,18 @@ typedef struct {
 
 #define N_VARS (sizeof SHIM_VARS / sizeof SHIM_VARS[0])
 
+/* x as a user would write it: the fewest digits that read back as x (1e-06, not
+   9.9999999999999995e-07) */
+static const char *shortest(char *buf, double x)
+{
+    for (int p = 1; p < 17; p++) {
+        snprintf(buf, 32, "%.*g", p, x);
+        if (strtod(buf, NULL) == x) return buf;
+    }
+    snprintf(buf, 32, "%.17g", x);
+    return buf;
+}
+
 /* ------------------------------------------------------------------ the inner binary */
 typedef struct {
     fmi2InstantiateTYPE *Instantiate;
@@ -411,13 +423,14 @@ static int check_refs(Instance *s, const char *call, const fmi2ValueReference vr
             return 0;
         }
         if ((v->has_min && x < v->min) || (v->has_max && x > v->max)) {
-            char range[96];
+            char range[96], lo[32], hi[32], got[32];
             if (v->has_min && v->has_max)
-                snprintf(range, sizeof range, "a value in [%.17g, %.17g]", v->min, v->max);
-            else if (v->has_min) snprintf(range, sizeof range, ">= %.17g", v->min);
-            else snprintf(range, sizeof range, "<= %.17g", v->max);
-            host_log(s, fmi2Error, "logStatusError", "%s: %s: expected %s, got %.17g", call,
-                     v->name, range, x);
+                snprintf(range, sizeof range, "a value in [%s, %s]", shortest(lo, v->min),
+                     shortest(hi, v->max));
+            else if (v->has_min) snprintf(range, sizeof range, ">= %s", shortest(lo, v->min));
+            else snprintf(range, sizeof range, "<= %s", shortest(hi, v->max));
+            host_log(s, fmi2Error, "logStatusError", "%s: %s: expected %s, got %s", call,
+                     v->name, range, shortest(got, x));
             return 0;
         }
     }

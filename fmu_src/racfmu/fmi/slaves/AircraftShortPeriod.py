@@ -1,7 +1,7 @@
 """FMU adapter: NASA GTM short-period plant with uncertainties (paper eq. 1, 32-34).
 
 A thin pythonfmu facade over :mod:`racfmu.runtime.plant`. Defaults from resources/model/.
-Interface contract: DESIGN.md section 3.
+Interface contract: docs/design.md section 3.
 """
 
 from __future__ import annotations

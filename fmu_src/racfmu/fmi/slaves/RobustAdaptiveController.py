@@ -3,7 +3,7 @@
 A thin pythonfmu facade over :mod:`racfmu.runtime.core`: the variables of
 :func:`racfmu.fmi.interface.controller` in, core functions, outputs out. Start values come
 from the design bundled in resources/design.json and the model in resources/model/.
-Interface contract: DESIGN.md section 3.
+Interface contract: docs/design.md section 3.
 """
 
 from __future__ import annotations

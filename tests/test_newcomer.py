@@ -1,0 +1,167 @@
+"""Issue 26: a newcomer's first hour, through the real CLI and the real Makefile.
+
+Each test is an item of the issue: the repository stands on its own (no file cites
+../shared but the tests that read its test data), make says how long it took, Ctrl-C of a
+campaign is one line, a diverging simulate says so, -v after the subcommand, the choices in
+--help, default paths from any folder, numbers as a user writes them, one prefix per
+message, and the campaign report's worst cases name their metric and quote their re-run.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _cli(*args: str, cwd: Path | None = None, timeout: float = 600
+         ) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "racfmu.cli", *args], capture_output=True,
+                          text=True, timeout=timeout, cwd=cwd)
+
+
+def test_no_project_file_cites_shared_but_tests_of_its_data():
+    files = subprocess.run(["git", "ls-files"], cwd=ROOT, capture_output=True, text=True,
+                           check=True).stdout.split()
+    citing = [f for f in files if Path(ROOT, f).is_file()
+              and "../shared" in Path(ROOT, f).read_text(errors="replace")]
+    for f in citing:
+        text = Path(ROOT, f).read_text()
+        assert f.startswith("tests/") and "test data" in text, f
+    assert (ROOT / "docs" / "design.md").is_file()
+    assert "docs/design.md" in (ROOT / "README.md").read_text()
+
+
+def test_make_says_how_long_it_took():
+    res = subprocess.run(["make", "lint"], cwd=ROOT, capture_output=True, text=True,
+                         timeout=600)
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert any(line.startswith("make lint: 0 min ") for line in res.stdout.splitlines()), \
+        res.stdout
+
+
+def test_ctrl_c_of_a_campaign_is_one_line(tmp_path, built):
+    """SIGINT to the whole process group, as a terminal's Ctrl-C: the driver says how many
+    cases it kept and that --resume continues; no worker prints a traceback."""
+    spec = tmp_path / "s.toml"
+    spec.write_text('samples = 2000\nseed = 1\nstop_time = 2.0\nstep_size = 0.001\n'
+                    '[dispersions]\n"plant.Lambda" = {uniform = [0.5, 1.0]}\n')
+    out = tmp_path / "o"
+    p = subprocess.Popen([sys.executable, "-m", "racfmu.cli", "campaign", str(spec), "--out",
+                          str(out), "--workers", "2", "--build-dir", str(built), "--quiet"],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         start_new_session=True)
+    try:
+        for _ in range(600):
+            f = out / "cases.jsonl"
+            if f.is_file() and f.read_bytes().count(b"\n") >= 5:
+                break
+            time.sleep(0.1)
+        os.killpg(p.pid, signal.SIGINT)
+        _, err = p.communicate(timeout=120)
+    finally:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert p.returncode == 130 and len(lines) == 1, err
+    assert "interrupted" in lines[0] and "--resume" in lines[0] and "cases kept" in lines[0]
+
+
+def test_a_diverging_simulate_says_so(tmp_path, built):
+    """Robust MRAC at a 20 ms step diverges: exit 0 (a result), one line on stderr, and the
+    side file says diverged with the time."""
+    out = tmp_path / "x.csv"
+    res = _cli("simulate", str(built / "ClosedLoop.ssp"), "--stop-time", "20",
+               "--step-size", "0.02", "--out", str(out), "--quiet")
+    assert res.returncode == 0, res.stderr
+    assert "the closed loop diverged at t = " in res.stderr
+    meta = json.loads((tmp_path / "x.csv.json").read_text())
+    assert meta["status"] == "diverged" and 0 < meta["diverged_at"] < 20
+    res = _cli("simulate", str(built / "ClosedLoop.ssp"), "--stop-time", "0.5", "--out",
+               str(out), "--quiet")
+    assert res.returncode == 0 and res.stderr == ""
+    assert json.loads((tmp_path / "x.csv.json").read_text())["status"] == "ok"
+
+
+def test_verbose_after_the_subcommand(tmp_path, built):
+    res = _cli("simulate", str(built / "ClosedLoop.ssp"), "--stop-time", "0.1", "--out",
+               str(tmp_path / "x.csv"), "--quiet", "-v")
+    assert res.returncode == 0 and "racfmu: wrote" in res.stderr, res.stderr
+
+
+@pytest.mark.parametrize("command, words", [
+    ("check", ["reuse", "references", "foreign-state", "leak"]),
+    ("campaign", ["native", "python"]),
+    ("simulate", ["baseline", "crm", "lambda0.8-rho1", "sat3deg-lambda0.8-rho1"]),
+])
+def test_every_choice_is_listed_in_help(command, words):
+    res = _cli(command, "--help")
+    text = " ".join(res.stdout.split())
+    assert res.returncode == 0 and all(w in text for w in words), text
+
+
+def test_default_paths_from_another_folder(tmp_path):
+    """racfmu simulate with no SSP from a folder that has no build/: the checkout's
+    build/ClosedLoop.ssp, the way racfmu design finds its model."""
+    res = _cli("simulate", "--stop-time", "0.1", "--out", str(tmp_path / "x.csv"), "--quiet",
+               cwd=tmp_path)
+    assert res.returncode == 0, res.stderr
+    assert (tmp_path / "x.csv").is_file()
+
+
+def test_numbers_as_a_user_writes_them(built, tmp_path):
+    """The native FMU's range message prints 1e-06 and 1e-07, not 9.9999999999999995e-07."""
+    from ctypes import c_double, c_uint
+
+    from fmpy import extract, read_model_description
+    from fmpy.fmi2 import FMU2Slave
+    from racfmu.cosim import logging_callbacks
+
+    fmu = built / "native" / "fmi2" / "AircraftShortPeriod.fmu"
+    md = read_model_description(str(fmu))
+    vr = next(v.valueReference for v in md.modelVariables if v.name == "max_step")
+    log = []
+    cb = logging_callbacks(lambda e, i, s, c, m: log.append(m.decode()))
+    s = FMU2Slave(guid=md.guid, unzipDirectory=extract(str(fmu), str(tmp_path / "u")),
+                  modelIdentifier=md.coSimulation.modelIdentifier, instanceName="p")
+    s.instantiate(callbacks=cb)
+    st = s.dll.fmi2SetReal(s.component, (c_uint * 1)(vr), 1, (c_double * 1)(1e-7))
+    s.dll.fmi2FreeInstance(s.component)
+    assert st == 3 and "expected a value in [1e-06, 1], got 1e-07" in log[-1], log
+
+
+def test_one_prefix_per_message(built, tmp_path):
+    res = _cli("simulate", str(built / "ClosedLoop.ssp"), "--stop-time", "0.1", "--set",
+               "plant.Lambda=-1", "--out", str(tmp_path / "x.csv"))
+    assert res.returncode == 2
+    assert res.stderr.strip() == ("racfmu simulate: error: plant: exitInitializationMode: "
+                                  "Lambda: expected > 0, got -1"), res.stderr
+
+
+def test_campaign_report_names_the_metric_and_quotes_the_rerun(tmp_path, built):
+    import html
+    import re
+    import shlex
+
+    spec = tmp_path / "s.toml"
+    spec.write_text('samples = 4\nseed = 2\nstop_time = 1.0\nstep_size = 0.001\n'
+                    '[dispersions]\n"plant.theta_p[1]" = {uniform = [0.05, 0.15]}\n'
+                    '[requirements]\nmax_u = 0.01\n')
+    res = _cli("campaign", str(spec), "--out", str(tmp_path / "o"), "--build-dir", str(built),
+               "--workers", "1", "--quiet")
+    assert res.returncode == 0, res.stderr
+    text = (tmp_path / "o" / "index.html").read_text()
+    assert "<th>worst metric</th>" in text and "max_u = " in text and "its limit 0.01" in text
+    cmd = html.unescape(re.search(r"<code>(racfmu simulate [^<]+)</code>", text).group(1))
+    assert "'plant.theta_p[1]=" in cmd  # quoted: a glob in zsh otherwise
+    args = shlex.split(cmd)
+    assert any(a.startswith("plant.theta_p[1]=") for a in args)
+    assert "max-width:1260px" in text
