@@ -165,3 +165,23 @@ def test_campaign_report_names_the_metric_and_quotes_the_rerun(tmp_path, built):
     args = shlex.split(cmd)
     assert any(a.startswith("plant.theta_p[1]=") for a in args)
     assert "max-width:1260px" in text
+
+
+def test_reproduce_reuses_what_did_not_change(tmp_path, built):
+    """A second racfmu reproduce with nothing changed reuses every run (and writes the same
+    metrics); --force runs them all again."""
+    def run(*extra: str) -> subprocess.CompletedProcess:
+        return _cli("reproduce", str(built / "ClosedLoop.ssp"), "--out", str(tmp_path / "r"),
+                    "--stop-time", "2", "--no-sweeps", "--workers", "1", *extra)
+
+    first = run()
+    assert first.returncode == 0, first.stderr
+    n = int(first.stderr.split("racfmu reproduce: ")[1].split()[0])
+    assert f"reused 0 of {n} runs" in first.stderr
+    metrics = (tmp_path / "r" / "metrics.json").read_text()
+    again = run()
+    assert again.returncode == 0 and f"reused {n} of {n} runs" in again.stderr, again.stderr
+    assert (tmp_path / "r" / "metrics.json").read_text() == metrics
+    forced = run("--force")
+    assert f"reused 0 of {n} runs" in forced.stderr
+    assert (tmp_path / "r" / "metrics.json").read_text() == metrics

@@ -76,8 +76,8 @@ def test_metrics_regression(ssp, write_regression_data):
     """The paper's seven runs, 5 s each, through the FMUs: metrics equal the committed
     reference values to 1e-7 relative (deterministic fixed-step code; the margin covers
     floating-point differences between machines)."""
-    results = run_study(ssp, study_jobs(None, scenario_values(ssp), sweeps=False),
-                        stop_time=5.0, workers=2)
+    results, _ = run_study(ssp, study_jobs(None, scenario_values(ssp), sweeps=False),
+                           stop_time=5.0, workers=2)
     got = {k: v for k, v in collect_metrics(results).items() if k != "beyond"}
     if write_regression_data:
         REF.parent.mkdir(exist_ok=True)

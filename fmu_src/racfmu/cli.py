@@ -316,14 +316,28 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         rbf_design = run_design(rbf_model).to_dict()
         rbf = rbf_design["fmu"]["regressor"]
         rbf_dir = Path(args.out) / "rbf_fmus"
-        build_all(rbf_dir, rbf_design)
         rbf_ssp = rbf_dir / "ClosedLoop.ssp"
+        import hashlib
+        import json
+
+        from racfmu.fmi.slave import package_digest
+
+        stamp = rbf_dir / "design-key.txt"  # (built again only when the design or code moved)
+        want = hashlib.sha256((json.dumps(rbf_design, sort_keys=True, default=repr)
+                               + package_digest()).encode()).hexdigest()
+        if args.force or not rbf_ssp.is_file() or not stamp.is_file() or \
+                stamp.read_text().strip() != want:
+            build_all(rbf_dir, rbf_design)
+            stamp.write_text(want + "\n")
     jobs = study_jobs(design, scenario_values(ssp), sweeps=not args.no_sweeps,
                       rbf_ssp=rbf_ssp)
     sys.stderr.write(f"racfmu reproduce: {len(jobs)} co-simulations of {ssp}, "
                      f"{stop_time:g} s each, {args.workers} workers\n")
-    results = run_study(ssp, jobs, stop_time=stop_time, workers=args.workers,
-                        progress=lambda line: sys.stderr.write(line + "\n"))
+    results, reused = run_study(ssp, jobs, stop_time=stop_time, workers=args.workers,
+                                progress=lambda line: sys.stderr.write(line + "\n"),
+                                cache=Path(args.out) / ".cache", force=args.force)
+    sys.stderr.write(f"racfmu reproduce: reused {reused} of {len(jobs)} runs (their inputs "
+                     "did not change; --force runs them again)\n")
     wall = time.perf_counter() - t0
     omegas = sorted({d.omega for d in plant_disturbance(ssp) if d.kind != "const" and d.omega > 0})
     info = {"stop_time": stop_time, "step_size": ssd.step_size, "n_runs": len(jobs), "wall": wall,
@@ -478,6 +492,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--stop-time", type=_positive, default=None,
                    help="[s], default: the SSD's DefaultExperiment")
     p.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
+    p.add_argument("--force", action="store_true",
+                   help="run every co-simulation again (default: reuse the results in "
+                   "OUT/.cache whose FMUs, SSP, scenario and settings did not change)")
     p.add_argument("--no-sweeps", action="store_true",
                    help="only the paper's runs (no rho sweep, K_rc comparison, oscillation sweep)")
     p.set_defaults(func=cmd_reproduce)

@@ -267,6 +267,23 @@ class SSPArchive:
             out[c.name] = root.get("guid") or root.get("instantiationToken") or ""
         return out
 
+    def content_digest(self) -> str:
+        """SHA-256 of what the archive holds, not of how it was zipped: every member's name
+        and CRC-32, and inside each FMU every member's name and CRC-32 (a rebuild with the
+        same content, other timestamps, has the same digest)."""
+        import hashlib
+        import io
+
+        h = hashlib.sha256()
+        with zipfile.ZipFile(self.path) as z:
+            for info in sorted(z.infolist(), key=lambda i: i.filename):
+                h.update(f"{info.filename}:{info.CRC}\n".encode())
+                if info.filename.endswith(".fmu"):
+                    with zipfile.ZipFile(io.BytesIO(self.files[info.filename])) as f:
+                        for inner in sorted(f.infolist(), key=lambda i: i.filename):
+                            h.update(f"  {inner.filename}:{inner.CRC}\n".encode())
+        return h.hexdigest()
+
     def scenarios(self) -> list[str]:
         """Scenario ids: every ``resources/<id>.<component>.ssv`` in the archive."""
         ids = set()

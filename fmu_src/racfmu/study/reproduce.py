@@ -256,31 +256,82 @@ def run_job(ssp: str, job: Job, stop_time: float | None) -> JobResult:
     return JobResult(job, metrics, None, time.perf_counter() - t0, signals)
 
 
+#: The modules whose code makes a run's result (a change in any of them: nothing reused).
+_RESULT_CODE = ("cosim.py", "study/metrics.py", "study/reproduce.py", "values.py", "ssp.py")
+
+
+def job_key(job: Job, ssp_digest: str, stop_time: float | None) -> str:
+    """What determines a job's result: the SSP's content, the job's scenario, mode,
+    overrides, step and kept signals, the stop time and the code that runs and measures it."""
+    import hashlib
+    import json
+
+    here = Path(__file__).resolve().parents[1]
+    code = hashlib.sha256(b"".join((here / f).read_bytes() for f in _RESULT_CODE)).hexdigest()
+    spec = json.dumps([ssp_digest, code, stop_time, job.key, job.scenario, job.mode,
+                       job.overrides, job.step_size, job.keep], sort_keys=True, default=repr)
+    return hashlib.sha256(spec.encode()).hexdigest()
+
+
 def run_study(ssp: str | Path, jobs: list[Job], stop_time: float | None = None, workers: int = 2,
-              progress: Callable[[str], None] | None = None) -> dict[str, JobResult]:
+              progress: Callable[[str], None] | None = None, cache: Path | None = None,
+              force: bool = False) -> tuple[dict[str, JobResult], int]:
     """Run ``jobs`` in ``workers`` processes (spawned: each loads its own FMUs).
 
-    Long jobs are submitted first so the two workers finish together.
+    Long jobs are submitted first so the two workers finish together. With ``cache`` (a
+    folder), a job whose inputs did not change (:func:`job_key`) is read from there instead
+    of run again, unless ``force``; a job that failed is never kept. Returns the results and
+    how many were reused.
     """
+    import pickle
+
+    from racfmu.ssp import SSPArchive
+
     ssp = str(ssp)
-    order = sorted(jobs, key=lambda j: j.step_size or 0.0)
+    digests: dict[str, str] = {}
+
+    def key(job: Job) -> str:
+        path = job.ssp or ssp
+        if path not in digests:
+            digests[path] = SSPArchive(path).content_digest()
+        return job_key(job, digests[path], stop_time)
+
     results: dict[str, JobResult] = {}
+    keys = {job.key: key(job) for job in jobs} if cache is not None else {}
+    if cache is not None and not force:
+        for job in jobs:
+            f = cache / f"{keys[job.key]}.pkl"
+            if f.is_file():
+                try:
+                    r = pickle.loads(f.read_bytes())
+                except Exception:  # noqa: BLE001 - a damaged entry is run again
+                    continue
+                if isinstance(r, JobResult) and r.job == job:
+                    results[job.key] = r
+    reused = len(results)
+    order = sorted((j for j in jobs if j.key not in results), key=lambda j: j.step_size or 0.0)
     t0 = time.perf_counter()
-    if workers <= 1:
+
+    def done(i: int, r: JobResult) -> None:
+        results[r.job.key] = r
+        if cache is not None and r.error is None:
+            cache.mkdir(parents=True, exist_ok=True)
+            tmp = cache / f".{keys[r.job.key]}.tmp"
+            tmp.write_bytes(pickle.dumps(r))
+            tmp.replace(cache / f"{keys[r.job.key]}.pkl")
+        if progress:
+            progress(_progress_line(i + 1, len(order), r, time.perf_counter() - t0))
+
+    if workers <= 1 or len(order) <= 1:
         for i, job in enumerate(order):
-            results[job.key] = r = run_job(ssp, job, stop_time)
-            if progress:
-                progress(_progress_line(i + 1, len(order), r, time.perf_counter() - t0))
-        return results
+            done(i, run_job(ssp, job, stop_time))
+        return results, reused
     ctx = mp.get_context("spawn")
     with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
         futures = [pool.submit(run_job, ssp, job, stop_time) for job in order]
         for i, fut in enumerate(as_completed(futures)):
-            r = fut.result()
-            results[r.job.key] = r
-            if progress:
-                progress(_progress_line(i + 1, len(order), r, time.perf_counter() - t0))
-    return results
+            done(i, fut.result())
+    return results, reused
 
 
 def _progress_line(i: int, n: int, r: JobResult, elapsed: float) -> str:
