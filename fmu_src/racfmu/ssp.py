@@ -277,8 +277,10 @@ class SSPArchive:
         h = hashlib.sha256()
         with zipfile.ZipFile(self.path) as z:
             for info in sorted(z.infolist(), key=lambda i: i.filename):
-                h.update(f"{info.filename}:{info.CRC}\n".encode())
-                if info.filename.endswith(".fmu"):
+                if not info.filename.endswith(".fmu"):  # (an FMU's bytes hold timestamps)
+                    h.update(f"{info.filename}:{info.CRC}\n".encode())
+                else:
+                    h.update(f"{info.filename}\n".encode())
                     with zipfile.ZipFile(io.BytesIO(self.files[info.filename])) as f:
                         for inner in sorted(f.infolist(), key=lambda i: i.filename):
                             h.update(f"  {inner.filename}:{inner.CRC}\n".encode())

@@ -6,7 +6,8 @@ The folder ``DIR`` holds:
   second campaign, or a ``--resume``, in the same folder is refused at once naming that pid;
   the lock goes with the process, so a killed campaign leaves no stale lock.
 - ``campaign.json``: what the results are of (:func:`identity`): the spec's digest, the
-  master, the SHA-256 of the SSP (which holds the FMUs) and of the C loop, the FMUs' GUIDs.
+  master, the SSP's content digest (which covers the FMUs) and the C loop's SHA-256, the FMUs'
+  GUIDs.
   A resume with any of them changed is refused, naming what changed.
 - ``cases.jsonl``: one JSON row per finished case, only ever appended (and synced). The one
   thing a crash can leave is a last line without its newline; a resume, holding the lock,
@@ -119,16 +120,20 @@ def sha256_file(path: Path) -> str:
 
 def identity(spec: CampaignSpec, ssp: Path, loop: Path | None, guids: dict[str, str]
              ) -> dict[str, Any]:
-    """What a campaign's results are of: spec digest, master, SSP and loop bytes, GUIDs."""
+    """What a campaign's results are of: spec digest, master, the SSP's content (every
+    member's CRC, inside the FMUs too: a rebuild with other timestamps is the same SSP), the
+    loop's bytes, the FMUs' GUIDs."""
+    from racfmu.ssp import SSPArchive
+
     return {"digest": spec.digest, "master": "C loop" if loop is not None else "Python",
-            "ssp_sha256": sha256_file(ssp),
+            "ssp_content": SSPArchive(ssp).content_digest(),
             "loop_sha256": None if loop is None else sha256_file(loop), "guids": guids}
 
 
 #: What a resume compares, and how a change is said.
 _IDENTITY = (("digest", "the campaign spec"), ("master", "the master (--engine)"),
-             ("guids", "the FMUs' GUIDs"), ("ssp_sha256", "the SSP's content (its FMUs or "
-                                            "parameter sets)"),
+             ("guids", "the FMUs' GUIDs"), ("ssp_content", "the SSP's content (its FMUs or "
+                                             "parameter sets)"),
              ("loop_sha256", "the C loop (racloop.so)"))
 
 
@@ -145,7 +150,7 @@ def check_identity(out: Path, new: dict[str, Any]) -> None:
     for key, what in _IDENTITY:
         if old.get(key) != new[key]:
             was, now = old.get(key), new[key]
-            if key in ("digest", "ssp_sha256", "loop_sha256") and isinstance(was, str):
+            if key in ("digest", "ssp_content", "loop_sha256") and isinstance(was, str):
                 was = was[:12]
                 now = now[:12] if isinstance(now, str) else now
             raise CampaignError(f"{out}: holds results of another campaign: {what} changed "

@@ -130,6 +130,27 @@ def complete_model_description(
     return b'<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root, encoding="utf-8")
 
 
+def stable_identity(md: bytes, digest: str) -> bytes:
+    """The modelDescription with a guid made from what the FMU is (the description without
+    guid and date, and the package digest) and without generationDateAndTime.
+
+    pythonfmu 0.7.0 writes a time-based guid and the build's date, so two builds of the same
+    sources were two FMUs; now a rebuild that changes nothing keeps the FMU's identity (which
+    a campaign's resume and the reproduction's reuse of results compare), and any change of
+    interface, start value, design or code gives a new guid.
+    """
+    import hashlib
+    import uuid
+
+    root = ET.fromstring(md)
+    root.attrib.pop("generationDateAndTime", None)
+    root.set("guid", "")
+    body = ET.tostring(root, encoding="utf-8")
+    seed = hashlib.sha256(body + digest.encode()).hexdigest()
+    root.set("guid", str(uuid.uuid5(uuid.NAMESPACE_URL, "racfmu-python:" + seed)))
+    return b'<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root, encoding="utf-8")
+
+
 #: What ``resources/<Model>.py`` holds in a built FMU. pythonfmu 0.7.0 compiles and runs
 #: that file again at every instantiation (its ``findClass``), leaking a reference to every
 #: class of the file's MRO and, per function it defines, one to the module: about 25 KB
@@ -280,9 +301,9 @@ def build_fmu(name: str, out_dir: Path, design: dict[str, Any]) -> Path:
         dest = out_dir / f"{name}.fmu"
         with zipfile.ZipFile(fmu) as zin, zipfile.ZipFile(dest, "w", zipfile.ZIP_DEFLATED) as zout:
             check_against_table(zin.read("modelDescription.xml"), iface)
-            md = complete_model_description(
+            md = stable_identity(complete_model_description(
                 zin.read("modelDescription.xml"), units, deps, bounds, starts,
-                default_experiment(SSP_SRC / "SystemStructure.ssd"))
+                default_experiment(SSP_SRC / "SystemStructure.ssd")), digest)
             for item in zin.infolist():
                 data = zin.read(item.filename)
                 if item.filename == "modelDescription.xml":

@@ -279,7 +279,7 @@ def metrics_rows(metrics: dict[str, Any]) -> list[list[str]]:
     return rows
 
 
-METRICS_HEAD = ["scenario", "mode", "rms |e| [rad]", "rms track [deg]", "max track [deg]",
+METRICS_HEAD = ["scenario", "mode", "rms |e| [rad, rad/s]", "rms track [deg]", "max track [deg]",
                 "TV(u) [deg]", "hf_fraction", "max |u| [deg]", "max |lambda_hat|",
                 "max |theta_hat|"]
 
@@ -403,7 +403,7 @@ The spectra of u are in the figure spectrum_u.png below. {esc(cut_note)}</p>
 {robustness_html(metrics["beyond"]["robustness"])}
 {regressor_html(metrics["beyond"]["regressor"], info.get("rbf_regressor"))}
 <h2>Beyond the paper: our synthesized K_rc in the paper's scenarios</h2>
-{_table(syn_rows, ["scenario", "gain", "rms |e| [rad]", "rms track [deg]", "TV(u) [deg]",
+{_table(syn_rows, ["scenario", "gain", "rms |e| [rad, rad/s]", "rms track [deg]", "TV(u) [deg]",
                    "hf_fraction", "max |u| [deg]"])}
 {extra_imgs}
 <h2>Figures 1-15</h2>{imgs}
@@ -472,7 +472,7 @@ def robustness_html(rob: dict[str, dict[str, Any]]) -> str:
              "theta_hat, sigma 0.1, e-mod 1, dead zone 0.002), not tuned. rms |theta - r| "
              "measures tracking of the command itself (the anti-windup hedges the reference "
              "model, so rms track alone would flatter a saturated run).</p>"]
-    head = ["variant", "rms |theta - r| [deg]", "rms track [deg]", "rms |e| [rad]",
+    head = ["variant", "rms |theta - r| [deg]", "rms track [deg]", "rms |e| [rad, rad/s]",
             "max |u| [deg]", "TV(u) [deg]", "max |lambda_hat|", "result"]
     for cond, by_var in rob.items():
         rows = []
@@ -558,7 +558,7 @@ def regressor_html(reg: dict[str, dict[str, Any]], rbf: list[list[float]] | None
             "RBF settings). At these angles sin(alpha) = alpha - alpha^3/6 + ... is close to "
             "the span of lambda_hat^T x and the paper's alpha^3; how much either basis helps "
             "is what these runs measure.</p>"
-            + _table(rows, ["regressor", "mode", "rms track [deg]", "rms |e| [rad]",
+            + _table(rows, ["regressor", "mode", "rms track [deg]", "rms |e| [rad, rad/s]",
                             "max |theta_hat|", "TV(u) [deg]", "result"])
             + ("<p>Read from the numbers: " + esc("; ".join(notes)) + ".</p>" if notes else ""))
 
