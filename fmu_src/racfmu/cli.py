@@ -336,8 +336,9 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     results, reused = run_study(ssp, jobs, stop_time=stop_time, workers=args.workers,
                                 progress=lambda line: sys.stderr.write(line + "\n"),
                                 cache=Path(args.out) / ".cache", force=args.force)
-    sys.stderr.write(f"racfmu reproduce: reused {reused} of {len(jobs)} runs (their inputs "
-                     "did not change; --force runs them again)\n")
+    sys.stderr.write(f"racfmu reproduce: reused {reused} of {len(jobs)} runs (inputs "
+                     f"unchanged), ran {len(jobs) - reused}"
+                     + ("; --force runs every one again\n" if reused else "\n"))
     wall = time.perf_counter() - t0
     omegas = sorted({d.omega for d in plant_disturbance(ssp) if d.kind != "const" and d.omega > 0})
     info = {"stop_time": stop_time, "step_size": ssd.step_size, "n_runs": len(jobs), "wall": wall,
