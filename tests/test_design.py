@@ -403,15 +403,16 @@ def test_run_design_passes_the_solver_to_every_sdp(model, monkeypatch):
     eq. 20 bounds); the SDPs are then solved by the configured solver to keep this fast
     (test_synthesis_with_scs_agrees solves one with SCS)."""
     import racfmu.design as design_mod
+    import racfmu.design.hinf as hinf
 
     seen: list[tuple[str, str | None]] = []
-    real = design_mod._solve
+    real = hinf._solve
 
     def spy(problem, settings, what, solver=None):
         seen.append((what, solver))
         return real(problem, settings, what, None)
 
-    monkeypatch.setattr(design_mod, "_solve", spy)
+    monkeypatch.setattr(hinf, "_solve", spy)
     design_mod.run_design(model, solver="SCS")
     assert [w for w, _ in seen] == ["robust H-inf synthesis of K_rc",
                                     "Theorem 1 (eq. 21) as printed",

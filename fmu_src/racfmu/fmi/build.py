@@ -51,10 +51,10 @@ DEFAULT_OUT = Path("build")
 
 FMU_NAMES = ("RobustAdaptiveController", "AircraftShortPeriod", "PitchCommand")
 
-_DISPLAY = {"rad": ("deg", 180.0 / math.pi), "rad/s": ("deg/s", 180.0 / math.pi)}
+DISPLAY_UNITS = {"rad": ("deg", 180.0 / math.pi), "rad/s": ("deg/s", 180.0 / math.pi)}
 
 
-def _unit_definitions(units: set[str]) -> ET.Element:
+def unit_definitions(units: set[str]) -> ET.Element:
     root = ET.Element("UnitDefinitions")
     for name in sorted(units):
         u = ET.SubElement(root, "Unit", name=name)
@@ -65,8 +65,8 @@ def _unit_definitions(units: set[str]) -> ET.Element:
         if s:
             base["s"] = str(s)
         ET.SubElement(u, "BaseUnit", base)
-        if name in _DISPLAY:
-            disp, factor = _DISPLAY[name]
+        if name in DISPLAY_UNITS:
+            disp, factor = DISPLAY_UNITS[name]
             ET.SubElement(u, "DisplayUnit", name=disp, factor=repr(factor))
     return root
 
@@ -102,15 +102,15 @@ def complete_model_description(
             real.set("unit", units[name])
             if starts and name in starts and real.get("start") is not None:
                 real.set("start", xml_double(starts[name]))
-            if units[name] in _DISPLAY:
-                real.set("displayUnit", _DISPLAY[units[name]][0])
+            if units[name] in DISPLAY_UNITS:
+                real.set("displayUnit", DISPLAY_UNITS[units[name]][0])
         kind = next(iter(sv))
         lim = (bounds or {}).get(sv.get("name"), (None, None))
         for key, v in zip(("min", "max"), lim, strict=True):
             if v is not None:
                 kind.set(key, str(int(v)) if kind.tag == "Integer" else xml_double(v))
     pos = list(root).index(root.find("CoSimulation")) + 1
-    root.insert(pos, _unit_definitions(set(units.values())))
+    root.insert(pos, unit_definitions(set(units.values())))
     if experiment is not None:  # (start, stop, step) of the SSD: the one default run
         for old in root.findall("DefaultExperiment"):
             root.remove(old)

@@ -156,7 +156,7 @@ def _fmi3_type(v: interface.Var) -> str:
 def model_description(iface: Interface, version: int, guid: str, sources: list[str],
                       experiment: tuple[float, float, float] | None) -> bytes:
     """The modelDescription.xml of a native FMU (FMI 2.0 or 3.0) from its interface table."""
-    from racfmu.fmi.build import _DISPLAY, _unit_definitions, xml_double
+    from racfmu.fmi.build import DISPLAY_UNITS, unit_definitions, xml_double
 
     common = {"modelName": iface.model, "description": iface.description,
               "author": "racfmu", "version": __version__,
@@ -181,7 +181,7 @@ def model_description(iface: Interface, version: int, guid: str, sources: list[s
             "canBeInstantiatedOnlyOncePerProcess": "false", "hasEventMode": "false",
             "providesIntermediateUpdate": "false", "providesDirectionalDerivatives": "false"})
     reals = [v for v in iface.variables if v.type == "Real"]
-    root.append(_unit_definitions({v.unit for v in reals}))
+    root.append(unit_definitions({v.unit for v in reals}))
     cats = ET.SubElement(root, "LogCategories")
     for name, text in (("logStatusWarning", "warnings (a diverged loop)"),
                        ("logStatusDiscard", "discarded steps"),
@@ -202,8 +202,8 @@ def model_description(iface: Interface, version: int, guid: str, sources: list[s
         if v.type == "Real":
             tattrs["start"] = xml_double(float(v.start))
             tattrs["unit"] = v.unit
-            if v.unit in _DISPLAY:
-                tattrs["displayUnit"] = _DISPLAY[v.unit][0]
+            if v.unit in DISPLAY_UNITS:
+                tattrs["displayUnit"] = DISPLAY_UNITS[v.unit][0]
         elif v.type == "Integer":
             tattrs["start"] = str(int(v.start))
         else:

@@ -1,0 +1,221 @@
+"""The whole offline design of a model folder (``racfmu design``): baseline, P, the K_rc
+synthesis, Theorem 1 as printed, certificates, the ultimate bound and the FMU block."""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from racfmu.design.certificate import (
+    GainCertificate,
+    certify_gain,
+    parameter_error_bounds,
+    ultimate_bound,
+)
+from racfmu.design.hinf import (
+    Synthesis,
+    Theorem1Result,
+    eq16_nu_max,
+    eq19_gamma,
+    gain_lmi_gamma,
+    synthesize_krc,
+    theorem1_as_printed,
+)
+from racfmu.design.lqr import baseline_gain, lyapunov_P
+from racfmu.model import Model, PlantData, controller_regressor
+from racfmu.runtime.linear import augment, closed_loop_matrix, reference_matrix
+
+logger = logging.getLogger(__name__)
+
+
+# --------------------------------------------------------------------------- whole design
+@dataclass(frozen=True)
+class Design:
+    """Everything the offline design produces (serializable with :meth:`to_dict`)."""
+
+    model: str
+    Kx: np.ndarray
+    Kx_source: str
+    Am: np.ndarray
+    P: np.ndarray
+    P_source: str
+    synthesis: Synthesis
+    certificate: GainCertificate
+    paper_Krc: np.ndarray
+    paper_certificate: GainCertificate
+    gamma_we: float
+    paper_gamma: float
+    paper_eq19_gamma: dict[str, float | None]
+    theorem1: Theorem1Result
+    theorem1_certificate: dict[str, Any]
+    ultimate: dict[str, Any]
+    Lambda_range: tuple[float, float]
+    w_u: float
+    max_pole_radius: float
+    fmu: dict[str, Any] = field(default_factory=dict)
+    timings: dict[str, float] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The design as JSON-ready nested lists and numbers."""
+
+        def cert(c: GainCertificate) -> dict[str, Any]:
+            return {
+                "hinf_norm": c.hinf_norm, "hinf_norm_sweep": c.hinf_norm_sweep,
+                "worst_Lambda": c.worst_Lambda, "omega_peak": c.omega_peak,
+                "stable": c.stable, "fastest_pole": c.fastest_pole,
+                "closed_loop_eigenvalues": c.eigenvalues,
+            }
+
+        am_eig = np.linalg.eigvals(self.Am)
+        am_eig = am_eig[np.lexsort((am_eig.imag, am_eig.real))]
+        t1 = self.theorem1
+        return {
+            "model": self.model,
+            "Kx": self.Kx.tolist(),
+            "Kx_source": self.Kx_source,
+            "Am_eigenvalues": [[float(z.real), float(z.imag)] for z in am_eig],
+            "P": self.P.tolist(),
+            "P_source": self.P_source,
+            "Krc": self.synthesis.Krc.tolist(),
+            "gamma": self.gamma_we,
+            "hinf_norm": self.certificate.hinf_norm,
+            "Lambda_range": list(self.Lambda_range),
+            "certificate": cert(self.certificate),
+            "synthesis": {
+                "gamma_wz": self.synthesis.gamma,
+                "w_u": self.w_u,
+                "max_pole_radius": self.max_pole_radius,
+                "P": self.synthesis.P.tolist(),
+                "solver": self.synthesis.info,
+            },
+            "paper": {
+                "Krc": self.paper_Krc.tolist(),
+                "gamma": self.paper_gamma,
+                "hinf_norm": self.paper_certificate.hinf_norm,
+                "certificate": cert(self.paper_certificate),
+                "eq19_gamma_with_adaptive_law_P": self.paper_eq19_gamma,
+                "theorem1_certificate": self.theorem1_certificate,
+                "theorem1_as_printed": {
+                    "Krc": t1.Krc.tolist(),
+                    "Krc_norm": float(np.linalg.norm(t1.Krc)),
+                    "nu": t1.nu,
+                    "gamma_inv_sq": t1.gamma_inv_sq,
+                    "gamma": t1.gamma,
+                    "degenerate": bool(np.linalg.norm(t1.Krc) < 1e-4 and t1.gamma is None),
+                    "solver": t1.info,
+                },
+            },
+            "ultimate_bound": self.ultimate,
+            "fmu": self.fmu,
+            "timings": self.timings,
+        }
+
+
+def fmu_parameters(plant: PlantData, Kx: np.ndarray, Krc: np.ndarray, P: np.ndarray,
+                   settings: Any, regressor: tuple[tuple, ...] | None = None
+                   ) -> dict[str, Any]:
+    """What the controller FMU starts from (``racfmu build --design``): the nominal plant
+    A_p, B_p, C_p (eq. 33), K_x (eq. 7), K_rc (eq. 11), P (eq. 10, with ``P_auto`` false)
+    and where each came from. JSON-ready; read back by :func:`racfmu.fmi.build.read_design`.
+    """
+    return {
+        "Ap": plant.Ap.tolist(), "Bp": plant.Bp.tolist(), "Cp": plant.Cp.tolist(),
+        "Kx": [float(v) for v in Kx], "Kx_source": settings.baseline_source,
+        "Krc": [float(v) for v in Krc], "Krc_source": settings.fmu_Krc,
+        "P": np.asarray(P).tolist(), "P_source": settings.P_source, "q_P": settings.q_P,
+        "regressor": [list(b) for b in (plant.regressor if regressor is None else regressor)],
+        "regressor_source": getattr(settings, "regressor", "paper"),
+    }
+
+
+def run_design(model: Model, solver: str | None = None) -> Design:
+    """Run the whole offline design for a model folder.
+
+    Parameters
+    ----------
+    model : Model
+        Loaded by :func:`racfmu.model.load_model`.
+    solver : str, optional
+        Override the configured SDP solver ("CLARABEL" or "SCS").
+
+    Returns
+    -------
+    Design
+    """
+    s = model.design
+    p = model.plant
+    timings: dict[str, float] = {}
+    t0 = time.perf_counter()
+    aug = augment(p.Ap, p.Bp, p.Cp)
+    Kx = baseline_gain(aug, model)
+    Am = reference_matrix(aug, Kx)
+    P = lyapunov_P(Am, s.q_P)
+    timings["baseline_and_P"] = time.perf_counter() - t0
+
+    t = time.perf_counter()
+    syn = synthesize_krc(Am, aug.B, s, solver)
+    timings["synthesis"] = time.perf_counter() - t
+    if s.P_source == "lmi":  # P of the adaptive law = the synthesis certificate X^-1
+        P = syn.P
+    timings["synthesis_solve"] = syn.info["solve_time"]
+
+    t = time.perf_counter()
+    t1 = theorem1_as_printed(Am, aug.B, s.sigma, s.eps, s, solver)
+    timings["theorem1"] = time.perf_counter() - t
+
+    lo, hi = s.Lambda_range
+    vertices = (lo,) if lo == hi else (lo, hi)
+    t = time.perf_counter()
+    gamma_we, _, _ = gain_lmi_gamma(Am, aug.B, syn.Krc, vertices, s, solver)
+    paper_gamma, _, _ = gain_lmi_gamma(Am, aug.B, s.Krc_paper, vertices, s, solver)
+    timings["gain_lmi_bounds"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    cert = certify_gain(Am, aug.B, syn.Krc, s.Lambda_range)
+    paper_cert = certify_gain(Am, aug.B, s.Krc_paper, s.Lambda_range)
+    timings["certificates"] = time.perf_counter() - t
+
+    eq19 = {
+        f"Lambda={lam:g}": eq19_gamma(P, closed_loop_matrix(Am, aug.B, s.Krc_paper, lam), aug.B)
+        for lam in vertices
+    }
+    nu16 = eq16_nu_max(P, Am, aug.B, s.Krc_paper, s.eps)
+    t1_cert = {
+        "P": "adaptive-law P (Lyapunov)",
+        "eq16_holds": nu16 is not None,
+        "eq16_nu_max": nu16,
+        "eq16_gamma_inv_sq": None if nu16 is None else nu16 - s.eps * s.sigma**2,
+    }
+    lt0, tt0 = parameter_error_bounds(p, Kx, s)
+    ub_args = dict(
+        Lambda_range=s.Lambda_range, d0=p.d0, lambda_tilde_0=lt0, theta_tilde_0=tt0,
+        sigma=s.sigma, rho_lambda=s.rho_lambda, rho_theta=s.rho_theta,
+    )
+    ultimate = {
+        "synthesized_Krc_with_its_P": ultimate_bound(syn.P, Am, aug.B, syn.Krc, **ub_args),
+        "synthesized_Krc_with_adaptive_law_P": ultimate_bound(P, Am, aug.B, syn.Krc, **ub_args),
+        "paper_Krc_with_adaptive_law_P": ultimate_bound(P, Am, aug.B, s.Krc_paper, **ub_args),
+    }
+    Krc_fmu = s.Krc_paper if s.fmu_Krc == "paper" else syn.Krc
+    fmu = {"model_dir": str(model.path),
+           **fmu_parameters(p, Kx, Krc_fmu, P, s, controller_regressor(model))}
+    ultimate["fmu"] = ultimate_bound(P, Am, aug.B, Krc_fmu, **ub_args)
+    if s.regressor != "paper" and s.parameter_error_bounds == "ideal":
+        # the ideal weights of another basis are not known: say what the bound assumed
+        ultimate["fmu"]["assumption"] = (
+            "theta_tilde_0 is the paper regressor's ideal ||theta_p|| / Lambda_min; for the "
+            f"'{s.regressor}' regressor the ideal weights are unknown, so it is an assumption")
+    timings["total"] = time.perf_counter() - t0
+    logger.info("design of %s done in %.3f s", p.name, timings["total"])
+    return Design(
+        model=p.name, Kx=Kx, Kx_source=s.baseline_source, Am=Am, P=P, P_source=s.P_source,
+        synthesis=syn,
+        certificate=cert, paper_Krc=s.Krc_paper.copy(), paper_certificate=paper_cert,
+        gamma_we=gamma_we, paper_gamma=paper_gamma, paper_eq19_gamma=eq19, theorem1=t1,
+        theorem1_certificate=t1_cert, ultimate=ultimate, Lambda_range=s.Lambda_range,
+        w_u=s.w_u, max_pole_radius=s.max_pole_radius, fmu=fmu, timings=timings,
+    )
