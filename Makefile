@@ -7,7 +7,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: venv test tools demo fmus check bench soak lint clean mutation
+.PHONY: venv test tools demo fmus check bench soak lint typecheck docs clean mutation mutation-full
 
 venv: $(STAMP)
 
@@ -25,12 +25,23 @@ tools:
 
 test: tools venv fmus check
 	$(BIN)/ruff check fmu_src tests
+	$(BIN)/mypy
 	$(BIN)/python -m pytest -q
 	@$(ELAPSED)
 
 lint: venv
 	$(BIN)/ruff check fmu_src tests
 	@$(ELAPSED)
+
+# the type checker on runtime/ and cosim/ (pyproject.toml [tool.mypy]); make test runs it
+typecheck: venv
+	$(BIN)/mypy
+
+# the documentation as a static site: build/site/index.html (mkdocs, material theme; strict:
+# a broken link or anchor is an error)
+docs: venv
+	NO_MKDOCS_2_WARNING=1 $(BIN)/python -m mkdocs build --strict
+	@echo "make docs: build/site/index.html"
 
 demo: venv fmus
 	$(BIN)/racfmu design
@@ -61,8 +72,14 @@ soak: venv fmus
 	$(BIN)/python tests/bench/soak.py
 
 clean:
-	rm -rf build/*.fmu build/*.ssp build/*.csv build/*.png build/report build/cross-check
+	rm -rf build/*.fmu build/*.ssp build/*.csv build/*.png build/report build/cross-check build/site
 
-# mutmut over the equations, certificates, metrics and verdict rules (tests/mutation/run.py)
+# mutmut over the equations, certificates, metrics and verdict rules (tests/mutation/run.py):
+# only the mutants of functions changed since tests/mutation/baseline.json; -full: every one
 mutation: venv
 	$(BIN)/python tests/mutation/run.py
+	@$(ELAPSED)
+
+mutation-full: venv
+	$(BIN)/python tests/mutation/run.py --full
+	@$(ELAPSED)

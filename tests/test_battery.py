@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from racfmu.fmi.battery import CHECKS, findings_of, run_battery
-from racfmu.fmi.build import FMU_NAMES
+from racfmu.fmi.interface import FMU_NAMES
 from racfmu.runtime import core
 from test_fmus import CTRL_OUT, Instance, drive_controller
 

@@ -1,5 +1,5 @@
 """The interface tables (racfmu.fmi.interface) against what is built from them and what the
-FMUs do: modelDescription.xml, documentation/index.html, the README's table, the declared
+FMUs do: modelDescription.xml, documentation/index.html, the table of docs/fmus.md, the declared
 ranges and the checks at initialization."""
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 from fmpy import read_model_description
 from racfmu.fmi import docs, interface
-from racfmu.fmi.build import FMU_NAMES
+from racfmu.fmi.interface import FMU_NAMES
 from racfmu.model import load_model
 from test_fmus import Instance
 
@@ -66,12 +66,12 @@ def test_documentation_lists_every_variable(built, name):
         assert f"Kx {design['Kx_source']}" in page and f"P {design['P_source']}" in page
 
 
-def test_readme_table_is_the_tables():
-    """The README's interface table is made from the tables (regenerate it with
-    ``python -m racfmu.fmi.docs README.md``)."""
-    text = (ROOT / "README.md").read_text()
-    assert docs.replace_block(text, docs.readme_table()) == text, \
-        "README.md's interface table differs: run python -m racfmu.fmi.docs README.md"
+def test_docs_table_is_the_tables():
+    """The interface table of docs/fmus.md is made from the tables (regenerate it with
+    ``python -m racfmu.fmi.docs docs/fmus.md``)."""
+    text = (ROOT / "docs" / "fmus.md").read_text()
+    assert docs.replace_block(text, docs.interface_table()) == text, \
+        "docs/fmus.md's interface table differs: run python -m racfmu.fmi.docs docs/fmus.md"
     with pytest.raises(ValueError, match="expected the markers"):
         docs.replace_block("no markers", "x")
 

@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 from chost import fmpy_rows, host_env, run_plant
 from fmpy import read_model_description
+from racfmu.build import MODEL_SRC
 from racfmu.cosim import run_ssp
-from racfmu.fmi.build import MODEL_SRC
 from racfmu.fmi.check import (
     ALL_FMUS,
     check_build,

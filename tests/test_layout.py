@@ -1,4 +1,8 @@
-"""Issue 21 (part): the house a newcomer can walk.
+"""Issue 21: the house a newcomer can walk.
+
+The import graph of ``racfmu`` (every import, the function-local ones too) has no circle,
+and every import between rooms goes down the floors of :data:`FLOORS` (the picture in
+docs/development.md).
 
 No module imports another module's private name (``from racfmu.x import _y``): what is
 shared across modules is public and documented there. The design lives by topic (lqr,
@@ -14,6 +18,121 @@ from pathlib import Path
 import racfmu
 
 PACKAGE = Path(racfmu.__file__).resolve().parent
+
+
+#: The rooms of racfmu by floor: a module imports its own room or a lower floor, never up.
+FLOORS = {
+    0: ("racfmu", "errors"),
+    1: ("values", "model", "ssp", "runtime"),
+    2: ("fmi", "design"),
+    3: ("cosim",),
+    4: ("study",),
+    5: ("campaign", "build"),
+    6: ("cli",),
+}
+ROOM_FLOOR = {room: floor for floor, rooms in FLOORS.items() for room in rooms}
+
+
+def module_name(path: Path) -> str:
+    parts = list(path.relative_to(PACKAGE.parent).with_suffix("").parts)
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def room(module: str) -> str:
+    parts = module.split(".")
+    return parts[1] if len(parts) > 1 else "racfmu"
+
+
+def import_graph() -> dict[str, set[str]]:
+    """Module -> the racfmu modules it imports (at module level or inside functions)."""
+    files = {module_name(f): f for f in PACKAGE.rglob("*.py") if "slaves" not in f.parts}
+    graph: dict[str, set[str]] = {m: set() for m in files}
+    for mod, f in files.items():
+        for node in ast.walk(ast.parse(f.read_text())):
+            if isinstance(node, ast.ImportFrom) and node.module and \
+                    node.module.startswith("racfmu"):
+                for a in node.names:
+                    sub = f"{node.module}.{a.name}"
+                    graph[mod].add(sub if sub in files else node.module)
+            elif isinstance(node, ast.Import):
+                graph[mod].update(a.name for a in node.names if a.name in files)
+        graph[mod].discard(mod)
+    return graph
+
+
+def cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """The strongly connected components of more than one module (Tarjan)."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    found: list[list[str]] = []
+
+    def visit(v: str) -> None:
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        for w in sorted(graph[v]):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = []
+            while True:
+                w = stack.pop()
+                comp.append(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                found.append(sorted(comp))
+
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    return found
+
+
+def test_the_import_graph_has_no_circle():
+    assert cycles(import_graph()) == []
+
+
+def test_the_cycle_finder_finds_a_circle():
+    """The check above can fail: a two-module circle and a three-module one are found."""
+    graph = {"a": {"b"}, "b": {"a"}, "c": {"d"}, "d": {"e"}, "e": {"c"}, "f": {"a"}}
+    assert cycles(graph) == [["a", "b"], ["c", "d", "e"]]
+
+
+def test_every_import_goes_down_the_floors():
+    graph = import_graph()
+    rooms = {room(m) for m in graph}
+    assert rooms <= set(ROOM_FLOOR), f"a room without a floor: {rooms - set(ROOM_FLOOR)}"
+    upward = [f"{m} (floor {ROOM_FLOOR[room(m)]}) -> {t} (floor {ROOM_FLOOR[room(t)]})"
+              for m, targets in sorted(graph.items()) for t in sorted(targets)
+              if room(t) != room(m) and ROOM_FLOOR[room(t)] > ROOM_FLOOR[room(m)]]
+    assert upward == []
+
+
+def test_the_build_is_in_one_place():
+    """racfmu.build alone puts a build together: no FMU family's builder imports another's,
+    the C loop is compiled by the build (not by the native family), and compilers and the
+    modelDescription writer have one module each."""
+    graph = import_graph()
+    families = {"racfmu.fmi.pythonfmus", "racfmu.fmi.native", "racfmu.cosim.cloop"}
+    for fam in families:
+        assert not graph[fam] & (families - {fam}), fam
+        assert "racfmu.build" not in graph[fam]
+    assert {"racfmu.fmi.pythonfmus", "racfmu.fmi.native"} <= graph["racfmu.build"]
+    assert "racfmu.cosim.cloop" in graph["racfmu.build"]
+    assert "racfmu.fmi.model_description" in graph["racfmu.fmi.pythonfmus"] & \
+        graph["racfmu.fmi.native"]
+    compilers = [m for m, f in ((module_name(f), f) for f in PACKAGE.rglob("*.py"))
+                 if "shutil.which(\"cc\")" in f.read_text()]
+    assert compilers == ["racfmu.fmi.toolchain"]
+
+
+def test_both_masters_are_in_cosim():
+    assert {p.name for p in (PACKAGE / "cosim").iterdir() if p.suffix in (".py", ".c", ".h")} \
+        == {"__init__.py", "master.py", "cloop.py", "loop.c", "loop.h"}
 
 
 def _imports(path: Path):

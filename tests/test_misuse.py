@@ -24,8 +24,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 from racfmu.campaign import CampaignError, load_results, read_spec, run_campaign
-from racfmu.cloop import CSession
 from racfmu.cosim import CosimError, Session
+from racfmu.cosim.cloop import CSession
 from racfmu.runtime import plant
 
 SPEC = """

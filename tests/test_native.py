@@ -35,7 +35,7 @@ import pytest
 from chost import compile_loop_host, loop_command
 from fmpy import read_model_description
 from racfmu.cosim import run_ssp
-from racfmu.fmi.build import FMU_NAMES
+from racfmu.fmi.interface import FMU_NAMES
 from racfmu.ssp import SSPArchive
 
 TOL = 1e-9  # the issue's bound; measured: 0.0
@@ -530,7 +530,7 @@ def test_controller_parameter_checks(native, tmp_path, version):
 def test_hurwitz_check_agrees_with_the_eigenvalues(native, tmp_path):
     """eq. 5/7: the native check (A_m^T X + X A_m = -I has a positive definite solution)
     accepts a random Kx exactly when A_m's eigenvalues (numpy) all have negative real parts."""
-    from racfmu.fmi.build import default_design, read_design
+    from racfmu.build import default_design, read_design
     from racfmu.runtime import linear
 
     d = read_design(default_design())
@@ -641,12 +641,12 @@ def test_battery_finds_no_problem_in_the_native_fmus(native, name, version):
 
 # ------------------------------------------------------------------ the C loop
 def test_c_loop_is_our_master_in_c(native):
-    """racfmu.cloop (fmu_src/native/loop.c under ctypes): every recorded signal equals our
+    """racfmu.cosim.cloop (racfmu/cosim/loop.c under ctypes): every recorded signal equals our
     Python master's, bit for bit, in a normal run, with saturation and an FMU-state round
     trip half-way, and in a loop that diverges (the plant's Bp reversed: the same
     'diverged at t'); a run that fails at initialization leaves the session usable."""
-    from racfmu.cloop import CSession
     from racfmu.cosim import CosimError
+    from racfmu.cosim.cloop import CSession
 
     ssp = native / "ClosedLoop.ssp"
     with CSession(ssp, native / "racloop.so") as s:

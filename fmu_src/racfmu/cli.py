@@ -103,7 +103,7 @@ def cmd_design(args: argparse.Namespace) -> int:
 
 def cmd_build(args: argparse.Namespace) -> int:
     """``racfmu build``: the three FMUs and ClosedLoop.ssp (what ``make fmus`` runs)."""
-    from racfmu.fmi.build import build_all
+    from racfmu.build import build_all
 
     for path in build_all(args.out_dir, Path(args.design) if args.design else None):
         sys.stdout.write(f"{path}\n")
@@ -309,7 +309,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     if not args.no_sweeps and model.design.rbf_centres:  # the regressor comparison needs
         import dataclasses  # a controller FMU with the RBFs of design.toml
 
-        from racfmu.fmi.build import build_all
+        from racfmu.build import build_all
 
         rbf_model = dataclasses.replace(model, design=dataclasses.replace(
             model.design, regressor="rbf"))

@@ -6,7 +6,16 @@ the ``src/`` layout, so this script stages a copy of the package as ``build/muta
 It then prints ``killed K of N mutants``, the survivors explained as equivalent in
 ``tests/mutation/equivalent.toml`` and those that are not (exit status 1 if any).
 
-Usage: ``python tests/mutation/run.py [--max-children N] [--keep]``
+Incremental by default (``make mutation``): ``tests/mutation/baseline.json`` records, per part
+and per mutated file, mutmut's own per-file results (each mutant's exit code and a hash of
+each function's source). They are put back before ``mutmut run``, so mutmut reruns only the
+mutants of functions whose source changed since the baseline (and new ones); when a part's
+test files changed, its survivors are rerun as well (a new test may kill them). A killed
+mutant stays killed until its function changes, so a test that got weaker is found by the
+full run, ``--full`` (``make mutation-full``), which ignores the baseline. Every run records
+the new baseline; commit it with the change.
+
+Usage: ``python tests/mutation/run.py [--full] [--max-children N] [--keep]``
 """
 
 from __future__ import annotations
@@ -14,6 +23,7 @@ from __future__ import annotations
 import argparse
 import ast
 import difflib
+import hashlib
 import json
 import logging
 import os
@@ -32,6 +42,7 @@ except ModuleNotFoundError:  # Python 3.10
 ROOT = Path(__file__).resolve().parents[2]
 STAGE = ROOT / "build" / "mutation"
 EQUIVALENT = Path(__file__).with_name("equivalent.toml")
+BASELINE = Path(__file__).with_name("baseline.json")
 
 #: What is mutated, in two parts, each with the fast tests that cover it (no FMU in them: an
 #: FMU would load the unmutated package that the editable install points at). Two parts,
@@ -123,6 +134,48 @@ def run_part(where: Path, max_children: int, env: dict[str, str]
     return status, mutated_lines(where / "mutants")
 
 
+def tests_digest(tests: list[str]) -> str:
+    """SHA-256 of the test files a part runs (``file.py::test`` counts as ``file.py``) and of
+    the test helpers and plugin beside them."""
+    files = sorted({t.split("::")[0] for t in tests} | {"tests/conftest.py"})
+    h = hashlib.sha256()
+    for f in files:
+        h.update(f.encode())
+        h.update((ROOT / f).read_bytes())
+    h.update(Path(__file__).with_name("fastfirst.py").read_bytes())
+    return h.hexdigest()
+
+
+def restore_baseline(where: Path, recorded: dict, digest: str) -> int:
+    """Put a part's recorded mutmut results back under ``where/mutants``; returns how many
+    mutant results were restored. Survivors are dropped (rerun) when the tests changed."""
+    n = 0
+    for rel, meta in recorded.get("files", {}).items():
+        codes = dict(meta["exit_code_by_key"])
+        if recorded.get("tests") != digest:
+            codes = {k: (None if v == 0 else v) for k, v in codes.items()}
+        path = where / "mutants" / f"{rel}.meta"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps({  # the keys mutmut's SourceFileMutationData.load reads
+            "exit_code_by_key": codes, "hash_by_function_name": meta["hash_by_function_name"],
+            "durations_by_key": {}, "estimated_durations_by_key": {}}))
+        n += sum(v is not None for v in codes.values())
+    return n
+
+
+def record_baseline(where: Path, digest: str) -> dict:
+    """A part's mutmut results after a run, to record: per file, each mutant's exit code and
+    each function's source hash (from mutmut's .meta files)."""
+    root = where / "mutants"
+    files = {}
+    for p in sorted(root.rglob("*.py.meta")):
+        meta = json.loads(p.read_text())
+        files[str(p.relative_to(root))[: -len(".meta")]] = {
+            "exit_code_by_key": meta["exit_code_by_key"],
+            "hash_by_function_name": meta["hash_by_function_name"]}
+    return {"tests": digest, "files": files}
+
+
 def _toml_list(items: list[str]) -> str:
     """A TOML array of basic strings (JSON's escapes are TOML's)."""
     return "[" + ", ".join(json.dumps(x) for x in items) + "]"
@@ -166,21 +219,33 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--max-children", type=int, default=os.cpu_count() or 1)
     ap.add_argument("--keep", action="store_true", help="reuse build/mutation (mutmut's cache)")
+    ap.add_argument("--full", action="store_true",
+                    help="every mutant again, ignoring tests/mutation/baseline.json")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     env = dict(os.environ, PYTHONDONTWRITEBYTECODE="1")
     t0 = time.monotonic()
     status: dict[str, str] = {}
     diffs: dict[str, tuple[str, list[str]]] = {}
+    try:
+        baseline = {} if args.full else json.loads(BASELINE.read_text())
+    except (OSError, ValueError):
+        baseline = {}
+    recorded: dict[str, dict] = {}
     for i, (part, (mutate, tests)) in enumerate(PARTS.items()):
         where = STAGE / f"part{i + 1}"
-        log.info("make mutation, part %d: %s", i + 1, part)
         stage(where, mutate, tests, args.keep)
+        digest = tests_digest(tests)
+        reused = restore_baseline(where, baseline.get(part, {}), digest)
+        log.info("make mutation, part %d: %s (%d results reused from %s)", i + 1, part, reused,
+                 BASELINE.name if reused else "no baseline")
         got = run_part(where, args.max_children, env)
         if got is None:
             return 2
         status.update(got[0])
         diffs.update(got[1])
+        recorded[part] = record_baseline(where, digest)
+    BASELINE.write_text(json.dumps(recorded, indent=1, sort_keys=True) + "\n")
     classes = tomllib.loads(EQUIVALENT.read_text()).get("equivalent", [])
     killed = [n for n, st in status.items() if st == "killed"]
     explained, unexplained = [], []

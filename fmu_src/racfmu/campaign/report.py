@@ -78,7 +78,8 @@ def wilks_upper(values: np.ndarray) -> tuple[float, int] | None:
 
 def violations(res: dict[str, np.ndarray], spec: CampaignSpec) -> dict[str, np.ndarray]:
     """Per requirement (and ``any``): True where an evaluated case violates it (a diverged
-    case violates all); failed cases are excluded by the caller."""
+    case violates all); failed cases are excluded by the caller.
+    """
     diverged = res["status"] == "diverged"
     out = {m: diverged | (np.nan_to_num(res[m], nan=-np.inf) > lim)
            for m, lim in spec.requirements.items()}

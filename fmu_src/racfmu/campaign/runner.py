@@ -1,7 +1,7 @@
 """Running a campaign on dask.distributed (``racfmu campaign SPEC.toml``).
 
 Every case is one co-simulation of the shipped SSP with our master
-(:class:`racfmu.cosim.Session`, or the C loop :class:`racfmu.cloop.CSession`), its metrics
+(:class:`racfmu.cosim.Session`, or the C loop :class:`racfmu.cosim.cloop.CSession`), its metrics
 those of the reproduction (:func:`racfmu.study.metrics.cosim_metrics`).
 
 - **Deterministic**: the parameters of every case are drawn up front from the seed
@@ -87,11 +87,13 @@ _SESSIONS: dict[str, Any] = {}
 class Cleanup(WorkerPlugin):
     """A dask worker plugin: when the worker closes, its sessions are closed and their
     folders removed (a worker leaves no temporary folder behind; one killed with SIGKILL
-    cannot run it)."""
+    cannot run it).
+    """
 
     name = "racfmu-campaign-cleanup"
 
     def teardown(self, worker: Any) -> None:
+        """Close the worker's co-simulation sessions (their FMU instances and folders)."""
         close_sessions()
 
 
@@ -110,11 +112,12 @@ def close_sessions() -> None:
 def _session(ssp_bytes: bytes, loop_bytes: bytes | None) -> tuple[Any, float]:
     """The session of this worker for the SSP ``ssp_bytes`` (and the start-up time it cost
     now: 0 when it existed): under the C loop when ``loop_bytes`` (racloop.so) is given,
-    else under the Python master."""
+    else under the Python master.
+    """
     import tempfile
 
-    from racfmu.cloop import CSession
     from racfmu.cosim import Session
+    from racfmu.cosim.cloop import CSession
 
     key = hashlib.sha256(ssp_bytes + (loop_bytes or b"")).hexdigest()
     if key in _SESSIONS:
@@ -142,7 +145,8 @@ def _session(ssp_bytes: bytes, loop_bytes: bytes | None) -> tuple[Any, float]:
 def run_case(case: int, params: dict[str, Any], spec: CampaignSpec,
              ssp_bytes: bytes, loop_bytes: bytes | None = None) -> dict[str, Any]:
     """One case: the co-simulation, its metrics, the coarse series (never raises: a
-    failure is a row with status ``failed`` and the error)."""
+    failure is a row with status ``failed`` and the error).
+    """
     from racfmu.study.metrics import cosim_metrics
 
     row: dict[str, Any] = {"case": case, "status": "ok", "error": "", "diverged_at": math.nan,
@@ -200,7 +204,8 @@ class CampaignResult:
 def engine_files(engine: str, build_dir: Path = Path("build")) -> tuple[Path, Path | None]:
     """The SSP and the C loop of an engine: ``native`` build/native/ClosedLoop.ssp (the C
     FMUs) under build/native/racloop.so (the C loop); ``python`` build/ClosedLoop.ssp (the
-    pythonfmu FMUs) under our Python master."""
+    pythonfmu FMUs) under our Python master.
+    """
     if engine not in ENGINES:
         raise CampaignError(f"--engine: expected one of {', '.join(ENGINES)}, got {engine!r}")
     if engine == "native":
@@ -218,6 +223,7 @@ class Progress:
         self.n = 0
 
     def update(self, n: int, failed: int) -> None:
+        """Redraw the line for ``n`` cases done, ``failed`` of them not evaluated."""
         self.n = n
         now = time.perf_counter()
         if not self.enabled or (now - self.last < 0.5 and n < self.total):
@@ -283,7 +289,7 @@ def connect(address: str, timeout: float = CONNECT_TIMEOUT) -> Any:
 
 
 def _quiet_dask() -> None:
-    """dask's own INFO lines only with --verbose."""
+    """Dask's own INFO lines only with --verbose."""
     if logger.isEnabledFor(logging.INFO):
         return
     for name in [n for n in logging.root.manager.loggerDict if n.startswith("distributed")]:
@@ -306,7 +312,7 @@ def run_campaign(spec: CampaignSpec, out: Path, *, ssp: Path, loop: Path | None 
     ssp : Path
         The SSP every case co-simulates (its bytes go to the workers).
     loop : Path, optional
-        The C loop (racloop.so, :mod:`racfmu.cloop`) to co-simulate with; its bytes go to the
+        The C loop (racloop.so, :mod:`racfmu.cosim.cloop`) to co-simulate with; its bytes go to the
         workers too. None: our Python master (:class:`racfmu.cosim.Session`).
     workers : int, optional
         Workers of the LocalCluster (default and at most: one per core); ignored with
@@ -412,7 +418,8 @@ def _local_cluster(workers: int) -> Any:
     """A LocalCluster of ``workers`` processes that ignore SIGINT: a terminal's Ctrl-C goes
     to the whole process group, and the driver alone stops the campaign (one line, no
     worker tracebacks). Python leaves a signal ignored at start-up as it found it, so the
-    workers spawned meanwhile inherit it."""
+    workers spawned meanwhile inherit it.
+    """
     import signal
 
     from dask.distributed import LocalCluster

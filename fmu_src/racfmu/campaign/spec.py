@@ -46,7 +46,8 @@ class CampaignError(RacfmuError):
 class Dispersion:
     """One dispersed parameter: ``name`` (component.variable), its distribution and its
     arguments (uniform [lo, hi], normal [mean, std], truncnormal [mean, std, lo, hi],
-    discrete [values...])."""
+    discrete [values...]).
+    """
 
     name: str
     kind: str
@@ -211,7 +212,8 @@ def read_spec(path: str | Path) -> CampaignSpec:
 class CaseTable(Sequence[dict[str, Any]]):
     """The parameters of every case, drawn up front as columns (8 bytes a case and
     dispersion) and made into a dict only when a case is asked for: a spec of 10^6 samples
-    costs megabytes, not the gigabyte of a million dicts."""
+    costs megabytes, not the gigabyte of a million dicts.
+    """
 
     def __init__(self, spec: CampaignSpec, columns: list[np.ndarray],
                  types: dict[str, str] | None = None) -> None:

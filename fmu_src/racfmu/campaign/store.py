@@ -122,7 +122,8 @@ def identity(spec: CampaignSpec, ssp: Path, loop: Path | None, guids: dict[str, 
              ) -> dict[str, Any]:
     """What a campaign's results are of: spec digest, master, the SSP's content (every
     member's CRC, inside the FMUs too: a rebuild with other timestamps is the same SSP), the
-    loop's bytes, the FMUs' GUIDs."""
+    loop's bytes, the FMUs' GUIDs.
+    """
     from racfmu.ssp import SSPArchive
 
     return {"digest": spec.digest, "master": "C loop" if loop is not None else "Python",
@@ -263,7 +264,8 @@ def _replace(dest: Path, write: Any) -> None:
 
 def write_results(spec: CampaignSpec, out: Path, cases: CaseTable) -> Path:
     """``out/results.parquet`` (one row per case, in case order) and ``out/series.npz`` from
-    ``out/cases.jsonl``, each replaced whole (a reader never sees a half-written table)."""
+    ``out/cases.jsonl``, each replaced whole (a reader never sees a half-written table).
+    """
     import pyarrow as pa
     import pyarrow.parquet as pq
 

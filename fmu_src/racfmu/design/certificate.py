@@ -1,5 +1,6 @@
 """Independent certificates of a K_rc (frequency-domain norms over the Lambda range), the
-ultimate bound of eq. 27-31 and the bounds of the parameter errors it needs."""
+ultimate bound of eq. 27-31 and the bounds of the parameter errors it needs.
+"""
 
 from __future__ import annotations
 

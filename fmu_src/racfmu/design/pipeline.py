@@ -1,5 +1,6 @@
 """The whole offline design of a model folder (``racfmu design``): baseline, P, the K_rc
-synthesis, Theorem 1 as printed, certificates, the ultimate bound and the FMU block."""
+synthesis, Theorem 1 as printed, certificates, the ultimate bound and the FMU block.
+"""
 
 from __future__ import annotations
 
@@ -120,7 +121,7 @@ def fmu_parameters(plant: PlantData, Kx: np.ndarray, Krc: np.ndarray, P: np.ndar
                    ) -> dict[str, Any]:
     """What the controller FMU starts from (``racfmu build --design``): the nominal plant
     A_p, B_p, C_p (eq. 33), K_x (eq. 7), K_rc (eq. 11), P (eq. 10, with ``P_auto`` false)
-    and where each came from. JSON-ready; read back by :func:`racfmu.fmi.build.read_design`.
+    and where each came from. JSON-ready; read back by :func:`racfmu.build.read_design`.
     """
     return {
         "Ap": plant.Ap.tolist(), "Bp": plant.Bp.tolist(), "Cp": plant.Cp.tolist(),

@@ -296,7 +296,7 @@ class _Context:
         printf-style messages formatted by fmpy's native proxy (ctypes cannot take the
         variadic arguments), each kept under its instance's name."""
         if self._callbacks is None:
-            from racfmu.cosim import logging_callbacks
+            from racfmu.fmi.callbacks import logging_callbacks
 
             def log(_e: Any, inst: bytes, status: int, _c: Any, msg: bytes) -> None:
                 name = inst.decode(errors="replace") if inst else ""

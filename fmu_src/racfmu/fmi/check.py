@@ -32,8 +32,9 @@ import numpy as np
 
 from racfmu import __version__
 from racfmu.errors import RacfmuError
-from racfmu.fmi.build import FMU_NAMES, MODEL_SRC
 from racfmu.fmi.elfpatch import find_exit_hook
+from racfmu.fmi.interface import FMU_NAMES
+from racfmu.model import DEFAULT_MODEL_DIR
 from racfmu.ssp import NS, SSPArchive, SSPError, read_ssv
 
 ALL_FMUS = (*FMU_NAMES, "ClosedLoop")
@@ -307,7 +308,7 @@ def write_cross_check(build_dir: Path) -> tuple[list[Path], list[str]]:
         input_csv = None
         if input_name is not None:
             input_csv = d / f"{model}_in.csv"
-            shutil.copy2(MODEL_SRC / "inputs" / input_name, input_csv)
+            shutil.copy2(DEFAULT_MODEL_DIR / "inputs" / input_name, input_csv)
         (d / f"{model}_ref.opt").write_text(
             f"StartTime,0.0\nStopTime,{CC_STOP}\nStepSize,{CC_STEP}\nRelTol,1e-06\n")
         ref = _simulate(fmu, input_csv, outputs)

@@ -1,8 +1,8 @@
 """Documentation made from the interface tables: each FMU's ``documentation/index.html`` and
-the README's interface table.
+the interface table of ``docs/fmus.md``.
 
-``python -m racfmu.fmi.docs README.md`` rewrites the README's table between its
-``<!-- interface-table -->`` markers; a test fails when the README and the tables differ.
+``python -m racfmu.fmi.docs docs/fmus.md`` rewrites that page's table between its
+``<!-- interface-table -->`` markers; a test fails when the page and the tables differ.
 """
 
 from __future__ import annotations
@@ -120,7 +120,7 @@ def _group_name(g: list[Var]) -> str:
 
 
 def markdown(ifaces: Iterable[Interface]) -> str:
-    """The README's interface table: one row per variable or structured array."""
+    """The interface table of docs/fmus.md: one row per variable or structured array."""
     lines = ["| FMU | variable | causality | unit | start | range, checks | meaning |",
              "|---|---|---|---|---|---|---|"]
     for iface in ifaces:
@@ -154,7 +154,7 @@ def replace_block(text: str, table: str) -> str:
     return text[: a + len(BEGIN)] + "\n" + table + "\n" + text[b:]
 
 
-def readme_table() -> str:
+def interface_table() -> str:
     """The table for the shipped model and the paper's gains (design-dependent start values
     are not printed: they show as "the design's")."""
     from racfmu.fmi import interface
@@ -171,12 +171,12 @@ def readme_table() -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Rewrite the interface table of the README given as the only argument."""
+    """Rewrite the interface table of the page given as the only argument (docs/fmus.md)."""
     args = sys.argv[1:] if argv is None else argv
     if len(args) != 1:
-        raise SystemExit("usage: python -m racfmu.fmi.docs README.md")
+        raise SystemExit("usage: python -m racfmu.fmi.docs docs/fmus.md")
     path = Path(args[0])
-    path.write_text(replace_block(path.read_text(), readme_table()))
+    path.write_text(replace_block(path.read_text(), interface_table()))
     return 0
 
 

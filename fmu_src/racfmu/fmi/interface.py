@@ -11,7 +11,7 @@ direct-feedthrough dependencies). Everything else is made from these tables:
   ``documentation/index.html`` (:mod:`racfmu.fmi.docs`);
 - the FMU binary refuses a value outside the declared range at fmi2SetReal/Integer (it reads
   the range from the modelDescription);
-- the README's interface table (:mod:`racfmu.fmi.docs`, checked by a test).
+- the interface table of docs/fmus.md (:mod:`racfmu.fmi.docs`, checked by a test).
 
 Pure data and the standard library only: the FMUs bundle this module, and the native FMUs of
 issue 8 generate their modelDescription from the same tables.
@@ -213,7 +213,7 @@ def controller(states: tuple[str, ...], regressor: tuple[tuple[int, int], ...],
     regressor : tuple of (int, int)
         Theta(x) monomials (eq. 32): the length of ``theta_hat``.
     design : dict
-        The design's ``fmu`` block (:func:`racfmu.fmi.build.read_design`): start values of
+        The design's ``fmu`` block (:func:`racfmu.build.read_design`): start values of
         Ap, Bp, Cp, Kx, Krc, P and q_P.
     rho_lambda, rho_theta : float
         Default adaptation gains (design.toml).
@@ -436,6 +436,11 @@ def command() -> Interface:
         variables=v,
         notes=("r at a communication point t is r(t); doStep only advances the time.",),
     )
+
+
+#: The FMUs of the closed loop, each with a table here (the controller, the plant, the
+#: command), in the order ``racfmu build`` builds them.
+FMU_NAMES = ("RobustAdaptiveController", "AircraftShortPeriod", "PitchCommand")
 
 
 def of_model(name: str, model: Any, design: dict[str, Any] | None = None) -> Interface:

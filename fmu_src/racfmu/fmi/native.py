@@ -1,8 +1,8 @@
 """Build the native twin of the FMUs: the same three models in C, FMI 2.0 and FMI 3.0.
 
-``racfmu build`` (``make fmus``) writes ``build/native/fmi2/<Model>.fmu`` and
-``build/native/fmi3/<Model>.fmu`` and ``build/native/ClosedLoop.ssp`` (the SSP of the FMI 2.0
-twins). Each FMU is compiled here with the system C compiler from ``fmu_src/native/``:
+:mod:`racfmu.build` (``make fmus``) calls :func:`build_native_fmu` for
+``build/native/fmi2/<Model>.fmu`` and ``build/native/fmi3/<Model>.fmu``. Each FMU is
+compiled (:mod:`racfmu.fmi.toolchain`) from ``fmu_src/native/``:
 
 - ``fmi2.c`` or ``fmi3.c``: the standard's API over ``fmu_common.c`` (the life cycle, the
   checks of every value, FMU states), the same for every model;
@@ -13,8 +13,9 @@ twins). Each FMU is compiled here with the system C compiler from ``fmu_src/nati
   value-reference order with its type, causality, start and declared range, and the model's
   constants (the design's regressor, the model's disturbance).
 
-The modelDescription.xml comes from the same table, so names, value references, causality,
-units, starts and ranges are those of the Python FMUs. Each FMU carries its sources (with
+The modelDescription.xml comes from the same table (:mod:`racfmu.fmi.model_description`),
+so names, value references, causality, units, starts and ranges are those of the Python
+FMUs. Each FMU carries its sources (with
 the FMI headers fmpy ships, and for FMI 3.0 ``sources/buildDescription.xml``), so a user on
 another platform can compile it (e.g. with ``fmpy.build.build_platform_binary``). A host
 needs nothing: no Python, no numpy.
@@ -27,18 +28,17 @@ import logging
 import math
 import re
 import shutil
-import subprocess
 import tempfile
 import uuid
 import zipfile
 from pathlib import Path
 from typing import Any
-from xml.etree import ElementTree as ET
 
-from racfmu import __version__
 from racfmu.errors import RacfmuError
 from racfmu.fmi import docs, interface
 from racfmu.fmi.interface import Interface
+from racfmu.fmi.model_description import build_description, model_description
+from racfmu.fmi.toolchain import PLATFORM_DIR, compile_shared, fmi_headers_dir
 from racfmu.model import load_model
 
 logger = logging.getLogger(__name__)
@@ -55,11 +55,6 @@ COMMON_HEADERS = ("fmu_common.h", "linalg.h")
 #: The FMI headers each version's sources need (copied from fmpy's c-code folder).
 FMI_HEADERS = {2: ("fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h"),
                3: ("fmi3Functions.h", "fmi3FunctionTypes.h", "fmi3PlatformTypes.h")}
-#: Where each version puts the linux binary.
-PLATFORM_DIR = {2: "linux64", 3: "x86_64-linux"}
-#: The compiler flags (C99, the same rounding as the Python runtime: no contraction to FMA).
-CFLAGS = ("-std=c99", "-O2", "-shared", "-fPIC", "-ffp-contract=off", "-Wall", "-Wextra",
-          "-Werror")
 
 
 def _c(text: str) -> str:
@@ -148,125 +143,7 @@ def model_constants(name: str, model: Any, design: dict[str, Any]) -> dict[str, 
     return {}
 
 
-# ---------------------------------------------------------------- modelDescription
-def _fmi3_type(v: interface.Var) -> str:
-    return {"Real": "Float64", "Integer": "Int32", "Boolean": "Boolean"}[v.type]
-
-
-def model_description(iface: Interface, version: int, guid: str, sources: list[str],
-                      experiment: tuple[float, float, float] | None) -> bytes:
-    """The modelDescription.xml of a native FMU (FMI 2.0 or 3.0) from its interface table."""
-    from racfmu.fmi.build import DISPLAY_UNITS, unit_definitions, xml_double
-
-    common = {"modelName": iface.model, "description": iface.description,
-              "author": "racfmu", "version": __version__,
-              "generationTool": f"racfmu {__version__} (native)",
-              "variableNamingConvention": "structured" if version == 2 else "flat"}
-    if version == 2:
-        root = ET.Element("fmiModelDescription", {"fmiVersion": "2.0", "guid": guid, **common})
-        cs = ET.SubElement(root, "CoSimulation", {
-            "modelIdentifier": iface.model, "canHandleVariableCommunicationStepSize": "true",
-            "canInterpolateInputs": "false", "canBeInstantiatedOnlyOncePerProcess": "false",
-            "canNotUseMemoryManagementFunctions": "true", "canGetAndSetFMUstate": "true",
-            "canSerializeFMUstate": "true", "providesDirectionalDerivative": "false"})
-        files = ET.SubElement(cs, "SourceFiles")
-        for f in sources:
-            ET.SubElement(files, "File", name=f)
-    else:
-        root = ET.Element("fmiModelDescription", {"fmiVersion": "3.0",
-                                                  "instantiationToken": guid, **common})
-        ET.SubElement(root, "CoSimulation", {
-            "modelIdentifier": iface.model, "canHandleVariableCommunicationStepSize": "true",
-            "canGetAndSetFMUState": "true", "canSerializeFMUState": "true",
-            "canBeInstantiatedOnlyOncePerProcess": "false", "hasEventMode": "false",
-            "providesIntermediateUpdate": "false", "providesDirectionalDerivatives": "false"})
-    reals = [v for v in iface.variables if v.type == "Real"]
-    root.append(unit_definitions({v.unit for v in reals}))
-    cats = ET.SubElement(root, "LogCategories")
-    for name, text in (("logStatusWarning", "warnings (a diverged loop)"),
-                       ("logStatusDiscard", "discarded steps"),
-                       ("logStatusError", "errors: the variable, expected and given values"),
-                       ("logAll", "all messages")):
-        ET.SubElement(cats, "Category", name=name, description=text)
-    if experiment is not None:
-        start, stop, step = experiment
-        ET.SubElement(root, "DefaultExperiment", startTime=repr(start), stopTime=repr(stop),
-                      stepSize=repr(step))
-    mv = ET.SubElement(root, "ModelVariables")
-    for vr, v in enumerate(iface.variables):
-        attrs = {"name": v.name, "valueReference": str(vr), "description": v.description,
-                 "causality": v.causality, "variability": v.variability}
-        if v.causality == "output":
-            attrs["initial"] = "exact"
-        tattrs: dict[str, str] = {}
-        if v.type == "Real":
-            tattrs["start"] = xml_double(float(v.start))
-            tattrs["unit"] = v.unit
-            if v.unit in DISPLAY_UNITS:
-                tattrs["displayUnit"] = DISPLAY_UNITS[v.unit][0]
-        elif v.type == "Integer":
-            tattrs["start"] = str(int(v.start))
-        else:
-            tattrs["start"] = "true" if v.start else "false"
-        for key, lim in (("min", v.min), ("max", v.max)):
-            if lim is not None:
-                tattrs[key] = str(int(lim)) if v.type == "Integer" else xml_double(lim)
-        if version == 2:
-            sv = ET.SubElement(mv, "ScalarVariable", attrs)
-            ET.SubElement(sv, v.type, tattrs)
-        else:
-            ET.SubElement(mv, _fmi3_type(v), {**attrs, **tattrs})
-    if version == 3:  # FMI 3.0: the independent variable, after the table's value references
-        ET.SubElement(mv, "Float64", name="time", valueReference=str(len(iface.variables)),
-                      causality="independent", variability="continuous",
-                      description="simulation time", unit="s")
-    ms = ET.SubElement(root, "ModelStructure")
-    index = {v.name: i for i, v in enumerate(iface.variables)}
-    outs = ET.SubElement(ms, "Outputs") if version == 2 else ms
-    for vr, v in enumerate(iface.variables):
-        if v.causality != "output":
-            continue
-        deps = list(v.depends or ())
-        # FMI 2.0 refers to variables by their 1-based index, FMI 3.0 by value reference
-        refs = [str(index[d] + 1) if version == 2 else str(index[d]) for d in deps]
-        attrs = {"dependencies": " ".join(refs)}
-        if refs:
-            attrs["dependenciesKind"] = " ".join("dependent" for _ in refs)
-        if version == 2:
-            ET.SubElement(outs, "Unknown", {"index": str(vr + 1), **attrs})
-        else:
-            ET.SubElement(ms, "Output", {"valueReference": str(vr), **attrs})
-    ET.indent(root)
-    return b'<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root, encoding="utf-8")
-
-
-def build_description(iface: Interface, sources: list[str]) -> bytes:
-    """``sources/buildDescription.xml`` of an FMI 3.0 FMU (C99, no definitions needed)."""
-    root = ET.Element("fmiBuildDescription", fmiVersion="3.0")
-    bc = ET.SubElement(root, "BuildConfiguration", modelIdentifier=iface.model)
-    sfs = ET.SubElement(bc, "SourceFileSet", language="C99")
-    for f in sources:
-        ET.SubElement(sfs, "SourceFile", name=f)
-    ET.SubElement(bc, "Library", name="m")
-    ET.indent(root)
-    return b'<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root, encoding="utf-8")
-
-
 # ---------------------------------------------------------------- compile and package
-def _compiler() -> str:
-    cc = shutil.which("cc") or shutil.which("gcc")
-    if cc is None:
-        raise RacfmuError("racfmu build needs a C compiler (cc or gcc) for the native FMUs")
-    return cc
-
-
-def fmi_headers_dir() -> Path:
-    """The FMI 2.0 and 3.0 headers fmpy ships (the standard's, BSD-licensed)."""
-    import fmpy
-
-    return Path(fmpy.__file__).parent / "c-code"
-
-
 def source_files(name: str, version: int) -> list[str]:
     """The C files one FMU compiles (its sources/ folder, in compile order)."""
     return [f"fmi{version}.c", *COMMON_SOURCES, f"{MODEL_FILES[name]}.c"]
@@ -300,15 +177,12 @@ def build_native_fmu(name: str, version: int, out_dir: Path, design: dict[str, A
             shutil.copy2(fmi_headers_dir() / f, src / f)
         (src / "model_vars.h").write_text(header)
         so = Path(tmp) / f"{name}.so"
-        cmd = [_compiler(), *CFLAGS, f"-I{src}", *(str(src / f) for f in sources), "-o",
-               str(so), "-lm"]
-        res = subprocess.run(cmd, capture_output=True, text=True)
-        if res.returncode != 0:
-            raise RacfmuError(f"compiling the native {name} (FMI {version}.0) failed: "
-                              f"{res.stderr.strip()[:2000]}")
+        compile_shared([src / f for f in sources], so,
+                       what=f"the native {name} (FMI {version}.0)", include=[src])
         out_dir.mkdir(parents=True, exist_ok=True)
         dest = out_dir / f"{name}.fmu"
-        md = model_description(iface, version, guid, sources, experiment)
+        md = model_description(iface, version, guid, family="native", experiment=experiment,
+                               sources=sources)
         with zipfile.ZipFile(dest, "w", zipfile.ZIP_DEFLATED) as z:
             z.writestr("modelDescription.xml", md)
             z.write(so, f"binaries/{PLATFORM_DIR[version]}/{name}.so")
@@ -320,21 +194,3 @@ def build_native_fmu(name: str, version: int, out_dir: Path, design: dict[str, A
                 iface, design if name == "RobustAdaptiveController" else None))
     logger.info("built %s", dest)
     return dest
-
-
-def build_native(out_dir: Path, design: dict[str, Any],
-                 experiment: tuple[float, float, float] | None = None) -> list[Path]:
-    """The six native FMUs in ``out_dir/fmi2`` and ``out_dir/fmi3``,
-    ``out_dir/ClosedLoop.ssp`` and ``out_dir/ClosedLoop.fmu`` (fmpy's container) with the
-    FMI 2.0 ones, and the C loop ``out_dir/racloop.so`` (:mod:`racfmu.cloop`)."""
-    from racfmu.fmi.build import FMU_NAMES, build_ssp
-    from racfmu.fmi.container import build_container
-
-    paths = [build_native_fmu(name, version, out_dir / f"fmi{version}", design, experiment)
-             for version in (2, 3) for name in FMU_NAMES]
-    paths.append(build_ssp(out_dir, out_dir / "fmi2"))
-    paths.append(build_container(out_dir, fmu_dir=out_dir / "fmi2"))
-    from racfmu.cloop import compile_loop
-
-    paths.append(compile_loop(out_dir / "racloop.so"))  # the C master (racfmu.cloop)
-    return paths

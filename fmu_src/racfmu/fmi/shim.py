@@ -13,8 +13,6 @@ from __future__ import annotations
 
 import json
 import math
-import shutil
-import subprocess
 import sys
 import sysconfig
 import tempfile
@@ -22,6 +20,7 @@ from pathlib import Path
 from xml.etree import ElementTree as ET
 
 from racfmu.errors import RacfmuError
+from racfmu.fmi.toolchain import compile_shared
 
 SHIM_SOURCE = Path(__file__).resolve().parent / "shim" / "racfmu_shim.c"
 
@@ -97,19 +96,10 @@ def compile_shim(md_xml: bytes) -> bytes:
     RacfmuError
         No C compiler, or the compilation failed (its output in the message).
     """
-    import fmpy
-
-    cc = shutil.which("cc") or shutil.which("gcc")
-    if cc is None:
-        raise RacfmuError("racfmu build needs a C compiler (cc or gcc) for the FMU binary")
-    headers = Path(fmpy.__file__).parent / "c-code"
     with tempfile.TemporaryDirectory(prefix="racfmu_shim_") as tmp:
         out = Path(tmp) / "shim.so"
         (Path(tmp) / "shim_model.h").write_text(model_header(md_xml))
-        cmd = [cc, "-std=c99", "-O2", "-shared", "-fPIC", "-fvisibility=hidden", "-Wall",
-               "-Wextra", "-Werror", f"-I{tmp}", f"-I{headers}", str(SHIM_SOURCE), "-o",
-               str(out), "-ldl", "-lm", "-lpthread"]
-        res = subprocess.run(cmd, capture_output=True, text=True)
-        if res.returncode != 0:
-            raise RacfmuError(f"compiling the FMU binary failed: {res.stderr.strip()[:2000]}")
+        compile_shared([SHIM_SOURCE], out, what="the FMU binary (the shim)",
+                       include=[Path(tmp)], flags=("-fvisibility=hidden",),
+                       libs=("-ldl", "-lm", "-lpthread"))
         return out.read_bytes()

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 from racfmu.errors import ParameterError
 
@@ -46,7 +47,7 @@ class CommandConfig:
     offset: float = 0.0
 
 
-def make_command(**kwargs: float) -> CommandConfig:
+def make_command(**kwargs: Any) -> CommandConfig:
     """Validate command parameters; raises :class:`ParameterError` naming the bad one."""
     cfg = CommandConfig(**kwargs)
     if cfg.signal not in SIGNAL_NAMES:

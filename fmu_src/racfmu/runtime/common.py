@@ -1,9 +1,11 @@
 """What the controller, the plant and the command share: parameter checks, the step
-bookkeeping of the FMUs and the simulator, and the regressor Theta(x) of eq. 32."""
+bookkeeping of the FMUs and the simulator, and the regressor Theta(x) of eq. 32.
+"""
 
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 
@@ -14,7 +16,8 @@ Vec = tuple[float, ...]
 
 def check_array(name: str, value: object, shape: tuple[int, ...]) -> np.ndarray:
     """``value`` as a float array of ``shape`` with finite entries, else ParameterError
-    naming the first bad entry (1-based, as the FMU variables)."""
+    naming the first bad entry (1-based, as the FMU variables).
+    """
     arr = np.asarray(value, dtype=float)
     if arr.shape != shape:
         raise ParameterError(f"{name}: expected shape {shape}, got {arr.shape}")
@@ -38,7 +41,8 @@ def check_scalar(name: str, value: float, *, lo: float | None = None) -> float:
 
 def check_limit(name: str, value: float) -> float:
     """A limit or a time: a number > 0, where +inf means none ("no limit", "never");
-    nan, 0 and negative values raise ParameterError."""
+    nan, 0 and negative values raise ParameterError.
+    """
     x = float(value)
     if not x > 0:  # (nan compares false)
         raise ParameterError(f"{name}: expected > 0 (inf: none), got {x:g}")
@@ -47,7 +51,8 @@ def check_limit(name: str, value: float) -> float:
 
 def limit(value: float, bound: float, rate: float, prev: float | None, dt: float) -> float:
     """``value`` within +-``bound`` and within ``rate`` dt of ``prev`` (the value at the
-    previous communication point, dt ago; None or dt = 0: no rate limit). inf: no limit."""
+    previous communication point, dt ago; None or dt = 0: no rate limit). inf: no limit.
+    """
     lo, hi = -bound, bound
     if prev is not None and dt > 0:
         d = rate * dt
@@ -136,10 +141,12 @@ def regressor_values(regressor: tuple[Basis, ...], x: Vec) -> Vec:
 
 def check_regressor(regressor: object, n_states: int) -> tuple[Basis, ...]:
     """Validate a regressor: each entry a monomial (state index, power >= 0) or an RBF
-    (state index, finite centre, width > 0); raises ParameterError naming the entry."""
+    (state index, finite centre, width > 0); raises ParameterError naming the entry.
+    """
     out = []
-    for k, b in enumerate(regressor):  # type: ignore[arg-type]
-        b = tuple(b)
+    entry: Any
+    for k, entry in enumerate(regressor):  # type: ignore[arg-type]
+        b: tuple[Any, ...] = tuple(entry)
         ok = len(b) in (2, 3) and isinstance(b[0], int) and 0 <= b[0] < n_states
         if ok and len(b) == 2:
             ok = b[1] >= 0

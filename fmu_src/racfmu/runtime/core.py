@@ -208,7 +208,7 @@ def make_controller(
     """
     if isinstance(mode, bool) or int(mode) != mode or int(mode) not in MODE_NAMES:
         raise ParameterError(f"mode: expected one of 0, 1, 2, 3, got {mode}")
-    Ap_ = check_array("Ap", Ap, np.shape(Ap) if np.ndim(Ap) == 2 else (3, 3))
+    Ap_ = check_array("Ap", Ap, np.shape(Ap) if np.ndim(Ap) == 2 else (3, 3))  # type: ignore[call-overload, arg-type]
     n_p = Ap_.shape[0]
     if Ap_.shape != (n_p, n_p):
         raise ParameterError(f"Ap: expected a square matrix, got shape {Ap_.shape}")
@@ -420,7 +420,8 @@ def hedge_map(cfg: ControllerConfig, h: float) -> Vec:
 def _project(v0: Vec, dv: list[float], vmax: float, eps: float) -> list[float]:
     """v0 + Proj(v0, dv): the projection operator with f(v) = (|v|^2 - vmax^2) /
     (eps vmax^2) (the outward part of dv scaled down by f where f > 0), then v kept within
-    |v| <= vmax sqrt(1 + eps) (a discrete step may overshoot the exact flow's bound)."""
+    |v| <= vmax sqrt(1 + eps) (a discrete step may overshoot the exact flow's bound).
+    """
     nn = sum(a * a for a in v0)
     f = (nn - vmax * vmax) / (eps * vmax * vmax)
     out = sum(map(mul, dv, v0))
@@ -489,7 +490,7 @@ def step(cfg: ControllerConfig, state: Vec, r: float, xp: Vec, h: float,
         leak = mods.sigma_mod + mods.e_mod * abs(sum(map(mul, e0, cfg.PB)))
     if leak:
         kl, kt = math.exp(-cfg.rho_lambda * leak * h), math.exp(-cfg.rho_theta * leak * h)
-        lam, th = [a * kl for a in lam], [a * kt for a in th]
+        lam, th = tuple(a * kl for a in lam), tuple(a * kt for a in th)
     if mods.projection:
         return (xe + c * h, *xm,
                 *_project(lam, dlam, mods.lambda_hat_max, mods.projection_eps),

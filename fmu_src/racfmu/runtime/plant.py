@@ -15,6 +15,7 @@ import math
 import struct
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 from racfmu.errors import ParameterError
 from racfmu.runtime.common import (
@@ -114,7 +115,8 @@ def make_plant(
     """Validate plant parameters; raises :class:`ParameterError` naming the bad one.
 
     ``Lambda_fail`` and ``theta_p_fail`` default to Lambda and theta_p (a failure that
-    changes nothing)."""
+    changes nothing).
+    """
     Ap_ = check_array("Ap", Ap, (N_P, N_P))
     n_p = N_P
     Bp_ = check_array("Bp", Bp, (n_p,))
@@ -165,7 +167,8 @@ def initial_state(cfg: PlantConfig, xp0: Vec) -> Vec:
 
 def _kernel(cfg: PlantConfig) -> dict[str, Callable[..., Vec]]:
     """d_p(t) and the right-hand side of eq. 32 as closures over the configuration's numbers
-    (built once per configuration: the per-step path reads no attribute and no tuple)."""
+    (built once per configuration: the per-step path reads no attribute and no tuple).
+    """
     k = cfg.kernel
     if k:
         return k
@@ -186,7 +189,7 @@ def _kernel(cfg: PlantConfig) -> dict[str, Callable[..., Vec]]:
     sin = math.sin
 
     def rhs(lu: float, x1: float, x2: float, x3: float, d: Vec) -> Vec:
-        """eq. 32 for the three states, with Lambda u (or Lambda delta) given as ``lu``."""
+        """Eq. 32 for the three states, with Lambda u (or Lambda delta) given as ``lu``."""
         x = (x1, x2, x3)
         acc = 0.0
         for c, i, p in terms:
@@ -230,7 +233,8 @@ def step(cfg: PlantConfig, t: float, xp: Vec, u: float, h: float) -> Vec:
     The actuator lag (tau_act > 0) is integrated exactly: with u held it is
     delta(s) = u + (delta_0 - u) e^(-s / tau) over a substep, and the aircraft's RK4 stages
     take that value at their times. Any tau_act >= 0 is stable at any step (an explicit RK4
-    of the lag diverges for h / tau > 2.78)."""
+    of the lag diverges for h / tau > 2.78).
+    """
     if cfg.failed is not None and t >= cfg.t_fail - 1e-9 * max(1.0, abs(cfg.t_fail)):
         cfg = cfg.failed  # (a step starting at t_fail, to round-off, is after the failure)
     m = substeps(h, cfg.max_step)
@@ -269,7 +273,8 @@ def step(cfg: PlantConfig, t: float, xp: Vec, u: float, h: float) -> Vec:
 
 def actuate(cfg: PlantConfig, u: float, u_prev: float | None, h_prev: float) -> float:
     """The deflection the physical actuator delivers for the command u: within +-u_limit and
-    within u_rate_limit h_prev of its previous value u_prev (None: no previous point)."""
+    within u_rate_limit h_prev of its previous value u_prev (None: no previous point).
+    """
     if cfg.u_limit == math.inf and cfg.u_rate_limit == math.inf:
         return u  # (the paper's plant: no limits, nothing to compute per step)
     return limit(u, cfg.u_limit, cfg.u_rate_limit, u_prev, h_prev)
@@ -289,7 +294,8 @@ def _mix(x: int) -> int:
 def sensor_noise(cfg: PlantConfig, t: float) -> Vec:
     """Noise on the measured alpha, theta, q at time t: normal, std ``noise_std``, a pure
     function of (noise_seed, t, channel) (counter-based, so a reset, a restored state or
-    another run at the same communication points gives the same noise)."""
+    another run at the same communication points gives the same noise).
+    """
     if not any(cfg.noise_std):
         return (0.0, 0.0, 0.0)
     tb = struct.unpack("<Q", struct.pack("<d", float(t)))[0]
@@ -305,14 +311,15 @@ def sensor_noise(cfg: PlantConfig, t: float) -> Vec:
 
 def measure(cfg: PlantConfig, xp: Vec, t: float) -> Vec:
     """The measured alpha, theta, q at time t: the plant state (without the actuator) plus
-    the sensor noise (:func:`sensor_noise`; none by default)."""
+    the sensor noise (:func:`sensor_noise`; none by default).
+    """
     y = tuple(xp[:N_P])
     if not any(cfg.noise_std):
         return y
     return tuple([a + b for a, b in zip(y, sensor_noise(cfg, t), strict=True)])
 
 
-def plant_from_model(plant_data: object, *, Lambda: float | None = None, d_scale: float = 1.0,
+def plant_from_model(plant_data: Any, *, Lambda: float | None = None, d_scale: float = 1.0,
                      max_step: float = 1e-3, tau_act: float = 0.0) -> PlantConfig:
     """Build a :class:`PlantConfig` from :class:`racfmu.model.PlantData`."""
     p = plant_data

@@ -257,7 +257,7 @@ def run_job(ssp: str, job: Job, stop_time: float | None) -> JobResult:
 
 
 #: The modules whose code makes a run's result (a change in any of them: nothing reused).
-_RESULT_CODE = ("cosim.py", "study/metrics.py", "study/reproduce.py", "values.py", "ssp.py")
+_RESULT_CODE = ("cosim/master.py", "study/metrics.py", "study/reproduce.py", "values.py", "ssp.py")
 
 
 def job_key(job: Job, ssp_digest: str, stop_time: float | None) -> str:

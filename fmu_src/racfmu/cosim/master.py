@@ -21,12 +21,14 @@ import shutil
 import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from racfmu.errors import RacfmuError
+from racfmu.fmi.callbacks import logging_callbacks
 from racfmu.runtime.common import n_steps
 from racfmu.runtime.core import MODE_NAMES
 from racfmu.ssp import SSPArchive, SystemDescription
@@ -41,25 +43,10 @@ class CosimError(RacfmuError):
     """A co-simulation could not be set up or an FMU call failed."""
 
 
-def logging_callbacks(on_log: Callable[[Any, bytes, int, bytes, bytes], None]) -> Any:
-    """fmi2CallbackFunctions with ``on_log`` as logger (fmpy's allocators).
-
-    The returned structure keeps the ctypes callback alive; hold on to it as
-    long as the FMU instance lives.
-    """
-    from fmpy.fmi2 import defaultCallbacks, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE
-
-    # (no fmpy logger proxy: it has one slot per process; our FMUs pass the text itself)
-    cb = fmi2CallbackFunctions()
-    cb.logger = fmi2CallbackLoggerTYPE(on_log)
-    cb.allocateMemory = defaultCallbacks.allocateMemory
-    cb.freeMemory = defaultCallbacks.freeMemory
-    return cb
-
-
 class _Slave:
     """One FMU instance with cached value references, and its own log of warnings and errors
-    (so that an error message quotes this FMU's last message, never another's)."""
+    (so that an error message quotes this FMU's last message, never another's).
+    """
 
     def __init__(self, name: str, fmu_path: Path, workdir: Path) -> None:
         from fmpy import read_model_description
@@ -204,7 +191,8 @@ MAX_RECORD_BYTES = 4 << 30
 
 def check_record(n: int, columns: int) -> None:
     """Refuse a run of ``n`` steps recording ``columns`` doubles a point past
-    :data:`MAX_RECORD_BYTES` (one line naming the stop time and step size)."""
+    :data:`MAX_RECORD_BYTES` (one line naming the stop time and step size).
+    """
     need = (n + 1) * columns * 8
     if need > MAX_RECORD_BYTES:
         raise CosimError(f"stop time / step size = {n} steps: the record of {columns} columns "
@@ -305,7 +293,8 @@ def record_plan(ssd: SystemDescription, ctrl_vars: dict[str, Any]
     """What a run records, in column order after the time: the command's and the plant's
     output connectors, the controller's inputs, every Real output of the controller (the
     connected ones first, then its table's order: theta_hat follows the design's regressor)
-    and the plant's inputs (columns ``component.variable``)."""
+    and the plant's inputs (columns ``component.variable``).
+    """
     conns = ssd.connections
     ctrl_in = [dc for (_, _, de, dc) in conns if de == "controller"]
     plant_in = [dc for (_, _, de, dc) in conns if de == "plant"]
@@ -324,7 +313,7 @@ def _loop(ssd: SystemDescription, slaves: dict[str, _Slave], params: dict[str, d
     from ctypes import c_double, c_uint
 
     for name, s in slaves.items():
-        s.call("setupExperiment", lambda s=s: s.fmu.setupExperiment(startTime=t0))
+        s.call("setupExperiment", partial(s.fmu.setupExperiment, startTime=t0))
         for pname, value in params.get(name, {}).items():
             s.set_parameter(pname, value)
         s.call("enterInitializationMode", s.fmu.enterInitializationMode)
@@ -350,7 +339,7 @@ def _loop(ssd: SystemDescription, slaves: dict[str, _Slave], params: dict[str, d
 
     def io(slave: _Slave, names: list[str]) -> tuple[Any, Any, int]:
         n = len(names)
-        buf = (c_double * n).from_buffer(row, at[0] * row.itemsize)
+        buf = (c_double * n).from_buffer(row, at[0] * row.itemsize)  # type: ignore[arg-type]
         at[0] += n
         return (c_uint * n)(*[slave.vr(x) for x in names]), buf, n
 
@@ -413,7 +402,7 @@ def _loop(ssd: SystemDescription, slaves: dict[str, _Slave], params: dict[str, d
                 status = do_step(comp, t, h, 1)
                 if status == 2 and s is plant and _terminated(plant):
                     # the plant ended the run: the closed loop diverged (a result)
-                    rec = np.rec.fromarrays(out[: k + 1].T, names=columns)
+                    rec = np.rec.fromarrays(list(out[: k + 1].T), dtype=record_dtype(columns))
                     return rec, t + h
                 check(status, s, stage, t)
             if progress is not None and k % 1000 == 0:
@@ -425,7 +414,12 @@ def _loop(ssd: SystemDescription, slaves: dict[str, _Slave], params: dict[str, d
                          f"{_last_log(who)}") from None
     if progress is not None:
         progress(N, N)
-    return np.rec.fromarrays(out.T, names=columns), None
+    return np.rec.fromarrays(list(out.T), dtype=record_dtype(columns)), None
+
+
+def record_dtype(columns: list[str]) -> np.dtype:
+    """The record of a run: one float64 field per column (``time`` first)."""
+    return np.dtype([(c, np.float64) for c in columns])
 
 
 def _terminated(slave: _Slave) -> bool:
@@ -444,5 +438,8 @@ def _last_log(slave: _Slave) -> str:
 def write_csv(path: str | Path, data: np.ndarray) -> None:
     """Write a structured array as CSV with a header row (time first)."""
     names = data.dtype.names
+    if names is None:
+        raise CosimError("write_csv: expected a structured array (named columns), got "
+                         f"dtype {data.dtype}")
     arr = np.column_stack([data[n] for n in names])
     np.savetxt(path, arr, delimiter=",", header=",".join(names), comments="", fmt="%.17g")

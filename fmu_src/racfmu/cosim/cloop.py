@@ -1,6 +1,6 @@
-"""The C co-simulation loop (``fmu_src/native/loop.c``) for native FMUs, from Python.
+"""The C co-simulation loop (``loop.c`` beside this file) for native FMUs, from Python.
 
-:class:`CSession` runs ClosedLoop.ssp like :class:`racfmu.cosim.Session` (the same
+:class:`CSession` runs ClosedLoop.ssp like :class:`racfmu.cosim.master.Session` (the same
 Gauss-Seidel scheme, the same connections, parameters, columns and result) but with the
 stepping loop in C (``racloop.so``, loaded with ctypes): the FMUs' own cost per step, about
 1 us for the three native FMUs against the Python master's 12 us. The master for the native
@@ -13,14 +13,13 @@ from __future__ import annotations
 
 import ctypes
 import shutil
-import subprocess
 import tempfile
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from racfmu.cosim import (
+from racfmu.cosim.master import (
     CosimError,
     CosimResult,
     check_record,
@@ -28,13 +27,13 @@ from racfmu.cosim import (
     run_grid,
     run_parameters,
 )
+from racfmu.errors import RacfmuError
+from racfmu.fmi.toolchain import compile_shared
 from racfmu.runtime.core import MODE_NAMES
 from racfmu.ssp import SSPArchive, extract_fmu
 
-#: The loop's source (``fmu_src/native`` in a checkout, ``racfmu/native`` in a wheel).
-_HERE = Path(__file__).resolve().parent
-LOOP_SRC = (_HERE.parent / "native") if (_HERE.parent / "native" / "loop.c").is_file() \
-    else _HERE / "native"
+#: The loop's source: ``loop.c`` and ``loop.h`` beside this module (a master is not an FMU).
+LOOP_SRC = Path(__file__).resolve().parent
 KINDS = {"Real": 0, "Integer": 1, "Boolean": 2}
 
 
@@ -46,18 +45,11 @@ def compile_loop(dest: Path) -> Path:
     CosimError
         No C compiler, or the compilation failed.
     """
-    from racfmu.fmi.native import CFLAGS, fmi_headers_dir
-
-    cc = shutil.which("cc") or shutil.which("gcc")
-    if cc is None:
-        raise CosimError("the C loop needs a C compiler (cc or gcc)")
-    dest.parent.mkdir(parents=True, exist_ok=True)
-    res = subprocess.run([cc, *CFLAGS, "-D_GNU_SOURCE", f"-I{fmi_headers_dir()}",
-                          str(LOOP_SRC / "loop.c"), "-o", str(dest), "-ldl"],
-                         capture_output=True, text=True)
-    if res.returncode != 0:
-        raise CosimError(f"compiling the C loop failed: {res.stderr.strip()[:2000]}")
-    return dest
+    try:
+        return compile_shared([LOOP_SRC / "loop.c"], dest, what="the C loop",
+                              flags=("-D_GNU_SOURCE",), libs=("-ldl",))
+    except RacfmuError as exc:
+        raise CosimError(str(exc)) from None
 
 
 def _bind(lib: ctypes.CDLL) -> ctypes.CDLL:
@@ -78,7 +70,8 @@ def _bind(lib: ctypes.CDLL) -> ctypes.CDLL:
 
 class CSession:
     """ClosedLoop.ssp under the C loop: extracted and instantiated once, reset between runs
-    (the API of :class:`racfmu.cosim.Session`)."""
+    (the API of :class:`racfmu.cosim.Session`).
+    """
 
     def __init__(self, ssp: str | Path, library: str | Path) -> None:
         from fmpy import read_model_description
@@ -156,7 +149,8 @@ class CSession:
         """One co-simulation (the parameters of :func:`racfmu.cosim.run_ssp`).
 
         ``record``: the columns to record (``component.variable``; default all of
-        :func:`racfmu.cosim.record_plan`): fewer columns, a faster run."""
+        :func:`racfmu.cosim.record_plan`): fewer columns, a faster run.
+        """
         ssd = self.arch.ssd
         params = run_parameters(self.arch, scenario, mode, overrides, self.vars)
         h, N = run_grid(self.arch, stop_time, step_size)

@@ -1,0 +1,152 @@
+"""``racfmu build`` (``make fmus``): design -> every FMU family -> SSP, container, C loop.
+
+The one place a build is put together. It reads (or computes) the design, then calls each
+family's builder with it:
+
+- :func:`racfmu.fmi.pythonfmus.build_fmu`: the Python FMUs ``build/<Model>.fmu``;
+- :func:`racfmu.fmi.native.build_native_fmu`: the native FMUs ``build/native/fmi2/`` and
+  ``build/native/fmi3/``;
+- :func:`build_ssp`: ``ClosedLoop.ssp`` of each family (``ssp/`` and its FMUs), and
+  :func:`racfmu.fmi.container.build_container`: ``ClosedLoop.fmu`` (fmpy's container);
+- :func:`racfmu.cosim.cloop.compile_loop`: the C master ``build/native/racloop.so``.
+
+Both families write their modelDescription.xml through :mod:`racfmu.fmi.model_description`
+and compile through :mod:`racfmu.fmi.toolchain`; no builder imports another.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import zipfile
+from pathlib import Path
+from typing import Any
+
+from racfmu.errors import RacfmuError
+from racfmu.fmi.interface import FMU_NAMES
+from racfmu.model import DEFAULT_MODEL_DIR, data_dir
+from racfmu.ssp import default_experiment
+
+logger = logging.getLogger(__name__)
+
+#: The SSP's sources (``ssp/``: SystemStructure.ssd and its .ssv parameter sets).
+SSP_SRC = data_dir("ssp")
+#: The shipped model folder (``models/gtm_m08_30kft``).
+MODEL_SRC = DEFAULT_MODEL_DIR
+#: Where racfmu build writes without --out-dir: build/ of the current folder.
+DEFAULT_OUT = Path("build")
+
+
+#: Keys of a design's ``fmu`` block (:func:`racfmu.design.fmu_parameters`).
+DESIGN_KEYS = ("model_dir", "Ap", "Bp", "Cp", "Kx", "Kx_source", "Krc", "Krc_source", "P",
+               "P_source", "q_P", "regressor", "regressor_source")
+
+
+def read_design(source: Path | dict[str, Any]) -> dict[str, Any]:
+    """The ``fmu`` block of a design (``racfmu design --json`` output, a file or a dict),
+    checked the way the controller FMU checks its parameters.
+
+    Raises
+    ------
+    RacfmuError
+        Not JSON, no ``fmu`` block or a key missing, the model folder missing, or a value
+        the controller would refuse (shape, non-finite, A_m not Hurwitz, P not symmetric
+        positive definite): the message names the key, what was expected and what was given.
+    """
+    from racfmu.runtime import core
+
+    where = "design"
+    if not isinstance(source, dict):
+        where = str(source)
+        try:
+            source = json.loads(Path(source).read_text())
+        except OSError as exc:
+            raise RacfmuError(f"{where}: cannot read ({exc.strerror})") from None
+        except json.JSONDecodeError as exc:
+            raise RacfmuError(f"{where}: not JSON ({exc})") from None
+    fmu = source.get("fmu") if isinstance(source, dict) else None
+    if not isinstance(fmu, dict):
+        raise RacfmuError(f"{where}: expected the output of 'racfmu design --json' "
+                          "(an object with an 'fmu' block), got none")
+    missing = [k for k in DESIGN_KEYS if k not in fmu]
+    if missing:
+        raise RacfmuError(f"{where}: fmu block: expected keys {', '.join(missing)}, "
+                          "got none (made by an older racfmu? run racfmu design again)")
+    if not (Path(fmu["model_dir"]) / "plant.toml").is_file():
+        raise RacfmuError(f"{where}: fmu.model_dir: expected a model folder with plant.toml, "
+                          f"got {fmu['model_dir']}")
+    try:
+        core.make_controller(Ap=fmu["Ap"], Bp=fmu["Bp"], Cp=fmu["Cp"], Kx=fmu["Kx"],
+                             Krc=fmu["Krc"], P=fmu["P"], rho_lambda=1.0, rho_theta=1.0,
+                             regressor=tuple(tuple(b) for b in fmu["regressor"]))
+    except (RacfmuError, TypeError, ValueError) as exc:
+        raise RacfmuError(f"{where}: fmu.{exc}") from None
+    return {k: fmu[k] for k in DESIGN_KEYS}
+
+
+def default_design() -> dict[str, Any]:
+    """``racfmu design`` of the shipped model: what ``racfmu build`` uses without --design."""
+    from racfmu.design import run_design
+    from racfmu.model import load_model
+
+    return run_design(load_model(DEFAULT_MODEL_DIR)).to_dict()
+
+
+def build_ssp(out_dir: Path, fmu_dir: Path | None = None) -> Path:
+    """Zip ssp/ and the built FMUs (of ``fmu_dir``, default ``out_dir``) into
+    ``out_dir/ClosedLoop.ssp``."""
+    dest = out_dir / "ClosedLoop.ssp"
+    fmu_dir = out_dir if fmu_dir is None else fmu_dir
+    with zipfile.ZipFile(dest, "w", zipfile.ZIP_DEFLATED) as z:
+        z.write(SSP_SRC / "SystemStructure.ssd", "SystemStructure.ssd")
+        for f in sorted((SSP_SRC / "resources").glob("*.ssv")):
+            z.write(f, f"resources/{f.name}")
+        for name in FMU_NAMES:
+            z.write(fmu_dir / f"{name}.fmu", f"resources/{name}.fmu")
+    logger.info("built %s", dest)
+    return dest
+
+
+def build_all(out_dir: Path | None = None,
+              design: Path | dict[str, Any] | None = None) -> list[Path]:
+    """Build every FMU of both families, their SSPs and containers, and the C loop.
+
+    Parameters
+    ----------
+    out_dir : Path, optional
+        Default ``build/``.
+    design : Path or dict, optional
+        ``racfmu design --json`` output (file or dict). Default: the design of the shipped
+        model, so that the default FMUs and ``racfmu design`` agree.
+
+    Returns
+    -------
+    list of Path
+        Every file written: ``<Model>.fmu``, ``ClosedLoop.ssp``, ``ClosedLoop.fmu``, then
+        ``native/fmi2/*.fmu``, ``native/fmi3/*.fmu``, ``native/ClosedLoop.ssp``,
+        ``native/ClosedLoop.fmu`` and ``native/racloop.so``.
+
+    Raises
+    ------
+    RacfmuError
+        A design that does not read or check (:func:`read_design`), no C compiler, or a
+        compilation that failed.
+    """
+    from racfmu.cosim.cloop import compile_loop
+    from racfmu.fmi.container import build_container
+    from racfmu.fmi.native import build_native_fmu
+    from racfmu.fmi.pythonfmus import build_fmu
+
+    out = Path(out_dir) if out_dir is not None else DEFAULT_OUT
+    checked = read_design(default_design() if design is None else design)
+    experiment = default_experiment(SSP_SRC / "SystemStructure.ssd")
+    paths = [build_fmu(name, out, checked, experiment) for name in FMU_NAMES]
+    paths.append(build_ssp(out))
+    paths.append(build_container(out))
+    native = out / "native"
+    paths += [build_native_fmu(name, version, native / f"fmi{version}", checked, experiment)
+              for version in (2, 3) for name in FMU_NAMES]
+    paths.append(build_ssp(native, native / "fmi2"))
+    paths.append(build_container(native, fmu_dir=native / "fmi2"))
+    paths.append(compile_loop(native / "racloop.so"))
+    return paths

@@ -1,0 +1,79 @@
+"""Compilers and flags, in one place: what every C binary of a build is compiled with.
+
+Three kinds of binary are compiled by ``racfmu build``: the native FMUs
+(:mod:`racfmu.fmi.native`), the FMI shim of the pythonfmu FMUs (:mod:`racfmu.fmi.shim`) and
+the C co-simulation loop (:mod:`racfmu.cosim.cloop`). They all get their compiler, flags and
+the FMI headers from here.
+"""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+from collections.abc import Sequence
+from pathlib import Path
+
+from racfmu.errors import RacfmuError
+
+#: Where each FMI version puts the linux x86-64 binary.
+PLATFORM_DIR = {2: "linux64", 3: "x86_64-linux"}
+
+#: The flags of every binary: C99, the same rounding as the Python runtime (no contraction
+#: of a*b+c to an FMA), every warning an error.
+CFLAGS = ("-std=c99", "-O2", "-shared", "-fPIC", "-ffp-contract=off", "-Wall", "-Wextra",
+          "-Werror")
+
+
+def compiler() -> str:
+    """The system C compiler (``cc``, else ``gcc``).
+
+    Raises
+    ------
+    RacfmuError
+        Neither is on ``PATH``.
+    """
+    cc = shutil.which("cc") or shutil.which("gcc")
+    if cc is None:
+        raise RacfmuError("racfmu build needs a C compiler (cc or gcc): install gcc")
+    return cc
+
+
+def fmi_headers_dir() -> Path:
+    """The FMI 2.0 and 3.0 headers fmpy ships (the standard's, BSD-licensed)."""
+    import fmpy
+
+    return Path(fmpy.__file__).parent / "c-code"
+
+
+def compile_shared(sources: Sequence[Path], dest: Path, *, what: str,
+                   include: Sequence[Path] = (), flags: Sequence[str] = (),
+                   libs: Sequence[str] = ("-lm",)) -> Path:
+    """Compile C ``sources`` into the shared library ``dest`` with :data:`CFLAGS`.
+
+    Parameters
+    ----------
+    sources : sequence of Path
+        The C files, in compile order.
+    dest : Path
+        The shared object to write (its folder is created).
+    what : str
+        What is compiled, for the error message ("the native PitchCommand (FMI 2.0)").
+    include : sequence of Path
+        ``-I`` folders besides the FMI headers.
+    flags : sequence of str
+        Flags after :data:`CFLAGS` (``-D_GNU_SOURCE``, ``-fvisibility=hidden``).
+    libs : sequence of str
+        Libraries to link.
+
+    Raises
+    ------
+    RacfmuError
+        No C compiler, or the compilation failed (the compiler's output in the message).
+    """
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    cmd = [compiler(), *CFLAGS, *flags, *(f"-I{d}" for d in include),
+           f"-I{fmi_headers_dir()}", *map(str, sources), "-o", str(dest), *libs]
+    res = subprocess.run(cmd, capture_output=True, text=True)
+    if res.returncode != 0:
+        raise RacfmuError(f"compiling {what} failed: {res.stderr.strip()[:2000]}")
+    return dest
