@@ -16,12 +16,25 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install --quiet --disable-pip-version-check -e '.[dev]'
 	touch $(STAMP)
 
-# what the tests need besides the venv (they fail, not skip, without it under CI=true)
+# what the tests need besides the venv, as Debian packages (they fail, not skip, without it
+# under CI=true): a C compiler; valgrind (the native FMUs' heap); the cross compilers of the
+# native FMUs' other platforms (win64 with mingw-w64, aarch64-linux) and what runs their
+# programs here (wine64 for win64, qemu-user for aarch64). Missing ones are installed with
+# apt-get (as root, else with sudo).
+TOOLS_PKGS := gcc valgrind cmake gcc-mingw-w64-x86-64 gcc-aarch64-linux-gnu libc6-dev-arm64-cross \
+              wine64 qemu-user
+SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
+
 tools:
-	@command -v cc >/dev/null || command -v gcc >/dev/null || \
-	    { echo "make test: needs a C compiler (apt-get install gcc)" >&2; exit 1; }
-	@command -v valgrind >/dev/null || \
-	    { echo "make test: needs valgrind (apt-get install valgrind)" >&2; exit 1; }
+	@missing=""; for p in $(TOOLS_PKGS); do dpkg -s $$p >/dev/null 2>&1 || missing="$$missing $$p"; done; \
+	if [ -n "$$missing" ]; then \
+	    command -v apt-get >/dev/null || { echo "make tools: install$$missing (Debian packages)" >&2; exit 1; }; \
+	    echo "make tools: installing$$missing"; \
+	    $(SUDO) apt-get install -y -q --no-install-recommends $$missing >/dev/null 2>&1 || \
+	    { $(SUDO) apt-get update -q >/dev/null && \
+	      $(SUDO) apt-get install -y -q --no-install-recommends $$missing >/dev/null; } || \
+	    { echo "make tools: apt-get install$$missing failed" >&2; exit 1; }; \
+	fi
 
 test: tools venv fmus check
 	$(BIN)/ruff check fmu_src tests

@@ -137,7 +137,7 @@ def loop_command(exe: Path, fmu_dirs: dict[str, Path], work: Path,
     for comp, values in params.items():
         for name, value in values.items():
             t = types[comp][name]
-            if t == "Real":
+            if t in ("Real", "Float64"):  # (FMI 2.0, FMI 3.0)
                 args.append(f"{idx[comp]}.{vrs[comp][name]}={float(value)!r}")
             elif t == "Boolean":
                 args.append(f"{idx[comp]}.{vrs[comp][name]}?={int(bool(value))}")

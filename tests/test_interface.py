@@ -38,7 +38,13 @@ def test_model_description_is_the_table(built, name):
         assert (sv.name, sv.valueReference, sv.causality, sv.variability, sv.type) == \
             (v.name, vr, v.causality, v.variability, v.type)
         if v.type == "Real":
-            assert sv.unit == v.unit and float(sv.start) == v.start, v.name
+            assert sv.unit == v.unit, v.name
+        if v.causality == "output":  # computed at initialization (issue 22)
+            assert sv.initial == "calculated" and sv.start is None, v.name
+        elif v.type == "Boolean":
+            assert sv.start == ("true" if v.start else "false"), v.name
+        else:
+            assert float(sv.start) == v.start, v.name
         for key in ("min", "max"):
             want = getattr(v, key)
             got = getattr(sv, key)
@@ -154,3 +160,62 @@ def test_declared_ranges_are_enforced_at_set(built, name):
             inst.set(**{v.name: v.start})
     inst.init()
     inst.close()
+
+
+#: Values that move each FMU's outputs away from the table's starts at initialization:
+#: (parameters set before exitInitializationMode, inputs set there).
+MOVED = {
+    "AircraftShortPeriod": {"alpha0": 0.05, "theta0": 0.1, "q0": -0.02, "u": 0.01},
+    "RobustAdaptiveController": {"alpha": 0.05, "theta": 0.05, "q": 0.01, "r": 0.02},
+    "PitchCommand": {"amplitude": 0.2, "offset": 0.01},
+}
+
+
+def _outputs_after_initialization(fmu: Path, values: dict[str, float]) -> dict[str, float]:
+    from fmpy import extract
+    from fmpy.fmi2 import FMU2Slave
+
+    md = read_model_description(str(fmu))
+    where = extract(str(fmu))
+    vr = {v.name: v for v in md.modelVariables}
+    s = FMU2Slave(guid=md.guid, unzipDirectory=where,
+                  modelIdentifier=md.coSimulation.modelIdentifier, instanceName="init")
+    s.instantiate()
+    try:
+        s.setupExperiment(startTime=0.0)
+        s.enterInitializationMode()
+        s.setReal([vr[k].valueReference for k in values], list(values.values()))
+        s.exitInitializationMode()
+        outs = [v for v in md.modelVariables if v.causality == "output" and v.type == "Real"]
+        got = dict(zip((v.name for v in outs), s.getReal([v.valueReference for v in outs]),
+                       strict=True))
+        s.terminate()
+    finally:
+        s.freeInstance()
+    return got
+
+
+@pytest.mark.parametrize("family", ["python", "native"])
+@pytest.mark.parametrize("name", FMU_NAMES)
+def test_outputs_after_initialization_are_what_the_description_promises(built, name, family):
+    """Issue 22: every output read right after exitInitializationMode. An output declared
+    initial="exact" must read its start; every output that reads another value than the
+    table's start (theta0 = 0.1 moves the plant's theta, an input the controller's u) must be
+    declared "calculated" and listed among the InitialUnknowns (FMI 2.0 section 2.2.8)."""
+    fmu = built / f"{name}.fmu" if family == "python" else built / "native" / "fmi2" / \
+        f"{name}.fmu"
+    md = read_model_description(str(fmu))
+    table = {v.name: v for v in _table(built, name).variables}
+    got = _outputs_after_initialization(fmu, MOVED[name])
+    declared = {v.name: v for v in md.modelVariables}
+    moved = [n for n, x in got.items() if x != table[n].start]
+    assert moved, "the values of MOVED should move at least one output"
+    for n, x in got.items():
+        v = declared[n]
+        if v.initial in ("exact", None):
+            assert v.start is not None and x == float(v.start), n
+    for n in moved:
+        assert declared[n].initial == "calculated", n
+    initial_unknowns = {u.variable.name for u in md.initialUnknowns}
+    assert initial_unknowns == {n for n, v in declared.items() if v.causality == "output"
+                                and v.initial in ("calculated", "approx")}

@@ -22,6 +22,8 @@ What is checked, and which mutation each check catches:
 
 from __future__ import annotations
 
+import itertools
+import re
 import shutil
 import struct
 import subprocess
@@ -30,6 +32,7 @@ import zipfile
 from ctypes import c_double, c_int32, c_uint32
 from pathlib import Path
 
+import chost
 import numpy as np
 import pytest
 from chost import compile_loop_host, loop_command
@@ -320,7 +323,6 @@ def test_valgrind_clean_and_no_allocation_per_step(native, loop_host, tmp_path):
     anti-windup on) with an FMU-state round trip (get, serialize, deserialize, set, free)
     half-way: no memory error, no leak; and the same number of heap allocations for 200
     and for 600 steps (nothing is allocated per step)."""
-    import re
 
     if shutil.which("valgrind") is None:
         pytest.skip("valgrind not installed")
@@ -749,3 +751,57 @@ def test_a_forged_state_is_refused(native, tmp_path, version):
     assert b.step(10e-3) == 0
     b.free()
     a.free()
+
+
+# ------------------------------------------------------------------ symbols (issue 22)
+def _dynamic_symbols(so: Path) -> set[str]:
+    """The functions a shared object exports (defined, global, default visibility)."""
+    from elftools.elf.elffile import ELFFile
+
+    with so.open("rb") as fh:
+        table = ELFFile(fh).get_section_by_name(".dynsym")
+        return {s.name for s in table.iter_symbols()
+                if s["st_shndx"] != "SHN_UNDEF" and s["st_info"]["bind"] == "STB_GLOBAL"
+                and s["st_info"]["type"] == "STT_FUNC"}
+
+
+@pytest.mark.parametrize("version", [2, 3])
+@pytest.mark.parametrize("name", FMU_NAMES)
+def test_only_the_fmi_functions_are_exported(native, name, version, tmp_path):
+    """A native FMU's binary exports its fmi2* (fmi3*) functions and nothing else: no
+    fmu_new, model_step or la_expm that a host loading FMUs RTLD_GLOBAL would mix up."""
+    import fmpy
+
+    plat = "linux64" if version == 2 else "x86_64-linux"
+    with zipfile.ZipFile(native / f"fmi{version}" / f"{name}.fmu") as z:
+        so = tmp_path / f"{name}.so"
+        so.write_bytes(z.read(f"binaries/{plat}/{name}.so"))
+    exported = _dynamic_symbols(so)
+    prefix = f"fmi{version}"
+    assert exported and all(s.startswith(prefix) for s in exported), \
+        sorted(s for s in exported if not s.startswith(prefix))
+    header = (Path(fmpy.__file__).parent / "c-code" / f"fmi{version}Functions.h").read_text()
+    declared = set(re.findall(rf"FMI{version}_Export \w+TYPE\s+({prefix}\w+);", header))
+    assert exported <= declared, sorted(exported - declared)
+
+
+@pytest.mark.parametrize("order", list(itertools.permutations(("command", "controller",
+                                                                "plant"))))
+def test_the_closed_loop_with_every_fmu_loaded_global(native, loop_host, tmp_path, order):
+    """The three native FMUs preloaded into the C host's global scope (LD_PRELOAD, as a host
+    that dlopens with RTLD_GLOBAL), in every order: the closed loop gives the same bits as
+    with each FMU in its own scope. Before the symbols were hidden, the first FMU's fmu_new
+    and model_* served the others ("alpha is an output" in the controller's fmi2SetReal)."""
+    params = SSPArchive(native / "ClosedLoop.ssp").parameters("lambda0.8-rho1")
+    recs = [("plant", "theta"), ("controller", "u")]
+    dirs = {c: native / "fmi2" for c in ("command", "controller", "plant")}
+    cmd = loop_command(loop_host, dirs, tmp_path, params, recs, 1.0)
+    alone = subprocess.run(cmd, capture_output=True, text=True, env={}, timeout=300)
+    assert alone.returncode == 0, alone.stderr
+    libs = [tmp_path / f"fmi2_{c}" / "binaries" / "linux64" / f"{chost.LOOP_FILES[c]}.so"
+            for c in order]
+    assert all(p.is_file() for p in libs)
+    mixed = subprocess.run(cmd, capture_output=True, text=True, timeout=300,
+                           env={"LD_PRELOAD": ":".join(map(str, libs))})
+    assert mixed.returncode == 0, mixed.stderr[-2000:]
+    assert mixed.stdout == alone.stdout

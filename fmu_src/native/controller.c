@@ -29,7 +29,7 @@ static void regressor(const double *x, double *phi)
     for (int k = 0; k < N_THETA; k++) {
         const Basis *b = &REGRESSOR[k];
         double xi = x[b->state];
-        phi[k] = b->kind == 0 ? pow(xi, b->a) : exp(-0.5 * pow((xi - b->a) / b->w, 2.0));
+        phi[k] = b->kind == 0 ? la_power(xi, b->a) : exp(-0.5 * la_power((xi - b->a) / b->w, 2.0));
     }
 }
 

@@ -135,7 +135,8 @@ static int check_refs(Instance *c, const char *call, const fmi2ValueReference vr
                       const void *values, VarType type)
 {
     if (n > 0 && (vr == NULL || values == NULL)) {
-        fmu_error(c, "%s: NULL value reference or value array for %zu variables", call, n);
+        fmu_error(c, "%s: NULL value reference or value array for %lu variables", call,
+                  (unsigned long)n);
         return 0;
     }
     for (size_t i = 0; i < n; i++)
@@ -342,8 +343,9 @@ fmi2Status fmi2SerializeFMUstate(fmi2Component comp, fmi2FMUstate p, fmi2Byte by
         return (fmi2Status)fmu_error(c, "fmi2SerializeFMUstate: FMUstate %p is not a state of "
                                      "this instance", p);
     if (bytes == NULL || size != fmu_serialized_size())
-        return (fmi2Status)fmu_error(c, "fmi2SerializeFMUstate: size: expected %zu bytes, got "
-                                     "%zu", fmu_serialized_size(), size);
+        return (fmi2Status)fmu_error(c, "fmi2SerializeFMUstate: size: expected %lu bytes, got "
+                                     "%lu", (unsigned long)fmu_serialized_size(),
+                                     (unsigned long)size);
     fmu_serialize((FmuState *)p, (unsigned char *)bytes);
     return fmi2OK;
 }

@@ -64,8 +64,8 @@ fmi3Instance fmi3InstantiateCoSimulation(
                  "(%s has no event mode), got true", MODEL_NAME);
     else if (nRequiredIntermediateVariables > 0)
         snprintf(msg, sizeof msg, "fmi3InstantiateCoSimulation: requiredIntermediateVariables: "
-                 "expected none (providesIntermediateUpdate is false), got %zu",
-                 nRequiredIntermediateVariables);
+                 "expected none (providesIntermediateUpdate is false), got %lu",
+                 (unsigned long)nRequiredIntermediateVariables);
     if (msg[0]) {
         sink(&tmp, fmi3Error, "logStatusError", msg);
         return NULL;
@@ -165,12 +165,13 @@ static int check_refs(Instance *c, const char *call, const fmi3ValueReference vr
                       const void *values, size_t nValues, VarType type)
 {
     if (n > 0 && (vr == NULL || values == NULL)) {
-        fmu_error(c, "%s: NULL value reference or value array for %zu variables", call, n);
+        fmu_error(c, "%s: NULL value reference or value array for %lu variables", call,
+                  (unsigned long)n);
         return 0;
     }
     if (nValues != n) {
-        fmu_error(c, "%s: nValues: expected %zu (one per value reference: every variable is a "
-                  "scalar), got %zu", call, n, nValues);
+        fmu_error(c, "%s: nValues: expected %lu (one per value reference: every variable is a "
+                  "scalar), got %lu", call, (unsigned long)n, (unsigned long)nValues);
         return 0;
     }
     for (size_t i = 0; i < n; i++)
@@ -340,8 +341,9 @@ fmi3Status fmi3SerializeFMUState(fmi3Instance inst, fmi3FMUState p, fmi3Byte byt
         return (fmi3Status)fmu_error(c, "fmi3SerializeFMUState: FMUState %p is not a state of "
                                      "this instance", p);
     if (bytes == NULL || size != fmu_serialized_size())
-        return (fmi3Status)fmu_error(c, "fmi3SerializeFMUState: size: expected %zu bytes, got "
-                                     "%zu", fmu_serialized_size(), size);
+        return (fmi3Status)fmu_error(c, "fmi3SerializeFMUState: size: expected %lu bytes, got "
+                                     "%lu", (unsigned long)fmu_serialized_size(),
+                                     (unsigned long)size);
     fmu_serialize((FmuState *)p, (unsigned char *)bytes);
     return fmi3OK;
 }

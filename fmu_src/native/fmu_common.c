@@ -415,7 +415,7 @@ Status fmu_deserialize(Instance *c, const char *call, const unsigned char *b, si
 {
     if (b == NULL || size < SER_HEAD || memcmp(b, SER_TAG, 8) != 0)
         return fmu_error(c, "%s: expected a state serialized by a racfmu native FMU (tag %s), "
-                         "got %zu bytes without it", call, SER_TAG, size);
+                         "got %lu bytes without it", call, SER_TAG, (unsigned long)size);
     char guid[65];
     memcpy(guid, b + 8, 64);
     guid[64] = '\0';
@@ -426,8 +426,9 @@ Status fmu_deserialize(Instance *c, const char *call, const unsigned char *b, si
     memcpy(&n, b + 72, 8);
     memcpy(&sum, b + 80, 8);
     if (n != sizeof(Snapshot) || size != SER_HEAD + n || fnv1a(b + SER_HEAD, n) != sum)
-        return fmu_error(c, "%s: state corrupted (length %zu, checksum or size field wrong; "
-                         "expected %zu bytes)", call, size, fmu_serialized_size());
+        return fmu_error(c, "%s: state corrupted (length %lu, checksum or size field wrong; "
+                         "expected %lu bytes)", call, (unsigned long)size,
+                         (unsigned long)fmu_serialized_size());
     memcpy(out, b + SER_HEAD, sizeof *out);
     return ST_OK;
 }

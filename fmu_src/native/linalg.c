@@ -129,3 +129,13 @@ double la_min_eig_sym(int n, const double *S)
         if (a[i][i] < lo) lo = a[i][i];
     return lo;
 }
+
+double la_power(double x, double a)
+{
+    if (a >= 0.0 && a <= 64.0 && a == floor(a)) {
+        double r = 1.0;
+        for (int i = 0; i < (int)a; i++) r *= x;
+        return r;
+    }
+    return pow(x, a);
+}

@@ -21,4 +21,9 @@ int la_lyapunov(int n, const double *A, double q, double *P);
 /* The smallest eigenvalue of the symmetric part of S (n x n, n <= LA_MAX; Jacobi). */
 double la_min_eig_sym(int n, const double *S);
 
+/* x^a: for an integral a in [0, 64] the product x * x * ... * x, left to right (the same
+   bits on every platform: a libm's pow() need not be correctly rounded, mingw's is not);
+   otherwise pow(x, a). racfmu.runtime.common.power is the same function. */
+double la_power(double x, double a);
+
 #endif

@@ -9,6 +9,7 @@
  * same numbers as the Python FMU) and a matched theta_sin sin(alpha) term.
  */
 #include "fmu_common.h"
+#include "linalg.h"
 
 #include <math.h>
 #include <stdint.h>
@@ -106,8 +107,8 @@ static void rhs(const ModelConfig *k, const Effect *f, double lu, const double *
                 const double *d, double *dx)
 {
     double acc = 0.0;
-    for (int i = 0; i < N_THETA_P; i++) acc += f->theta_p[i] * pow(x[REGRESSOR[i].state],
-                                                                    REGRESSOR[i].a);
+    for (int i = 0; i < N_THETA_P; i++)
+        acc += f->theta_p[i] * la_power(x[REGRESSOR[i].state], REGRESSOR[i].a);
     if (k->theta_sin != 0.0) acc += k->theta_sin * sin(x[0]);
     double v = lu + acc;
     for (int i = 0; i < N_P; i++) {

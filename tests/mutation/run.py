@@ -55,7 +55,8 @@ PARTS: dict[str, tuple[list[str], list[str]]] = {
     "runtime": (
         ["src/racfmu/runtime/core.py", "src/racfmu/runtime/plant.py",
          "src/racfmu/runtime/linear.py", "src/racfmu/runtime/command.py"],
-        ["tests/test_core.py", "tests/test_design.py::test_augmentation_eq4",
+        ["tests/test_core.py", "tests/test_runtime_checks.py",
+         "tests/test_design.py::test_augmentation_eq4",
          "tests/test_design.py::test_non_hurwitz_Am_is_rejected",
          "tests/test_design.py::test_certify_gain_closed_form",
          "tests/test_design.py::test_ultimate_bound_closed_form",

@@ -1,20 +1,49 @@
 /* loop.c: see loop.h. */
 #include "loop.h"
 
-#include <dlfcn.h>
 #include <stdarg.h>
+#include <stdint.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
 
 #include "fmi2FunctionTypes.h"
 
+/* The FMUs' binaries: dlopen on POSIX (linux64), LoadLibrary on Windows (win64). */
+#ifdef _WIN32
+#include <windows.h>
+#define PLATFORM "win64"
+#define LIB_SUFFIX ".dll"
+typedef HMODULE Library;
+static Library lib_open(const char *path) { return LoadLibraryA(path); }
+static void *lib_sym(Library lib, const char *name)
+{
+    return (void *)(intptr_t)GetProcAddress(lib, name);
+}
+static void lib_close(Library lib) { FreeLibrary(lib); }
+static const char *lib_error(void)
+{
+    static char msg[64];
+    snprintf(msg, sizeof msg, "Windows error %lu", (unsigned long)GetLastError());
+    return msg;
+}
+#else
+#include <dlfcn.h>
+#define PLATFORM "linux64"
+#define LIB_SUFFIX ".so"
+typedef void *Library;
+static Library lib_open(const char *path) { return dlopen(path, RTLD_NOW | RTLD_LOCAL); }
+static void *lib_sym(Library lib, const char *name) { return dlsym(lib, name); }
+static void lib_close(Library lib) { dlclose(lib); }
+static const char *lib_error(void) { return dlerror(); }
+#endif
+
 #define MAX_FMUS 8
 #define MAX_RECS 512
 
 typedef struct {
     char model[128], guid[128], dir[1024];
-    void *lib;
+    Library lib;
     fmi2Component c;
     char last[512]; /* its last message at Warning or worse */
     fmi2CallbackFunctions cb; /* (outlives the instance; its environment is this Fmu) */
@@ -64,16 +93,17 @@ static int fail(char *err, size_t n, const char *fmt, ...)
 
 #define SYM(f, field, name)                                                           \
     do {                                                                              \
-        *(void **)(&(f)->field) = dlsym((f)->lib, name);                              \
+        *(void **)(&(f)->field) = lib_sym((f)->lib, name);                            \
         if ((f)->field == NULL) return fail(err, errlen, "%s: %s not found", (f)->model, name); \
     } while (0)
 
 static int load(Fmu *f, char *err, size_t errlen)
 {
     char path[1280];
-    snprintf(path, sizeof path, "%.1023s/binaries/linux64/%.127s.so", f->dir, f->model);
-    f->lib = dlopen(path, RTLD_NOW | RTLD_LOCAL);
-    if (f->lib == NULL) return fail(err, errlen, "cannot load %s: %s", path, dlerror());
+    snprintf(path, sizeof path, "%.1023s/binaries/" PLATFORM "/%.127s" LIB_SUFFIX, f->dir,
+             f->model);
+    f->lib = lib_open(path);
+    if (f->lib == NULL) return fail(err, errlen, "cannot load %s: %s", path, lib_error());
     SYM(f, Instantiate, "fmi2Instantiate");
     SYM(f, FreeInstance, "fmi2FreeInstance");
     SYM(f, SetupExperiment, "fmi2SetupExperiment");
@@ -137,7 +167,7 @@ void racloop_close(RacLoop *L)
     if (L == NULL) return;
     for (int i = 0; i < L->nf; i++) {
         if (L->f[i].c != NULL) L->f[i].FreeInstance(L->f[i].c);
-        if (L->f[i].lib != NULL) dlclose(L->f[i].lib);
+        if (L->f[i].lib != NULL) lib_close(L->f[i].lib);
     }
     free(L);
 }

@@ -1,5 +1,6 @@
 /*
- * loop.h: a Gauss-Seidel co-simulation loop over FMI 2.0 co-simulation FMUs, in C.
+ * loop.h: a Gauss-Seidel co-simulation loop over FMI 2.0 co-simulation FMUs, in C (POSIX:
+ * linux64 binaries through dlopen; Windows: win64 DLLs through LoadLibrary).
  *
  * The scheme of racfmu.cosim (the Python master), for hosts that want the FMUs' own speed:
  * at each point t_k = t0 + k h every connection is evaluated in the order given (get the

@@ -86,17 +86,20 @@ def build_container(build_dir: Path, ssp_path: Path | None = None,
         first_c, first_v = targets[0]
         src = var_of[first_c][first_v]
         start = defaults.get(first_c, {}).get(first_v, src.start)
+        output = causality == "output"  # computed at initialization, as inside (no start)
         v = ModelVariable(
             name=name, type=src.type, causality=causality,
             variability="fixed" if causality == "parameter" else "continuous",
-            initial="exact" if causality == "output" else None,
-            start=str(int(start) if src.type == "Integer" else float(start)),
+            initial="calculated" if output else None,
+            start=None if output else str(int(start) if src.type == "Integer"
+                                           else float(start)),
             description=src.description, unit=src.unit, displayUnit=src.displayUnit,
         )
         md.modelVariables.append(v)
         mappings[v] = [(comps[c], var_of[c][t]) for c, t in targets]
     md.outputs = [Unknown(index=i + 1, variable=v) for i, v in enumerate(md.modelVariables)
                   if v.causality == "output"]
+    md.initialUnknowns = list(md.outputs)
 
     def f64(v: Any) -> Any:
         return attrs.evolve(v, type="Float64") if v.type == "Real" else v

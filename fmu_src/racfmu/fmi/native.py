@@ -37,8 +37,8 @@ from typing import Any
 from racfmu.errors import RacfmuError
 from racfmu.fmi import docs, interface
 from racfmu.fmi.interface import Interface
-from racfmu.fmi.model_description import build_description, model_description
-from racfmu.fmi.toolchain import PLATFORM_DIR, compile_shared, fmi_headers_dir
+from racfmu.fmi.model_description import build_description, cmake_lists, model_description
+from racfmu.fmi.toolchain import FMU_OPTIONS, PLATFORM_DIR, compile_shared, fmi_headers_dir
 from racfmu.model import load_model
 
 logger = logging.getLogger(__name__)
@@ -177,8 +177,8 @@ def build_native_fmu(name: str, version: int, out_dir: Path, design: dict[str, A
             shutil.copy2(fmi_headers_dir() / f, src / f)
         (src / "model_vars.h").write_text(header)
         so = Path(tmp) / f"{name}.so"
-        compile_shared([src / f for f in sources], so,
-                       what=f"the native {name} (FMI {version}.0)", include=[src])
+        compile_shared([src / f for f in sources], so, what=f"the native {name} (FMI "
+                       f"{version}.0)", include=[src], flags=FMU_OPTIONS)
         out_dir.mkdir(parents=True, exist_ok=True)
         dest = out_dir / f"{name}.fmu"
         md = model_description(iface, version, guid, family="native", experiment=experiment,
@@ -188,6 +188,7 @@ def build_native_fmu(name: str, version: int, out_dir: Path, design: dict[str, A
             z.write(so, f"binaries/{PLATFORM_DIR[version]}/{name}.so")
             for f in [*sources, *headers, "model_vars.h"]:
                 z.write(src / f, f"sources/{f}")
+            z.writestr("sources/CMakeLists.txt", cmake_lists(iface, sources))
             if version == 3:
                 z.writestr("sources/buildDescription.xml", build_description(iface, sources))
             z.writestr("documentation/index.html", docs.html(

@@ -152,7 +152,7 @@ def bundled_design(resources: str | None) -> dict[str, Any]:
 
 
 class _OutputGetter:
-    """Getter (and start-value setter) of an output through a weak reference to its slave.
+    """Getter of an output through a weak reference to its slave.
 
     With closures over the slave, every instance would sit in a reference cycle
     (slave -> variables -> getter -> slave) that only the cyclic garbage collector frees,
@@ -167,9 +167,6 @@ class _OutputGetter:
 
     def __call__(self) -> float:
         return self.slave().output(self.index)
-
-    def set(self, value: float) -> None:
-        self.slave().out_vals[self.index] = float(value)
 
 
 #: Why the last instantiation of a racfmu slave failed: pythonfmu 0.7.0 drops the
@@ -244,19 +241,17 @@ class AdapterSlave(Fmi2Slave):
                 getter = _OutputGetter(self, len(self.out_names))
                 self.out_names.append(v.name)
                 self.out_vals.append(float(v.start))
+                # computed at exitInitializationMode: initial="calculated", no setter
                 if v.type == "Boolean":  # (held as 0.0 / 1.0 among the outputs)
                     self.register_variable(Boolean(
-                        v.name, causality=causality, initial=Fmi2Initial.exact,
+                        v.name, causality=causality, initial=Fmi2Initial.calculated,
                         description=v.description, variability=Fmi2Variability.discrete,
-                        getter=getter, setter=getter.set))
+                        getter=getter))
                     continue
                 self.register_variable(Real(
-                    v.name, causality=causality, initial=Fmi2Initial.exact,
+                    v.name, causality=causality, initial=Fmi2Initial.calculated,
                     description=v.description, variability=Fmi2Variability.continuous,
-                    # a start value may be set before initialization (initial="exact"); the
-                    # output is computed at exitInitializationMode
-                    getter=getter, setter=getter.set,
-                ))
+                    getter=getter))
                 continue
             kind = {"Real": Real, "Integer": Integer, "Boolean": Boolean}[v.type]
             start = {"Real": float, "Integer": int, "Boolean": bool}[v.type](v.start)

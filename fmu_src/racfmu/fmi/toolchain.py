@@ -18,8 +18,15 @@ from racfmu.errors import RacfmuError
 #: Where each FMI version puts the linux x86-64 binary.
 PLATFORM_DIR = {2: "linux64", 3: "x86_64-linux"}
 
-#: The flags of every binary: C99, the same rounding as the Python runtime (no contraction
-#: of a*b+c to an FMA), every warning an error.
+#: The options an FMU's bits depend on, which a rebuild from its sources must use too (they
+#: go into FMI 3.0's buildDescription.xml and the FMI 2.0 sources' CMakeLists.txt): C99, the
+#: same rounding as the Python runtime (no contraction of a*b+c to an FMA), and only the
+#: FMI functions visible (FMI2_Export / FMI3_Export in the standard's headers), so that a
+#: host loading several FMUs into one global scope cannot mix their internal functions.
+FMU_OPTIONS = ("-std=c99", "-ffp-contract=off", "-fvisibility=hidden")
+
+#: The flags of every binary: :data:`FMU_OPTIONS`' C99 and rounding, a shared object, every
+#: warning an error.
 CFLAGS = ("-std=c99", "-O2", "-shared", "-fPIC", "-ffp-contract=off", "-Wall", "-Wextra",
           "-Werror")
 

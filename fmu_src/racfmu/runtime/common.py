@@ -127,6 +127,33 @@ def n_steps(stop_time: float, h: float) -> int:
 Basis = tuple
 
 
+def power(x: float, a: float) -> float:
+    """x^a, for an integral a in [0, 64] as the product x * x * ... * x (left to right).
+
+    The same bits on every platform: ``x ** a`` calls the C library's pow(), which need not
+    be correctly rounded (mingw-w64's is not: theta_hat[2] of the win64 FMUs differed by up
+    to 4 ulp). The native FMUs' ``la_power`` is the same function.
+
+    Parameters
+    ----------
+    x : float
+        The base.
+    a : float
+        The exponent; a non-integral or larger one goes to pow().
+
+    Examples
+    --------
+    >>> power(0.1, 3) == 0.1 * 0.1 * 0.1, power(2.0, 0), power(4.0, 0.5)
+    (True, 1.0, 2.0)
+    """
+    if 0 <= a <= 64 and a == int(a):
+        r = 1.0
+        for _ in range(int(a)):
+            r *= x
+        return r
+    return x ** a
+
+
 def regressor_values(regressor: tuple[Basis, ...], x: Vec) -> Vec:
     """Theta(x) (eq. 32: the paper's [alpha^2, alpha^3] are the monomials (0, 2), (0, 3)).
 
@@ -135,8 +162,8 @@ def regressor_values(regressor: tuple[Basis, ...], x: Vec) -> Vec:
     >>> regressor_values(((0, 2), (0, 0.0, 0.5)), (0.5, 1.0))
     (0.25, 0.6065306597126334)
     """
-    return tuple([x[b[0]] ** b[1] if len(b) == 2 else
-                  math.exp(-0.5 * ((x[b[0]] - b[1]) / b[2]) ** 2) for b in regressor])
+    return tuple([power(x[b[0]], b[1]) if len(b) == 2 else
+                  math.exp(-0.5 * power((x[b[0]] - b[1]) / b[2], 2)) for b in regressor])
 
 
 def check_regressor(regressor: object, n_states: int) -> tuple[Basis, ...]:

@@ -25,6 +25,7 @@ from racfmu.runtime.common import (
     check_max_step,
     check_scalar,
     limit,
+    power,
     substeps,
 )
 
@@ -193,7 +194,7 @@ def _kernel(cfg: PlantConfig) -> dict[str, Callable[..., Vec]]:
         x = (x1, x2, x3)
         acc = 0.0
         for c, i, p in terms:
-            acc += c * x[i] ** p
+            acc += c * power(x[i], p)
         if ts:  # (beyond the paper: a matched term outside the span of its Theta)
             acc += ts * sin(x1)
         v = lu + acc
