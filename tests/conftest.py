@@ -43,6 +43,12 @@ def built(tmp_path_factory):
 
 
 @pytest.fixture(scope="session")
+def native(built):
+    """The native FMUs of that build: fmi2/, fmi3/, ClosedLoop.ssp, racloop.so."""
+    return built / "native"
+
+
+@pytest.fixture(scope="session")
 def c_host(tmp_path_factory):
     """tests/c_host/fmi2_host.c compiled (skips when there is no C compiler)."""
     exe = compile_host(tmp_path_factory.mktemp("c_host"))

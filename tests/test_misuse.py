@@ -53,11 +53,6 @@ def _one_line_exit_2(res: subprocess.CompletedProcess, *words: str) -> None:
         assert w in lines[0], lines[0]
 
 
-@pytest.fixture(scope="module")
-def native(built):
-    return built / "native"
-
-
 def _write(tmp: Path, text: str, name: str = "spec.toml") -> Path:
     p = tmp / name
     p.write_text(text)

@@ -45,11 +45,6 @@ TOL = 1e-9  # the issue's bound; measured: 0.0
 
 
 @pytest.fixture(scope="module")
-def native(built):
-    return built / "native"
-
-
-@pytest.fixture(scope="module")
 def loop_host(tmp_path_factory):
     return compile_loop_host(tmp_path_factory.mktemp("loop_host"))
 

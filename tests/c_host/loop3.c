@@ -5,14 +5,14 @@
  * (fmi3InstantiateCoSimulation, fmi3EnterInitializationMode with the start time,
  * fmi3Get/SetFloat64, fmi3DoStep's terminateSimulation flag for a run the FMU ended). Linked
  * with loop_host.c it gives a closed-loop FMI 3.0 host, which the tests compile for the
- * platforms FMI 2.0 has no name for (aarch64-linux, run under qemu-aarch64). Written for the
- * tests: a test host, not a master we ship. POSIX only (dlopen).
+ * platforms FMI 2.0 has no name for (aarch64-linux, run under qemu-aarch64) and for FMI 3.0's
+ * x86_64-windows (under wine64). Written for the tests: a test host, not a master we ship.
  */
 #include "loop.h"
 
-#include <dlfcn.h>
 #include <stdarg.h>
 #include <stdbool.h>
+#include <stdint.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
@@ -22,13 +22,37 @@
 #define MAX_FMUS 8
 #define MAX_RECS 256
 
-#ifndef PLATFORM3
+/* The binaries of the platform this host is compiled for. */
+#ifdef _WIN32
+#include <windows.h>
+#define PLATFORM3 "x86_64-windows"
+#define LIB_SUFFIX ".dll"
+typedef HMODULE Library;
+static Library lib_open(const char *path) { return LoadLibraryA(path); }
+static void *lib_sym(Library lib, const char *name)
+{
+    return (void *)(intptr_t)GetProcAddress(lib, name);
+}
+static void lib_close(Library lib) { FreeLibrary(lib); }
+static const char *lib_error(void) { return "LoadLibrary failed"; }
+#else
+#include <dlfcn.h>
+#if defined(__aarch64__)
 #define PLATFORM3 "aarch64-linux"
+#else
+#define PLATFORM3 "x86_64-linux"
+#endif
+#define LIB_SUFFIX ".so"
+typedef void *Library;
+static Library lib_open(const char *path) { return dlopen(path, RTLD_NOW | RTLD_LOCAL); }
+static void *lib_sym(Library lib, const char *name) { return dlsym(lib, name); }
+static void lib_close(Library lib) { dlclose(lib); }
+static const char *lib_error(void) { return dlerror(); }
 #endif
 
 typedef struct {
     char model[128], token[128], dir[1024];
-    void *lib;
+    Library lib;
     fmi3Instance c;
     char last[512];
     fmi3InstantiateCoSimulationTYPE *Instantiate;
@@ -68,16 +92,17 @@ static void logger(fmi3InstanceEnvironment env, fmi3Status status, fmi3String ca
 
 #define SYM(f, field, name)                                                              \
     do {                                                                                 \
-        *(void **)(&(f)->field) = dlsym((f)->lib, name);                                 \
+        *(void **)(&(f)->field) = lib_sym((f)->lib, name);                               \
         if ((f)->field == NULL) return fail(err, errlen, "%s: %s not found", (f)->model, name); \
     } while (0)
 
 static int load(Fmu *f, char *err, size_t errlen)
 {
     char path[1280];
-    snprintf(path, sizeof path, "%.1023s/binaries/" PLATFORM3 "/%.127s.so", f->dir, f->model);
-    f->lib = dlopen(path, RTLD_NOW | RTLD_LOCAL);
-    if (f->lib == NULL) return fail(err, errlen, "cannot load %s: %s", path, dlerror());
+    snprintf(path, sizeof path, "%.1023s/binaries/" PLATFORM3 "/%.127s" LIB_SUFFIX, f->dir,
+             f->model);
+    f->lib = lib_open(path);
+    if (f->lib == NULL) return fail(err, errlen, "cannot load %s: %s", path, lib_error());
     SYM(f, Instantiate, "fmi3InstantiateCoSimulation");
     SYM(f, FreeInstance, "fmi3FreeInstance");
     SYM(f, EnterInit, "fmi3EnterInitializationMode");
@@ -127,7 +152,7 @@ void racloop_close(RacLoop *L)
     if (L == NULL) return;
     for (int i = 0; i < L->nf; i++) {
         if (L->f[i].c != NULL) L->f[i].FreeInstance(L->f[i].c);
-        if (L->f[i].lib != NULL) dlclose(L->f[i].lib);
+        if (L->f[i].lib != NULL) lib_close(L->f[i].lib);
     }
     free(L);
 }

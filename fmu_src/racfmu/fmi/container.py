@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import tempfile
 import uuid
+import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -120,4 +121,30 @@ def build_container(build_dir: Path, ssp_path: Path | None = None,
             create_container_fmu(cfg, Path(tmp), dest)
         except Exception as exc:  # noqa: BLE001 - fmpy raises plain exceptions
             raise RacfmuError(f"container FMU: fmpy.container_fmu failed ({exc})") from None
+    keep_common_platforms(dest)
     return dest
+
+
+def keep_common_platforms(container: Path) -> set[str]:
+    """Drop the container's binaries for platforms not every inner FMU has.
+
+    fmpy's container ships its runtime for linux64, win64 and darwin64; a container whose
+    inner FMUs carry linux64 only would load on Windows and then fail on every inner FMU.
+    Returns the platforms kept.
+    """
+    with zipfile.ZipFile(container) as z:
+        names = z.namelist()
+        inner = {n.split("/")[1] for n in names if n.startswith("resources/")
+                 and n.count("/") > 2 and n.split("/")[2] == "binaries"}
+        per_fmu = [{n.split("/")[3] for n in names if n.startswith(f"resources/{fmu}/binaries/")
+                    and n.count("/") >= 4 and n.split("/")[3]} for fmu in sorted(inner)]
+        common = set.intersection(*per_fmu) if per_fmu else set()
+        drop = [n for n in names if n.startswith("binaries/") and n.count("/") >= 2
+                and n.split("/")[1] and n.split("/")[1] not in common]
+        if not drop:
+            return common
+        items = [(i, z.read(i.filename)) for i in z.infolist() if i.filename not in drop]
+    with zipfile.ZipFile(container, "w", zipfile.ZIP_DEFLATED) as out:
+        for info, data in items:
+            out.writestr(info, data)
+    return common

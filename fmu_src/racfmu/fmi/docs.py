@@ -55,10 +55,26 @@ def _range(v: Var) -> str:
     return ""
 
 
-def html(iface: Interface, design: dict[str, Any] | None = None) -> str:
+#: How each platform's binary is tested by ``make test`` (tests/test_platforms.py).
+PLATFORM_TESTS = {
+    "linux64": "run by fmpy, our two masters, a C host and valgrind",
+    "x86_64-linux": "run by fmpy and the battery",
+    "win64": "cross-compiled with mingw-w64; the closed loop run in a C host under wine64, "
+             "bit-identical to linux64",
+    "x86_64-windows": "cross-compiled with mingw-w64; checked to export only the FMI "
+                      "functions and import only KERNEL32 and msvcrt",
+    "aarch64-linux": "cross-compiled with gcc-aarch64-linux-gnu; the closed loop run in a C "
+                     "host under qemu-aarch64, bit-identical to x86_64-linux",
+}
+
+
+def html(iface: Interface, design: dict[str, Any] | None = None,
+         platforms: dict[str, str] | None = None, family: str = "python",
+         version: int = 2) -> str:
     """The FMU's ``documentation/index.html``: what it computes, every variable (value
-    reference, causality, type, unit, start, range, checks) and the status each bad input
-    gets."""
+    reference, causality, type, unit, start, range, checks), the status each bad input gets
+    and, with ``platforms`` (folder under ``binaries/`` -> how it was tested), the
+    platforms the FMU carries."""
     e = _html.escape
     rows = []
     for vr, v in enumerate(iface.variables):
@@ -78,13 +94,22 @@ def html(iface: Interface, design: dict[str, Any] | None = None) -> str:
                f"{e(str(design.get('Krc_source', '?')))}, P {e(str(design.get('P_source', '?')))}"
                ". The same numbers are in <code>resources/design.json</code>.</p>")
     status = "".join(f"<tr><td>{e(a)}</td><td>{e(b)}</td></tr>" for a, b in STATUS_RULES)
+    plats = ""
+    if platforms:
+        plats = ("<h2>Platforms</h2><table><tr><th>binaries/</th><th>tested</th></tr>" +
+                 "".join(f"<tr><td><code>{e(k)}</code></td><td>{e(v)}</td></tr>"
+                         for k, v in platforms.items()) +
+                 "</table><p>Not built: macOS (no cross compiler here). The sources in "
+                 "<code>sources/</code> (with <code>CMakeLists.txt</code>) build any other "
+                 "platform with the same bits where its libm's sin, cos and exp agree.</p>")
+    kind = "racfmu (pythonfmu)" if family == "python" else "racfmu (native C)"
     return f"""<!DOCTYPE html>
 <html lang="en"><head><meta charset="utf-8"><title>{e(iface.model)}</title>
 <style>body{{font-family:sans-serif;max-width:72em;margin:2em auto}}
 table{{border-collapse:collapse}}td,th{{border:1px solid #ccc;padding:2px 6px;
 vertical-align:top}}code{{white-space:nowrap}}</style></head><body>
 <h1>{e(iface.model)}</h1>
-<p>{e(iface.description)}. FMI 2.0 co-simulation, built by racfmu (pythonfmu). Angles in
+<p>{e(iface.description)}. FMI {version}.0 co-simulation, built by {kind}. Angles in
 rad, rates in rad/s (display units deg, deg/s).</p>
 <h2>Equations</h2><ul>{''.join(f'<li>{e(q)}</li>' for q in iface.equations)}</ul>
 <h2>Behaviour</h2><ul>{''.join(f'<li>{e(q)}</li>' for q in iface.notes)}</ul>
@@ -96,6 +121,7 @@ rad, rates in rad/s (display units deg, deg/s).</p>
 </table>
 <h2>Bad input and the status it gets</h2>
 <table><tr><th>what</th><th>status</th></tr>{status}</table>
+{plats}
 </body></html>
 """
 

@@ -38,7 +38,13 @@ from racfmu.errors import RacfmuError
 from racfmu.fmi import docs, interface
 from racfmu.fmi.interface import Interface
 from racfmu.fmi.model_description import build_description, cmake_lists, model_description
-from racfmu.fmi.toolchain import FMU_OPTIONS, PLATFORM_DIR, compile_shared, fmi_headers_dir
+from racfmu.fmi.toolchain import (
+    FMU_OPTIONS,
+    PLATFORMS,
+    Platform,
+    compile_shared,
+    fmi_headers_dir,
+)
 from racfmu.model import load_model
 
 logger = logging.getLogger(__name__)
@@ -149,6 +155,22 @@ def source_files(name: str, version: int) -> list[str]:
     return [f"fmi{version}.c", *COMMON_SOURCES, f"{MODEL_FILES[name]}.c"]
 
 
+def platforms_to_build(version: int) -> list[Platform]:
+    """The platforms FMI ``version`` has a name for and whose compiler is here (the build
+    machine's always; a missing cross compiler is logged as a warning naming its package)."""
+    out = []
+    for plat in PLATFORMS:
+        if plat.dir(version) is None:
+            continue
+        if plat is PLATFORMS[0] or plat.available():
+            out.append(plat)
+        else:
+            logger.warning("native FMUs: %s not built (FMI %d.0): %s not found (Debian "
+                           "package %s; make tools installs it)", plat.name, version,
+                           plat.compiler, plat.package)
+    return out
+
+
 def build_native_fmu(name: str, version: int, out_dir: Path, design: dict[str, Any],
                      experiment: tuple[float, float, float] | None = None) -> Path:
     """Compile and package ``out_dir/<name>.fmu`` (FMI ``version`` 2 or 3).
@@ -176,22 +198,29 @@ def build_native_fmu(name: str, version: int, out_dir: Path, design: dict[str, A
         for f in FMI_HEADERS[version]:
             shutil.copy2(fmi_headers_dir() / f, src / f)
         (src / "model_vars.h").write_text(header)
-        so = Path(tmp) / f"{name}.so"
-        compile_shared([src / f for f in sources], so, what=f"the native {name} (FMI "
-                       f"{version}.0)", include=[src], flags=FMU_OPTIONS)
+        binaries = {}
+        for plat in platforms_to_build(version):
+            folder = plat.dir(version)
+            lib = Path(tmp) / "bin" / folder / f"{name}{plat.suffix}"
+            compile_shared([src / f for f in sources], lib, what=f"the native {name} (FMI "
+                           f"{version}.0, {plat.name})", include=[src], flags=FMU_OPTIONS,
+                           platform=plat)
+            binaries[folder] = lib
         out_dir.mkdir(parents=True, exist_ok=True)
         dest = out_dir / f"{name}.fmu"
         md = model_description(iface, version, guid, family="native", experiment=experiment,
                                sources=sources)
         with zipfile.ZipFile(dest, "w", zipfile.ZIP_DEFLATED) as z:
             z.writestr("modelDescription.xml", md)
-            z.write(so, f"binaries/{PLATFORM_DIR[version]}/{name}.so")
+            for folder, lib in binaries.items():
+                z.write(lib, f"binaries/{folder}/{lib.name}")
             for f in [*sources, *headers, "model_vars.h"]:
                 z.write(src / f, f"sources/{f}")
             z.writestr("sources/CMakeLists.txt", cmake_lists(iface, sources))
             if version == 3:
                 z.writestr("sources/buildDescription.xml", build_description(iface, sources))
             z.writestr("documentation/index.html", docs.html(
-                iface, design if name == "RobustAdaptiveController" else None))
+                iface, design if name == "RobustAdaptiveController" else None,
+                {f: docs.PLATFORM_TESTS[f] for f in binaries}, "native", version))
     logger.info("built %s", dest)
     return dest

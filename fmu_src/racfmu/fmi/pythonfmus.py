@@ -108,6 +108,11 @@ def build_fmu(name: str, out_dir: Path, design: dict[str, Any],
             md = stable_identity(model_description(
                 iface, 2, "", family="python", experiment=experiment), digest)
             for item in zin.infolist():
+                if item.filename.startswith("binaries/") and \
+                        not item.filename.startswith("binaries/linux64/"):
+                    # pythonfmu's prebuilt win64 binary would run without our shim's checks
+                    # and was never tested: a Python FMU carries linux64 only
+                    continue
                 data = zin.read(item.filename)
                 if item.filename == "modelDescription.xml":
                     data = md
@@ -127,6 +132,7 @@ def build_fmu(name: str, out_dir: Path, design: dict[str, Any],
                                              digest=digest).encode()
                 zout.writestr(item, data)
             zout.writestr("documentation/index.html",
-                          docs.html(iface, design if name == "RobustAdaptiveController" else None))
+                          docs.html(iface, design if name == "RobustAdaptiveController" else None,
+                                    {"linux64": docs.PLATFORM_TESTS["linux64"]}))
     logger.info("built %s", dest)
     return dest

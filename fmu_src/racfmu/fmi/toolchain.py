@@ -11,12 +11,10 @@ from __future__ import annotations
 import shutil
 import subprocess
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 from racfmu.errors import RacfmuError
-
-#: Where each FMI version puts the linux x86-64 binary.
-PLATFORM_DIR = {2: "linux64", 3: "x86_64-linux"}
 
 #: The options an FMU's bits depend on, which a rebuild from its sources must use too (they
 #: go into FMI 3.0's buildDescription.xml and the FMI 2.0 sources' CMakeLists.txt): C99, the
@@ -29,6 +27,60 @@ FMU_OPTIONS = ("-std=c99", "-ffp-contract=off", "-fvisibility=hidden")
 #: warning an error.
 CFLAGS = ("-std=c99", "-O2", "-shared", "-fPIC", "-ffp-contract=off", "-Wall", "-Wextra",
           "-Werror")
+
+
+@dataclass(frozen=True)
+class Platform:
+    """One platform the native FMUs are compiled for.
+
+    Attributes
+    ----------
+    name : str
+        FMI 3.0's platform tuple (``x86_64-windows``), the folder under ``binaries/``.
+    fmi2 : str or None
+        FMI 2.0's folder name (``win64``); None: FMI 2.0 defines none (aarch64).
+    compiler : str
+        The C compiler's command (a cross compiler but for the build machine's own).
+    suffix : str
+        The shared library's file suffix.
+    flags : tuple of str
+        Flags after :data:`CFLAGS` for this platform.
+    libs : tuple of str
+        Libraries to link.
+    package : str
+        The Debian package that provides the compiler (``make tools`` installs it).
+    runner : tuple of str
+        The command that runs one of its programs here (wine64, qemu-aarch64), empty for the
+        build machine's own platform.
+    """
+
+    name: str
+    fmi2: str | None
+    compiler: str
+    suffix: str
+    flags: tuple[str, ...]
+    libs: tuple[str, ...]
+    package: str
+    runner: tuple[str, ...] = ()
+
+    def dir(self, version: int) -> str | None:
+        """The folder under ``binaries/`` of FMI ``version`` (None: not defined)."""
+        return self.fmi2 if version == 2 else self.name
+
+    def available(self) -> bool:
+        """Its compiler is installed here."""
+        return shutil.which(self.compiler) is not None
+
+
+#: The platforms of the native FMUs, the build machine's first. macOS is not buildable here
+#: (no cross compiler or SDK in Debian).
+PLATFORMS = (
+    Platform("x86_64-linux", "linux64", "cc", ".so", ("-fPIC",), ("-lm",), "gcc"),
+    Platform("x86_64-windows", "win64", "x86_64-w64-mingw32-gcc", ".dll", (), (),
+             "gcc-mingw-w64-x86-64", ("wine64",)),
+    Platform("aarch64-linux", None, "aarch64-linux-gnu-gcc", ".so", ("-fPIC",), ("-lm",),
+             "gcc-aarch64-linux-gnu", ("qemu-aarch64", "-L", "/usr/aarch64-linux-gnu")),
+)
 
 
 def compiler() -> str:
@@ -54,7 +106,7 @@ def fmi_headers_dir() -> Path:
 
 def compile_shared(sources: Sequence[Path], dest: Path, *, what: str,
                    include: Sequence[Path] = (), flags: Sequence[str] = (),
-                   libs: Sequence[str] = ("-lm",)) -> Path:
+                   libs: Sequence[str] = ("-lm",), platform: Platform | None = None) -> Path:
     """Compile C ``sources`` into the shared library ``dest`` with :data:`CFLAGS`.
 
     Parameters
@@ -70,7 +122,10 @@ def compile_shared(sources: Sequence[Path], dest: Path, *, what: str,
     flags : sequence of str
         Flags after :data:`CFLAGS` (``-D_GNU_SOURCE``, ``-fvisibility=hidden``).
     libs : sequence of str
-        Libraries to link.
+        Libraries to link (a ``platform`` links its own).
+    platform : Platform, optional
+        Cross-compile for this platform (its compiler, flags and libraries); default the
+        build machine's, with the system compiler.
 
     Raises
     ------
@@ -78,7 +133,10 @@ def compile_shared(sources: Sequence[Path], dest: Path, *, what: str,
         No C compiler, or the compilation failed (the compiler's output in the message).
     """
     dest.parent.mkdir(parents=True, exist_ok=True)
-    cmd = [compiler(), *CFLAGS, *flags, *(f"-I{d}" for d in include),
+    cc = compiler() if platform is None or platform is PLATFORMS[0] else platform.compiler
+    if platform is not None:
+        flags, libs = (*platform.flags, *flags), platform.libs
+    cmd = [cc, *CFLAGS, *flags, *(f"-I{d}" for d in include),
            f"-I{fmi_headers_dir()}", *map(str, sources), "-o", str(dest), *libs]
     res = subprocess.run(cmd, capture_output=True, text=True)
     if res.returncode != 0:
