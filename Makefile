@@ -58,7 +58,7 @@ docs: venv
 
 demo: venv fmus
 	$(BIN)/racfmu design
-	$(BIN)/racfmu reproduce build/ClosedLoop.ssp --out build/report
+	$(BIN)/racfmu reproduce build/native/ClosedLoop.ssp --out build/report
 	@$(ELAPSED)
 
 FMU_DEPS := $(shell find fmu_src -name '*.py' -o -name '*.c' -o -name '*.h') $(wildcard ssp/*.ssd ssp/resources/*.ssv models/gtm_m08_30kft/*)

@@ -219,3 +219,30 @@ def test_outputs_after_initialization_are_what_the_description_promises(built, n
     initial_unknowns = {u.variable.name for u in md.initialUnknowns}
     assert initial_unknowns == {n for n, v in declared.items() if v.causality == "output"
                                 and v.initial in ("calculated", "approx")}
+
+
+@pytest.mark.parametrize("family", ["python", "native2", "native3"])
+@pytest.mark.parametrize("name", FMU_NAMES)
+def test_every_fmu_carries_its_picture_and_licenses(built, name, family):
+    """Issue 22: a tool shows model.png (FMI 2.0) or terminalsAndIcons/icon.png (FMI 3.0):
+    a PNG of the block, different for each FMU; documentation/licenses/ holds racfmu's MIT
+    license and the license of what else the FMU carries."""
+    import struct
+
+    fmu = {"python": built / f"{name}.fmu",
+           "native2": built / "native" / "fmi2" / f"{name}.fmu",
+           "native3": built / "native" / "fmi3" / f"{name}.fmu"}[family]
+    icon = "terminalsAndIcons/icon.png" if family == "native3" else "model.png"
+    with zipfile.ZipFile(fmu) as z:
+        png = z.read(icon)
+        lic = {n.rsplit("/", 1)[1]: z.read(n).decode() for n in z.namelist()
+               if n.startswith("documentation/licenses/")}
+    assert png[:8] == b"\x89PNG\r\n\x1a\n"
+    width, height = struct.unpack(">II", png[16:24])
+    assert width >= 200 and height >= 50
+    assert lic["LICENSE.txt"].startswith("MIT License")
+    other = "pythonfmu.txt" if family == "python" else "fmi-headers.txt"
+    assert other in lic and other in lic["README.txt"]
+    others = {n for n in FMU_NAMES if n != name}
+    with zipfile.ZipFile(fmu.parent / f"{sorted(others)[0]}.fmu") as z:
+        assert z.read(icon) != png  # each block shows its own name and ports

@@ -171,7 +171,8 @@ def test_reproduce_reuses_what_did_not_change(tmp_path, built):
     """A second racfmu reproduce with nothing changed reuses every run (and writes the same
     metrics); --force runs them all again."""
     def run(*extra: str) -> subprocess.CompletedProcess:
-        return _cli("reproduce", str(built / "ClosedLoop.ssp"), "--out", str(tmp_path / "r"),
+        return _cli("reproduce", str(built / "native" / "ClosedLoop.ssp"), "--out",
+                    str(tmp_path / "r"),
                     "--stop-time", "2", "--no-sweeps", "--workers", "1", *extra)
 
     first = run()

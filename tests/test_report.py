@@ -26,12 +26,16 @@ def ssp(built) -> Path:
     return built / "ClosedLoop.ssp"
 
 
-def test_reproduce_writes_the_report(ssp, tmp_path, design):
+def test_reproduce_writes_the_report(built, tmp_path, design):
+    """The whole study (1 s per run) with the default engine: the native FMUs under the C
+    loop."""
     out = tmp_path / "report"
     res = subprocess.run(
-        [sys.executable, "-m", "racfmu.cli", "reproduce", str(ssp), "--out", str(out),
-         "--stop-time", "1"], capture_output=True, text=True, timeout=600)
+        [sys.executable, "-m", "racfmu.cli", "reproduce", str(built / "native" /
+                                                             "ClosedLoop.ssp"),
+         "--out", str(out), "--stop-time", "1"], capture_output=True, text=True, timeout=600)
     assert res.returncode == 0, res.stderr
+    assert "native FMUs" in res.stdout and "--engine python" in res.stdout
     for k in range(1, 16):
         assert (out / f"fig{k:02d}.png").stat().st_size > 5000
     for name in ("sensitivity_rho.png", "synthesized_krc.png", "spectrum_u.png"):
@@ -70,6 +74,31 @@ def test_reproduce_writes_the_report(ssp, tmp_path, design):
     expected = judge_claims({**metrics, "beyond": beyond}, design.to_dict())
     assert shown == [c.verdict for c in expected]
     assert len(shown) == 15
+
+
+def test_both_engines_give_the_same_metrics_to_the_bit(built, tmp_path):
+    """Issue 23: the paper's runs (2 s each) through the pythonfmu FMUs under our Python
+    master and through the native FMUs under the C loop: metrics.json is the same file. A
+    native SSP without the C loop beside it, or the Python SSP with the native engine, is
+    refused with one line naming --engine."""
+    outs = {}
+    for engine, ssp in (("python", built / "ClosedLoop.ssp"),
+                        ("native", built / "native" / "ClosedLoop.ssp")):
+        outs[engine] = tmp_path / engine
+        res = subprocess.run([sys.executable, "-m", "racfmu.cli", "reproduce", str(ssp),
+                              "--engine", engine, "--out", str(outs[engine]), "--stop-time",
+                              "2", "--no-sweeps"], capture_output=True, text=True, timeout=600)
+        assert res.returncode == 0, res.stderr
+        assert f"({engine} FMUs)" in res.stderr
+        page = (outs[engine] / "index.html").read_text()
+        assert f"{engine} family" in page and str(ssp) in page
+    assert (outs["python"] / "metrics.json").read_bytes() == \
+        (outs["native"] / "metrics.json").read_bytes()
+    res = subprocess.run([sys.executable, "-m", "racfmu.cli", "reproduce",
+                          str(built / "ClosedLoop.ssp"), "--out", str(tmp_path / "x")],
+                         capture_output=True, text=True, timeout=600)
+    assert res.returncode != 0 and "--engine python" in res.stderr
+    assert len(res.stderr.strip().splitlines()) == 1
 
 
 def test_metrics_regression(ssp, write_regression_data):

@@ -196,3 +196,242 @@ def test_no_noise_is_exactly_zero_and_measure_adds_it(model):
     y = plant.measure(noisy, (0.1, 0.2, 0.3), 3.0)
     assert y == (0.1 + n[0], 0.2 + n[1], 0.3 + n[2])
     assert re.fullmatch(r"-?\d\.\d+e-0\d", f"{n[1]:.3e}")
+
+
+# ------------------------------------------------------------------ every name in its message
+@pytest.mark.parametrize("name", ["Lambda_fail", "theta_sin", "d_scale", "tau_act"])
+def test_make_plant_names_a_non_finite_scalar(model, name):
+    with pytest.raises(ParameterError) as info:
+        plant.make_plant(**_base(model, **{name: math.nan}))
+    assert str(info.value) == f"{name}: expected a finite number, got nan"
+
+
+@pytest.mark.parametrize("name", ["u_limit", "u_rate_limit"])
+def test_make_plant_names_a_bad_limit(model, name):
+    with pytest.raises(ParameterError) as info:
+        plant.make_plant(**_base(model, **{name: 0.0}))
+    assert str(info.value) == f"{name}: expected > 0 (inf: none), got 0"
+
+
+@pytest.mark.parametrize(("name", "value", "shape"), [
+    ("noise_std", (0.0, 0.0), "(3,)"), ("theta_p_fail", (1.0,), "(2,)")])
+def test_make_plant_names_an_array_of_the_wrong_shape(model, name, value, shape):
+    with pytest.raises(ParameterError) as info:
+        plant.make_plant(**_base(model, t_fail=1.0, **{name: value}))
+    assert str(info.value).startswith(f"{name}: expected shape {shape}, got")
+
+
+@pytest.mark.parametrize("name", ["projection_eps", "lambda_hat_max", "theta_hat_max"])
+def test_make_mods_names_a_non_finite_value(name):
+    with pytest.raises(ParameterError) as info:
+        core.make_mods(**{name: math.nan})
+    assert str(info.value) == f"{name}: expected a finite number, got nan"
+
+
+@pytest.mark.parametrize("name", ["projection", "anti_windup"])
+def test_make_mods_names_a_bad_flag(name):
+    with pytest.raises(ParameterError) as info:
+        core.make_mods(**{name: 2})
+    assert str(info.value).startswith(f"{name}: expected true or false")
+
+
+def test_the_defaults_of_make_plant(model):
+    cfg = plant.make_plant(**_base(model))
+    assert (cfg.noise_seed, cfg.noise_std, cfg.theta_sin, cfg.tau_act, cfg.d_scale,
+            cfg.max_step, cfg.u_limit, cfg.u_rate_limit) == (
+        0, (0.0, 0.0, 0.0), 0.0, 0.0, 1.0, 1e-3, math.inf, math.inf)
+    assert plant.initial_state(cfg, (0.1, 0.2, 0.3)) == (0.1, 0.2, 0.3)  # no actuator state
+    lag = plant.make_plant(**_base(model, tau_act=0.02))
+    assert plant.initial_state(lag, (0.1, 0.2, 0.3)) == (0.1, 0.2, 0.3, 0.0)
+
+
+# ------------------------------------------------------------------ the failure, in process
+def test_the_failed_plant_acts_from_t_fail_on(model):
+    """plant.step from t_fail on (to a round-off of 1e-9 max(1, t_fail)) is the failed
+    plant's step, bit for bit; before it the nominal plant's. The two configurations do not
+    share their per-step functions (each has its own Lambda)."""
+    t_fail, lam_f = 5.0, 0.4
+    cfg = plant.make_plant(**_base(model, t_fail=t_fail, Lambda_fail=lam_f))
+    nominal = plant.make_plant(**_base(model))
+    failed = plant.make_plant(**_base(model, Lambda=lam_f))
+    x, u, h = (0.05, 0.02, -0.01), 0.1, 1e-3
+    assert plant.step(cfg, 0.0, x, u, h) == plant.step(nominal, 0.0, x, u, h)
+    tol = 1e-9 * t_fail
+    for t, after in ((t_fail - 2 * tol, False), (t_fail - 0.5 * tol, True), (t_fail, True),
+                     (t_fail + 1.0, True), (t_fail - 1e-3, False)):
+        want = plant.step(failed if after else nominal, t, x, u, h)
+        assert plant.step(cfg, t, x, u, h) == want, t
+    assert plant.step(nominal, 1e9, x, u, h) == plant.step(nominal, 1e9, x, u, h)
+    assert plant.step(cfg, t_fail, x, u, h) != plant.step(nominal, t_fail, x, u, h)
+
+
+def test_a_failure_below_one_second_uses_an_absolute_tolerance(model):
+    """max(1, |t_fail|): near t = 0 the round-off allowance is 1e-9 s, not 1e-9 t_fail."""
+    cfg = plant.make_plant(**_base(model, t_fail=1e-3, Lambda_fail=0.4))
+    failed = plant.make_plant(**_base(model, Lambda=0.4))
+    nominal = plant.make_plant(**_base(model))
+    x = (0.05, 0.02, -0.01)
+    assert plant.step(cfg, 1e-3 - 5e-10, x, 0.1, 1e-3) == \
+        plant.step(failed, 1e-3 - 5e-10, x, 0.1, 1e-3)
+    assert plant.step(cfg, 1e-3 - 2e-9, x, 0.1, 1e-3) == \
+        plant.step(nominal, 1e-3 - 2e-9, x, 0.1, 1e-3)
+
+
+def test_theta_sin_adds_the_matched_sine(model):
+    """B_p theta_sin sin(alpha) (beyond the paper): the derivative changes by exactly that."""
+    base = plant.make_plant(**_base(model))
+    with_sin = plant.make_plant(**_base(model, theta_sin=0.3))
+    x = (0.2, 0.0, 0.0)
+    d0 = plant.derivatives(base, 0.0, x, 0.0)
+    d1 = plant.derivatives(with_sin, 0.0, x, 0.0)
+    bp = [float(v) for v in model.plant.Bp]
+    for i in range(3):
+        assert d1[i] - d0[i] == pytest.approx(bp[i] * 0.3 * math.sin(0.2), rel=1e-12, abs=0)
+    assert plant.step(with_sin, 0.0, x, 0.0, 1e-3) != plant.step(base, 0.0, x, 0.0, 1e-3)
+
+
+@pytest.mark.parametrize(("kw", "limited"), [({"u_limit": 0.1}, True),
+                                             ({"u_rate_limit": 1.0}, True), ({}, False)])
+def test_one_actuator_limit_alone_acts(model, kw, limited):
+    cfg = plant.make_plant(**_base(model, **kw))
+    got = plant.actuate(cfg, 0.5, 0.0, 0.01)
+    assert (got != 0.5) is limited
+    if "u_limit" in kw:
+        assert got == 0.1
+    if "u_rate_limit" in kw:
+        assert got == pytest.approx(0.01)
+
+
+def test_sensor_noise_at_negative_times(model):
+    """A master may start before 0: the counter takes t's 64 bits unsigned (as the native
+    FMU's uint64_t), so a negative time gives noise like any other."""
+    cfg = plant.make_plant(**_base(model, noise_std=(1.0, 1.0, 1.0), noise_seed=3))
+    for t in (-1.5, -1e-3):
+        assert plant.sensor_noise(cfg, t) == tuple(_box_muller(3, t, ch, 1.0)
+                                                   for ch in range(3))
+
+
+# ------------------------------------------------------------------ the controller's step
+def _controller(model, **kw):
+    p, d = model.plant, model.design
+    base = dict(Ap=p.Ap, Bp=p.Bp, Cp=p.Cp, Kx=d.Kx_paper, Krc=d.Krc_paper, rho_lambda=10.0,
+                rho_theta=10.0, regressor=p.regressor)
+    return core.make_controller(**{**base, **kw})
+
+
+def test_projection_with_vmax_other_than_one():
+    """Proj with vmax = 2 (the test of test_robustness uses vmax = 1, where vmax^2 = vmax):
+    f = (|v|^2 - vmax^2) / (eps vmax^2) computed here by hand."""
+    vmax, eps = 2.0, 0.5
+    v0, dv = (2.2, 0.0), [0.1, 0.05]
+    f = (2.2**2 - 4.0) / (0.5 * 4.0)  # 0.42
+    assert core._project(v0, dv, vmax, eps) == pytest.approx(
+        [2.2 + 0.1 * (1 - f), 0.05], abs=1e-15)
+
+
+def test_crm_gain_acts_in_crm_mode_only(model):
+    """l (the CRM gain, eq. of the closed-loop reference model) enters the reference model
+    in mode 3 only: in robust MRAC a crm_gain changes nothing, in CRM it does."""
+    state = core.initial_state(_controller(model))
+    xp, r, h = (0.05, 0.03, -0.02), 0.1, 1e-3
+    robust = [core.step(_controller(model, mode=core.ROBUST, crm_gain=g), state, r, xp, h)
+              for g in (0.0, 10.0)]
+    assert robust[0] == robust[1]
+    crm = [core.step(_controller(model, mode=core.CRM, crm_gain=g), state, r, xp, h)
+           for g in (0.0, 10.0)]
+    assert crm[0] != crm[1]
+
+
+def test_the_integral_state_gains_c_h_in_every_branch(model):
+    """x_e(t + h) = x_e + (r - C x_p) h (eq. 2) whatever the adaptive law does: plain, in the
+    dead zone, with leakage, with projection."""
+    xp, r, h = (0.05, 0.03, -0.02), 0.1, 1e-3
+    c = r - sum(a * b for a, b in zip(model.plant.Cp.ravel(), xp, strict=True))
+    for mods in (core.make_mods(), core.make_mods(dead_zone=10.0),
+                 core.make_mods(sigma_mod=0.5), core.make_mods(projection=True)):
+        cfg = _controller(model, mods=mods)
+        state = (0.25, *core.initial_state(cfg)[1:])
+        assert core.step(cfg, state, r, xp, h)[0] == pytest.approx(0.25 + c * h, abs=1e-17)
+
+
+def test_the_dead_zone_includes_its_boundary(model):
+    """|e| <= dead_zone: no adaptation (the boundary itself included)."""
+    xp, r, h = (0.3, 0.4, 0.0), 0.0, 1e-3
+    cfg0 = _controller(model)
+    state = core.initial_state(cfg0)
+    e = math.sqrt(0.3**2 + 0.4**2)  # x_m = 0, x_e = 0: |e| = |x_p|
+    n = cfg0.n
+    inside = core.step(_controller(model, mods=core.make_mods(dead_zone=e)), state, r, xp, h)
+    assert inside[1 + n:] == state[1 + n:]
+    outside = core.step(_controller(model, mods=core.make_mods(dead_zone=e * (1 - 1e-12))),
+                        state, r, xp, h)
+    assert outside[1 + n:] != state[1 + n:]
+
+
+def test_anti_windup_freezes_the_integrator_while_it_pushes_u_out(model):
+    """Hedging (hedge = u_unlimited - u != 0, anti_windup on): x_e stops where integrating
+    would push u further into the limit, and the reference model is hedged; off, or with
+    hedge = 0, the step is the plain one."""
+    xp, r, h = (0.0, 0.0, 0.0), 1.0, 1e-3  # c = r - theta = 1 > 0
+    on = _controller(model, mods=core.make_mods(u_max=0.01))
+    off = _controller(model, mods=core.make_mods(u_max=0.01, anti_windup=False))
+    state = core.initial_state(on)
+    plain = core.step(on, state, r, xp, h)
+    assert core.step(on, state, r, xp, h, hedge=0.0) == plain
+    assert core.step(off, state, r, xp, h, hedge=0.5) == core.step(off, state, r, xp, h)
+    dudxe = on.Kx[-1] + state[2 * on.n] + on.Krc[-1]
+    hedged = core.step(on, state, r, xp, h, hedge=math.copysign(0.5, dudxe))
+    assert hedged[0] == state[0]  # frozen
+    assert hedged[1:1 + on.n] != plain[1:1 + on.n]  # the reference model is hedged
+    other = core.step(on, state, r, xp, h, hedge=-math.copysign(0.5, dudxe))
+    assert other[0] == plain[0]  # integrating pulls u back in: x_e integrates
+
+
+def test_control_without_limits_says_so_and_rate_limit_needs_the_time(model):
+    cfg = _controller(model)
+    state = core.initial_state(cfg)
+    out = core.control(cfg, state, (0.05, 0.03, -0.02))
+    assert out.limited is False and out.u == out.u_unlimited
+    rated = _controller(model, mods=core.make_mods(u_rate_max=1.0))
+    # h_prev defaults to 0: no time has passed, so the rate limit does not apply (limit())
+    free = core.control(rated, state, (0.05, 0.03, -0.02), u_prev=0.0)
+    assert free.u == free.u_unlimited and free.limited is False
+    held = core.control(rated, state, (0.05, 0.03, -0.02), u_prev=0.0, h_prev=1e-3)
+    assert held.u == pytest.approx(1e-3) and held.limited is True
+
+
+def test_make_controller_checks_p_at_its_boundaries(model):
+    """P symmetric to 1e-9 max(1, max|P|) (the boundary itself passes) and positive
+    definite; each refusal names P and what it found."""
+    eye = [[float(i == j) for j in range(4)] for i in range(4)]
+    at = [row[:] for row in eye]
+    at[0][1] = 1e-9  # |P - P^T| = 1e-9 exactly, max|P| = 1: accepted
+    assert _controller(model, P=at).P[0][1] == 1e-9
+    over = [row[:] for row in eye]
+    over[0][1] = 1.5e-9
+    with pytest.raises(ParameterError) as info:
+        _controller(model, P=over)
+    assert str(info.value) == "P: expected a symmetric matrix, got P != P^T"
+    indefinite = [row[:] for row in eye]
+    indefinite[3][3] = -0.5
+    with pytest.raises(ParameterError) as info:
+        _controller(model, P=indefinite)
+    assert str(info.value) == "P: expected positive definite, got smallest eigenvalue -0.5"
+    small = [row[:] for row in eye]
+    small[2][2] = 0.25  # positive definite with every eigenvalue below 1
+    assert _controller(model, P=small).P[2][2] == 0.25
+
+
+def test_a_kx_that_is_not_hurwitz_is_named_with_the_real_parts(model):
+    import numpy as np
+    from racfmu.runtime import linear
+
+    p = model.plant
+    aug = linear.augment(p.Ap, p.Bp, p.Cp)
+    kx = np.zeros(4)
+    Am = aug.A + aug.B @ kx.reshape(1, -1)
+    re = sorted(round(float(v), 6) for v in np.linalg.eigvals(Am).real)
+    with pytest.raises(ParameterError) as info:
+        linear.reference_matrix(aug, kx)
+    assert str(info.value) == (f"Kx: expected A_m = A + B Kx^T Hurwitz, got eigenvalue real "
+                               f"parts {re} for Kx = {kx.tolist()}")

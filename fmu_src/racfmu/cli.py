@@ -294,11 +294,17 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     )
 
     t0 = time.perf_counter()
-    ssp = _default_ssp(args.ssp, "ClosedLoop.ssp")
+    engine_dir = ("native",) if args.engine == "native" else ()
+    ssp = _default_ssp(args.ssp, *engine_dir, "ClosedLoop.ssp")
     if args.out is None:
         args.out = str(default_build_dir() / "report")
     if not ssp.is_file():
         raise RacfmuError(f"{ssp}: SSP file not found (run make fmus)")
+    loop = ssp.parent / "racloop.so" if args.engine == "native" else None
+    if loop is not None and not loop.is_file():
+        raise RacfmuError(f"{ssp}: no racloop.so beside it: the native engine runs "
+                          "build/native/ClosedLoop.ssp under the C loop (make fmus); for "
+                          "another SSP use --engine python")
     from racfmu.ssp import SSPArchive
 
     ssd = SSPArchive(ssp).ssd  # the default experiment of the study: the SSD's
@@ -316,7 +322,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         rbf_design = run_design(rbf_model).to_dict()
         rbf = rbf_design["fmu"]["regressor"]
         rbf_dir = Path(args.out) / "rbf_fmus"
-        rbf_ssp = rbf_dir / "ClosedLoop.ssp"
+        rbf_ssp = rbf_dir.joinpath(*engine_dir, "ClosedLoop.ssp")
         import hashlib
         import json
 
@@ -331,21 +337,25 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
             stamp.write_text(want + "\n")
     jobs = study_jobs(design, scenario_values(ssp), sweeps=not args.no_sweeps,
                       rbf_ssp=rbf_ssp)
-    sys.stderr.write(f"racfmu reproduce: {len(jobs)} co-simulations of {ssp}, "
-                     f"{stop_time:g} s each, {args.workers} workers\n")
+    sys.stderr.write(f"racfmu reproduce: {len(jobs)} co-simulations of {ssp} ({args.engine} "
+                     f"FMUs), {stop_time:g} s each, {args.workers} workers\n")
     results, reused = run_study(ssp, jobs, stop_time=stop_time, workers=args.workers,
                                 progress=lambda line: sys.stderr.write(line + "\n"),
-                                cache=Path(args.out) / ".cache", force=args.force)
+                                cache=Path(args.out) / ".cache", force=args.force, loop=loop)
     sys.stderr.write(f"racfmu reproduce: reused {reused} of {len(jobs)} runs (inputs "
                      f"unchanged), ran {len(jobs) - reused}"
                      + ("; --force runs every one again\n" if reused else "\n"))
     wall = time.perf_counter() - t0
     omegas = sorted({d.omega for d in plant_disturbance(ssp) if d.kind != "const" and d.omega > 0})
     info = {"stop_time": stop_time, "step_size": ssd.step_size, "n_runs": len(jobs), "wall": wall,
-            "workers": args.workers, "disturbance_omegas": omegas, "rbf_regressor": rbf}
+            "workers": args.workers, "disturbance_omegas": omegas, "rbf_regressor": rbf,
+            "engine": args.engine, "ssp": str(ssp), "guids": SSPArchive(ssp).fmu_guids()}
     index, metrics, claims = write_report(Path(args.out), results, design, info)
     sys.stdout.write(summary_table(metrics, claims) + "\n")
-    sys.stdout.write(f"report: {index.resolve()}  ({wall:.0f} s)\n")
+    sys.stdout.write(f"report: {index.resolve()}  ({wall:.0f} s, {args.engine} FMUs)\n")
+    if args.engine == "native":
+        sys.stdout.write("the same study through the pythonfmu FMUs: racfmu reproduce "
+                         "--engine python\n")
     failed = sorted(k for k, r in results.items() if r.error is not None)
     if failed:
         sys.stderr.write(f"racfmu reproduce: {len(failed)} of {len(results)} runs failed and "
@@ -487,12 +497,16 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("reproduce", parents=[common],
                        help="the paper's study through the FMUs; writes the report")
     p.add_argument("ssp", nargs="?", default=None,
-                   help="SSP archive (default: build/ClosedLoop.ssp)")
+                   help="SSP archive (default: build/native/ClosedLoop.ssp, with --engine "
+                   "python build/ClosedLoop.ssp)")
     p.add_argument("--out", default=None, help="report folder (default build/report)")
     p.add_argument("--model-dir", default=None, help="model folder for the design summary")
     p.add_argument("--stop-time", type=_positive, default=None,
                    help="[s], default: the SSD's DefaultExperiment")
     p.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
+    p.add_argument("--engine", choices=("native", "python"), default="native",
+                   help="native (default): build/native/ClosedLoop.ssp, the C FMUs (the same "
+                   "bits, ten times faster); python: build/ClosedLoop.ssp, the pythonfmu FMUs")
     p.add_argument("--force", action="store_true",
                    help="run every co-simulation again (default: reuse the results in "
                    "OUT/.cache whose FMUs, SSP, scenario and settings did not change)")

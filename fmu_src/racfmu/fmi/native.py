@@ -35,7 +35,7 @@ from pathlib import Path
 from typing import Any
 
 from racfmu.errors import RacfmuError
-from racfmu.fmi import docs, interface
+from racfmu.fmi import docs, interface, package_files
 from racfmu.fmi.interface import Interface
 from racfmu.fmi.model_description import build_description, cmake_lists, model_description
 from racfmu.fmi.toolchain import (
@@ -217,6 +217,13 @@ def build_native_fmu(name: str, version: int, out_dir: Path, design: dict[str, A
             for f in [*sources, *headers, "model_vars.h"]:
                 z.write(src / f, f"sources/{f}")
             z.writestr("sources/CMakeLists.txt", cmake_lists(iface, sources))
+            # the model data the FMU was built from (its numbers are compiled in): provenance,
+            # and d_p(t) for a reader of the SSP (racfmu.study.reproduce.plant_disturbance)
+            z.write(Path(design["model_dir"]) / "plant.toml", "resources/model/plant.toml")
+            z.writestr("model.png" if version == 2 else "terminalsAndIcons/icon.png",
+                       package_files.block_png(iface))
+            for fname, text in package_files.licenses("native").items():
+                z.writestr(f"documentation/licenses/{fname}", text)
             if version == 3:
                 z.writestr("sources/buildDescription.xml", build_description(iface, sources))
             z.writestr("documentation/index.html", docs.html(

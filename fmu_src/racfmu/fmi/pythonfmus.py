@@ -23,7 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from racfmu.errors import RacfmuError
-from racfmu.fmi import docs, interface
+from racfmu.fmi import docs, interface, package_files
 from racfmu.fmi.elfpatch import drop_exit_hook
 from racfmu.fmi.model_description import (
     check_against_table,
@@ -131,6 +131,9 @@ def build_fmu(name: str, out_dir: Path, design: dict[str, Any],
                     data = ENTRY_STUB.format(name=name, module=adapter_module(name),
                                              digest=digest).encode()
                 zout.writestr(item, data)
+            zout.writestr("model.png", package_files.block_png(iface))
+            for fname, text in package_files.licenses("python").items():
+                zout.writestr(f"documentation/licenses/{fname}", text)
             zout.writestr("documentation/index.html",
                           docs.html(iface, design if name == "RobustAdaptiveController" else None,
                                     {"linux64": docs.PLATFORM_TESTS["linux64"]}))

@@ -361,6 +361,9 @@ def write_html(out: Path, metrics: dict[str, Any], claims: list[Claim], design: 
                    for _, (f, c) in sorted(figs.items()))
     extra_imgs = "".join(f"<figure><img src='{f}'><figcaption>{esc(c)}</figcaption></figure>"
                          for f, c in extra)
+    ssp_name = html.escape(info.get("ssp", "build/ClosedLoop.ssp"))
+    engine = html.escape(info.get("engine", "python"))
+    guids = html.escape(", ".join(f"{k} {v}" for k, v in sorted(info.get("guids", {}).items())))
     doc = f"""<!DOCTYPE html><html><head><meta charset="utf-8">
 <title>racfmu: reproduction of the robust adaptive control paper</title>
 <style>body{{font-family:sans-serif;max-width:1200px;margin:auto;padding:1em}}
@@ -369,9 +372,10 @@ font-size:13px;vertical-align:top}}th{{background:#eee}}.ok{{color:#070;font-wei
 .part{{color:#a60;font-weight:bold}}.no{{color:#b00;font-weight:bold}}.na{{color:#666;font-style:italic}}img{{max-width:100%}}
 figure{{margin:1em 0}}</style></head><body>
 <h1>Robust adaptive control of the GTM short-period model: reproduction report</h1>
-<p>Every run below is a co-simulation of <code>build/ClosedLoop.ssp</code> (the
-RobustAdaptiveController, AircraftShortPeriod and PitchCommand FMUs) with racfmu's fixed-step
-Gauss-Seidel master, {info['stop_time']:g} s at {info['step_size'] * 1e3:g} ms unless stated.
+<p>Every run below is a co-simulation of <code>{ssp_name}</code> (the
+RobustAdaptiveController, AircraftShortPeriod and PitchCommand FMUs, {engine} family: {guids})
+with racfmu's fixed-step Gauss-Seidel master, {info['stop_time']:g} s at
+{info['step_size'] * 1e3:g} ms unless stated.
 {info['n_runs']} runs in {info['wall']:.0f} s on {info['workers']} worker processes.
 P of the adaptive law: A_m<sup>T</sup>P + PA<sub>m</sub> = -I. Metrics (racfmu's
 docs/design.md, section 5): rms and max of theta - y_m [rad] (y_m = C x_m, the reference

@@ -1,8 +1,9 @@
 """``racfmu reproduce``: the paper's study (Figures 1-15) through the FMUs and the SSP.
 
-Every run is a co-simulation of build/ClosedLoop.ssp with :func:`racfmu.cosim.run_ssp`
-(the real FMUs, our Gauss-Seidel master), in parallel worker processes. The
-study:
+Every run is a co-simulation of build/native/ClosedLoop.ssp (the native FMUs) under the C
+loop, or with ``--engine python`` of build/ClosedLoop.ssp (the pythonfmu FMUs) with
+:func:`racfmu.cosim.run_ssp` (our Gauss-Seidel master, the same scheme), in parallel worker
+processes. The study:
 
 - the paper's runs: each scenario of docs/design.md section 4 with MRAC and robust
   MRAC, and CRM in the last one (120 s, 1 ms);
@@ -224,14 +225,25 @@ def study_jobs(design: dict[str, Any] | None, scenarios: dict[str, tuple[float, 
     return jobs
 
 
-def run_job(ssp: str, job: Job, stop_time: float | None) -> JobResult:
-    """Run one job in this process (the worker function)."""
-    from racfmu.cosim import run_ssp
+def run_job(ssp: str, job: Job, stop_time: float | None, loop: str | None = None
+            ) -> JobResult:
+    """Run one job in this process (the worker function): under our Python master, or with
+    ``loop`` (``racloop.so`` beside a native SSP) under the C loop, the same scheme."""
+    from racfmu.cosim import CSession, run_ssp
 
     t0 = time.perf_counter()
     try:
-        res = run_ssp(job.ssp or ssp, scenario=job.scenario, mode=job.mode, stop_time=stop_time,
-                      step_size=job.step_size, overrides=job.overrides)
+        if loop is None:
+            res = run_ssp(job.ssp or ssp, scenario=job.scenario, mode=job.mode,
+                          stop_time=stop_time, step_size=job.step_size,
+                          overrides=job.overrides)
+        else:
+            session = CSession(job.ssp or ssp, loop)
+            try:
+                res = session.run(scenario=job.scenario, mode=job.mode, stop_time=stop_time,
+                                  step_size=job.step_size, overrides=job.overrides)
+            finally:
+                session.close()
     except RacfmuError as exc:
         return JobResult(job, None, str(exc), time.perf_counter() - t0)
     except Exception as exc:  # noqa: BLE001 - a worker must return, not die (not all
@@ -257,7 +269,8 @@ def run_job(ssp: str, job: Job, stop_time: float | None) -> JobResult:
 
 
 #: The modules whose code makes a run's result (a change in any of them: nothing reused).
-_RESULT_CODE = ("cosim/master.py", "study/metrics.py", "study/reproduce.py", "values.py", "ssp.py")
+_RESULT_CODE = ("cosim/master.py", "cosim/cloop.py", "cosim/loop.c", "study/metrics.py",
+                "study/reproduce.py", "values.py", "ssp.py")
 
 
 def job_key(job: Job, ssp_digest: str, stop_time: float | None) -> str:
@@ -275,8 +288,10 @@ def job_key(job: Job, ssp_digest: str, stop_time: float | None) -> str:
 
 def run_study(ssp: str | Path, jobs: list[Job], stop_time: float | None = None, workers: int = 2,
               progress: Callable[[str], None] | None = None, cache: Path | None = None,
-              force: bool = False) -> tuple[dict[str, JobResult], int]:
-    """Run ``jobs`` in ``workers`` processes (spawned: each loads its own FMUs).
+              force: bool = False, loop: str | Path | None = None
+              ) -> tuple[dict[str, JobResult], int]:
+    """Run ``jobs`` in ``workers`` processes (spawned: each loads its own FMUs), under the C
+    loop ``loop`` (racloop.so, native FMUs) when given, else our Python master.
 
     Long jobs are submitted first so the two workers finish together. With ``cache`` (a
     folder), a job whose inputs did not change (:func:`job_key`) is read from there instead
@@ -288,6 +303,7 @@ def run_study(ssp: str | Path, jobs: list[Job], stop_time: float | None = None, 
     from racfmu.ssp import SSPArchive
 
     ssp = str(ssp)
+    lib = None if loop is None else str(loop)
     digests: dict[str, str] = {}
 
     def key(job: Job) -> str:
@@ -324,11 +340,11 @@ def run_study(ssp: str | Path, jobs: list[Job], stop_time: float | None = None, 
 
     if workers <= 1 or len(order) <= 1:
         for i, job in enumerate(order):
-            done(i, run_job(ssp, job, stop_time))
+            done(i, run_job(ssp, job, stop_time, lib))
         return results, reused
     ctx = mp.get_context("spawn")
     with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-        futures = [pool.submit(run_job, ssp, job, stop_time) for job in order]
+        futures = [pool.submit(run_job, ssp, job, stop_time, lib) for job in order]
         for i, fut in enumerate(as_completed(futures)):
             done(i, fut.result())
     return results, reused
