@@ -207,3 +207,55 @@ def test_noise_in_the_fmu_is_reproducible_and_survives_reset(built):
     assert np.array_equal(a["plant.alpha"], b["plant.alpha"])
     assert not np.array_equal(a["plant.alpha"], c["plant.alpha"])
     assert 0.5e-3 < np.std(a["plant.alpha"] - clean["plant.alpha"]) < 5e-3
+
+
+# ------------------------------------------------------------------ x_m_init (issue 24)
+XM = [f"controller.xm[{i}]" for i in range(1, 5)]
+E = [f"controller.e[{i}]" for i in range(1, 5)]
+START = {"alpha0": 0.05, "theta0": 0.03, "q0": -0.04}  # a plant that does not start at rest
+
+
+@pytest.mark.parametrize("family", ["python", "native"])
+def test_x_m_init_plant_starts_the_reference_model_at_the_plant(built, family):
+    """x_m_init = 1: at t = 0 the reference model is the plant's state, so e(0) = 0 and
+    u_rc(0) = K_rc e(0) = 0 (eq. 11, 14); with the paper's x_m(0) = 0 the same start gives
+    u_rc(0) = K_rc x(0), the jolt the default campaign saw at t = 0. From the first step on
+    both follow eq. 5 (x_m is no longer reset to x)."""
+    ssp = built / ("ClosedLoop.ssp" if family == "python" else "native/ClosedLoop.ssp")
+    runs = {k: run_ssp(ssp, scenario="lambda0.8-rho1", stop_time=2.0, overrides={
+        "plant": START, "controller": {"x_m_init": k}}).data for k in (0, 1)}
+    paper, clean = runs[0], runs[1]
+    x0 = [START["alpha0"], START["theta0"], START["q0"], 0.0]
+    assert [clean[n][0] for n in XM] == x0
+    assert [clean[n][0] for n in E] == [0.0] * 4
+    assert clean["controller.u_rc"][0] == 0.0
+    assert [paper[n][0] for n in XM] == [0.0] * 4
+    k_rc = sum(k * x for k, x in zip((17.99, 251.5, 56.99, -181.7), x0, strict=True))
+    assert paper["controller.u_rc"][0] == pytest.approx(k_rc, rel=1e-3)
+    assert abs(clean["controller.u"][0]) < 0.1 * abs(paper["controller.u"][0])
+    # after the first step x_m evolves by eq. 5: it is not pinned to x (e moves off 0)
+    assert any(clean[n][5] != 0.0 for n in E)
+
+
+def test_x_m_init_changes_nothing_for_a_plant_at_rest(built):
+    """The plant at rest (x(0) = 0): x_m = x = 0 is x_m = 0, every signal is the same, bit
+    for bit, in both families; the two families agree with x_m_init = 1 too."""
+    for ssp in (built / "ClosedLoop.ssp", built / "native" / "ClosedLoop.ssp"):
+        a = run_ssp(ssp, scenario="lambda0.8-rho1", stop_time=2.0).data
+        b = run_ssp(ssp, scenario="lambda0.8-rho1", stop_time=2.0,
+                    overrides={"controller": {"x_m_init": 1}}).data
+        for name in a.dtype.names:
+            assert np.array_equal(a[name], b[name]), (ssp, name)
+    py, nat = (run_ssp(s, scenario="lambda0.8-rho1", stop_time=2.0, overrides={
+        "plant": START, "controller": {"x_m_init": 1}}).data
+        for s in (built / "ClosedLoop.ssp", built / "native" / "ClosedLoop.ssp"))
+    for name in py.dtype.names:
+        assert np.array_equal(py[name], nat[name]), name
+
+
+def test_x_m_init_is_checked(built):
+    from racfmu.cosim import CosimError
+
+    with pytest.raises(CosimError, match=r"x_m_init.*2"):
+        run_ssp(built / "native" / "ClosedLoop.ssp", stop_time=0.01,
+                overrides={"controller": {"x_m_init": 2}})

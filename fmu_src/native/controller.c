@@ -65,6 +65,7 @@ int model_configure(Instance *c)
     k->u_max = V(c, VR_u_max);
     k->u_rate_max = V(c, VR_u_rate_max);
     k->law_modified = k->projection || k->sigma_mod != 0 || k->e_mod != 0 || k->dead_zone != 0;
+    c->s.m.st.pending = V(c, VR_x_m_init) == 1.0 ? 1.0 : 0.0;
     k->limited = k->u_max < INFINITY || k->u_rate_max < INFINITY;
 
     int mode = (int)V(c, VR_mode);
@@ -137,6 +138,7 @@ int model_configure(Instance *c)
 
 static int state_finite(const ModelState *s)
 {
+    if (s->pending != 0.0 && s->pending != 1.0) return 0;
     double acc = s->xe + s->u_prev + s->h_prev;
     for (int i = 0; i < NX; i++) acc += s->xm[i] + s->lam[i];
     for (int i = 0; i < N_THETA; i++) acc += s->th[i];
@@ -185,12 +187,22 @@ static void measured(const Instance *c, double *xp)
     for (int i = 0; i < N_P; i++) xp[i] = c->s.v[INPUT_VRS[1 + i]]; /* inputs: r, x_p */
 }
 
+/* x_m_init = 1 before the first doStep: the reference model at the plant's state,
+   x_m = x = [x_p; x_e], so e = 0 (racfmu.runtime.core.reference_from_plant) */
+static void reference_from_plant(ModelState *s, const double *xp)
+{
+    if (s->pending == 0.0) return;
+    for (int i = 0; i < N_P; i++) s->xm[i] = xp[i];
+    s->xm[N_P] = s->xe;
+}
+
 void model_outputs(Instance *c, double out[])
 {
-    const ModelState *s = &c->s.m.st;
+    ModelState *s = &c->s.m.st;
     double xp[N_P];
     Control o;
     measured(c, xp);
+    reference_from_plant(s, xp);
     control(&c->s.m.cfg, s, xp, &o);
     /* the table's order: u, u_bl, u_ad, u_rc, xe, xm, e, lambda_hat, theta_hat,
        u_unlimited, limited */
@@ -354,9 +366,11 @@ static void advance(ModelConfig *k, const ModelState *s, double r, const double 
 Status model_step(Instance *c, double t, double h)
 {
     ModelConfig *k = &c->s.m.cfg;
-    ModelState *s = &c->s.m.st, next;
+    ModelState cur = c->s.m.st, next, *s = &cur; /* (the instance's state changes on success) */
     double xp[N_P], hedge = 0.0;
     measured(c, xp);
+    reference_from_plant(s, xp);
+    s->pending = 0.0;
     double u_prev = s->u_prev;
     if (k->limited) { /* the command u sent at t, its limiting and the hedge */
         Control o;
@@ -370,6 +384,7 @@ Status model_step(Instance *c, double t, double h)
     if (!state_finite(&next))
         return fmu_error(c, "%s: doStep at t = %.16g: the state would not stay finite over "
                          "[%.16g, %.16g] s; state unchanged", c->name, t, t, t + h);
-    *s = next;
+    next.pending = 0.0;
+    c->s.m.st = next;
     return ST_OK;
 }

@@ -24,6 +24,7 @@ typedef struct {
 typedef struct {
     double xe, xm[NX], lam[NX], th[N_THETA];
     double u_prev, h_prev; /* the command at the last point and the time since (0: none) */
+    double pending;        /* 1: x_m_init = 1 before the first doStep (x_m follows x), else 0 */
 } ModelState;
 
 #endif

@@ -308,7 +308,11 @@ def controller(states: tuple[str, ...], regressor: tuple[tuple[int, int], ...],
               description="limit of |u(t_k) - u(t_k-1)| / (t_k - t_k-1)"),
           Var("anti_windup", "parameter", "Boolean", start=True,
               description="while u is limited: conditional integration of xe and "
-              "pseudo-control hedging of the reference model (xm' gets -B (u_unlimited - u))")]
+              "pseudo-control hedging of the reference model (xm' gets -B (u_unlimited - u))"),
+          Var("x_m_init", "parameter", "Integer", start=0, min=0, max=1,
+              description="the reference model's start: 0 xm(0) = 0 (the paper's), 1 the "
+              "plant's state: xm = x (the inputs and xe) until the first doStep, so e(0) = 0 "
+              "and u(0) has no jolt from a plant that does not start at rest")]
     return Interface(
         model="RobustAdaptiveController",
         description="Robust adaptive pitch controller: LQR-PI + MRAC + H-inf compensator",

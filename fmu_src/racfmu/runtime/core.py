@@ -254,6 +254,29 @@ def initial_state(cfg: ControllerConfig) -> Vec:
     return (0.0,) * cfg.state_size
 
 
+def reference_from_plant(state: Vec, xp: Vec) -> Vec:
+    """The controller state with the reference model at the plant's state: x_m = x =
+    [x_p; x_e], so that e = x - x_m = 0 (eq. 14) and u_rc = K_rc e = 0 (eq. 11) at the start.
+
+    Not in the paper (its x_m starts at 0, which with a plant that does not start at rest
+    gives u_rc = K_rc x(0) at t = 0); the usual practice of adaptive flight control.
+
+    Parameters
+    ----------
+    state : tuple of float
+        Controller state [x_e, x_m, lambda_hat, theta_hat].
+    xp : tuple of float, length n_p
+        Measured plant state [alpha (rad), theta (rad), q (rad/s)].
+
+    Examples
+    --------
+    >>> reference_from_plant((0.5, 0.0, 0.0, 0.0, 0.0, 7.0), (0.1, 0.2, 0.3))
+    (0.5, 0.1, 0.2, 0.3, 0.5, 7.0)
+    """
+    n = len(xp) + 1
+    return (state[0], *xp, state[0], *state[1 + n :])
+
+
 class ControlOutput(NamedTuple):
     """The control signal and its parts at one instant (eq. 6-11), and its limiting."""
 

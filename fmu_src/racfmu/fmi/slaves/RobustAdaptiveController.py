@@ -50,6 +50,7 @@ class RobustAdaptiveController(AdapterSlave):
         self.xp_of = itemgetter(*p.states)  # the measured plant state from self.values
         self.co: core.ControlOutput | None = None  # the outputs at the current point
         self.u_prev, self.h_prev = 0.0, 0.0  # the last command and the time since (0: none)
+        self.pending = False  # x_m_init = 1 before the first doStep: x_m follows x
 
     def configure(self):
         n, n_p = self.n, self.n_p
@@ -65,8 +66,11 @@ class RobustAdaptiveController(AdapterSlave):
         )
         self.state = core.initial_state(self.cfg)
         self.u_prev, self.h_prev = 0.0, 0.0
+        self.pending = v["x_m_init"] == 1
 
     def advance(self, t, h):
+        if self.pending:  # the first doStep starts from x_m = x (compute_outputs set it)
+            self.compute_checked()
         hedge = 0.0
         if self.cfg.mods.limited:  # the command u sent at t, its limiting and the hedge
             if self.stale or self.co is None:
@@ -77,8 +81,11 @@ class RobustAdaptiveController(AdapterSlave):
         self.state = core.step(self.cfg, self.state, self.values["r"], self.xp_of(self.values),
                                h, hedge)
         self.h_prev = h
+        self.pending = False
 
     def compute_outputs(self):
+        if self.pending:
+            self.state = core.reference_from_plant(self.state, self.xp_of(self.values))
         s, n = self.state, self.n
         self.co = co = core.control(self.cfg, s, self.xp_of(self.values),
                                     self.u_prev if self.h_prev > 0 else None, self.h_prev)
@@ -87,9 +94,10 @@ class RobustAdaptiveController(AdapterSlave):
         return (*co[:4], *s[: 1 + n], *co.e, *s[1 + n :], co.u_unlimited, float(co.limited))
 
     def internal_state(self):
-        return [*self.state, self.u_prev, self.h_prev]
+        return [*self.state, self.u_prev, self.h_prev, float(self.pending)]
 
     def restore_internal_state(self, data):
-        *state, self.u_prev, self.h_prev = (float(x) for x in data)
+        *state, self.u_prev, self.h_prev, pending = (float(x) for x in data)
         self.state = tuple(state)
+        self.pending = pending != 0.0
         self.co = None
