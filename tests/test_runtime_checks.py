@@ -250,10 +250,10 @@ def test_the_failed_plant_acts_from_t_fail_on(model):
     """plant.step from t_fail on (to a round-off of 1e-9 max(1, t_fail)) is the failed
     plant's step, bit for bit; before it the nominal plant's. The two configurations do not
     share their per-step functions (each has its own Lambda)."""
-    t_fail, lam_f = 5.0, 0.4
-    cfg = plant.make_plant(**_base(model, t_fail=t_fail, Lambda_fail=lam_f))
+    t_fail, lam_f, th_f = 5.0, 0.4, (0.5, -0.25)
+    cfg = plant.make_plant(**_base(model, t_fail=t_fail, Lambda_fail=lam_f, theta_p_fail=th_f))
     nominal = plant.make_plant(**_base(model))
-    failed = plant.make_plant(**_base(model, Lambda=lam_f))
+    failed = plant.make_plant(**_base(model, Lambda=lam_f, theta_p=th_f))
     x, u, h = (0.05, 0.02, -0.01), 0.1, 1e-3
     assert plant.step(cfg, 0.0, x, u, h) == plant.step(nominal, 0.0, x, u, h)
     tol = 1e-9 * t_fail
@@ -435,3 +435,59 @@ def test_a_kx_that_is_not_hurwitz_is_named_with_the_real_parts(model):
         linear.reference_matrix(aug, kx)
     assert str(info.value) == (f"Kx: expected A_m = A + B Kx^T Hurwitz, got eigenvalue real "
                                f"parts {re} for Kx = {kx.tolist()}")
+
+
+def test_the_actuator_state_in_the_derivatives(model):
+    """With tau_act > 0 the deflection delta (the fourth state) drives the aircraft and
+    delta' = (u - delta) / tau (the lag, beyond the paper)."""
+    lag = plant.make_plant(**_base(model, tau_act=0.05))
+    ideal = plant.make_plant(**_base(model))
+    x = (0.02, 0.01, -0.03)
+    d = plant.derivatives(lag, 0.3, (*x, 0.2), 0.7)
+    assert d[3] == pytest.approx((0.7 - 0.2) / 0.05, rel=1e-15)
+    assert d[:3] == plant.derivatives(ideal, 0.3, x, 0.2)  # delta, not u, acts
+    assert len(plant.derivatives(ideal, 0.3, x, 0.7)) == 3
+
+
+@pytest.mark.parametrize("mode", [core.ROBUST, core.CRM])
+def test_hedge_map_against_quadrature(model, mode):
+    """A unit hedge held over h (anti-windup): x_m' = (A_m - l I) x_m - B (x = 0, x_m(0) = 0)
+    gives x_m(h), W_0 = int_0^h -PB^T x_m dt and W_1 = int_0^h t (-PB^T x_m) dt, here by
+    scipy's quadrature of the matrix exponential (not the augmented exponential of the
+    runtime)."""
+    import numpy as np
+    from scipy.integrate import quad
+    from scipy.linalg import expm
+
+    cfg = _controller(model, mode=mode, crm_gain=4.0 if mode == core.CRM else 0.0)
+    h = 0.01
+    n = cfg.n
+    F = np.array(cfg.Am) - (4.0 if mode == core.CRM else 0.0) * np.eye(n)
+    B, PB = np.array(cfg.B), np.array(cfg.PB)
+
+    def xm(t: float) -> np.ndarray:
+        return np.array([-quad(lambda s, i=i: (expm(F * s) @ B)[i], 0.0, t,
+                               epsabs=1e-15, epsrel=1e-12)[0] for i in range(n)])
+
+    def w(t: float) -> float:
+        return float(-PB @ xm(t))
+
+    w0 = quad(w, 0.0, h, epsabs=1e-16, epsrel=1e-10)[0]
+    w1 = quad(lambda t: t * w(t), 0.0, h, epsabs=1e-18, epsrel=1e-10)[0]
+    core.step_map(cfg, h)  # the paper's map of the same h, cached first (another entry)
+    row = core.hedge_map(cfg, h)
+    assert row[:n] == pytest.approx(list(xm(h)), rel=1e-9, abs=1e-15)
+    assert row[n] == pytest.approx(w0, rel=1e-7)
+    assert row[n + 1] == pytest.approx(w1, rel=1e-7)
+    assert core.hedge_map(cfg, h) == row  # (cached: the same again)
+
+
+def test_the_limited_command_keeps_its_parts(model):
+    """When a limit acts, u changes and u_bl, u_ad, u_rc and e are still the law's."""
+    free = _controller(model)
+    limited = _controller(model, mods=core.make_mods(u_max=1e-3))
+    state = core.initial_state(free)
+    xp = (0.05, 0.03, -0.02)
+    a, b = core.control(free, state, xp), core.control(limited, state, xp)
+    assert b.limited and b.u == 1e-3 * math.copysign(1.0, a.u)
+    assert (b.u_bl, b.u_ad, b.u_rc, b.e, b.u_unlimited) == (a.u_bl, a.u_ad, a.u_rc, a.e, a.u)
