@@ -364,6 +364,40 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_margins(args: argparse.Namespace) -> int:
+    """``racfmu margins``: the stable communication step and the delay margin per mode."""
+    import json
+
+    from racfmu.build import read_design
+    from racfmu.design import run_design
+    from racfmu.model import load_model
+    from racfmu.study.margins import margins, table, to_json
+
+    model = load_model(args.model_dir)
+    design = read_design(Path(args.design)) if args.design else \
+        read_design(run_design(model).to_dict())
+    modes = tuple(m.strip() for m in args.modes.split(",") if m.strip())
+    bad = [m for m in modes if m not in ("mrac", "robust", "crm", "baseline")]
+    if bad:
+        raise RacfmuError(f"--modes: expected some of mrac, robust, crm, baseline, got "
+                          f"{', '.join(bad)}")
+    ssp = loop = None
+    if not args.no_cosim:
+        ssp = _default_ssp(args.ssp, "native", "ClosedLoop.ssp")
+        loop = ssp.parent / "racloop.so"
+        if not loop.is_file():
+            raise RacfmuError(f"{ssp}: no racloop.so beside it (make fmus), or --no-cosim")
+    lam = tuple(float(x) for x in model.design.Lambda_range)
+    result = margins(model, design, modes, ssp=ssp, loop=loop)
+    out = Path(args.out) if args.out else default_build_dir() / "margins"
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "margins.json").write_text(json.dumps(to_json(result, lam, lam[1]), indent=1))
+    sys.stdout.write(table(result) + "\n")
+    sys.stdout.write(f"margins: {(out / 'margins.json').resolve()} (Lambda in "
+                     f"[{lam[0]:g}, {lam[1]:g}]; steps in ms)\n")
+    return 0
+
+
 def cmd_check(args: argparse.Namespace) -> int:
     """``racfmu check``: compliance of the built FMUs and SSP, and cross-check artifacts."""
 
@@ -513,6 +547,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-sweeps", action="store_true",
                    help="only the paper's runs (no rho sweep, K_rc comparison, oscillation sweep)")
     p.set_defaults(func=cmd_reproduce)
+
+    p = sub.add_parser("margins", parents=[common],
+                       help="the largest stable communication step (Gauss-Seidel, Jacobi) "
+                       "and the delay margin of each mode, predicted and co-simulated")
+    p.add_argument("design", nargs="?", default=None,
+                   help="racfmu design --json output (default: the shipped model's design)")
+    p.add_argument("--model-dir", default=None, help="model folder (default: the shipped one)")
+    p.add_argument("--modes", default="mrac,robust,crm", help="comma-separated modes")
+    p.add_argument("--ssp", default=None,
+                   help="native SSP to co-simulate (default build/native/ClosedLoop.ssp)")
+    p.add_argument("--no-cosim", action="store_true", help="the predictions only")
+    p.add_argument("--out", default=None, help="folder of margins.json (default build/margins)")
+    p.set_defaults(func=cmd_margins)
 
     p = sub.add_parser("check", parents=[common],
                        help="FMU/SSP compliance checks and FMI cross-check artifacts")

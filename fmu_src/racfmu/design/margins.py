@@ -130,7 +130,7 @@ def sampled_loop(loop: FrozenLoop, Lambda: float, h: float, order: str = "gauss-
 
 def spectral_radius(loop: FrozenLoop, Lambda: float, h: float,
                     order: str = "gauss-seidel") -> float:
-    """max |eig| of :func:`sampled_loop` (< 1: the frozen loop is stable at step h)."""
+    """Max |eig| of :func:`sampled_loop` (< 1: the frozen loop is stable at step h)."""
     return float(np.max(np.abs(np.linalg.eigvals(sampled_loop(loop, Lambda, h, order)))))
 
 
@@ -166,7 +166,8 @@ def max_stable_step(loop: FrozenLoop, Lambda_range: tuple[float, float],
 def loop_at_plant_input(loop: FrozenLoop, Lambda: float
                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The continuous-time loop broken at the plant input: (A, B, C, D) from the plant's
-    input u_in to the controller's u (closing the loop is u_in = u), states [x_p, x_e, x_m]."""
+    input u_in to the controller's u (closing the loop is u_in = u), states [x_p, x_e, x_m].
+    """
     n_p, n = loop.n_p, loop.n_p + 1
     F, G = loop.reference()
     K, M = loop.feedback()
@@ -205,7 +206,8 @@ def delay_margin(loop: FrozenLoop, Lambda: float, w_min: float = 1e-3, w_max: fl
     """The delay margin of the continuous-time frozen loop: at each gain crossover of the
     loop gain L = -(u / u_in) (negative-feedback convention), PM = 180 deg + arg L, and the
     delay that uses it up is PM / w; the smallest over the crossovers (a grid of ``n``
-    frequencies, each crossover refined by bisection)."""
+    frequencies, each crossover refined by bisection).
+    """
     A, B, C, _ = loop_at_plant_input(loop, Lambda)
     eye = np.eye(A.shape[0])
 

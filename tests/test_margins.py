@@ -1,0 +1,142 @@
+"""Issue 24: the stable communication step and the delay margin (racfmu margins).
+
+Each prediction of :mod:`racfmu.design.margins` is checked against something it did not
+compute: the sampled-data loop against one built here step by step from scipy's ZOH
+discretization (``scipy.signal.cont2discrete``), the step limit against the spectral radius
+of that matrix on both sides, the co-simulated onset of divergence through the native FMUs
+against the prediction (the robust compensator's loop, where the frozen model applies), and
+the delay margin (a frequency-domain number) against the eigenvalues of the loop closed
+through a Pade approximant of the delay.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from racfmu.design import margins as dm
+from racfmu.study.margins import cosim_max_step, frozen_loop
+from scipy.linalg import expm
+from scipy.signal import cont2discrete, tf2ss
+
+
+@pytest.fixture(scope="module")
+def loops(model):
+    d = model.design
+    design = {"Kx": d.Kx_paper, "Krc": d.Krc_paper}
+    return {mode: frozen_loop(model, design, mode, 10.0) for mode in ("mrac", "robust", "crm")}
+
+
+def _by_hand(model, Lambda, h, order):
+    """The robust loop's one-step map, from the scheme's words: u_k from x_p (GS) or its
+    last value (Jacobi), the plant's ZOH step, x_e += h (r - C_p x_p), x_m by e^{A_m h}."""
+    p, d = model.plant, model.design
+    Ap, Bp, Cp = np.asarray(p.Ap), np.ravel(p.Bp), np.ravel(p.Cp)
+    Kx, Krc = np.ravel(d.Kx_paper), np.ravel(d.Krc_paper)
+    Phi, Gam, *_ = cont2discrete((Ap, (Bp * Lambda).reshape(-1, 1), np.eye(3),
+                                  np.zeros((3, 1))), h, method="zoh")
+    A = np.block([[Ap, np.zeros((3, 1))], [-Cp.reshape(1, -1), np.zeros((1, 1))]])
+    Em = expm((A + np.vstack([Bp.reshape(-1, 1), [[0.0]]]) @ Kx.reshape(1, -1)) * h)
+    jac = order == "jacobi"
+    dim = 8 + (3 if jac else 0)
+
+    def f(z):
+        xp, xe, xm = z[:3], z[3], z[4:8]
+        x_seen = np.append(z[8:11] if jac else xp, xe)
+        u = Kx @ x_seen + Krc @ (x_seen - xm)
+        out = np.concatenate([Phi @ xp + Gam[:, 0] * u, [xe - h * Cp @ xp], Em @ xm])
+        return np.concatenate([out, xp]) if jac else out
+
+    return np.column_stack([f(np.eye(dim)[:, i]) for i in range(dim)])
+
+
+@pytest.mark.parametrize("order", dm.ORDERS)
+@pytest.mark.parametrize(("Lambda", "h"), [(0.5, 0.001), (1.0, 0.01), (0.8, 0.02)])
+def test_the_sampled_loop_is_the_scheme(model, loops, order, Lambda, h):
+    got = dm.sampled_loop(loops["robust"], Lambda, h, order)
+    assert np.allclose(got, _by_hand(model, Lambda, h, order), rtol=1e-12, atol=1e-13)
+
+
+@pytest.mark.parametrize("order", dm.ORDERS)
+def test_h_max_is_where_the_radius_crosses_one(model, loops, order):
+    """On the matrix built by hand: stable 1 % below the predicted step, unstable 1 % above
+    (at Lambda = 1, the range's worst case for the compensator)."""
+    h = dm.max_stable_step(loops["robust"], tuple(model.design.Lambda_range), order)
+    assert 1e-3 < h < 0.05
+    radius = [max(abs(np.linalg.eigvals(_by_hand(model, 1.0, k * h, order))))
+              for k in (0.99, 1.01)]
+    assert radius[0] < 1.0 <= radius[1]
+    if order == "jacobi":  # one step of delay: about half the Gauss-Seidel limit
+        gs = dm.max_stable_step(loops["robust"], tuple(model.design.Lambda_range))
+        assert 0.35 * gs < h < 0.65 * gs
+
+
+def test_the_cosimulated_onset_is_the_prediction(model, loops, built):
+    """Robust MRAC through the native FMUs (C loop), Lambda = 1: the largest step at which
+    the adaptive nonlinear loop holds is within 20 % of the frozen prediction (measured:
+    9.76 ms against 9.74 ms); just above it the run diverges."""
+    native = built / "native"
+    predicted = dm.max_stable_step(loops["robust"], (1.0, 1.0), n_lambda=1)
+    h, runs = cosim_max_step(native / "ClosedLoop.ssp", native / "racloop.so", "robust", 1.0)
+    assert h is not None and abs(h - predicted) <= 0.2 * predicted, (h, predicted, runs)
+    assert any(v.startswith("diverged") and hh > h for hh, v in runs)
+
+
+def _closed_with_delay(loop, Lambda, tau, order=8):
+    """Eigenvalues of the loop closed through e^{-s tau} at the plant input, the delay as
+    its [N/N] Pade approximant: sum_k c_k (-s tau)^k / sum_k c_k (s tau)^k with
+    c_k = (2N - k)! N! / ((2N)! k! (N - k)!)."""
+    from math import factorial
+
+    A, B, C, _ = dm.loop_at_plant_input(loop, Lambda)
+    if tau == 0:
+        return np.linalg.eigvals(A + B @ C)
+    N = order
+    c = [factorial(2 * N - k) * factorial(N) / (factorial(2 * N) * factorial(k) *
+                                               factorial(N - k)) for k in range(N + 1)]
+    num = [c[k] * (-tau) ** k for k in range(N, -1, -1)]  # highest power first
+    den = [c[k] * tau ** k for k in range(N, -1, -1)]
+    Ad, Bd, Cd, Dd = tf2ss(num, den)
+    n, m = A.shape[0], Ad.shape[0]
+    # u_in = delay(u_out), u_out = C x: x' = A x + B (Cd w + Dd C x), w' = Ad w + Bd C x
+    big = np.block([[A + B @ Dd @ C, B @ Cd], [Bd @ C, Ad]])
+    assert big.shape == (n + m, n + m)
+    return np.linalg.eigvals(big)
+
+
+@pytest.mark.parametrize("Lambda", [0.5, 1.0])
+def test_the_delay_margin_by_the_eigenvalues_of_the_delayed_loop(loops, Lambda):
+    """Robust MRAC's frozen loop: stable with 90 % of the delay margin, unstable with 110 %
+    (the delay as a Pade approximant of order 8), and stable without delay."""
+    loop = loops["robust"]
+    m = dm.delay_margin(loop, Lambda)
+    assert 1e-3 < m.delay < 0.1 and 60 < m.phase_margin < 120
+    assert max(_closed_with_delay(loop, Lambda, 0.0).real) < 0
+    assert max(_closed_with_delay(loop, Lambda, 0.9 * m.delay).real) < 0
+    assert max(_closed_with_delay(loop, Lambda, 1.1 * m.delay).real) > 0
+
+
+def test_mrac_and_crm_have_the_baseline_margins(loops):
+    """With the estimates frozen at 0 MRAC and CRM are the LQR-PI loop: the same numbers,
+    much larger than robust MRAC's (its K_rc is a high-gain error feedback)."""
+    a, b, r = (dm.max_stable_step(loops[k], (0.5, 1.0)) for k in ("mrac", "crm", "robust"))
+    assert a == b and a > 20 * r
+
+
+def test_racfmu_margins_command(tmp_path):
+    res = subprocess.run([sys.executable, "-m", "racfmu.cli", "margins", "--no-cosim",
+                          "--out", str(tmp_path)], capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stderr
+    got = json.loads((tmp_path / "margins.json").read_text())
+    assert set(got["modes"]) == {"mrac", "robust", "crm"}
+    robust = got["modes"]["robust"]
+    assert 0.005 < robust["h_max_predicted"]["gauss-seidel"] < 0.02
+    assert robust["h_max_cosimulated"] is None
+    assert "robust" in res.stdout and "margins.json" in res.stdout
+    bad = subprocess.run([sys.executable, "-m", "racfmu.cli", "margins", "--modes", "lqr",
+                          "--no-cosim"], capture_output=True, text=True, timeout=600)
+    assert bad.returncode != 0 and "lqr" in bad.stderr
+    assert len(bad.stderr.strip().splitlines()) == 1
