@@ -275,3 +275,49 @@ def test_a_rebuild_from_sources_alone_gives_the_same_bits(native, references, pl
     res = _run(platform, exe, cmd, work, env)
     assert res.returncode == 0, res.stderr[-2000:]
     assert res.stdout == shipped_run.stdout  # every signal, every point, bit for bit
+
+
+# ------------------------------------------------------------------ source FMUs, one program
+def test_the_three_source_fmus_link_into_one_program(native, references, tmp_path):
+    """Each native FMU's sources/ alone, compiled with FMI2_FUNCTION_PREFIX=<Model>_ (FMI
+    2.0's mechanism for source FMUs), partially linked and left with only its prefixed fmi2
+    functions global (objcopy): the three link into one C host with the C loop (no dlopen),
+    and the closed loop gives the linux64 binaries' bits. Without hiding the internal
+    symbols the link fails (fmu_new and friends are defined three times)."""
+    _need("cc", "ld", "objcopy")
+    objects = []
+    for comp, model in LOOP_FILES.items():
+        src = tmp_path / comp
+        with zipfile.ZipFile(native / "fmi2" / f"{model}.fmu") as z:
+            z.extractall(src, [n for n in z.namelist() if n.startswith("sources/")])
+        files = sorted((src / "sources").glob("*.c"))
+        objs = []
+        for f in files:
+            o = tmp_path / f"{model}_{f.stem}.o"
+            subprocess.run(["cc", "-c", "-std=c99", "-O2", "-ffp-contract=off",
+                            f"-DFMI2_FUNCTION_PREFIX={model}_", f"-I{src / 'sources'}",
+                            str(f), "-o", str(o)], check=True)
+            objs.append(str(o))
+        merged = tmp_path / f"{model}.o"
+        subprocess.run(["ld", "-r", "-o", str(merged), *objs], check=True)
+        objects.append(merged)
+    exe = tmp_path / "linked_host"
+    build = ["cc", "-std=c99", "-O2", "-D_GNU_SOURCE", "-DRACLOOP_LINKED",
+             f"-I{fmi_headers_dir()}", f"-I{LOOP_SRC}", str(HOSTS / "loop_host.c"),
+             str(LOOP_SRC / "loop.c"), str(HOSTS / "linked_symbols.c")]
+    clash = subprocess.run([*build, *map(str, objects), "-o", str(exe), "-lm", "-ldl"],
+                           capture_output=True, text=True)
+    assert clash.returncode != 0 and "multiple definition" in clash.stderr
+    for obj in objects:  # keep only the FMU's own prefixed FMI functions global
+        subprocess.run(["objcopy", "-w", f"--keep-global-symbol={obj.stem}_fmi2*", str(obj)],
+                       check=True)
+    subprocess.run([*build, *map(str, objects), "-o", str(exe), "-lm", "-ldl"], check=True)
+    work = tmp_path / "work"
+    work.mkdir()
+    scenario = SCENARIOS[0]
+    cmd = loop_command(exe, {c: native / "fmi2" for c in LOOP_FILES}, work,
+                       SSPArchive(native / "ClosedLoop.ssp").parameters(scenario), RECORDS,
+                       120.0)
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert _compare(res.stdout, references[scenario]) == []

@@ -9,8 +9,15 @@
 
 #include "fmi2FunctionTypes.h"
 
-/* The FMUs' binaries: dlopen on POSIX (linux64), LoadLibrary on Windows (win64). */
-#ifdef _WIN32
+/* The FMUs' binaries: dlopen on POSIX (linux64), LoadLibrary on Windows (win64); with
+   RACLOOP_LINKED the FMUs are linked into the program (source FMUs compiled with
+   FMI2_FUNCTION_PREFIX=<model>_) and the program provides their functions by name. */
+#if defined(RACLOOP_LINKED)
+#define PLATFORM "linux64"
+#define LIB_SUFFIX ".so"
+typedef void *Library;
+void *racloop_linked_symbol(const char *model, const char *name);
+#elif defined(_WIN32)
 #include <windows.h>
 #define PLATFORM "win64"
 #define LIB_SUFFIX ".dll"
@@ -91,9 +98,14 @@ static int fail(char *err, size_t n, const char *fmt, ...)
     return -1;
 }
 
+#ifdef RACLOOP_LINKED
+#define FIND(f, name) racloop_linked_symbol((f)->model, name)
+#else
+#define FIND(f, name) lib_sym((f)->lib, name)
+#endif
 #define SYM(f, field, name)                                                           \
     do {                                                                              \
-        *(void **)(&(f)->field) = lib_sym((f)->lib, name);                            \
+        *(void **)(&(f)->field) = FIND(f, name);                                      \
         if ((f)->field == NULL) return fail(err, errlen, "%s: %s not found", (f)->model, name); \
     } while (0)
 
@@ -102,8 +114,12 @@ static int load(Fmu *f, char *err, size_t errlen)
     char path[1280];
     snprintf(path, sizeof path, "%.1023s/binaries/" PLATFORM "/%.127s" LIB_SUFFIX, f->dir,
              f->model);
+#ifdef RACLOOP_LINKED
+    (void)path; /* (nothing to load) */
+#else
     f->lib = lib_open(path);
     if (f->lib == NULL) return fail(err, errlen, "cannot load %s: %s", path, lib_error());
+#endif
     SYM(f, Instantiate, "fmi2Instantiate");
     SYM(f, FreeInstance, "fmi2FreeInstance");
     SYM(f, SetupExperiment, "fmi2SetupExperiment");
@@ -167,7 +183,9 @@ void racloop_close(RacLoop *L)
     if (L == NULL) return;
     for (int i = 0; i < L->nf; i++) {
         if (L->f[i].c != NULL) L->f[i].FreeInstance(L->f[i].c);
+#ifndef RACLOOP_LINKED
         if (L->f[i].lib != NULL) lib_close(L->f[i].lib);
+#endif
     }
     free(L);
 }

@@ -43,7 +43,7 @@ from racfmu.fmi.toolchain import (
     PLATFORMS,
     Platform,
     compile_shared,
-    fmi_headers_dir,
+    fmi_header,
 )
 from racfmu.model import load_model
 
@@ -196,7 +196,7 @@ def build_native_fmu(name: str, version: int, out_dir: Path, design: dict[str, A
         for f in [*sources, *COMMON_HEADERS, f"{MODEL_FILES[name]}.h"]:
             shutil.copy2(NATIVE_SRC / f, src / f)
         for f in FMI_HEADERS[version]:
-            shutil.copy2(fmi_headers_dir() / f, src / f)
+            (src / f).write_text(fmi_header(f))
         (src / "model_vars.h").write_text(header)
         binaries = {}
         for plat in platforms_to_build(version):

@@ -104,6 +104,38 @@ def fmi_headers_dir() -> Path:
     return Path(fmpy.__file__).parent / "c-code"
 
 
+#: fmpy's copy of fmi2Functions.h ignores FMI2_FUNCTION_PREFIX ("changed to add no prefix");
+#: the standard's header prepends it, which is how a tool links several source FMUs into one
+#: binary. The FMUs' sources/ get the standard's rule back.
+_NO_PREFIX = "#define fmi2FullName(name) name\n"
+_PREFIX = """#if defined(FMI2_FUNCTION_PREFIX)
+  #define fmi2Paste(a,b)     a ## b
+  #define fmi2PasteB(a,b)    fmi2Paste(a,b)
+  #define fmi2FullName(name) fmi2PasteB(FMI2_FUNCTION_PREFIX, name)
+#else
+  #define fmi2FullName(name) name
+#endif
+"""
+
+
+def fmi_header(name: str) -> str:
+    """The text of FMI header ``name`` for an FMU's sources/: fmpy's, with FMI 2.0's
+    FMI2_FUNCTION_PREFIX honoured as the standard defines it.
+
+    Raises
+    ------
+    RacfmuError
+        fmi2Functions.h neither has fmpy's no-prefix line nor honours the prefix.
+    """
+    text = (fmi_headers_dir() / name).read_text()
+    if name != "fmi2Functions.h" or "fmi2PasteB(FMI2_FUNCTION_PREFIX" in text:
+        return text
+    if text.count(_NO_PREFIX) != 1:
+        raise RacfmuError(f"{fmi_headers_dir() / name}: expected fmpy's fmi2FullName line "
+                          "or the standard's FMI2_FUNCTION_PREFIX rule, got neither")
+    return text.replace(_NO_PREFIX, _PREFIX)
+
+
 def compile_shared(sources: Sequence[Path], dest: Path, *, what: str,
                    include: Sequence[Path] = (), flags: Sequence[str] = (),
                    libs: Sequence[str] = ("-lm",), platform: Platform | None = None) -> Path:
