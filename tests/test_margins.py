@@ -140,3 +140,51 @@ def test_racfmu_margins_command(tmp_path):
                           "--no-cosim"], capture_output=True, text=True, timeout=600)
     assert bad.returncode != 0 and "lqr" in bad.stderr
     assert len(bad.stderr.strip().splitlines()) == 1
+
+
+def _controller_log(fmu, steps, mode=2):
+    """The controller FMU alone (fmpy, our logging callbacks): ``steps`` doSteps from t = 0
+    in ``mode``; the messages it logged and the statuses doStep returned."""
+    from fmpy import extract, read_model_description
+    from fmpy.fmi2 import FMU2Slave
+    from racfmu.fmi.callbacks import logging_callbacks
+
+    md = read_model_description(str(fmu))
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    log: list[tuple[int, str]] = []
+    cb = logging_callbacks(lambda env, inst, status, cat, msg: log.append((status,
+                                                                           msg.decode())))
+    s = FMU2Slave(guid=md.guid, unzipDirectory=extract(str(fmu)),
+                  modelIdentifier=md.coSimulation.modelIdentifier, instanceName="c")
+    s.instantiate(callbacks=cb)
+    statuses = []
+    try:
+        s.setupExperiment(startTime=0.0)
+        s.enterInitializationMode()
+        s.setInteger([vr["mode"]], [mode])
+        s.exitInitializationMode()
+        t = 0.0
+        for h in steps:
+            statuses.append(s.dll.fmi2DoStep(s.component, t, h, 1))
+            t += h
+        s.terminate()
+    finally:
+        s.freeInstance()
+    return [m for st, m in log if st == 1], statuses
+
+
+@pytest.mark.parametrize("family", ["python", "native"])
+def test_the_controller_warns_once_above_its_stable_step(built, family):
+    """Issue 24: h_max[mode + 1] (the design's, 9.74 ms for robust MRAC): a doStep above it
+    logs one warning per run naming h and the limit, and still returns fmi2OK; below it and
+    in a mode whose limit is larger nothing is logged."""
+    fmu = (built if family == "python" else built / "native" / "fmi2") / \
+        "RobustAdaptiveController.fmu"
+    warned, statuses = _controller_log(fmu, [0.005, 0.02, 0.02])
+    assert statuses == [0, 0, 0]
+    assert len(warned) == 1 and "h = 0.02 s is above h_max = 0.00974" in warned[0]
+    assert "mode 2" in warned[0]
+    quiet, _ = _controller_log(fmu, [0.009, 0.009])
+    assert quiet == []
+    mrac, _ = _controller_log(fmu, [0.02, 0.5], mode=1)
+    assert mrac == []

@@ -73,6 +73,8 @@ int model_configure(Instance *c)
         return INIT_ERR(c, "%s: exitInitializationMode: mode: expected one of 0, 1, 2, 3, got "
                         "%d", c->name, mode);
     k->mode = mode;
+    k->h_max = V(c, VR_h_max + mode);
+    k->warned = 0;
     k->rho_lambda = V(c, VR_rho_lambda);
     k->rho_theta = V(c, VR_rho_theta);
     k->crm_gain = V(c, VR_crm_gain);
@@ -367,6 +369,12 @@ Status model_step(Instance *c, double t, double h)
 {
     ModelConfig *k = &c->s.m.cfg;
     ModelState cur = c->s.m.st, next, *s = &cur; /* (the instance's state changes on success) */
+    if (h > k->h_max && !k->warned) { /* once per run: a master's step, not an error */
+        k->warned = 1;
+        fmu_log(c, ST_WARNING, "%s: doStep: communication step h = %g s is above h_max = %g s "
+                "of mode %d (the frozen loop's stability limit, racfmu margins): the closed "
+                "loop may diverge", c->name, h, k->h_max, k->mode);
+    }
     double xp[N_P], hedge = 0.0;
     measured(c, xp);
     reference_from_plant(s, xp);

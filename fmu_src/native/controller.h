@@ -19,6 +19,9 @@ typedef struct {
     /* the exact step map of the last step size (0: none yet), and the hedge's column */
     double map_h, rows[NX + 2][NZ];
     double hedge_h, hedge[NX + 2];
+    /* the active mode's stable-step limit h_max[mode + 1] and whether this run warned */
+    double h_max;
+    int warned;
 } ModelConfig;
 
 typedef struct {

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import zipfile
 from pathlib import Path
 from typing import Any
@@ -39,7 +40,7 @@ DEFAULT_OUT = Path("build")
 
 #: Keys of a design's ``fmu`` block (:func:`racfmu.design.fmu_parameters`).
 DESIGN_KEYS = ("model_dir", "Ap", "Bp", "Cp", "Kx", "Kx_source", "Krc", "Krc_source", "P",
-               "P_source", "q_P", "regressor", "regressor_source")
+               "P_source", "q_P", "regressor", "regressor_source", "h_max", "h_max_source")
 
 
 def read_design(source: Path | dict[str, Any]) -> dict[str, Any]:
@@ -81,6 +82,12 @@ def read_design(source: Path | dict[str, Any]) -> dict[str, Any]:
                              regressor=tuple(tuple(b) for b in fmu["regressor"]))
     except (RacfmuError, TypeError, ValueError) as exc:
         raise RacfmuError(f"{where}: fmu.{exc}") from None
+    h = fmu["h_max"]
+    if not (isinstance(h, list) and len(h) == 4 and all(
+            isinstance(x, (int, float)) and not isinstance(x, bool) and x > 0 and
+            math.isfinite(x) for x in h)):
+        raise RacfmuError(f"{where}: fmu.h_max: expected 4 positive step limits in s (modes 0 "
+                          f"to 3), got {h!r}")
     return {k: fmu[k] for k in DESIGN_KEYS}
 
 

@@ -133,6 +133,24 @@ def fmu_parameters(plant: PlantData, Kx: np.ndarray, Krc: np.ndarray, P: np.ndar
     }
 
 
+def step_limits(plant: PlantData, Kx: np.ndarray, Krc: np.ndarray,
+                Lambda_range: tuple[float, float]) -> list[float]:
+    """The largest stable communication step [s] of each controller mode (0 baseline, 1
+    MRAC, 2 robust MRAC, 3 CRM) for these gains over the Lambda range, as our masters
+    couple the loop (:func:`racfmu.design.margins.max_stable_step`, Gauss-Seidel): what the
+    controller FMU warns above (``h_max[mode + 1]``).
+    """
+    from racfmu.design.margins import FrozenLoop, max_stable_step
+
+    out = []
+    for mode in range(4):
+        loop = FrozenLoop(np.asarray(plant.Ap, float), np.ravel(plant.Bp).astype(float),
+                          np.ravel(plant.Cp).astype(float), np.ravel(Kx).astype(float),
+                          np.ravel(Krc).astype(float), mode, 0.0)
+        out.append(float(max_stable_step(loop, tuple(Lambda_range))))
+    return out
+
+
 def run_design(model: Model, solver: str | None = None) -> Design:
     """Run the whole offline design for a model folder.
 
@@ -204,6 +222,11 @@ def run_design(model: Model, solver: str | None = None) -> Design:
     Krc_fmu = s.Krc_paper if s.fmu_Krc == "paper" else syn.Krc
     fmu = {"model_dir": str(model.path),
            **fmu_parameters(p, Kx, Krc_fmu, P, s, controller_regressor(model))}
+    t_steps = time.perf_counter()
+    fmu["h_max"] = step_limits(p, Kx, Krc_fmu, s.Lambda_range)
+    fmu["h_max_source"] = (f"frozen-loop spectral radius < 1, Gauss-Seidel coupling, Lambda in "
+                           f"[{s.Lambda_range[0]:g}, {s.Lambda_range[1]:g}] (racfmu margins)")
+    timings["step_limits"] = time.perf_counter() - t_steps
     ultimate["fmu"] = ultimate_bound(P, Am, aug.B, Krc_fmu, **ub_args)
     if s.regressor != "paper" and s.parameter_error_bounds == "ideal":
         # the ideal weights of another basis are not known: say what the bound assumed

@@ -191,7 +191,7 @@ def interface_table() -> str:
     stand_in = {"Ap": m.plant.Ap.tolist(), "Bp": m.plant.Bp.tolist(), "Cp": m.plant.Cp.tolist(),
                 "Kx": m.design.Kx_paper.tolist(), "Krc": m.design.Krc_paper.tolist(),
                 "P": [[float(i == j) for j in range(n)] for i in range(n)], "q_P": 1.0,
-                "regressor": [list(b) for b in m.plant.regressor]}
+                "regressor": [list(b) for b in m.plant.regressor], "h_max": [1.0] * 4}
     return markdown(interface.of_model(name, m, stand_in) for name in
                     ("RobustAdaptiveController", "AircraftShortPeriod", "PitchCommand"))
 

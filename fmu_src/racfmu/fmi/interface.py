@@ -313,6 +313,12 @@ def controller(states: tuple[str, ...], regressor: tuple[tuple[int, int], ...],
               description="the reference model's start: 0 xm(0) = 0 (the paper's), 1 the "
               "plant's state: xm = x (the inputs and xe) until the first doStep, so e(0) = 0 "
               "and u(0) has no jolt from a plant that does not start at rest")]
+    v += [Var(f"h_max[{i + 1}]", "parameter", start=float(h), unit="s", min=0.0,
+              origin="design", check="doStep with a larger step in this mode logs one warning "
+              "per run (status stays fmi2OK)",
+              description=f"largest stable communication step of mode {i} (the frozen loop's "
+              "spectral radius < 1 over the design's Lambda range, racfmu margins)")
+          for i, h in enumerate(design["h_max"])]
     return Interface(
         model="RobustAdaptiveController",
         description="Robust adaptive pitch controller: LQR-PI + MRAC + H-inf compensator",

@@ -324,7 +324,9 @@ static Instance *as_instance(fmi2Component c)
     return (s != NULL && s->magic == INSTANCE_MAGIC) ? s : NULL;
 }
 
-/* The status of a forwarded call: the inner status, raised to the worst logged one. */
+/* The status of a forwarded call: the inner status, raised to the worst logged one from
+   Discard on (a logged warning, e.g. a step above h_max, is a message: the call stays OK, as
+   in the native FMUs). */
 static fmi2Status merged(Instance *s, fmi2Status inner)
 {
     fmi2Status w = s->worst;
@@ -334,6 +336,7 @@ static fmi2Status merged(Instance *s, fmi2Status inner)
         return fmi2Fatal;
     }
     if (w >= fmi2Error) return fmi2Error;
+    if (w == fmi2Warning) return inner;
     return inner > w ? inner : w;
 }
 
@@ -486,7 +489,9 @@ fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String guid,
     s->own.componentEnvironment = s;
     s->mode = S_INSTANTIATED;
     instantiating = s;
-    s->inner = inner_api.Instantiate(name, type, guid, resources, &s->own, visible, loggingOn);
+    /* pythonfmu forwards nothing with logging off: the inner instance always logs, and this
+       shim forwards what the host asked for (every non-OK message, OK ones when on) */
+    s->inner = inner_api.Instantiate(name, type, guid, resources, &s->own, visible, fmi2True);
     instantiating = NULL;
     if (s->inner == NULL || s->worst >= fmi2Error) {
         char why[1024];
@@ -534,7 +539,7 @@ fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean on, size_t n,
     ENTER(c, "fmi2SetDebugLogging", ANY)
     if (n > 0 && categories == NULL) return ERR(s, "fmi2SetDebugLogging: categories is NULL");
     s->logging_on = on != fmi2False;
-    return merged(s, inner_api.SetDebugLogging(s->inner, on, n, categories));
+    return merged(s, inner_api.SetDebugLogging(s->inner, fmi2True, n, categories));
 }
 
 fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean tolDefined, fmi2Real tol,

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from operator import itemgetter
 
+from pythonfmu.enums import Fmi2Status
 from racfmu import __version__
 from racfmu.fmi import interface
 from racfmu.fmi.slave import (
@@ -67,8 +68,16 @@ class RobustAdaptiveController(AdapterSlave):
         self.state = core.initial_state(self.cfg)
         self.u_prev, self.h_prev = 0.0, 0.0
         self.pending = v["x_m_init"] == 1
+        self.h_max = v[f"h_max[{int(v['mode']) + 1}]"]  # this mode's stable-step limit
+        self.warned = False
 
     def advance(self, t, h):
+        if h > self.h_max and not self.warned:  # once per run: a master's step, not an error
+            self.warned = True
+            self.log(f"{self.instance_name}: doStep: communication step h = {h:g} s is above "
+                     f"h_max = {self.h_max:g} s of mode {int(self.values['mode'])} (the "
+                     "frozen loop's stability limit, racfmu margins): the closed loop may "
+                     "diverge", Fmi2Status.warning)
         if self.pending:  # the first doStep starts from x_m = x (compute_outputs set it)
             self.compute_checked()
         hedge = 0.0
