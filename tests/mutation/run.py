@@ -71,7 +71,12 @@ PARTS: dict[str, tuple[list[str], list[str]]] = {
              "test_sensor_noise_statistics_and_reproducibility"))]),
     "design and study": (
         ["src/racfmu/design/*", "src/racfmu/study/metrics.py", "src/racfmu/study/claims.py"],
-        ["tests/test_design.py", "tests/test_metrics.py", "tests/test_verdicts.py"]),
+        ["tests/test_design.py", "tests/test_metrics.py", "tests/test_verdicts.py",
+         # the margins' predictions (the co-simulated ones need FMUs: not here)
+         *(f"tests/test_margins.py::{t}" for t in (
+             "test_the_sampled_loop_is_the_scheme", "test_h_max_is_where_the_radius_crosses_one",
+             "test_the_delay_margin_by_the_eigenvalues_of_the_delayed_loop",
+             "test_mrac_and_crm_have_the_baseline_margins"))]),
 }
 
 #: Lines that are not equations: text (a line that starts with a string literal: claim texts,
