@@ -15,6 +15,18 @@ from fmpy import read_model_description
 C_HOST = Path(__file__).parent / "c_host" / "fmi2_host.c"
 
 
+def exported_functions(so: Path) -> tuple[str, set[str]]:
+    """The machine of an ELF shared object and the functions it exports (defined, global)."""
+    from elftools.elf.elffile import ELFFile
+
+    with so.open("rb") as fh:
+        elf = ELFFile(fh)
+        return elf["e_machine"], {
+            s.name for s in elf.get_section_by_name(".dynsym").iter_symbols()
+            if s["st_shndx"] != "SHN_UNDEF" and s["st_info"]["bind"] == "STB_GLOBAL"
+            and s["st_info"]["type"] == "STT_FUNC"}
+
+
 def compile_host(dest_dir: Path) -> Path | None:
     """Compile the host against the FMI 2.0 headers fmpy ships (None: no C compiler)."""
     import fmpy

@@ -749,17 +749,6 @@ def test_a_forged_state_is_refused(native, tmp_path, version):
 
 
 # ------------------------------------------------------------------ symbols (issue 22)
-def _dynamic_symbols(so: Path) -> set[str]:
-    """The functions a shared object exports (defined, global, default visibility)."""
-    from elftools.elf.elffile import ELFFile
-
-    with so.open("rb") as fh:
-        table = ELFFile(fh).get_section_by_name(".dynsym")
-        return {s.name for s in table.iter_symbols()
-                if s["st_shndx"] != "SHN_UNDEF" and s["st_info"]["bind"] == "STB_GLOBAL"
-                and s["st_info"]["type"] == "STT_FUNC"}
-
-
 @pytest.mark.parametrize("version", [2, 3])
 @pytest.mark.parametrize("name", FMU_NAMES)
 def test_only_the_fmi_functions_are_exported(native, name, version, tmp_path):
@@ -771,7 +760,7 @@ def test_only_the_fmi_functions_are_exported(native, name, version, tmp_path):
     with zipfile.ZipFile(native / f"fmi{version}" / f"{name}.fmu") as z:
         so = tmp_path / f"{name}.so"
         so.write_bytes(z.read(f"binaries/{plat}/{name}.so"))
-    exported = _dynamic_symbols(so)
+    exported = chost.exported_functions(so)[1]
     prefix = f"fmi{version}"
     assert exported and all(s.startswith(prefix) for s in exported), \
         sorted(s for s in exported if not s.startswith(prefix))

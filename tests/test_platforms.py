@@ -25,8 +25,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from chost import LOOP_FILES, loop_command
-from elftools.elf.elffile import ELFFile
+from chost import LOOP_FILES, exported_functions, loop_command
 from racfmu.cosim import run_ssp
 from racfmu.cosim.cloop import LOOP_SRC
 from racfmu.fmi.interface import FMU_NAMES
@@ -186,12 +185,8 @@ def test_the_arm_binary_exports_only_fmi(native, name, tmp_path):
     with zipfile.ZipFile(native / "fmi3" / f"{name}.fmu") as z:
         so = tmp_path / f"{name}.so"
         so.write_bytes(z.read(f"binaries/aarch64-linux/{name}.so"))
-    with so.open("rb") as fh:
-        elf = ELFFile(fh)
-        assert elf["e_machine"] == "EM_AARCH64"
-        exported = {s.name for s in elf.get_section_by_name(".dynsym").iter_symbols()
-                    if s["st_shndx"] != "SHN_UNDEF" and s["st_info"]["bind"] == "STB_GLOBAL"
-                    and s["st_info"]["type"] == "STT_FUNC"}
+    machine, exported = exported_functions(so)
+    assert machine == "EM_AARCH64"
     assert exported and all(s.startswith("fmi3") for s in exported), exported
 
 

@@ -58,10 +58,13 @@ class ModeMargins:
     h_max: dict[str, float]
     h_max_at: dict[str, float]
     h_max_cosim: float | None = None
-    #: True when the co-simulation held at the coarsest step tried (h_max_cosim is a bound)
-    cosim_at_least: bool = False
     cosim_runs: list[tuple[float, str]] = field(default_factory=list)
     delay: dict[str, dict[str, float]] = field(default_factory=dict)
+
+    @property
+    def cosim_at_least(self) -> bool:
+        """The co-simulation held at every step tried: h_max_cosim is a lower bound."""
+        return bool(self.cosim_runs) and all(v == "ok" for _, v in self.cosim_runs)
 
 
 def frozen_loop(model: Any, design: dict[str, Any], mode: str, crm_gain: float) -> FrozenLoop:
@@ -151,7 +154,6 @@ def margins(model: Any, design: dict[str, Any], modes: tuple[str, ...] = ("mrac"
         if ssp is not None and loop is not None:
             over = {"controller": {"crm_gain": crm_gain}} if mode == "crm" else None
             mm.h_max_cosim, mm.cosim_runs = cosim_max_step(ssp, loop, mode, lam_c, over)
-            mm.cosim_at_least = all(v == "ok" for _, v in mm.cosim_runs)
         out[mode] = mm
         logger.info("margins of %s: %s", mode, mm)
     return out
