@@ -19,10 +19,11 @@ $(STAMP): pyproject.toml
 # what the tests need besides the venv, as Debian packages (they fail, not skip, without it
 # under CI=true): a C compiler; valgrind (the native FMUs' heap); the cross compilers of the
 # native FMUs' other platforms (win64 with mingw-w64, aarch64-linux) and what runs their
-# programs here (wine64 for win64, qemu-user for aarch64). Missing ones are installed with
+# programs here (wine64 for win64, qemu-user for aarch64); chromium and its driver (the
+# reports opened in a real browser, tests/test_browser.py). Missing ones are installed with
 # apt-get (as root, else with sudo).
 TOOLS_PKGS := gcc valgrind cmake gcc-mingw-w64-x86-64 gcc-aarch64-linux-gnu libc6-dev-arm64-cross \
-              wine64 qemu-user
+              wine64 qemu-user chromium chromium-driver
 SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 
 tools:

@@ -175,8 +175,8 @@ def test_every_case_is_the_co_simulation_of_its_parameters(reference, native_ssp
         m = cosim_metrics(r.data)
         for name in METRIC_NAMES:
             assert table[name][k] == m[name], (k, name)
-    assert (out / "index.html").is_file() or True
     index = write_report(spec, out, str(native_ssp))
+    assert index == out / "index.html" and (out / "racfmu.css").is_file()
     text = index.read_text()
     for part in ("Requirement violations", "Clopper-Pearson", "Tolerance bounds", "Envelopes",
                  "Worst cases", "racfmu simulate"):

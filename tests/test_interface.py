@@ -4,11 +4,11 @@ ranges and the checks at initialization."""
 
 from __future__ import annotations
 
-import html
 import json
 import zipfile
 from pathlib import Path
 
+import lxml.html
 import pytest
 from fmpy import read_model_description
 from racfmu.fmi import docs, interface
@@ -62,14 +62,27 @@ def test_documentation_lists_every_variable(built, name):
         design = (json.loads(z.read("resources/design.json"))
                   if name == "RobustAdaptiveController" else None)
     table = _table(built, name)
-    for vr, v in enumerate(table.variables):
-        assert f"<tr><td>{vr}</td><td><code>{v.name}</code></td>" in page, v.name
+    doc = lxml.html.fromstring(page)
+    rows = [[td.text_content() for td in tr.findall("td")]
+            for tr in doc.get_element_by_id("variables").findall("tr")[1:]]
+    assert [r[:2] for r in rows] == [[str(vr), v.name] for vr, v in enumerate(table.variables)]
+    items = [li.text_content() for li in doc.iter("li")]
     for eq in table.equations:
-        assert html.escape(eq) in page
+        assert eq in items
+    cells = {td.text_content() for td in doc.iter("td")}
     for what, _ in docs.STATUS_RULES:
-        assert html.escape(what) in page
+        assert what in cells
     if design is not None:
-        assert f"Kx {design['Kx_source']}" in page and f"P {design['P_source']}" in page
+        text = " ".join(doc.text_content().split())
+        assert f"Kx {design['Kx_source']}" in text and f"P {design['P_source']}" in text
+        # the step limits of the design, per mode, in ms (issue 24)
+        assert "h_max [ms]" in text
+        for h in design["h_max"]:
+            assert f"{h * 1e3:.3g}" in cells
+    # the stylesheet it links is beside it
+    with zipfile.ZipFile(built / f"{name}.fmu") as z:
+        assert "documentation/racfmu.css" in z.namelist()
+    assert doc.find(".//link").get("href") == "racfmu.css"
 
 
 def test_docs_table_is_the_tables():

@@ -23,7 +23,7 @@ PACKAGE = Path(racfmu.__file__).resolve().parent
 #: The rooms of racfmu by floor: a module imports its own room or a lower floor, never up.
 FLOORS = {
     0: ("racfmu", "errors"),
-    1: ("values", "model", "ssp", "runtime"),
+    1: ("values", "model", "ssp", "runtime", "templates"),
     2: ("fmi", "design"),
     3: ("cosim",),
     4: ("study",),
@@ -131,8 +131,15 @@ def test_the_build_is_in_one_place():
 
 
 def test_both_masters_are_in_cosim():
+    """Both masters (and the batch engine that runs many co-simulations on dask) in cosim/;
+    reproduce and campaign submit through that one engine, no process pool of their own."""
     assert {p.name for p in (PACKAGE / "cosim").iterdir() if p.suffix in (".py", ".c", ".h")} \
-        == {"__init__.py", "master.py", "cloop.py", "loop.c", "loop.h"}
+        == {"__init__.py", "master.py", "cloop.py", "loop.c", "loop.h", "batch.py"}
+    for f in sorted(PACKAGE.rglob("*.py")):
+        text = f.read_text()
+        assert "ProcessPoolExecutor" not in text and "multiprocessing" not in text, f
+        if f.name != "batch.py":
+            assert "LocalCluster(" not in text and ".submit(" not in text, f
 
 
 def _imports(path: Path):

@@ -164,7 +164,10 @@ def test_campaign_report_names_the_metric_and_quotes_the_rerun(tmp_path, built):
     assert "'plant.theta_p[1]=" in cmd  # quoted: a glob in zsh otherwise
     args = shlex.split(cmd)
     assert any(a.startswith("plant.theta_p[1]=") for a in args)
-    assert "max-width:1260px" in text
+    # the page links the one stylesheet, written beside it (the width that fits 1280 px;
+    # tests/test_browser.py measures the page in Chromium)
+    assert '<link rel="stylesheet" href="racfmu.css">' in text
+    assert "max-width: 1260px" in (tmp_path / "o" / "racfmu.css").read_text()
 
 
 def test_reproduce_reuses_what_did_not_change(tmp_path, built):

@@ -70,7 +70,7 @@ def test_reproduce_writes_the_report(built, tmp_path, design):
 
     from racfmu.study.report import judge_claims
 
-    shown = re.findall(r"<span class='(?:ok|part|no|na)'>([^<]+)</span>", page)
+    shown = re.findall(r"<span class=[\"'](?:ok|part|no|na)[\"']>([^<]+)</span>", page)
     expected = judge_claims({**metrics, "beyond": beyond}, design.to_dict())
     assert shown == [c.verdict for c in expected]
     assert len(shown) == 15

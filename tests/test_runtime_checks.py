@@ -454,13 +454,13 @@ def test_hedge_map_against_quadrature(model, mode):
     """A unit hedge held over h (anti-windup): x_m' = (A_m - l I) x_m - B (x = 0, x_m(0) = 0)
     gives x_m(h), W_0 = int_0^h -PB^T x_m dt and W_1 = int_0^h t (-PB^T x_m) dt, here by
     scipy's quadrature of the matrix exponential (not the augmented exponential of the
-    runtime)."""
+    runtime). The CRM gain is set in every mode and only CRM's reference model may use it;
+    two steps are asked for in turn (each its own entry of the cache)."""
     import numpy as np
     from scipy.integrate import quad
     from scipy.linalg import expm
 
-    cfg = _controller(model, mode=mode, crm_gain=4.0 if mode == core.CRM else 0.0)
-    h = 0.01
+    cfg = _controller(model, mode=mode, crm_gain=4.0)
     n = cfg.n
     F = np.array(cfg.Am) - (4.0 if mode == core.CRM else 0.0) * np.eye(n)
     B, PB = np.array(cfg.B), np.array(cfg.PB)
@@ -472,14 +472,17 @@ def test_hedge_map_against_quadrature(model, mode):
     def w(t: float) -> float:
         return float(-PB @ xm(t))
 
-    w0 = quad(w, 0.0, h, epsabs=1e-16, epsrel=1e-10)[0]
-    w1 = quad(lambda t: t * w(t), 0.0, h, epsabs=1e-18, epsrel=1e-10)[0]
-    core.step_map(cfg, h)  # the paper's map of the same h, cached first (another entry)
-    row = core.hedge_map(cfg, h)
-    assert row[:n] == pytest.approx(list(xm(h)), rel=1e-9, abs=1e-15)
-    assert row[n] == pytest.approx(w0, rel=1e-7)
-    assert row[n + 1] == pytest.approx(w1, rel=1e-7)
-    assert core.hedge_map(cfg, h) == row  # (cached: the same again)
+    rows = {}
+    for h in (0.01, 0.004):
+        w0 = quad(w, 0.0, h, epsabs=1e-16, epsrel=1e-10)[0]
+        w1 = quad(lambda t: t * w(t), 0.0, h, epsabs=1e-18, epsrel=1e-10)[0]
+        core.step_map(cfg, h)  # the paper's map of the same h, cached first (another entry)
+        row = core.hedge_map(cfg, h)
+        assert row[:n] == pytest.approx(list(xm(h)), rel=1e-9, abs=1e-15)
+        assert row[n] == pytest.approx(w0, rel=1e-7)
+        assert row[n + 1] == pytest.approx(w1, rel=1e-7)
+        rows[h] = row
+    assert core.hedge_map(cfg, 0.01) == rows[0.01]  # (cached: the same again)
 
 
 def test_the_limited_command_keeps_its_parts(model):

@@ -19,7 +19,10 @@ from __future__ import annotations
 import json
 import logging
 import math
+import sys
 import zipfile
+from collections.abc import Callable
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -115,7 +118,8 @@ def build_ssp(out_dir: Path, fmu_dir: Path | None = None) -> Path:
 
 
 def build_all(out_dir: Path | None = None,
-              design: Path | dict[str, Any] | None = None) -> list[Path]:
+              design: Path | dict[str, Any] | None = None, progress: bool = False
+              ) -> list[Path]:
     """Build every FMU of both families, their SSPs and containers, and the C loop.
 
     Parameters
@@ -125,6 +129,9 @@ def build_all(out_dir: Path | None = None,
     design : Path or dict, optional
         ``racfmu design --json`` output (file or dict). Default: the design of the shipped
         model, so that the default FMUs and ``racfmu design`` agree.
+    progress : bool
+        A tqdm bar on stderr (only on a terminal): the cross-compiled platforms take a
+        while.
 
     Returns
     -------
@@ -139,6 +146,8 @@ def build_all(out_dir: Path | None = None,
         A design that does not read or check (:func:`read_design`), no C compiler, or a
         compilation that failed.
     """
+    from tqdm import tqdm
+
     from racfmu.cosim.cloop import compile_loop
     from racfmu.fmi.container import build_container
     from racfmu.fmi.native import build_native_fmu
@@ -147,13 +156,22 @@ def build_all(out_dir: Path | None = None,
     out = Path(out_dir) if out_dir is not None else DEFAULT_OUT
     checked = read_design(default_design() if design is None else design)
     experiment = default_experiment(SSP_SRC / "SystemStructure.ssd")
-    paths = [build_fmu(name, out, checked, experiment) for name in FMU_NAMES]
-    paths.append(build_ssp(out))
-    paths.append(build_container(out))
     native = out / "native"
-    paths += [build_native_fmu(name, version, native / f"fmi{version}", checked, experiment)
-              for version in (2, 3) for name in FMU_NAMES]
-    paths.append(build_ssp(native, native / "fmi2"))
-    paths.append(build_container(native, fmu_dir=native / "fmi2"))
-    paths.append(compile_loop(native / "racloop.so"))
+    steps: list[tuple[str, Callable[[], Path]]] = [
+        *((name, partial(build_fmu, name, out, checked, experiment)) for name in FMU_NAMES),
+        ("ClosedLoop.ssp", partial(build_ssp, out)),
+        ("ClosedLoop.fmu", partial(build_container, out)),
+        *((f"native FMI {version}.0 {name}",
+           partial(build_native_fmu, name, version, native / f"fmi{version}", checked,
+                   experiment)) for version in (2, 3) for name in FMU_NAMES),
+        ("native ClosedLoop.ssp", partial(build_ssp, native, native / "fmi2")),
+        ("native ClosedLoop.fmu", partial(build_container, native, fmu_dir=native / "fmi2")),
+        ("racloop.so", partial(compile_loop, native / "racloop.so")),
+    ]
+    paths = []
+    with tqdm(steps, desc="build", unit="file", disable=None if progress else True,
+              file=sys.stderr) as bar:
+        for label, make in bar:
+            bar.set_postfix_str(label, refresh=True)
+            paths.append(make())
     return paths

@@ -105,35 +105,34 @@ def cmd_build(args: argparse.Namespace) -> int:
     """``racfmu build``: the three FMUs and ClosedLoop.ssp (what ``make fmus`` runs)."""
     from racfmu.build import build_all
 
-    for path in build_all(args.out_dir, Path(args.design) if args.design else None):
+    for path in build_all(args.out_dir, Path(args.design) if args.design else None,
+                          progress=not args.quiet):
         sys.stdout.write(f"{path}\n")
     return 0
 
 
 class _Progress:
-    """A one-line progress bar on stderr for runs longer than a few seconds."""
+    """A tqdm bar on stderr for the master's ``progress(k, N)`` calls (only on a terminal,
+    and not with --quiet)."""
 
     def __init__(self, label: str, enabled: bool) -> None:
-        import time
-
-        self.label, self.enabled, self.t0, self.last = label, enabled, time.perf_counter(), -1
-        self._time = time.perf_counter
+        self.label, self.enabled = label, enabled
+        self.bar: Any = None
 
     def __call__(self, k: int, n: int) -> None:
-        if not self.enabled:
-            return
-        elapsed = self._time() - self.t0
-        pct = int(100 * k / n)
-        if elapsed < 2.0 and k < n or pct == self.last:
-            return
-        tty = sys.stderr.isatty()
-        if not tty and pct // 25 == self.last // 25 and k < n:
-            return  # in a log file: one line per quarter, no carriage returns
-        self.last = pct
-        bar = "#" * (pct // 4)
-        start, end = ("\r", "\n" if k >= n else "") if tty else ("", "\n")
-        sys.stderr.write(f"{start}{self.label} [{bar:<25}] {pct:3d}% {elapsed:6.1f} s{end}")
-        sys.stderr.flush()
+        from tqdm import tqdm
+
+        if self.bar is None:
+            self.bar = tqdm(total=n, desc=self.label, unit="step", unit_scale=True,
+                            disable=None if self.enabled else True, file=sys.stderr)
+        self.bar.update(k - self.bar.n)
+        if k >= n:
+            self.close()
+
+    def close(self) -> None:
+        """End the bar (a run that diverged stops before N)."""
+        if self.bar is not None:
+            self.bar.close()
 
 
 def _scenarios() -> list[str]:
@@ -191,12 +190,13 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         if not f.parent.is_dir():
             raise RacfmuError(f"{what}: folder {f.parent} does not exist")
     label = f"{args.scenario or 'default'}/{args.mode or 'ssp'}"
-    res = run_ssp(
-        _default_ssp(args.ssp, "ClosedLoop.ssp"), scenario=args.scenario, mode=args.mode,
-        stop_time=args.stop_time,
-        step_size=args.step_size, progress=_Progress(label, not args.quiet),
-        overrides=_overrides(args.set or []),
-    )
+    bar = _Progress(label, not args.quiet)
+    try:
+        res = run_ssp(_default_ssp(args.ssp, "ClosedLoop.ssp"), scenario=args.scenario,
+                      mode=args.mode, stop_time=args.stop_time, step_size=args.step_size,
+                      progress=bar, overrides=_overrides(args.set or []))
+    finally:
+        bar.close()
     write_csv(out, res.data)
     logger.info("wrote %s (%d rows)", out, len(res.data))
     import json
@@ -337,18 +337,23 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
             stamp.write_text(want + "\n")
     jobs = study_jobs(design, scenario_values(ssp), sweeps=not args.no_sweeps,
                       rbf_ssp=rbf_ssp)
-    sys.stderr.write(f"racfmu reproduce: {len(jobs)} co-simulations of {ssp} ({args.engine} "
-                     f"FMUs), {stop_time:g} s each, {args.workers} workers\n")
-    results, reused = run_study(ssp, jobs, stop_time=stop_time, workers=args.workers,
-                                progress=lambda line: sys.stderr.write(line + "\n"),
-                                cache=Path(args.out) / ".cache", force=args.force, loop=loop)
+    from racfmu.cosim.batch import check_workers
+
+    workers = check_workers(args.workers, args.scheduler)
+    where = args.scheduler or f"a local cluster of {workers} workers"
+    if not args.quiet:
+        sys.stderr.write(f"racfmu reproduce: {len(jobs)} co-simulations of {ssp} "
+                         f"({args.engine} FMUs), {stop_time:g} s each, on {where}\n")
+    results, reused = run_study(ssp, jobs, stop_time=stop_time, workers=workers,
+                                progress=not args.quiet, cache=Path(args.out) / ".cache",
+                                force=args.force, loop=loop, scheduler=args.scheduler)
     sys.stderr.write(f"racfmu reproduce: reused {reused} of {len(jobs)} runs (inputs "
                      f"unchanged), ran {len(jobs) - reused}"
                      + ("; --force runs every one again\n" if reused else "\n"))
     wall = time.perf_counter() - t0
     omegas = sorted({d.omega for d in plant_disturbance(ssp) if d.kind != "const" and d.omega > 0})
     info = {"stop_time": stop_time, "step_size": ssd.step_size, "n_runs": len(jobs), "wall": wall,
-            "workers": args.workers, "disturbance_omegas": omegas, "rbf_regressor": rbf,
+            "workers": where, "disturbance_omegas": omegas, "rbf_regressor": rbf,
             "engine": args.engine, "ssp": str(ssp), "guids": SSPArchive(ssp).fmu_guids()}
     index, metrics, claims = write_report(Path(args.out), results, design, info)
     sys.stdout.write(summary_table(metrics, claims) + "\n")
@@ -488,6 +493,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--design", default=None, metavar="DESIGN.json",
                    help="start the controller FMU from this design (racfmu design --json); "
                         "default: racfmu design of the shipped model")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_build)
 
     p = sub.add_parser("simulate", parents=[common],
@@ -537,7 +543,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--model-dir", default=None, help="model folder for the design summary")
     p.add_argument("--stop-time", type=_positive, default=None,
                    help="[s], default: the SSD's DefaultExperiment")
-    p.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
+    p.add_argument("--workers", type=int, default=None,
+                   help="workers of the local dask cluster (default: one per core)")
+    p.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="run on the dask cluster at ADDRESS (tcp://host:port) instead")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--engine", choices=("native", "python"), default="native",
                    help="native (default): build/native/ClosedLoop.ssp, the C FMUs (the same "
                    "bits, ten times faster); python: build/ClosedLoop.ssp, the pythonfmu FMUs")

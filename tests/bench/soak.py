@@ -23,15 +23,21 @@ HOURS = float(sys.argv[1]) if len(sys.argv) > 1 else 1.0
 
 
 def soak_run() -> None:
+    from tqdm import tqdm
+
     samples: list[tuple[int, int]] = []
+    stop = 3600.0 * HOURS
+    bar = tqdm(total=round(stop * 1000), desc="soak", unit="step", unit_scale=True,
+               disable=None, file=sys.stderr)
 
     def progress(k: int, n: int) -> None:
+        bar.update(k - bar.n)
         if k % 60000 == 0:  # every simulated minute
             samples.append((k, rss_bytes()))
 
-    stop = 3600.0 * HOURS
     t0 = time.perf_counter()
-    res = run_ssp(BUILD / "ClosedLoop.ssp", stop_time=stop, progress=progress)
+    with bar:
+        res = run_ssp(BUILD / "ClosedLoop.ssp", stop_time=stop, progress=progress)
     wall = time.perf_counter() - t0
     k0, r0 = samples[1] if len(samples) > 1 else samples[0]  # after the first minute
     k1, r1 = samples[-1]
@@ -61,8 +67,11 @@ def cycles(name: str, n: int = 500) -> None:
 
         for _ in range(30):
             cycle()
+        from tqdm import tqdm
+
         before, t0 = rss_bytes(), time.perf_counter()
-        for _ in range(n):
+        for _ in tqdm(range(n), desc=f"cycles {name}", disable=None, file=sys.stderr,
+                      leave=False):
             cycle()
         per = (rss_bytes() - before) / n
         print(f"cycles: {name:<26s} {n} instantiate/free cycles, {per:7.0f} bytes per cycle, "

@@ -12,7 +12,6 @@
 
 from __future__ import annotations
 
-import html
 import math
 import shlex
 from pathlib import Path
@@ -167,56 +166,43 @@ def _ordinal(r: int) -> str:
 def _fmt(x: Any) -> str:
     if isinstance(x, float):
         return "nan" if math.isnan(x) else f"{x:.4g}"
-    return html.escape(str(x))
+    return str(x)
 
 
 def write_report(spec: CampaignSpec, out: Path, ssp: str) -> Path:
-    """``out/index.html`` with its PNGs, from ``out/results.parquet`` and ``series.npz``."""
+    """``out/index.html`` (template ``campaign.html.j2``) with its PNGs and the stylesheet,
+    from ``out/results.parquet`` and ``series.npz``.
+    """
+    import json
+
+    from racfmu.templates import write_page
+
     res = load_results(out)
     n = len(res["case"])
     status = res["status"]
     failed = status == "failed"
     evaluated = ~failed
     viol = violations(res, spec)
-    parts = [f"<h1>racfmu campaign: {n} cases</h1>",
-             f"<p>{int((status == 'ok').sum())} ok, {int((status == 'diverged').sum())} "
-             f"diverged, {int(failed.sum())} failed (not evaluated: they are in no "
-             f"probability). Spec: <code>spec.toml</code> ({spec.samples} samples, seed "
-             f"{spec.seed}, {spec.sampling} sampling, {spec.stop_time:g} s at "
-             f"{spec.step_size:g} s). SSP: <code>{html.escape(ssp)}</code>.</p>"]
-    # violation probability per mode
-    rows = []
+    violation_rows = []
     for label, grp in _mode_groups(res).items():
         g = grp & evaluated
         for req, v in viol.items():
             k, m = int((v & g).sum()), int(g.sum())
             lo, hi = clopper_pearson(k, m)
             limit = "any requirement, or diverged" if req == "any" else \
-                f"{req} &gt; {spec.requirements[req]:g}"
-            rows.append(f"<tr><td>{html.escape(label)}</td><td>{limit}</td><td>{k} / {m}</td>"
-                        f"<td>{k / m if m else math.nan:.4f}</td><td>[{lo:.4f}, {hi:.4f}]</td>"
-                        "</tr>")
-    parts.append("<h2>Requirement violations</h2><table border=1 cellpadding=3>"
-                 "<tr><th>mode</th><th>violation</th><th>cases</th><th>estimate</th>"
-                 f"<th>{CONFIDENCE:.0%} Clopper-Pearson</th></tr>" + "".join(rows) + "</table>")
-    # tolerance bounds
-    rows = []
+                f"{req} > {spec.requirements[req]:g}"
+            violation_rows.append([label, limit, f"{k} / {m}",
+                                   f"{k / m if m else math.nan:.4f}", f"[{lo:.4f}, {hi:.4f}]"])
+    bound_rows = []
     for m in METRIC_NAMES:
         vals = np.asarray(res[m], float)[status == "ok"]
         b = wilks_upper(vals)
-        rows.append(f"<tr><td>{m}</td><td>{_fmt(float(np.nanmedian(vals))) if vals.size else '-'}"
-                    f"</td><td>{_fmt(float(np.nanmax(vals))) if vals.size else '-'}</td><td>"
-                    + (f"{b[0]:.4g} ({_ordinal(b[1])} largest of {vals.size})" if b else
-                       f"not available: {vals.size} runs, 59 needed") + "</td></tr>")
-    parts.append(f"<h2>Tolerance bounds ({COVERAGE:.0%}/{CONFIDENCE:.0%}, order statistics)"
-                 "</h2><p>Over the cases that ran to the end; a diverged case has no metric "
-                 "(it counts as a violation above).</p><table border=1 cellpadding=3><tr>"
-                 "<th>metric</th><th>median</th><th>max</th><th>upper bound</th></tr>"
-                 + "".join(rows) + "</table>")
-    parts.append(f'<h2>Envelopes</h2><img src="{_envelope_png(out)}">')
-    for f in _scatter_pngs(res, spec, out):
-        parts.append(f'<h3>{html.escape(f[8:-4])} against each dispersed parameter</h3>'
-                     f'<img src="{f}" style="max-width:100%">')
+        bound_rows.append([m, _fmt(float(np.nanmedian(vals))) if vals.size else "-",
+                           _fmt(float(np.nanmax(vals))) if vals.size else "-",
+                           f"{b[0]:.4g} ({_ordinal(b[1])} largest of {vals.size})" if b else
+                           f"not available: {vals.size} runs, 59 needed"])
+    envelope = _envelope_png(out)
+    scatters = [{"src": f, "title": f[8:-4]} for f in _scatter_pngs(res, spec, out)]
     # worst cases
     margin = np.full(n, -np.inf)
     which = np.full(n, "", dtype=object)  # the metric that sets each case's margin
@@ -226,11 +212,11 @@ def write_report(spec: CampaignSpec, out: Path, ssp: str) -> Path:
         margin = np.fmax(margin, ratio)
     margin[status == "diverged"] = np.inf
     margin[failed] = -np.inf
-    worst = [i for i in np.argsort(-margin, kind="stable")[:WORST] if np.isfinite(margin[i])
+    order = [i for i in np.argsort(-margin, kind="stable")[:WORST] if np.isfinite(margin[i])
              or margin[i] == np.inf]
     names = list(parameter_names(spec))
-    rows = []
-    for i in worst:
+    worst = []
+    for i in order:
         # (each argument quoted for the shell: theta_p[1] is a glob in zsh)
         sets = " ".join(f"--set {shlex.quote(f'{nm}={_plain(res[nm][i])}')}" for nm in names)
         scen = "" if spec.scenario is None else f" --scenario {shlex.quote(spec.scenario)}"
@@ -241,46 +227,24 @@ def write_report(spec: CampaignSpec, out: Path, ssp: str) -> Path:
         else:
             lim = spec.requirements[which[i]]
             verdict = (f"{which[i]} = {_fmt(res[which[i]][i])}: {_fmt(float(margin[i]))} "
-                       f"&times; its limit {lim:g}")
-        rows.append(f"<tr><td>{int(res['case'][i])}</td><td>{status[i]}</td>"
-                    f"<td>{verdict}</td>"
-                    + "".join(f"<td>{_fmt(res[nm][i])}</td>" for nm in names) + "</tr>"
-                    f"<tr class=rerun><td colspan={3 + len(names)}>re-run: <code>"
-                    f"{html.escape(cmd)}</code></td></tr>")
-    parts.append("<h2>Worst cases</h2><p>By the largest metric / limit ratio (diverged "
-                 "first), the metric named; each with the command that re-runs it.</p>"
-                 "<table border=1 cellpadding=3><tr><th>case</th><th>status</th>"
-                 "<th>worst metric</th>"
-                 + "".join(f"<th>{html.escape(nm)}</th>" for nm in names)
-                 + "</tr>" + "".join(rows) + "</table>")
-    if failed.any():
-        errs = "".join(f"<li>case {int(res['case'][i])}: {html.escape(str(res['error'][i]))}"
-                       "</li>" for i in np.flatnonzero(failed)[:20])
-        parts.append(f"<h2>Failed cases (not evaluated)</h2><ul>{errs}</ul>")
-    # costs
-    import json
-
+                       f"\u00d7 its limit {lim:g}")
+        worst.append({"case": int(res["case"][i]), "status": status[i], "verdict": verdict,
+                      "cells": [_fmt(res[nm][i]) for nm in names], "command": cmd})
+    errors = [(int(res["case"][i]), str(res["error"][i])) for i in np.flatnonzero(failed)[:20]]
     meta = json.loads((out / "campaign.json").read_text())
     write = meta.get("write_seconds_per_case")
-    parts.append("<h2>Cost per case</h2><table border=1 cellpadding=3><tr><th>part</th>"
-                 "<th>mean [s]</th><th>total [s]</th></tr>" + "".join(
-                     f"<tr><td>{label}</td><td>{float(np.mean(res[k])):.4f}</td>"
-                     f"<td>{float(np.sum(res[k])):.2f}</td></tr>"
-                     for k, label in (("t_startup", "start-up (extract, instantiate; once a "
-                                       "worker)"), ("t_cosim", "co-simulation"),
-                                      ("t_metrics", "metrics"),
-                                      ("wall_time", "whole case, on its worker")))
-                 + ("" if write is None else
-                    f"<tr><td>writing it (the driver: cases.jsonl, synced)</td>"
-                    f"<td>{write:.4f}</td><td>{write * n:.2f}</td></tr>")
-                 + "</table>"
-                 + ("" if "seconds" not in meta else
-                    f"<p>The last session of this campaign took {meta['seconds']:.0f} s.</p>"))
-    dest = out / "index.html"
-    # (the tables fit a 1280 px window: commands wrap in rows of their own)
-    style = ("<style>body{max-width:1260px;font-family:sans-serif}table{border-collapse:"
-             "collapse;max-width:100%}td,th{vertical-align:top}code{white-space:pre-wrap;"
-             "word-break:break-all}tr.rerun td{font-size:85%;background:#f6f6f6}</style>")
-    dest.write_text("<!doctype html><html><head><meta charset='utf-8'><title>racfmu campaign"
-                    "</title>" + style + "</head><body>" + "\n".join(parts) + "</body></html>")
-    return dest
+    cost_rows = [[label, f"{float(np.mean(res[k])):.4f}", f"{float(np.sum(res[k])):.2f}"]
+                 for k, label in (("t_startup", "start-up (extract, instantiate; once a "
+                                   "worker)"), ("t_cosim", "co-simulation"),
+                                  ("t_metrics", "metrics"),
+                                  ("wall_time", "whole case, on its worker"))]
+    if write is not None:
+        cost_rows.append(["writing it (the driver: cases.jsonl, synced)", f"{write:.4f}",
+                          f"{write * n:.2f}"])
+    return write_page(
+        out, "campaign.html.j2", n=n, spec=spec, ssp=ssp,
+        counts={k: int((status == k).sum()) for k in ("ok", "diverged", "failed")},
+        confidence=f"{CONFIDENCE:.0%}", coverage=f"{COVERAGE:.0%}",
+        violation_rows=violation_rows, bound_rows=bound_rows, envelope=envelope,
+        scatters=scatters, names=names, worst=worst, failed=errors, cost_rows=cost_rows,
+        seconds=meta.get("seconds"))

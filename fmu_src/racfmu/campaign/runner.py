@@ -13,12 +13,13 @@ those of the reproduction (:func:`racfmu.study.metrics.cosim_metrics`).
   is interrupted; ``--resume`` validates what is there and runs only the missing cases; a
   case that raises is a row with status ``failed`` and its error; dask re-runs the cases of a
   worker that dies.
-- **Bounded**: cases go to the cluster through a window of a few per worker (the driver's
+- **Bounded**: the batch engine of :mod:`racfmu.cosim.batch` (the one ``racfmu reproduce``
+  uses too): cases go to the cluster through a window of a few per worker (the driver's
   memory does not grow with the number of samples); without a scheduler address a
-  LocalCluster of at most one worker per core; with one, an existing cluster, reached within
-  :data:`CONNECT_TIMEOUT` or refused. The SSP travels to the workers as bytes: no shared
-  file system is assumed. Each worker extracts it once and keeps its FMU instances for all
-  its cases (fmi2Reset between cases), and removes its folders when it closes.
+  LocalCluster of at most one worker per core; with one, an existing cluster, reached
+  within a timeout or refused. The SSP travels to the workers as bytes: no shared file
+  system is assumed. Each worker extracts it once and keeps its FMU instances for all its
+  cases (fmi2Reset between cases), and removes its folders when it closes.
 
 Results: ``DIR/results.parquet`` (one row per case), ``DIR/series.npz`` (theta and u of
 each case on a coarse grid, for the envelopes) and the report ``DIR/index.html``
@@ -27,24 +28,21 @@ each case on a coarse grid, for the envelopes) and the report ``DIR/index.html``
 
 from __future__ import annotations
 
-import hashlib
 import json
 import logging
 import math
 import os
-import re
 import shutil
 import socket
 import sys
-import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from distributed.diagnostics.plugin import WorkerPlugin
+from tqdm import tqdm
 
 from racfmu.campaign.spec import (
     METRICS,
@@ -65,6 +63,8 @@ from racfmu.campaign.store import (
     series_grid,
     write_results,
 )
+from racfmu.cosim.batch import batch_client, check_workers, run_batch, worker_session
+from racfmu.errors import RacfmuError
 from racfmu.study.metrics import METRIC_COLUMNS
 
 logger = logging.getLogger(__name__)
@@ -73,75 +73,9 @@ ENGINES = ("native", "python")
 #: Seconds between two writes of results.parquet while a campaign runs (cases.jsonl gets
 #: every case at once).
 TABLE_EVERY = 60.0
-#: Seconds within which a scheduler at ``--scheduler`` must answer as dask does.
-CONNECT_TIMEOUT = 10.0
-#: Cases in flight per worker thread (the submission window).
-WINDOW_PER_WORKER = 4
 
 
 # ---------------------------------------------------------------- one case (on a worker)
-#: The worker's Session per SSP digest: extracted once, instances kept between cases.
-_SESSIONS: dict[str, Any] = {}
-
-
-class Cleanup(WorkerPlugin):
-    """A dask worker plugin: when the worker closes, its sessions are closed and their
-    folders removed (a worker leaves no temporary folder behind; one killed with SIGKILL
-    cannot run it).
-    """
-
-    name = "racfmu-campaign-cleanup"
-
-    def teardown(self, worker: Any) -> None:
-        """Close the worker's co-simulation sessions (their FMU instances and folders)."""
-        close_sessions()
-
-
-def close_sessions() -> None:
-    """Close this process's campaign sessions and remove their folders."""
-    import shutil
-
-    while _SESSIONS:
-        _, (s, d) = _SESSIONS.popitem()
-        try:
-            s.close()
-        finally:
-            shutil.rmtree(d, ignore_errors=True)
-
-
-def _session(ssp_bytes: bytes, loop_bytes: bytes | None) -> tuple[Any, float]:
-    """The session of this worker for the SSP ``ssp_bytes`` (and the start-up time it cost
-    now: 0 when it existed): under the C loop when ``loop_bytes`` (racloop.so) is given,
-    else under the Python master.
-    """
-    import tempfile
-
-    from racfmu.cosim import Session
-    from racfmu.cosim.cloop import CSession
-
-    key = hashlib.sha256(ssp_bytes + (loop_bytes or b"")).hexdigest()
-    if key in _SESSIONS:
-        return _SESSIONS[key][0], 0.0
-    t0 = time.perf_counter()
-    d = Path(tempfile.mkdtemp(prefix="racfmu_campaign_worker_"))
-    path = d / "ClosedLoop.ssp"
-    path.write_bytes(ssp_bytes)
-    try:
-        if loop_bytes is not None:
-            lib = d / "racloop.so"
-            lib.write_bytes(loop_bytes)
-            s = CSession(path, lib)
-        else:
-            s = Session(path)
-    except BaseException:
-        import shutil
-
-        shutil.rmtree(d, ignore_errors=True)
-        raise
-    _SESSIONS[key] = (s, d)
-    return s, time.perf_counter() - t0
-
-
 def run_case(case: int, params: dict[str, Any], spec: CampaignSpec,
              ssp_bytes: bytes, loop_bytes: bytes | None = None) -> dict[str, Any]:
     """One case: the co-simulation, its metrics, the coarse series (never raises: a
@@ -156,7 +90,7 @@ def run_case(case: int, params: dict[str, Any], spec: CampaignSpec,
     n = len(series_grid(spec))
     theta_s, u_s = np.full(n, np.nan), np.full(n, np.nan)
     try:
-        session, t_start = _session(ssp_bytes, loop_bytes)
+        session, t_start = worker_session(ssp_bytes, loop_bytes)
         t0 = time.perf_counter()
         kw = {}
         if hasattr(session, "columns"):  # the C loop: record only what the metrics read
@@ -213,90 +147,6 @@ def engine_files(engine: str, build_dir: Path = Path("build")) -> tuple[Path, Pa
     return build_dir / "ClosedLoop.ssp", None
 
 
-class Progress:
-    """A progress line on stderr: count, rate, ETA (redrawn at most every 0.5 s)."""
-
-    def __init__(self, total: int, enabled: bool) -> None:
-        self.total, self.enabled = total, enabled
-        self.t0 = time.perf_counter()
-        self.last = 0.0
-        self.n = 0
-
-    def update(self, n: int, failed: int) -> None:
-        """Redraw the line for ``n`` cases done, ``failed`` of them not evaluated."""
-        self.n = n
-        now = time.perf_counter()
-        if not self.enabled or (now - self.last < 0.5 and n < self.total):
-            return
-        self.last = now
-        rate = n / max(now - self.t0, 1e-9)
-        eta = (self.total - n) / rate if rate > 0 else math.inf
-        width = 30
-        fill = int(width * n / max(self.total, 1))
-        sys.stderr.write(f"\r[{'#' * fill}{'.' * (width - fill)}] {n}/{self.total} cases, "
-                         f"{rate:.1f}/s, ETA {eta:.0f} s, {failed} failed ")
-        if n >= self.total:
-            sys.stderr.write("\n")
-        sys.stderr.flush()
-
-
-_ADDRESS = re.compile(r"^(?:(?P<scheme>[a-z]+)://)?(?P<host>\[[0-9a-fA-F:]+\]|[^\s/:\[\]]+)"
-                      r":(?P<port>\d{1,5})$")
-
-
-def connect(address: str, timeout: float = CONNECT_TIMEOUT) -> Any:
-    """A dask Client of the scheduler at ``address`` (``tcp://host:port``), or one line.
-
-    The address is parsed first; a TCP port that refuses is said at once; a port that
-    answers but not as a dask scheduler (another server, nothing) is given up after
-    ``timeout`` s.
-
-    Raises
-    ------
-    CampaignError
-        Naming the address and what happened.
-    """
-    from dask.distributed import Client
-
-    m = _ADDRESS.match(address.strip())
-    if m is None or not 0 < int(m["port"]) < 65536 or (m["scheme"] or "tcp") not in (
-            "tcp", "tls"):
-        raise CampaignError(f"--scheduler: expected an address tcp://HOST:PORT (or tls://), "
-                            f"got {address!r}")
-    host, port = m["host"].strip("[]"), int(m["port"])
-    try:
-        socket.create_connection((host, port), timeout=timeout).close()
-    except OSError as exc:
-        raise CampaignError(f"--scheduler {address}: no dask scheduler there "
-                            f"({exc.strerror or exc})") from None
-    box: dict[str, Any] = {}
-
-    def attempt() -> None:  # (a thread: dask's handshake with a foreign server can hang)
-        try:
-            box["client"] = Client(address, timeout=timeout)
-        except BaseException as exc:  # noqa: BLE001 - reported below, in one line
-            box["error"] = exc
-
-    th = threading.Thread(target=attempt, name="racfmu-connect", daemon=True)
-    th.start()
-    th.join(timeout + 5.0)
-    if "client" in box:
-        return box["client"]
-    why = box.get("error")
-    detail = f"{type(why).__name__}: {' '.join(str(why).split())[:200]}" if why is not None \
-        else f"no answer within {timeout:g} s"
-    raise CampaignError(f"--scheduler {address}: no dask scheduler there ({detail})")
-
-
-def _quiet_dask() -> None:
-    """Dask's own INFO lines only with --verbose."""
-    if logger.isEnabledFor(logging.INFO):
-        return
-    for name in [n for n in logging.root.manager.loggerDict if n.startswith("distributed")]:
-        logging.getLogger(name).setLevel(logging.WARNING)
-    logging.getLogger("distributed").setLevel(logging.WARNING)
-
-
 def run_campaign(spec: CampaignSpec, out: Path, *, ssp: Path, loop: Path | None = None,
                  workers: int | None = None, scheduler: str | None = None,
                  resume: bool = False, progress: bool = True,
@@ -336,10 +186,7 @@ def run_campaign(spec: CampaignSpec, out: Path, *, ssp: Path, loop: Path | None 
         without ``resume``, or damaged results; no cluster at ``scheduler``; a parameter
         name or value that the FMUs do not take; more workers than cores.
     """
-    cores = os.cpu_count() or 1
-    if workers is not None and not (1 <= workers <= cores) and scheduler is None:
-        raise CampaignError(f"--workers: expected 1 to {cores} (the cores of this machine; "
-                            f"more need a cluster: --scheduler), got {workers}")
+    n_workers = check_workers(workers, scheduler)
     for f in (ssp, loop):
         if f is not None and not Path(f).is_file():
             raise CampaignError(f"{f}: not found (run make fmus)")
@@ -351,9 +198,9 @@ def run_campaign(spec: CampaignSpec, out: Path, *, ssp: Path, loop: Path | None 
     lock = FolderLock(out)
     with lock:
         try:
-            return _run_locked(spec, out, ssp, loop, types, ident, workers or cores, scheduler,
+            return _run_locked(spec, out, ssp, loop, types, ident, n_workers, scheduler,
                                resume, progress, on_result, on_start)
-        except CampaignError:
+        except RacfmuError:  # (CampaignError, BatchError: no cluster)
             if lock.created and not (out / "cases.jsonl").is_file():
                 shutil.rmtree(out, ignore_errors=True)  # (a run that never started)
             raise
@@ -392,18 +239,17 @@ def _run_locked(spec: CampaignSpec, out: Path, ssp: Path, loop: Path | None,
     if on_start is not None:
         on_start(n_todo, len(done))
     t0 = time.perf_counter()
-    bar = Progress(spec.samples, progress)
     stats = {"finished": len(done), "t_write": 0.0}
-    if n_todo:
-        try:
-            _collect(spec, out, cases, todo, Path(ssp), loop, workers, scheduler, counts, bar,
-                     stats, on_result)
-        except BaseException:  # (Ctrl-C, a lost scheduler): the table of what finished
-            if jsonl.is_file():
-                write_results(spec, out, cases)
-            raise
-    else:
-        bar.update(stats["finished"], counts["failed"])
+    with tqdm(total=spec.samples, initial=len(done), unit="case", desc="campaign",
+              disable=None if progress else True, file=sys.stderr) as bar:
+        if n_todo:
+            try:
+                _collect(spec, out, cases, todo, Path(ssp), loop, workers, scheduler, counts,
+                         bar, stats, on_result)
+            except BaseException:  # (Ctrl-C, a lost scheduler): the table of what finished
+                if jsonl.is_file():
+                    write_results(spec, out, cases)
+                raise
     if n_todo:  # (what writing a case cost the driver, for the report)
         meta["write_seconds_per_case"] = stats["t_write"] / n_todo
         meta["seconds"] = time.perf_counter() - t0
@@ -414,79 +260,31 @@ def _run_locked(spec: CampaignSpec, out: Path, ssp: Path, loop: Path | None,
                           seconds=time.perf_counter() - t0)
 
 
-def _local_cluster(workers: int) -> Any:
-    """A LocalCluster of ``workers`` processes that ignore SIGINT: a terminal's Ctrl-C goes
-    to the whole process group, and the driver alone stops the campaign (one line, no
-    worker tracebacks). Python leaves a signal ignored at start-up as it found it, so the
-    workers spawned meanwhile inherit it.
-    """
-    import signal
-
-    from dask.distributed import LocalCluster
-
-    main = threading.current_thread() is threading.main_thread()
-    old = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
-    try:
-        return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                            dashboard_address=None, silence_logs=logging.WARNING)
-    finally:
-        if old is not None:
-            signal.signal(signal.SIGINT, old)
-
-
-def _collect(spec: CampaignSpec, out: Path, cases: Any, todo: Any, ssp: Path,
+def _collect(spec: CampaignSpec, out: Path, cases: Any, todo: Iterator[int], ssp: Path,
              loop: Path | None, workers: int, scheduler: str | None, counts: dict[str, int],
-             bar: Progress, stats: dict[str, Any],
+             bar: tqdm, stats: dict[str, Any],
              on_result: Callable[[int, dict[str, Any]], None] | None) -> None:
-    """Submit the cases ``todo`` through a bounded window and append each row as it ends."""
-    from dask.distributed import Client, as_completed
+    """Run the cases ``todo`` with the batch engine and append each row as it ends."""
+    with batch_client(workers, scheduler) as client, (out / "cases.jsonl").open("a") as f:
+        blob = client.scatter(Path(ssp).read_bytes(), broadcast=True)
+        lib = client.scatter(Path(loop).read_bytes(), broadcast=True) if loop else None
+        last_table = time.perf_counter()
 
-    _quiet_dask()
-    cluster = None
-    try:
-        if scheduler:
-            client = connect(scheduler)
-        else:
-            import dask
+        def done(row: dict[str, Any]) -> None:
+            nonlocal last_table
+            tw = time.perf_counter()
+            append_row(f, row)
+            stats["t_write"] += time.perf_counter() - tw
+            counts[row["status"]] += 1
+            stats["finished"] += 1
+            bar.update(1)
+            if counts["failed"]:
+                bar.set_postfix(failed=counts["failed"], refresh=False)
+            if on_result is not None:
+                on_result(stats["finished"], row)
+            if time.perf_counter() - last_table > TABLE_EVERY:  # readable meanwhile
+                write_results(spec, out, cases)
+                last_table = time.perf_counter()
 
-            if not logger.isEnabledFor(logging.INFO):  # (the workers' logs too)
-                dask.config.set({"logging.distributed": "warning"})
-            cluster = _local_cluster(workers)
-            client = Client(cluster)
-        with client, (out / "cases.jsonl").open("a") as f:
-            client.register_plugin(Cleanup(), name=Cleanup.name)
-            blob = client.scatter(Path(ssp).read_bytes(), broadcast=True)
-            lib = client.scatter(Path(loop).read_bytes(), broadcast=True) if loop else None
-            threads = sum(client.nthreads().values()) or workers
-            window = WINDOW_PER_WORKER * threads + 4
-            pending = as_completed()
-
-            def submit_next() -> None:
-                k = next(todo, None)
-                if k is not None:
-                    pending.add(client.submit(run_case, k, cases[k], spec, blob, lib,
-                                              key=f"case-{k}", pure=False))
-
-            for _ in range(window):
-                submit_next()
-            last_table = time.perf_counter()
-            for fut in pending:
-                row = fut.result()
-                fut.release()
-                submit_next()
-                tw = time.perf_counter()
-                append_row(f, row)
-                stats["t_write"] += time.perf_counter() - tw
-                counts[row["status"]] += 1
-                stats["finished"] += 1
-                bar.update(stats["finished"], counts["failed"])
-                if on_result is not None:
-                    on_result(stats["finished"], row)
-                if time.perf_counter() - last_table > TABLE_EVERY:  # readable meanwhile
-                    write_results(spec, out, cases)
-                    last_table = time.perf_counter()
-            if cluster is not None:  # scheduler and workers down together, quietly
-                client.retire_workers(close_workers=True)
-    finally:
-        if cluster is not None:
-            cluster.close()
+        run_batch(client, run_case, ((f"case-{k}", (k, cases[k], spec, blob, lib))
+                                     for k in todo), done)

@@ -7,7 +7,6 @@ the interface table of ``docs/fmus.md``.
 
 from __future__ import annotations
 
-import html as _html
 import sys
 from collections.abc import Iterable
 from pathlib import Path
@@ -68,62 +67,50 @@ PLATFORM_TESTS = {
 }
 
 
+#: The modes of the controller's ``mode`` parameter, in the order of ``h_max[1..4]``.
+MODE_NAMES = ("baseline", "mrac", "robust", "crm")
+
+
 def html(iface: Interface, design: dict[str, Any] | None = None,
          platforms: dict[str, str] | None = None, family: str = "python",
          version: int = 2) -> str:
-    """The FMU's ``documentation/index.html``: what it computes, every variable (value
-    reference, causality, type, unit, start, range, checks), the status each bad input gets
-    and, with ``platforms`` (folder under ``binaries/`` -> how it was tested), the
-    platforms the FMU carries."""
-    e = _html.escape
+    """The FMU's ``documentation/index.html`` (template ``fmu.html.j2``): what it computes,
+    every variable (value reference, causality, type, unit, start, range, checks), the
+    status each bad input gets, with ``design`` the controller's design and step limits,
+    and with ``platforms`` (folder under ``binaries/`` -> how it was tested) the platforms
+    the FMU carries. It links :data:`racfmu.templates.STYLESHEET`, which
+    :func:`documentation` puts beside it."""
+    from racfmu.templates import render
+
     rows = []
     for vr, v in enumerate(iface.variables):
         check = "; ".join(c for c in (_range(v), v.check) if c)
         deps = ("" if v.depends is None else
                 "depends on " + (", ".join(v.depends) if v.depends else "no input"))
-        rows.append(
-            f"<tr><td>{vr}</td><td><code>{e(v.name)}</code></td><td>{v.causality}</td>"
-            f"<td>{v.type}</td><td>{e(v.unit)}</td><td>{e(_fmt(v.start))}</td>"
-            f"<td>{e(check)}</td><td>{e(v.description)}{'; ' + e(deps) if deps else ''}"
-            f"{' (start: the ' + v.origin + ')' if v.origin else ''}</td></tr>")
-    src = ""
-    if design is not None:
-        src = ("<h2>Design</h2><p>Start values of the gains, P and the nominal plant are the "
-               f"design this FMU was built from (<code>racfmu build --design</code>): Kx "
-               f"{e(str(design.get('Kx_source', '?')))}, Krc "
-               f"{e(str(design.get('Krc_source', '?')))}, P {e(str(design.get('P_source', '?')))}"
-               ". The same numbers are in <code>resources/design.json</code>.</p>")
-    status = "".join(f"<tr><td>{e(a)}</td><td>{e(b)}</td></tr>" for a, b in STATUS_RULES)
-    plats = ""
-    if platforms:
-        plats = ("<h2>Platforms</h2><table><tr><th>binaries/</th><th>tested</th></tr>" +
-                 "".join(f"<tr><td><code>{e(k)}</code></td><td>{e(v)}</td></tr>"
-                         for k, v in platforms.items()) +
-                 "</table><p>Not built: macOS (no cross compiler here). The sources in "
-                 "<code>sources/</code> (with <code>CMakeLists.txt</code>) build any other "
-                 "platform with the same bits where its libm's sin, cos and exp agree.</p>")
-    kind = "racfmu (pythonfmu)" if family == "python" else "racfmu (native C)"
-    return f"""<!DOCTYPE html>
-<html lang="en"><head><meta charset="utf-8"><title>{e(iface.model)}</title>
-<style>body{{font-family:sans-serif;max-width:72em;margin:2em auto}}
-table{{border-collapse:collapse}}td,th{{border:1px solid #ccc;padding:2px 6px;
-vertical-align:top}}code{{white-space:nowrap}}</style></head><body>
-<h1>{e(iface.model)}</h1>
-<p>{e(iface.description)}. FMI {version}.0 co-simulation, built by {kind}. Angles in
-rad, rates in rad/s (display units deg, deg/s).</p>
-<h2>Equations</h2><ul>{''.join(f'<li>{e(q)}</li>' for q in iface.equations)}</ul>
-<h2>Behaviour</h2><ul>{''.join(f'<li>{e(q)}</li>' for q in iface.notes)}</ul>
-{src}
-<h2>Variables</h2>
-<table><tr><th>vr</th><th>name</th><th>causality</th><th>type</th><th>unit</th><th>start</th>
-<th>range and checks</th><th>description</th></tr>
-{chr(10).join(rows)}
-</table>
-<h2>Bad input and the status it gets</h2>
-<table><tr><th>what</th><th>status</th></tr>{status}</table>
-{plats}
-</body></html>
-"""
+        text = v.description + ("; " + deps if deps else "") + (
+            f" (start: the {v.origin})" if v.origin else "")
+        rows.append([str(vr), {"code": v.name}, v.causality, v.type, v.unit, _fmt(v.start),
+                     check, text])
+    fmu = (design or {}).get("fmu", design or {})
+    h_max = [[m, f"{h * 1e3:.3g}"] for m, h in zip(MODE_NAMES, fmu.get("h_max") or (),
+                                                    strict=False)]
+    return render("fmu.html.j2", model=iface.model, description=iface.description,
+                  version=version, equations=iface.equations, notes=iface.notes,
+                  kind="racfmu (pythonfmu)" if family == "python" else "racfmu (native C)",
+                  design=design, h_max=h_max, h_max_source=fmu.get("h_max_source", ""),
+                  variables=rows, status_rules=[list(r) for r in STATUS_RULES],
+                  platforms=[[{"code": k}, v] for k, v in (platforms or {}).items()])
+
+
+def documentation(iface: Interface, design: dict[str, Any] | None = None,
+                  platforms: dict[str, str] | None = None, family: str = "python",
+                  version: int = 2) -> dict[str, str]:
+    """The files of an FMU's ``documentation/`` folder: index.html (:func:`html`) and the
+    stylesheet it links."""
+    from racfmu.templates import STYLESHEET, stylesheet
+
+    return {"documentation/index.html": html(iface, design, platforms, family, version),
+            f"documentation/{STYLESHEET}": stylesheet()}
 
 
 def _groups(variables: Iterable[Var]) -> list[list[Var]]:

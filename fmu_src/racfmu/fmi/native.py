@@ -226,8 +226,9 @@ def build_native_fmu(name: str, version: int, out_dir: Path, design: dict[str, A
                 z.writestr(f"documentation/licenses/{fname}", text)
             if version == 3:
                 z.writestr("sources/buildDescription.xml", build_description(iface, sources))
-            z.writestr("documentation/index.html", docs.html(
-                iface, design if name == "RobustAdaptiveController" else None,
-                {f: docs.PLATFORM_TESTS[f] for f in binaries}, "native", version))
+            for fname, text in docs.documentation(
+                    iface, design if name == "RobustAdaptiveController" else None,
+                    {f: docs.PLATFORM_TESTS[f] for f in binaries}, "native", version).items():
+                z.writestr(fname, text)
     logger.info("built %s", dest)
     return dest

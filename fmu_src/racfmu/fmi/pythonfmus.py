@@ -134,8 +134,9 @@ def build_fmu(name: str, out_dir: Path, design: dict[str, Any],
             zout.writestr("model.png", package_files.block_png(iface))
             for fname, text in package_files.licenses("python").items():
                 zout.writestr(f"documentation/licenses/{fname}", text)
-            zout.writestr("documentation/index.html",
-                          docs.html(iface, design if name == "RobustAdaptiveController" else None,
-                                    {"linux64": docs.PLATFORM_TESTS["linux64"]}))
+            for fname, text in docs.documentation(
+                    iface, design if name == "RobustAdaptiveController" else None,
+                    {"linux64": docs.PLATFORM_TESTS["linux64"]}).items():
+                zout.writestr(fname, text)
     logger.info("built %s", dest)
     return dest

@@ -6,7 +6,6 @@ next to them; nothing here is tuned to a figure of the paper.
 
 from __future__ import annotations
 
-import html
 import json
 import math
 from collections.abc import Callable
@@ -219,7 +218,7 @@ def collect_metrics(results: dict[str, JobResult]) -> dict[str, Any]:
     paper: dict[str, Any] = {}
     beyond: dict[str, Any] = {"rho_sweep": {}, "synthesized_krc": {}, "oscillation": {},
                               "hf_cutoff": cutoff_sensitivity(results), "failed": {},
-                              "robustness": {}, "regressor": {}}
+                              "robustness": {}, "regressor": {}, "start": {}}
     for key, r in results.items():
         j = r.job
         if r.error is not None:
@@ -233,6 +232,11 @@ def collect_metrics(results: dict[str, JobResult]) -> dict[str, Any]:
             beyond["synthesized_krc"].setdefault(j.scenario, {})[j.mode] = r.metrics
         elif j.group == "regressor":
             beyond["regressor"].setdefault(j.label["regressor"], {})[j.mode] = r.metrics
+        elif j.group == "start":
+            start = beyond["start"]
+            if not start:
+                start.update(scenario=j.scenario, runs={}, **j.overrides["plant"])
+            start["runs"].setdefault(j.mode, {})[f"{j.label['x_m_init']}"] = r.metrics
         elif j.group == "robustness":
             beyond["robustness"].setdefault(j.label["condition"], {})[
                 j.label["variant"]] = r.metrics
@@ -262,12 +266,6 @@ def collect_metrics(results: dict[str, JobResult]) -> dict[str, Any]:
 
 # --------------------------------------------------------------------------- claims
 # --------------------------------------------------------------------------- html
-def _table(rows: list[list[str]], head: list[str]) -> str:
-    h = "".join(f"<th>{html.escape(x)}</th>" for x in head)
-    body = "".join("<tr>" + "".join(f"<td>{c}</td>" for c in r) + "</tr>" for r in rows)
-    return f"<table><tr>{h}</tr>{body}</table>"
-
-
 def metrics_rows(metrics: dict[str, Any]) -> list[list[str]]:
     rows = []
     for sid in SCENARIOS:
@@ -287,13 +285,13 @@ METRICS_HEAD = ["scenario", "mode", "rms |e| [rad, rad/s]", "rms track [deg]", "
 def write_html(out: Path, metrics: dict[str, Any], claims: list[Claim], design: dict[str, Any],
                figs: dict[int, tuple[str, str]], extra: list[tuple[str, str]],
                info: dict[str, Any]) -> Path:
-    """Write index.html."""
-    esc = html.escape
+    """Write index.html (template ``study.html.j2``, the stylesheet beside it)."""
+    from racfmu.templates import write_page
+
     verdict_css = {"reproduced": "ok", "partly": "part", "not reproduced": "no",
                    NOT_EVALUATED: "na"}
-    claim_rows = [[esc(c.text), esc(c.figures), esc(c.numbers),
-                   f"<span class='{verdict_css[c.verdict]}'>{c.verdict}</span>", esc(c.why)]
-                  for c in claims]
+    claim_rows = [[c.text, c.figures, c.numbers, {"text": c.verdict, "cls": verdict_css[c.verdict]},
+                   c.why] for c in claims]
     p = design["paper"]
     t1 = p["theorem1_as_printed"]
     vec = lambda v: "[" + ", ".join(f"{x:.4g}" for x in v) + "]"  # noqa: E731
@@ -313,16 +311,16 @@ def write_html(out: Path, metrics: dict[str, Any], claims: list[Claim], design: 
     base = {m: metrics.get("lambda0.5-rho10", {}).get(m) for m in ("mrac", "robust")}
     osc_rows = []
     for factor, d in [("paper setting (Lyapunov P, rho 10, h 1 ms)", base), *osc.items()]:
-        row = [esc(factor)]
+        row = [factor]
         for mode in ("mrac", "robust"):
             m = d.get(mode) if d else None
             if m and m.get("diverged_at") is not None:  # a result: the loop went unstable
                 row += [f"diverged at t = {m['diverged_at']:.3g} s", "", ""]
             else:
                 row += ([f"{m['hf_fraction']:.2e}", f"{m['tv_u'] * DEG:.0f}",
-                         f"{m['rms_e']:.4f}"] if m else ["failed (not evaluated)", "", ""])
+                         f"{m['rms_e']:.4f}"] if m else
+                        [{"text": "failed (not evaluated)", "cls": "na"}, "", ""])
         osc_rows.append(row)
-    failed = metrics["beyond"]["failed"]
     syn = metrics["beyond"]["synthesized_krc"]
     syn_rows = []
     for sid in SCENARIOS:
@@ -351,70 +349,19 @@ def write_html(out: Path, metrics: dict[str, Any], claims: list[Claim], design: 
                        f"MRAC {m['mrac']['max_lambda_hat']:.2e}; TV(u) robust "
                        f"{m['robust']['tv_u'] * DEG:.0f} deg vs MRAC {m['mrac']['tv_u'] * DEG:.0f}"
                        " deg")
-    observations = (
-        "<p>With the paper's K_rc the state error stays so small that the adaptive laws "
-        "(eq. 10, driven by e) barely move: " + "; ".join(esc(o) for o in obs) + ". The robust "
-        "controller's results are carried by the high-gain error feedback u_rc = K_rc e, which "
-        "also rejects the 10 rad/s disturbance and so raises the total variation of u.</p>"
-    ) if obs else ""
-    imgs = "".join(f"<figure><img src='{f}'><figcaption>{esc(c)}</figcaption></figure>"
-                   for _, (f, c) in sorted(figs.items()))
-    extra_imgs = "".join(f"<figure><img src='{f}'><figcaption>{esc(c)}</figcaption></figure>"
-                         for f, c in extra)
-    ssp_name = html.escape(info.get("ssp", "build/ClosedLoop.ssp"))
-    engine = html.escape(info.get("engine", "python"))
-    guids = html.escape(", ".join(f"{k} {v}" for k, v in sorted(info.get("guids", {}).items())))
-    doc = f"""<!DOCTYPE html><html><head><meta charset="utf-8">
-<title>racfmu: reproduction of the robust adaptive control paper</title>
-<style>body{{font-family:sans-serif;max-width:1200px;margin:auto;padding:1em}}
-table{{border-collapse:collapse;margin:1em 0}}td,th{{border:1px solid #bbb;padding:4px 6px;
-font-size:13px;vertical-align:top}}th{{background:#eee}}.ok{{color:#070;font-weight:bold}}
-.part{{color:#a60;font-weight:bold}}.no{{color:#b00;font-weight:bold}}.na{{color:#666;font-style:italic}}img{{max-width:100%}}
-figure{{margin:1em 0}}</style></head><body>
-<h1>Robust adaptive control of the GTM short-period model: reproduction report</h1>
-<p>Every run below is a co-simulation of <code>{ssp_name}</code> (the
-RobustAdaptiveController, AircraftShortPeriod and PitchCommand FMUs, {engine} family: {guids})
-with racfmu's fixed-step Gauss-Seidel master, {info['stop_time']:g} s at
-{info['step_size'] * 1e3:g} ms unless stated.
-{info['n_runs']} runs in {info['wall']:.0f} s on {info['workers']} worker processes.
-P of the adaptive law: A_m<sup>T</sup>P + PA<sub>m</sub> = -I. Metrics (racfmu's
-docs/design.md, section 5): rms and max of theta - y_m [rad] (y_m = C x_m, the reference
-model's pitch angle), rms of |e| = |x - x_m| [rad, rad/s mixed: the state error norm], total
-variation of u [rad], max and rms of |u| [rad], max |lambda_hat| and |theta_hat|;
-hf_fraction is the share of u's power above {HF_CUTOFF:g} rad/s, a cutoff above the 10 rad/s
-disturbance component so that disturbance rejection does not count as oscillation.</p>
-<h2>The paper's claims</h2>{_table(claim_rows, ["claim (paraphrase)", "rests on", "our numbers",
-                                                  "verdict", "why / threshold"])}
-{observations}
-<h2>Design summary</h2>{_table(design_rows, ["item", "value", "certificate"])}
-<h2>Metrics</h2>{_table(metrics_rows(metrics), METRICS_HEAD)}
-<p>Full values: <a href="metrics.json">metrics.json</a> (the paper's scenarios) and
-<a href="beyond.json">beyond.json</a> (rho sweep, our K_rc, oscillation sweep, hf_fraction
-at other cutoffs, failed runs).</p>
-<h2>What would make MRAC's high-frequency oscillation appear? (Lambda 0.5)</h2>
-<p>A sweep, not a tuned figure: each row changes one factor from the paper's setting.
-The actuator rows add a first-order elevator actuator (plant parameter tau_act), which the
-paper's model does not have.</p>
-{_table(osc_rows, ["factor", "MRAC hf_fraction", "MRAC TV(u) [deg]", "MRAC rms |e|",
-                   "robust hf_fraction", "robust TV(u) [deg]", "robust rms |e|"])}
-{"<p>Runs that failed (reported by the FMUs or the master):</p><ul>" + "".join(
-        f"<li>{esc(k)}: {esc(v)}</li>" for k, v in failed.items()) + "</ul>" if failed else ""}
-<h2>How hf_fraction depends on the cutoff</h2>
-<p>The verdicts use {HF_CUTOFF:g} rad/s, fixed before any run; this table gives the same
-runs' fraction of u's power above other cutoffs, so a reader can judge a different choice.
-The spectra of u are in the figure spectrum_u.png below. {esc(cut_note)}</p>
-{_table(cut_rows, ["scenario", "mode"] + [f"above {c:g} rad/s" for c in HF_CUTOFFS_REPORTED])}
-{robustness_html(metrics["beyond"]["robustness"])}
-{regressor_html(metrics["beyond"]["regressor"], info.get("rbf_regressor"))}
-<h2>Beyond the paper: our synthesized K_rc in the paper's scenarios</h2>
-{_table(syn_rows, ["scenario", "gain", "rms |e| [rad, rad/s]", "rms track [deg]", "TV(u) [deg]",
-                   "hf_fraction", "max |u| [deg]"])}
-{extra_imgs}
-<h2>Figures 1-15</h2>{imgs}
-</body></html>"""
-    path = out / "index.html"
-    path.write_text(doc)
-    return path
+    info = {"ssp": "build/ClosedLoop.ssp", "engine": "python", **info}
+    return write_page(
+        out, "study.html.j2", info=info,
+        guids=", ".join(f"{k} {v}" for k, v in sorted(info.get("guids", {}).items())),
+        hf_cutoff=HF_CUTOFF, claim_rows=claim_rows, observations=obs, design_rows=design_rows,
+        margins=info.get("margins"), start_peak=start_peak_table(metrics["beyond"]),
+        metrics_head=METRICS_HEAD, metrics_rows=metrics_rows(metrics), osc_rows=osc_rows,
+        failed=metrics["beyond"]["failed"], cut_note=cut_note,
+        cut_head=["scenario", "mode"] + [f"above {c:g} rad/s" for c in HF_CUTOFFS_REPORTED],
+        cut_rows=cut_rows, robustness=robustness_sections(metrics["beyond"]["robustness"]),
+        robustness_head=ROBUSTNESS_HEAD,
+        regressor=regressor_section(metrics["beyond"]["regressor"], info.get("rbf_regressor")),
+        syn_rows=syn_rows, extra=extra, figures=[fc for _, fc in sorted(figs.items())])
 
 
 def summary_table(metrics: dict[str, Any], claims: list[Claim]) -> str:
@@ -459,45 +406,35 @@ def robustness_figure(results: dict[str, JobResult], out: Path) -> str:
     return "robustness_failure.png"
 
 
-def robustness_html(rob: dict[str, dict[str, Any]]) -> str:
-    """The "beyond the paper" section: each condition's table and a reading made from the
-    numbers (best and worst variant, what each modification changed against robust MRAC)."""
-    esc = html.escape
-    if not rob:
-        return ""
-    parts = ["<h2>Beyond the paper: failure, sensor noise, a saturating actuator</h2>",
-             "<p>Scenarios of the SSP (their numbers are in their .ssv files): "
-             "<b>failure</b> fail-lambda1to0.4-t60 (Lambda 1, dropping to 0.4 at 60 s); "
-             "<b>noise</b> noise-lambda0.8-rho1 (0.1 deg on alpha and theta, 0.5 deg/s on q); "
-             "<b>saturation</b> sat3deg-lambda0.8-rho1 (actuator 3 deg and 20 deg/s, the "
-             "controller's u_max and u_rate_max set to the same, anti-windup on). The "
-             "modifications act on MRAC (robust MRAC with the paper's K_rc barely adapts); "
-             "their settings are the study's (projection bounds 0.1 on lambda_hat and 3 on "
-             "theta_hat, sigma 0.1, e-mod 1, dead zone 0.002), not tuned. rms |theta - r| "
-             "measures tracking of the command itself (the anti-windup hedges the reference "
-             "model, so rms track alone would flatter a saturated run).</p>"]
-    head = ["variant", "rms |theta - r| [deg]", "rms track [deg]", "rms |e| [rad, rad/s]",
-            "max |u| [deg]", "TV(u) [deg]", "max |lambda_hat|", "result"]
+#: The columns of each robustness condition's table.
+ROBUSTNESS_HEAD = ["variant", "rms |theta - r| [deg]", "rms track [deg]", "rms |e| [rad, rad/s]",
+                   "max |u| [deg]", "TV(u) [deg]", "max |lambda_hat|", "result"]
+
+
+def robustness_sections(rob: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
+    """The "beyond the paper" sections: each condition's rows and a reading made from the
+    numbers (best and worst variant, what each modification changed against its base)."""
+    sections = []
     for cond, by_var in rob.items():
-        rows = []
+        rows: list[list[Any]] = []
         for name, m in by_var.items():
             if m is None:
-                rows.append([esc(name), "failed (not evaluated)"] + [""] * 6)
+                rows.append([name, {"text": "failed (not evaluated)", "cls": "na"}] + [""] * 6)
                 continue
             res = (f"diverged at t = {m['diverged_at']:.3g} s"
                    if m.get("diverged_at") is not None else "ran to the end")
             aft = m.get("after_failure")
             track = f"{m['rms_tracking'] * DEG:.4f}" + (
                 f" (after the failure {aft['rms_tracking'] * DEG:.4f})" if aft else "")
-            rows.append([esc(name), f"{m['rms_command_error'] * DEG:.3f}", track,
+            rows.append([name, f"{m['rms_command_error'] * DEG:.3f}", track,
                          f"{m['rms_e']:.2e}", f"{m['max_u'] * DEG:.2f}",
                          f"{m['tv_u'] * DEG:.0f}", f"{m['max_lambda_hat']:.3g}", res])
-        parts.append(f"<h3>{esc(cond)}</h3>" + _table(rows, head))
+        notes: list[str] = []
         ok = {k: v for k, v in by_var.items() if v and v.get("diverged_at") is None}
         if ok:
             key = "after_failure" if all(v.get("after_failure") for v in ok.values()) else None
 
-            def track(v: dict[str, Any], key: str | None = key) -> float:
+            def track_of(v: dict[str, Any], key: str | None = key) -> float:
                 return (v[key] if key else v)["rms_tracking"]
 
             def cmd(v: dict[str, Any]) -> float:
@@ -516,7 +453,7 @@ def robustness_html(rob: dict[str, dict[str, Any]]) -> str:
                 ref = ok.get(base_name) if base_name else None
                 if ref is None:
                     continue
-                ch = track(v) / track(ref) - 1 if track(ref) else float("nan")
+                ch = track_of(v) / track_of(ref) - 1 if track_of(ref) else float("nan")
                 notes.append(f"{name} against {base_name}: rms track"
                              f"{' after the failure' if key else ''} {ch:+.1%}, rms "
                              f"|theta - r| {cmd(v) * DEG:.3f} vs {cmd(ref) * DEG:.3f} deg, max "
@@ -525,26 +462,26 @@ def robustness_html(rob: dict[str, dict[str, Any]]) -> str:
             diverged = [k for k, v in by_var.items() if v and v.get("diverged_at") is not None]
             if diverged:
                 notes.append("diverged: " + ", ".join(diverged))
-            parts.append("<p>Read from the numbers: " + "; ".join(esc(n) for n in notes)
-                         + ".</p>")
-    return "\n".join(parts)
+        sections.append({"name": cond, "rows": rows, "notes": notes})
+    return sections
 
 
-def regressor_html(reg: dict[str, dict[str, Any]], rbf: list[list[float]] | None) -> str:
+def regressor_section(reg: dict[str, dict[str, Any]], rbf: list[list[float]] | None
+                      ) -> dict[str, Any] | None:
     """The comparison of the controller's Theta(x): the paper's monomials against the RBF
-    network, on the plant with the matched sin(alpha) term, with a reading of the numbers."""
-    esc = html.escape
+    network, on the plant with the matched sin(alpha) term, with a reading of the numbers
+    (None: not run)."""
     if not reg:
-        return ""
-    rows = []
+        return None
+    rows: list[list[Any]] = []
     for name, by_mode in reg.items():
         for mode, m in by_mode.items():
-            rows.append([esc(name), mode] + (
+            rows.append([name, mode] + (
                 [f"{m['rms_tracking'] * DEG:.4f}", f"{m['rms_e']:.2e}",
                  f"{m['max_theta_hat']:.3g}", f"{m['tv_u'] * DEG:.0f}",
                  "ran to the end" if m.get("diverged_at") is None else
                  f"diverged at t = {m['diverged_at']:.3g} s"]
-                if m else ["failed (not evaluated)", "", "", "", ""]))
+                if m else [{"text": "failed (not evaluated)", "cls": "na"}, "", "", "", ""]))
     notes = []
     for mode in ("mrac", "robust"):
         a, b = reg.get("paper", {}).get(mode), reg.get("rbf", {}).get(mode)
@@ -554,17 +491,24 @@ def regressor_html(reg: dict[str, dict[str, Any]], rbf: list[list[float]] | None
                          "paper's regressor")
     centres = (", ".join(f"{math.degrees(b[1]):g}" for b in rbf) + f" deg, width "
                f"{math.degrees(rbf[0][2]):g} deg") if rbf else "see design.toml"
-    return ("<h2>Beyond the paper: the controller's regressor</h2><p>Scenario "
-            "sin-lambda0.8-rho1: the plant gets a matched term theta_sin sin(alpha) "
-            "(theta_sin = 1 rad) besides eq. 34's theta_p. The paper's Theta(x) = [alpha^2, "
-            "alpha^3] against a Gaussian RBF network over alpha (centres " + esc(centres)
-            + "; a second controller FMU that racfmu reproduce builds from design.toml's "
-            "RBF settings). At these angles sin(alpha) = alpha - alpha^3/6 + ... is close to "
-            "the span of lambda_hat^T x and the paper's alpha^3; how much either basis helps "
-            "is what these runs measure.</p>"
-            + _table(rows, ["regressor", "mode", "rms track [deg]", "rms |e| [rad, rad/s]",
-                            "max |theta_hat|", "TV(u) [deg]", "result"])
-            + ("<p>Read from the numbers: " + esc("; ".join(notes)) + ".</p>" if notes else ""))
+    return {"rows": rows, "notes": notes, "centres": centres}
+
+
+def start_peak_table(beyond: dict[str, Any]) -> dict[str, Any] | None:
+    """The t = 0 peak of u with the reference model started at 0 and at the plant's state
+    (issue 24: ``x_m_init``), from the ``start`` group of the study (None: not run)."""
+    start = beyond.get("start") or {}
+    if not start:
+        return None
+    rows = []
+    for mode, by_init in start["runs"].items():
+        for init, m in by_init.items():
+            what = {"0": "0: x_m(0) = 0 (the paper's)", "1": "1: x_m(0) = x(0)"}[init]
+            rows.append([mode, what] + ([f"{m['max_u_first_s'] * DEG:.2f}",
+                                         f"{m['max_u_after_1s'] * DEG:.2f}"] if m else
+                                        [{"text": "failed (not evaluated)", "cls": "na"}, ""]))
+    return {"rows": rows, "alpha0": f"{start['alpha0']:g}", "q0": f"{start['q0']:g}",
+            "scenario": start["scenario"]}
 
 
 def write_report(out: Path, results: dict[str, JobResult], design: dict[str, Any],

@@ -2,8 +2,8 @@
 
 Every run is a co-simulation of build/native/ClosedLoop.ssp (the native FMUs) under the C
 loop, or with ``--engine python`` of build/ClosedLoop.ssp (the pythonfmu FMUs) with
-:func:`racfmu.cosim.run_ssp` (our Gauss-Seidel master, the same scheme), in parallel worker
-processes. The study:
+:class:`racfmu.cosim.Session` (our Gauss-Seidel master, the same scheme), on the batch engine
+of :mod:`racfmu.cosim.batch` (dask, the campaign's). The study:
 
 - the paper's runs: each scenario of docs/design.md section 4 with MRAC and robust
   MRAC, and CRM in the last one (120 s, 1 ms);
@@ -19,10 +19,9 @@ The report (figures, metrics.json, index.html) is written by
 from __future__ import annotations
 
 import logging
-import multiprocessing as mp
+import math
+import sys
 import time
-from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -71,6 +70,11 @@ ROBUSTNESS_VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
 }
 #: The saturation condition also flies robust MRAC without its anti-windup.
 NO_ANTI_WINDUP = ("robust, no anti-windup", ("robust", {"anti_windup": False}))
+
+#: The start (issue 24): the plant away from trim, at the corner of the default campaign's
+#: dispersion (alpha0, q0 in rad, rad/s), flown with x_m_init 0 (the paper's) and 1.
+START_SCENARIO = "lambda0.8-rho1"
+START_STATE = {"alpha0": 0.0349, "q0": 0.0349}
 
 #: Signals returned for figures (besides time).
 KEEP = ("command.r", "plant.alpha", "plant.theta", "plant.q", "controller.u",
@@ -217,6 +221,11 @@ def study_jobs(design: dict[str, Any] | None, scenarios: dict[str, tuple[float, 
             jobs.append(Job(f"robustness/{cond}/{name}", sid, mode, "robustness",
                             {"controller": dict(params)}, keep=cond == "failure",
                             label={"condition": cond, "variant": name}))
+    for mode in ("mrac", "robust", "crm"):
+        for init in (0, 1):
+            jobs.append(Job(f"start/x_m_init{init}/{mode}", START_SCENARIO, mode, "start",
+                            {"plant": dict(START_STATE), "controller": {"x_m_init": init}},
+                            label={"x_m_init": init}))
     if rbf_ssp is not None:
         for reg, path in (("paper", None), ("rbf", str(rbf_ssp))):
             for mode in ("mrac", "robust"):
@@ -225,25 +234,20 @@ def study_jobs(design: dict[str, Any] | None, scenarios: dict[str, tuple[float, 
     return jobs
 
 
-def run_job(ssp: str, job: Job, stop_time: float | None, loop: str | None = None
-            ) -> JobResult:
-    """Run one job in this process (the worker function): under our Python master, or with
-    ``loop`` (``racloop.so`` beside a native SSP) under the C loop, the same scheme."""
-    from racfmu.cosim import CSession, run_ssp
+def run_job(job: Job, stop_time: float | None, ssp_bytes: dict[str, bytes],
+            loop_bytes: bytes | None = None) -> JobResult:
+    """Run one job on a worker of the batch engine (:mod:`racfmu.cosim.batch`): under our
+    Python master, or with ``loop_bytes`` (``racloop.so``) under the C loop, the same
+    scheme. ``ssp_bytes`` maps an SSP's name to its bytes: the study's (``""``) and the
+    job's own (:attr:`Job.ssp`). Never raises: a run that fails is a result with its error.
+    """
+    from racfmu.cosim.batch import worker_session
 
     t0 = time.perf_counter()
     try:
-        if loop is None:
-            res = run_ssp(job.ssp or ssp, scenario=job.scenario, mode=job.mode,
-                          stop_time=stop_time, step_size=job.step_size,
-                          overrides=job.overrides)
-        else:
-            session = CSession(job.ssp or ssp, loop)
-            try:
-                res = session.run(scenario=job.scenario, mode=job.mode, stop_time=stop_time,
-                                  step_size=job.step_size, overrides=job.overrides)
-            finally:
-                session.close()
+        session, _ = worker_session(ssp_bytes[job.ssp or ""], loop_bytes)
+        res = session.run(scenario=job.scenario, mode=job.mode, stop_time=stop_time,
+                          step_size=job.step_size, overrides=job.overrides)
     except RacfmuError as exc:
         return JobResult(job, None, str(exc), time.perf_counter() - t0)
     except Exception as exc:  # noqa: BLE001 - a worker must return, not die (not all
@@ -265,12 +269,16 @@ def run_job(ssp: str, job: Job, stop_time: float | None, loop: str | None = None
     # with the limits, so rms_tracking alone would flatter a saturated run
     metrics["rms_command_error"] = float(np.sqrt(np.mean(
         (data["plant.theta"] - data["command.r"]) ** 2)))
+    # the start (x_m_init): the peak of |u| in the first second and after it
+    u, first = np.abs(data["controller.u"]), data["time"] <= 1.0
+    metrics["max_u_first_s"] = float(u[first].max())
+    metrics["max_u_after_1s"] = float(u[~first].max()) if (~first).any() else math.nan
     return JobResult(job, metrics, None, time.perf_counter() - t0, signals)
 
 
 #: The modules whose code makes a run's result (a change in any of them: nothing reused).
-_RESULT_CODE = ("cosim/master.py", "cosim/cloop.py", "cosim/loop.c", "study/metrics.py",
-                "study/reproduce.py", "values.py", "ssp.py")
+_RESULT_CODE = ("cosim/master.py", "cosim/cloop.py", "cosim/loop.c", "cosim/batch.py",
+                "study/metrics.py", "study/reproduce.py", "values.py", "ssp.py")
 
 
 def job_key(job: Job, ssp_digest: str, stop_time: float | None) -> str:
@@ -287,23 +295,29 @@ def job_key(job: Job, ssp_digest: str, stop_time: float | None) -> str:
 
 
 def run_study(ssp: str | Path, jobs: list[Job], stop_time: float | None = None, workers: int = 2,
-              progress: Callable[[str], None] | None = None, cache: Path | None = None,
-              force: bool = False, loop: str | Path | None = None
+              progress: bool = False, cache: Path | None = None, force: bool = False,
+              loop: str | Path | None = None, scheduler: str | None = None
               ) -> tuple[dict[str, JobResult], int]:
-    """Run ``jobs`` in ``workers`` processes (spawned: each loads its own FMUs), under the C
-    loop ``loop`` (racloop.so, native FMUs) when given, else our Python master.
+    """Run ``jobs`` with the batch engine (:mod:`racfmu.cosim.batch`, the campaign's): on a
+    LocalCluster of ``workers`` processes, or on the dask cluster at ``scheduler``; under
+    the C loop ``loop`` (racloop.so, native FMUs) when given, else our Python master.
 
-    Long jobs are submitted first so the two workers finish together. With ``cache`` (a
-    folder), a job whose inputs did not change (:func:`job_key`) is read from there instead
-    of run again, unless ``force``; a job that failed is never kept. Returns the results and
-    how many were reused.
+    The SSPs and the loop go to the workers as bytes; each worker keeps its FMU instances
+    between jobs (fmi2Reset). Long jobs are submitted first so the workers finish together.
+    With ``cache`` (a folder), a job whose inputs did not change (:func:`job_key`) is read
+    from there instead of run again, unless ``force``; each job is stored there as it ends
+    (an interrupted study resumes where it stopped); a job that failed is never kept.
+    ``progress``: a tqdm bar on stderr (only on a terminal). Returns the results and how
+    many were reused.
     """
     import pickle
 
+    from tqdm import tqdm
+
+    from racfmu.cosim.batch import batch_client, run_batch
     from racfmu.ssp import SSPArchive
 
     ssp = str(ssp)
-    lib = None if loop is None else str(loop)
     digests: dict[str, str] = {}
 
     def key(job: Job) -> str:
@@ -326,32 +340,40 @@ def run_study(ssp: str | Path, jobs: list[Job], stop_time: float | None = None, 
                     results[job.key] = r
     reused = len(results)
     order = sorted((j for j in jobs if j.key not in results), key=lambda j: j.step_size or 0.0)
-    t0 = time.perf_counter()
-
-    def done(i: int, r: JobResult) -> None:
-        results[r.job.key] = r
-        if cache is not None and r.error is None:
-            cache.mkdir(parents=True, exist_ok=True)
-            tmp = cache / f".{keys[r.job.key]}.tmp"
-            tmp.write_bytes(pickle.dumps(r))
-            tmp.replace(cache / f"{keys[r.job.key]}.pkl")
-        if progress:
-            progress(_progress_line(i + 1, len(order), r, time.perf_counter() - t0))
-
-    if workers <= 1 or len(order) <= 1:
-        for i, job in enumerate(order):
-            done(i, run_job(ssp, job, stop_time, lib))
+    if not order:
         return results, reused
-    ctx = mp.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-        futures = [pool.submit(run_job, ssp, job, stop_time, lib) for job in order]
-        for i, fut in enumerate(as_completed(futures)):
-            done(i, fut.result())
+
+    with tqdm(total=len(jobs), initial=reused, unit="run", desc="reproduce",
+              disable=None if progress else True, file=sys.stderr) as bar:
+
+        def done(r: JobResult) -> None:
+            results[r.job.key] = r
+            if cache is not None and r.error is None:
+                cache.mkdir(parents=True, exist_ok=True)
+                tmp = cache / f".{keys[r.job.key]}.tmp"
+                tmp.write_bytes(pickle.dumps(r))
+                tmp.replace(cache / f"{keys[r.job.key]}.pkl")
+            status = _status(r)
+            (logger.warning if r.error is not None else logger.info)(
+                "%s: %s (%.1f s)", r.job.key, status, r.wall)
+            bar.update(1)
+            if status != "ok":
+                bar.set_postfix_str(f"{r.job.key}: {status[:40]}", refresh=False)
+
+        with batch_client(workers, scheduler) as client:
+            blobs = {"": Path(ssp).read_bytes()}
+            blobs.update({j.ssp: Path(j.ssp).read_bytes() for j in order if j.ssp})
+            blob = client.scatter([blobs], broadcast=True)[0]  # (one object: the dict)
+            lib = client.scatter(Path(loop).read_bytes(), broadcast=True) if loop else None
+            run_batch(client, run_job, ((f"job-{i}", (job, stop_time, blob, lib))
+                                        for i, job in enumerate(order)), done)
     return results, reused
 
 
-def _progress_line(i: int, n: int, r: JobResult, elapsed: float) -> str:
-    status = ("FAILED (not evaluated): " + r.error[:80] if r.error is not None
-              else f"diverged at t = {r.metrics['diverged_at']:.4g} s"
-              if r.metrics.get("diverged_at") is not None else "ok")
-    return f"[{i:2d}/{n}] {r.job.key:<36s} {r.wall:6.1f} s  {status}  (elapsed {elapsed:5.0f} s)"
+def _status(r: JobResult) -> str:
+    """``ok``, ``diverged at t = ...`` or ``FAILED (not evaluated): ...``."""
+    if r.error is not None:
+        return "FAILED (not evaluated): " + r.error[:200]
+    if r.metrics is not None and r.metrics.get("diverged_at") is not None:
+        return f"diverged at t = {r.metrics['diverged_at']:.4g} s"
+    return "ok"

@@ -1,0 +1,298 @@
+"""One engine for every batch of co-simulations: dask.distributed.
+
+``racfmu reproduce`` (:func:`racfmu.study.reproduce.run_study`) and ``racfmu campaign``
+(:func:`racfmu.campaign.runner.run_campaign`) both submit their runs through
+:func:`run_batch` on the client of :func:`batch_client`:
+
+- without a scheduler address, a LocalCluster of ``workers`` processes (one thread each,
+  SIGINT ignored: the driver alone stops a batch); with one, an existing cluster, reached
+  within :data:`CONNECT_TIMEOUT` or refused in one line;
+- the runs go out through a bounded window (a few per worker thread), so the driver's memory
+  does not grow with the number of runs, and each result is handed to the caller as it
+  ends (in the order they finish);
+- an SSP travels to the workers as bytes (no shared file system is assumed); each worker
+  extracts it once (:func:`worker_session`) and keeps its FMU instances between runs
+  (fmi2Reset), and removes its folders when it closes (:class:`Cleanup`).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import os
+import re
+import shutil
+import socket
+import tempfile
+import threading
+import time
+from collections.abc import Callable, Iterable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+from distributed.diagnostics.plugin import WorkerPlugin
+
+from racfmu.errors import RacfmuError
+
+logger = logging.getLogger(__name__)
+
+#: Seconds within which a scheduler at ``--scheduler`` must answer as dask does.
+CONNECT_TIMEOUT = 10.0
+#: Runs in flight per worker thread (the submission window).
+WINDOW_PER_WORKER = 4
+
+
+class BatchError(RacfmuError):
+    """No cluster to run a batch on (a bad or silent scheduler address)."""
+
+
+# ---------------------------------------------------------------- on a worker
+#: The worker's sessions per (SSP, loop) digest: extracted once, instances kept between runs.
+_SESSIONS: dict[str, tuple[Any, Path]] = {}
+
+
+class Cleanup(WorkerPlugin):
+    """A dask worker plugin: when the worker closes, its sessions are closed and their
+    folders removed (a worker killed with SIGKILL cannot run it).
+    """
+
+    name = "racfmu-batch-cleanup"
+
+    def teardown(self, worker: Any) -> None:
+        """Close the worker's co-simulation sessions (their FMU instances and folders)."""
+        close_sessions()
+
+
+def close_sessions() -> None:
+    """Close this process's batch sessions and remove their folders."""
+    while _SESSIONS:
+        _, (s, d) = _SESSIONS.popitem()
+        try:
+            s.close()
+        finally:
+            shutil.rmtree(d, ignore_errors=True)
+
+
+def worker_session(ssp_bytes: bytes, loop_bytes: bytes | None) -> tuple[Any, float]:
+    """The session of this process for the SSP ``ssp_bytes``, and the start-up time it cost
+    now (0 when it existed).
+
+    Parameters
+    ----------
+    ssp_bytes : bytes
+        The SSP archive.
+    loop_bytes : bytes, optional
+        The C loop (racloop.so): the session is a :class:`racfmu.cosim.cloop.CSession`;
+        None: our Python master (:class:`racfmu.cosim.master.Session`).
+    """
+    from racfmu.cosim.cloop import CSession
+    from racfmu.cosim.master import Session
+
+    key = hashlib.sha256(ssp_bytes + (loop_bytes or b"")).hexdigest()
+    if key in _SESSIONS:
+        return _SESSIONS[key][0], 0.0
+    t0 = time.perf_counter()
+    d = Path(tempfile.mkdtemp(prefix="racfmu_batch_worker_"))
+    path = d / "ClosedLoop.ssp"
+    path.write_bytes(ssp_bytes)
+    try:
+        if loop_bytes is not None:
+            lib = d / "racloop.so"
+            lib.write_bytes(loop_bytes)
+            s: Any = CSession(path, lib)
+        else:
+            s = Session(path)
+    except BaseException:
+        shutil.rmtree(d, ignore_errors=True)
+        raise
+    _SESSIONS[key] = (s, d)
+    return s, time.perf_counter() - t0
+
+
+# ---------------------------------------------------------------- the driver
+def check_workers(workers: int | None, scheduler: str | None = None) -> int:
+    """The workers of a LocalCluster: ``workers``, default one per core.
+
+    Raises
+    ------
+    BatchError
+        ``workers`` outside 1 to the cores of this machine (without ``scheduler``: more
+        need a cluster).
+    """
+    cores = os.cpu_count() or 1
+    if workers is None:
+        return cores
+    if not 1 <= workers <= cores and scheduler is None:
+        raise BatchError(f"--workers: expected 1 to {cores} (the cores of this machine; "
+                         f"more need a cluster: --scheduler), got {workers}")
+    return workers
+
+
+_ADDRESS = re.compile(r"^(?:(?P<scheme>[a-z]+)://)?(?P<host>\[[0-9a-fA-F:]+\]|[^\s/:\[\]]+)"
+                      r":(?P<port>\d{1,5})$")
+
+
+def connect(address: str, timeout: float = CONNECT_TIMEOUT) -> Any:
+    """A dask Client of the scheduler at ``address`` (``tcp://host:port``), or one line.
+
+    The address is parsed first; a TCP port that refuses is said at once; a port that
+    answers but not as a dask scheduler (another server, nothing) is given up after
+    ``timeout`` s.
+
+    Raises
+    ------
+    BatchError
+        Naming the address and what happened.
+    """
+    from dask.distributed import Client
+
+    m = _ADDRESS.match(address.strip())
+    if m is None or not 0 < int(m["port"]) < 65536 or (m["scheme"] or "tcp") not in (
+            "tcp", "tls"):
+        raise BatchError(f"--scheduler: expected an address tcp://HOST:PORT (or tls://), "
+                         f"got {address!r}")
+    host, port = m["host"].strip("[]"), int(m["port"])
+    try:
+        socket.create_connection((host, port), timeout=timeout).close()
+    except OSError as exc:
+        raise BatchError(f"--scheduler {address}: no dask scheduler there "
+                         f"({exc.strerror or exc})") from None
+    box: dict[str, Any] = {}
+
+    def attempt() -> None:  # (a thread: dask's handshake with a foreign server can hang)
+        try:
+            box["client"] = Client(address, timeout=timeout)
+        except BaseException as exc:  # noqa: BLE001 - reported below, in one line
+            box["error"] = exc
+
+    th = threading.Thread(target=attempt, name="racfmu-connect", daemon=True)
+    th.start()
+    th.join(timeout + 5.0)
+    if "client" in box:
+        return box["client"]
+    why = box.get("error")
+    detail = f"{type(why).__name__}: {' '.join(str(why).split())[:200]}" if why is not None \
+        else f"no answer within {timeout:g} s"
+    raise BatchError(f"--scheduler {address}: no dask scheduler there ({detail})")
+
+
+def _quiet_dask() -> None:
+    """Dask's own INFO lines only with --verbose (the workers' too)."""
+    if logger.isEnabledFor(logging.INFO):
+        return
+    import dask
+
+    dask.config.set({"logging.distributed": "warning"})
+    for name in [n for n in logging.root.manager.loggerDict if n.startswith("distributed")]:
+        logging.getLogger(name).setLevel(logging.WARNING)
+    logging.getLogger("distributed").setLevel(logging.WARNING)
+
+
+def local_cluster(workers: int) -> Any:
+    """A LocalCluster of ``workers`` processes that ignore SIGINT: a terminal's Ctrl-C goes
+    to the whole process group, and the driver alone stops the batch (one line, no worker
+    tracebacks). Python leaves a signal ignored at start-up as it found it, so the workers
+    spawned meanwhile inherit it.
+    """
+    import signal
+
+    from dask.distributed import LocalCluster
+
+    main = threading.current_thread() is threading.main_thread()
+    old = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
+    try:
+        return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                            dashboard_address=None, silence_logs=logging.WARNING)
+    finally:
+        if old is not None:
+            signal.signal(signal.SIGINT, old)
+
+
+@contextmanager
+def batch_client(workers: int, scheduler: str | None = None) -> Iterator[Any]:
+    """A dask Client for a batch: of the scheduler at ``scheduler``, or of a LocalCluster
+    of ``workers`` processes that closes with it (scheduler and workers down together).
+
+    Raises
+    ------
+    BatchError
+        No dask scheduler at ``scheduler`` (:func:`connect`).
+    """
+    from dask.distributed import Client
+
+    _quiet_dask()
+    cluster = None
+    try:
+        if scheduler:
+            client = connect(scheduler)
+        else:
+            cluster = local_cluster(workers)
+            client = Client(cluster)
+        with client:
+            client.register_plugin(Cleanup(), name=Cleanup.name)
+            try:
+                yield client
+            except BaseException:
+                if cluster is not None:  # (Ctrl-C: the runs in flight are cancelled on
+                    _silence_workers(client)  # purpose; their workers need not say so)
+                raise
+            if cluster is not None:
+                client.retire_workers(close_workers=True)
+    finally:
+        if cluster is not None:
+            cluster.close()
+
+
+def _quiet_worker() -> None:
+    """On a worker: its distributed loggers at ERROR only."""
+    for name in ("distributed", "distributed.worker", "distributed.worker.state_machine",
+                 "distributed.core", "distributed.nanny"):
+        logging.getLogger(name).setLevel(logging.ERROR)
+
+
+def _silence_workers(client: Any) -> None:
+    """Before a local cluster is torn down early: its workers' warnings about the runs
+    that are cancelled are not news (best effort, a few seconds at most).
+    """
+    try:
+        client.run(_quiet_worker, nanny=False)
+        client.run(_quiet_worker, nanny=True)
+    except Exception:  # noqa: BLE001, S110 - the cluster goes down anyway
+        pass
+
+
+def run_batch(client: Any, fn: Callable[..., Any], items: Iterable[tuple[str, tuple[Any, ...]]],
+              on_result: Callable[[Any], None],
+              window_per_worker: int = WINDOW_PER_WORKER) -> int:
+    """Run ``fn(*args)`` for each ``(key, args)`` of ``items`` on the cluster, at most a
+    window of them in flight, calling ``on_result`` with each result as it ends.
+
+    ``items`` is consumed lazily (a generator of a million runs costs nothing up front);
+    ``args`` may hold futures of :meth:`Client.scatter`. ``fn`` should not raise: an
+    exception of a run ends the batch (re-raised here), after the runs that ended before it
+    were handed on. Returns the number of runs.
+    """
+    from dask.distributed import as_completed
+
+    it = iter(items)
+    threads = sum(client.nthreads().values()) or 1
+    window = window_per_worker * threads + 4
+    pending = as_completed()
+
+    def submit_next() -> None:
+        nxt = next(it, None)
+        if nxt is not None:
+            key, args = nxt
+            pending.add(client.submit(fn, *args, key=key, pure=False))
+
+    for _ in range(window):
+        submit_next()
+    n = 0
+    for fut in pending:
+        result = fut.result()
+        fut.release()
+        submit_next()
+        n += 1
+        on_result(result)
+    return n
