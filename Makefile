@@ -62,7 +62,7 @@ demo: venv fmus
 	$(BIN)/racfmu reproduce build/native/ClosedLoop.ssp --out build/report
 	@$(ELAPSED)
 
-FMU_DEPS := $(shell find fmu_src -name '*.py' -o -name '*.c' -o -name '*.h') $(wildcard ssp/*.ssd ssp/resources/*.ssv models/gtm_m08_30kft/*)
+FMU_DEPS := $(shell find fmu_src -name '*.py' -o -name '*.c' -o -name '*.h' -o -name '*.j2' -o -name '*.css') $(wildcard ssp/*.ssd ssp/resources/*.ssv models/gtm_m08_30kft/*)
 
 fmus: build/ClosedLoop.ssp
 

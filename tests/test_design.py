@@ -447,3 +447,42 @@ def test_theorem1_as_printed_gamma_from_nu(model, design):
     assert t1.gamma == pytest.approx(t1.gamma_inv_sq ** -0.5, rel=1e-12)
     assert t1.P.shape == (4, 4) and np.min(np.linalg.eigvalsh(t1.P)) > 0
     assert t1.info["solver"] == model.design.solver
+
+
+def test_the_shipped_pair_gets_a_certificate(model, tmp_path):
+    """Issue 24: the paper's K_rc with the Lyapunov P has no ultimate bound (eq. 25's Q is
+    indefinite at the ends of the Lambda range); the common P of eq. 20's LMI for that K_rc
+    (adaptive_law.P = "krc_lmi") makes Q positive definite on the whole range: checked here
+    by numpy's eigenvalues on a grid of Lambda (not only the vertices the LMI used), and
+    then eq. 27/31 give alpha, beta; `racfmu design` says both."""
+    import dataclasses
+    import subprocess
+    import sys
+
+    from racfmu.design import augment, reference_matrix, run_design
+    from racfmu.runtime.linear import closed_loop_matrix
+
+    d = run_design(model).to_dict()
+    assert d["ultimate_bound"]["fmu"]["valid"] is False
+    assert d["certified"]["shipped_pair_certified"] is False
+    P = np.array(d["certified"]["P"])
+    assert np.allclose(P, P.T) and np.linalg.eigvalsh(P).min() > 0
+    aug = augment(model.plant.Ap, model.plant.Bp, model.plant.Cp)
+    Am = reference_matrix(aug, np.array(d["Kx"]))
+    Krc = np.array(d["paper"]["Krc"])
+    lo, hi = d["Lambda_range"]
+    for lam in np.linspace(lo, hi, 11):
+        Acl = closed_loop_matrix(Am, aug.B, Krc, lam)
+        Q = -(Acl.T @ P + P @ Acl)
+        assert np.linalg.eigvalsh(0.5 * (Q + Q.T)).min() > 0, lam
+    ub = d["certified"]["ultimate_bound"]
+    assert ub["valid"] and ub["alpha"] > 0 and ub["beta"] > 0
+    # with the option, the FMU ships that P and the pair is certified
+    cert = dataclasses.replace(model, design=dataclasses.replace(model.design,
+                                                                 P_source="krc_lmi"))
+    dc = run_design(cert).to_dict()
+    assert dc["ultimate_bound"]["fmu"]["valid"] and np.allclose(dc["fmu"]["P"], P, rtol=1e-6)
+    assert dc["certified"]["shipped_pair_certified"] is True
+    out = subprocess.run([sys.executable, "-m", "racfmu.cli", "design"], capture_output=True,
+                         text=True, timeout=300).stdout
+    assert "the shipped pair is NOT certified" in out and "'krc_lmi'" in out

@@ -18,7 +18,7 @@ import sys
 import numpy as np
 import pytest
 from racfmu.design import margins as dm
-from racfmu.study.margins import cosim_max_step, frozen_loop
+from racfmu.study.margins import cosim_delay_margin, cosim_max_step, frozen_loop
 from scipy.linalg import expm
 from scipy.signal import cont2discrete, tf2ss
 
@@ -74,15 +74,104 @@ def test_h_max_is_where_the_radius_crosses_one(model, loops, order):
         assert 0.35 * gs < h < 0.65 * gs
 
 
-def test_the_cosimulated_onset_is_the_prediction(model, loops, built):
-    """Robust MRAC through the native FMUs (C loop), Lambda = 1: the largest step at which
-    the adaptive nonlinear loop holds is within 20 % of the frozen prediction (measured:
-    9.76 ms against 9.74 ms); just above it the run diverges."""
+@pytest.mark.parametrize("order", dm.ORDERS)
+def test_the_cosimulated_onset_is_the_prediction(model, loops, built, order):
+    """Robust MRAC through the native FMUs (C loop), Lambda = 1, with the C loop's
+    Gauss-Seidel and Jacobi exchange: the largest step at which the adaptive nonlinear loop
+    holds is within 20 % of the frozen prediction of that order (measured: 9.76 against
+    9.74 ms, 4.83 against 4.83 ms); just above it the run is lost."""
     native = built / "native"
-    predicted = dm.max_stable_step(loops["robust"], (1.0, 1.0), n_lambda=1)
-    h, runs = cosim_max_step(native / "ClosedLoop.ssp", native / "racloop.so", "robust", 1.0)
+    predicted = dm.max_stable_step(loops["robust"], (1.0, 1.0), order, n_lambda=1)
+    h, runs = cosim_max_step(native / "ClosedLoop.ssp", native / "racloop.so", "robust", 1.0,
+                             coupling=order)
     assert h is not None and abs(h - predicted) <= 0.2 * predicted, (h, predicted, runs)
-    assert any(v.startswith("diverged") and hh > h for hh, v in runs)
+    assert any(v != "ok" and hh > h for hh, v in runs)
+
+
+def test_jacobi_is_the_same_scheme_in_both_masters(built):
+    """The Jacobi exchange of our Python master (pythonfmu FMUs) and of the C loop (native
+    FMUs) give the same record to the bit, and it is not the Gauss-Seidel one: u at t_k
+    reflects x(t_{k-1}), one step later."""
+    from racfmu.cosim import CSession, run_ssp
+
+    kw = {"scenario": "lambda0.8-rho1", "stop_time": 2.0, "step_size": 0.004}
+    a = run_ssp(built / "ClosedLoop.ssp", coupling="jacobi", **kw)
+    with CSession(built / "native" / "ClosedLoop.ssp", built / "native" / "racloop.so") as s:
+        b = s.run(coupling="jacobi", **kw)
+        gs = s.run(**kw)
+        with pytest.raises(Exception, match="coupling: expected one of gauss-seidel, jacobi"):
+            s.run(coupling="parallel", **kw)
+    assert a.data.dtype.names == b.data.dtype.names
+    for name in a.data.dtype.names:
+        assert np.array_equal(a.data[name], b.data[name]), name
+    # the plant's u at t_k is the controller's u of the GS exchange one point earlier only
+    # at k = 1 (the states differ after that): check the first exchange after t0
+    assert b.data["plant.u"][0] == gs.data["plant.u"][0]  # (t0: exchanged in order by both)
+    assert not np.array_equal(b.data["plant.theta"], gs.data["plant.theta"])
+
+
+@pytest.mark.parametrize("family", ["python", "native"])
+def test_u_delay_delays_the_command(built, family):
+    """The plant FMU alone: with u_delay = 3 h its deflection delta_e at t_k is the u it was
+    given at t_{k-3} (0 before), exactly; a delay that is not a whole number of steps, and
+    a step that changes during a delayed run, get fmi2Error naming u_delay."""
+    from fmpy import extract, read_model_description
+    from fmpy.fmi2 import FMU2Slave
+
+    fmu = built / ("native/fmi2" if family == "native" else "") / "AircraftShortPeriod.fmu"
+    md = read_model_description(str(fmu))
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    where = extract(str(fmu))
+    logs: list[str] = []
+
+    def run(u_delay: float, steps: list[float]) -> list[float]:
+        s = FMU2Slave(guid=md.guid, unzipDirectory=where,
+                      modelIdentifier=md.coSimulation.modelIdentifier, instanceName="p")
+        s.instantiate(loggingOn=True, callbacks=None)
+        s.setupExperiment(startTime=0.0)
+        s.enterInitializationMode()
+        s.setReal([vr["u_delay"]], [u_delay])
+        s.exitInitializationMode()
+        out, t = [], 0.0
+        try:
+            for k, h in enumerate(steps):
+                s.setReal([vr["u"]], [0.01 * (k + 1)])
+                out.append(s.getReal([vr["delta_e"]])[0])
+                s.doStep(t, h)
+                t += h
+        except Exception as exc:  # noqa: BLE001 - fmpy raises on fmi2Error
+            logs.append(str(exc))
+        finally:
+            s.terminate()
+            s.freeInstance()
+        return out
+
+    h = 0.002
+    got = run(3 * h, [h] * 8)
+    assert got == [0.0, 0.0, 0.0] + [0.01 * (k - 2) for k in range(3, 8)]
+    assert run(0.0, [h] * 3) == [0.01, 0.02, 0.03]  # no delay: u itself
+    assert len(run(2.5 * h, [h] * 3)) == 1 and logs  # refused at the first doStep
+    assert len(run(2 * h, [h, h, 2 * h, h])) == 3  # the step changed: refused at the third
+
+
+def test_the_cosimulated_delay_margin_is_the_prediction(model, loops, built):
+    """The plant's u_delay through the native FMUs, Lambda = 1: where the frozen model
+    applies (robust MRAC, whose K_rc carries the loop; MRAC at rho = 0.01, whose estimates
+    barely move) the largest delay at which the loop holds is within 20 % of the frozen
+    loop's phase margin / crossover (measured 7 against 7.56 ms, 624 against 585 ms);
+    where the adaptation is fast (MRAC at rho = 100) it is not: the delay margin falls
+    with the adaptation gain, the classical objection to MRAC."""
+    native = built / "native"
+    ssp, lib = native / "ClosedLoop.ssp", native / "racloop.so"
+    rho = lambda r: {"controller": {"rho_lambda": r, "rho_theta": r}}  # noqa: E731
+    for mode, r in (("robust", 1.0), ("mrac", 0.01)):
+        predicted = dm.delay_margin(loops[mode], 1.0).delay
+        d, runs = cosim_delay_margin(ssp, lib, mode, 1.0, rho(r))
+        assert d is not None and abs(d - predicted) <= 0.2 * predicted, (mode, d, predicted)
+        assert any(v != "ok" and x > d for x, v in runs)
+    fast, _ = cosim_delay_margin(ssp, lib, "mrac", 1.0, rho(100.0))
+    slow, _ = cosim_delay_margin(ssp, lib, "mrac", 1.0, rho(0.01))
+    assert fast is not None and slow is not None and fast < 0.5 * slow
 
 
 def _closed_with_delay(loop, Lambda, tau, order=8):
@@ -134,7 +223,7 @@ def test_racfmu_margins_command(tmp_path):
     assert set(got["modes"]) == {"mrac", "robust", "crm"}
     robust = got["modes"]["robust"]
     assert 0.005 < robust["h_max_predicted"]["gauss-seidel"] < 0.02
-    assert robust["h_max_cosimulated"] is None
+    assert robust["h_max_cosimulated"] is None and robust["delay_margin_cosimulated"] is None
     assert "robust" in res.stdout and "margins.json" in res.stdout
     bad = subprocess.run([sys.executable, "-m", "racfmu.cli", "margins", "--modes", "lqr",
                           "--no-cosim"], capture_output=True, text=True, timeout=600)

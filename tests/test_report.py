@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import itertools
 import json
+import math
 import subprocess
 import sys
 from pathlib import Path
@@ -56,7 +57,7 @@ def test_reproduce_writes_the_report(built, tmp_path, design):
     assert values[2] == pytest.approx(metrics["lambda0.8-rho1"]["mrac"]["hf_fraction"])
     page = (out / "index.html").read_text()
     assert "The paper's claims" in page and "Theorem 1 as printed" in page
-    assert page.count("<img") == 19
+    assert page.count("<img") == 20  # (19 and the delay margin against rho)
     assert "Beyond the paper: failure, sensor noise, a saturating actuator" in page
     assert set(beyond["robustness"]) == {"failure", "noise", "saturation"}
     assert len(beyond["robustness"]["saturation"]) == 8
@@ -64,6 +65,18 @@ def test_reproduce_writes_the_report(built, tmp_path, design):
     assert set(beyond["regressor"]) == {"paper", "rbf"}
     assert (out / "rbf_fmus" / "ClosedLoop.ssp").is_file()  # the RBF controller's build
     assert "How hf_fraction depends on the cutoff" in page
+    # issue 24: the margins (co-simulated with the native FMUs), the start both ways, the
+    # certified P beside the paper's
+    marg = json.loads((out / "margins.json").read_text())["modes"]
+    assert set(marg["robust"]["h_max_cosimulated"]) == {"gauss-seidel", "jacobi"}
+    assert set(marg["mrac"]["delay_margin_cosimulated"]) == {"0.01", "1", "10", "100"}
+    assert 'id="margins"' in page and "delay_margin_rho.png" in page
+    start = beyond["start"]["runs"]
+    assert start["robust"]["0"]["max_u_first_s"] > 10 * start["robust"]["1"]["max_u_first_s"]
+    # (a 1 s run: nothing after the first second, said as nan, not as a number)
+    assert math.isnan(start["robust"]["0"]["max_u_after_1s"])
+    assert set(beyond["certified"]) == set(SCENARIOS) and 'id="certified"' in page
+    assert "alpha = " in page.split('id="certified"')[0].rsplit("<h2>", 1)[1]
     assert "report:" in res.stdout and "claims:" in res.stdout
     # the verdicts on the page are the rules applied to the metrics the page was made from
     import re

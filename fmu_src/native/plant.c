@@ -71,6 +71,10 @@ int model_configure(Instance *c)
         return INIT_ERR(c, "%s: exitInitializationMode: u_rate_limit: expected > 0 (inf: "
                         "none), got %g", c->name, k->u_rate_limit);
     k->theta_sin = V(c, VR_theta_sin);
+    k->u_delay = V(c, VR_u_delay);
+    if (!(k->u_delay >= 0 && k->u_delay <= MAX_DELAY))
+        return INIT_ERR(c, "%s: exitInitializationMode: u_delay: expected a delay in [0, %g] s, "
+                        "got %g", c->name, MAX_DELAY, k->u_delay);
     for (int i = 0; i < N_P; i++) s->x[i] = V(c, VR_X0 + i);
     s->x[N_P] = 0.0; /* the actuator at rest */
     s->t = c->s.start_time;
@@ -80,17 +84,51 @@ int model_configure(Instance *c)
 int model_state_ok(const Instance *c)
 {
     const ModelState *s = &c->s.m.st;
-    double acc = s->t + s->ua_prev + s->h_prev;
+    double acc = s->t + s->ua_prev + s->h_prev + s->h_delay;
     for (int i = 0; i <= N_P; i++) acc += s->x[i];
-    return isfinite(acc) && s->h_prev >= 0;
+    for (long i = 0; i < s->fifo_n; i++) acc += s->fifo[(s->fifo_head + i) % MAX_DELAY_STEPS];
+    return isfinite(acc) && s->h_prev >= 0 && s->fifo_n >= 0 && s->fifo_n <= MAX_DELAY_STEPS &&
+           s->fifo_head >= 0 && s->fifo_head < MAX_DELAY_STEPS;
 }
 
-/* the deflection the actuator delivers for the command u now (its limits) */
+/* mirror of racfmu.runtime.plant.delay_steps: u_delay as m whole steps of h (0: none), or
+   -1 with the error logged */
+static long delay_steps(Instance *c, double t, double h)
+{
+    const double d = c->s.m.cfg.u_delay, h0 = c->s.m.st.h_delay;
+    if (d == 0.0) return 0;
+    if (h0 > 0.0 && fabs(h - h0) > 1e-12 * h0)
+        return fmu_error(c, "%s: doStep at t = %.16g: u_delay: a transport delay needs a "
+                         "constant communication step: expected h = %.16g s (the first step), "
+                         "got %.16g s", c->name, t, h0, h), -1;
+    double mr = floor(d / h + 0.5);
+    if (mr < 1 || fabs(mr * h - d) > 1e-9 * d)
+        return fmu_error(c, "%s: doStep at t = %.16g: u_delay: expected a whole number of "
+                         "communication steps of %.6g s, got %.6g s (%.6g steps)", c->name, t,
+                         h, d, d / h), -1;
+    if (mr > MAX_DELAY_STEPS)
+        return fmu_error(c, "%s: doStep at t = %.16g: u_delay: expected at most %d "
+                         "communication steps of %.6g s, got %.0f (%.6g s)", c->name, t,
+                         MAX_DELAY_STEPS, h, mr, d), -1;
+    return (long)mr;
+}
+
+/* the command acting now: u, or with u_delay the one received m points ago (0 before) */
+static double command(const Instance *c)
+{
+    const ModelConfig *k = &c->s.m.cfg;
+    const ModelState *s = &c->s.m.st;
+    if (k->u_delay == 0.0) return V(c, VR_u);
+    long m = s->h_delay > 0 ? (long)floor(k->u_delay / s->h_delay + 0.5) : 0;
+    return m && s->fifo_n == m ? s->fifo[s->fifo_head] : 0.0;
+}
+
+/* the deflection the actuator delivers for the command acting now (its limits) */
 static double applied(const Instance *c)
 {
     const ModelConfig *k = &c->s.m.cfg;
     const ModelState *s = &c->s.m.st;
-    double u = V(c, VR_u);
+    double u = command(c);
     if (k->u_limit == INFINITY && k->u_rate_limit == INFINITY) return u;
     return fmu_limit(u, k->u_limit, k->u_rate_limit, s->h_prev > 0, s->ua_prev, s->h_prev);
 }
@@ -154,12 +192,16 @@ Status model_step(Instance *c, double t, double h)
 {
     const ModelConfig *k = &c->s.m.cfg;
     ModelState *s = &c->s.m.st;
+    const long md = delay_steps(c, t, h); /* (first, as the Python plant's advance) */
+    if (md < 0) return ST_ERROR;
     double m_real = ceil(h / k->max_step - 1e-9);
     long m = m_real < 1 ? 1 : (long)fmin(m_real, 2.0 * MAX_SUBSTEPS);
     if (m > MAX_SUBSTEPS)
         return fmu_error(c, "%s: doStep at t = %.16g: communicationStepSize: expected <= %g s "
                          "(%d internal steps of max_step = %g s), got %g", c->name, t,
                          MAX_SUBSTEPS * k->max_step, MAX_SUBSTEPS, k->max_step, h);
+    const double h_delay_before = s->h_delay;
+    if (md && s->h_delay == 0.0) s->h_delay = h;
     /* a step starting at t_fail, to round-off, is after the failure */
     const Effect *f = isfinite(k->t_fail) &&
                       t >= k->t_fail - 1e-9 * fmax(1.0, fabs(k->t_fail)) ? &k->failed
@@ -210,6 +252,7 @@ Status model_step(Instance *c, double t, double h)
         acc += dl;
     }
     if (!(worst <= DIVERGENCE_BOUND && isfinite(acc))) {
+        s->h_delay = h_delay_before; /* (the state stays at t) */
         fmu_log(c, ST_WARNING, "%s: diverged at t = %.6g s: |x_p| left %g during [%.6g, %.6g] s "
                 "(last alpha = %.3g rad); the state stays at t and the simulation ends "
                 "(Discard, terminated)", c->name, t + h, DIVERGENCE_BOUND, t, t + h, s->x[0]);
@@ -220,5 +263,13 @@ Status model_step(Instance *c, double t, double h)
     s->t = t + h;
     s->ua_prev = ua;
     s->h_prev = h;
+    if (md) { /* the command of t joins the line; the one of t - m h has acted */
+        if (s->fifo_n == md) { /* drop the oldest */
+            s->fifo_head = (s->fifo_head + 1) % MAX_DELAY_STEPS;
+            s->fifo_n--;
+        }
+        s->fifo[(s->fifo_head + s->fifo_n) % MAX_DELAY_STEPS] = V(c, VR_u);
+        s->fifo_n++;
+    }
     return ST_OK;
 }

@@ -43,7 +43,8 @@ DEFAULT_OUT = Path("build")
 
 #: Keys of a design's ``fmu`` block (:func:`racfmu.design.fmu_parameters`).
 DESIGN_KEYS = ("model_dir", "Ap", "Bp", "Cp", "Kx", "Kx_source", "Krc", "Krc_source", "P",
-               "P_source", "q_P", "regressor", "regressor_source", "h_max", "h_max_source")
+               "P_source", "q_P", "regressor", "regressor_source", "h_max", "h_max_source",
+               "delay_margin")
 
 
 def read_design(source: Path | dict[str, Any]) -> dict[str, Any]:
@@ -91,6 +92,11 @@ def read_design(source: Path | dict[str, Any]) -> dict[str, Any]:
             math.isfinite(x) for x in h)):
         raise RacfmuError(f"{where}: fmu.h_max: expected 4 positive step limits in s (modes 0 "
                           f"to 3), got {h!r}")
+    d = fmu["delay_margin"]
+    if not (isinstance(d, list) and len(d) == 4 and all(
+            isinstance(x, (int, float)) and not isinstance(x, bool) and x > 0 for x in d)):
+        raise RacfmuError(f"{where}: fmu.delay_margin: expected 4 positive delays in s (modes "
+                          f"0 to 3, inf: none), got {d!r}")
     return {k: fmu[k] for k in DESIGN_KEYS}
 
 

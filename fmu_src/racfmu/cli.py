@@ -83,6 +83,16 @@ def _design_summary(d: dict[str, Any]) -> str:
         f"    P ({f['P_source']}" + (f", q_P = {f['q_P']:g}" if f["P_source"] == "lyapunov"
                                     else "") + "); the ultimate bound 'fmu' above is for these",
     ]
+    fu, alt = d["ultimate_bound"]["fmu"], d["certified"]["ultimate_bound"]
+    if fu["valid"]:
+        lines.append(f"  the shipped pair is certified (eq. 25-31): alpha = {fu['alpha']:.4f}, "
+                     f"beta = {fu['beta']:.4f}")
+    else:
+        lines.append(f"  the shipped pair is NOT certified: lambda_min(Q) = "
+                     f"{fu['lambda_min_Q']:.4f} <= 0 with its P (eq. 25)"
+                     + (f"; adaptive_law.P = 'krc_lmi' in design.toml certifies it: alpha = "
+                        f"{alt['alpha']:.4f}, beta = {alt['beta']:.4f}" if alt and alt["valid"]
+                        else "; no common P of eq. 20's LMI certifies it either"))
     lines.append(f"  design time {d['timings']['total'] * 1e3:.0f} ms")
     return "\n".join(lines)
 
@@ -350,11 +360,41 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     sys.stderr.write(f"racfmu reproduce: reused {reused} of {len(jobs)} runs (inputs "
                      f"unchanged), ran {len(jobs) - reused}"
                      + ("; --force runs every one again\n" if reused else "\n"))
+    # what an integrator must know (issue 24): the margins, co-simulated with the native
+    # FMUs when they are there (the C loop), else the frozen loop's alone
+    from racfmu.build import read_design
+    from racfmu.study.margins import REPORT_HEAD, delay_figure, reading, report_rows, to_json
+    from racfmu.study.margins import margins as loop_margins
+
+    nat = ssp if args.engine == "native" else default_build_dir() / "native" / "ClosedLoop.ssp"
+    nat_loop = nat.parent / "racloop.so"
+    cosim = nat.is_file() and nat_loop.is_file()
+    lam = tuple(float(x) for x in model.design.Lambda_range)
+    mres = loop_margins(model, read_design(design), ssp=nat if cosim else None,
+                        loop=nat_loop if cosim else None) if not args.no_sweeps else None
+    margin_info = None
+    if mres is not None:
+        Path(args.out).mkdir(parents=True, exist_ok=True)
+        (Path(args.out) / "margins.json").write_text(
+            json.dumps(to_json(mres, lam, lam[1]), indent=1))
+        has_fig = delay_figure(mres, Path(args.out) / "delay_margin_rho.png")
+        margin_info = {
+            "head": REPORT_HEAD, "rows": report_rows(mres), "reading": reading(mres),
+            "figure": "delay_margin_rho.png" if has_fig else None,
+            "source": (f"Predicted: the frozen loop (estimates at 0) over Lambda in "
+                       f"[{lam[0]:g}, {lam[1]:g}]. Co-simulated: "
+                       + (f"{nat} under the C loop at Lambda {lam[1]:g}, the adaptation "
+                          "running, the step by bisection (Gauss-Seidel and Jacobi "
+                          "exchange), the delay with the plant's u_delay in 1 ms steps per "
+                          "adaptation gain rho; '>=' where every step tried held"
+                          if cosim else "not run (no native FMUs)")
+                       + ". margins.json has every run.")}
     wall = time.perf_counter() - t0
     omegas = sorted({d.omega for d in plant_disturbance(ssp) if d.kind != "const" and d.omega > 0})
     info = {"stop_time": stop_time, "step_size": ssd.step_size, "n_runs": len(jobs), "wall": wall,
             "workers": where, "disturbance_omegas": omegas, "rbf_regressor": rbf,
-            "engine": args.engine, "ssp": str(ssp), "guids": SSPArchive(ssp).fmu_guids()}
+            "engine": args.engine, "ssp": str(ssp), "guids": SSPArchive(ssp).fmu_guids(),
+            "margins": margin_info}
     index, metrics, claims = write_report(Path(args.out), results, design, info)
     sys.stdout.write(summary_table(metrics, claims) + "\n")
     sys.stdout.write(f"report: {index.resolve()}  ({wall:.0f} s, {args.engine} FMUs)\n")
@@ -376,7 +416,7 @@ def cmd_margins(args: argparse.Namespace) -> int:
     from racfmu.build import read_design
     from racfmu.design import run_design
     from racfmu.model import load_model
-    from racfmu.study.margins import margins, table, to_json
+    from racfmu.study.margins import delay_figure, margins, table, to_json
 
     model = load_model(args.model_dir)
     design = read_design(Path(args.design)) if args.design else \
@@ -397,7 +437,10 @@ def cmd_margins(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else default_build_dir() / "margins"
     out.mkdir(parents=True, exist_ok=True)
     (out / "margins.json").write_text(json.dumps(to_json(result, lam, lam[1]), indent=1))
+    fig = delay_figure(result, out / "delay_margin_rho.png")
     sys.stdout.write(table(result) + "\n")
+    if fig:
+        sys.stdout.write(f"figure: {(out / 'delay_margin_rho.png').resolve()}\n")
     sys.stdout.write(f"margins: {(out / 'margins.json').resolve()} (Lambda in "
                      f"[{lam[0]:g}, {lam[1]:g}]; steps in ms)\n")
     return 0

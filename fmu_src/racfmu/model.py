@@ -267,8 +267,9 @@ def load_design(path: Path, n: int) -> DesignSettings:
     if source not in ("paper", "lqr"):
         raise ModelError(f"{w}: baseline.source must be 'paper' or 'lqr', got {source!r}")
     P_source = _get(data, "adaptive_law.P", w)
-    if P_source not in ("lyapunov", "lmi"):
-        raise ModelError(f"{w}: adaptive_law.P must be 'lyapunov' or 'lmi', got {P_source!r}")
+    if P_source not in ("lyapunov", "lmi", "krc_lmi"):
+        raise ModelError(f"{w}: adaptive_law.P must be 'lyapunov', 'lmi' or 'krc_lmi', got "
+                         f"{P_source!r}")
     fmu_Krc = data.get("robust", {}).get("fmu_Krc", "paper")
     if fmu_Krc not in ("paper", "synthesized"):
         raise ModelError(

@@ -5,8 +5,12 @@
 2. the per-case overhead of dask: the same cases in a plain loop in this process against a
    LocalCluster of one worker;
 3. scaling from 1 to 2 workers (efficiency = t1 / (2 t2), goal >= 90 %);
-4. what the full default campaign (10^4 cases) takes at the 2-worker rate (goal <= 15 min);
-   the campaign itself: ``racfmu campaign models/gtm_m08_30kft/campaign.toml``.
+4. what the full default campaign (10^4 cases) takes at the 2-worker rate (goal <= 10 min);
+   the campaign itself: ``racfmu campaign models/gtm_m08_30kft/campaign.toml``;
+5. one case's cost on the 2-worker campaign, split into co-simulation / metrics / the rest
+   (series, row, dask, the driver's writing: worker seconds per case less the first two),
+   against the bare C-host loop of the same case (tests/c_host/loop_host.c: the same FMUs
+   and parameters, no Python), and the ratio (goal <= 2).
 
 usage: bench_campaign.py [N]   (N cases per measurement, default 100)
 """
@@ -14,6 +18,7 @@ usage: bench_campaign.py [N]   (N cases per measurement, default 100)
 from __future__ import annotations
 
 import dataclasses
+import json
 import sys
 import tempfile
 import time
@@ -23,6 +28,36 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[2]
 NATIVE = ROOT / "build" / "native"
+sys.path.insert(0, str(ROOT / "tests"))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+
+def bare_host_seconds(spec, case: dict) -> float:
+    """The same case in the C host (its own timing of the stepping loop, best of three):
+    the parameters the campaign's master would set (checked and typed by run_parameters)."""
+    from bench_native import host_seconds
+    from chost import compile_loop_host, loop_command
+    from racfmu.campaign import overrides_of
+    from racfmu.cosim.master import run_parameters
+    from racfmu.ssp import SSPArchive
+
+    arch = SSPArchive(NATIVE / "ClosedLoop.ssp")
+    from fmpy import read_model_description
+
+    with tempfile.TemporaryDirectory(prefix="racfmu_bench_case_") as tmp:
+        work = Path(tmp)
+        variables = {}
+        for comp in arch.ssd.components.values():
+            dest = work / f"{comp.name}.fmu"
+            dest.write_bytes(arch.files[comp.source])
+            variables[comp.name] = {v.name: v for v in
+                                    read_model_description(str(dest)).modelVariables}
+        params = run_parameters(arch, spec.scenario, None, overrides_of(case), variables)
+        exe = compile_loop_host(work)
+        dirs = {c: NATIVE / "fmi2" for c in ("command", "controller", "plant")}
+        cmd = loop_command(exe, dirs, work, params, [("plant", "theta")], spec.stop_time,
+                           spec.step_size, options=("--quiet",))
+        return host_seconds(cmd, {})
 
 
 def main() -> None:
@@ -54,7 +89,7 @@ def main() -> None:
         pass
     t_cluster = time.perf_counter() - t0
     print(f"  a LocalCluster of 1 worker: start and stop {t_cluster:.1f} s (once a campaign)")
-    times = {}
+    times, writes = {}, {}
     with tempfile.TemporaryDirectory(prefix="racfmu_bench_campaign_") as tmp:
         for w in (1, 2):
             t0 = time.perf_counter()
@@ -62,6 +97,8 @@ def main() -> None:
                          progress=False)
             times[w] = time.perf_counter() - t0
             write = load_results(Path(tmp) / f"w{w}")["wall_time"].mean()
+            meta = json.loads((Path(tmp) / f"w{w}" / "campaign.json").read_text())
+            writes[w] = meta["write_seconds_per_case"]
             print(f"  LocalCluster, {w} worker{'s' if w > 1 else ''}: {times[w]:.1f} s "
                   f"({n / times[w]:.2f} cases/s; a case {write:.3f} s on its worker)")
     over = (times[1] - t_cluster - t_plain) / n
@@ -74,7 +111,20 @@ def main() -> None:
           "driver and the scheduler)")
     est = full.samples * times[2] / n
     print(f"  the full default campaign ({full.samples} cases) at this rate: {est / 60:.1f} "
-          f"min   goal <= 15 min: {'met' if est <= 900 else 'NOT met'}")
+          f"min   goal <= 10 min: {'met' if est <= 600 else 'NOT met'}")
+    # one case, part by part, on the 2-worker campaign against the bare C host
+    t_case = 2 * (times[2] - t_cluster) / n  # worker seconds per case
+    bare = bare_host_seconds(spec, cases[0])
+    print(f"  one case on the 2-worker campaign: {t_case:.3f} worker-seconds")
+    print(f"    co-simulation (C loop)   {parts['t_cosim']:.3f} s")
+    print(f"    metrics                  {parts['t_metrics']:.3f} s")
+    print(f"    the rest (series, row, dask, the driver's writing)  "
+          f"{t_case - parts['t_cosim'] - parts['t_metrics']:.3f} s")
+    print(f"      of which the driver writing a row (cases.jsonl, fsync)  {writes[2]:.4f} s "
+          "(the driver's, beside the workers' seconds)")
+    print(f"    the bare C-host loop of the same case (no Python)  {bare:.3f} s")
+    verdict = 'met' if t_case <= 2 * bare else 'NOT met'
+    print(f"    ratio {t_case / bare:.2f}   goal <= 2: {verdict}")
 
 
 if __name__ == "__main__":

@@ -168,10 +168,11 @@ void racloop_close(RacLoop *L)
 long racloop_run(RacLoop *L, double t0, double h, long n, int nc, const int conns[],
                  int np, const int pfmu[], const unsigned pvr[], const int pkind[],
                  const double pval[], int nr, const int rfmu[], const unsigned rvr[],
-                 double out[], int round_trip, double *diverged_at, char *err, size_t errlen)
+                 double out[], int flags, double *diverged_at, char *err, size_t errlen)
 {
     if (nr > MAX_RECS) return fail(err, errlen, "expected at most %d records, got %d", MAX_RECS, nr);
-    if (round_trip) return fail(err, errlen, "loop3: --state is not implemented (FMI 2.0 only)");
+    if (flags & RACLOOP_ROUND_TRIP) return fail(err, errlen, "loop3: --state is not implemented (FMI 2.0 only)");
+    if (flags & RACLOOP_JACOBI) return fail(err, errlen, "loop3: --jacobi is not implemented (FMI 2.0 only)");
     double t = t0;
     int used = L->runs++;
     for (int i = 0; i < L->nf; i++) {

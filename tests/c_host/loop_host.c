@@ -44,15 +44,16 @@ static int bad(const char *what, const char *arg)
 
 int main(int argc, char **argv)
 {
-    int cycles = 1, round_trip = 0, quiet = 0, a = 1;
+    int cycles = 1, flags = 0, quiet = 0, a = 1;
     for (; a < argc && strncmp(argv[a], "--", 2) == 0 && argv[a][2]; a++) {
         if (strcmp(argv[a], "--cycles") == 0 && a + 1 < argc) cycles = atoi(argv[++a]);
-        else if (strcmp(argv[a], "--state") == 0) round_trip = 1;
+        else if (strcmp(argv[a], "--state") == 0) flags |= RACLOOP_ROUND_TRIP;
+        else if (strcmp(argv[a], "--jacobi") == 0) flags |= RACLOOP_JACOBI;
         else if (strcmp(argv[a], "--quiet") == 0) quiet = 1;
         else return bad("option", argv[a]);
     }
     if (argc - a < 4) {
-        fprintf(stderr, "usage: loop_host [--cycles N] [--state] [--quiet] STOP STEP "
+        fprintf(stderr, "usage: loop_host [--cycles N] [--state] [--jacobi] [--quiet] STOP STEP "
                 "DIR:MODEL:GUID... -- I.VR>J.VR... -- [I.VR=VALUE...] -- [I.VR...]\n");
         return 1;
     }
@@ -99,7 +100,7 @@ int main(int argc, char **argv)
             struct timespec t0, t1;
             clock_gettime(CLOCK_MONOTONIC, &t0);
             rows = racloop_run(L, 0.0, h, n, nc, conns, np, pfmu, pvr, pkind, pval, nr, rfmu,
-                               rvr, out, round_trip, &diverged, err, sizeof err);
+                               rvr, out, flags, &diverged, err, sizeof err);
             clock_gettime(CLOCK_MONOTONIC, &t1);
             if (rows < 0) {
                 fprintf(stderr, "loop_host: %s\n", err);

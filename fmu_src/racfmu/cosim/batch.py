@@ -201,12 +201,22 @@ def local_cluster(workers: int) -> Any:
 
     main = threading.current_thread() is threading.main_thread()
     old = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
+    # the worker processes configure their logging when they import distributed, from the
+    # environment they inherit: INFO lines of theirs only with --verbose
+    env_key = "DASK_LOGGING__DISTRIBUTED"
+    env_old = os.environ.get(env_key)
+    if not logger.isEnabledFor(logging.INFO):
+        os.environ[env_key] = "warning"
     try:
         return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                             dashboard_address=None, silence_logs=logging.WARNING)
     finally:
         if old is not None:
             signal.signal(signal.SIGINT, old)
+        if env_old is None:
+            os.environ.pop(env_key, None)
+        else:
+            os.environ[env_key] = env_old
 
 
 @contextmanager

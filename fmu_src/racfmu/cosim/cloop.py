@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from racfmu.cosim.master import (
+    COUPLINGS,
     CosimError,
     CosimResult,
     check_record,
@@ -145,12 +146,19 @@ class CSession:
     def run(self, *, scenario: str | None = None, mode: str | None = None,
             stop_time: float | None = None, step_size: float | None = None,
             overrides: dict[str, dict[str, Any]] | None = None,
-            round_trip: bool = False, record: list[str] | None = None) -> CosimResult:
+            round_trip: bool = False, record: list[str] | None = None,
+            coupling: str = "gauss-seidel") -> CosimResult:
         """One co-simulation (the parameters of :func:`racfmu.cosim.run_ssp`).
 
         ``record``: the columns to record (``component.variable``; default all of
-        :func:`racfmu.cosim.record_plan`): fewer columns, a faster run.
+        :func:`racfmu.cosim.record_plan`): fewer columns, a faster run. ``coupling``:
+        ``"gauss-seidel"`` (the connections in order: the controller's u at t_k reflects
+        x(t_k)) or ``"jacobi"`` (every output read before any input is set, as libcosim
+        and Ecos exchange: u at t_k reflects x(t_{k-1})).
         """
+        if coupling not in COUPLINGS:
+            raise CosimError(f"coupling: expected one of {', '.join(COUPLINGS)}, got "
+                             f"{coupling!r}")
         ssd = self.arch.ssd
         params = run_parameters(self.arch, scenario, mode, overrides, self.vars)
         h, N = run_grid(self.arch, stop_time, step_size)
@@ -182,7 +190,8 @@ class CSession:
             self.handle, ssd.start_time, h, N, self.nc, self.conns, n, (ctypes.c_int * n)(*pf),
             (ctypes.c_uint * n)(*pv), (ctypes.c_int * n)(*pk), (ctypes.c_double * n)(*pval),
             len(rvr), rfmu, rvr, out.ctypes.data_as(ctypes.POINTER(ctypes.c_double)),
-            int(round_trip), ctypes.byref(div), err, len(err))
+            int(round_trip) | (2 if coupling == "jacobi" else 0), ctypes.byref(div), err,
+            len(err))
         if rows < 0:
             raise CosimError(err.value.decode(errors="replace"))
         # the rows as records without a copy (every field a float64, a row per point)

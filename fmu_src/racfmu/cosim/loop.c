@@ -47,6 +47,7 @@ static const char *lib_error(void) { return dlerror(); }
 
 #define MAX_FMUS 8
 #define MAX_RECS 512
+#define MAX_CONNS 64
 
 typedef struct {
     char model[128], guid[128], dir[1024];
@@ -222,8 +223,11 @@ static int round_trip_states(RacLoop *L, double t, char *err, size_t errlen)
 long racloop_run(RacLoop *L, double t0, double h, long n, int nc, const int conns[],
                  int np, const int pfmu[], const unsigned pvr[], const int pkind[],
                  const double pval[], int nr, const int rfmu[], const unsigned rvr[],
-                 double out[], int round_trip, double *diverged_at, char *err, size_t errlen)
+                 double out[], int flags, double *diverged_at, char *err, size_t errlen)
 {
+    const int round_trip = flags & RACLOOP_ROUND_TRIP, jacobi = flags & RACLOOP_JACOBI;
+    double cval[MAX_CONNS];
+    if (nc > MAX_CONNS) return fail(err, errlen, "expected at most %d connections, got %d", MAX_CONNS, nc);
     if (nr > MAX_RECS) return fail(err, errlen, "expected at most %d records, got %d", MAX_RECS, nr);
     double t = t0;
     int used = L->runs++; /* (counted before any call: a run that fails still resets next) */
@@ -263,13 +267,28 @@ long racloop_run(RacLoop *L, double t0, double h, long n, int nc, const int conn
     const int w = 1 + nr;
     for (long k = 0; k <= n; k++) {
         t = t0 + (double)k * h;
-        for (int j = 0; j < nc; j++) {
-            const int *c = &conns[4 * j];
-            Fmu *src = &L->f[c[0]], *dst = &L->f[c[2]];
-            fmi2ValueReference vf = (fmi2ValueReference)c[1], vt = (fmi2ValueReference)c[3];
-            double v;
-            CALL(src, src->GetReal(src->c, &vf, 1, &v), "fmi2GetReal", t);
-            CALL(dst, dst->SetReal(dst->c, &vt, 1, &v), "fmi2SetReal", t);
+        if (jacobi && k > 0) { /* every source read first, then every destination set */
+            for (int j = 0; j < nc; j++) {
+                const int *c = &conns[4 * j];
+                Fmu *src = &L->f[c[0]];
+                fmi2ValueReference vf = (fmi2ValueReference)c[1];
+                CALL(src, src->GetReal(src->c, &vf, 1, &cval[j]), "fmi2GetReal", t);
+            }
+            for (int j = 0; j < nc; j++) {
+                const int *c = &conns[4 * j];
+                Fmu *dst = &L->f[c[2]];
+                fmi2ValueReference vt = (fmi2ValueReference)c[3];
+                CALL(dst, dst->SetReal(dst->c, &vt, 1, &cval[j]), "fmi2SetReal", t);
+            }
+        } else {
+            for (int j = 0; j < nc; j++) {
+                const int *c = &conns[4 * j];
+                Fmu *src = &L->f[c[0]], *dst = &L->f[c[2]];
+                fmi2ValueReference vf = (fmi2ValueReference)c[1], vt = (fmi2ValueReference)c[3];
+                double v;
+                CALL(src, src->GetReal(src->c, &vf, 1, &v), "fmi2GetReal", t);
+                CALL(dst, dst->SetReal(dst->c, &vt, 1, &v), "fmi2SetReal", t);
+            }
         }
         double *row = &out[k * w];
         row[0] = t;

@@ -26,14 +26,23 @@ RacLoop *racloop_open(int nf, const char *const dirs[], const char *const models
  *   params np parameters: FMU, vr, kind (0 Real, 1 Integer, 2 Boolean), value
  *   recs   nr Reals recorded at every point: FMU, vr; out holds (n + 1) rows of 1 + nr
  *          doubles (time first)
- *   round_trip: get, serialize, deserialize and set every FMU's state half-way
+ *   flags  RACLOOP_ROUND_TRIP: get, serialize, deserialize and set every FMU's state
+ *          half-way; RACLOOP_JACOBI: after the first point, every connection's source is
+ *          read before any destination is set (the exchange of libcosim and Ecos: a
+ *          controller's output then reflects its inputs of the previous point); without it
+ *          the connections go in their order (Gauss-Seidel: the controller's u at t_k
+ *          reflects the plant's state at t_k). The first point is exchanged in order by
+ *          both, as masters do at initialization.
  * Returns the number of rows written (n + 1 for a complete run); fewer when an FMU ended
  * the run with Discard and terminated (then *diverged_at is the time it reached); -1 on an
  * error, with the call, the FMU and its last logged message in err. */
 long racloop_run(RacLoop *L, double t0, double h, long n, int nc, const int conns[],
                  int np, const int pfmu[], const unsigned pvr[], const int pkind[],
                  const double pval[], int nr, const int rfmu[], const unsigned rvr[],
-                 double out[], int round_trip, double *diverged_at, char *err, size_t errlen);
+                 double out[], int flags, double *diverged_at, char *err, size_t errlen);
+
+#define RACLOOP_ROUND_TRIP 1
+#define RACLOOP_JACOBI 2
 
 /* Free every instance and unload the binaries. */
 void racloop_close(RacLoop *L);

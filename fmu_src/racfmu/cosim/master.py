@@ -118,9 +118,9 @@ def run_ssp(
     ssp: str | Path, *, scenario: str | None = None, mode: str | None = None,
     stop_time: float | None = None, step_size: float | None = None,
     overrides: dict[str, dict[str, Any]] | None = None,
-    progress: Callable[[int, int], None] | None = None,
+    progress: Callable[[int, int], None] | None = None, coupling: str = "gauss-seidel",
 ) -> CosimResult:
-    """Co-simulate ClosedLoop.ssp with the Gauss-Seidel scheme of this module.
+    """Co-simulate ClosedLoop.ssp with the fixed-step scheme of this module.
 
     Parameters
     ----------
@@ -137,6 +137,8 @@ def run_ssp(
         Extra parameters per component, e.g. ``{"controller": {"Krc[1]": 9.2}}``.
     progress : callable, optional
         Called as ``progress(k, N)`` every 1000 steps.
+    coupling : {"gauss-seidel", "jacobi"}
+        The exchange at each communication point (:data:`COUPLINGS`).
 
     Returns
     -------
@@ -144,7 +146,8 @@ def run_ssp(
     """
     with Session(ssp) as session:
         return session.run(scenario=scenario, mode=mode, stop_time=stop_time,
-                           step_size=step_size, overrides=overrides, progress=progress)
+                           step_size=step_size, overrides=overrides, progress=progress,
+                           coupling=coupling)
 
 
 def run_parameters(arch: SSPArchive, scenario: str | None, mode: str | None,
@@ -201,6 +204,13 @@ def check_record(n: int, columns: int) -> None:
                          "the step size")
 
 
+#: How a master exchanges at each communication point after the first: ``gauss-seidel`` (our
+#: masters' default, fmpy's container: the connections in their order, so the controller's
+#: u at t_k reflects the plant's state at t_k) or ``jacobi`` (libcosim, Ecos, the toolbox's
+#: container: every output read before any input is set, so u at t_k reflects x(t_{k-1})).
+COUPLINGS = ("gauss-seidel", "jacobi")
+
+
 def run_grid(arch: SSPArchive, stop_time: float | None, step_size: float | None
              ) -> tuple[float, int]:
     """The step size and the number of steps of a run (default: the SSD's experiment)."""
@@ -255,8 +265,12 @@ class Session:
     def run(self, *, scenario: str | None = None, mode: str | None = None,
             stop_time: float | None = None, step_size: float | None = None,
             overrides: dict[str, dict[str, Any]] | None = None,
-            progress: Callable[[int, int], None] | None = None) -> CosimResult:
+            progress: Callable[[int, int], None] | None = None,
+            coupling: str = "gauss-seidel") -> CosimResult:
         """One co-simulation (the parameters as :func:`run_ssp` takes them)."""
+        if coupling not in COUPLINGS:
+            raise CosimError(f"coupling: expected one of {', '.join(COUPLINGS)}, got "
+                             f"{coupling!r}")
         ssd = self.arch.ssd
         params = self.parameters(scenario, mode, overrides)
         h, N = run_grid(self.arch, stop_time, step_size)
@@ -266,7 +280,8 @@ class Session:
                 s.call("reset", s.fmu.reset)
         self.runs += 1
         try:
-            data, diverged_at = _loop(ssd, self.slaves, params, ssd.start_time, h, N, progress)
+            data, diverged_at = _loop(ssd, self.slaves, params, ssd.start_time, h, N, progress,
+                                      coupling == "jacobi")
         finally:
             for s in self.slaves.values():
                 try:
@@ -308,8 +323,8 @@ def record_plan(ssd: SystemDescription, ctrl_vars: dict[str, Any]
 
 
 def _loop(ssd: SystemDescription, slaves: dict[str, _Slave], params: dict[str, dict[str, Any]],
-          t0: float, h: float, N: int, progress: Callable[[int, int], None] | None
-          ) -> tuple[np.ndarray, float | None]:
+          t0: float, h: float, N: int, progress: Callable[[int, int], None] | None,
+          jacobi: bool = False) -> tuple[np.ndarray, float | None]:
     from ctypes import c_double, c_uint
 
     for name, s in slaves.items():
@@ -382,14 +397,20 @@ def _loop(ssd: SystemDescription, slaves: dict[str, _Slave], params: dict[str, d
             check(get_k(c_k, cmd_vr, n_cmd, cmd_buf), command, stage, t)
             who = plant
             check(get_p(c_p, pl_vr, n_pl, pl_buf), plant, stage, t)
+            jac = jacobi and k > 0
+            if jac:  # the plant gets the controller's outputs before its new inputs
+                check(get_c(c_c, co_vr, n_co, co_buf), ctrl, stage, t)
+                for i, (buf, j) in enumerate(plant_from):
+                    pi_buf[i] = buf[j]
             for i, (buf, j) in enumerate(ctrl_from):
                 ci_buf[i] = buf[j]
             stage, who = "setReal", ctrl
             check(set_c(c_c, ci_vr, n_ci, ci_buf), ctrl, stage, t)
-            stage = "getReal"
+            stage = "getReal"  # (recorded after the exchange, as the C loop records)
             check(get_c(c_c, co_vr, n_co, co_buf), ctrl, stage, t)
-            for i, (buf, j) in enumerate(plant_from):
-                pi_buf[i] = buf[j]
+            if not jac:
+                for i, (buf, j) in enumerate(plant_from):
+                    pi_buf[i] = buf[j]
             stage, who = "setReal", plant
             check(set_p(c_p, pi_vr, n_pi, pi_buf), plant, stage, t)
             row[0] = t

@@ -59,6 +59,9 @@ class Design:
     max_pole_radius: float
     fmu: dict[str, Any] = field(default_factory=dict)
     timings: dict[str, float] = field(default_factory=dict)
+    #: The common P of eq. 20's LMI for the shipped K_rc over the Lambda range (adaptive_law.P
+    #: = "krc_lmi" ships it): the P that certifies the shipped pair (eq. 25-31).
+    certified_P: np.ndarray | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """The design as JSON-ready nested lists and numbers."""
@@ -111,6 +114,13 @@ class Design:
                 },
             },
             "ultimate_bound": self.ultimate,
+            "certified": {
+                "P": None if self.certified_P is None else self.certified_P.tolist(),
+                "source": "the common P of eq. 20's LMI for the shipped K_rc over the Lambda "
+                          "range (adaptive_law.P = 'krc_lmi')",
+                "ultimate_bound": self.ultimate.get("fmu_Krc_with_its_lmi_P"),
+                "shipped_pair_certified": bool(self.ultimate["fmu"]["valid"]),
+            },
             "fmu": self.fmu,
             "timings": self.timings,
         }
@@ -131,6 +141,24 @@ def fmu_parameters(plant: PlantData, Kx: np.ndarray, Krc: np.ndarray, P: np.ndar
         "regressor": [list(b) for b in (plant.regressor if regressor is None else regressor)],
         "regressor_source": getattr(settings, "regressor", "paper"),
     }
+
+
+def delay_margins(plant: PlantData, Kx: np.ndarray, Krc: np.ndarray,
+                  Lambda_range: tuple[float, float]) -> list[float]:
+    """The delay margin [s] at the plant input of each controller mode (0 baseline, 1
+    MRAC, 2 robust MRAC, 3 CRM with l = 10 rad/s, the study's) for these gains: the smallest
+    over the ends of the Lambda range of the frozen loop's phase margin / crossover
+    (:func:`racfmu.design.margins.delay_margin`; inf: no crossover).
+    """
+    from racfmu.design.margins import FrozenLoop, delay_margin
+
+    out = []
+    for mode in range(4):
+        loop = FrozenLoop(np.asarray(plant.Ap, float), np.ravel(np.asarray(plant.Bp, float)),
+                          np.ravel(np.asarray(plant.Cp, float)), np.ravel(Kx), np.ravel(Krc),
+                          mode, 10.0 if mode == 3 else 0.0)
+        out.append(float(min(delay_margin(loop, lam).delay for lam in Lambda_range)))
+    return out
 
 
 def step_limits(plant: PlantData, Kx: np.ndarray, Krc: np.ndarray,
@@ -190,8 +218,14 @@ def run_design(model: Model, solver: str | None = None) -> Design:
     vertices = (lo,) if lo == hi else (lo, hi)
     t = time.perf_counter()
     gamma_we, _, _ = gain_lmi_gamma(Am, aug.B, syn.Krc, vertices, s, solver)
-    paper_gamma, _, _ = gain_lmi_gamma(Am, aug.B, s.Krc_paper, vertices, s, solver)
+    paper_gamma, P_paper_lmi, _ = gain_lmi_gamma(Am, aug.B, s.Krc_paper, vertices, s, solver)
     timings["gain_lmi_bounds"] = time.perf_counter() - t
+    Krc_fmu = s.Krc_paper if s.fmu_Krc == "paper" else syn.Krc
+    # the common P of eq. 20's LMI for the shipped K_rc: it certifies the shipped pair
+    P_fmu_lmi = P_paper_lmi if s.fmu_Krc == "paper" else \
+        gain_lmi_gamma(Am, aug.B, syn.Krc, vertices, s, solver)[1]
+    if s.P_source == "krc_lmi":
+        P = P_fmu_lmi
 
     t = time.perf_counter()
     cert = certify_gain(Am, aug.B, syn.Krc, s.Lambda_range)
@@ -219,15 +253,16 @@ def run_design(model: Model, solver: str | None = None) -> Design:
         "synthesized_Krc_with_adaptive_law_P": ultimate_bound(P, Am, aug.B, syn.Krc, **ub_args),
         "paper_Krc_with_adaptive_law_P": ultimate_bound(P, Am, aug.B, s.Krc_paper, **ub_args),
     }
-    Krc_fmu = s.Krc_paper if s.fmu_Krc == "paper" else syn.Krc
     fmu = {"model_dir": str(model.path),
            **fmu_parameters(p, Kx, Krc_fmu, P, s, controller_regressor(model))}
     t_steps = time.perf_counter()
     fmu["h_max"] = step_limits(p, Kx, Krc_fmu, s.Lambda_range)
     fmu["h_max_source"] = (f"frozen-loop spectral radius < 1, Gauss-Seidel coupling, Lambda in "
                            f"[{s.Lambda_range[0]:g}, {s.Lambda_range[1]:g}] (racfmu margins)")
+    fmu["delay_margin"] = delay_margins(p, Kx, Krc_fmu, s.Lambda_range)
     timings["step_limits"] = time.perf_counter() - t_steps
     ultimate["fmu"] = ultimate_bound(P, Am, aug.B, Krc_fmu, **ub_args)
+    ultimate["fmu_Krc_with_its_lmi_P"] = ultimate_bound(P_fmu_lmi, Am, aug.B, Krc_fmu, **ub_args)
     if s.regressor != "paper" and s.parameter_error_bounds == "ideal":
         # the ideal weights of another basis are not known: say what the bound assumed
         ultimate["fmu"]["assumption"] = (
@@ -242,4 +277,5 @@ def run_design(model: Model, solver: str | None = None) -> Design:
         gamma_we=gamma_we, paper_gamma=paper_gamma, paper_eq19_gamma=eq19, theorem1=t1,
         theorem1_certificate=t1_cert, ultimate=ultimate, Lambda_range=s.Lambda_range,
         w_u=s.w_u, max_pole_radius=s.max_pole_radius, fmu=fmu, timings=timings,
+        certified_P=P_fmu_lmi,
     )

@@ -7,6 +7,7 @@ the interface table of ``docs/fmus.md``.
 
 from __future__ import annotations
 
+import math
 import sys
 from collections.abc import Iterable
 from pathlib import Path
@@ -92,8 +93,9 @@ def html(iface: Interface, design: dict[str, Any] | None = None,
         rows.append([str(vr), {"code": v.name}, v.causality, v.type, v.unit, _fmt(v.start),
                      check, text])
     fmu = (design or {}).get("fmu", design or {})
-    h_max = [[m, f"{h * 1e3:.3g}"] for m, h in zip(MODE_NAMES, fmu.get("h_max") or (),
-                                                    strict=False)]
+    delays = fmu.get("delay_margin") or [math.nan] * 4
+    h_max = [[m, f"{h * 1e3:.3g}", "none" if d == math.inf else f"{d * 1e3:.3g}"]
+             for m, h, d in zip(MODE_NAMES, fmu.get("h_max") or (), delays, strict=False)]
     return render("fmu.html.j2", model=iface.model, description=iface.description,
                   version=version, equations=iface.equations, notes=iface.notes,
                   kind="racfmu (pythonfmu)" if family == "python" else "racfmu (native C)",

@@ -25,6 +25,7 @@ from typing import Any
 
 from racfmu.runtime import command as cmd
 from racfmu.runtime import common
+from racfmu.runtime import plant as plant_rt
 
 # ---------------------------------------------------------------- units
 #: Exponents (rad, s) of the units used by the FMUs.
@@ -370,6 +371,11 @@ def plant(states: tuple[str, ...], regressor: tuple[tuple[int, int], ...], Ap: A
               "(fmi2Error, state unchanged)", description="largest internal RK4 step"),
           Var("tau_act", "parameter", start=0.0, unit="s", min=0.0,
               description="first-order actuator time constant (not in the paper; 0 = none)"),
+          Var("u_delay", "parameter", start=0.0, unit="s", min=0.0, max=plant_rt.MAX_DELAY,
+              check=f"a whole number of communication steps (at most "
+              f"{plant_rt.MAX_DELAY_STEPS}), the step constant: else fmi2Error at doStep",
+              description="transport delay of u: the plant acts on the command received "
+              "u_delay earlier, 0 before (not in the paper; racfmu margins)"),
           Var("delta_e", "output", unit="rad", depends=("u",),
               description="elevator deflection acting on the plant (= u without actuator "
               "or limits)"),

@@ -65,6 +65,10 @@ class PlantConfig:
         Standard deviation of the sensor noise on alpha, theta, q (:func:`sensor_noise`).
     noise_seed : int
         Seed of the noise (0 to 2^31 - 1).
+    u_delay : float
+        Transport delay of u [s] (:func:`delay_steps`): the plant acts on the command it
+        received u_delay earlier, 0 before that; a whole number of communication steps.
+        Not in the paper (the delay margin, ``racfmu margins``).
     """
 
     Ap: tuple[Vec, ...]
@@ -85,6 +89,8 @@ class PlantConfig:
     noise_seed: int = 0
     #: weight of a matched sin(alpha) term, B_p theta_sin sin(alpha) (not in the paper)
     theta_sin: float = 0.0
+    #: transport delay of u [s] (not in the paper): see :func:`delay_steps`
+    u_delay: float = 0.0
     #: the per-step functions built from these numbers (see :func:`_kernel`)
     kernel: dict[str, Callable[..., Vec]] = field(default_factory=dict, compare=False,
                                                   repr=False)
@@ -104,6 +110,52 @@ N_P = 3
 #: plant FMU then ends the run (fmi2Discard) and the master reports "diverged at t".
 DIVERGENCE_BOUND = 1e6
 
+#: The longest transport delay of u, in communication steps (the plant keeps one command
+#: per step: 4096 doubles of state).
+MAX_DELAY_STEPS = 4096
+#: The largest u_delay a plant takes [s].
+MAX_DELAY = 10.0
+
+
+def delay_steps(u_delay: float, h: float, h_first: float) -> int:
+    """The transport delay u_delay as m whole communication steps of h (0 without delay).
+
+    The plant acts over [t_k, t_k + h] on the command u(t_{k-m}) it received m
+    communication points earlier (0, the trim deflection, before t_m): exact for a
+    delay that is a multiple of the step, which this requires (an interpolated delay
+    would switch u inside a step).
+
+    Parameters
+    ----------
+    u_delay : float
+        The delay [s], >= 0.
+    h : float
+        This communication step [s].
+    h_first : float
+        The run's first communication step with a delay (0: this is the first): the
+        steps must stay equal, or the kept commands would stand for other times.
+
+    Raises
+    ------
+    ParameterError
+        u_delay not a whole number of steps h (within 1e-9 relative), more than
+        :data:`MAX_DELAY_STEPS` steps, or h other than the first step.
+    """
+    if u_delay == 0.0:
+        return 0
+    if h_first > 0.0 and abs(h - h_first) > 1e-12 * h_first:
+        raise ParameterError(f"u_delay: a transport delay needs a constant communication "
+                             f"step: expected h = {h_first:.16g} s (the first step), got "
+                             f"{h:.16g} s")
+    m = math.floor(u_delay / h + 0.5)
+    if m < 1 or abs(m * h - u_delay) > 1e-9 * u_delay:
+        raise ParameterError(f"u_delay: expected a whole number of communication steps of "
+                             f"{h:.6g} s, got {u_delay:.6g} s ({u_delay / h:.6g} steps)")
+    if m > MAX_DELAY_STEPS:
+        raise ParameterError(f"u_delay: expected at most {MAX_DELAY_STEPS} communication "
+                             f"steps of {h:.6g} s, got {m} ({u_delay:.6g} s)")
+    return m
+
 
 def make_plant(
     *, Ap: object, Bp: object, Lambda: float, theta_p: object,
@@ -112,6 +164,7 @@ def make_plant(
     t_fail: float = math.inf, Lambda_fail: float | None = None, theta_p_fail: object = None,
     u_limit: float = math.inf, u_rate_limit: float = math.inf,
     noise_std: object = (0.0, 0.0, 0.0), noise_seed: int = 0, theta_sin: float = 0.0,
+    u_delay: float = 0.0,
 ) -> PlantConfig:
     """Validate plant parameters; raises :class:`ParameterError` naming the bad one.
 
@@ -146,6 +199,9 @@ def make_plant(
             not 0 <= int(noise_seed) < 2**31:
         raise ParameterError(f"noise_seed: expected an integer in [0, 2^31 - 1], got "
                              f"{noise_seed}")
+    ud = check_scalar("u_delay", u_delay, lo=0.0)
+    if ud > MAX_DELAY:
+        raise ParameterError(f"u_delay: expected a delay in [0, {MAX_DELAY:g}] s, got {ud:g}")
     cfg = PlantConfig(
         Ap=tuple(tuple(float(v) for v in row) for row in Ap_), Bp=tuple(float(v) for v in Bp_),
         Lambda=lam, theta_p=tuple(float(v) for v in th), regressor=tuple(regressor),
@@ -153,7 +209,7 @@ def make_plant(
         max_step=hmax, tau_act=tau, u_limit=check_limit("u_limit", u_limit),
         u_rate_limit=check_limit("u_rate_limit", u_rate_limit),
         noise_std=tuple(float(v) for v in noise), noise_seed=int(noise_seed),
-        theta_sin=check_scalar("theta_sin", theta_sin),
+        theta_sin=check_scalar("theta_sin", theta_sin), u_delay=ud,
     )
     if tf == math.inf:
         return cfg

@@ -4,9 +4,10 @@ co-simulated.
 The prediction is :mod:`racfmu.design.margins` (the frozen-parameter sampled-data loop, for
 the Gauss-Seidel and the Jacobi coupling, and the continuous loop's delay margin). The
 confirmation co-simulates the adaptive, nonlinear loop through the native FMUs under the C
-loop (the Gauss-Seidel scheme of our masters) for steps h = T / N and finds, by bisection
-on N, the largest h at which the run neither diverges nor leaves ``|theta - r| <=
-bound`` after the first second.
+loop, with the Gauss-Seidel and the Jacobi exchange, for steps h = T / N and finds, by
+bisection on N, the largest h at which the run holds (:func:`_verdict`); and with the
+plant's transport delay u_delay = m h (1 ms steps), by bisection on m, the largest delay
+at which it holds, per adaptation gain rho.
 """
 
 from __future__ import annotations
@@ -33,8 +34,16 @@ logger = logging.getLogger(__name__)
 #: back), rho = 1, at the worst Lambda of the range for the step (the largest).
 COSIM_SCENARIO = "lambda0.8-rho1"
 COSIM_STOP = 20.0
-#: |theta - r| [rad] above which a run that did not diverge still counts as lost (10 deg).
+#: The delay runs are longer: near its delay margin the loop's slowest growing mode needs
+#: more than 20 s to leave the bound (MRAC at rho 0.01: 808 ms held 20 s, 624 ms 60 s,
+#: against the frozen loop's 585 ms).
+COSIM_DELAY_STOP = 60.0
+#: |theta - theta_m| [rad] above which a run that did not diverge still counts as lost
+#: (10 deg: the loop no longer follows its reference model).
 TRACKING_BOUND = 0.1745
+#: |alpha|, |theta| [rad] beyond which the run counts as lost (30 deg: outside the
+#: short-period model's range).
+ENVELOPE = 0.5236
 
 
 @dataclass
@@ -47,24 +56,30 @@ class ModeMargins:
         Predicted largest stable step [s] over the Lambda range, per coupling order.
     h_max_at : dict
         Predicted at the co-simulated Lambda, per coupling order.
-    h_max_cosim : float or None
-        Co-simulated (Gauss-Seidel), None when not run.
-    cosim_runs : list
-        (h, verdict) of every co-simulation of the bisection.
+    h_max_cosim : dict
+        Co-simulated largest step [s] per coupling order (None: even the finest step lost;
+        absent: not run).
+    cosim_runs : dict
+        Per coupling order, (h, verdict) of every co-simulation of the bisection.
     delay : dict
         Per Lambda of the range's ends: crossover [rad/s], phase margin [deg], delay [s].
+    delay_cosim : dict
+        Per rho (the adaptation gain, str key): the largest co-simulated transport delay of
+        u [s] at which the loop holds, at the co-simulated Lambda and a 1 ms step, with
+        its runs.
     """
 
     h_max: dict[str, float]
     h_max_at: dict[str, float]
-    h_max_cosim: float | None = None
-    cosim_runs: list[tuple[float, str]] = field(default_factory=list)
+    h_max_cosim: dict[str, float | None] = field(default_factory=dict)
+    cosim_runs: dict[str, list[tuple[float, str]]] = field(default_factory=dict)
     delay: dict[str, dict[str, float]] = field(default_factory=dict)
+    delay_cosim: dict[str, dict[str, Any]] = field(default_factory=dict)
 
-    @property
-    def cosim_at_least(self) -> bool:
+    def cosim_at_least(self, order: str) -> bool:
         """The co-simulation held at every step tried: h_max_cosim is a lower bound."""
-        return bool(self.cosim_runs) and all(v == "ok" for _, v in self.cosim_runs)
+        runs = self.cosim_runs.get(order, [])
+        return bool(runs) and all(v == "ok" for _, v in runs)
 
 
 def frozen_loop(model: Any, design: dict[str, Any], mode: str, crm_gain: float) -> FrozenLoop:
@@ -76,65 +91,116 @@ def frozen_loop(model: Any, design: dict[str, Any], mode: str, crm_gain: float) 
 
 
 def _verdict(res: Any, bound: float) -> str:
+    """``ok`` or why the run counts as lost: diverged, theta left the reference model's
+    theta_m by more than ``bound`` after the first second, or alpha or theta left
+    :data:`ENVELOPE` (the short-period model's range)."""
     if res.diverged_at is not None:
         return f"diverged at t = {res.diverged_at:.3g} s"
     d = res.data
     late = d["time"] >= 1.0
-    err = float(np.max(np.abs(d["plant.theta"][late] - d["command.r"][late])))
-    return "ok" if err <= bound else f"|theta - r| reached {err:.3g} rad"
+    worst = max(float(np.max(np.abs(d["plant.alpha"]))), float(np.max(np.abs(d["plant.theta"]))))
+    if worst > ENVELOPE:
+        return f"|alpha| or |theta| reached {worst:.3g} rad"
+    err = float(np.max(np.abs(d["plant.theta"][late] - d["controller.xm[2]"][late])))
+    return "ok" if err <= bound else f"|theta - theta_m| reached {err:.3g} rad"
+
+
+#: What a margin run records (the verdict's signals).
+RECORD = ["plant.alpha", "plant.theta", "controller.xm[2]"]
+
+
+def _bisect_largest(holds: Any, n_start: int, n_limit: int, grow: bool) -> int | None:
+    """The largest "good" index by doubling then bisection (to 1 %).
+
+    ``grow``: indices grow towards losing (a delay of n steps), ``holds(n_start)`` first;
+    else they shrink towards losing (h = T / n). Returns None when ``n_start`` is lost."""
+    if not holds(n_start):
+        return None
+    good, bad, n = n_start, None, n_start
+    while (n < n_limit) if grow else (n > n_limit):
+        n = min(n_limit, 2 * n) if grow else max(n_limit, n // 2)
+        if holds(n):
+            good = n
+        else:
+            bad = n
+            break
+    if bad is None:
+        return good
+    while abs(bad - good) > max(1, min(good, bad) // 100):
+        mid = (good + bad) // 2
+        if holds(mid):
+            good = mid
+        else:
+            bad = mid
+    return good
 
 
 def cosim_max_step(ssp: Path, loop: Path, mode: str, Lambda: float,
                    overrides: dict[str, dict[str, Any]] | None = None,
                    stop_time: float = COSIM_STOP, bound: float = TRACKING_BOUND,
-                   n_min: int = 100, n_max: int = 20000) -> tuple[float | None, list]:
+                   n_min: int = 100, n_max: int = 20000, coupling: str = "gauss-seidel"
+                   ) -> tuple[float | None, list]:
     """The largest h = T / N (N from ``n_max`` down to ``n_min``) at which the co-simulated
-    loop holds, by bisection on N after a scan; None when even T / n_max does not hold.
-    Returns it and the (h, verdict) of every run."""
+    loop holds with ``coupling``, by bisection on N after halving N; None when even
+    T / n_max does not hold. Returns it and the (h, verdict) of every run."""
     from racfmu.cosim import CSession
 
     runs: list[tuple[float, str]] = []
-    over = {"plant": {"Lambda": Lambda}, **(overrides or {})}
-    session = CSession(ssp, loop)
-    try:
+    over = _merge({"plant": {"Lambda": Lambda}}, overrides)
+    with CSession(ssp, loop) as session:
         def holds(n: int) -> bool:
             h = stop_time / n
             res = session.run(scenario=COSIM_SCENARIO, mode=mode, stop_time=stop_time,
-                              step_size=h, overrides=over,
-                              record=["plant.theta", "command.r"])
-            verdict = _verdict(res, bound)
-            runs.append((h, verdict))
-            return verdict == "ok"
+                              step_size=h, overrides=over, coupling=coupling,
+                              record=RECORD)
+            runs.append((h, _verdict(res, bound)))
+            return runs[-1][1] == "ok"
 
-        if not holds(n_max):
-            return None, runs
-        hi_n = n_max  # holds
-        n = n_max
-        lo_n = None
-        while n > n_min:  # coarser steps: halve N until the loop is lost
-            n = max(n_min, n // 2)
-            if holds(n):
-                hi_n = n
-            else:
-                lo_n = n
-                break
-        if lo_n is None:
-            return stop_time / hi_n, runs
-        while hi_n - lo_n > max(1, hi_n // 100):  # N to 1 %
-            mid = (hi_n + lo_n) // 2
-            if holds(mid):
-                hi_n = mid
-            else:
-                lo_n = mid
-        return stop_time / hi_n, runs
-    finally:
-        session.close()
+        n = _bisect_largest(holds, n_max, n_min, grow=False)
+    return (None if n is None else stop_time / n), runs
+
+
+def cosim_delay_margin(ssp: Path, loop: Path, mode: str, Lambda: float,
+                       overrides: dict[str, dict[str, Any]] | None = None, h: float = 1e-3,
+                       stop_time: float = COSIM_DELAY_STOP, bound: float = TRACKING_BOUND,
+                       m_max: int = 2048) -> tuple[float | None, list]:
+    """The largest transport delay u_delay = m h (the plant's parameter, m from 1 up to
+    ``m_max``) at which the co-simulated loop holds (Gauss-Seidel), by doubling then
+    bisection on m; None when even one step of delay is lost. Returns it and the
+    (u_delay, verdict) of every run."""
+    from racfmu.cosim import CSession
+
+    runs: list[tuple[float, str]] = []
+    with CSession(ssp, loop) as session:
+        def holds(m: int) -> bool:
+            over = _merge({"plant": {"Lambda": Lambda, "u_delay": m * h}}, overrides)
+            res = session.run(scenario=COSIM_SCENARIO, mode=mode, stop_time=stop_time,
+                              step_size=h, overrides=over,
+                              record=RECORD)
+            runs.append((m * h, _verdict(res, bound)))
+            return runs[-1][1] == "ok"
+
+        m = _bisect_largest(holds, 1, m_max, grow=True)
+    return (None if m is None else m * h), runs
+
+
+def _merge(base: dict[str, dict[str, Any]], extra: dict[str, dict[str, Any]] | None
+           ) -> dict[str, dict[str, Any]]:
+    out = {k: dict(v) for k, v in base.items()}
+    for comp, values in (extra or {}).items():
+        out.setdefault(comp, {}).update(values)
+    return out
+
+
+#: The adaptation gains (rho_lambda = rho_theta) of the co-simulated delay margin.
+DELAY_RHOS = (0.01, 1.0, 10.0, 100.0)
 
 
 def margins(model: Any, design: dict[str, Any], modes: tuple[str, ...] = ("mrac", "robust",
                                                                           "crm"),
             crm_gain: float = 10.0, ssp: Path | None = None, loop: Path | None = None,
-            cosim_lambda: float | None = None) -> dict[str, ModeMargins]:
+            cosim_lambda: float | None = None, rhos: tuple[float, ...] = DELAY_RHOS
+            ) -> dict[str, ModeMargins]:
     """Every margin of each mode; with ``ssp`` and ``loop`` (the native SSP and racloop.so)
     the co-simulated step too, at ``cosim_lambda`` (default the range's largest Lambda, where
     the frozen loop's step limit is smallest for the robust compensator)."""
@@ -152,8 +218,16 @@ def margins(model: Any, design: dict[str, Any], modes: tuple[str, ...] = ("mrac"
                                            "phase_margin": dm.phase_margin,
                                            "delay": dm.delay}
         if ssp is not None and loop is not None:
-            over = {"controller": {"crm_gain": crm_gain}} if mode == "crm" else None
-            mm.h_max_cosim, mm.cosim_runs = cosim_max_step(ssp, loop, mode, lam_c, over)
+            over = {"controller": {"crm_gain": crm_gain}} if mode == "crm" else {}
+            for order in ORDERS:
+                mm.h_max_cosim[order], mm.cosim_runs[order] = cosim_max_step(
+                    ssp, loop, mode, lam_c, over, coupling=order)
+            for rho in rhos:
+                o = _merge(over, {"controller": {"rho_lambda": rho, "rho_theta": rho}})
+                d, runs = cosim_delay_margin(ssp, loop, mode, lam_c, o)
+                mm.delay_cosim[f"{rho:g}"] = {"delay": d, "runs": runs,
+                                              "at_least": bool(runs) and all(
+                                                  v == "ok" for _, v in runs)}
         out[mode] = mm
         logger.info("margins of %s: %s", mode, mm)
     return out
@@ -166,30 +240,114 @@ def to_json(result: dict[str, ModeMargins], lambda_range: tuple[float, float],
         "assumptions": {
             "frozen": "adaptive estimates frozen at 0, Theta(x) linearized at 0, d_p = 0",
             "Lambda_range": list(lambda_range), "cosim_lambda": cosim_lambda,
-            "cosim": f"{COSIM_SCENARIO}, {COSIM_STOP:g} s, native FMUs under the C loop "
-                     f"(Gauss-Seidel), lost = diverged or |theta - r| > {TRACKING_BOUND} rad "
-                     "after 1 s",
-            "delay": "continuous-time frozen loop broken at the plant input: PM / crossover"},
-        "modes": {mode: {"h_max_predicted": m.h_max, "h_max_predicted_at_cosim_lambda":
-                         m.h_max_at, "h_max_cosimulated": m.h_max_cosim,
-                         "h_max_cosimulated_is_a_lower_bound": m.cosim_at_least,
-                         "cosim_runs": [{"h": h, "verdict": v} for h, v in m.cosim_runs],
-                         "delay_margin": m.delay} for mode, m in result.items()}}
+            "cosim": f"{COSIM_SCENARIO}, {COSIM_STOP:g} s ({COSIM_DELAY_STOP:g} s for the "
+                     "delay), native FMUs under the C loop "
+                     f"(Gauss-Seidel and Jacobi exchange), lost = diverged, |theta - theta_m| > "
+                     f"{TRACKING_BOUND} rad after 1 s or |alpha|, |theta| > {ENVELOPE} rad",
+            "delay": "predicted: the continuous-time frozen loop broken at the plant input, "
+                     "PM / crossover; co-simulated: the plant's u_delay, a whole number of "
+                     "1 ms steps (the plant acts on u received u_delay earlier), Gauss-Seidel, "
+                     "per adaptation gain rho = rho_lambda = rho_theta"},
+        "modes": {mode: {
+            "h_max_predicted": m.h_max, "h_max_predicted_at_cosim_lambda": m.h_max_at,
+            "h_max_cosimulated": m.h_max_cosim or None,
+            "h_max_cosimulated_is_a_lower_bound": {o: m.cosim_at_least(o)
+                                                   for o in m.cosim_runs},
+            "cosim_runs": {o: [{"h": h, "verdict": v} for h, v in runs]
+                           for o, runs in m.cosim_runs.items()},
+            "delay_margin": m.delay,
+            "delay_margin_cosimulated": {
+                rho: {"delay": d["delay"], "is_a_lower_bound": d["at_least"],
+                      "runs": [{"u_delay": x, "verdict": v} for x, v in d["runs"]]}
+                for rho, d in m.delay_cosim.items()} or None,
+        } for mode, m in result.items()}}
 
 
 def table(result: dict[str, ModeMargins]) -> str:
-    """The margins as a text table (ms, deg)."""
-    def ms(x: float | None) -> str:
-        return "-" if x is None else ("> 1000" if x >= 1.0 else f"{1e3 * x:.2f}")
-
-    lines = ["mode     h_max GS  h_max Jacobi  (at Lambda: GS, Jacobi)  co-simulated GS  "
-             "delay margin [ms] (crossover, PM) per Lambda"]
-    for mode, m in result.items():
-        dm = ", ".join(f"{k}: {1e3 * v['delay']:.1f} ({v['crossover']:.3g} rad/s, "
-                       f"{v['phase_margin']:.0f} deg)" if math.isfinite(v["delay"]) else
-                       f"{k}: none" for k, v in m.delay.items())
-        lines.append(f"{mode:<8s} {ms(m.h_max['gauss-seidel']):>8s}  "
-                     f"{ms(m.h_max['jacobi']):>12s}  ({ms(m.h_max_at['gauss-seidel'])}, "
-                     f"{ms(m.h_max_at['jacobi'])}){'':>10s}"
-                     f"{('>= ' if m.cosim_at_least else '') + ms(m.h_max_cosim):>15s}  {dm}")
+    """The margins as a text table (the rows of :func:`report_rows`, one block per mode)."""
+    lines = []
+    for row in report_rows(result):
+        lines.append(row[0])
+        lines += [f"  {h:<34s} {v}" for h, v in zip(REPORT_HEAD[1:], row[1:], strict=True)]
     return "\n".join(lines)
+
+
+def delay_figure(result: dict[str, ModeMargins], path: Path) -> bool:
+    """The co-simulated delay margin against rho per mode (log axes), with each mode's
+    frozen-loop prediction at the co-simulated Lambda as a dashed line; False (no file) when
+    nothing was co-simulated."""
+    from racfmu.study.plots import subplots
+
+    runs = {mode: m for mode, m in result.items() if m.delay_cosim}
+    if not runs:
+        return False
+    fig, ax = subplots(1, 1, figsize=(7, 4.2))
+    for i, (mode, m) in enumerate(runs.items()):
+        color = f"C{i}"
+        rhos = [float(r) for r in m.delay_cosim]
+        vals = [1e3 * (d["delay"] or math.nan) for d in m.delay_cosim.values()]
+        ax.plot(rhos, vals, "o-", color=color, label=f"{mode}, co-simulated")
+        pred = min(v["delay"] for v in m.delay.values())
+        if math.isfinite(pred):
+            ax.axhline(1e3 * pred, color=color, ls="--", lw=0.8,
+                       label=f"{mode}, frozen loop (smallest over Lambda)")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("adaptation gain rho = rho_lambda = rho_theta")
+    ax.set_ylabel("delay margin at the plant input [ms]")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    return True
+
+
+def report_rows(result: dict[str, ModeMargins]) -> list[list[str]]:
+    """One row per mode for a report: the step limits (GS and Jacobi, predicted and
+    co-simulated) and the delay margins (predicted, co-simulated per rho), in ms."""
+    def ms(x: float | None, low: bool = False) -> str:
+        if x is None:
+            return "-"
+        if not math.isfinite(x):
+            return "none"
+        return (">= " if low else "") + (f"{1e3 * x:.3g}" if x < 1.0 else "> 1000")
+
+    rows = []
+    for mode, m in result.items():
+        row = [mode]
+        for o in ORDERS:
+            row += [ms(m.h_max[o]), ms(m.h_max_cosim.get(o), m.cosim_at_least(o))
+                    if o in m.h_max_cosim else "not run"]
+        row.append(", ".join(f"{k}: {ms(v['delay'])}" for k, v in m.delay.items()))
+        row.append(", ".join(f"rho {rho}: {ms(d['delay'], d['at_least'])}"
+                             for rho, d in m.delay_cosim.items()) or "not run")
+        rows.append(row)
+    return rows
+
+
+#: The columns of :func:`report_rows`.
+REPORT_HEAD = ["mode", "h_max GS, frozen [ms]", "h_max GS, co-simulated [ms]",
+               "h_max Jacobi, frozen [ms]", "h_max Jacobi, co-simulated [ms]",
+               "delay margin, frozen [ms]", "delay margin, co-simulated [ms]"]
+
+
+def reading(result: dict[str, ModeMargins]) -> list[str]:
+    """What the numbers say, one sentence per mode: the co-simulated against the frozen
+    step limit, and how the co-simulated delay margin moves with rho."""
+    notes = []
+    for mode, m in result.items():
+        parts = []
+        for o in ORDERS:
+            got, pred = m.h_max_cosim.get(o), m.h_max_at[o]
+            if got is not None and not m.cosim_at_least(o):
+                parts.append(f"{o} step limit co-simulated {1e3 * got:.3g} ms against "
+                             f"{1e3 * pred:.3g} ms frozen ({got / pred - 1:+.0%})")
+        d = {float(r): v["delay"] for r, v in m.delay_cosim.items() if v["delay"]}
+        if len(d) >= 2:
+            lo, hi = min(d), max(d)
+            parts.append(f"delay margin {1e3 * d[lo]:.3g} ms at rho {lo:g} and "
+                         f"{1e3 * d[hi]:.3g} ms at rho {hi:g} "
+                         f"({d[hi] / d[lo] - 1:+.0%})")
+        if parts:
+            notes.append(f"{mode}: " + "; ".join(parts))
+    return notes

@@ -107,20 +107,37 @@ def run_metrics(time: np.ndarray, theta: np.ndarray, u: np.ndarray, x: np.ndarra
         time of the Euclidean norm).
     """
     dt = float(time[1] - time[0])
-    e = np.linalg.norm(x - xm, axis=1)
+    e2 = _squared_norms(x, xm)  # |x - x_m|^2 per point
     track = theta - (xm[:, 1] if ym is None else ym)
+    u = np.asarray(u, float)
     return {
-        "rms_e": float(np.sqrt(np.mean(e**2))),
-        "max_e": float(np.max(e)),
+        "rms_e": float(np.sqrt(np.mean(e2))),
+        "max_e": float(np.sqrt(np.max(e2))),  # (sqrt is monotone: the max of the norms)
         "rms_tracking": float(np.sqrt(np.mean(track**2))),
         "max_tracking": float(np.max(np.abs(track))),
         "tv_u": total_variation(u),
         "hf_fraction": hf_fraction(u, dt),
         "max_u": float(np.max(np.abs(u))),
         "rms_u": float(np.sqrt(np.mean(u**2))),
-        "max_lambda_hat": float(np.max(np.linalg.norm(lambda_hat, axis=1))),
-        "max_theta_hat": float(np.max(np.linalg.norm(theta_hat, axis=1))),
+        "max_lambda_hat": _max_norm(lambda_hat),
+        "max_theta_hat": _max_norm(theta_hat),
     }
+
+
+def _squared_norms(v: np.ndarray, w: np.ndarray | None = None) -> np.ndarray:
+    """|v_k - w_k|^2 of each row k (w = 0 when None), summed column by column: a few long
+    vector operations instead of a reduction over a short axis (the same order of the
+    sum, so the same bits)."""
+    acc = np.zeros(v.shape[0])
+    for j in range(v.shape[1]):
+        d = v[:, j] if w is None else v[:, j] - w[:, j]
+        acc += d * d
+    return acc
+
+
+def _max_norm(v: np.ndarray) -> float:
+    """max over time of the Euclidean norm of the rows of ``v`` (0 for no columns)."""
+    return float(np.sqrt(np.max(_squared_norms(v)))) if v.shape[1] else 0.0
 
 
 #: The columns of a co-simulation record that :func:`cosim_metrics` reads (theta_hat: as
@@ -132,11 +149,26 @@ METRIC_COLUMNS = ("plant.alpha", "plant.theta", "plant.q", "controller.xe",
 
 def cosim_metrics(data: np.ndarray, ym: np.ndarray | None = None) -> dict[str, float]:
     """:func:`run_metrics` from a :func:`racfmu.cosim.run_ssp` record (every theta_hat
-    column it has: the paper's two or the design's RBFs)."""
+    column it has: the paper's two or the design's RBFs).
+
+    The record is read in place: a record of float64 fields (what both masters return) is
+    viewed as a 2-D array and each group of consecutive columns (x, x_m, lambda_hat,
+    theta_hat) is a strided view, not a copy.
+    """
     c = "controller."
-    x = np.column_stack([data["plant.alpha"], data["plant.theta"], data["plant.q"],
-                         data[c + "xe"]])
-    xm = np.column_stack([data[f"{c}xm[{i}]"] for i in range(1, 5)])
-    lam = np.column_stack([data[f"{c}lambda_hat[{i}]"] for i in range(1, 5)])
-    th = np.column_stack([data[k] for k in data.dtype.names if k.startswith(c + "theta_hat[")])
+    names = list(data.dtype.names)
+    packed = all(data.dtype[k] == np.float64 for k in names) and \
+        data.dtype.itemsize == 8 * len(names) and data.flags.c_contiguous
+    table = data.view(np.float64).reshape(len(data), len(names)) if packed else None
+
+    def block(cols: list[str]) -> np.ndarray:
+        idx = [names.index(k) for k in cols]
+        if table is not None and idx == list(range(idx[0], idx[0] + len(idx))):
+            return table[:, idx[0]: idx[0] + len(idx)] if idx else table[:, :0]
+        return np.column_stack([data[k] for k in cols]) if cols else np.empty((len(data), 0))
+
+    x = block(["plant.alpha", "plant.theta", "plant.q", c + "xe"])
+    xm = block([f"{c}xm[{i}]" for i in range(1, 5)])
+    lam = block([f"{c}lambda_hat[{i}]" for i in range(1, 5)])
+    th = block([k for k in names if k.startswith(c + "theta_hat[")])
     return run_metrics(data["time"], data["plant.theta"], data[c + "u"], x, xm, lam, th, ym)

@@ -218,7 +218,8 @@ def collect_metrics(results: dict[str, JobResult]) -> dict[str, Any]:
     paper: dict[str, Any] = {}
     beyond: dict[str, Any] = {"rho_sweep": {}, "synthesized_krc": {}, "oscillation": {},
                               "hf_cutoff": cutoff_sensitivity(results), "failed": {},
-                              "robustness": {}, "regressor": {}, "start": {}}
+                              "robustness": {}, "regressor": {}, "start": {},
+                              "certified": {}}
     for key, r in results.items():
         j = r.job
         if r.error is not None:
@@ -232,6 +233,8 @@ def collect_metrics(results: dict[str, JobResult]) -> dict[str, Any]:
             beyond["synthesized_krc"].setdefault(j.scenario, {})[j.mode] = r.metrics
         elif j.group == "regressor":
             beyond["regressor"].setdefault(j.label["regressor"], {})[j.mode] = r.metrics
+        elif j.group == "certified":
+            beyond["certified"][j.scenario] = r.metrics
         elif j.group == "start":
             start = beyond["start"]
             if not start:
@@ -355,6 +358,7 @@ def write_html(out: Path, metrics: dict[str, Any], claims: list[Claim], design: 
         guids=", ".join(f"{k} {v}" for k, v in sorted(info.get("guids", {}).items())),
         hf_cutoff=HF_CUTOFF, claim_rows=claim_rows, observations=obs, design_rows=design_rows,
         margins=info.get("margins"), start_peak=start_peak_table(metrics["beyond"]),
+        certified=certified_table(metrics, design),
         metrics_head=METRICS_HEAD, metrics_rows=metrics_rows(metrics), osc_rows=osc_rows,
         failed=metrics["beyond"]["failed"], cut_note=cut_note,
         cut_head=["scenario", "mode"] + [f"above {c:g} rad/s" for c in HF_CUTOFFS_REPORTED],
@@ -492,6 +496,33 @@ def regressor_section(reg: dict[str, dict[str, Any]], rbf: list[list[float]] | N
     centres = (", ".join(f"{math.degrees(b[1]):g}" for b in rbf) + f" deg, width "
                f"{math.degrees(rbf[0][2]):g} deg") if rbf else "see design.toml"
     return {"rows": rows, "notes": notes, "centres": centres}
+
+
+def certified_table(metrics: dict[str, Any], design: dict[str, Any]) -> dict[str, Any] | None:
+    """The paper's robust MRAC runs (the shipped K_rc, the Lyapunov P) beside the same runs
+    with the P that certifies the shipped K_rc (eq. 25-31), and the bounds of each pair
+    (None: not run)."""
+    cert = metrics["beyond"].get("certified") or {}
+    if not cert:
+        return None
+    rows = []
+    for sid in SCENARIOS:
+        for label, m in (("Lyapunov P (the paper's)", metrics.get(sid, {}).get("robust")),
+                         ("certified P (eq. 20's LMI)", cert.get(sid))):
+            if m:
+                rows.append([sid, label, f"{m['rms_tracking'] * DEG:.4f}", f"{m['rms_e']:.5f}",
+                             f"{m['max_lambda_hat']:.3g}", f"{m['tv_u'] * DEG:.1f}",
+                             f"{m['hf_fraction']:.2e}"])
+
+    def bound(ub: dict[str, Any] | None) -> str:
+        if not ub:
+            return "not computed"
+        if not ub["valid"]:
+            return f"none: lambda_min(Q) = {ub['lambda_min_Q']:.4g} <= 0 (eq. 25)"
+        return f"alpha = {ub['alpha']:.4g}, beta = {ub['beta']:.4g}"
+
+    return {"rows": rows, "shipped": bound(design["ultimate_bound"].get("fmu")),
+            "certified": bound(design["certified"]["ultimate_bound"])}
 
 
 def start_peak_table(beyond: dict[str, Any]) -> dict[str, Any] | None:

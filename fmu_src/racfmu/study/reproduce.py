@@ -221,6 +221,13 @@ def study_jobs(design: dict[str, Any] | None, scenarios: dict[str, tuple[float, 
             jobs.append(Job(f"robustness/{cond}/{name}", sid, mode, "robustness",
                             {"controller": dict(params)}, keep=cond == "failure",
                             label={"condition": cond, "variant": name}))
+    cP = (design.get("certified") or {}).get("P")
+    if cP is not None:  # the shipped K_rc with the P that certifies it (eq. 25-31)
+        P_cert = {f"P[{i + 1},{j + 1}]": cP[i][j] for i in range(n) for j in range(n)}
+        for sid, (Lam, rho) in scenarios.items():
+            jobs.append(Job(f"certified/{sid}/robust", sid, "robust", "certified",
+                            _override(controller={"P_auto": False, **P_cert}),
+                            label={"Lambda": Lam, "rho": rho}))
     for mode in ("mrac", "robust", "crm"):
         for init in (0, 1):
             jobs.append(Job(f"start/x_m_init{init}/{mode}", START_SCENARIO, mode, "start",

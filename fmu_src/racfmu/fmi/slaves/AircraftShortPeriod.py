@@ -7,6 +7,7 @@ Interface contract: docs/design.md section 3.
 from __future__ import annotations
 
 import math
+from collections import deque
 
 from racfmu import __version__
 from racfmu.errors import Diverged
@@ -38,6 +39,10 @@ class AircraftShortPeriod(AdapterSlave):
         self.xp: tuple[float, ...] = (0.0,) * self.n_p
         self.t0 = self.t = 0.0  # start time, and the time of the state xp
         self.ua_prev, self.h_prev = 0.0, 0.0  # the last deflection and the time since (0: none)
+        # u_delay: the commands of the last m communication points (the oldest first) and
+        # the run's step (0: no step yet)
+        self.fifo: deque[float] = deque()
+        self.h_delay = 0.0
 
     def setup_experiment(self, start_time, stop_time, tolerance):
         self.t0 = float(start_time)
@@ -55,22 +60,34 @@ class AircraftShortPeriod(AdapterSlave):
             theta_p_fail=self.vector(matrix_names("theta_p_fail", len(self.data.regressor))),
             u_limit=v["u_limit"], u_rate_limit=v["u_rate_limit"],
             noise_std=self.vector(matrix_names("noise_std", n_p)), noise_seed=v["noise_seed"],
-            theta_sin=v["theta_sin"],
+            theta_sin=v["theta_sin"], u_delay=v["u_delay"],
         )
         self.t = self.t0
         self.ua_prev, self.h_prev = 0.0, 0.0
+        self.fifo, self.h_delay = deque(), 0.0
         x0 = self.vector([f"{s}0" for s in self.states])
         bad = self.check_inputs([f"{s}0" for s in self.states])
         if bad:
             raise plant.ParameterError(bad.replace("input ", ""))
         self.xp = plant.initial_state(self.cfg, tuple(x0))
 
+    def _command(self) -> float:
+        """The command acting now: u, or with u_delay the one received m communication
+        points ago (0 before the m-th: :func:`racfmu.runtime.plant.delay_steps`)."""
+        if self.cfg.u_delay == 0.0:
+            return self.values["u"]
+        m = round(self.cfg.u_delay / self.h_delay) if self.h_delay > 0 else 0
+        return self.fifo[0] if m and len(self.fifo) == m else 0.0
+
     def _applied(self) -> float:
-        """The deflection the actuator delivers for the command u now (its limits)."""
-        return plant.actuate(self.cfg, self.values["u"],
+        """The deflection the actuator delivers for the command acting now (its limits)."""
+        return plant.actuate(self.cfg, self._command(),
                              self.ua_prev if self.h_prev > 0 else None, self.h_prev)
 
     def advance(self, t, h):
+        m = plant.delay_steps(self.cfg.u_delay, h, self.h_delay)
+        if m and self.h_delay == 0.0:
+            self.h_delay = h
         ua = self._applied()
         try:
             xp = plant.step(self.cfg, t, self.xp, ua, h)
@@ -84,6 +101,10 @@ class AircraftShortPeriod(AdapterSlave):
                 "stays at t and the simulation ends (fmi2Discard, fmi2Terminated)")
         self.xp = xp
         self.t, self.ua_prev, self.h_prev = t + h, ua, h
+        if m:  # the command of t joins the line; the one of t - m h has acted
+            self.fifo.append(self.values["u"])
+            if len(self.fifo) > m:
+                self.fifo.popleft()
 
     def compute_outputs(self):
         # the table's order: alpha, theta, q (measured: with the sensor noise), delta_e
@@ -91,8 +112,12 @@ class AircraftShortPeriod(AdapterSlave):
         return (*plant.measure(self.cfg, self.xp, self.t), delta)
 
     def internal_state(self):
-        return [*self.xp, self.t, self.ua_prev, self.h_prev]
+        return [float(len(self.xp)), *self.xp, self.t, self.ua_prev, self.h_prev,
+                self.h_delay, *self.fifo]
 
     def restore_internal_state(self, data):
-        *xp, self.t, self.ua_prev, self.h_prev = (float(x) for x in data)
-        self.xp = tuple(xp)
+        data = [float(x) for x in data]
+        n = int(data[0])
+        self.xp = tuple(data[1: 1 + n])
+        self.t, self.ua_prev, self.h_prev, self.h_delay = data[1 + n: 5 + n]
+        self.fifo = deque(data[5 + n:])
