@@ -449,20 +449,16 @@ def test_theorem1_as_printed_gamma_from_nu(model, design):
     assert t1.info["solver"] == model.design.solver
 
 
-def test_the_shipped_pair_gets_a_certificate(model, tmp_path):
+def test_the_shipped_pair_gets_a_certificate(model, design):
     """Issue 24: the paper's K_rc with the Lyapunov P has no ultimate bound (eq. 25's Q is
     indefinite at the ends of the Lambda range); the common P of eq. 20's LMI for that K_rc
-    (adaptive_law.P = "krc_lmi") makes Q positive definite on the whole range: checked here
-    by numpy's eigenvalues on a grid of Lambda (not only the vertices the LMI used), and
-    then eq. 27/31 give alpha, beta; `racfmu design` says both."""
-    import dataclasses
-    import subprocess
-    import sys
-
-    from racfmu.design import augment, reference_matrix, run_design
+    makes Q positive definite on the whole range: checked here by numpy's eigenvalues on a
+    grid of Lambda (not only the vertices the LMI used), and then eq. 27/31 give alpha,
+    beta."""
+    from racfmu.design import augment, reference_matrix
     from racfmu.runtime.linear import closed_loop_matrix
 
-    d = run_design(model).to_dict()
+    d = design.to_dict()
     assert d["ultimate_bound"]["fmu"]["valid"] is False
     assert d["certified"]["shipped_pair_certified"] is False
     P = np.array(d["certified"]["P"])
@@ -477,7 +473,25 @@ def test_the_shipped_pair_gets_a_certificate(model, tmp_path):
         assert np.linalg.eigvalsh(0.5 * (Q + Q.T)).min() > 0, lam
     ub = d["certified"]["ultimate_bound"]
     assert ub["valid"] and ub["alpha"] > 0 and ub["beta"] > 0
-    # with the option, the FMU ships that P and the pair is certified
+    # eq. 27 by hand: alpha = 2 lambda_max(P) d0 / lambda_min(Q) over the vertices
+    qmin = min(np.linalg.eigvalsh(-(closed_loop_matrix(Am, aug.B, Krc, lam).T @ P
+                                    + P @ closed_loop_matrix(Am, aug.B, Krc, lam))).min()
+               for lam in (lo, hi))
+    assert ub["alpha"] == pytest.approx(2 * np.linalg.eigvalsh(P).max() * model.plant.d0 / qmin,
+                                        rel=1e-9)
+
+
+@pytest.mark.slow
+def test_krc_lmi_ships_the_certified_P(model, design):
+    """With adaptive_law.P = "krc_lmi" the FMU's P is that P and the pair is certified;
+    `racfmu design` says that the default pair is not and what krc_lmi gives."""
+    import dataclasses
+    import subprocess
+    import sys
+
+    from racfmu.design import run_design
+
+    P = np.array(design.to_dict()["certified"]["P"])
     cert = dataclasses.replace(model, design=dataclasses.replace(model.design,
                                                                  P_source="krc_lmi"))
     dc = run_design(cert).to_dict()

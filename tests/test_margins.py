@@ -277,3 +277,16 @@ def test_the_controller_warns_once_above_its_stable_step(built, family):
     assert quiet == []
     mrac, _ = _controller_log(fmu, [0.02, 0.5], mode=1)
     assert mrac == []
+
+
+def test_the_design_carries_the_delay_margins(design, loops):
+    """The design's fmu block (and so the controller's documentation) has each mode's delay
+    margin, the smallest over the Lambda range: for robust MRAC the loop closed through the
+    Pade delay is stable at 90 % of it and unstable at 110 % at the worst end (Lambda = 1);
+    with the estimates frozen baseline, MRAC and CRM are the LQR-PI loop (one number)."""
+    d = design.fmu["delay_margin"]
+    assert len(d) == 4 and d[0] == d[1] == d[3] and d[2] < d[1] / 20
+    for lam, stable in ((1.0, (True, False)), (0.5, (True, True))):
+        got = [max(_closed_with_delay(loops["robust"], lam, k * d[2]).real) < 0
+               for k in (0.9, 1.1)]
+        assert tuple(got) == stable, lam

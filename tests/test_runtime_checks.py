@@ -51,6 +51,9 @@ def _refused(message: str, make, **kw) -> None:
     ({"noise_seed": 2**31}, "noise_seed: expected an integer in [0, 2^31 - 1], got 2147483648"),
     ({"noise_seed": 1.5}, "noise_seed: expected an integer in [0, 2^31 - 1], got 1.5"),
     ({"noise_seed": True}, "noise_seed: expected an integer in [0, 2^31 - 1], got True"),
+    ({"u_delay": -1e-3}, "u_delay: expected >= 0, got -0.001"),
+    ({"u_delay": 10.5}, "u_delay: expected a delay in [0, 10] s, got 10.5"),
+    ({"u_delay": math.nan}, "u_delay: expected a finite number, got nan"),
 ])
 def test_make_plant_refuses_with_the_whole_message(model, kw, message):
     base = _base(model)
@@ -494,3 +497,42 @@ def test_the_limited_command_keeps_its_parts(model):
     a, b = core.control(free, state, xp), core.control(limited, state, xp)
     assert b.limited and b.u == 1e-3 * math.copysign(1.0, a.u)
     assert (b.u_bl, b.u_ad, b.u_rc, b.e, b.u_unlimited) == (a.u_bl, a.u_ad, a.u_rc, a.e, a.u)
+
+
+# ------------------------------------------------------------------ u_delay (issue 24)
+@pytest.mark.parametrize(("u_delay", "h", "h_first", "m"), [
+    (0.0, 0.001, 0.0, 0), (0.0, 0.001, 0.002, 0),  # no delay: any step, no check
+    (0.003, 0.001, 0.0, 3), (0.015, 0.001, 0.001, 15), (0.02, 0.02, 0.0, 1),
+    (4.096, 0.001, 0.0, 4096),  # the most slots
+    (0.003 * (1 + 5e-10), 0.001, 0.0, 3),  # within 1e-9 relative of a multiple
+])
+def test_delay_steps(u_delay, h, h_first, m):
+    """u_delay as whole communication steps (the plant's transport delay of u)."""
+    assert plant.delay_steps(u_delay, h, h_first) == m
+    assert plant.MAX_DELAY_STEPS == 4096 and plant.MAX_DELAY == 10.0
+
+
+@pytest.mark.parametrize(("u_delay", "h", "h_first", "message"), [
+    (0.0055, 0.001, 0.0, "u_delay: expected a whole number of communication steps of 0.001 s, "
+     "got 0.0055 s (5.5 steps)"),
+    (0.003 * (1 + 3e-9), 0.001, 0.0, "u_delay: expected a whole number of communication "
+     "steps of 0.001 s, got 0.003 s (3 steps)"),
+    (0.0004, 0.001, 0.0, "u_delay: expected a whole number of communication steps of 0.001 s, "
+     "got 0.0004 s (0.4 steps)"),
+    (4.097, 0.001, 0.0, "u_delay: expected at most 4096 communication steps of 0.001 s, got "
+     "4097 (4.097 s)"),
+    (0.004, 0.002, 0.001, "u_delay: a transport delay needs a constant communication step: "
+     "expected h = 0.001 s (the first step), got 0.002 s"),
+    (0.004, 0.001 * (1 + 2e-12), 0.001, "u_delay: a transport delay needs a constant "
+     "communication step: expected h = 0.001 s (the first step), got 0.001000000000002 s"),
+])
+def test_delay_steps_refuses(u_delay, h, h_first, message):
+    with pytest.raises(ParameterError) as info:
+        plant.delay_steps(u_delay, h, h_first)
+    assert str(info.value) == message
+
+
+def test_make_plant_keeps_u_delay(model):
+    assert plant.make_plant(**_base(model, u_delay=0.25)).u_delay == 0.25
+    assert plant.make_plant(**_base(model, u_delay=10.0)).u_delay == 10.0
+    assert plant.make_plant(**_base(model)).u_delay == 0.0

@@ -76,7 +76,8 @@ PARTS: dict[str, tuple[list[str], list[str]]] = {
          *(f"tests/test_margins.py::{t}" for t in (
              "test_the_sampled_loop_is_the_scheme", "test_h_max_is_where_the_radius_crosses_one",
              "test_the_delay_margin_by_the_eigenvalues_of_the_delayed_loop",
-             "test_mrac_and_crm_have_the_baseline_margins"))]),
+             "test_mrac_and_crm_have_the_baseline_margins",
+             "test_the_design_carries_the_delay_margins"))]),
 }
 
 #: Lines that are not equations: text (a line that starts with a string literal: claim texts,
