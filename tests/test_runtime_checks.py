@@ -536,3 +536,75 @@ def test_make_plant_keeps_u_delay(model):
     assert plant.make_plant(**_base(model, u_delay=0.25)).u_delay == 0.25
     assert plant.make_plant(**_base(model, u_delay=10.0)).u_delay == 10.0
     assert plant.make_plant(**_base(model)).u_delay == 0.0
+
+
+# ------------------------------------------------------------------ survivors of make mutation
+def test_the_hedge_enters_the_adaptive_law_through_w0_and_w1(model):
+    """Hedging adds v_h times the hedge map's [W_0, W_1] (checked against quadrature above)
+    to the step's integrals, so the last lambda_hat moves by -rho_lambda (x_e dW_0 + c dW_1)
+    (eq. 10) more than without it: x_e = 0 isolates the c W_1 term, x_e != 0 adds W_0's."""
+    n = 4
+    cfg = _controller(model, mode=core.MRAC, mods=core.make_mods(u_max=0.01))
+    h, v = 1e-3, -0.3
+    row = core.hedge_map(cfg, h)
+    for xe, r in ((0.0, 1.0), (0.2, -0.5)):
+        state = (xe, *core.initial_state(cfg)[1:])
+        xp = (0.01, 0.02, -0.01)
+        c = r - sum(a * b for a, b in zip(cfg.Cp, xp, strict=True))
+        # (a hedge of the sign that lets x_e integrate: the plain step's c stays)
+        dudxe = cfg.Kx[-1] + state[2 * n]
+        v_in = -abs(v) if dudxe * c > 0 else abs(v)
+        plain, hedged = core.step(cfg, state, r, xp, h), core.step(cfg, state, r, xp, h, v_in)
+        d_lam = hedged[2 * n] - plain[2 * n]
+        want = -cfg.rho_lambda * (xe * row[n] + c * row[n + 1]) * v_in
+        assert d_lam == pytest.approx(want, rel=1e-9, abs=1e-18), (xe, r)
+        assert abs(want) > 1e-12
+
+
+def test_lyapunov_default_is_the_identity_right_hand_side():
+    """lyapunov_solve(A_m) solves A_m^T P + P A_m = -I (q = 1 by default), checked here."""
+    import numpy as np
+    from racfmu.runtime import linear
+
+    Am = np.array([[-1.0, 2.0], [0.0, -3.0]])
+    P = linear.lyapunov_solve(Am)
+    assert np.allclose(Am.T @ P + P @ Am, -np.eye(2), atol=1e-12)
+
+
+def test_a_non_hurwitz_am_is_named_with_its_eigenvalues(model):
+    """The whole message: the real parts rounded to 6 digits, and the Kx given."""
+    import numpy as np
+    from racfmu.errors import NotHurwitzError
+    from racfmu.runtime import linear
+
+    aug = linear.augment(np.array([[1.0 / 3.0]]), np.array([1.0]), np.array([1.0]))
+    with pytest.raises(NotHurwitzError) as info:
+        linear.reference_matrix(aug, np.array([0.0, 0.0]))
+    assert str(info.value) == ("Kx: expected A_m = A + B Kx^T Hurwitz, got eigenvalue real "
+                               "parts [0.0, 0.333333] for Kx = [0.0, 0.0]")
+
+
+def test_plant_derivatives_read_every_state(model):
+    """eq. 32 by hand for a plant whose A_p has no zero column (theta enters alpha' and q'),
+    so that every state's place in the right-hand side counts."""
+    Ap = ((-1.0, 0.3, 1.0), (0.2, -0.5, 1.0), (-2.0, 0.7, -1.5))
+    p = model.plant
+    cfg = plant.make_plant(**_base(model, Ap=Ap, Lambda=0.8, d_scale=0.0))
+    xp, u = (0.05, -0.02, 0.03), 0.01
+    got = plant.derivatives(cfg, 0.0, xp, u)
+    reg = sum(w * xp[i] ** a for w, (i, a) in zip(cfg.theta_p, p.regressor, strict=True))
+    want = [sum(Ap[i][j] * xp[j] for j in range(3)) + cfg.Bp[i] * (0.8 * u + reg)
+            for i in range(3)]
+    assert list(got) == pytest.approx(want, rel=1e-12)
+
+
+def test_the_failed_plant_has_its_own_kernel_whichever_runs_first(model):
+    """The nominal and the failed plant each build their per-step functions from their own
+    numbers: stepping the nominal one first must not hand its kernel to the failed one."""
+    th = tuple(3.0 * w for w in model.plant.theta_p)
+    cfg = plant.make_plant(**_base(model, t_fail=1.0, Lambda_fail=0.4, theta_p_fail=th))
+    fresh = plant.make_plant(**_base(model, Lambda=0.4, theta_p=th))
+    xp, h = (0.05, 0.0, 0.02), 1e-3
+    plant.step(cfg, 0.0, xp, 0.01, h)  # the nominal plant first
+    assert plant.step(cfg, 2.0, xp, 0.01, h) == plant.step(fresh, 2.0, xp, 0.01, h)
+    assert plant.step(cfg, 0.0, xp, 0.01, h) != plant.step(fresh, 0.0, xp, 0.01, h)

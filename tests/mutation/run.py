@@ -15,7 +15,10 @@ mutant stays killed until its function changes, so a test that got weaker is fou
 full run, ``--full`` (``make mutation-full``), which ignores the baseline. Every run records
 the new baseline; commit it with the change.
 
-Usage: ``python tests/mutation/run.py [--full] [--max-children N] [--keep]``
+A timeout counts as killed (the mutant made a test hang: a CI run would fail on it).
+``--part NAME`` runs one part and keeps the other's recorded results (and counts them).
+
+Usage: ``python tests/mutation/run.py [--full] [--part NAME] [--max-children N] [--keep]``
 """
 
 from __future__ import annotations
@@ -183,6 +186,21 @@ def record_baseline(where: Path, digest: str) -> dict:
     return {"tests": digest, "files": files}
 
 
+#: mutmut's statuses that count as killed: a failing test, or a test that hung.
+KILLED = ("killed", "timeout")
+
+
+def recorded_status(recorded: dict) -> dict[str, str]:
+    """The statuses of a part's recorded results (exit code 0: survived; else killed;
+    None: not run), for a run that keeps that part."""
+    out = {}
+    for meta in recorded.get("files", {}).values():
+        for key, code in meta["exit_code_by_key"].items():
+            if code is not None:
+                out[key] = "survived" if code == 0 else "killed"
+    return out
+
+
 def _toml_list(items: list[str]) -> str:
     """A TOML array of basic strings (JSON's escapes are TOML's)."""
     return "[" + ", ".join(json.dumps(x) for x in items) + "]"
@@ -228,6 +246,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--keep", action="store_true", help="reuse build/mutation (mutmut's cache)")
     ap.add_argument("--full", action="store_true",
                     help="every mutant again, ignoring tests/mutation/baseline.json")
+    ap.add_argument("--part", choices=list(PARTS), default=None,
+                    help="run this part only; the other's recorded results are kept")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     env = dict(os.environ, PYTHONDONTWRITEBYTECODE="1")
@@ -240,6 +260,14 @@ def main(argv: list[str] | None = None) -> int:
         baseline = {}
     recorded: dict[str, dict] = {}
     for i, (part, (mutate, tests)) in enumerate(PARTS.items()):
+        if args.part is not None and part != args.part:
+            if part in baseline:  # kept as recorded, and counted from the record
+                recorded[part] = baseline[part]
+                status.update(recorded_status(baseline[part]))
+                staged = STAGE / f"part{i + 1}" / "mutants"
+                if staged.is_dir():  # (the mutated lines, to explain its survivors)
+                    diffs.update(mutated_lines(staged))
+            continue
         where = STAGE / f"part{i + 1}"
         stage(where, mutate, tests, args.keep)
         digest = tests_digest(tests)
@@ -254,9 +282,9 @@ def main(argv: list[str] | None = None) -> int:
         recorded[part] = record_baseline(where, digest)
     BASELINE.write_text(json.dumps(recorded, indent=1, sort_keys=True) + "\n")
     classes = tomllib.loads(EQUIVALENT.read_text()).get("equivalent", [])
-    killed = [n for n, st in status.items() if st == "killed"]
+    killed = [n for n, st in status.items() if st in KILLED]
     explained, unexplained = [], []
-    for name in sorted(n for n, st in status.items() if st != "killed"):
+    for name in sorted(n for n, st in status.items() if st not in KILLED):
         func, added = diffs.get(name, ("?", []))
         why = explain(func, added, classes)
         (explained if why else unexplained).append((name, status[name], added, why))
