@@ -76,7 +76,8 @@ class AircraftShortPeriod(AdapterSlave):
         points ago (0 before the m-th: :func:`racfmu.runtime.plant.delay_steps`)."""
         if self.cfg.u_delay == 0.0:
             return self.values["u"]
-        m = round(self.cfg.u_delay / self.h_delay) if self.h_delay > 0 else 0
+        m = plant.delay_steps(self.cfg.u_delay, self.h_delay, self.h_delay) \
+            if self.h_delay > 0 else 0  # (the run's step passed this check at its first doStep)
         return self.fifo[0] if m and len(self.fifo) == m else 0.0
 
     def _applied(self) -> float:
