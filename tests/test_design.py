@@ -500,3 +500,48 @@ def test_krc_lmi_ships_the_certified_P(model, design):
     out = subprocess.run([sys.executable, "-m", "racfmu.cli", "design"], capture_output=True,
                          text=True, timeout=300).stdout
     assert "the shipped pair is NOT certified" in out and "'krc_lmi'" in out
+    assert "L1 adaptive control (mode 4: designed here, not in the FMUs yet)" in out
+
+
+# ------------------------------------------------------------------ L1 (issue 25, part 2)
+@pytest.mark.parametrize(("a", "w"), [(2.0, 30.0), (5.0, 0.7), (1.0, 1000.0)])
+def test_l1_norm_against_the_closed_form(a, w):
+    """G(s) = s / ((s + a)(s + w)), H = 1 / (s + a) through 1 - C(s) = s / (s + w): its
+    impulse response (w e^{-w t} - a e^{-a t}) / (w - a) changes sign once, at
+    t* = ln(w / a) / (w - a), and integrates to G(0) = 0, so ||G||_L1 =
+    2 (e^{-a t*} - e^{-w t*}) / (w - a), written here from the formula, not the code."""
+    from racfmu.design import l1
+
+    A, B, C = l1.filtered_system(np.array([[-a]]), np.array([1.0]), w)
+    ts = math.log(w / a) / (w - a)
+    closed = 2.0 * (math.exp(-a * ts) - math.exp(-w * ts)) / (w - a)
+    assert l1.l1_norm(A, B, C) == pytest.approx(closed, rel=1e-5)
+
+
+def test_l1_lipschitz_bound_of_the_paper_term(model):
+    """f = Lambda (theta_1 alpha^2 + theta_2 alpha^3) (eq. 34): |f'| <= Lambda_max (2 |theta_1|
+    a + 3 |theta_2| a^2) on |alpha| <= a."""
+    from racfmu.design import l1
+
+    t1, t2 = (float(v) for v in model.plant.theta_p)
+    a = 0.3
+    want = 0.9 * (2 * abs(t1) * a + 3 * abs(t2) * a * a)
+    assert l1.lipschitz_bound(model.plant.theta_p, model.plant.regressor, 0.9, a) == \
+        pytest.approx(want, rel=1e-12)
+
+
+def test_l1_smallest_bandwidth_is_where_the_condition_turns(model, design):
+    """The design's smallest filter bandwidth: the condition holds there and fails 1 %
+    below it, over the whole Lambda range (the smallest Lambda binds); with almost no
+    bandwidth it fails (1 - C(s) -> 1 leaves H's static gain in G's slow tail)."""
+    from racfmu.design import augment, l1, reference_matrix
+
+    d = design.to_dict()["l1"]
+    aug = augment(model.plant.Ap, model.plant.Bp, model.plant.Cp)
+    Am = reference_matrix(aug, np.array(design.Kx))
+    lam = tuple(model.design.Lambda_range)
+    w = d["min_bandwidth"]
+    assert l1.l1_condition(Am, aug.B, w, d["lipschitz"], lam).holds
+    assert not l1.l1_condition(Am, aug.B, 0.99 * w, d["lipschitz"], lam).holds
+    assert not l1.l1_condition(Am, aug.B, 1e-3, d["lipschitz"], lam).holds
+    assert d["condition_at"]["1"] > d["condition_at"]["10"] > d["condition_at"]["100"]

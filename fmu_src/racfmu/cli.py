@@ -93,6 +93,18 @@ def _design_summary(d: dict[str, Any]) -> str:
                      + (f"; adaptive_law.P = 'krc_lmi' in design.toml certifies it: alpha = "
                         f"{alt['alpha']:.4f}, beta = {alt['beta']:.4f}" if alt and alt["valid"]
                         else "; no common P of eq. 20's LMI certifies it either"))
+    l1 = d.get("l1")
+    if l1:
+        at = ", ".join(f"{v:.3f} at {w} rad/s" for w, v in l1["condition_at"].items())
+        lines += [
+            "",
+            "  L1 adaptive control (mode 4: designed here, not in the FMUs yet):",
+            f"    Lipschitz bound of the matched term L = {l1['lipschitz']:.4f} (|alpha| <= "
+            f"{l1['alpha_max']:g} rad, Lambda_max)",
+            "    ||H (1 - C)||_L1 L < 1 (C(s) = Lambda w / (s + Lambda w), every Lambda): "
+            + (f"for every w >= {l1['min_bandwidth']:.4g} rad/s" if l1["min_bandwidth"]
+               else "for no w up to 1e4 rad/s") + f"; the condition is {at}",
+        ]
     lines.append(f"  design time {d['timings']['total'] * 1e3:.0f} ms")
     return "\n".join(lines)
 

@@ -62,6 +62,8 @@ class Design:
     #: The common P of eq. 20's LMI for the shipped K_rc over the Lambda range (adaptive_law.P
     #: = "krc_lmi" ships it): the P that certifies the shipped pair (eq. 25-31).
     certified_P: np.ndarray | None = None
+    #: The L1 adaptive controller's filter condition (:func:`l1_design`).
+    l1: dict[str, Any] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
         """The design as JSON-ready nested lists and numbers."""
@@ -121,6 +123,7 @@ class Design:
                 "ultimate_bound": self.ultimate.get("fmu_Krc_with_its_lmi_P"),
                 "shipped_pair_certified": bool(self.ultimate["fmu"]["valid"]),
             },
+            "l1": self.l1,
             "fmu": self.fmu,
             "timings": self.timings,
         }
@@ -141,6 +144,26 @@ def fmu_parameters(plant: PlantData, Kx: np.ndarray, Krc: np.ndarray, P: np.ndar
         "regressor": [list(b) for b in (plant.regressor if regressor is None else regressor)],
         "regressor_source": getattr(settings, "regressor", "paper"),
     }
+
+
+def l1_design(Am: np.ndarray, B: np.ndarray, theta_p: np.ndarray,
+              regressor: tuple[tuple[int, int], ...], Lambda_range: tuple[float, float]
+              ) -> dict[str, Any]:
+    """The L1 filter's condition ||H (1 - C)||_L1 L < 1 (:mod:`racfmu.design.l1`): the
+    Lipschitz bound of the matched term, the smallest filter bandwidth that satisfies the
+    condition over the Lambda range, and the condition at a few bandwidths.
+    """
+    from racfmu.design import l1
+
+    L = l1.lipschitz_bound(theta_p, regressor, max(Lambda_range))
+    best = l1.min_bandwidth(Am, B, L, Lambda_range)
+    at = {f"{w:g}": l1.l1_condition(Am, B, w, L, Lambda_range).value
+          for w in (1.0, 10.0, 100.0)}
+    return {"lipschitz": L, "alpha_max": l1.ALPHA_MAX,
+            "H_L1_norm": l1.l1_norm(Am, np.ravel(B), np.eye(Am.shape[0])),
+            "min_bandwidth": None if best is None else best.bandwidth,
+            "condition_at_min": None if best is None else best.value,
+            "condition_at": at}
 
 
 def delay_margins(plant: PlantData, Kx: np.ndarray, Krc: np.ndarray,
@@ -263,6 +286,9 @@ def run_design(model: Model, solver: str | None = None) -> Design:
     timings["step_limits"] = time.perf_counter() - t_steps
     ultimate["fmu"] = ultimate_bound(P, Am, aug.B, Krc_fmu, **ub_args)
     ultimate["fmu_Krc_with_its_lmi_P"] = ultimate_bound(P_fmu_lmi, Am, aug.B, Krc_fmu, **ub_args)
+    t = time.perf_counter()
+    l1 = l1_design(Am, aug.B, p.theta_p, p.regressor, s.Lambda_range)
+    timings["l1_condition"] = time.perf_counter() - t
     if s.regressor != "paper" and s.parameter_error_bounds == "ideal":
         # the ideal weights of another basis are not known: say what the bound assumed
         ultimate["fmu"]["assumption"] = (
@@ -277,5 +303,5 @@ def run_design(model: Model, solver: str | None = None) -> Design:
         gamma_we=gamma_we, paper_gamma=paper_gamma, paper_eq19_gamma=eq19, theorem1=t1,
         theorem1_certificate=t1_cert, ultimate=ultimate, Lambda_range=s.Lambda_range,
         w_u=s.w_u, max_pole_radius=s.max_pole_radius, fmu=fmu, timings=timings,
-        certified_P=P_fmu_lmi,
+        certified_P=P_fmu_lmi, l1=l1,
     )
