@@ -375,32 +375,19 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     # what an integrator must know (issue 24): the margins, co-simulated with the native
     # FMUs when they are there (the C loop), else the frozen loop's alone
     from racfmu.build import read_design
-    from racfmu.study.margins import REPORT_HEAD, delay_figure, reading, report_rows, to_json
     from racfmu.study.margins import margins as loop_margins
+    from racfmu.study.margins import report_section, write_margins
 
     nat = ssp if args.engine == "native" else default_build_dir() / "native" / "ClosedLoop.ssp"
     nat_loop = nat.parent / "racloop.so"
     cosim = nat.is_file() and nat_loop.is_file()
-    lam = tuple(float(x) for x in model.design.Lambda_range)
-    mres = loop_margins(model, read_design(design), ssp=nat if cosim else None,
-                        loop=nat_loop if cosim else None) if not args.no_sweeps else None
     margin_info = None
-    if mres is not None:
-        Path(args.out).mkdir(parents=True, exist_ok=True)
-        (Path(args.out) / "margins.json").write_text(
-            json.dumps(to_json(mres, lam, lam[1]), indent=1))
-        has_fig = delay_figure(mres, Path(args.out) / "delay_margin_rho.png")
-        margin_info = {
-            "head": REPORT_HEAD, "rows": report_rows(mres), "reading": reading(mres),
-            "figure": "delay_margin_rho.png" if has_fig else None,
-            "source": (f"Predicted: the frozen loop (estimates at 0) over Lambda in "
-                       f"[{lam[0]:g}, {lam[1]:g}]. Co-simulated: "
-                       + (f"{nat} under the C loop at Lambda {lam[1]:g}, the adaptation "
-                          "running, the step by bisection (Gauss-Seidel and Jacobi "
-                          "exchange), the delay with the plant's u_delay in 1 ms steps per "
-                          "adaptation gain rho; '>=' where every step tried held"
-                          if cosim else "not run (no native FMUs)")
-                       + ". margins.json has every run.")}
+    if not args.no_sweeps:
+        lam = tuple(float(x) for x in model.design.Lambda_range)
+        mres = loop_margins(model, read_design(design), ssp=nat if cosim else None,
+                            loop=nat_loop if cosim else None)
+        _, fig = write_margins(mres, Path(args.out), lam)
+        margin_info = report_section(mres, lam, nat if cosim else None, fig)
     wall = time.perf_counter() - t0
     omegas = sorted({d.omega for d in plant_disturbance(ssp) if d.kind != "const" and d.omega > 0})
     info = {"stop_time": stop_time, "step_size": ssd.step_size, "n_runs": len(jobs), "wall": wall,
@@ -423,12 +410,11 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 
 def cmd_margins(args: argparse.Namespace) -> int:
     """``racfmu margins``: the stable communication step and the delay margin per mode."""
-    import json
 
     from racfmu.build import read_design
     from racfmu.design import run_design
     from racfmu.model import load_model
-    from racfmu.study.margins import delay_figure, margins, table, to_json
+    from racfmu.study.margins import margins, table, write_margins
 
     model = load_model(args.model_dir)
     design = read_design(Path(args.design)) if args.design else \
@@ -447,13 +433,11 @@ def cmd_margins(args: argparse.Namespace) -> int:
     lam = tuple(float(x) for x in model.design.Lambda_range)
     result = margins(model, design, modes, ssp=ssp, loop=loop)
     out = Path(args.out) if args.out else default_build_dir() / "margins"
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "margins.json").write_text(json.dumps(to_json(result, lam, lam[1]), indent=1))
-    fig = delay_figure(result, out / "delay_margin_rho.png")
+    path, fig = write_margins(result, out, lam)
     sys.stdout.write(table(result) + "\n")
     if fig:
-        sys.stdout.write(f"figure: {(out / 'delay_margin_rho.png').resolve()}\n")
-    sys.stdout.write(f"margins: {(out / 'margins.json').resolve()} (Lambda in "
+        sys.stdout.write(f"figure: {fig.resolve()}\n")
+    sys.stdout.write(f"margins: {path.resolve()} (Lambda in "
                      f"[{lam[0]:g}, {lam[1]:g}]; steps in ms)\n")
     return 0
 

@@ -351,3 +351,31 @@ def reading(result: dict[str, ModeMargins]) -> list[str]:
         if parts:
             notes.append(f"{mode}: " + "; ".join(parts))
     return notes
+
+
+def write_margins(result: dict[str, ModeMargins], out: Path,
+                  lambda_range: tuple[float, float]) -> tuple[Path, Path | None]:
+    """``out/margins.json`` (:func:`to_json`, co-simulated at the range's largest Lambda) and
+    ``out/delay_margin_rho.png`` (:func:`delay_figure`, None when nothing was co-simulated)."""
+    import json
+
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / "margins.json"
+    path.write_text(json.dumps(to_json(result, lambda_range, lambda_range[1]), indent=1))
+    fig = out / "delay_margin_rho.png"
+    return path, (fig if delay_figure(result, fig) else None)
+
+
+def report_section(result: dict[str, ModeMargins], lambda_range: tuple[float, float],
+                   cosim_ssp: Path | None, figure: Path | None) -> dict[str, Any]:
+    """What the study report shows of the margins: the table, a reading, the figure (by
+    name, beside the report) and where the numbers come from."""
+    lo, hi = lambda_range
+    cosim = (f"{cosim_ssp} under the C loop at Lambda {hi:g}, the adaptation running, the "
+             "step by bisection (Gauss-Seidel and Jacobi exchange), the delay with the plant's "
+             "u_delay in 1 ms steps per adaptation gain rho; '>=' where every step tried held"
+             if cosim_ssp is not None else "not run (no native FMUs)")
+    return {"head": REPORT_HEAD, "rows": report_rows(result), "reading": reading(result),
+            "figure": None if figure is None else figure.name,
+            "source": f"Predicted: the frozen loop (estimates at 0) over Lambda in [{lo:g}, "
+                      f"{hi:g}]. Co-simulated: {cosim}. margins.json has every run."}
