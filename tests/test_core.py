@@ -109,7 +109,7 @@ def test_crm_reference_model(ctrl):
 @pytest.mark.parametrize("kw,match", [
     ({"rho_lambda": -1.0}, "rho_lambda: expected >= 0, got -1"),
     ({"crm_gain": -2.0}, "crm_gain: expected >= 0, got -2"),
-    ({"mode": 7}, "mode: expected one of 0, 1, 2, 3, got 7"),
+    ({"mode": 7}, "mode: expected one of 0, 1, 2, 3, 4, got 7"),
     ({"Kx": [0, 0, 0, 0]}, "Kx: expected A_m = A \\+ B Kx\\^T Hurwitz"),
     ({"Krc": [1, float("nan"), 0, 0]}, "Krc\\[2\\]: expected a finite number, got nan"),
     ({"P": -np.eye(4)}, "P: expected positive definite"),
@@ -292,7 +292,7 @@ def test_controller_defaults_and_shape_messages(ctrl, model):
     assert cfg.Br == (0.0, 0.0, 0.0, 1.0)
     with pytest.raises(ParameterError, match=r"Ap: expected shape \(3, 3\), got \(3,\)"):
         ctrl(Ap=[1.0, 2.0, 3.0])
-    with pytest.raises(ParameterError, match="mode: expected one of 0, 1, 2, 3, got True"):
+    with pytest.raises(ParameterError, match="mode: expected one of 0, 1, 2, 3, 4, got True"):
         ctrl(mode=True)
 
 

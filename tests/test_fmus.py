@@ -221,7 +221,7 @@ def test_controller_parameter_checks(built, params, match):
 
 @pytest.mark.parametrize("params,match", [
     ({"Krc[3]": float("nan")}, "fmi2SetReal: Krc[3]: expected a finite number, got nan"),
-    ({"mode": 9}, "fmi2SetInteger: mode: expected a value in [0, 3], got 9"),
+    ({"mode": 9}, "fmi2SetInteger: mode: expected a value in [0, 4], got 9"),
     ({"rho_theta": -1e-3}, "fmi2SetReal: rho_theta: expected >= 0, got -0.001"),
 ])
 def test_controller_values_refused_at_set(built, params, match):

@@ -118,6 +118,11 @@ INIT_CASES = {
     ("AircraftShortPeriod", "Lambda_fail"): ({"Lambda_fail": 0.0},
                                              "Lambda_fail: expected > 0, got 0"),
     ("AircraftShortPeriod", "u_limit"): ({"u_limit": 0.0}, "u_limit: expected > 0"),
+    # mode 4 (L1): checked in every mode, as the other modes' parameters are
+    ("RobustAdaptiveController", "l1_omega"): ({"l1_omega": 0.0},
+                                               "l1_omega: expected > 0 rad/s, got 0"),
+    ("RobustAdaptiveController", "l1_As"): ({"l1_As[1,1]": 100.0},
+                                            "l1_As: expected a Hurwitz matrix"),
     ("AircraftShortPeriod", "u_rate_limit"): ({"u_rate_limit": 0.0},
                                               "u_rate_limit: expected > 0"),
 }

@@ -192,8 +192,8 @@ def test_resume_with_another_engine_or_ssp_is_refused(small, tmp_path, native, b
 # ------------------------------------------------------------------ 3. values are what they say
 @pytest.mark.parametrize("comp, name, value, message", [
     ("controller", "mode", 2.7, "controller.mode: Integer parameter: expected an integer in "
-                                "[0, 3], got 2.7"),
-    ("controller", "mode", 2**32 + 1, "expected an integer in [0, 3], got 4294967297"),
+                                "[0, 4], got 2.7"),
+    ("controller", "mode", 2**32 + 1, "expected an integer in [0, 4], got 4294967297"),
     ("plant", "noise_seed", 2**32 + 5, "plant.noise_seed: Integer parameter: expected an "
                                        "integer in [0, 2147483647], got 4294967301"),
     ("command", "signal", 3.9, "command.signal: Integer parameter"),
@@ -253,7 +253,7 @@ def test_campaign_refuses_a_discrete_value_that_is_not_integral(tmp_path, built)
 def test_simulate_set_refuses_like_the_engines(tmp_path, built):
     res = _cli("simulate", str(built / "ClosedLoop.ssp"), "--stop-time", "0.01", "--set",
                "controller.mode=2.7", "--out", str(tmp_path / "x.csv"), "--quiet")
-    _one_line_exit_2(res, "controller.mode: Integer parameter: expected an integer in [0, 3], "
+    _one_line_exit_2(res, "controller.mode: Integer parameter: expected an integer in [0, 4], "
                      "got 2.7")
     assert not (tmp_path / "x.csv").exists()
 

@@ -115,6 +115,12 @@ CASES = {
     "mode1": ("lambda0.8-rho1", "mrac", {}),
     "mode2": ("lambda0.8-rho1", "robust", {}),
     "mode3": ("lambda0.8-rho1", "crm", {"controller": {"crm_gain": 2.0}}),
+    # mode 4, L1 (beyond the paper): alone, with sensor noise, saturation and a failure
+    "mode4": ("lambda0.8-rho1", "l1", {}),
+    "mode4-noise": ("noise-lambda0.8-rho1", "l1", {"controller": {"l1_omega": 25.0}}),
+    "mode4-saturation": ("sat3deg-lambda0.8-rho1", "l1",
+                         {"controller": {"u_max": 0.05, "u_rate_max": 0.5}}),
+    "mode4-failure": ("fail-lambda1to0.4-t60", "l1", {"plant": {"t_fail": 10.0}}),
     # the paper's other two scenarios (eq. 32-34)
     "lambda0.5-rho10": ("lambda0.5-rho10", None, {}),
     "lambda0.8-rho0.01": ("lambda0.8-rho0.01", "mrac", {}),
@@ -131,7 +137,8 @@ def _random_case(seed: int) -> dict[str, dict[str, float]]:
     rng = np.random.default_rng(seed)
     return {
         "controller": {
-            "mode": int(rng.integers(0, 4)), "rho_lambda": float(rng.uniform(0.1, 10)),
+            "mode": int(rng.integers(0, 5)), "rho_lambda": float(rng.uniform(0.1, 10)),
+            "l1_omega": float(rng.uniform(1, 50)),
             "rho_theta": float(rng.uniform(0.1, 10)), "crm_gain": float(rng.uniform(0, 3)),
             "projection": bool(rng.integers(0, 2)), "lambda_hat_max": float(rng.uniform(0.1, 1)),
             "theta_hat_max": float(rng.uniform(0.1, 1)),
@@ -506,7 +513,7 @@ def test_controller_parameter_checks(native, tmp_path, version):
     positive definite, projection_eps = 0, q_P = 0, +inf only where the max is INF."""
     fmu = native / f"fmi{version}" / "RobustAdaptiveController.fmu"
     x = Raw(fmu, version, tmp_path)
-    assert x.set("mode", 7) == 3 and "mode: expected a value in [0, 3], got 7" in x.log[-1][1]
+    assert x.set("mode", 7) == 3 and "mode: expected a value in [0, 4], got 7" in x.log[-1][1]
     assert x.set("rho_lambda", float("nan")) == 3 and "rho_lambda" in x.log[-1][1]
     assert x.set("u_max", float("inf")) == 0  # "no limit"
     assert x.set("rho_theta", float("inf")) == 3
@@ -515,7 +522,11 @@ def test_controller_parameter_checks(native, tmp_path, version):
                          ({"P[1,2]": 5.0}, "P: expected a symmetric matrix"),
                          ({"projection_eps": 0.0}, "projection_eps: expected a value in (0, 1]"),
                          ({"P_auto": True, "q_P": 0.0}, "q_P: expected > 0, got 0"),
-                         ({"u_max": 0.0}, "u_max: expected > 0 (inf: none), got 0")):
+                         ({"u_max": 0.0}, "u_max: expected > 0 (inf: none), got 0"),
+                         # mode 4 (L1), checked in every mode as the Python FMU does
+                         ({"l1_omega": 0.0}, "l1_omega: expected > 0 rad/s, got 0"),
+                         ({"l1_As[1,1]": 100.0}, "l1_As: expected a Hurwitz matrix"),
+                         ({"mode": 4, "l1_As[2,2]": 100.0}, "l1_As: expected a Hurwitz")):
         assert x.f("Reset")(x.c) == 0
         assert x.init(**params) == 3, params
         assert text in x.log[-1][1], (params, x.log[-1])

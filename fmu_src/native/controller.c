@@ -9,6 +9,8 @@
  * matrix exponential per step size; the robustness modifications (projection, sigma- and
  * e-modification, dead zone), the limits of u and the anti-windup (conditional
  * integration and pseudo-control hedging) by first-order splitting, as in the Python core.
+ * Mode 4, L1 adaptive control (not in the paper): the state predictor, the piecewise-constant
+ * law and the low-pass filter of racfmu.runtime.core.l1_step, exact over the step.
  */
 #include "fmu_common.h"
 #include "linalg.h"
@@ -16,7 +18,7 @@
 #include <math.h>
 #include <string.h>
 
-enum { BASELINE = 0, MRAC = 1, ROBUST = 2, CRM = 3 };
+enum { BASELINE = 0, MRAC = 1, ROBUST = 2, CRM = 3, L1 = 4 };
 
 static const Basis REGRESSOR[N_THETA > 0 ? N_THETA : 1] = REGRESSOR_INIT;
 
@@ -69,9 +71,9 @@ int model_configure(Instance *c)
     k->limited = k->u_max < INFINITY || k->u_rate_max < INFINITY;
 
     int mode = (int)V(c, VR_mode);
-    if (mode < BASELINE || mode > CRM)
-        return INIT_ERR(c, "%s: exitInitializationMode: mode: expected one of 0, 1, 2, 3, got "
-                        "%d", c->name, mode);
+    if (mode < BASELINE || mode > L1)
+        return INIT_ERR(c, "%s: exitInitializationMode: mode: expected one of 0, 1, 2, 3, 4, "
+                        "got %d", c->name, mode);
     k->mode = mode;
     k->h_max = V(c, VR_h_max + mode);
     k->warned = 0;
@@ -135,14 +137,33 @@ int model_configure(Instance *c)
         for (int j = 0; j < NX; j++) acc += k->P[i][j] * k->B[j];
         k->PB[i] = acc;
     }
+    /* mode 4 (L1): checked in every mode, as the Python core does */
+    k->l1_omega = V(c, VR_l1_omega);
+    if (!(k->l1_omega > 0))
+        return INIT_ERR(c, "%s: exitInitializationMode: l1_omega: expected > 0 rad/s, got %g",
+                        c->name, k->l1_omega);
+    for (int i = 0; i < NX; i++)
+        for (int j = 0; j < NX; j++) k->As[i][j] = V(c, VR_l1_As + i * NX + j);
+    if (la_lyapunov(NX, &k->As[0][0], 1.0, &X[0][0]) != 0 || !(la_min_eig_sym(NX, &X[0][0]) > 0))
+        return INIT_ERR(c, "%s: exitInitializationMode: l1_As: expected a Hurwitz matrix (the "
+                        "L1 state predictor's error dynamics), got one with an eigenvalue of "
+                        "real part >= 0 (no positive definite solution of As^T X + X As = -I)",
+                        c->name);
+    for (int i = 0; i < N_P; i++)
+        for (int j = 0; j < N_P; j++) k->Ap[i][j] = A[i][j];
+    /* B's largest entry (the first of equal ones); B != 0, as A_m Hurwitz needs */
+    k->matched = 0;
+    for (int i = 1; i < NX; i++)
+        if (fabs(k->B[i]) > fabs(k->B[k->matched])) k->matched = i;
     return 0;
 }
 
 static int state_finite(const ModelState *s)
 {
     if (s->pending != 0.0 && s->pending != 1.0) return 0;
-    double acc = s->xe + s->u_prev + s->h_prev;
-    for (int i = 0; i < NX; i++) acc += s->xm[i] + s->lam[i];
+    if (s->l1_started != 0.0 && s->l1_started != 1.0) return 0;
+    double acc = s->xe + s->u_prev + s->h_prev + s->uf;
+    for (int i = 0; i < NX; i++) acc += s->xm[i] + s->lam[i] + s->xh[i] + s->sig[i];
     for (int i = 0; i < N_THETA; i++) acc += s->th[i];
     return isfinite(acc) && s->h_prev >= 0;
 }
@@ -165,7 +186,9 @@ static void control(const ModelConfig *k, const ModelState *s, const double *xp,
         o->e[i] = x[i] - s->xm[i];
         u_bl += k->Kx[i] * x[i];
     }
-    if (k->mode != BASELINE) {
+    if (k->mode == L1) {
+        u_ad = s->uf; /* the filter's output (racfmu.runtime.core.control) */
+    } else if (k->mode != BASELINE) {
         double a = 0.0, b = 0.0, phi[N_THETA > 0 ? N_THETA : 1];
         for (int i = 0; i < NX; i++) a += s->lam[i] * x[i];
         regressor(x, phi);
@@ -207,7 +230,7 @@ void model_outputs(Instance *c, double out[])
     reference_from_plant(s, xp);
     control(&c->s.m.cfg, s, xp, &o);
     /* the table's order: u, u_bl, u_ad, u_rc, xe, xm, e, lambda_hat, theta_hat,
-       u_unlimited, limited */
+       u_unlimited, limited, sigma_m_hat, sigma_um_hat (mode 4's, else 0) */
     int j = 0;
     out[j++] = o.u;
     out[j++] = o.u_bl;
@@ -220,6 +243,7 @@ void model_outputs(Instance *c, double out[])
     for (int i = 0; i < N_THETA; i++) out[j++] = s->th[i];
     out[j++] = o.u_unlimited;
     out[j++] = o.limited ? 1.0 : 0.0;
+    for (int i = 0; i < NX; i++) out[j++] = c->s.m.cfg.mode == L1 ? s->sig[i] : 0.0;
 }
 
 /* y = [x_m, x, r, c, I_0, J]: x_m' = (A_m - l I) x_m + l x + B_r r - B v (eq. 5, with the
@@ -273,6 +297,80 @@ static void hedge_map(ModelConfig *k, double h)
     k->hedge_h = h;
 }
 
+/* mode 4's maps over h (racfmu.runtime.core.l1_map): y = [x_hat, x, c, u, v] with
+   x_hat' = A_s (x_hat - x) + [A_p x_p + B_p u; c] + v, x' = c e_n; E = e^{F h}. The rows of
+   x_hat(t + h), the law Phi^-1 e^{A_s h} (Phi: E's v block) and the filter's e^{-omega h} */
+static int l1_map(ModelConfig *k, double h)
+{
+    if (k->l1_h == h) return 0;
+    enum { N = 3 * NX + 2 };
+    const int n = NX, ic = 2 * NX, iu = 2 * NX + 1, iv = 2 * NX + 2;
+    double F[LA_MAX * LA_MAX], E[LA_MAX * LA_MAX], eAs[NX * NX], Phi[NX * NX];
+    memset(F, 0, sizeof F);
+    for (int i = 0; i < n; i++)
+        for (int j = 0; j < n; j++) {
+            F[i * N + j] = k->As[i][j];
+            F[i * N + n + j] = -k->As[i][j];
+        }
+    for (int i = 0; i < N_P; i++) {
+        for (int j = 0; j < N_P; j++) F[i * N + n + j] += k->Ap[i][j];
+        F[i * N + iu] = k->B[i];
+    }
+    F[N_P * N + ic] = 1.0;           /* x_hat_e' gets c */
+    F[(2 * n - 1) * N + ic] = 1.0;   /* x_e' = c */
+    for (int i = 0; i < n; i++) F[i * N + iv + i] = 1.0;
+    for (int i = 0; i < N * N; i++) F[i] *= h;
+    la_expm(N, F, E);
+    for (int i = 0; i < n; i++)
+        for (int j = 0; j < N; j++) k->l1_rows[i][j] = E[i * N + j];
+    for (int i = 0; i < n; i++)
+        for (int j = 0; j < n; j++) {
+            eAs[i * n + j] = E[i * N + j];
+            Phi[i * n + j] = E[i * N + iv + j];
+        }
+    if (la_solve(n, n, Phi, eAs, &k->l1_law[0][0]) != 0) return -1;
+    k->l1_decay = exp(-k->l1_omega * h);
+    k->l1_gain = -expm1(-k->l1_omega * h);
+    k->l1_h = h;
+    return 0;
+}
+
+/* mode 4's part of the state at t + h (racfmu.runtime.core.l1_step) */
+static void l1_advance(const ModelConfig *k, const ModelState *s, const double *x, double c,
+                       double u, ModelState *o)
+{
+    const int n = NX;
+    double xh[NX], xt[NX], v[NX], z[3 * NX + 2];
+    for (int i = 0; i < n; i++) {
+        xh[i] = s->l1_started != 0.0 ? s->xh[i] : x[i];
+        xt[i] = xh[i] - x[i];
+    }
+    for (int i = 0; i < n; i++) {
+        double acc = 0.0;
+        for (int j = 0; j < n; j++) acc += k->l1_law[i][j] * xt[j];
+        v[i] = -acc;
+    }
+    for (int i = 0; i < n; i++) {
+        z[i] = xh[i];
+        z[n + i] = x[i];
+        z[2 * n + 2 + i] = v[i];
+    }
+    z[2 * n] = c;
+    z[2 * n + 1] = u;
+    for (int i = 0; i < n; i++) {
+        double acc = 0.0;
+        for (int j = 0; j < 3 * n + 2; j++) acc += k->l1_rows[i][j] * z[j];
+        o->xh[i] = acc;
+    }
+    const int m = k->matched;
+    double sm = v[m] / k->B[m];
+    o->sig[0] = sm;
+    for (int j = 0, q = 1; j < n; j++)
+        if (j != m) o->sig[q++] = v[j] - k->B[j] * sm;
+    o->uf = k->l1_decay * s->uf + k->l1_gain * -sm;
+    o->l1_started = 1.0;
+}
+
 /* v0 + Proj(v0, dv) with f(v) = (|v|^2 - vmax^2) / (eps vmax^2), then |v| <= vmax
    sqrt(1 + eps) (Lavretsky & Wise; racfmu.runtime.core._project) */
 static void project(int n, const double *v0, double *dv, double vmax, double eps, double *v1)
@@ -296,7 +394,7 @@ static void project(int n, const double *v0, double *dv, double vmax, double eps
 
 /* the controller state at t + h with r and x_p held (racfmu.runtime.core.step) */
 static void advance(ModelConfig *k, const ModelState *s, double r, const double *xp, double h,
-                    double hedge, ModelState *o)
+                    double hedge, double u, ModelState *o)
 {
     const int n = NX;
     double xe = s->xe, cs = 0.0;
@@ -332,6 +430,13 @@ static void advance(ModelConfig *k, const ModelState *s, double r, const double 
     o->xe = xe + c * h;
     for (int i = 0; i < n; i++) o->xm[i] = y[i];
     if (k->mode == BASELINE) return;
+    if (k->mode == L1) { /* lambda_hat, theta_hat kept; the maps were made by model_step */
+        double x[NX];
+        for (int i = 0; i < N_P; i++) x[i] = xp[i];
+        x[N_P] = xe;
+        l1_advance(k, s, x, c, u, o);
+        return;
+    }
     double gl = -k->rho_lambda * w0, gt = -k->rho_theta * w0;
     double dlam[NX], dth[N_THETA > 0 ? N_THETA : 1], phi[N_THETA > 0 ? N_THETA : 1];
     double lam[NX], th[N_THETA > 0 ? N_THETA : 1];
@@ -379,14 +484,19 @@ Status model_step(Instance *c, double t, double h)
     measured(c, xp);
     reference_from_plant(s, xp);
     s->pending = 0.0;
-    double u_prev = s->u_prev;
-    if (k->limited) { /* the command u sent at t, its limiting and the hedge */
+    double u_prev = s->u_prev, u = 0.0;
+    if (k->limited || k->mode == L1) {
+        /* the command u sent at t (L1's predictor is driven by it), its limiting, the hedge */
         Control o;
         control(k, s, xp, &o);
         hedge = o.u_unlimited - o.u;
-        u_prev = o.u;
+        u_prev = u = o.u;
     }
-    advance(k, s, c->s.v[INPUT_VRS[0]], xp, h, hedge, &next);
+    if (k->mode == L1 && l1_map(k, h) != 0)
+        return fmu_error(c, "%s: doStep at t = %.16g: l1_As: Phi(h) = int_0^h e^(A_s t) dt is "
+                         "singular at h = %g s: expected an invertible Phi (a Hurwitz l1_As); "
+                         "state unchanged", c->name, t, h);
+    advance(k, s, c->s.v[INPUT_VRS[0]], xp, h, hedge, u, &next);
     next.u_prev = u_prev;
     next.h_prev = h;
     if (!state_finite(&next))

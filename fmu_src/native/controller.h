@@ -19,6 +19,11 @@ typedef struct {
     /* the exact step map of the last step size (0: none yet), and the hedge's column */
     double map_h, rows[NX + 2][NZ];
     double hedge_h, hedge[NX + 2];
+    /* mode 4 (L1): the filter bandwidth, the predictor's A_s and nominal A_p, the index of
+       B's largest entry (B_um: the other unit vectors) and the maps of the last step size */
+    double l1_omega, As[NX][NX], Ap[N_P][N_P];
+    int matched;
+    double l1_h, l1_rows[NX][3 * NX + 2], l1_law[NX][NX], l1_decay, l1_gain;
     /* the active mode's stable-step limit h_max[mode + 1] and whether this run warned */
     double h_max;
     int warned;
@@ -28,6 +33,9 @@ typedef struct {
     double xe, xm[NX], lam[NX], th[N_THETA];
     double u_prev, h_prev; /* the command at the last point and the time since (0: none) */
     double pending;        /* 1: x_m_init = 1 before the first doStep (x_m follows x), else 0 */
+    /* mode 4 (L1): the predictor, the filter's output, [sigma_m_hat, sigma_um_hat] held over
+       the last step, and 1 once the predictor has met the plant */
+    double xh[NX], uf, sig[NX], l1_started;
 } ModelState;
 
 #endif

@@ -96,6 +96,41 @@ int la_lyapunov(int n, const double *A, double q, double *P)
     return 0;
 }
 
+int la_solve(int n, int m, const double *A, const double *B, double *X)
+{
+    double K[LA_MAX][2 * LA_MAX];
+    const int w = n + m;
+    for (int i = 0; i < n; i++) {
+        for (int j = 0; j < n; j++) K[i][j] = A[i * n + j];
+        for (int j = 0; j < m; j++) K[i][n + j] = B[i * m + j];
+    }
+    for (int col = 0; col < n; col++) {
+        int piv = col;
+        for (int r = col + 1; r < n; r++)
+            if (fabs(K[r][col]) > fabs(K[piv][col])) piv = r;
+        if (!(fabs(K[piv][col]) > 0.0)) return -1;
+        if (piv != col)
+            for (int c = 0; c < w; c++) {
+                double t = K[col][c];
+                K[col][c] = K[piv][c];
+                K[piv][c] = t;
+            }
+        for (int r = col + 1; r < n; r++) {
+            double f = K[r][col] / K[col][col];
+            for (int c = col; c < w; c++) K[r][c] -= f * K[col][c];
+        }
+    }
+    for (int j = 0; j < m; j++)
+        for (int r = n - 1; r >= 0; r--) {
+            double acc = K[r][n + j];
+            for (int c = r + 1; c < n; c++) acc -= K[r][c] * X[c * m + j];
+            X[r * m + j] = acc / K[r][r];
+        }
+    for (int i = 0; i < n * m; i++)
+        if (!isfinite(X[i])) return -1;
+    return 0;
+}
+
 double la_min_eig_sym(int n, const double *S)
 {
     double a[LA_MAX][LA_MAX];

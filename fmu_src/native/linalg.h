@@ -18,6 +18,11 @@ void la_expm(int n, const double *M, double *E);
    singular. */
 int la_lyapunov(int n, const double *A, double q, double *P);
 
+/* X (n x m) with A X = B (A n x n, B n x m, n, m <= LA_MAX) by Gaussian elimination with
+   partial pivoting (racfmu.runtime.linear.solve, the same order); returns nonzero when a
+   pivot is 0 or X is not finite. */
+int la_solve(int n, int m, const double *A, const double *B, double *X);
+
 /* The smallest eigenvalue of the symmetric part of S (n x n, n <= LA_MAX; Jacobi). */
 double la_min_eig_sym(int n, const double *S);
 

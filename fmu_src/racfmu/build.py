@@ -44,7 +44,11 @@ DEFAULT_OUT = Path("build")
 #: Keys of a design's ``fmu`` block (:func:`racfmu.design.fmu_parameters`).
 DESIGN_KEYS = ("model_dir", "Ap", "Bp", "Cp", "Kx", "Kx_source", "Krc", "Krc_source", "P",
                "P_source", "q_P", "regressor", "regressor_source", "h_max", "h_max_source",
-               "delay_margin")
+               "delay_margin", "l1_omega", "l1_As")
+
+
+#: The controller's modes (runtime.core.MODE_NAMES): one h_max and delay margin each.
+N_MODES = 5
 
 
 def read_design(source: Path | dict[str, Any]) -> dict[str, Any]:
@@ -83,20 +87,21 @@ def read_design(source: Path | dict[str, Any]) -> dict[str, Any]:
     try:
         core.make_controller(Ap=fmu["Ap"], Bp=fmu["Bp"], Cp=fmu["Cp"], Kx=fmu["Kx"],
                              Krc=fmu["Krc"], P=fmu["P"], rho_lambda=1.0, rho_theta=1.0,
-                             regressor=tuple(tuple(b) for b in fmu["regressor"]))
+                             regressor=tuple(tuple(b) for b in fmu["regressor"]),
+                             l1_omega=fmu["l1_omega"], l1_As=fmu["l1_As"])
     except (RacfmuError, TypeError, ValueError) as exc:
         raise RacfmuError(f"{where}: fmu.{exc}") from None
     h = fmu["h_max"]
-    if not (isinstance(h, list) and len(h) == 4 and all(
+    if not (isinstance(h, list) and len(h) == N_MODES and all(
             isinstance(x, (int, float)) and not isinstance(x, bool) and x > 0 and
             math.isfinite(x) for x in h)):
-        raise RacfmuError(f"{where}: fmu.h_max: expected 4 positive step limits in s (modes 0 "
-                          f"to 3), got {h!r}")
+        raise RacfmuError(f"{where}: fmu.h_max: expected {N_MODES} positive step limits in s "
+                          f"(modes 0 to {N_MODES - 1}), got {h!r}")
     d = fmu["delay_margin"]
-    if not (isinstance(d, list) and len(d) == 4 and all(
+    if not (isinstance(d, list) and len(d) == N_MODES and all(
             isinstance(x, (int, float)) and not isinstance(x, bool) and x > 0 for x in d)):
-        raise RacfmuError(f"{where}: fmu.delay_margin: expected 4 positive delays in s (modes "
-                          f"0 to 3, inf: none), got {d!r}")
+        raise RacfmuError(f"{where}: fmu.delay_margin: expected {N_MODES} positive delays in s "
+                          f"(modes 0 to {N_MODES - 1}, inf: none), got {d!r}")
     return {k: fmu[k] for k in DESIGN_KEYS}
 
 

@@ -27,8 +27,11 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg import expm
 
-#: The controller modes (runtime.core): 0 baseline, 1 MRAC, 2 robust MRAC, 3 CRM.
-MODES = {"baseline": 0, "mrac": 1, "robust": 2, "crm": 3}
+from racfmu.runtime import core
+from racfmu.runtime.core import ControllerConfig
+
+#: The controller modes (runtime.core): 0 baseline, 1 MRAC, 2 robust MRAC, 3 CRM, 4 L1.
+MODES = {"baseline": 0, "mrac": 1, "robust": 2, "crm": 3, "l1": 4}
 ORDERS = ("gauss-seidel", "jacobi")
 
 
@@ -128,13 +131,95 @@ def sampled_loop(loop: FrozenLoop, Lambda: float, h: float, order: str = "gauss-
     return T
 
 
-def spectral_radius(loop: FrozenLoop, Lambda: float, h: float,
+def l1_sampled_loop(cfg: ControllerConfig, Lambda: float, h: float,
+                    order: str = "gauss-seidel", delay: int = 0) -> np.ndarray:
+    """The matrix of L1's sampled-data loop over one step h (mode 4 is linear in its own
+    states when the plant is: its estimates are a linear function of the prediction error).
+
+    Not a second copy of the law: the columns are :func:`racfmu.runtime.core.control` and
+    :func:`racfmu.runtime.core.step` (the FMUs' functions) applied to unit states, with
+    the nominal plant A_p, Lambda B_p stepped exactly under zero-order hold. State
+    [x_p, x_e, x_m, x_hat, u_f] (+ x_p(t_k-1) with Jacobi, + the last ``delay`` commands
+    when the plant acts on u(t_k-delay)). The controller steps with its inputs of t_k and
+    its own u of them, as the FMU does; the plant gets the u that the coupling sends.
+
+    Raises
+    ------
+    ValueError
+        Not a mode 4 configuration, an unknown order, h <= 0 or delay < 0.
+    """
+    if cfg.mode != core.L1 or cfg.l1 is None:
+        raise ValueError(f"cfg: expected a mode 4 (L1) configuration, got mode {cfg.mode}")
+    if order not in ORDERS or not h > 0 or delay < 0:
+        raise ValueError(f"order, h, delay: expected one of {ORDERS}, h > 0 and delay >= 0, "
+                         f"got {order}, {h}, {delay}")
+    n, n_p = cfg.n, cfg.n - 1
+    i = cfg.l1_offset
+    keep = [*range(0, 1 + n), *range(i, i + n + 1)]  # x_e, x_m, x_hat, u_f
+    base = list(core.initial_state(cfg))
+    base[-1] = 1.0  # the predictor started
+    aug = np.zeros((n_p + 1, n_p + 1))
+    aug[:n_p, :n_p] = np.array(cfg.l1.Ap)
+    aug[:n_p, n_p] = np.array(cfg.B[:n_p]) * Lambda
+    E = expm(aug * h)
+    Phi, Gam = E[:n_p, :n_p], E[:n_p, n_p]
+    jac = order == "jacobi"
+    dim = n_p + len(keep) + (n_p if jac else 0) + delay
+
+    def one_step(w: np.ndarray) -> np.ndarray:
+        xp = tuple(float(a) for a in w[:n_p])
+        st = list(base)
+        for j, k in enumerate(keep):
+            st[k] = float(w[n_p + j])
+        old = tuple(float(a) for a in w[n_p + len(keep) : n_p + len(keep) + n_p]) if jac else xp
+        u_sent = core.control(cfg, tuple(st), old).u
+        nxt = core.step(cfg, tuple(st), 0.0, xp, h, u=core.control(cfg, tuple(st), xp).u)
+        line = list(w[dim - delay :])
+        u_plant = line[0] if delay else u_sent
+        out = [*(Phi @ w[:n_p] + Gam * u_plant), *(nxt[k] for k in keep)]
+        if jac:
+            out += list(xp)
+        if delay:
+            out += [*line[1:], u_sent]
+        return np.array(out)
+
+    return np.column_stack([one_step(col) for col in np.eye(dim)])
+
+
+def spectral_radius(loop: FrozenLoop | ControllerConfig, Lambda: float, h: float,
                     order: str = "gauss-seidel") -> float:
-    """Max |eig| of :func:`sampled_loop` (< 1: the frozen loop is stable at step h)."""
-    return float(np.max(np.abs(np.linalg.eigvals(sampled_loop(loop, Lambda, h, order)))))
+    """Max |eig| of :func:`sampled_loop` (< 1: the frozen loop is stable at step h); of
+    :func:`l1_sampled_loop` for a mode 4 configuration."""
+    T = (sampled_loop(loop, Lambda, h, order) if isinstance(loop, FrozenLoop)
+         else l1_sampled_loop(loop, Lambda, h, order))
+    return float(np.max(np.abs(np.linalg.eigvals(T))))
 
 
-def max_stable_step(loop: FrozenLoop, Lambda_range: tuple[float, float],
+def l1_delay_margin(cfg: ControllerConfig, Lambda: float, h: float = 1e-3,
+                    max_delay: float = 2.0) -> float:
+    """The largest transport delay of u [s], a whole number of steps h, with which L1's
+    sampled loop (:func:`l1_sampled_loop`) stays stable: doubling, then bisection on the
+    number of steps; ``max_delay`` when every delay up to it is stable, 0 when none is."""
+    def stable(m: int) -> bool:
+        T = l1_sampled_loop(cfg, Lambda, h, delay=m)
+        return bool(np.max(np.abs(np.linalg.eigvals(T))) < 1.0)
+
+    top = int(round(max_delay / h))
+    if not stable(0):
+        return 0.0
+    lo, hi = 0, 1
+    while stable(hi):
+        lo = hi
+        if hi >= top:
+            return max_delay
+        hi = min(2 * hi, top)
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        lo, hi = (mid, hi) if stable(mid) else (lo, mid)
+    return lo * h
+
+
+def max_stable_step(loop: FrozenLoop | ControllerConfig, Lambda_range: tuple[float, float],
                     order: str = "gauss-seidel", h_lo: float = 1e-4, h_hi: float = 1.0,
                     n_lambda: int = 7, tol: float = 1e-3) -> float:
     """The largest communication step [s] for which the frozen loop is stable on the whole

@@ -28,6 +28,7 @@ from racfmu.design.hinf import (
 )
 from racfmu.design.lqr import baseline_gain, lyapunov_P
 from racfmu.model import Model, PlantData, controller_regressor
+from racfmu.runtime import core
 from racfmu.runtime.linear import augment, closed_loop_matrix, reference_matrix
 
 logger = logging.getLogger(__name__)
@@ -143,7 +144,17 @@ def fmu_parameters(plant: PlantData, Kx: np.ndarray, Krc: np.ndarray, P: np.ndar
         "P": np.asarray(P).tolist(), "P_source": settings.P_source, "q_P": settings.q_P,
         "regressor": [list(b) for b in (plant.regressor if regressor is None else regressor)],
         "regressor_source": getattr(settings, "regressor", "paper"),
+        "l1_omega": core.L1_OMEGA,
+        "l1_As": reference_matrix(augment(plant.Ap, plant.Bp, plant.Cp), Kx).tolist(),
     }
+
+
+def l1_controller(plant: PlantData, Kx: np.ndarray, Krc: np.ndarray) -> core.ControllerConfig:
+    """Mode 4 with the design's defaults (l1_omega = core.L1_OMEGA, l1_As = A_m): what the
+    step limit and delay margin of L1 are computed for."""
+    return core.make_controller(Ap=plant.Ap, Bp=np.ravel(plant.Bp), Cp=np.ravel(plant.Cp),
+                                Kx=np.ravel(Kx), Krc=np.ravel(Krc), rho_lambda=0.0,
+                                rho_theta=0.0, mode=core.L1)
 
 
 def l1_design(Am: np.ndarray, B: np.ndarray, theta_p: np.ndarray,
@@ -171,9 +182,11 @@ def delay_margins(plant: PlantData, Kx: np.ndarray, Krc: np.ndarray,
     """The delay margin [s] at the plant input of each controller mode (0 baseline, 1
     MRAC, 2 robust MRAC, 3 CRM with l = 10 rad/s, the study's) for these gains: the smallest
     over the ends of the Lambda range of the frozen loop's phase margin / crossover
-    (:func:`racfmu.design.margins.delay_margin`; inf: no crossover).
+    (:func:`racfmu.design.margins.delay_margin`; inf: no crossover); for 4 (L1) the
+    largest whole number of 1 ms steps its sampled loop stays stable with
+    (:func:`racfmu.design.margins.l1_delay_margin`).
     """
-    from racfmu.design.margins import FrozenLoop, delay_margin
+    from racfmu.design.margins import FrozenLoop, delay_margin, l1_delay_margin
 
     out = []
     for mode in range(4):
@@ -181,13 +194,15 @@ def delay_margins(plant: PlantData, Kx: np.ndarray, Krc: np.ndarray,
                           np.ravel(np.asarray(plant.Cp, float)), np.ravel(Kx), np.ravel(Krc),
                           mode, 10.0 if mode == 3 else 0.0)
         out.append(float(min(delay_margin(loop, lam).delay for lam in Lambda_range)))
+    l1 = l1_controller(plant, Kx, Krc)
+    out.append(float(min(l1_delay_margin(l1, lam) for lam in Lambda_range)))
     return out
 
 
 def step_limits(plant: PlantData, Kx: np.ndarray, Krc: np.ndarray,
                 Lambda_range: tuple[float, float]) -> list[float]:
     """The largest stable communication step [s] of each controller mode (0 baseline, 1
-    MRAC, 2 robust MRAC, 3 CRM) for these gains over the Lambda range, as our masters
+    MRAC, 2 robust MRAC, 3 CRM, 4 L1) for these gains over the Lambda range, as our masters
     couple the loop (:func:`racfmu.design.margins.max_stable_step`, Gauss-Seidel): what the
     controller FMU warns above (``h_max[mode + 1]``).
     """
@@ -199,6 +214,7 @@ def step_limits(plant: PlantData, Kx: np.ndarray, Krc: np.ndarray,
                           np.ravel(plant.Cp).astype(float), np.ravel(Kx).astype(float),
                           np.ravel(Krc).astype(float), mode, 0.0)
         out.append(float(max_stable_step(loop, tuple(Lambda_range))))
+    out.append(float(max_stable_step(l1_controller(plant, Kx, Krc), tuple(Lambda_range))))
     return out
 
 

@@ -68,8 +68,8 @@ PLATFORM_TESTS = {
 }
 
 
-#: The modes of the controller's ``mode`` parameter, in the order of ``h_max[1..4]``.
-MODE_NAMES = ("baseline", "mrac", "robust", "crm")
+#: The modes of the controller's ``mode`` parameter, in the order of ``h_max[1..5]``.
+MODE_NAMES = ("baseline", "mrac", "robust", "crm", "l1")
 
 
 def html(iface: Interface, design: dict[str, Any] | None = None,
@@ -93,7 +93,7 @@ def html(iface: Interface, design: dict[str, Any] | None = None,
         rows.append([str(vr), {"code": v.name}, v.causality, v.type, v.unit, _fmt(v.start),
                      check, text])
     fmu = (design or {}).get("fmu", design or {})
-    delays = fmu.get("delay_margin") or [math.nan] * 4
+    delays = fmu.get("delay_margin") or [math.nan] * len(MODE_NAMES)
     h_max = [[m, f"{h * 1e3:.3g}", "none" if d == math.inf else f"{d * 1e3:.3g}"]
              for m, h, d in zip(MODE_NAMES, fmu.get("h_max") or (), delays, strict=False)]
     return render("fmu.html.j2", model=iface.model, description=iface.description,
@@ -180,7 +180,9 @@ def interface_table() -> str:
     stand_in = {"Ap": m.plant.Ap.tolist(), "Bp": m.plant.Bp.tolist(), "Cp": m.plant.Cp.tolist(),
                 "Kx": m.design.Kx_paper.tolist(), "Krc": m.design.Krc_paper.tolist(),
                 "P": [[float(i == j) for j in range(n)] for i in range(n)], "q_P": 1.0,
-                "regressor": [list(b) for b in m.plant.regressor], "h_max": [1.0] * 4}
+                "regressor": [list(b) for b in m.plant.regressor],
+                "h_max": [1.0] * len(MODE_NAMES), "l1_omega": 10.0,
+                "l1_As": [[-float(i == j) for j in range(n)] for i in range(n)]}
     return markdown(interface.of_model(name, m, stand_in) for name in
                     ("RobustAdaptiveController", "AircraftShortPeriod", "PitchCommand"))
 

@@ -253,8 +253,21 @@ def controller(states: tuple[str, ...], regressor: tuple[tuple[int, int], ...],
               description="u_bl + u_ad + u_rc before the limits u_max, u_rate_max"),
           Var("limited", "output", "Boolean", start=False, depends=st,
               description="true while a limit makes u differ from u_unlimited")]
-    v.append(Var("mode", "parameter", "Integer", start=2, min=0, max=3,
-                  description="0 baseline, 1 MRAC, 2 robust MRAC (the paper's), 3 CRM"))
+    # beyond the paper (issue 25): mode 4, L1 adaptive control
+    matched = max(range(n_p), key=lambda i: abs(float(design["Bp"][i])))
+    others = [i for i in range(n) if i != matched]
+    v.append(Var("sigma_m_hat", "output", unit="rad", depends=(),
+                 description="mode 4: the matched uncertainty estimate held over the last "
+                 "step (in u's units; C(s) cancels it), 0 in other modes"))
+    v += [Var(name, "output", unit=unit_name(div(dim, (0, 1))), depends=(),
+              description=f"mode 4: the unmatched uncertainty estimate along "
+              f"{(*states, 'xe')[i]}' (held over the last step), 0 in other modes")
+          for name, i, dim in zip(matrix_names("sigma_um_hat", n - 1), others,
+                                  [(*STATE_DIMS[:n_p], mul(RAD, (0, 1)))[i] for i in others],
+                                  strict=True)]
+    v.append(Var("mode", "parameter", "Integer", start=2, min=0, max=4,
+                  description="0 baseline, 1 MRAC, 2 robust MRAC (the paper's), 3 CRM, 4 L1 "
+                  "adaptive control (not in the paper)"))
     v += _plant_matrices(design["Ap"], design["Bp"], "nominal plant ", "design")
     v += [Var(f"Cp[{j + 1}]", "parameter", start=float(design["Cp"][j]),
               unit=unit_name(div(RAD, STATE_DIMS[j])), description="output row (y = theta)",
@@ -314,6 +327,16 @@ def controller(states: tuple[str, ...], regressor: tuple[tuple[int, int], ...],
               description="the reference model's start: 0 xm(0) = 0 (the paper's), 1 the "
               "plant's state: xm = x (the inputs and xe) until the first doStep, so e(0) = 0 "
               "and u(0) has no jolt from a plant that does not start at rest")]
+    v.append(Var("l1_omega", "parameter", start=float(design["l1_omega"]), unit="rad/s",
+                 min=0.0, origin="design", check=f"> 0, {INIT}",
+                 description="mode 4: bandwidth of the low-pass filter C(s) = omega / "
+                 "(s + omega) on the matched estimate"))
+    v += [Var(name, "parameter", start=float(a), unit="1/s", origin="design",
+              check=f"Hurwitz, {INIT}",
+              description="mode 4: the state predictor's error dynamics x_tilde' = l1_As "
+              "x_tilde + ... (default A_m)")
+          for name, a in zip(matrix_names("l1_As", n, n),
+                             [x for row in design["l1_As"] for x in row], strict=True)]
     v += [Var(f"h_max[{i + 1}]", "parameter", start=float(h), unit="s", min=0.0,
               origin="design", check="doStep with a larger step in this mode logs one warning "
               "per run (status stays fmi2OK)",
@@ -332,6 +355,10 @@ def controller(states: tuple[str, ...], regressor: tuple[tuple[int, int], ...],
             "lambda_hat' = -rho_lambda x e^T P B, theta_hat' = -rho_theta Theta(x) e^T P B, "
             "e = x - xm (eq. 10, 14)",
             "u_rc = Krc e (eq. 11)",
+            "mode 4 (L1): x_hat' = l1_As (x_hat - x) + [Ap x_p + Bp u; xe'] + B sigma_m_hat + "
+            "B_um sigma_um_hat; [B B_um] sigma_hat = -Phi(h)^-1 e^(l1_As h) (x_hat - x) at "
+            "each communication point, Phi(h) = int_0^h e^(l1_As t) dt; u_ad = u_f, "
+            "u_f' = l1_omega (-sigma_m_hat - u_f)",
         ),
         variables=tuple(v),
         notes=(
@@ -342,7 +369,10 @@ def controller(states: tuple[str, ...], regressor: tuple[tuple[int, int], ...],
             "[t, t + h] by the exact solution of their ODE (linear with the inputs held: one "
             "matrix exponential per step size, any h > 0).",
             "Mode 0 freezes lambda_hat and theta_hat; modes 1 and 3 add u_ad; mode 2 adds "
-            "u_ad and u_rc.",
+            "u_ad and u_rc; mode 4 (L1) freezes them too and adds the filtered matched "
+            "estimate u_f as u_ad. Its adaptation period is the communication step; "
+            "x_hat starts at x at the first doStep; B_um is the unit vectors of the states "
+            "B does not act on most.",
         ),
     )
 

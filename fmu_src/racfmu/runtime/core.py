@@ -11,11 +11,17 @@ this module; nothing else implements these equations.
 The per-step path works on tuples of Python floats: for 4-vectors that is
 several times faster than numpy (measured in ``tests/bench``).
 
-Controller state vector, length n + n + n + s = 4 + 4 + 4 + 2 (flat tuple)::
+Controller state vector, length 1 + n + n + s = 1 + 4 + 4 + 2 (flat tuple)::
 
     s = [x_e, x_m (n), lambda_hat (n), theta_hat (s)]
 
-with n = n_p + 1 and x = [x_p; x_e] (eq. 3).
+with n = n_p + 1 and x = [x_p; x_e] (eq. 3). Mode 4 (L1 adaptive control, beyond the
+paper) appends its own 2 n + 2 entries::
+
+    [x_hat (n), u_f, sigma_m_hat, sigma_um_hat (n - 1), started]
+
+the state predictor, the low-pass filter's output, the estimates held over the last step
+and whether the predictor has met the plant (:func:`l1_step`).
 """
 
 from __future__ import annotations
@@ -44,8 +50,14 @@ from racfmu.runtime.common import (  # noqa: F401  (re-exported: the step bookke
 )
 
 #: Modes of the ``mode`` parameter (docs/design.md section 3).
-BASELINE, MRAC, ROBUST, CRM = 0, 1, 2, 3
-MODE_NAMES = {BASELINE: "baseline", MRAC: "mrac", ROBUST: "robust", CRM: "crm"}
+BASELINE, MRAC, ROBUST, CRM, L1 = 0, 1, 2, 3, 4
+MODE_NAMES = {BASELINE: "baseline", MRAC: "mrac", ROBUST: "robust", CRM: "crm", L1: "l1"}
+
+#: The L1 filter's default bandwidth [rad/s] (docs/design.md, "L1 adaptive control"): about
+#: 8 times the fastest pole of the shipped A_m (1.2 rad/s), so that C(s) passes the
+#: compensation over the reference model's whole band; the design's L1 condition holds
+#: from 0.025 rad/s, and the study's l1_omega sweep shows what a faster filter costs.
+L1_OMEGA = 10.0
 
 
 
@@ -126,6 +138,31 @@ def make_mods(*, projection: object = False, lambda_hat_max: float = 10.0,
 
 
 @dataclass(frozen=True)
+class L1Config:
+    """The L1 adaptive controller's numbers (mode 4; Hovakimyan & Cao 2010, sec. 2.2 and
+    the piecewise-constant law of sec. 3.3, with the unmatched estimate of Xargay,
+    Hovakimyan & Cao 2010).
+
+    Attributes
+    ----------
+    omega : float
+        Bandwidth of the low-pass filter C(s) = omega / (s + omega) [rad/s] (> 0).
+    As : tuple of tuple of float, (n, n)
+        The state predictor's Hurwitz matrix: x_tilde' = A_s x_tilde + ... .
+    Ap : tuple of tuple of float, (n_p, n_p)
+        The nominal plant of the predictor (eq. 33).
+    matched : int
+        The index of B's largest entry: B_um is the unit vectors of the other states, so
+        that [B B_um] is invertible whenever B != 0 (no SVD: the same bits in C).
+    """
+
+    omega: float
+    As: tuple[Vec, ...]
+    Ap: tuple[Vec, ...]
+    matched: int
+
+
+@dataclass(frozen=True)
 class ControllerConfig:
     """Validated controller parameters, flattened for the per-step path.
 
@@ -172,8 +209,12 @@ class ControllerConfig:
     crm_gain: float
     regressor: tuple[tuple[int, int], ...]
     mods: AdaptiveMods = field(default_factory=lambda: AdaptiveMods())
+    #: mode 4's filter and predictor (None: the paper's modes 0-3 only were validated)
+    l1: L1Config | None = None
     #: the exact step maps already computed, by step size (see :func:`step_map`)
     maps: dict[float, StepMap] = field(default_factory=dict, compare=False, repr=False)
+    #: mode 4's maps, by step size (see :func:`l1_map`)
+    l1_maps: dict[float, L1Map] = field(default_factory=dict, compare=False, repr=False)
 
     @property
     def n(self) -> int:
@@ -181,9 +222,14 @@ class ControllerConfig:
         return len(self.Kx)
 
     @property
-    def state_size(self) -> int:
-        """Length of the controller state vector."""
+    def l1_offset(self) -> int:
+        """Where mode 4's part of the state starts (after theta_hat)."""
         return 1 + 2 * self.n + len(self.regressor)
+
+    @property
+    def state_size(self) -> int:
+        """Length of the controller state vector (mode 4 adds 2 n + 2 entries)."""
+        return self.l1_offset + (2 * self.n + 2 if self.mode == L1 else 0)
 
 
 def make_controller(
@@ -191,23 +237,25 @@ def make_controller(
     rho_lambda: float, rho_theta: float, mode: int = ROBUST, crm_gain: float = 0.0,
     P: object | None = None, q_P: float = 1.0,
     regressor: tuple[tuple[int, int], ...] = ((0, 2), (0, 3)),
-    mods: AdaptiveMods | None = None,
+    mods: AdaptiveMods | None = None, l1_omega: float = L1_OMEGA, l1_As: object | None = None,
 ) -> ControllerConfig:
     """Validate parameters and build a :class:`ControllerConfig`.
 
     Forms A, B of eq. 4 from the nominal plant, A_m = A + B K_x^T (eq. 5/7)
     and, when ``P`` is None, P from A_m^T P + P A_m = -q_P I (all in
-    :mod:`racfmu.runtime.linear`).
+    :mod:`racfmu.runtime.linear`). ``l1_omega`` and ``l1_As`` (None: A_m) are mode 4's
+    filter bandwidth and predictor matrix, checked in every mode.
 
     Raises
     ------
     ParameterError
         Naming the parameter, what was expected and what was given: wrong
         shape, non-finite value, negative rho or crm_gain, unknown mode,
-        A_m not Hurwitz, P not symmetric positive definite.
+        A_m not Hurwitz, P not symmetric positive definite, l1_omega <= 0, l1_As not
+        Hurwitz.
     """
     if isinstance(mode, bool) or int(mode) != mode or int(mode) not in MODE_NAMES:
-        raise ParameterError(f"mode: expected one of 0, 1, 2, 3, got {mode}")
+        raise ParameterError(f"mode: expected one of 0, 1, 2, 3, 4, got {mode}")
     Ap_ = check_array("Ap", Ap, np.shape(Ap) if np.ndim(Ap) == 2 else (3, 3))  # type: ignore[call-overload, arg-type]
     n_p = Ap_.shape[0]
     if Ap_.shape != (n_p, n_p):
@@ -237,6 +285,17 @@ def make_controller(
                 f"P: expected positive definite, got smallest eigenvalue {lam_min:g}"
             )
     regressor = check_regressor(regressor, n_p)
+    omega = check_scalar("l1_omega", l1_omega)
+    if not omega > 0:
+        raise ParameterError(f"l1_omega: expected > 0 rad/s, got {omega:g}")
+    As = Am if l1_As is None else check_array("l1_As", l1_As, (n, n))
+    if not linear.is_hurwitz(As):
+        re = np.round(np.sort(np.linalg.eigvals(As).real), 6).tolist()
+        raise ParameterError("l1_As: expected a Hurwitz matrix (the L1 state predictor's "
+                             f"error dynamics), got eigenvalue real parts {re}")
+    # the first of equal largest entries; B != 0, as A_m Hurwitz needs (with B = 0 the
+    # integrator's column of A_m is 0), so [B B_um] is invertible
+    matched = int(np.argmax(np.abs(aug.B[:, 0])))
 
     def tup(v: np.ndarray) -> Vec:
         return tuple(float(x) for x in v)
@@ -246,11 +305,14 @@ def make_controller(
         PB=tup(P_ @ aug.B[:, 0]), P=tuple(tup(r) for r in P_), Br=tup(aug.Br[:, 0]),
         B=tup(aug.B[:, 0]), rho_lambda=rl, rho_theta=rt, crm_gain=l, regressor=tuple(regressor),
         mods=mods if mods is not None else AdaptiveMods(),
+        l1=L1Config(omega=omega, As=tuple(tup(r) for r in As),
+                    Ap=tuple(tup(r) for r in Ap_), matched=matched),
     )
 
 
 def initial_state(cfg: ControllerConfig) -> Vec:
-    """Zero controller state: x_e = 0, x_m = 0, lambda_hat = 0, theta_hat = 0."""
+    """Zero controller state: x_e = 0, x_m = 0, lambda_hat = 0, theta_hat = 0 (mode 4: and
+    x_hat = 0, u_f = 0, sigma_hat = 0, the predictor not started)."""
     return (0.0,) * cfg.state_size
 
 
@@ -300,7 +362,8 @@ def control(cfg: ControllerConfig, state: Vec, xp: Vec, u_prev: float | None = N
         u_{ad} = \hat\lambda^T x + \hat\theta^T \Theta(x) \;(8), \quad
         u_{rc} = K_{rc} e \;(11), \quad e = x - x_m \;(14)
 
-    Mode 0 uses u_bl only, modes 1 and 3 u_bl + u_ad, mode 2 all three.
+    Mode 0 uses u_bl only, modes 1 and 3 u_bl + u_ad, mode 2 all three; mode 4 (L1)
+    u_bl + u_f, the low-pass filter's output (:func:`l1_step`).
 
     Parameters
     ----------
@@ -320,6 +383,8 @@ def control(cfg: ControllerConfig, state: Vec, xp: Vec, u_prev: float | None = N
     mode = cfg.mode
     if mode == BASELINE:
         u_ad = 0.0
+    elif mode == L1:
+        u_ad = state[cfg.l1_offset + n]
     else:
         u_ad = (sum(map(mul, state[1 + n : 1 + 2 * n], x))
                 + sum(map(mul, state[1 + 2 * n :], regressor_values(cfg.regressor, x))))
@@ -341,8 +406,17 @@ def derivatives(cfg: ControllerConfig, state: Vec, r: float, xp: Vec) -> Vec:
         \dot{\hat\lambda} = -\rho_\lambda x\, e^T P B, \quad
         \dot{\hat\theta} = -\rho_\theta \Theta(x)\, e^T P B \;(10)
 
-    The adaptive parameters are frozen in mode 0 (baseline).
+    The adaptive parameters are frozen in mode 0 (baseline). Mode 4's law is sampled
+    (piecewise constant over each step), so it has no derivative here: see :func:`l1_step`.
+
+    Raises
+    ------
+    ValueError
+        In mode 4.
     """
+    if cfg.mode == L1:
+        raise ValueError("mode 4 (L1): the adaptation law is piecewise constant over each "
+                         "communication step and has no time derivative; see l1_step")
     n = cfg.n
     x = (*xp, state[0])
     xm = state[1 : 1 + n]
@@ -440,6 +514,137 @@ def hedge_map(cfg: ControllerConfig, h: float) -> Vec:
     return row
 
 
+@dataclass(frozen=True)
+class L1Map:
+    """Mode 4's exact maps over one step h (:func:`l1_map`).
+
+    Attributes
+    ----------
+    h : float
+    rows : tuple of tuple of float, (n, 3 n + 2)
+        x_hat(t + h) as dot products with z = [x_hat, x, c, u, v] at t (x = [x_p; x_e],
+        c = x_e', u the command held, v = [B B_um] sigma_hat).
+    law : tuple of tuple of float, (n, n)
+        Phi(h)^-1 e^{A_s h}, Phi(h) = int_0^h e^{A_s tau} dtau: the piecewise-constant law
+        is v = -law x_tilde.
+    decay, gain : float
+        e^{-omega h} and 1 - e^{-omega h}: the filter u_f' = omega (-sigma_m_hat - u_f)
+        over the step.
+    """
+
+    h: float
+    rows: tuple[Vec, ...]
+    law: tuple[Vec, ...]
+    decay: float
+    gain: float
+
+
+def l1_map(cfg: ControllerConfig, h: float) -> L1Map:
+    r"""Mode 4's maps over h (cached per h): the state predictor's exact solution and the
+    piecewise-constant adaptation law.
+
+    The predictor (Hovakimyan & Cao 2010, sec. 2.2, with the unmatched estimate of
+    Xargay et al. 2010) on the augmented state x = [x_p; x_e]:
+
+    .. math::
+        \dot{\hat x} = A_s (\hat x - x) + egin{bmatrix} A_p x_p + B_p u \ c \end{bmatrix}
+        + B \hat\sigma_m + B_{um} \hat\sigma_{um}
+
+    with u, x_p, c = x_e' held over the step (x_e ramps: x' = c e_n), is linear in
+    y = [x_hat, x, c, u, v], so y(h) = e^{F h} y(0). The same exponential holds e^{A_s h}
+    (the x_hat block) and Phi(h) (the v block), and the law
+
+    .. math::
+        [B\ B_{um}] \hat\sigma = -\Phi(h)^{-1} e^{A_s h} 	ilde x
+
+    makes x_tilde(t + h) = 0 were sigma constant and the plant the model. Phi(h)^-1 comes
+    from :func:`racfmu.runtime.linear.solve` (plain floats, the C twin's elimination).
+
+    Raises
+    ------
+    ParameterError
+        Phi(h) singular (l1_As, h).
+    """
+    m = cfg.l1_maps.get(h)
+    if m is not None:
+        return m
+    L = cfg.l1
+    assert L is not None
+    n, n_p = cfg.n, cfg.n - 1
+    N = 3 * n + 2
+    ic, iu, iv = 2 * n, 2 * n + 1, 2 * n + 2
+    F = np.zeros((N, N))
+    As = np.array(L.As)
+    F[:n, :n] = As
+    F[:n, n : 2 * n] = -As
+    F[:n_p, n : n + n_p] += np.array(L.Ap)
+    F[:n_p, iu] = cfg.B[:n_p]
+    F[n_p, ic] = 1.0  # x_hat_e' gets c
+    F[2 * n - 1, ic] = 1.0  # x_e' = c
+    F[:n, iv:] = np.eye(n)
+    E = linear.expm(F * h)
+    rows = tuple(tuple(float(a) for a in r) for r in E[:n])
+    eAs = [r[:n] for r in rows]
+    Phi = [r[iv:] for r in rows]
+    law = linear.solve(Phi, eAs)
+    if law is None:
+        raise ParameterError(f"l1_As: Phi(h) = int_0^h e^(A_s t) dt is singular at h = {h:g} "
+                             "s: expected an invertible Phi (a Hurwitz l1_As)")
+    a = math.exp(-L.omega * h)
+    m = L1Map(h=h, rows=rows, law=law, decay=a, gain=-math.expm1(-L.omega * h))
+    if len(cfg.l1_maps) >= 8:  # a master that varies h: keep the cache small
+        cfg.l1_maps.clear()
+    cfg.l1_maps[h] = m
+    return m
+
+
+def l1_sigma(cfg: ControllerConfig, v: Vec) -> Vec:
+    """[sigma_m_hat, sigma_um_hat] from v = [B B_um] sigma_hat: B_um holds the unit vectors
+    of every state but ``matched``, so sigma_m_hat = v_k / B_k and sigma_um_hat_j =
+    v_j - B_j sigma_m_hat (j != k, in state order)."""
+    k = cfg.l1.matched  # type: ignore[union-attr]
+    sm = v[k] / cfg.B[k]
+    return (sm, *(v[j] - cfg.B[j] * sm for j in range(cfg.n) if j != k))
+
+
+def l1_step(cfg: ControllerConfig, part: Vec, x: Vec, c: float, u: float, h: float) -> Vec:
+    r"""Mode 4's part of the state at t + h (L1 adaptive control; not in the paper).
+
+    At t: x_hat starts at x on the first step; the estimate is
+    [B B_um] sigma_hat = v = -Phi(h)^-1 e^{A_s h} (x_hat - x) (:func:`l1_map`), held over
+    [t, t + h] (adaptation period = the communication step). Over the step x_hat follows
+    the predictor exactly and the filter C(s) = omega / (s + omega) (exactly, sigma held)
+
+    .. math::
+        u_f(t + h) = e^{-\omega h} u_f(t) + (1 - e^{-\omega h}) (-\hat\sigma_m)
+
+    The control is u = u_bl + u_f (:func:`control`): the matched estimate is cancelled
+    through C(s); the unmatched one is estimated (the predictor needs it) and not fed back:
+    its constant part in theta is removed by the integral action of x_e (eq. 2).
+
+    Parameters
+    ----------
+    part : tuple of float
+        [x_hat (n), u_f, sigma_m_hat, sigma_um_hat (n - 1), started].
+    x : tuple of float
+        [x_p; x_e] at t.
+    c : float
+        x_e' over the step (eq. 2; 0 while the anti-windup freezes x_e).
+    u : float
+        The command sent at t (after its limits).
+    """
+    n = cfg.n
+    m = l1_map(cfg, h)
+    xh = part[:n] if part[-1] else x
+    xt = tuple(map(sub, xh, x))
+    v = tuple(-sum(map(mul, row, xt)) for row in m.law)
+    z = (*xh, *x, c, u, *v)
+    xh1 = [sum(map(mul, row, z)) for row in m.rows]
+    sig = l1_sigma(cfg, v)
+    uf = m.decay * part[n] + m.gain * -sig[0]
+    return (*xh1, uf, *sig, 1.0)
+
+
 def _project(v0: Vec, dv: list[float], vmax: float, eps: float) -> list[float]:
     """v0 + Proj(v0, dv): the projection operator with f(v) = (|v|^2 - vmax^2) /
     (eps vmax^2) (the outward part of dv scaled down by f where f > 0), then v kept within
@@ -458,7 +663,7 @@ def _project(v0: Vec, dv: list[float], vmax: float, eps: float) -> list[float]:
 
 
 def step(cfg: ControllerConfig, state: Vec, r: float, xp: Vec, h: float,
-         hedge: float = 0.0) -> Vec:
+         hedge: float = 0.0, u: float | None = None) -> Vec:
     r"""The controller state at t + h, with r and x_p held over [t, t + h] (exact).
 
     x_e gains c h (eq. 2); x_m follows its step map (eq. 5); the adaptive parameters
@@ -478,6 +683,9 @@ def step(cfg: ControllerConfig, state: Vec, r: float, xp: Vec, h: float,
     anti-windup; the dead zone skips the adaptation; the sigma/e-modification leakage
     multiplies the estimates by e^{-rho a h}, a = sigma_mod + e_mod |e^T P B|; the
     projection then bounds them (:func:`_project`).
+
+    Mode 4 (L1) keeps lambda_hat and theta_hat at their values and advances its own part
+    by :func:`l1_step`, driven by ``u``, the command sent at t (None: :func:`control`'s).
     """
     m = step_map(cfg, h)
     n = cfg.n
@@ -501,6 +709,12 @@ def step(cfg: ControllerConfig, state: Vec, r: float, xp: Vec, h: float,
         w0, w1 = w0 + hv[n] * hedge, w1 + hv[n + 1] * hedge
     if cfg.mode == BASELINE:
         return (xe + c * h, *xm, *state[1 + n :])
+    if cfg.mode == L1:
+        i = cfg.l1_offset
+        if u is None:
+            u = control(cfg, state, xp).u
+        return (xe + c * h, *xm, *state[1 + n : i],
+                *l1_step(cfg, state[i:], (*xp, xe), c, u, h))
     lam, th = state[1 + n : 1 + 2 * n], state[1 + 2 * n :]
     gl, gt = -cfg.rho_lambda * w0, -cfg.rho_theta * w0
     dlam = [gl * v for v in xp] + [-cfg.rho_lambda * (xe * w0 + c * w1)]

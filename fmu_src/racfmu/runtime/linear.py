@@ -7,7 +7,8 @@ tests' helpers; nothing else forms these matrices:
 - :func:`reference_matrix`: A_m = A + B K_x^T of eq. 5/7, refused unless Hurwitz;
 - :func:`closed_loop_matrix`: A_m + Lambda B K_rc of the error dynamics (eq. 15);
 - :func:`lyapunov_solve`: P of the adaptive law, A_m^T P + P A_m = -q I (eq. 10);
-- :func:`expm`: the matrix exponential (the controller's exact step, numpy only).
+- :func:`expm`: the matrix exponential (the controller's exact step, numpy only);
+- :func:`solve`: A X = B by Gaussian elimination on plain floats (L1's law, mode 4).
 """
 
 from __future__ import annotations
@@ -157,3 +158,44 @@ def expm(M: np.ndarray) -> np.ndarray:
     for _ in range(s):
         E = E @ E
     return E
+
+
+def solve(A: list[tuple[float, ...]] | tuple[tuple[float, ...], ...],
+          B: list[tuple[float, ...]] | tuple[tuple[float, ...], ...]
+          ) -> tuple[tuple[float, ...], ...] | None:
+    """X with A X = B (A n x n, B n x m) by Gaussian elimination with partial pivoting on
+    plain Python floats, in the order of the C twin's ``la_solve`` (the same bits; numpy's
+    LAPACK would round differently). None when a pivot is 0 (A singular).
+
+    Examples
+    --------
+    >>> solve([(2.0, 0.0), (0.0, 4.0)], [(1.0,), (2.0,)])
+    ((0.5,), (0.5,))
+    >>> solve([(1.0, 2.0), (2.0, 4.0)], [(1.0,), (0.0,)]) is None
+    True
+    """
+    n, m = len(A), len(B[0])
+    K = [[*map(float, A[i]), *map(float, B[i])] for i in range(n)]
+    for col in range(n):
+        piv = col
+        for r in range(col + 1, n):
+            if abs(K[r][col]) > abs(K[piv][col]):
+                piv = r
+        if not abs(K[piv][col]) > 0.0:
+            return None
+        K[col], K[piv] = K[piv], K[col]
+        for r in range(col + 1, n):
+            f = K[r][col] / K[col][col]
+            row, top = K[r], K[col]
+            for c in range(col, n + m):
+                row[c] -= f * top[c]
+    X = [[0.0] * m for _ in range(n)]
+    for j in range(m):
+        for r in range(n - 1, -1, -1):
+            acc = K[r][n + j]
+            for c in range(r + 1, n):
+                acc -= K[r][c] * X[c][j]
+            X[r][j] = acc / K[r][r]
+    if not all(math.isfinite(x) for row in X for x in row):
+        return None
+    return tuple(tuple(row) for row in X)

@@ -64,10 +64,10 @@ def run(setup: LoopSetup, stop_time: float, h: float) -> np.ndarray:
         y = plant.measure(pcfg, xp, t)  # measured aircraft states (not the actuator)
         co = core.control(ccfg, s, y, u_prev, h_prev)
         out[k] = (t, r, *y, co.u, co.u_bl, co.u_ad, co.u_rc, s[0], *s[1 : 1 + n], *co.e,
-                  *s[1 + n :])
+                  *s[1 + n : ccfg.l1_offset])
         if k == N:
             break
-        s = core.step(ccfg, s, r, y, h, co.u_unlimited - co.u)
+        s = core.step(ccfg, s, r, y, h, co.u_unlimited - co.u, co.u)
         ua = plant.actuate(pcfg, co.u, ua_prev, h_prev)
         xp = plant.step(pcfg, t, xp, ua, h)
         u_prev, ua_prev, h_prev = co.u, ua, h

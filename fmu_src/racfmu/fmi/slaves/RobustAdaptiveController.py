@@ -30,7 +30,7 @@ MODS = ("projection", "lambda_hat_max", "theta_hat_max", "projection_eps", "sigm
 
 
 class RobustAdaptiveController(AdapterSlave):
-    """Robust MRAC (eq. 6): u = u_bl + u_ad + u_rc, with baseline, MRAC and CRM modes."""
+    """Robust MRAC (eq. 6): u = u_bl + u_ad + u_rc, with baseline, MRAC, CRM and L1 modes."""
 
     description = "Robust adaptive pitch controller: LQR-PI + MRAC + H-inf compensator"
     author = "racfmu"
@@ -64,6 +64,7 @@ class RobustAdaptiveController(AdapterSlave):
             rho_lambda=v["rho_lambda"], rho_theta=v["rho_theta"], mode=v["mode"],
             crm_gain=v["crm_gain"], P=P, q_P=v["q_P"], regressor=self.regressor,
             mods=core.make_mods(**{k: v[k] for k in MODS}),
+            l1_omega=v["l1_omega"], l1_As=self.matrix("l1_As", n, n),
         )
         self.state = core.initial_state(self.cfg)
         self.u_prev, self.h_prev = 0.0, 0.0
@@ -80,33 +81,40 @@ class RobustAdaptiveController(AdapterSlave):
                      "diverge", Fmi2Status.warning)
         if self.pending:  # the first doStep starts from x_m = x (compute_outputs set it)
             self.compute_checked()
-        hedge = 0.0
-        if self.cfg.mods.limited:  # the command u sent at t, its limiting and the hedge
+        hedge, u = 0.0, None
+        if self.cfg.mods.limited or self.cfg.mode == core.L1:
+            # the command u sent at t (L1's predictor is driven by it), its limiting, the hedge
             if self.stale or self.co is None:
                 self.compute_checked()
             co = self.co
-            hedge = co.u_unlimited - co.u
+            hedge, u = co.u_unlimited - co.u, co.u
             self.u_prev = co.u
         self.state = core.step(self.cfg, self.state, self.values["r"], self.xp_of(self.values),
-                               h, hedge)
+                               h, hedge, u)
         self.h_prev = h
         self.pending = False
 
     def compute_outputs(self):
         if self.pending:
             self.state = core.reference_from_plant(self.state, self.xp_of(self.values))
-        s, n = self.state, self.n
+        s, n, i = self.state, self.n, self.cfg.l1_offset
         self.co = co = core.control(self.cfg, s, self.xp_of(self.values),
                                     self.u_prev if self.h_prev > 0 else None, self.h_prev)
         # the table's order: u, u_bl, u_ad, u_rc, xe, xm, e, lambda_hat, theta_hat,
-        # u_unlimited, limited
-        return (*co[:4], *s[: 1 + n], *co.e, *s[1 + n :], co.u_unlimited, float(co.limited))
+        # u_unlimited, limited, sigma_m_hat, sigma_um_hat (mode 4's, else 0)
+        sigma = s[i + n + 1 : i + 2 * n + 1] if self.cfg.mode == core.L1 else (0.0,) * n
+        return (*co[:4], *s[: 1 + n], *co.e, *s[1 + n : i], co.u_unlimited, float(co.limited),
+                *sigma)
 
     def internal_state(self):
         return [*self.state, self.u_prev, self.h_prev, float(self.pending)]
 
     def restore_internal_state(self, data):
-        *state, self.u_prev, self.h_prev, pending = (float(x) for x in data)
+        *state, u_prev, h_prev, pending = (float(x) for x in data)
+        if len(state) != self.cfg.state_size:
+            raise ValueError(f"FMU state: expected {self.cfg.state_size} controller states for "
+                             f"mode {self.cfg.mode}, got {len(state)}")
+        self.u_prev, self.h_prev = u_prev, h_prev
         self.state = tuple(state)
         self.pending = pending != 0.0
         self.co = None
