@@ -71,7 +71,8 @@ class IndependentL1:
         c = r - float(self.Cp @ xp)
         f = np.append(self.Ap @ xp + self.Bp * u, c)  # the known dynamics, x_p held
         # x_hat(h) = e^{A_s h} x_hat + int_0^h e^{A_s (h - s)} (-A_s x(s) + f + v) ds with
-        # x(s) = x + c s e_n: int e^{A_s (h-s)} ds = Phi, int e^{A_s (h-s)} s ds = A_s^-1 (Phi - h I)
+        # x(s) = x + c s e_n: int e^{A_s (h-s)} ds = Phi and
+        # int e^{A_s (h-s)} s ds = A_s^-1 (Phi - h I)
         en = np.eye(n)[:, -1]
         ramp = np.linalg.solve(self.As, self.Phi - h * np.eye(n))
         self.xh = (self.eA @ self.xh + self.Phi @ (-self.As @ x + f + v)
@@ -268,3 +269,32 @@ def test_derivatives_refuse_mode_4(ctrl):
     cfg = ctrl()
     with pytest.raises(ValueError, match="piecewise constant"):
         core.derivatives(cfg, core.initial_state(cfg), 0.0, (0.0, 0.0, 0.0))
+
+
+def test_l1_sampled_loop_is_the_independent_one(model, ctrl):
+    """racfmu.design.margins.l1_sampled_loop (made from the runtime's functions) against the
+    loop matrix of the independent implementation above with the plant stepped exactly
+    (scipy), Lambda 0.7, h = 20 ms, Gauss-Seidel: every eigenvalue of the independent loop
+    is one of the runtime's (which has the reference model's e^{A_m h} besides)."""
+    from racfmu.design import margins as dm
+
+    p = model.plant
+    h, Lam = 0.02, 0.7
+    cfg = ctrl(l1_omega=8.0)
+    n_p = 3
+    aug = np.zeros((4, 4))
+    aug[:3, :3] = p.Ap
+    aug[:3, 3] = np.ravel(p.Bp) * Lam
+    E = sla.expm(aug * h)
+
+    def one_step(w):
+        ind = IndependentL1(p.Ap, p.Bp, p.Cp, model.design.Kx_paper, np.array(cfg.Am), 8.0, h)
+        xp, ind.xe, ind.xh, ind.uf = w[:n_p], w[n_p], w[n_p + 1 : n_p + 5], w[-1]
+        u = ind.u(xp)
+        ind.step(0.0, xp, u)
+        return np.concatenate([E[:3, :3] @ xp + E[:3, 3] * u, [ind.xe], ind.xh, [ind.uf]])
+
+    T = np.column_stack([one_step(c) for c in np.eye(n_p + 6)])
+    ours = np.linalg.eigvals(dm.l1_sampled_loop(cfg, Lam, h))
+    for lam in np.linalg.eigvals(T):
+        assert np.min(np.abs(ours - lam)) < 1e-8 * max(1.0, abs(lam)), lam

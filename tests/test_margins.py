@@ -215,12 +215,30 @@ def test_mrac_and_crm_have_the_baseline_margins(loops):
     assert a == b and a > 20 * r
 
 
+def test_l1_cosimulated_delay_margin_is_its_sampled_loops(model, design, built):
+    """L1 (mode 4) through the native FMUs (the nonlinear plant of eq. 32-34, d_p on),
+    Lambda = 1: the largest u_delay at which the loop holds is within 10 % of the linear
+    sampled loop's (racfmu.design.margins.l1_delay_margin; measured 111 against 109 ms),
+    and a longer delay was lost."""
+    from racfmu.study.margins import l1_config
+
+    native = built / "native"
+    cfg = l1_config(model, design.fmu)
+    predicted = dm.l1_delay_margin(cfg, 1.0)
+    d, runs = cosim_delay_margin(native / "ClosedLoop.ssp", native / "racloop.so", "l1", 1.0)
+    assert d is not None and abs(d - predicted) <= 0.1 * predicted, (d, predicted)
+    assert any(v != "ok" and x > d for x, v in runs)
+    assert design.fmu["delay_margin"][4] == pytest.approx(
+        min(dm.l1_delay_margin(cfg, lam) for lam in (0.5, 1.0)))
+
+
 def test_racfmu_margins_command(tmp_path):
     res = subprocess.run([sys.executable, "-m", "racfmu.cli", "margins", "--no-cosim",
                           "--out", str(tmp_path)], capture_output=True, text=True, timeout=600)
     assert res.returncode == 0, res.stderr
     got = json.loads((tmp_path / "margins.json").read_text())
-    assert set(got["modes"]) == {"mrac", "robust", "crm"}
+    assert set(got["modes"]) == {"mrac", "robust", "crm", "l1"}
+    assert 0.05 < got["modes"]["l1"]["delay_margin"]["Lambda=1"]["delay"] < 0.2
     robust = got["modes"]["robust"]
     assert 0.005 < robust["h_max_predicted"]["gauss-seidel"] < 0.02
     assert robust["h_max_cosimulated"] is None and robust["delay_margin_cosimulated"] is None

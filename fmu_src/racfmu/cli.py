@@ -420,9 +420,9 @@ def cmd_margins(args: argparse.Namespace) -> int:
     design = read_design(Path(args.design)) if args.design else \
         read_design(run_design(model).to_dict())
     modes = tuple(m.strip() for m in args.modes.split(",") if m.strip())
-    bad = [m for m in modes if m not in ("mrac", "robust", "crm", "baseline")]
+    bad = [m for m in modes if m not in ("mrac", "robust", "crm", "baseline", "l1")]
     if bad:
-        raise RacfmuError(f"--modes: expected some of mrac, robust, crm, baseline, got "
+        raise RacfmuError(f"--modes: expected some of mrac, robust, crm, baseline, l1, got "
                           f"{', '.join(bad)}")
     ssp = loop = None
     if not args.no_cosim:
@@ -542,7 +542,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scenario", default=None,
                    help="scenario id, one of " + ", ".join(_scenarios())
                    + " (default: the SSD's own parameters)")
-    p.add_argument("--mode", choices=["baseline", "mrac", "robust", "crm"], default=None,
+    p.add_argument("--mode", choices=["baseline", "mrac", "robust", "crm", "l1"], default=None,
                    help="controller mode (default: the parameter set's, robust)")
     p.add_argument("--stop-time", type=_positive, default=None,
                    help="[s], default: the SSD's DefaultExperiment")
@@ -603,7 +603,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("design", nargs="?", default=None,
                    help="racfmu design --json output (default: the shipped model's design)")
     p.add_argument("--model-dir", default=None, help="model folder (default: the shipped one)")
-    p.add_argument("--modes", default="mrac,robust,crm", help="comma-separated modes")
+    p.add_argument("--modes", default="mrac,robust,crm,l1", help="comma-separated modes")
     p.add_argument("--ssp", default=None,
                    help="native SSP to co-simulate (default build/native/ClosedLoop.ssp)")
     p.add_argument("--no-cosim", action="store_true", help="the predictions only")

@@ -128,7 +128,7 @@ def run_ssp(
         The SSP archive (``make fmus`` writes build/ClosedLoop.ssp).
     scenario : str, optional
         Scenario id (docs/design.md section 4); default: the SSD's own bindings.
-    mode : {"baseline", "mrac", "robust", "crm"}, optional
+    mode : {"baseline", "mrac", "robust", "crm", "l1"}, optional
         Overrides the controller's mode of the parameter set.
     stop_time, step_size : float, optional
         Default: the SSD's DefaultExperiment (120 s, 1 ms). The step must

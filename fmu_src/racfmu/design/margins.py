@@ -189,7 +189,8 @@ def l1_sampled_loop(cfg: ControllerConfig, Lambda: float, h: float,
 def spectral_radius(loop: FrozenLoop | ControllerConfig, Lambda: float, h: float,
                     order: str = "gauss-seidel") -> float:
     """Max |eig| of :func:`sampled_loop` (< 1: the frozen loop is stable at step h); of
-    :func:`l1_sampled_loop` for a mode 4 configuration."""
+    :func:`l1_sampled_loop` for a mode 4 configuration.
+    """
     T = (sampled_loop(loop, Lambda, h, order) if isinstance(loop, FrozenLoop)
          else l1_sampled_loop(loop, Lambda, h, order))
     return float(np.max(np.abs(np.linalg.eigvals(T))))
@@ -199,7 +200,8 @@ def l1_delay_margin(cfg: ControllerConfig, Lambda: float, h: float = 1e-3,
                     max_delay: float = 2.0) -> float:
     """The largest transport delay of u [s], a whole number of steps h, with which L1's
     sampled loop (:func:`l1_sampled_loop`) stays stable: doubling, then bisection on the
-    number of steps; ``max_delay`` when every delay up to it is stable, 0 when none is."""
+    number of steps; ``max_delay`` when every delay up to it is stable, 0 when none is.
+    """
     def stable(m: int) -> bool:
         T = l1_sampled_loop(cfg, Lambda, h, delay=m)
         return bool(np.max(np.abs(np.linalg.eigvals(T))) < 1.0)

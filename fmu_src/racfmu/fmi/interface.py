@@ -256,12 +256,14 @@ def controller(states: tuple[str, ...], regressor: tuple[tuple[int, int], ...],
     # beyond the paper (issue 25): mode 4, L1 adaptive control
     matched = max(range(n_p), key=lambda i: abs(float(design["Bp"][i])))
     others = [i for i in range(n) if i != matched]
+    x_names = (*states, "xe")
+    um_names = ", ".join(f"{x_names[i]}'" for i in others)
     v.append(Var("sigma_m_hat", "output", unit="rad", depends=(),
                  description="mode 4: the matched uncertainty estimate held over the last "
                  "step (in u's units; C(s) cancels it), 0 in other modes"))
     v += [Var(name, "output", unit=unit_name(div(dim, (0, 1))), depends=(),
-              description=f"mode 4: the unmatched uncertainty estimate along "
-              f"{(*states, 'xe')[i]}' (held over the last step), 0 in other modes")
+              description=f"mode 4: the unmatched uncertainty estimates along {um_names} "
+              f"(this entry: {x_names[i]}'), held over the last step; 0 in other modes")
           for name, i, dim in zip(matrix_names("sigma_um_hat", n - 1), others,
                                   [(*STATE_DIMS[:n_p], mul(RAD, (0, 1)))[i] for i in others],
                                   strict=True)]

@@ -312,7 +312,8 @@ def make_controller(
 
 def initial_state(cfg: ControllerConfig) -> Vec:
     """Zero controller state: x_e = 0, x_m = 0, lambda_hat = 0, theta_hat = 0 (mode 4: and
-    x_hat = 0, u_f = 0, sigma_hat = 0, the predictor not started)."""
+    x_hat = 0, u_f = 0, sigma_hat = 0, the predictor not started).
+    """
     return (0.0,) * cfg.state_size
 
 
@@ -601,7 +602,8 @@ def l1_map(cfg: ControllerConfig, h: float) -> L1Map:
 def l1_sigma(cfg: ControllerConfig, v: Vec) -> Vec:
     """[sigma_m_hat, sigma_um_hat] from v = [B B_um] sigma_hat: B_um holds the unit vectors
     of every state but ``matched``, so sigma_m_hat = v_k / B_k and sigma_um_hat_j =
-    v_j - B_j sigma_m_hat (j != k, in state order)."""
+    v_j - B_j sigma_m_hat (j != k, in state order).
+    """
     k = cfg.l1.matched  # type: ignore[union-attr]
     sm = v[k] / cfg.B[k]
     return (sm, *(v[j] - cfg.B[j] * sm for j in range(cfg.n) if j != k))

@@ -25,8 +25,10 @@ from racfmu.design.margins import (
     ORDERS,
     FrozenLoop,
     delay_margin,
+    l1_delay_margin,
     max_stable_step,
 )
+from racfmu.runtime import core
 
 logger = logging.getLogger(__name__)
 
@@ -88,6 +90,16 @@ def frozen_loop(model: Any, design: dict[str, Any], mode: str, crm_gain: float) 
     return FrozenLoop(np.asarray(p.Ap, float), np.ravel(np.asarray(p.Bp, float)),
                       np.ravel(np.asarray(p.Cp, float)), np.ravel(np.asarray(design["Kx"])),
                       np.ravel(np.asarray(design["Krc"])), MODES[mode], crm_gain)
+
+
+def l1_config(model: Any, design: dict[str, Any]) -> core.ControllerConfig:
+    """Mode 4 (L1) as the controller FMU starts it from a design's ``fmu`` block: its
+    l1_omega and l1_As, the model's nominal plant (the predictor's)."""
+    p = model.plant
+    return core.make_controller(Ap=p.Ap, Bp=np.ravel(p.Bp), Cp=np.ravel(p.Cp),
+                                Kx=np.ravel(design["Kx"]), Krc=np.ravel(design["Krc"]),
+                                rho_lambda=0.0, rho_theta=0.0, mode=core.L1,
+                                l1_omega=design["l1_omega"], l1_As=design["l1_As"])
 
 
 def _verdict(res: Any, bound: float) -> str:
@@ -197,32 +209,44 @@ DELAY_RHOS = (0.01, 1.0, 10.0, 100.0)
 
 
 def margins(model: Any, design: dict[str, Any], modes: tuple[str, ...] = ("mrac", "robust",
-                                                                          "crm"),
+                                                                          "crm", "l1"),
             crm_gain: float = 10.0, ssp: Path | None = None, loop: Path | None = None,
             cosim_lambda: float | None = None, rhos: tuple[float, ...] = DELAY_RHOS
             ) -> dict[str, ModeMargins]:
     """Every margin of each mode; with ``ssp`` and ``loop`` (the native SSP and racloop.so)
     the co-simulated step too, at ``cosim_lambda`` (default the range's largest Lambda, where
-    the frozen loop's step limit is smallest for the robust compensator)."""
+    the frozen loop's step limit is smallest for the robust compensator).
+
+    L1 (mode 4) has no frozen estimate: its prediction is its whole sampled loop
+    (:func:`racfmu.design.margins.l1_sampled_loop`), the delay in whole 1 ms steps; it has
+    no rho, so its co-simulated delay margin is run once and stands for every rho."""
     lam_range = tuple(float(x) for x in model.design.Lambda_range)
     lam_c = lam_range[1] if cosim_lambda is None else cosim_lambda
     out = {}
     for mode in modes:
-        fl = frozen_loop(model, design, mode, crm_gain)
+        fl = l1_config(model, design) if mode == "l1" else frozen_loop(model, design, mode,
+                                                                         crm_gain)
         mm = ModeMargins(
             h_max={o: max_stable_step(fl, lam_range, o) for o in ORDERS},
             h_max_at={o: max_stable_step(fl, (lam_c, lam_c), o, n_lambda=1) for o in ORDERS})
         for lam in lam_range:
-            dm = delay_margin(fl, lam)
-            mm.delay[f"Lambda={lam:g}"] = {"crossover": dm.crossover,
-                                           "phase_margin": dm.phase_margin,
-                                           "delay": dm.delay}
+            if isinstance(fl, FrozenLoop):
+                dm = delay_margin(fl, lam)
+                mm.delay[f"Lambda={lam:g}"] = {"crossover": dm.crossover,
+                                               "phase_margin": dm.phase_margin,
+                                               "delay": dm.delay}
+            else:
+                mm.delay[f"Lambda={lam:g}"] = {"crossover": math.nan, "phase_margin": math.nan,
+                                               "delay": l1_delay_margin(fl, lam)}
         if ssp is not None and loop is not None:
             over = {"controller": {"crm_gain": crm_gain}} if mode == "crm" else {}
             for order in ORDERS:
                 mm.h_max_cosim[order], mm.cosim_runs[order] = cosim_max_step(
                     ssp, loop, mode, lam_c, over, coupling=order)
             for rho in rhos:
+                if mode == "l1" and mm.delay_cosim:  # (no rho in L1: the same runs)
+                    mm.delay_cosim[f"{rho:g}"] = next(iter(mm.delay_cosim.values()))
+                    continue
                 o = _merge(over, {"controller": {"rho_lambda": rho, "rho_theta": rho}})
                 d, runs = cosim_delay_margin(ssp, loop, mode, lam_c, o)
                 mm.delay_cosim[f"{rho:g}"] = {"delay": d, "runs": runs,
@@ -238,7 +262,9 @@ def to_json(result: dict[str, ModeMargins], lambda_range: tuple[float, float],
     """The margins as JSON (seconds, rad/s, degrees), with what they assume."""
     return {
         "assumptions": {
-            "frozen": "adaptive estimates frozen at 0, Theta(x) linearized at 0, d_p = 0",
+            "frozen": "adaptive estimates frozen at 0, Theta(x) linearized at 0, d_p = 0; L1: "
+                      "its whole sampled loop (predictor, law, filter) at the design's "
+                      "l1_omega and l1_As, its delay in whole 1 ms steps; L1 has no rho",
             "Lambda_range": list(lambda_range), "cosim_lambda": cosim_lambda,
             "cosim": f"{COSIM_SCENARIO}, {COSIM_STOP:g} s ({COSIM_DELAY_STOP:g} s for the "
                      "delay), native FMUs under the C loop "
@@ -343,7 +369,13 @@ def reading(result: dict[str, ModeMargins]) -> list[str]:
                 parts.append(f"{o} step limit co-simulated {1e3 * got:.3g} ms against "
                              f"{1e3 * pred:.3g} ms frozen ({got / pred - 1:+.0%})")
         d = {float(r): v["delay"] for r, v in m.delay_cosim.items() if v["delay"]}
-        if len(d) >= 2:
+        if mode == "l1" and d:
+            got = next(iter(d.values()))
+            pred = min(v["delay"] for v in m.delay.values())
+            parts.append(f"delay margin co-simulated {1e3 * got:.3g} ms against {1e3 * pred:.3g}"
+                         f" ms predicted by its sampled loop ({got / pred - 1:+.0%}; L1 has no "
+                         "rho: one run stands for all)")
+        elif len(d) >= 2:
             lo, hi = min(d), max(d)
             parts.append(f"delay margin {1e3 * d[lo]:.3g} ms at rho {lo:g} and "
                          f"{1e3 * d[hi]:.3g} ms at rho {hi:g} "
@@ -378,4 +410,6 @@ def report_section(result: dict[str, ModeMargins], lambda_range: tuple[float, fl
     return {"head": REPORT_HEAD, "rows": report_rows(result), "reading": reading(result),
             "figure": None if figure is None else figure.name,
             "source": f"Predicted: the frozen loop (estimates at 0) over Lambda in [{lo:g}, "
-                      f"{hi:g}]. Co-simulated: {cosim}. margins.json has every run."}
+                      f"{hi:g}]; for L1 (no frozen estimate) its whole sampled loop, the "
+                      f"delay in whole 1 ms steps. Co-simulated: {cosim}. margins.json has "
+                      "every run."}

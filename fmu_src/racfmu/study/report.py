@@ -25,9 +25,10 @@ from racfmu.study.plots import subplots
 from racfmu.study.reproduce import RHO_SWEEP, SCENARIOS, JobResult
 
 DEG = 180.0 / math.pi
-COLORS = {"mrac": "tab:red", "robust": "tab:blue", "crm": "tab:green", "ours": "tab:purple"}
+COLORS = {"mrac": "tab:red", "robust": "tab:blue", "crm": "tab:green", "ours": "tab:purple",
+          "l1": "tab:orange"}
 LABELS = {"mrac": "standard MRAC", "robust": "robust MRAC (paper K_rc)", "crm": "CRM",
-          "ours": "robust MRAC (our K_rc)"}
+          "ours": "robust MRAC (our K_rc)", "l1": "L1 adaptive control (mode 4)"}
 
 
 # --------------------------------------------------------------------------- figures
@@ -219,7 +220,7 @@ def collect_metrics(results: dict[str, JobResult]) -> dict[str, Any]:
     beyond: dict[str, Any] = {"rho_sweep": {}, "synthesized_krc": {}, "oscillation": {},
                               "hf_cutoff": cutoff_sensitivity(results), "failed": {},
                               "robustness": {}, "regressor": {}, "start": {},
-                              "certified": {}}
+                              "certified": {}, "l1_sweep": {}}
     for key, r in results.items():
         j = r.job
         if r.error is not None:
@@ -240,6 +241,9 @@ def collect_metrics(results: dict[str, JobResult]) -> dict[str, Any]:
             if not start:
                 start.update(scenario=j.scenario, runs={}, **j.overrides["plant"])
             start["runs"].setdefault(j.mode, {})[f"{j.label['x_m_init']}"] = r.metrics
+        elif j.group == "l1_sweep":
+            beyond["l1_sweep"].setdefault(j.label["condition"], {})[
+                f"{j.label['omega']:g}"] = r.metrics
         elif j.group == "robustness":
             beyond["robustness"].setdefault(j.label["condition"], {})[
                 j.label["variant"]] = r.metrics
@@ -365,7 +369,8 @@ def write_html(out: Path, metrics: dict[str, Any], claims: list[Claim], design: 
         cut_rows=cut_rows, robustness=robustness_sections(metrics["beyond"]["robustness"]),
         robustness_head=ROBUSTNESS_HEAD,
         regressor=regressor_section(metrics["beyond"]["regressor"], info.get("rbf_regressor")),
-        syn_rows=syn_rows, extra=extra, figures=[fc for _, fc in sorted(figs.items())])
+        syn_rows=syn_rows, extra=extra, figures=[fc for _, fc in sorted(figs.items())],
+        l1=l1_section(metrics, design), l1_sweep_head=L1_SWEEP_HEAD)
 
 
 def summary_table(metrics: dict[str, Any], claims: list[Claim]) -> str:
@@ -542,6 +547,95 @@ def start_peak_table(beyond: dict[str, Any]) -> dict[str, Any] | None:
             "scenario": start["scenario"]}
 
 
+#: The columns of the L1 filter's trade-off table.
+L1_SWEEP_HEAD = ["l1_omega [rad/s]", "rms track, Lambda 0.5 [deg]", "max |u|, Lambda 0.5 [deg]",
+                 "TV(u) with noise [deg]", "rms u with noise [deg]",
+                 "delay margin, sampled loop [ms]", "L1 condition ||G||_L1 L"]
+
+
+def l1_predicted(design: dict[str, Any], omega: float) -> tuple[float, float]:
+    """L1's predicted delay margin [s] at ``omega`` (its sampled loop at 1 ms, the smallest
+    over the design's Lambda range: :func:`racfmu.design.margins.l1_delay_margin`) and the
+    L1 condition's value there (:func:`racfmu.design.l1.l1_condition`)."""
+    from racfmu.design import l1 as l1_design
+    from racfmu.design.margins import l1_delay_margin
+    from racfmu.runtime import core
+
+    f = design["fmu"]
+    cfg = core.make_controller(Ap=f["Ap"], Bp=f["Bp"], Cp=f["Cp"], Kx=f["Kx"], Krc=f["Krc"],
+                               rho_lambda=0.0, rho_theta=0.0, mode=core.L1, l1_omega=omega,
+                               l1_As=f["l1_As"])
+    lams = tuple(design["Lambda_range"])
+    cond = l1_design.l1_condition(np.array(cfg.Am), np.array(cfg.B), omega,
+                                  design["l1"]["lipschitz"], lams).value
+    return min(l1_delay_margin(cfg, lam) for lam in lams), cond
+
+
+def l1_section(metrics: dict[str, Any], design: dict[str, Any]) -> dict[str, Any] | None:
+    """L1 beside the paper's controllers: its trade-off table over l1_omega (tracking at
+    Lambda 0.5, u under sensor noise, the predicted delay margin and the L1 condition) and
+    a reading made from the numbers (where L1 is better and where it is not). None when
+    L1 did not fly."""
+    beyond = metrics["beyond"]
+    paper = {sid: m for sid, m in metrics.items() if sid != "beyond"}
+    if not any("l1" in m for m in paper.values()):
+        return None
+    notes: list[str] = []
+    names = {"mrac": "MRAC", "robust": "robust MRAC", "crm": "CRM"}
+    better, worse = [], []
+    for sid, by_mode in paper.items():
+        l1 = by_mode.get("l1")
+        if not l1:
+            continue
+        others = {m: v for m, v in by_mode.items() if m != "l1" and v}
+        for m, v in others.items():
+            (better if l1["rms_tracking"] < v["rms_tracking"] else worse).append(
+                f"{names.get(m, m)} in {sid}")
+        best = min(others, key=lambda m: others[m]["rms_tracking"]) if others else None
+        if best:
+            notes.append(f"{sid}: rms track L1 {l1['rms_tracking'] * DEG:.4f} deg, best of the "
+                         f"others {names.get(best, best)} {others[best]['rms_tracking'] * DEG:.4f}"
+                         f" deg; max |u| L1 {l1['max_u'] * DEG:.2f} deg, TV(u) "
+                         f"{l1['tv_u'] * DEG:.0f} deg against "
+                         f"{others[best]['tv_u'] * DEG:.0f}")
+    notes.append("L1 tracks its reference model better than " + (", ".join(better) or "none")
+                 + "; worse than " + (", ".join(worse) or "none"))
+    for cond, by_var in beyond.get("robustness", {}).items():
+        l1, mrac = by_var.get("L1"), by_var.get("MRAC")
+        if not (l1 and mrac):
+            continue
+        if l1.get("diverged_at") is not None:
+            notes.append(f"{cond}: L1 diverged at t = {l1['diverged_at']:.3g} s")
+            continue
+        key = "after_failure" if l1.get("after_failure") and mrac.get("after_failure") else None
+        a, b = (l1[key], mrac[key]) if key else (l1, mrac)
+        notes.append(f"{cond}: rms track{' after the failure' if key else ''} L1 "
+                     f"{a['rms_tracking'] * DEG:.4f} vs MRAC {b['rms_tracking'] * DEG:.4f} deg; "
+                     f"TV(u) L1 {l1['tv_u'] * DEG:.0f} vs MRAC {mrac['tv_u'] * DEG:.0f} deg; "
+                     f"rms |theta - r| L1 {l1['rms_command_error'] * DEG:.3f} vs MRAC "
+                     f"{mrac['rms_command_error'] * DEG:.3f} deg")
+    sweep = beyond.get("l1_sweep", {})
+    rows, trade = [], []
+    for w in sorted({float(k) for d in sweep.values() for k in d}):
+        tr, nz = sweep.get("tracking", {}).get(f"{w:g}"), sweep.get("noise", {}).get(f"{w:g}")
+        delay, cond = l1_predicted(design, w)
+        cell = (lambda m, k, f=DEG, fmt=".4f": "failed" if m is None else  # noqa: E731
+                f"{m[k] * f:{fmt}}")
+        rows.append([f"{w:g}", cell(tr, "rms_tracking"), cell(tr, "max_u", fmt=".2f"),
+                     cell(nz, "tv_u", fmt=".0f"), cell(nz, "rms_u", fmt=".3f"),
+                     f"{delay * 1e3:.0f}", f"{cond:.3f}"])
+        if tr and nz:
+            trade.append((w, tr["rms_tracking"], nz["tv_u"], delay))
+    if len(trade) >= 2:
+        (w0, t0, n0, d0), (w1, t1, n1, d1) = trade[0], trade[-1]
+        notes.append(f"the filter sets the trade-off: from l1_omega {w0:g} to {w1:g} rad/s the "
+                     f"rms track at Lambda 0.5 goes from {t0 * DEG:.4f} to {t1 * DEG:.4f} deg, "
+                     f"TV(u) with sensor noise from {n0 * DEG:.0f} to {n1 * DEG:.0f} deg and the "
+                     f"predicted delay margin from {d0 * 1e3:.0f} to {d1 * 1e3:.0f} ms")
+    return {"rows": rows, "head": L1_SWEEP_HEAD, "notes": notes,
+            "omega": design["fmu"]["l1_omega"], "min_bandwidth": design["l1"]["min_bandwidth"]}
+
+
 def write_report(out: Path, results: dict[str, JobResult], design: dict[str, Any],
                  info: dict[str, Any]) -> tuple[Path, dict[str, Any], list[Claim]]:
     """Write figures, metrics.json and index.html into ``out``."""
@@ -554,7 +648,8 @@ def write_report(out: Path, results: dict[str, JobResult], design: dict[str, Any
     extra = []
     if metrics["beyond"]["hf_cutoff"]:
         extra.append((spectrum_figure(results, out, info["disturbance_omegas"]),
-                      "power spectrum of u, MRAC, robust MRAC and CRM, in the paper's scenarios"))
+                      "power spectrum of u, MRAC, robust MRAC, CRM and L1, in the paper's "
+                      "scenarios"))
     if metrics["beyond"]["rho_sweep"]:
         extra.append((sensitivity_figure(metrics["beyond"], out),
                       "rms |e| and hf_fraction against rho, MRAC and robust, Lambda 0.8 and 0.5"))

@@ -35,11 +35,17 @@ logger = logging.getLogger(__name__)
 
 #: The paper's scenarios (docs/design.md section 4) and the modes the study runs in each; their
 #: numbers (Lambda, rho) are those of the SSP's parameter sets (:func:`scenario_values`).
+#: L1 (mode 4, beyond the paper) flies beside the paper's controllers in each; it has no rho,
+#: so its two runs at Lambda 0.8 are the same run.
 SCENARIOS: dict[str, tuple[str, ...]] = {
-    "lambda0.8-rho0.01": ("mrac", "robust"),
-    "lambda0.8-rho1": ("mrac", "robust"),
-    "lambda0.5-rho10": ("mrac", "robust", "crm"),
+    "lambda0.8-rho0.01": ("mrac", "robust", "l1"),
+    "lambda0.8-rho1": ("mrac", "robust", "l1"),
+    "lambda0.5-rho10": ("mrac", "robust", "crm", "l1"),
 }
+#: The L1 filter's bandwidths of the trade-off sweep [rad/s] (the shipped 10 in the middle),
+#: flown at the paper's hardest Lambda (0.5) and in the noise condition.
+L1_OMEGA_SWEEP = (1.0, 3.0, 10.0, 30.0, 100.0)
+L1_SWEEP_SCENARIOS = {"tracking": "lambda0.5-rho10", "noise": "noise-lambda0.8-rho1"}
 #: rho values of the sensitivity sweep (log scale, 0.01 to 100).
 RHO_SWEEP = (0.01, 0.1, 1.0, 10.0, 100.0)
 #: Communication steps of the oscillation investigation [s].
@@ -60,6 +66,7 @@ ROBUSTNESS_VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
     "MRAC": ("mrac", {}),
     "robust MRAC": ("robust", {}),
     "CRM": ("crm", {}),
+    "L1": ("l1", {}),
     # the modifications on MRAC: with the paper's K_rc robust MRAC barely adapts
     # (|lambda_hat| stays near 2e-3 in the failure case), so there they change nothing
     "MRAC + projection": ("mrac", {"projection": True, "lambda_hat_max": 0.1,
@@ -228,6 +235,11 @@ def study_jobs(design: dict[str, Any] | None, scenarios: dict[str, tuple[float, 
             jobs.append(Job(f"certified/{sid}/robust", sid, "robust", "certified",
                             _override(controller={"P_auto": False, **P_cert}),
                             label={"Lambda": Lam, "rho": rho}))
+    for what, sid in L1_SWEEP_SCENARIOS.items():
+        for w in L1_OMEGA_SWEEP:
+            jobs.append(Job(f"l1_sweep/{what}/omega{w:g}", sid, "l1", "l1_sweep",
+                            {"controller": {"l1_omega": w}},
+                            label={"condition": what, "omega": w}))
     for mode in ("mrac", "robust", "crm"):
         for init in (0, 1):
             jobs.append(Job(f"start/x_m_init{init}/{mode}", START_SCENARIO, mode, "start",
