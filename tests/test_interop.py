@@ -158,12 +158,14 @@ def test_container_fmu_from_fmpy_cli_equals_our_runner(built, tmp_path):
     np.testing.assert_allclose(d["r"], ours["command.r"], rtol=0, atol=0)
 
 
-def test_container_fmu_parameters(built, tmp_path):
-    """Lambda, rho and mode of the container set the scenario (here lambda0.5-rho10, MRAC)."""
+@pytest.mark.parametrize(("code", "mode"), [("1", "mrac"), ("4", "l1")])
+def test_container_fmu_parameters(built, tmp_path, code, mode):
+    """Lambda, rho and mode of the container set the scenario (here lambda0.5-rho10, MRAC
+    and L1)."""
     d = _fmpy_simulate(built / "ClosedLoop.fmu", tmp_path / "cl.csv",
                        "--output-interval", "0.001", "--stop-time", "3",
-                       "--start-values", "Lambda", "0.5", "rho", "10", "mode", "1")
-    ours = run_ssp(built / "ClosedLoop.ssp", scenario="lambda0.5-rho10", mode="mrac",
+                       "--start-values", "Lambda", "0.5", "rho", "10", "mode", code)
+    ours = run_ssp(built / "ClosedLoop.ssp", scenario="lambda0.5-rho10", mode=mode,
                    stop_time=3.0).data
     np.testing.assert_allclose(d["theta"], ours["plant.theta"], rtol=0, atol=1e-12)
     assert d["u_rc"].max() == 0.0  # MRAC: no robust term

@@ -263,7 +263,7 @@ def _fmi3_loop(fmi3: Path, work: Path, params: dict, stop: float, h: float = 1e-
     return out
 
 
-@pytest.mark.parametrize("case", ["mode2", "saturation"])
+@pytest.mark.parametrize("case", ["mode2", "saturation", "mode4"])
 def test_fmi3_build_equals_fmi2_bit_for_bit(native, tmp_path, case):
     """The FMI 3.0 FMUs under fmpy's FMU3Slave and the FMI 2.0 ones under our master: the
     same bits in every signal (one model code behind both front ends)."""
@@ -271,7 +271,7 @@ def test_fmi3_build_equals_fmi2_bit_for_bit(native, tmp_path, case):
     arch = SSPArchive(native / "ClosedLoop.ssp")
     params = arch.parameters(scenario)
     if mode is not None:
-        params["controller"]["mode"] = {"robust": 2}[mode]
+        params["controller"]["mode"] = {"robust": 2, "l1": 4}[mode]
     ref = run_ssp(native / "ClosedLoop.ssp", scenario=scenario, mode=mode, stop_time=10.0).data
     got = _fmi3_loop(native / "fmi3", tmp_path, params, 10.0)
     for name, values in got.items():
@@ -294,21 +294,27 @@ def test_fmpy_simulates_each_native_fmu(native, built, version):
 
 
 # ------------------------------------------------------------------ other masters
-def test_c_host_with_an_empty_environment(native, loop_host, tmp_path):
+@pytest.mark.parametrize("mode", [None, "l1"])
+def test_c_host_with_an_empty_environment(native, loop_host, tmp_path, mode):
     """The native closed loop in the C host, env = {} (no Python, no PYTHONPATH, no
-    LD_PRELOAD): the same bits as our master."""
+    LD_PRELOAD): the same bits as our master (the paper's mode 2, and mode 4, L1)."""
     params = SSPArchive(native / "ClosedLoop.ssp").parameters("lambda0.8-rho1")
+    if mode:
+        params["controller"]["mode"] = 4
     recs = [("plant", "alpha"), ("plant", "theta"), ("plant", "q"), ("controller", "u"),
-            ("controller", "lambda_hat[4]"), ("controller", "theta_hat[2]")]
+            ("controller", "lambda_hat[4]"), ("controller", "theta_hat[2]"),
+            ("controller", "sigma_m_hat"), ("controller", "sigma_um_hat[3]")]
     cmd = loop_command(loop_host, {c: native / "fmi2" for c in ("command", "controller",
                                                                  "plant")},
                        tmp_path, params, recs, 10.0)
     res = subprocess.run(cmd, capture_output=True, text=True, env={}, timeout=300)
     assert res.returncode == 0, res.stderr
     rows = np.loadtxt(res.stdout.splitlines()[1:], delimiter=",")
-    ref = run_ssp(native / "ClosedLoop.ssp", scenario="lambda0.8-rho1", stop_time=10.0).data
+    ref = run_ssp(native / "ClosedLoop.ssp", scenario="lambda0.8-rho1", mode=mode,
+                  stop_time=10.0).data
     for j, (c, n) in enumerate(recs):
         assert np.array_equal(rows[:, j + 1], ref[f"{c}.{n}"]), n
+    assert (np.max(np.abs(ref["controller.sigma_m_hat"])) > 0) == (mode == "l1")
 
 
 def _valgrind(cmd: list[str]) -> str:
@@ -320,15 +326,17 @@ def _valgrind(cmd: list[str]) -> str:
     return res.stderr
 
 
-def test_valgrind_clean_and_no_allocation_per_step(native, loop_host, tmp_path):
+@pytest.mark.parametrize("mode", [2, 4])
+def test_valgrind_clean_and_no_allocation_per_step(native, loop_host, tmp_path, mode):
     """Two instantiate/run/reset/run/free cycles of the closed loop (saturation and
-    anti-windup on) with an FMU-state round trip (get, serialize, deserialize, set, free)
-    half-way: no memory error, no leak; and the same number of heap allocations for 200
-    and for 600 steps (nothing is allocated per step)."""
+    anti-windup on; robust MRAC and L1) with an FMU-state round trip (get, serialize,
+    deserialize, set, free) half-way: no memory error, no leak; and the same number of heap
+    allocations for 200 and for 600 steps (nothing is allocated per step)."""
 
     if shutil.which("valgrind") is None:
         pytest.skip("valgrind not installed")
     params = SSPArchive(native / "ClosedLoop.ssp").parameters("sat3deg-lambda0.8-rho1")
+    params["controller"]["mode"] = mode
     dirs = {c: native / "fmi2" for c in ("command", "controller", "plant")}
     allocs = []
     for stop in (0.2, 0.6):

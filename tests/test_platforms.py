@@ -35,10 +35,21 @@ from racfmu.ssp import SSPArchive
 HOSTS = Path(__file__).parent / "c_host"
 WIN, ARM = PLATFORMS[1], PLATFORMS[2]
 #: The scenarios flown on every platform (the paper's first and last, and a saturated one).
-SCENARIOS = ("lambda0.8-rho0.01", "lambda0.5-rho10", "sat3deg-lambda0.8-rho1")
+#: The runs: a scenario of the SSP, and "/l1" to fly it in mode 4 (L1, beyond the paper).
+SCENARIOS = ("lambda0.8-rho0.01", "lambda0.5-rho10", "sat3deg-lambda0.8-rho1",
+             "lambda0.5-rho10/l1")
 RECORDS = [("plant", "alpha"), ("plant", "theta"), ("plant", "q"), ("controller", "u"),
            ("controller", "u_rc"), ("controller", "lambda_hat[1]"),
-           ("controller", "theta_hat[2]")]
+           ("controller", "theta_hat[2]"), ("controller", "sigma_m_hat")]
+
+
+def _parameters(arch: SSPArchive, run: str) -> dict:
+    """The parameter set of a run of SCENARIOS (mode 4 set for "/l1")."""
+    scenario, _, mode = run.partition("/")
+    params = arch.parameters(scenario)
+    if mode:
+        params["controller"]["mode"] = 4
+    return params
 WANT = {2: {"linux64", "win64"}, 3: {"x86_64-linux", "x86_64-windows", "aarch64-linux"}}
 
 
@@ -143,7 +154,8 @@ def libm_disagreements(platform, tmp: Path, env) -> int:
 @pytest.fixture(scope="module")
 def references(native):
     ssp = native / "ClosedLoop.ssp"
-    return {s: run_ssp(ssp, scenario=s).data for s in SCENARIOS}
+    return {s: run_ssp(ssp, scenario=s.partition("/")[0], mode=s.partition("/")[2] or None
+                       ).data for s in SCENARIOS}
 
 
 # ------------------------------------------------------------------ what each FMU carries
@@ -211,10 +223,10 @@ def test_the_closed_loop_on_each_platform_is_bit_identical(native, references, p
     tol = 0.0 if libm == 0 else 1e-12
     problems = []
     for scenario in SCENARIOS:
-        work = tmp_path / scenario
+        work = tmp_path / scenario.replace("/", "-")
         work.mkdir()
         cmd = loop_command(exe, {c: native / f"fmi{version}" for c in LOOP_FILES}, work,
-                           arch.parameters(scenario), RECORDS, 120.0)
+                           _parameters(arch, scenario), RECORDS, 120.0)
         res = _run(platform, exe, cmd, work, env)
         assert res.returncode == 0, res.stderr[-2000:]
         problems += [f"{scenario}: {p}" for p in _compare(res.stdout, references[scenario],

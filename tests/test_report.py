@@ -44,7 +44,11 @@ def test_reproduce_writes_the_report(built, tmp_path, design):
     metrics = json.loads((out / "metrics.json").read_text())
     assert set(metrics) == set(SCENARIOS)  # exactly {scenario: {mode: {...}}}
     beyond = json.loads((out / "beyond.json").read_text())
-    assert set(metrics["lambda0.5-rho10"]) == {"mrac", "robust", "crm"}
+    assert set(metrics["lambda0.5-rho10"]) == {"mrac", "robust", "crm", "l1"}
+    # L1 beside them (issue 25): its sweep and its section, with a reading from the numbers
+    assert set(beyond["l1_sweep"]) == {"tracking", "noise"}
+    assert len(beyond["l1_sweep"]["tracking"]) == len(beyond["l1_sweep"]["noise"]) == 5
+    assert "L1" in beyond["robustness"]["failure"]
     for sid in SCENARIOS:
         for mode, m in metrics[sid].items():
             assert set(METRIC_NAMES) <= set(m), (sid, mode)
@@ -57,10 +61,11 @@ def test_reproduce_writes_the_report(built, tmp_path, design):
     assert values[2] == pytest.approx(metrics["lambda0.8-rho1"]["mrac"]["hf_fraction"])
     page = (out / "index.html").read_text()
     assert "The paper's claims" in page and "Theorem 1 as printed" in page
+    assert 'id="l1-sweep"' in page and "the filter sets the trade-off" in page
     assert page.count("<img") == 20  # (19 and the delay margin against rho)
     assert "Beyond the paper: failure, sensor noise, a saturating actuator" in page
     assert set(beyond["robustness"]) == {"failure", "noise", "saturation"}
-    assert len(beyond["robustness"]["saturation"]) == 8
+    assert len(beyond["robustness"]["saturation"]) == 9  # (with L1)
     assert "Beyond the paper: the controller's regressor" in page
     assert set(beyond["regressor"]) == {"paper", "rbf"}
     assert (out / "rbf_fmus" / "ClosedLoop.ssp").is_file()  # the RBF controller's build

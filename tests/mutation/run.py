@@ -71,7 +71,14 @@ PARTS: dict[str, tuple[list[str], list[str]]] = {
              "test_sigma_and_e_modification_against_the_closed_form",
              "test_dead_zone_stops_adaptation_below_its_threshold", "test_limits_are_checked",
              "test_actuator_limits_on_the_deflection",
-             "test_sensor_noise_statistics_and_reproducibility"))]),
+             "test_sensor_noise_statistics_and_reproducibility")),
+         # mode 4 (L1), in process: the independent implementation, the closed forms
+         *(f"tests/test_l1.py::{t}" for t in (
+             "test_l1_law_against_an_independent_implementation_on_the_gtm",
+             "test_l1_law_against_an_independent_implementation_on_a_scalar_plant",
+             "test_piecewise_constant_estimate_on_a_constant_disturbance",
+             "test_l1_parameters_refused_just_outside_their_range",
+             "test_derivatives_refuse_mode_4", "test_l1_sampled_loop_is_the_independent_one"))]),
     "design and study": (
         ["src/racfmu/design/*", "src/racfmu/study/metrics.py", "src/racfmu/study/claims.py"],
         ["tests/test_design.py", "tests/test_metrics.py", "tests/test_verdicts.py",
