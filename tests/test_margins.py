@@ -215,21 +215,29 @@ def test_mrac_and_crm_have_the_baseline_margins(loops):
     assert a == b and a > 20 * r
 
 
-def test_l1_cosimulated_delay_margin_is_its_sampled_loops(model, design, built):
+@pytest.mark.parametrize("omega", [None, 30.0])
+def test_l1_cosimulated_delay_margin_is_its_sampled_loops(model, design, built, omega):
     """L1 (mode 4) through the native FMUs (the nonlinear plant of eq. 32-34, d_p on),
-    Lambda = 1: the largest u_delay at which the loop holds is within 10 % of the linear
-    sampled loop's (racfmu.design.margins.l1_delay_margin; measured 111 against 109 ms),
-    and a longer delay was lost."""
+    Lambda = 1, the shipped l1_omega and 30 rad/s: the largest u_delay at which the loop
+    holds is within 10 % of the linear sampled loop's (racfmu.design.margins.l1_delay_margin;
+    measured 111 against 109 ms at 10 rad/s), and a longer delay was lost; a faster filter
+    has a smaller margin."""
     from racfmu.study.margins import l1_config
 
     native = built / "native"
-    cfg = l1_config(model, design.fmu)
+    fmu = dict(design.fmu, **({"l1_omega": omega} if omega else {}))
+    cfg = l1_config(model, fmu)
     predicted = dm.l1_delay_margin(cfg, 1.0)
-    d, runs = cosim_delay_margin(native / "ClosedLoop.ssp", native / "racloop.so", "l1", 1.0)
+    over = {"controller": {"l1_omega": omega}} if omega else None
+    d, runs = cosim_delay_margin(native / "ClosedLoop.ssp", native / "racloop.so", "l1", 1.0,
+                                 over)
     assert d is not None and abs(d - predicted) <= 0.1 * predicted, (d, predicted)
     assert any(v != "ok" and x > d for x, v in runs)
-    assert design.fmu["delay_margin"][4] == pytest.approx(
-        min(dm.l1_delay_margin(cfg, lam) for lam in (0.5, 1.0)))
+    if omega is None:
+        assert design.fmu["delay_margin"][4] == pytest.approx(
+            min(dm.l1_delay_margin(cfg, lam) for lam in (0.5, 1.0)))
+    else:
+        assert predicted < 0.6 * dm.l1_delay_margin(l1_config(model, design.fmu), 1.0)
 
 
 def test_racfmu_margins_command(tmp_path):
