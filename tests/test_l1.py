@@ -298,3 +298,28 @@ def test_l1_sampled_loop_is_the_independent_one(model, ctrl):
     ours = np.linalg.eigvals(dm.l1_sampled_loop(cfg, Lam, h))
     for lam in np.linalg.eigvals(T):
         assert np.min(np.abs(ours - lam)) < 1e-8 * max(1.0, abs(lam)), lam
+
+
+def test_l1_step_details(ctrl):
+    """step() in mode 4 without u uses control()'s u, with u the one given (a limited
+    command drives the predictor); the predictor's flag is exactly 1 after a step (the C
+    twin's state check accepts 0 and 1 only); the messages whole."""
+    cfg = ctrl()
+    s, xp, h = core.initial_state(cfg), (0.02, 0.01, -0.01), 1e-3
+    u = core.control(cfg, s, xp).u
+    assert core.step(cfg, s, 0.1, xp, h) == core.step(cfg, s, 0.1, xp, h, u=u)
+    other = core.step(cfg, s, 0.1, xp, h, u=u + 0.01)
+    assert other != core.step(cfg, s, 0.1, xp, h, u=u)
+    assert other[-1] == 1.0 and s[-1] == 0.0
+    with pytest.raises(ValueError) as exc:
+        core.derivatives(cfg, s, 0.0, xp)
+    assert str(exc.value) == ("mode 4 (L1): the adaptation law is piecewise constant over "
+                              "each communication step and has no time derivative; see "
+                              "l1_step")
+    As = np.array(cfg.Am) + 2.0 * np.eye(4)
+    re = np.round(np.sort(np.linalg.eigvals(As).real), 6).tolist()
+    with pytest.raises(ParameterError) as exc:
+        ctrl(l1_As=As)
+    assert str(exc.value) == ("l1_As: expected a Hurwitz matrix (the L1 state predictor's "
+                              f"error dynamics), got eigenvalue real parts {re}")
+    assert re != np.round(np.sort(np.linalg.eigvals(As).real), 7).tolist()

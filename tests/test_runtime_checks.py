@@ -608,3 +608,60 @@ def test_the_failed_plant_has_its_own_kernel_whichever_runs_first(model):
     plant.step(cfg, 0.0, xp, 0.01, h)  # the nominal plant first
     assert plant.step(cfg, 2.0, xp, 0.01, h) == plant.step(fresh, 2.0, xp, 0.01, h)
     assert plant.step(cfg, 0.0, xp, 0.01, h) != plant.step(fresh, 0.0, xp, 0.01, h)
+
+
+# ------------------------------------------------------------------ mode 4's elimination
+def test_solve_against_numpy_and_its_pivoting():
+    """linear.solve (L1's Phi(h)^-1 e^{A_s h}): random systems against numpy's LAPACK to
+    1e-12; a column whose largest entry sits above the diagonal (a search that looked above
+    would swap a used pivot row back); a zero diagonal whose only pivot is the next row; a
+    singular and a non-finite system give None."""
+    import numpy as np
+    from racfmu.runtime import linear
+
+    rng = np.random.default_rng(3)
+    for n in (1, 4, 6):
+        A = rng.normal(size=(n, n)) + n * np.eye(n)
+        B = rng.normal(size=(n, 2))
+        X = np.array(linear.solve([tuple(r) for r in A], [tuple(r) for r in B]))
+        np.testing.assert_allclose(X, np.linalg.solve(A, B), rtol=1e-12, atol=1e-14)
+    above = [(1.0, 9.0, 0.0), (2.0, 1.0, 1.0), (0.5, 0.1, 3.0)]
+    rhs = [(1.0,), (2.0,), (3.0,)]
+    np.testing.assert_allclose(np.ravel(linear.solve(above, rhs)),
+                               np.linalg.solve(np.array(above), np.ravel(rhs)), rtol=1e-13)
+    next_row = [(0.0, 2.0, 0.0), (3.0, 0.0, 1.0), (0.0, 0.0, 4.0)]
+    np.testing.assert_allclose(np.ravel(linear.solve(next_row, rhs)),
+                               np.linalg.solve(np.array(next_row), np.ravel(rhs)), rtol=1e-13)
+    assert linear.solve([(1.0, 2.0), (2.0, 4.0)], [(1.0,), (0.0,)]) is None
+    assert linear.solve([(1.0, 0.0), (0.0, 1e-300)], [(1.0,), (1e300,)]) is None  # inf
+
+
+def test_conditional_integration_follows_du_dxe_in_every_mode(model):
+    """The anti-windup's rule (x_e frozen while hedge * du/dx_e * c > 0) with du/dx_e of
+    each mode's control law: K_x[4] (baseline, L1), + lambda_hat[4] (MRAC, CRM), + K_rc[4]
+    (robust MRAC). lambda_hat[4] is set so that du/dx_e changes sign between modes, and to
+    -K_x[4] (du/dx_e = 0 exactly: no freeze); small numbers (|hedge du/dx_e c| << 1); c = 0
+    (nothing to freeze). The hedged reference model is the plain one plus the hedge map's
+    column times the hedge, exactly."""
+    h, hedge = 1e-3, 2e-3
+    xp = (0.0, -0.05, 0.0)  # c = r - theta
+    for lam4, r in ((1.0, 0.0), (-model.design.Kx_paper[-1], 0.0), (1.0, 0.05), (1.0, -0.05)):
+        for mode in (core.BASELINE, core.MRAC, core.ROBUST, core.CRM, core.L1):
+            cfg = _controller(model, mode=mode, crm_gain=3.0 if mode == core.CRM else 0.0,
+                              mods=core.make_mods(u_max=0.01))
+            state = list(core.initial_state(cfg))
+            state[0] = 0.2
+            state[2 * cfg.n] = lam4
+            state = tuple(state)
+            c = r - xp[1]
+            dudxe = cfg.Kx[-1] + (lam4 if mode in (core.MRAC, core.CRM, core.ROBUST) else 0.0) \
+                + (cfg.Krc[-1] if mode == core.ROBUST else 0.0)
+            assert abs(hedge * dudxe * c) < 0.1
+            got = core.step(cfg, state, r, xp, h, hedge=hedge)
+            frozen = hedge * dudxe * c > 0
+            assert got[0] == (state[0] if frozen else state[0] + c * h), (mode, lam4, r)
+            plain = core.step(cfg, state, r, xp, h) if not frozen else None
+            if plain is not None:
+                hv = core.hedge_map(cfg, h)
+                assert list(got[1 : 1 + cfg.n]) == [a + b * hedge for a, b in
+                                                    zip(plain[1 : 1 + cfg.n], hv, strict=False)]

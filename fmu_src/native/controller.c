@@ -402,7 +402,8 @@ static void advance(ModelConfig *k, const ModelState *s, double r, const double 
     double c = r - cs; /* x_e' (eq. 2) */
     int hedging = hedge != 0.0 && k->anti_windup;
     if (hedging) {
-        double dudxe = k->Kx[n - 1] + (k->mode != BASELINE ? s->lam[n - 1] : 0.0) +
+        double dudxe = k->Kx[n - 1] +
+                       (k->mode >= MRAC && k->mode <= CRM ? s->lam[n - 1] : 0.0) +
                        (k->mode == ROBUST ? k->Krc[n - 1] : 0.0);
         if (hedge * dudxe * c > 0) c = 0.0; /* conditional integration */
     }

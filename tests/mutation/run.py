@@ -78,7 +78,8 @@ PARTS: dict[str, tuple[list[str], list[str]]] = {
              "test_l1_law_against_an_independent_implementation_on_a_scalar_plant",
              "test_piecewise_constant_estimate_on_a_constant_disturbance",
              "test_l1_parameters_refused_just_outside_their_range",
-             "test_derivatives_refuse_mode_4", "test_l1_sampled_loop_is_the_independent_one"))]),
+             "test_derivatives_refuse_mode_4", "test_l1_sampled_loop_is_the_independent_one",
+             "test_l1_step_details"))]),
     "design and study": (
         ["src/racfmu/design/*", "src/racfmu/study/metrics.py", "src/racfmu/study/claims.py"],
         ["tests/test_design.py", "tests/test_metrics.py", "tests/test_verdicts.py",

@@ -697,7 +697,8 @@ def step(cfg: ControllerConfig, state: Vec, r: float, xp: Vec, h: float,
     hedging = hedge != 0.0 and mods.anti_windup
     if hedging:
         # conditional integration: x_e frozen while integrating pushes u further out
-        dudxe = cfg.Kx[-1] + (state[2 * n] if cfg.mode != BASELINE else 0.0) + (
+        # du/dx_e of control(): K_x, lambda_hat's x_e entry (modes 1-3), K_rc (mode 2)
+        dudxe = cfg.Kx[-1] + (state[2 * n] if cfg.mode in (MRAC, ROBUST, CRM) else 0.0) + (
             cfg.Krc[-1] if cfg.mode == ROBUST else 0.0)
         if hedge * dudxe * c > 0:
             c = 0.0
