@@ -222,11 +222,11 @@ def test_l1_cosimulated_delay_margin_is_its_sampled_loops(model, design, built, 
     holds is within 10 % of the linear sampled loop's (racfmu.design.margins.l1_delay_margin;
     measured 111 against 109 ms at 10 rad/s), and a longer delay was lost; a faster filter
     has a smaller margin."""
-    from racfmu.study.margins import l1_config
+    from racfmu.design.margins import l1_config
 
     native = built / "native"
     fmu = dict(design.fmu, **({"l1_omega": omega} if omega else {}))
-    cfg = l1_config(model, fmu)
+    cfg = l1_config(fmu)
     predicted = dm.l1_delay_margin(cfg, 1.0)
     over = {"controller": {"l1_omega": omega}} if omega else None
     d, runs = cosim_delay_margin(native / "ClosedLoop.ssp", native / "racloop.so", "l1", 1.0,
@@ -237,7 +237,7 @@ def test_l1_cosimulated_delay_margin_is_its_sampled_loops(model, design, built, 
         assert design.fmu["delay_margin"][4] == pytest.approx(
             min(dm.l1_delay_margin(cfg, lam) for lam in (0.5, 1.0)))
     else:
-        assert predicted < 0.6 * dm.l1_delay_margin(l1_config(model, design.fmu), 1.0)
+        assert predicted < 0.6 * dm.l1_delay_margin(l1_config(design.fmu), 1.0)
 
 
 def test_racfmu_margins_command(tmp_path):

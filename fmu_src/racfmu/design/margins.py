@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from scipy.linalg import expm
@@ -129,6 +130,16 @@ def sampled_loop(loop: FrozenLoop, Lambda: float, h: float, order: str = "gauss-
     if order == "jacobi":
         T[n + n:, ix_p] = np.eye(n_p)
     return T
+
+
+def l1_config(fmu: dict[str, Any], l1_omega: float | None = None) -> ControllerConfig:
+    """Mode 4 (L1) as the controller FMU starts it from a design's ``fmu`` block (its A_p,
+    B_p, C_p, K_x, K_rc, l1_omega and l1_As; l1_As None: A_m), or at another ``l1_omega``.
+    """
+    return core.make_controller(
+        Ap=fmu["Ap"], Bp=np.ravel(fmu["Bp"]), Cp=np.ravel(fmu["Cp"]), Kx=np.ravel(fmu["Kx"]),
+        Krc=np.ravel(fmu["Krc"]), rho_lambda=0.0, rho_theta=0.0, mode=core.L1,
+        l1_omega=fmu["l1_omega"] if l1_omega is None else l1_omega, l1_As=fmu.get("l1_As"))
 
 
 def l1_sampled_loop(cfg: ControllerConfig, Lambda: float, h: float,

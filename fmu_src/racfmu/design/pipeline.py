@@ -151,11 +151,13 @@ def fmu_parameters(plant: PlantData, Kx: np.ndarray, Krc: np.ndarray, P: np.ndar
 
 def l1_controller(plant: PlantData, Kx: np.ndarray, Krc: np.ndarray) -> core.ControllerConfig:
     """Mode 4 with the design's defaults (l1_omega = core.L1_OMEGA, l1_As = A_m): what the
-    step limit and delay margin of L1 are computed for.
+    step limit and delay margin of L1 are computed for
+    (:func:`racfmu.design.margins.l1_config`).
     """
-    return core.make_controller(Ap=plant.Ap, Bp=np.ravel(plant.Bp), Cp=np.ravel(plant.Cp),
-                                Kx=np.ravel(Kx), Krc=np.ravel(Krc), rho_lambda=0.0,
-                                rho_theta=0.0, mode=core.L1)
+    from racfmu.design.margins import l1_config
+
+    return l1_config({"Ap": plant.Ap, "Bp": plant.Bp, "Cp": plant.Cp, "Kx": Kx, "Krc": Krc,
+                      "l1_omega": core.L1_OMEGA})
 
 
 def l1_design(Am: np.ndarray, B: np.ndarray, theta_p: np.ndarray,

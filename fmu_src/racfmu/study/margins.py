@@ -25,10 +25,10 @@ from racfmu.design.margins import (
     ORDERS,
     FrozenLoop,
     delay_margin,
+    l1_config,
     l1_delay_margin,
     max_stable_step,
 )
-from racfmu.runtime import core
 
 logger = logging.getLogger(__name__)
 
@@ -90,16 +90,6 @@ def frozen_loop(model: Any, design: dict[str, Any], mode: str, crm_gain: float) 
     return FrozenLoop(np.asarray(p.Ap, float), np.ravel(np.asarray(p.Bp, float)),
                       np.ravel(np.asarray(p.Cp, float)), np.ravel(np.asarray(design["Kx"])),
                       np.ravel(np.asarray(design["Krc"])), MODES[mode], crm_gain)
-
-
-def l1_config(model: Any, design: dict[str, Any]) -> core.ControllerConfig:
-    """Mode 4 (L1) as the controller FMU starts it from a design's ``fmu`` block: its
-    l1_omega and l1_As, the model's nominal plant (the predictor's)."""
-    p = model.plant
-    return core.make_controller(Ap=p.Ap, Bp=np.ravel(p.Bp), Cp=np.ravel(p.Cp),
-                                Kx=np.ravel(design["Kx"]), Krc=np.ravel(design["Krc"]),
-                                rho_lambda=0.0, rho_theta=0.0, mode=core.L1,
-                                l1_omega=design["l1_omega"], l1_As=design["l1_As"])
 
 
 def _verdict(res: Any, bound: float) -> str:
@@ -224,8 +214,7 @@ def margins(model: Any, design: dict[str, Any], modes: tuple[str, ...] = ("mrac"
     lam_c = lam_range[1] if cosim_lambda is None else cosim_lambda
     out = {}
     for mode in modes:
-        fl = l1_config(model, design) if mode == "l1" else frozen_loop(model, design, mode,
-                                                                         crm_gain)
+        fl = l1_config(design) if mode == "l1" else frozen_loop(model, design, mode, crm_gain)
         mm = ModeMargins(
             h_max={o: max_stable_step(fl, lam_range, o) for o in ORDERS},
             h_max_at={o: max_stable_step(fl, (lam_c, lam_c), o, n_lambda=1) for o in ORDERS})

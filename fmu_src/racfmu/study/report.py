@@ -558,13 +558,9 @@ def l1_predicted(design: dict[str, Any], omega: float) -> tuple[float, float]:
     over the design's Lambda range: :func:`racfmu.design.margins.l1_delay_margin`) and the
     L1 condition's value there (:func:`racfmu.design.l1.l1_condition`)."""
     from racfmu.design import l1 as l1_design
-    from racfmu.design.margins import l1_delay_margin
-    from racfmu.runtime import core
+    from racfmu.design.margins import l1_config, l1_delay_margin
 
-    f = design["fmu"]
-    cfg = core.make_controller(Ap=f["Ap"], Bp=f["Bp"], Cp=f["Cp"], Kx=f["Kx"], Krc=f["Krc"],
-                               rho_lambda=0.0, rho_theta=0.0, mode=core.L1, l1_omega=omega,
-                               l1_As=f["l1_As"])
+    cfg = l1_config(design["fmu"], omega)
     lams = tuple(design["Lambda_range"])
     cond = l1_design.l1_condition(np.array(cfg.Am), np.array(cfg.B), omega,
                                   design["l1"]["lipschitz"], lams).value
