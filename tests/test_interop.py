@@ -188,6 +188,10 @@ for _ in range(3):  # three executions in one process: the same result each time
     ex.add_observer(last)
     idx = ex.slave_index_from_instance_name("plant")
     ref = {v.name.decode(): v.reference for v in ex.slave_variables(idx)}
+    if len(sys.argv) > 4:  # the controller's mode, set as an initial value
+        c = ex.slave_index_from_instance_name("controller")
+        mode_vr = {v.name.decode(): v.reference for v in ex.slave_variables(c)}["mode"]
+        ex.integer_initial_value(c, mode_vr, int(sys.argv[4]))
     ts.start_time_series(idx, ref["theta"], CosimVariableType.REAL)
     assert ex.simulate_until(int(float(sys.argv[2]) * 1e9))
     t, _, theta = ts.time_series_real_samples(idx, ref["theta"], from_step=0,
@@ -224,6 +228,26 @@ def test_ssp_unchanged_in_libcosim_agrees_with_our_runner(built, tmp_path):
     # the SSD's default bindings were applied (the FMU's own defaults are Lambda = 1)
     lam, rho = (float(x) for x in res.stdout.split())
     assert (lam, rho) == (0.8, 1.0)
+
+
+def test_l1_in_libcosim_is_our_jacobi_run(built, tmp_path):
+    """Mode 4 (L1) set through libcosim's initial values: libcosim exchanges after each
+    step, and our runner with the Jacobi coupling gives theta within 1e-9 over 3 s (three
+    runs in libcosim's process, the same each time)."""
+    pytest.importorskip("libcosimpy")
+    script = tmp_path / "lc.py"
+    script.write_text(LIBCOSIM_SCRIPT)
+    out = tmp_path / "lc.npy"
+    res = subprocess.run([sys.executable, str(script), str(built / "ClosedLoop.ssp"), "3",
+                          str(out), "4"], capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stderr
+    lc = np.load(out)
+    ours = run_ssp(built / "ClosedLoop.ssp", mode="l1", stop_time=3.0, coupling="jacobi").data
+    n = len(lc)
+    assert n >= 3000
+    assert np.max(np.abs(ours["controller.sigma_m_hat"])) > 0
+    dev = np.max(np.abs(lc[:, 1] - ours["plant.theta"][:n]))
+    assert dev < 1e-9, dev
 
 
 ECOS_SCRIPT = r"""
