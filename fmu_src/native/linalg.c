@@ -48,10 +48,8 @@ int la_lyapunov(int n, const double *A, double q, double *P)
     /* unknown p = vec(P) column-major: (I kron A^T + A^T kron I) p = vec(-q I) */
     enum { NN = 16 };
     int m = n * n;
-    double K[NN][NN + 1];
+    double K[NN * NN] = {0.0}, rhs[NN] = {0.0}, p[NN];
     if (n > 4) return -1;
-    for (int r = 0; r < m; r++)
-        for (int c = 0; c <= m; c++) K[r][c] = 0.0;
     for (int i = 0; i < n; i++)          /* block row */
         for (int a = 0; a < n; a++)      /* row inside the block */
             for (int j = 0; j < n; j++)  /* block column */
@@ -59,31 +57,10 @@ int la_lyapunov(int n, const double *A, double q, double *P)
                     double v = 0.0;
                     if (i == j) v += A[b * n + a];          /* I kron A^T */
                     if (a == b) v += A[j * n + i];          /* A^T kron I */
-                    K[i * n + a][j * n + b] = v;
+                    K[(i * n + a) * m + j * n + b] = v;
                 }
-    for (int i = 0; i < n; i++) K[i * n + i][m] = -q;
-    for (int col = 0; col < m; col++) {
-        int piv = col;
-        for (int r = col + 1; r < m; r++)
-            if (fabs(K[r][col]) > fabs(K[piv][col])) piv = r;
-        if (!(fabs(K[piv][col]) > 0.0)) return -1;
-        if (piv != col)
-            for (int c = 0; c <= m; c++) {
-                double t = K[col][c];
-                K[col][c] = K[piv][c];
-                K[piv][c] = t;
-            }
-        for (int r = col + 1; r < m; r++) {
-            double f = K[r][col] / K[col][col];
-            for (int c = col; c <= m; c++) K[r][c] -= f * K[col][c];
-        }
-    }
-    double p[NN];
-    for (int r = m - 1; r >= 0; r--) {
-        double acc = K[r][m];
-        for (int c = r + 1; c < m; c++) acc -= K[r][c] * p[c];
-        p[r] = acc / K[r][r];
-    }
+    for (int i = 0; i < n; i++) rhs[i * n + i] = -q;
+    if (la_solve(m, 1, K, rhs, p) != 0) return -1;
     for (int i = 0; i < n; i++)
         for (int j = 0; j < n; j++) P[i * n + j] = p[j * n + i]; /* column-major */
     for (int i = 0; i < n; i++)
@@ -91,8 +68,6 @@ int la_lyapunov(int n, const double *A, double q, double *P)
             double s = 0.5 * (P[i * n + j] + P[j * n + i]);
             P[i * n + j] = P[j * n + i] = s;
         }
-    for (int i = 0; i < m; i++)
-        if (!isfinite(p[i])) return -1;
     return 0;
 }
 

@@ -13,9 +13,8 @@
    scaled by 2^-s until its 1-norm is at most 1/2 (racfmu.runtime.linear.expm). */
 void la_expm(int n, const double *M, double *E);
 
-/* P (n x n, n <= 4) solving A^T P + P A = -q I by the Kronecker form and Gaussian
-   elimination with partial pivoting, symmetrized; returns nonzero when the system is
-   singular. */
+/* P (n x n, n <= 4) solving A^T P + P A = -q I by the Kronecker form and la_solve,
+   symmetrized; returns nonzero when the system is singular or P not finite. */
 int la_lyapunov(int n, const double *A, double q, double *P);
 
 /* X (n x m) with A X = B (A n x n, B n x m, n, m <= LA_MAX) by Gaussian elimination with

@@ -254,7 +254,7 @@ def controller(states: tuple[str, ...], regressor: tuple[tuple[int, int], ...],
           Var("limited", "output", "Boolean", start=False, depends=st,
               description="true while a limit makes u differ from u_unlimited")]
     # beyond the paper (issue 25): mode 4, L1 adaptive control
-    matched = max(range(n_p), key=lambda i: abs(float(design["Bp"][i])))
+    matched = common.matched_index(design["Bp"])
     others = [i for i in range(n) if i != matched]
     x_names = (*states, "xe")
     um_names = ", ".join(f"{x_names[i]}'" for i in others)

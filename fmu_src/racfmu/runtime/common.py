@@ -166,6 +166,19 @@ def regressor_values(regressor: tuple[Basis, ...], x: Vec) -> Vec:
                   math.exp(-0.5 * power((x[b[0]] - b[1]) / b[2], 2)) for b in regressor])
 
 
+def matched_index(B: Any) -> int:
+    """The state that mode 4 (L1) takes as the matched direction: the first of the largest
+    |B_i| (B_um is then the unit vectors of the other states; the C twin's rule too).
+
+    Examples
+    --------
+    >>> matched_index((-0.0573, 0.0, -3.5352, 0.0))
+    2
+    """
+    b = [abs(float(x)) for x in B]
+    return b.index(max(b))
+
+
 def check_regressor(regressor: object, n_states: int) -> tuple[Basis, ...]:
     """Validate a regressor: each entry a monomial (state index, power >= 0) or an RBF
     (state index, finite centre, width > 0); raises ParameterError naming the entry.

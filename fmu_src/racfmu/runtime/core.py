@@ -45,6 +45,7 @@ from racfmu.runtime.common import (  # noqa: F401  (re-exported: the step bookke
     check_regressor,
     check_scalar,
     limit,
+    matched_index,
     regressor_values,
     substeps,
 )
@@ -295,7 +296,7 @@ def make_controller(
                              f"error dynamics), got eigenvalue real parts {re}")
     # the first of equal largest entries; B != 0, as A_m Hurwitz needs (with B = 0 the
     # integrator's column of A_m is 0), so [B B_um] is invertible
-    matched = int(np.argmax(np.abs(aug.B[:, 0])))
+    matched = matched_index(aug.B[:, 0])
 
     def tup(v: np.ndarray) -> Vec:
         return tuple(float(x) for x in v)
@@ -548,7 +549,7 @@ def l1_map(cfg: ControllerConfig, h: float) -> L1Map:
     Xargay et al. 2010) on the augmented state x = [x_p; x_e]:
 
     .. math::
-        \dot{\hat x} = A_s (\hat x - x) + egin{bmatrix} A_p x_p + B_p u \ c \end{bmatrix}
+        \dot{\hat x} = A_s (\hat x - x) + \begin{bmatrix} A_p x_p + B_p u \\ c \end{bmatrix}
         + B \hat\sigma_m + B_{um} \hat\sigma_{um}
 
     with u, x_p, c = x_e' held over the step (x_e ramps: x' = c e_n), is linear in
@@ -556,7 +557,7 @@ def l1_map(cfg: ControllerConfig, h: float) -> L1Map:
     (the x_hat block) and Phi(h) (the v block), and the law
 
     .. math::
-        [B\ B_{um}] \hat\sigma = -\Phi(h)^{-1} e^{A_s h} 	ilde x
+        [B\ B_{um}] \hat\sigma = -\Phi(h)^{-1} e^{A_s h} \tilde x
 
     makes x_tilde(t + h) = 0 were sigma constant and the plant the model. Phi(h)^-1 comes
     from :func:`racfmu.runtime.linear.solve` (plain floats, the C twin's elimination).
