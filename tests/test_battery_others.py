@@ -22,10 +22,8 @@ from xml.etree import ElementTree as ET
 
 import pytest
 from racfmu.fmi.battery import findings_of, run_battery
+from shared_data import REFERENCE, need, reference_fmus
 
-ROOT = Path(__file__).resolve().parents[1]
-#: The Reference FMUs (shared test data beside the repository).
-REFERENCE = ROOT.parent / "shared" / "reference-fmus"
 C_FMU = Path(__file__).parent / "c_fmu"
 GUID = "{0d3f6c41-7c1e-4b7e-9a55-defec7000001}"
 
@@ -86,13 +84,12 @@ def _build(tmp: Path, defect: str | None, guid: str = GUID) -> Path:
 
 
 # ------------------------------------------------------------------ the Reference FMUs
-@pytest.mark.parametrize("fmu", sorted(REFERENCE.glob("fmi*/*.fmu")),
-                         ids=lambda p: f"{p.parent.name}-{p.stem}")
+@pytest.mark.parametrize("fmu", reference_fmus(),
+                         ids=lambda p: f"{p.parent.name}-{p.stem}" if p else "none")
 def test_reference_fmus_have_no_error(fmu):
     """No error and no battery failure on the standard's own FMUs (warnings are advice:
     a NaN input passed through, a NaN step size that loops, a fixed parameter set after
     initialization; Clocks has no co-simulation interface: not checked, a warning)."""
-    assert REFERENCE.is_dir(), f"the Reference FMUs are expected in {REFERENCE}"
     found = findings_of(run_battery(fmu))
     bad = [f.line() for f in found if f.level != "warning"]
     assert bad == []
@@ -102,7 +99,8 @@ def test_reference_fmus_have_no_error(fmu):
 
 def test_reference_fmus_through_the_cli_exit_0(tmp_path):
     """The command of the issue's 'done when' (one check set, all FMUs), with --junit."""
-    fmus = sorted(str(p) for p in REFERENCE.glob("fmi*/*.fmu"))
+    fmus = sorted(str(p) for p in need(REFERENCE).glob("fmi*/*.fmu"))
+    assert fmus, f"no FMU in {REFERENCE}"
     res = subprocess.run([sys.executable, "-m", "racfmu.cli", "check", "--battery", *fmus,
                           "--checks", "sequence,references,state,reset", "--junit",
                           str(tmp_path / "j.xml")], capture_output=True, text=True,

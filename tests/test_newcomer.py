@@ -20,6 +20,9 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
+#: The console script a user runs (``python -m racfmu.cli`` interrupted inside an import
+#: may end by SIGINT instead of exit 130: runpy's, not ours).
+RACFMU = str(Path(sys.executable).parent / "racfmu")
 
 
 def _cli(*args: str, cwd: Path | None = None, timeout: float = 600
@@ -35,7 +38,7 @@ def test_no_project_file_cites_shared_but_tests_of_its_data():
               and "../shared" in Path(ROOT, f).read_text(errors="replace")]
     for f in citing:
         text = Path(ROOT, f).read_text()
-        assert f.startswith("tests/") and "test data" in text, f
+        assert (f.startswith("tests/") or f == "README.md") and "test data" in text, f
     assert (ROOT / "docs" / "design.md").is_file()
     assert "docs/design.md" in (ROOT / "README.md").read_text()
 
@@ -48,31 +51,151 @@ def test_make_says_how_long_it_took():
         res.stdout
 
 
-def test_ctrl_c_of_a_campaign_is_one_line(tmp_path, built):
-    """SIGINT to the whole process group, as a terminal's Ctrl-C: the driver says how many
-    cases it kept and that --resume continues; no worker prints a traceback."""
+def _wait_for(what: str, cond, limit: float = 300.0) -> None:
+    """Wait for an event (never for a fixed time: a busy machine is slower, not wrong)."""
+    t0 = time.monotonic()
+    while not cond():
+        assert time.monotonic() - t0 < limit, f"waited {limit:.0f} s for {what}"
+        time.sleep(0.05)
+
+
+def _rows(out: Path) -> int:
+    f = out / "cases.jsonl"
+    return f.read_bytes().count(b"\n") if f.is_file() else 0
+
+
+def _workers_started(pid: int) -> bool:
+    """A worker process of the driver's local cluster exists (dask spawns them)."""
+    import psutil
+
+    try:
+        kids = psutil.Process(pid).children(recursive=True)
+        return any("multiprocessing" in " ".join(k.cmdline()) for k in kids)
+    except psutil.Error:
+        return False
+
+
+def _main_started(pid: int) -> bool:
+    """The command's main() runs: it catches SIGTERM (/proc's SigCgt), which it sets first
+    thing, before it reads the spec or starts anything (a signal before that is Python's
+    own start-up, not ours)."""
+    try:
+        status = Path(f"/proc/{pid}/status").read_text()
+    except OSError:
+        return False
+    cgt = next(ln.split()[1] for ln in status.splitlines() if ln.startswith("SigCgt:"))
+    return bool(int(cgt, 16) >> (signal.SIGTERM - 1) & 1)
+
+
+#: moment -> (the signal, to the process group as a terminal's Ctrl-C or to the driver
+#: alone as a job scheduler, the event awaited before it, whether every case is kept)
+MOMENTS = {
+    "before anything starts": (signal.SIGINT, True,
+                               lambda p, out, n: _main_started(p.pid), False),
+    "while the cluster starts": (signal.SIGINT, True,
+                                 lambda p, out, n: _workers_started(p.pid), False),
+    "mid-run": (signal.SIGINT, True, lambda p, out, n: _rows(out) >= 5, False),
+    "mid-run, SIGTERM to the driver": (signal.SIGTERM, False,
+                                       lambda p, out, n: _rows(out) >= 5, False),
+    "while the table and report are written": (signal.SIGINT, True,
+                                               lambda p, out, n: _rows(out) >= n, True),
+}
+
+
+@pytest.mark.parametrize("moment", list(MOMENTS))
+def test_ctrl_c_of_a_campaign_is_one_line(tmp_path, built, moment):
+    """SIGINT to the whole process group, as a terminal's Ctrl-C, at every moment of a
+    campaign (and SIGTERM, as a job scheduler sends it): exit 130 within 10 s, one line on
+    stderr that says how many cases it kept and that --resume continues; no worker prints
+    a traceback, and the rows kept are whole cases."""
+    sig, group, event, all_kept = MOMENTS[moment]
+    n = 60 if all_kept else 2000
     spec = tmp_path / "s.toml"
-    spec.write_text('samples = 2000\nseed = 1\nstop_time = 2.0\nstep_size = 0.001\n'
+    spec.write_text(f'samples = {n}\nseed = 1\nstop_time = 2.0\nstep_size = 0.001\n'
                     '[dispersions]\n"plant.Lambda" = {uniform = [0.5, 1.0]}\n')
     out = tmp_path / "o"
-    p = subprocess.Popen([sys.executable, "-m", "racfmu.cli", "campaign", str(spec), "--out",
+    p = subprocess.Popen([RACFMU, "campaign", str(spec), "--out",
                           str(out), "--workers", "2", "--build-dir", str(built), "--quiet"],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                          start_new_session=True)
     try:
-        for _ in range(600):
-            f = out / "cases.jsonl"
-            if f.is_file() and f.read_bytes().count(b"\n") >= 5:
-                break
-            time.sleep(0.1)
-        os.killpg(p.pid, signal.SIGINT)
+        _wait_for(moment, lambda: event(p, out, n) or p.poll() is not None)
+        assert p.poll() is None, "the campaign ended before the signal"
+        t_sig = time.monotonic()
+        if group:
+            os.killpg(p.pid, sig)
+        else:
+            p.send_signal(sig)
         _, err = p.communicate(timeout=120)
+        took = time.monotonic() - t_sig
     finally:
         if p.poll() is None:
             os.killpg(p.pid, signal.SIGKILL)
     lines = [ln for ln in err.splitlines() if ln.strip()]
     assert p.returncode == 130 and len(lines) == 1, err
     assert "interrupted" in lines[0] and "--resume" in lines[0] and "cases kept" in lines[0]
+    kept = _rows(out)
+    assert f" {kept} cases kept" in lines[0]
+    assert took < 10, f"exit {took:.1f} s after the signal"
+    if all_kept:
+        assert kept == n
+    for line in (out / "cases.jsonl").read_text().splitlines() if kept else []:
+        json.loads(line)  # (whole rows only)
+
+
+def _commands(built: Path, tmp: Path) -> dict[str, list[str]]:
+    ssp = str(built / "native" / "ClosedLoop.ssp")
+    return {
+        "reproduce": ["reproduce", ssp, "--out", str(tmp / "r"), "--quiet"],
+        "margins": ["margins", "--ssp", ssp, "--out", str(tmp / "m")],
+        "simulate": ["simulate", str(built / "ClosedLoop.ssp"), "--stop-time", "600",
+                     "--out", str(tmp / "x.csv"), "--quiet"],
+        "build": ["build", "--out-dir", str(tmp / "b"), "--quiet"],
+        "check --battery": ["check", "--battery", str(built / "AircraftShortPeriod.fmu")],
+    }
+
+
+#: command -> whether its interrupted line names what it kept, by words
+KEPT = {"reproduce": "runs kept in", "margins": "nothing was written",
+        "simulate": "nothing was written", "build": "partly rebuilt",
+        "check --battery": "nothing was written"}
+
+
+@pytest.mark.parametrize("started", [False, True], ids=["as it starts", "mid-work"])
+@pytest.mark.parametrize("command", list(KEPT))
+def test_every_command_that_starts_work_honours_ctrl_c(tmp_path, built, command, started):
+    """Ctrl-C to the process group of each command that starts work, as soon as its main()
+    runs and once it is working (a child process up or its CPU time past a second): exit
+    130 and one line that says what was kept, within 10 s, never a traceback."""
+    import psutil
+
+    p = subprocess.Popen([RACFMU, *_commands(built, tmp_path)[
+        command]], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        start_new_session=True)
+    proc = psutil.Process(p.pid)
+
+    def working() -> bool:
+        try:
+            return bool(proc.children()) or sum(proc.cpu_times()[:2]) > 3.0
+        except psutil.Error:
+            return False
+
+    try:
+        _wait_for("main()", lambda: _main_started(p.pid) or p.poll() is not None)
+        if started:
+            _wait_for("work", lambda: working() or p.poll() is not None)
+        assert p.poll() is None, "the command ended before the signal"
+        t_sig = time.monotonic()
+        os.killpg(p.pid, signal.SIGINT)
+        _, err = p.communicate(timeout=120)
+        took = time.monotonic() - t_sig
+    finally:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert p.returncode == 130 and len(lines) == 1, err
+    assert lines[0].startswith(f"racfmu {command.split()[0]}: interrupted: "), lines[0]
+    assert KEPT[command] in lines[0] and took < 10, (lines[0], took)
 
 
 def test_a_diverging_simulate_says_so(tmp_path, built):

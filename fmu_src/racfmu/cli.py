@@ -272,22 +272,9 @@ def cmd_campaign(args: argparse.Namespace) -> int:
         sys.stderr.write(f"racfmu campaign: {todo} cases of {ssp} ({before} done before), "
                          f"{spec.stop_time:g} s each, on {where}\n")
 
-    def stop(signum: int, frame: Any) -> None:  # (a job scheduler's SIGTERM: as Ctrl-C)
-        raise KeyboardInterrupt
-
-    import signal
-
-    signal.signal(signal.SIGTERM, stop)
-    try:
-        res = run_campaign(spec, out, ssp=ssp, loop=loop, workers=args.workers,
-                           scheduler=args.scheduler, resume=args.resume,
-                           progress=not args.quiet, on_start=None if args.quiet else announce)
-    except KeyboardInterrupt:
-        kept = (out / "cases.jsonl").read_bytes().count(b"\n") if (out / "cases.jsonl").is_file() \
-            else 0
-        sys.stderr.write(f"\nracfmu campaign: interrupted: {kept} cases kept in {out}; the same "
-                         "command with --resume runs the others\n")
-        return 130
+    res = run_campaign(spec, out, ssp=ssp, loop=loop, workers=args.workers,
+                       scheduler=args.scheduler, resume=args.resume,
+                       progress=not args.quiet, on_start=None if args.quiet else announce)
     index = write_report(spec, out, str(ssp))
     c = res.counts
     sys.stdout.write(f"{res.ran} cases run ({res.done_before} done before) in "
@@ -637,6 +624,40 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _kept(args: argparse.Namespace) -> str:
+    """What an interrupted command kept, for its one line."""
+    if args.command == "campaign":
+        build = Path(args.build_dir) if args.build_dir else default_build_dir()
+        out = Path(args.out) if args.out else build / "campaign"
+        rows = out / "cases.jsonl"
+        kept = rows.read_bytes().count(b"\n") if rows.is_file() else 0
+        return (f"{kept} cases kept in {out}; the same command with --resume runs the "
+                "others")
+    if args.command == "reproduce":
+        cache = Path(args.out or default_build_dir() / "report") / ".cache"
+        kept = len(list(cache.glob("*.pkl"))) if cache.is_dir() else 0
+        return (f"{kept} runs kept in {cache}; the same command reuses them and runs the "
+                "others")
+    if args.command == "build":
+        return ("the FMUs in the build folder may be partly rebuilt: run the same command "
+                "again before using them")
+    return "nothing was written (its files are written when it ends)"
+
+
+def _sigterm(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt
+
+
+def _stop_on_sigterm() -> None:
+    """A job scheduler's SIGTERM stops a command as Ctrl-C does (exit 130, one line, what
+    was kept kept), from before the command starts any work to after it ends."""
+    import signal
+    import threading
+
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, _sigterm)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``racfmu`` console script."""
     parser = build_parser()
@@ -646,13 +667,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         format="racfmu: %(message)s",
     )
     func: Callable[[argparse.Namespace], int] = args.func
+    _stop_on_sigterm()
     try:
         return func(args)
     except RacfmuError as exc:
         sys.stderr.write(f"racfmu {args.command}: error: {exc}\n")
         return EXIT_USAGE
     except KeyboardInterrupt:
-        sys.stderr.write("racfmu: interrupted\n")
+        # (a fresh line: a progress bar may stand on the current one)
+        sys.stderr.write(f"\nracfmu {args.command}: interrupted: {_kept(args)}\n")
         return 130
 
 

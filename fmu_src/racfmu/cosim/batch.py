@@ -5,8 +5,8 @@
 :func:`run_batch` on the client of :func:`batch_client`:
 
 - without a scheduler address, a LocalCluster of ``workers`` processes (one thread each,
-  SIGINT ignored: the driver alone stops a batch); with one, an existing cluster, reached
-  within :data:`CONNECT_TIMEOUT` or refused in one line;
+  born with SIGINT ignored: the driver alone stops a batch, from the first instant); with
+  one, an existing cluster, reached within :data:`CONNECT_TIMEOUT` or refused in one line;
 - the runs go out through a bounded window (a few per worker thread), so the driver's memory
   does not grow with the number of runs, and each result is handed to the caller as it
   ends (in the order they finish);
@@ -33,6 +33,7 @@ from typing import Any
 
 from distributed.diagnostics.plugin import WorkerPlugin
 
+from racfmu.cosim.interrupt import deferred_interrupt
 from racfmu.errors import RacfmuError
 
 logger = logging.getLogger(__name__)
@@ -189,18 +190,52 @@ def _quiet_dask() -> None:
     logging.getLogger("distributed").setLevel(logging.WARNING)
 
 
-def local_cluster(workers: int) -> Any:
-    """A LocalCluster of ``workers`` processes that ignore SIGINT: a terminal's Ctrl-C goes
-    to the whole process group, and the driver alone stops the batch (one line, no worker
-    tracebacks). Python leaves a signal ignored at start-up as it found it, so the workers
-    spawned meanwhile inherit it.
+#: The launcher of the worker processes, once per driver process (see :func:`_worker_launcher`).
+_LAUNCHER: list[Path] = []
+
+
+def _worker_launcher() -> Path:
+    """An executable that starts this Python with SIGINT ignored, for multiprocessing's
+    spawn method (the one dask starts its worker processes with).
+
+    A terminal's Ctrl-C goes to the whole process group: the workers must ignore it, so
+    that the driver alone stops a batch, with one line and no worker traceback. An ignored
+    signal stays ignored across exec, and Python leaves a signal ignored at start-up as it
+    found it, so the workers are born ignoring SIGINT, whenever the nanny starts (or
+    restarts) them (spawn is dask's default method of starting them; the launcher serves
+    every spawn of this process). The driver itself never ignores it: a Ctrl-C while the
+    cluster starts stops the command once it is up (:func:`deferred_interrupt`). The
+    launcher is a two-line shell script in a private temporary folder, removed when the
+    driver exits.
     """
-    import signal
+    if _LAUNCHER and _LAUNCHER[0].is_file():
+        return _LAUNCHER[0]
+    import atexit
+    import shlex
+    import sys
+
+    folder = Path(tempfile.mkdtemp(prefix="racfmu-worker-"))
+    exe = folder / "python"
+    exe.write_text("#!/bin/sh\n# racfmu: a dask worker that ignores a terminal's Ctrl-C\n"
+                   f"trap '' INT\nexec {shlex.quote(sys.executable)} \"$@\"\n")
+    exe.chmod(0o700)
+    atexit.register(shutil.rmtree, folder, True)
+    _LAUNCHER[:] = [exe]
+    return exe
+
+
+def local_cluster(workers: int) -> Any:
+    """A LocalCluster of ``workers`` processes that ignore SIGINT (:func:`_worker_launcher`):
+    a terminal's Ctrl-C goes to the whole process group, and the driver alone stops the
+    batch (one line, no worker tracebacks), from the first instant, the cluster's start
+    included.
+    """
+    import multiprocessing.spawn
 
     from dask.distributed import LocalCluster
 
-    main = threading.current_thread() is threading.main_thread()
-    old = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
+    if os.name == "posix":
+        multiprocessing.spawn.set_executable(str(_worker_launcher()))
     # the worker processes configure their logging when they import distributed, from the
     # environment they inherit: INFO lines of theirs only with --verbose
     env_key = "DASK_LOGGING__DISTRIBUTED"
@@ -208,15 +243,18 @@ def local_cluster(workers: int) -> Any:
     if not logger.isEnabledFor(logging.INFO):
         os.environ[env_key] = "warning"
     try:
-        return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                            dashboard_address=None, silence_logs=logging.WARNING)
+        with deferred_interrupt() as got:
+            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                   dashboard_address=None, silence_logs=logging.WARNING)
     finally:
-        if old is not None:
-            signal.signal(signal.SIGINT, old)
         if env_old is None:
             os.environ.pop(env_key, None)
         else:
             os.environ[env_key] = env_old
+    if got:  # (Ctrl-C or SIGTERM while it started: honoured now that it can close cleanly)
+        cluster.close()
+        raise KeyboardInterrupt
+    return cluster
 
 
 @contextmanager
@@ -232,26 +270,35 @@ def batch_client(workers: int, scheduler: str | None = None) -> Iterator[Any]:
     from dask.distributed import Client
 
     _quiet_dask()
-    cluster = None
+    cluster = client = None
+    finished = False
     try:
         if scheduler:
             client = connect(scheduler)
         else:
             cluster = local_cluster(workers)
             client = Client(cluster)
-        with client:
-            client.register_plugin(Cleanup(), name=Cleanup.name)
-            try:
-                yield client
-            except BaseException:
-                if cluster is not None:  # (Ctrl-C: the runs in flight are cancelled on
-                    _silence_workers(client)  # purpose; their workers need not say so)
-                raise
-            if cluster is not None:
-                client.retire_workers(close_workers=True)
+        client.register_plugin(Cleanup(), name=Cleanup.name)
+        try:
+            yield client
+        except BaseException:
+            if cluster is not None:  # (Ctrl-C: the runs in flight are cancelled on
+                with deferred_interrupt():  # purpose; their workers need not say so)
+                    _silence_workers(client)
+            raise
+        finished = True
     finally:
-        if cluster is not None:
-            cluster.close()
+        # the teardown is not interrupted halfway (that leaves a cluster dask's exit hook
+        # cannot close: a hang and a traceback); a signal meanwhile is honoured after it
+        with deferred_interrupt() as got:
+            if client is not None and cluster is not None and finished:
+                client.retire_workers(close_workers=True)
+            if client is not None:
+                client.close()
+            if cluster is not None:
+                cluster.close()
+    if got:
+        raise KeyboardInterrupt
 
 
 def _quiet_worker() -> None:

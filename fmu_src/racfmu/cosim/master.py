@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from racfmu.cosim.interrupt import deferred_interrupt
 from racfmu.errors import RacfmuError
 from racfmu.fmi.callbacks import logging_callbacks
 from racfmu.runtime.common import n_steps
@@ -62,6 +63,7 @@ class _Slave:
         self.vars = {v.name: v for v in md.modelVariables}
         unzip = str(extract_fmu(fmu_path, workdir / name, f"{name}: {fmu_path.name}"))
         self.log: list[str] = []
+        self.fatal = False  # (it returned fmi2Fatal: no further call, not even a free)
         log = self.log
 
         def on_log(env: Any, inst: bytes, status: int, cat: bytes, msg: bytes) -> None:
@@ -242,10 +244,13 @@ class Session:
         self.slaves: dict[str, _Slave] = {}
         self.runs = 0
         try:  # (an instance made before a later one fails is freed too)
-            for c in ssd.components.values():
-                fmu_path = self.work / Path(c.source).name
-                fmu_path.write_bytes(self.arch.files[c.source])
-                self.slaves[c.name] = _Slave(c.name, fmu_path, self.work)
+            with deferred_interrupt() as interrupted:  # (not inside an instantiate)
+                for c in ssd.components.values():
+                    fmu_path = self.work / Path(c.source).name
+                    fmu_path.write_bytes(self.arch.files[c.source])
+                    self.slaves[c.name] = _Slave(c.name, fmu_path, self.work)
+            if interrupted:
+                raise KeyboardInterrupt
         except BaseException:
             self.close()
             raise
@@ -279,11 +284,16 @@ class Session:
                 s.log.clear()
                 s.call("reset", s.fmu.reset)
         self.runs += 1
+        # Ctrl-C is honoured at the next communication point (a pythonfmu slave runs in this
+        # interpreter: a KeyboardInterrupt inside its call would become its fmi2Fatal)
         try:
-            data, diverged_at = _loop(ssd, self.slaves, params, ssd.start_time, h, N, progress,
-                                      coupling == "jacobi")
+            with deferred_interrupt() as interrupted:
+                data, diverged_at = _loop(ssd, self.slaves, params, ssd.start_time, h, N,
+                                          progress, coupling == "jacobi", interrupted)
         finally:
             for s in self.slaves.values():
+                if s.fatal:
+                    continue
                 try:
                     s.fmu.terminate()
                 except Exception as exc:  # noqa: BLE001 - not allowed after an fmi2Error
@@ -295,6 +305,9 @@ class Session:
     def close(self) -> None:
         """Free every instance and remove the extraction."""
         for s in self.slaves.values():
+            if s.fatal:  # (FMI 2.0 section 2.1.3: no call at all after fmi2Fatal)
+                logger.warning("%s: not freed: it returned fmi2Fatal", s.name)
+                continue
             try:
                 s.fmu.freeInstance()
             except Exception as exc:  # noqa: BLE001 - the other instances still go
@@ -324,7 +337,8 @@ def record_plan(ssd: SystemDescription, ctrl_vars: dict[str, Any]
 
 def _loop(ssd: SystemDescription, slaves: dict[str, _Slave], params: dict[str, dict[str, Any]],
           t0: float, h: float, N: int, progress: Callable[[int, int], None] | None,
-          jacobi: bool = False) -> tuple[np.ndarray, float | None]:
+          jacobi: bool = False, interrupted: list[int] | None = None
+          ) -> tuple[np.ndarray, float | None]:
     from ctypes import c_double, c_uint
 
     for name, s in slaves.items():
@@ -385,6 +399,8 @@ def _loop(ssd: SystemDescription, slaves: dict[str, _Slave], params: dict[str, d
                 (plant, fm_p.dll.fmi2DoStep, c_p))
 
     def check(status: int, slave: _Slave, what: str, t: float) -> None:
+        if status == 4:  # (fmi2Fatal: no further call to this FMU, fmi2FreeInstance included)
+            slave.fatal = True
         if status > 1:  # fmi2Discard, fmi2Error, fmi2Fatal (when fmpy does not raise)
             raise CosimError(f"{slave.name}: {what} at t = {t:.6g} returned status {status}"
                              f"{_last_log(slave)}")
@@ -392,6 +408,8 @@ def _loop(ssd: SystemDescription, slaves: dict[str, _Slave], params: dict[str, d
     k, stage, who = 0, "getReal", command
     try:
         for k in range(N + 1):
+            if interrupted:  # (a signal came meanwhile: stop at this communication point)
+                raise KeyboardInterrupt
             t = t0 + k * h
             stage, who = "getReal", command
             check(get_k(c_k, cmd_vr, n_cmd, cmd_buf), command, stage, t)

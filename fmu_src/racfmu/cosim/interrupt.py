@@ -1,0 +1,47 @@
+"""Ctrl-C and SIGTERM honoured where stopping is clean, never halfway through a call.
+
+A KeyboardInterrupt raised in the middle of some calls does damage that outlives it:
+
+- in dask's LocalCluster start or teardown it leaves workers half started, which dask's own
+  exit hook then fails to close (a hang of 10 s and an AssertionError traceback);
+- inside a pythonfmu slave, which runs in the master's own interpreter, it becomes the
+  slave's exception: the FMU returns fmi2Fatal and the run is reported as the FMU's error.
+
+Such calls run under :func:`deferred_interrupt`, and the caller raises KeyboardInterrupt at
+the next clean point (the cluster up, a communication point).
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Iterator
+from contextlib import contextmanager
+from typing import Any
+
+
+@contextmanager
+def deferred_interrupt() -> Iterator[list[int]]:
+    """SIGINT and SIGTERM remembered, not raised, while the block runs (in the main thread;
+    elsewhere signals do not arrive and the list stays empty).
+
+    The caller honours them where stopping is clean (raise KeyboardInterrupt when the list
+    is not empty): a signal is never lost and never cuts a call in half.
+    """
+    import signal
+
+    if threading.current_thread() is not threading.main_thread():
+        yield []
+        return
+    got: list[int] = []
+
+    def remember(signum: int, frame: Any) -> None:
+        got.append(signum)
+
+    # (a signal the process ignores stays ignored: nobody asked for it to be honoured)
+    old = {s: signal.signal(s, remember) for s in (signal.SIGINT, signal.SIGTERM)
+           if signal.getsignal(s) is not signal.SIG_IGN}
+    try:
+        yield got
+    finally:
+        for s, handler in old.items():
+            signal.signal(s, handler)
