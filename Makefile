@@ -23,7 +23,8 @@ $(STAMP): pyproject.toml
 # reports opened in a real browser, tests/test_browser.py). Missing ones are installed with
 # apt-get (as root, else with sudo).
 TOOLS_PKGS := gcc valgrind cmake gcc-mingw-w64-x86-64 gcc-aarch64-linux-gnu libc6-dev-arm64-cross \
-              wine64 qemu-user chromium chromium-driver
+              wine64 qemu-user chromium chromium-driver \
+              libxml2-dev libminizip-dev zlib1g-dev libsundials-dev
 SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 
 tools:

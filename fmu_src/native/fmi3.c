@@ -190,18 +190,58 @@ static int check_refs(Instance *c, const char *call, const fmi3ValueReference vr
         return (fmi3Status)st;                                                           \
     }
 
-#define AS_REAL(x) (x)
 #define AS_INT(x) ((fmi3Int32)(x))
 #define AS_BOOL(x) ((x) != 0.0)
-GETTER(Float64, fmi3Float64, T_REAL, AS_REAL)
 GETTER(Int32, fmi3Int32, T_INTEGER, AS_INT)
 GETTER(Boolean, fmi3Boolean, T_BOOLEAN, AS_BOOL)
+
+/* The independent variable time has the value reference N_VARS, after the table's (the
+   modelDescription declares it there). FMI 3.0 section 2.4.7.4: "The actual value may be
+   inquired with fmi3Get{VariableType}": fmi3GetFloat64 reads it (the time of the last
+   communication point); no fmi3Set may set it. */
+#define VR_TIME ((fmi3ValueReference)N_VARS)
+
+fmi3Status fmi3GetFloat64(fmi3Instance inst, const fmi3ValueReference vr[], size_t n,
+                          fmi3Float64 values[], size_t nValues)
+{
+    ENTER(inst, "fmi3GetFloat64", M_ANY)
+    if (n > 0 && (vr == NULL || values == NULL)) {
+        fmu_error(c, "fmi3GetFloat64: NULL value reference or value array for %lu variables",
+                  (unsigned long)n);
+        return fmi3Error;
+    }
+    if (nValues != n) {
+        fmu_error(c, "fmi3GetFloat64: nValues: expected %lu (one per value reference: every "
+                  "variable is a scalar), got %lu", (unsigned long)n, (unsigned long)nValues);
+        return fmi3Error;
+    }
+    for (size_t i = 0; i < n; i++)
+        if (vr[i] != VR_TIME && !fmu_check_get(c, "fmi3GetFloat64", vr[i], T_REAL))
+            return fmi3Error;
+    Status st = fmu_refresh(c, "fmi3GetFloat64");
+    for (size_t i = 0; i < n; i++) values[i] = vr[i] == VR_TIME ? c->s.time : c->s.v[vr[i]];
+    return (fmi3Status)st;
+}
+
+static int refuse_time(Instance *c, const char *call, const fmi3ValueReference vr[], size_t n)
+{
+    for (size_t i = 0; vr != NULL && i < n; i++)
+        if (vr[i] == VR_TIME) {
+            fmu_error(c, "%s: value reference %u is the independent variable time of %s: "
+                      "the master sets it only through fmi3EnterInitializationMode and "
+                      "fmi3DoStep, never with fmi3Set (FMI 3.0 section 2.4.7.4)", call,
+                      (unsigned)vr[i], MODEL_NAME);
+            return 1;
+        }
+    return 0;
+}
 
 #define SETTER(T, TY, TAG)                                                               \
     fmi3Status fmi3Set##T(fmi3Instance inst, const fmi3ValueReference vr[], size_t n,    \
                           const TY values[], size_t nValues)                             \
     {                                                                                    \
         ENTER(inst, "fmi3Set" #T, M(M_INSTANTIATED) | M(M_INIT) | M(M_STEP) | M(M_FAILED)) \
+        if (refuse_time(c, "fmi3Set" #T, vr, n)) return fmi3Error;                       \
         if (!check_refs(c, "fmi3Set" #T, vr, n, values, nValues, TAG)) return fmi3Error;  \
         for (size_t i = 0; i < n; i++) /* all or nothing */                              \
             if (!fmu_check_set(c, "fmi3Set" #T, vr[i], TAG, (double)values[i]))           \

@@ -32,6 +32,7 @@ class Variable(Protocol):
     causality: str
     min: Any
     max: Any
+    start: Any
 
 
 def number_text(x: float | int) -> str:
@@ -102,9 +103,13 @@ def parameter_value(where: str, var: Variable, value: Any) -> bool | int | float
         return int(value)
     x = float(value)
     lo, hi = _bound(var.min), _bound(var.max)
-    if math.isnan(x) or (math.isinf(x) and not (x > 0 and hi == math.inf)):
+    # +inf is a value of its own ("none": no failure, no limit) where the FMU says so: a
+    # declared max="INF", or no max and start="INF" (ours write no infinite bound, which
+    # FMI Library's FMI 3.0 parser refuses, and start at inf instead)
+    inf_ok = hi == math.inf or (hi is None and _bound(var.start) == math.inf)
+    if math.isnan(x) or (math.isinf(x) and not (x > 0 and inf_ok)):
         raise ValueRefused(f"{where}: Real parameter: expected a finite number"
-                           f"{' (or inf: none)' if hi == math.inf else ''}, got {number_text(x)}")
+                           f"{' (or inf: none)' if inf_ok else ''}, got {number_text(x)}")
     if (lo is not None and x < lo) or (hi is not None and x > hi):
         raise ValueRefused(f"{where}: Real parameter: expected a number in "
                            f"[{number_text(lo if lo is not None else -math.inf)}, "

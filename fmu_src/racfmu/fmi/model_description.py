@@ -149,7 +149,9 @@ def model_description(iface: Interface, version: int, guid: str, *, family: str,
             tattrs["start"] = str(int(v.start)) if v.type == "Integer" else \
                 ("true" if v.start else "false")
         for key, lim in (("min", v.min), ("max", v.max)):
-            if lim is not None:
+            # an infinite bound is written as none: absent means unbounded, and FMI
+            # Library's FMI 3.0 parser refuses max="INF" (a valid xs:double)
+            if lim is not None and not (v.type == "Real" and math.isinf(lim)):
                 tattrs[key] = str(int(lim)) if v.type == "Integer" else xml_double(lim)
         if version == 2:
             sv = ET.SubElement(mv, "ScalarVariable", attrs)

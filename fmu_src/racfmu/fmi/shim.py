@@ -79,6 +79,7 @@ def model_header(md_xml: bytes) -> str:
         f"#define SHIM_LIBPYTHON {_c(lib)}",
         f"#define SHIM_LIBPYTHON_SONAME {_c(soname)}",
         f"#define SHIM_PY_VERSION {_c(f'{sys.version_info.major}.{sys.version_info.minor}')}",
+        f"#define SHIM_PYTHON_HOME {_c(sys.base_prefix)}",
         "static const ShimVar SHIM_VARS[] = {",
     ]
     for vr, t, c, v, name, settable, ((hmin, vmin), (hmax, vmax)) in rows:

@@ -30,6 +30,7 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <wchar.h>
 
 #include "fmi2Functions.h"
 
@@ -48,7 +49,7 @@ typedef struct {
     double min, max;
 } ShimVar;
 
-#include "shim_model.h" /* SHIM_MODEL, SHIM_GUID, SHIM_LIBPYTHON, SHIM_PY_VERSION, SHIM_VARS */
+#include "shim_model.h" /* SHIM_MODEL, SHIM_GUID, SHIM_LIBPYTHON, SHIM_PY_VERSION, SHIM_PYTHON_HOME, SHIM_VARS */
 
 #define N_VARS (sizeof SHIM_VARS / sizeof SHIM_VARS[0])
 
@@ -104,6 +105,44 @@ static int load_error(char *err, size_t n, const char *fmt, ...)
     return 0;
 }
 
+/* The home of the interpreter that pythonfmu starts in a host without Python. Embedded,
+   Python derives its home from the host program's name searched on PATH: in a host with an
+   empty environment (env -i PATH=/usr/bin:/bin) that is /usr/bin/python3, whose standard
+   library is another Python's ("No module named 'math'"). When the host says nothing
+   (no PYTHONHOME) and runs no Python yet, the home this FMU was built with is given to
+   Py_SetPythonHome (nothing is written to the host's environment); when that home is
+   gone, the error says so and names PYTHONHOME. */
+static wchar_t python_home[4096];
+
+static int set_python_home(char *err, size_t n)
+{
+    int (*initialized)(void) = (int (*)(void))dlsym(RTLD_DEFAULT, "Py_IsInitialized");
+    void (*set_home)(const wchar_t *) =
+        (void (*)(const wchar_t *))dlsym(RTLD_DEFAULT, "Py_SetPythonHome");
+    const char *env = getenv("PYTHONHOME");
+    if (initialized == NULL || initialized() || (env != NULL && env[0] != '\0') ||
+        python_home[0] != L'\0')
+        return 1; /* the host's Python, the host's PYTHONHOME, or set already */
+    char landmark[4200];
+    snprintf(landmark, sizeof landmark, "%s/lib/python%s/os.py", SHIM_PYTHON_HOME,
+             SHIM_PY_VERSION);
+    FILE *f = fopen(landmark, "r");
+    if (f == NULL)
+        return load_error(err, n, "the Python home this FMU was built with (%s) is gone (no "
+                          "%s): set PYTHONHOME to the prefix of a CPython %s", SHIM_PYTHON_HOME,
+                          landmark, SHIM_PY_VERSION);
+    fclose(f);
+    if (set_home == NULL)
+        return load_error(err, n, "libpython %s has no Py_SetPythonHome: set PYTHONHOME to "
+                          "%s", SHIM_PY_VERSION, SHIM_PYTHON_HOME);
+    if (mbstowcs(python_home, SHIM_PYTHON_HOME, sizeof python_home / sizeof python_home[0] - 1)
+        == (size_t)-1)
+        return load_error(err, n, "the Python home %s is not a valid path here: set PYTHONHOME",
+                          SHIM_PYTHON_HOME);
+    set_home(python_home);
+    return 1;
+}
+
 /* Python's symbols in the process: the host's own, else libpython loaded here. */
 static int ensure_python(char *err, size_t n)
 {
@@ -132,7 +171,7 @@ static int ensure_python(char *err, size_t n)
     if (strncmp(v, SHIM_PY_VERSION, k) != 0 || (v[k] != '.' && v[k] != ' ' && v[k] != '\0'))
         return load_error(err, n, "this FMU needs CPython %s, but the host process runs "
                           "Python %.20s", SHIM_PY_VERSION, v);
-    return 1;
+    return set_python_home(err, n);
 }
 
 static int load_inner(char *err, size_t n)
