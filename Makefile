@@ -24,7 +24,7 @@ $(STAMP): pyproject.toml
 # apt-get (as root, else with sudo).
 TOOLS_PKGS := gcc valgrind cmake gcc-mingw-w64-x86-64 gcc-aarch64-linux-gnu libc6-dev-arm64-cross \
               wine64 qemu-user chromium chromium-driver \
-              libxml2-dev libminizip-dev zlib1g-dev libsundials-dev
+              libxml2-dev libminizip-dev zlib1g-dev libsundials-dev bison flex
 SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 
 tools:

@@ -23,6 +23,7 @@ import pytest
 from racfmu.fmi.battery import CHECKS, findings_of, run_battery
 from racfmu.fmi.interface import FMU_NAMES
 from racfmu.runtime import core
+from racfmu.values import admits_inf
 from test_fmus import CTRL_OUT, Instance, drive_controller
 
 C_FMU = Path(__file__).parent / "c_fmu"
@@ -414,14 +415,14 @@ def test_every_parameter_nan_inf_and_out_of_range_is_refused(built, name):
     """Every parameter of every FMU, straight from its modelDescription: NaN and +-Inf,
     and for a declared min/max a value beyond it (a wrong sign where min is 0), each give
     fmi2Error naming the variable; the start value stays and initialization still works.
-    +inf is a value only where the declared max is INF ("no limit", "never"): accepted
-    there."""
+    +inf is a value only where the description admits it (racfmu.values.admits_inf: no
+    max and start INF, "no limit", "never"): accepted there."""
     inst = Instance(built / f"{name}.fmu")
     params = [v for v in inst.md.modelVariables if v.causality == "parameter"]
     checked = 0
     for v in params:
         bad: list[float] = []
-        inf_ok = v.max is not None and float(v.max) == float("inf")
+        inf_ok = admits_inf(v)
         if v.type == "Real":
             bad += [float("nan"), -float("inf")] + ([] if inf_ok else [float("inf")])
         if inf_ok:

@@ -5,6 +5,7 @@ ranges and the checks at initialization."""
 from __future__ import annotations
 
 import json
+import math
 import zipfile
 from pathlib import Path
 
@@ -14,6 +15,7 @@ from fmpy import read_model_description
 from racfmu.fmi import docs, interface
 from racfmu.fmi.interface import FMU_NAMES
 from racfmu.model import load_model
+from racfmu.values import admits_inf
 from test_fmus import Instance
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -48,6 +50,9 @@ def test_model_description_is_the_table(built, name):
         for key in ("min", "max"):
             want = getattr(v, key)
             got = getattr(sv, key)
+            if want is not None and math.isinf(want):  # (written as none; FMIL refuses INF)
+                assert got is None and admits_inf(sv) == (want > 0), (v.name, key)
+                continue
             assert (got is None) if want is None else float(got) == want, (v.name, key)
     deps = {o.variable.name: [d.name for d in o.dependencies] for o in md.outputs}
     assert deps == {v.name: list(v.depends) for v in table.of("output")}

@@ -131,13 +131,17 @@ def test_the_build_is_in_one_place():
 
 
 def test_both_masters_are_in_cosim():
-    """Both masters (and the batch engine that runs many co-simulations on dask) in cosim/;
+    """Both masters (and the batch engine that runs many co-simulations on dask, and where
+    a Ctrl-C stops them cleanly) in cosim/;
     reproduce and campaign submit through that one engine, no process pool of their own."""
     assert {p.name for p in (PACKAGE / "cosim").iterdir() if p.suffix in (".py", ".c", ".h")} \
-        == {"__init__.py", "master.py", "cloop.py", "loop.c", "loop.h", "batch.py"}
+        == {"__init__.py", "master.py", "cloop.py", "loop.c", "loop.h", "batch.py",
+            "interrupt.py"}
     for f in sorted(PACKAGE.rglob("*.py")):
         text = f.read_text()
-        assert "ProcessPoolExecutor" not in text and "multiprocessing" not in text, f
+        assert "ProcessPoolExecutor" not in text and "multiprocessing.Pool" not in text, f
+        if f.name != "batch.py":  # (batch.py: the launcher of dask's spawned workers)
+            assert "multiprocessing" not in text, f
         if f.name != "batch.py":
             assert "LocalCluster(" not in text and ".submit(" not in text, f
 

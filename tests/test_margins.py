@@ -12,6 +12,7 @@ through a Pade approximant of the delay.
 from __future__ import annotations
 
 import json
+import math
 import subprocess
 import sys
 
@@ -311,7 +312,10 @@ def test_the_design_carries_the_delay_margins(design, loops):
     Pade delay is stable at 90 % of it and unstable at 110 % at the worst end (Lambda = 1);
     with the estimates frozen baseline, MRAC and CRM are the LQR-PI loop (one number)."""
     d = design.fmu["delay_margin"]
-    assert len(d) == 5 and d[0] == d[1] == d[3] and d[2] < d[1] / 20
+    # (the same loop computed three times: equal but for the last bits, which numpy's BLAS
+    # kernel of the CPU decides)
+    assert len(d) == 5 and d[2] < d[1] / 20
+    assert math.isclose(d[0], d[1], rel_tol=1e-12) and math.isclose(d[1], d[3], rel_tol=1e-12)
     for lam, stable in ((1.0, (True, False)), (0.5, (True, True))):
         got = [max(_closed_with_delay(loops["robust"], lam, k * d[2]).real) < 0
                for k in (0.9, 1.1)]

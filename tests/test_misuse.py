@@ -298,8 +298,9 @@ def _rss_mb(pid: int) -> float:
 
 
 def test_a_million_samples_start_at_once_in_bounded_memory(tmp_path, built):
-    """samples = 10^6: the first rows soon (within a minute here) and the driver under 500 MB (before:
-    no case after 3 min, 756 MB); Ctrl-C then stops it and the table has what finished."""
+    """samples = 10^6: the first rows soon (within a minute here) and the driver under
+    500 MB (before: no case after 3 min, 756 MB); SIGINT then stops it within 10 s and the
+    table has what finished."""
     spec = _write(tmp_path, SPEC.format(samples=10**6, stop=0.1))
     out = tmp_path / "o"
     p = subprocess.Popen([sys.executable, "-m", "racfmu.cli", "campaign", str(spec), "--out",

@@ -518,7 +518,7 @@ def test_bad_parameter_is_an_error_naming_it_until_reset(native, tmp_path, name,
 @pytest.mark.parametrize("version", [2, 3])
 def test_controller_parameter_checks(native, tmp_path, version):
     """Each check of the controller's table: out of the declared range at set time, P not
-    positive definite, projection_eps = 0, q_P = 0, +inf only where the max is INF."""
+    positive definite, projection_eps = 0, q_P = 0, +inf only where the table admits it."""
     fmu = native / f"fmi{version}" / "RobustAdaptiveController.fmu"
     x = Raw(fmu, version, tmp_path)
     assert x.set("mode", 7) == 3 and "mode: expected a value in [0, 4], got 7" in x.log[-1][1]

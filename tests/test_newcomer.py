@@ -87,6 +87,30 @@ def _main_started(pid: int) -> bool:
     return bool(int(cgt, 16) >> (signal.SIGTERM - 1) & 1)
 
 
+def _signal_when(p: subprocess.Popen, events: list, sig: int, group: bool
+                 ) -> tuple[list[str], float]:
+    """Wait for each (name, event) in turn, send ``sig`` (to the process group, as a
+    terminal's Ctrl-C, or to the process alone), and return the non-empty lines of stderr
+    and the seconds from the signal to the exit, which must be 130."""
+    try:
+        for what, event in events:
+            _wait_for(what, lambda ev=event: ev() or p.poll() is not None)
+        assert p.poll() is None, "the command ended before the signal"
+        t_sig = time.monotonic()
+        if group:
+            os.killpg(p.pid, sig)
+        else:
+            p.send_signal(sig)
+        _, err = p.communicate(timeout=120)
+        took = time.monotonic() - t_sig
+    finally:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert p.returncode == 130 and len(lines) == 1, err
+    return lines, took
+
+
 #: moment -> (the signal, to the process group as a terminal's Ctrl-C or to the driver
 #: alone as a job scheduler, the event awaited before it, whether every case is kept)
 MOMENTS = {
@@ -118,21 +142,7 @@ def test_ctrl_c_of_a_campaign_is_one_line(tmp_path, built, moment):
                           str(out), "--workers", "2", "--build-dir", str(built), "--quiet"],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                          start_new_session=True)
-    try:
-        _wait_for(moment, lambda: event(p, out, n) or p.poll() is not None)
-        assert p.poll() is None, "the campaign ended before the signal"
-        t_sig = time.monotonic()
-        if group:
-            os.killpg(p.pid, sig)
-        else:
-            p.send_signal(sig)
-        _, err = p.communicate(timeout=120)
-        took = time.monotonic() - t_sig
-    finally:
-        if p.poll() is None:
-            os.killpg(p.pid, signal.SIGKILL)
-    lines = [ln for ln in err.splitlines() if ln.strip()]
-    assert p.returncode == 130 and len(lines) == 1, err
+    lines, took = _signal_when(p, [(moment, lambda: event(p, out, n))], sig, group)
     assert "interrupted" in lines[0] and "--resume" in lines[0] and "cases kept" in lines[0]
     kept = _rows(out)
     assert f" {kept} cases kept" in lines[0]
@@ -180,20 +190,9 @@ def test_every_command_that_starts_work_honours_ctrl_c(tmp_path, built, command,
         except psutil.Error:
             return False
 
-    try:
-        _wait_for("main()", lambda: _main_started(p.pid) or p.poll() is not None)
-        if started:
-            _wait_for("work", lambda: working() or p.poll() is not None)
-        assert p.poll() is None, "the command ended before the signal"
-        t_sig = time.monotonic()
-        os.killpg(p.pid, signal.SIGINT)
-        _, err = p.communicate(timeout=120)
-        took = time.monotonic() - t_sig
-    finally:
-        if p.poll() is None:
-            os.killpg(p.pid, signal.SIGKILL)
-    lines = [ln for ln in err.splitlines() if ln.strip()]
-    assert p.returncode == 130 and len(lines) == 1, err
+    events = [("main()", lambda: _main_started(p.pid))] + ([("work", working)] if started
+                                                             else [])
+    lines, took = _signal_when(p, events, signal.SIGINT, True)
     assert lines[0].startswith(f"racfmu {command.split()[0]}: interrupted: "), lines[0]
     assert KEPT[command] in lines[0] and took < 10, (lines[0], took)
 

@@ -19,8 +19,10 @@ from __future__ import annotations
 
 import csv
 import os
+import shutil
 import site
 import subprocess
+import zipfile
 from pathlib import Path
 
 import pytest
@@ -121,3 +123,87 @@ def test_pythonfmu_fmus_start_in_an_empty_environment(tmp_path, built, fmusim):
         res = _run(fmusim, fmu, tmp_path / f"{fmu.stem}.csv", "--stop-time", "0.1", env=env)
         assert res.returncode == 0 and not (res.stdout + res.stderr).strip(), \
             (fmu.name, res.stdout + res.stderr)
+
+
+# ------------------------------------------------------------------ FMI Library
+#: FMIL's generated variable-name parsers, which its Linux build needs and the published
+#: source in ../shared/tools/fmil lacks (src/XML/src-gen; its build script stops at
+#: "Cannot find source file ... fmi3_xml_variable_name_parser.tab.c"): made here with
+#: bison and flex, with the commands of FMIL's own Config.cmake/fmixml.cmake
+def _generate_parsers(src: Path) -> None:
+    xml = src / "src" / "XML"
+    for v in (1, 2, 3):
+        gen = xml / "src-gen" / f"FMI{v}"
+        gen.mkdir(parents=True, exist_ok=True)
+        for cmd in (["bison", "--no-lines", f"-Dapi.prefix=yyfmi{v}", "-d",
+                     str(xml / "src" / f"FMI{v}" / f"fmi{v}_xml_variable_name_parser.y")],
+                    ["flex", "--noline", f"--header-file=fmi{v}_xml_variable_name_lex.h",
+                     f"-Pyyfmi{v}",
+                     str(xml / "src" / f"FMI{v}" / f"fmi{v}_xml_variable_name_scan.l")]):
+            res = subprocess.run(cmd, cwd=gen, capture_output=True, text=True, timeout=300)
+            assert res.returncode == 0, res.stderr
+
+
+@pytest.fixture(scope="session")
+def fmil_host(tmp_path_factory) -> Path:
+    """FMIL (static, the flags of ../shared/tools/build-fmil.sh) built once under
+    build/tools, and tests/c_host/fmil_host.c linked against it."""
+    need(TOOLS / "fmil")
+    lib = TOOLS_OUT / "fmil" / "lib" / "libfmilib.a"
+    if not lib.is_file():
+        src = TOOLS_OUT / "fmil-src"
+        shutil.rmtree(src, ignore_errors=True)
+        shutil.copytree(TOOLS / "fmil", src)
+        for d in [src, *src.rglob("*")]:  # (the shared copy is read-only)
+            d.chmod(d.stat().st_mode | 0o200)
+        _generate_parsers(src)
+        for cmd in (["cmake", "-S", str(src), "-B", str(TOOLS_OUT / "fmil-build"),
+                     "-DCMAKE_BUILD_TYPE=Release", f"-DCMAKE_INSTALL_PREFIX={TOOLS_OUT / 'fmil'}",
+                     "-DFMILIB_BUILD_TESTS=OFF", "-DFMILIB_GENERATE_DOXYGEN_DOC=OFF"],
+                    ["cmake", "--build", str(TOOLS_OUT / "fmil-build"), "-j2", "--target",
+                     "install"]):
+            res = subprocess.run(cmd, capture_output=True, text=True, timeout=1800)
+            assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+    exe = tmp_path_factory.mktemp("fmil") / "fmil_host"
+    res = subprocess.run(["gcc", "-std=c99", "-Wall", "-Werror", "-Wno-unused-function", "-O1",
+                          f"-I{TOOLS_OUT / 'fmil' / 'include'}",
+                          str(ROOT / "tests" / "c_host" / "fmil_host.c"), str(lib), "-ldl",
+                          "-lm", "-o", str(exe)], capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr
+    return exe
+
+
+def _has_inf_start(fmu: Path) -> bool:
+    with zipfile.ZipFile(fmu) as z:
+        md = z.read("modelDescription.xml").decode()
+    return 'fmiVersion="3.0"' in md and 'start="INF"' in md
+
+
+def test_fmil_parses_and_runs_every_fmu_we_ship(tmp_path, built, fmil_host):
+    """FMIL parses each FMU with its log at the most verbose level and runs it alone (1000
+    steps, every Real / Float64 read at each point, ``time`` included): not one warning
+    or error from FMIL or the FMU.
+
+    Known and open: FMIL's FMI 3.0 parser refuses ``start="INF"`` as it refused
+    ``max="INF"`` (a valid xs:double; its FMI 2.0 parser takes both). Our FMI 3.0 plant
+    and controller declare INF as the start of t_fail, u_limit, u_rate_limit, u_max and
+    u_rate_max ("none"); those two are asserted to fail exactly so, until a stand-in for
+    INF that keeps the binaries' bits is chosen.
+    """
+    results = {}
+    for fmu in _shipped(built):
+        unzip = tmp_path / _label(fmu)
+        unzip.mkdir()
+        res = subprocess.run([str(fmil_host), str(fmu), str(unzip), "1000"],
+                             capture_output=True, text=True, timeout=900)
+        lines = [ln for ln in res.stdout.splitlines()
+                 if not any(w in ln for w in (" INFO]", " VERBOSE]", " DEBUG]"))]
+        results[_label(fmu)] = (res.returncode, lines, _has_inf_start(fmu))
+    clean = {k: r[1] for k, r in results.items() if not r[2] and
+             (r[0] != 0 or r[1][-1] != "fmil_host: 0 warnings, 0 errors")}
+    assert clean == {}
+    refused = {k: r for k, r in results.items() if r[2]}
+    assert sorted(refused) == ["fmi3-AircraftShortPeriod", "fmi3-RobustAdaptiveController"]
+    for k, (rc, lines, _) in refused.items():
+        assert rc == 1 and any("failed to parse attribute start='INF'" in ln
+                               for ln in lines), (k, lines[:5])

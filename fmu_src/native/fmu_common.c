@@ -10,6 +10,10 @@
  */
 #include "fmu_common.h"
 
+/* the tolerance of a communication point or step, in units of the double epsilon of the
+   larger of the time and the step (racfmu.runtime.common.POINT_ULPS) */
+#define POINT_ULPS 8.0
+
 #include <float.h>
 #include <math.h>
 #include <stdarg.h>
@@ -92,7 +96,11 @@ static const char *shortest(char *buf, double x)
 
 /* Back to the state after instantiation: every variable at its start value. The FMU states
    made so far stay valid (a master may restore one after a reset). */
-void fmu_reset(Instance *c) { defaults(&c->s); }
+void fmu_reset(Instance *c)
+{
+    defaults(&c->s);
+    c->step_h = 0.0;
+}
 
 int fmu_allowed(Instance *c, const char *call, unsigned mask)
 {
@@ -217,9 +225,21 @@ Status fmu_setup(Instance *c, const char *call, double start)
     return ST_OK;
 }
 
+/* The step size a model integrates over: the one in force (prev) when h differs from it by
+   no more than the communication-point tolerance, else h (racfmu.runtime.common
+   .step_in_force: a master that steps by t_(k+1) - t_k, as fmusim does, hands steps an
+   ulp of t off h; that is rounding, and the controller's maps over h are kept). */
+static double fmu_step_in_force(double prev, double h, double t)
+{
+    if (prev > 0.0 && fabs(h - prev) <= POINT_ULPS * DBL_EPSILON * fmax(fabs(t), prev))
+        return prev;
+    return h;
+}
+
 Status fmu_exit_init(Instance *c, const char *call)
 {
     Snapshot *s = &c->s;
+    c->step_h = 0.0;
     s->error[0] = '\0';
     if (!s->time_known) s->start_time = s->time = 0.0;
     s->time_known = 1;
@@ -253,7 +273,7 @@ Status fmu_do_step(Instance *c, const char *call, double t, double h)
     /* the point the master gives is the last one plus the last step, to a few ulps of the
        larger of the two times and the step (a master may compute t_k = t_0 + k h, or sum the
        steps, or convert integer nanoseconds): never a fraction of h */
-    const double tol = 8.0 * DBL_EPSILON * fmax(fmax(fabs(t), fabs(s->time)), h);
+    const double tol = POINT_ULPS * DBL_EPSILON * fmax(fmax(fabs(t), fabs(s->time)), h);
     if (!isfinite(t) || fabs(t - s->time) > tol)
         return fmu_error(c, "%s: Expected currentCommunicationPoint = %.16g, but was %.16g "
                          "(a step was skipped or repeated; restore an FMU state to go back)",
@@ -264,8 +284,10 @@ Status fmu_do_step(Instance *c, const char *call, double t, double h)
             return fmu_error(c, "%s: %s at t = %.16g: input %s: expected a finite number, got "
                              "%g", c->name, call, t, VARS[INPUT_VRS[i]].name, x);
     }
-    Status st = model_step(c, t, h);
+    const double hm = fmu_step_in_force(c->step_h, h, t);
+    Status st = model_step(c, t, hm);
     if (st == ST_OK) {
+        c->step_h = hm;
         s->time = t + h;
         s->steps++;
         s->stale = 1;

@@ -85,6 +85,7 @@ typedef struct Instance {
     int fmi_version;  /* 2 or 3 (for the names in messages) */
     Snapshot s;
     struct FmuState *states; /* the FMU states this instance made (freed with it) */
+    double step_h;           /* the step in force, 0 before the first (fmu_step_in_force) */
 } Instance;
 
 typedef struct FmuState {

@@ -53,6 +53,16 @@ def _bound(text: Any) -> float | None:
         return None
 
 
+def admits_inf(var: Variable) -> bool:
+    """Whether +inf is a value of its own for the Real ``var`` ("none": no failure, no
+    limit): where its description says so, by a declared max="INF", or by no max and
+    start="INF" (ours write no infinite bound, which FMI Library's FMI 3.0 parser refuses,
+    and keep the start at inf)."""
+    hi = _bound(var.max)
+    return var.type in ("Real", "Float64") and (
+        hi == math.inf or (hi is None and _bound(var.start) == math.inf))
+
+
 def parameter_value(where: str, var: Variable, value: Any) -> bool | int | float:
     """The value ``value`` for the parameter ``var``, as the FMU will take it.
 
@@ -103,10 +113,7 @@ def parameter_value(where: str, var: Variable, value: Any) -> bool | int | float
         return int(value)
     x = float(value)
     lo, hi = _bound(var.min), _bound(var.max)
-    # +inf is a value of its own ("none": no failure, no limit) where the FMU says so: a
-    # declared max="INF", or no max and start="INF" (ours write no infinite bound, which
-    # FMI Library's FMI 3.0 parser refuses, and start at inf instead)
-    inf_ok = hi == math.inf or (hi is None and _bound(var.start) == math.inf)
+    inf_ok = admits_inf(var)
     if math.isnan(x) or (math.isinf(x) and not (x > 0 and inf_ok)):
         raise ValueRefused(f"{where}: Real parameter: expected a finite number"
                            f"{' (or inf: none)' if inf_ok else ''}, got {number_text(x)}")

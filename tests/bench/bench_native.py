@@ -8,7 +8,9 @@
 3. the native closed loop, 120 s at 1 ms, in the C host against real time (goal: >= 1000x
    real time, i.e. <= 0.12 s);
 4. the same closed loop under our Python master (racfmu.cosim.run_ssp): the native SSP, the
-   pythonfmu SSP and the plain scipy script of issue 7.
+   pythonfmu SSP and the plain scipy script of issue 7;
+5. the native controller's doStep with steps an ulp off h, as fmusim hands them
+   ((k+1)h - kh), against exact steps (goal: <= 1.1x; the step in force is kept).
 """
 
 from __future__ import annotations
@@ -115,5 +117,48 @@ def main() -> None:
           f"(about {nat / (T / H) * 1e6:.1f} us a step)")
 
 
+def jittered_steps(n: int = 120_000) -> None:
+    """The native controller (robust MRAC) stepped n times by its binary's fmi2DoStep, with
+    steps of exactly h and with the steps fmusim computes, (k+1)h - kh."""
+    from ctypes import c_double
+
+    from fmpy import extract, read_model_description
+    from fmpy.fmi2 import FMU2Slave
+
+    fmu = NATIVE / "fmi2" / "RobustAdaptiveController.fmu"
+    md = read_model_description(str(fmu))
+    unzip = extract(str(fmu))
+    jitter = sum(1 for k in range(n) if (k + 1) * H - k * H != H)
+    best = {}
+    for label in ("exact steps", "fmusim's steps"):
+        s = FMU2Slave(guid=md.guid, unzipDirectory=unzip,
+                      modelIdentifier=md.coSimulation.modelIdentifier, instanceName="c")
+        s.instantiate()
+        times = []
+        for _ in range(3):
+            s.setupExperiment(startTime=0.0)
+            s.enterInitializationMode()
+            s.exitInitializationMode()
+            step, comp = s.dll.fmi2DoStep, s.component
+            t0 = time.perf_counter()
+            if label == "exact steps":
+                for k in range(n):
+                    step(comp, c_double(k * H), c_double(H), 1)
+            else:
+                for k in range(n):
+                    step(comp, c_double(k * H), c_double((k + 1) * H - k * H), 1)
+            times.append(time.perf_counter() - t0)
+            s.reset()
+        s.freeInstance()
+        best[label] = min(times) / n
+    ratio = best["fmusim's steps"] / best["exact steps"]
+    print(f"native controller doStep, {n} steps ({jitter} of fmusim's differ from h by an "
+          "ulp):")
+    for label, t in best.items():
+        print(f"  {label:16s} {t * 1e6:6.2f} us a step")
+    print(f"  ratio {ratio:.2f}   goal <= 1.1x: {'met' if ratio <= 1.1 else 'NOT met'}")
+
+
 if __name__ == "__main__":
     main()
+    jittered_steps()

@@ -56,6 +56,8 @@ def model_header(md_xml: bytes) -> str:
         bounds = []
         for key in ("min", "max"):
             v = kind.get(key)
+            if v is None and key == "max" and kind.tag == "Real" and kind.get("start") == "INF":
+                v = "INF"  # (no max and start INF: +inf is "none", racfmu.values.admits_inf)
             if v is None:
                 bounds.append(("0", "0.0"))
             else:

@@ -221,6 +221,7 @@ class AdapterSlave(Fmi2Slave):
         self.error: str | None = None
         self.configured = False
         self.steps = 0
+        self.step_size: float | None = None  # (the step in force: runtime.common.step_in_force)
         self.stale = False  # outputs need recomputing (inputs set or a step taken)
 
     # ------------------------------------------------------------ registration
@@ -359,6 +360,7 @@ class AdapterSlave(Fmi2Slave):
             self.configure()
             self.configured = True
             self.steps = 0
+            self.step_size = None
             self.compute_checked()
             self.stale = False
             return True
@@ -383,8 +385,9 @@ class AdapterSlave(Fmi2Slave):
                      f"{self.check_inputs(self.inputs)}", Fmi2Status.error)
             return False
         saved = self.internal_state()
+        h = common.step_in_force(self.step_size, step_size, current_time)
         try:
-            self.advance(current_time, step_size)
+            self.advance(current_time, h)
             new = self.internal_state()
             if not math.isfinite(sum(new)):
                 bad = next(x for x in new if not math.isfinite(x))
@@ -403,6 +406,7 @@ class AdapterSlave(Fmi2Slave):
             return self.fail(f"{self.instance_name}: doStep at t = {current_time:.16g}: "
                              f"{what}", remember=False)
         self.steps += 1
+        self.step_size = h
         self.stale = True
         return True
 

@@ -5,6 +5,7 @@ bookkeeping of the FMUs and the simulator, and the regressor Theta(x) of eq. 32.
 from __future__ import annotations
 
 import math
+import sys
 from typing import Any
 
 import numpy as np
@@ -97,6 +98,27 @@ def substeps(h: float, max_step: float) -> int:
             f"communicationStepSize: expected <= {MAX_SUBSTEPS * max_step:g} s "
             f"({MAX_SUBSTEPS} internal steps of max_step = {max_step:g} s), got {h:g}")
     return m
+
+
+#: The tolerance of a communication point or step, in units of the double epsilon of the
+#: larger of the time and the step (both families; fmu_common.c uses the same 8)
+POINT_ULPS = 8.0
+
+
+def step_in_force(prev: float | None, h: float, t: float) -> float:
+    """The step size a model integrates over: ``prev`` (the last one) when ``h`` differs
+    from it by no more than the communication-point tolerance, else ``h``.
+
+    A master that computes each step as t_(k+1) - t_k (fmusim does: (k+1)h - kh) hands a
+    step that differs from h by an ulp of t in most steps. That is rounding, not a new
+    step: the model goes on with the step in force, and its maps over h (the controller's
+    matrix exponentials) are not computed again; a master with exact steps is not affected
+    at all. The C twin is ``fmu_step_in_force`` (fmu_common.c).
+    """
+    if prev is not None and abs(h - prev) <= POINT_ULPS * sys.float_info.epsilon * max(
+            abs(t), prev):
+        return prev
+    return h
 
 
 #: The most communication steps of one run (10^8: about 30 hours simulated at 1 ms), so
