@@ -610,7 +610,7 @@ def build_parser() -> argparse.ArgumentParser:
                    "states, heap per instantiate/free cycle)")
     p.add_argument("--checks", default=None,
                    help="with --battery: comma-separated subset of the checks: reuse, reset, "
-                   "state, sequence, time, nonfinite, references, foreign-state, leak")
+                   "state, sequence, time, nonfinite, references, getters, foreign-state, leak")
     p.add_argument("--leak-limit", type=_positive, default=None, metavar="BYTES",
                    help="with --battery: allowed heap growth per instantiate/free cycle "
                    "(default 1024)")

@@ -142,6 +142,10 @@ fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t n,
 {
     ENTER(GETTERS, "fmi2GetReal")
     for (size_t i = 0; i < n; i++) {
+#ifdef DEFECT_REFUSED_READ
+        if (vr[i] == 3 && m->state == S_STEP) /* a parameter's value refused after init */
+            return fail(m, "fmi2GetReal: p cannot be read now");
+#endif
         if (vr[i] == 0) v[i] = m->x;
         else if (vr[i] == 1) v[i] = m->u;
         else if (vr[i] == 3) v[i] = m->p;

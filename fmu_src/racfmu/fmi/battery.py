@@ -553,6 +553,38 @@ def check_references(ctx: _Context) -> None:
         x.free()
 
 
+def check_getters(ctx: _Context) -> None:
+    """After initialization and after a step, every scalar Real / Float64 and Integer /
+    Int32 variable read with its type's getter, one at a time, the independent variable
+    included (fmusim reads them all so): a refusal is the FMU's error. FMI 3.0 says of the
+    independent variable that its value may be inquired with fmi3Get{VariableType}
+    (section 2.4.7.4); FMI 2.0 says nothing of it, so there a refusal is advice."""
+    ints = [v for v in ctx.md.modelVariables if v.type in ("Integer", "Int32")
+            and not getattr(v, "dimensions", None)]
+    for steps, when in ((0, "after initialization"), (1, "after one step")):
+        x = ctx.fresh(f"getters{steps}", steps=steps)
+        for v in ctx.scalars + ints:
+            real = v.type in ("Real", "Float64")
+            st = x.get_real([v.valueReference])[0] if real else x.get_int(v.valueReference)
+            if st <= 1:
+                continue
+            fn = ctx.fn(("GetReal" if ctx.version == 2 else "GetFloat64") if real else
+                        ("GetInteger" if ctx.version == 2 else "GetInt32"))
+            what = (f"{fn} of {v.causality} {v.name} (value reference {v.valueReference}) "
+                    f"{when} returned status {st}: {x.last_message()}")
+            if v.causality == "independent" and ctx.version == 2:
+                ctx.warning(f"{what} (FMI 2.0 does not say it must be readable; fmusim "
+                            "reads it)")
+            elif v.causality == "independent":
+                ctx.error("values", f"{what} (section 2.4.7.4: the independent variable's "
+                          "value may be inquired with fmi3Get{VariableType})")
+            else:
+                ctx.error("values", what)
+            x.free()  # (a refusal may leave the instance in its error state: a new one)
+            x = ctx.fresh(f"getters{steps}-{v.valueReference}", steps=steps)
+        x.free()
+
+
 def check_foreign_state(ctx: _Context) -> None:
     """Garbage serialized states (advice) and another instance's state (its continuation
     must be that instance's)."""
@@ -661,7 +693,8 @@ def check_leak(ctx: _Context) -> None:
 CHECKS: dict[str, Callable[[_Context], None]] = {
     "reuse": check_reuse, "reset": check_reset, "state": check_state,
     "sequence": check_sequence, "time": check_time, "nonfinite": check_nonfinite,
-    "references": check_references, "foreign-state": check_foreign_state,
+    "references": check_references, "getters": check_getters,
+    "foreign-state": check_foreign_state,
     "leak": check_leak,
 }
 
