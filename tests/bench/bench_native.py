@@ -140,13 +140,12 @@ def jittered_steps(n: int = 120_000) -> None:
             s.enterInitializationMode()
             s.exitInitializationMode()
             step, comp = s.dll.fmi2DoStep, s.component
+            # (the arguments made before the clock starts: the loop is the same for both)
+            args = [(c_double(k * H), c_double(H if label == "exact steps" else
+                                               (k + 1) * H - k * H)) for k in range(n)]
             t0 = time.perf_counter()
-            if label == "exact steps":
-                for k in range(n):
-                    step(comp, c_double(k * H), c_double(H), 1)
-            else:
-                for k in range(n):
-                    step(comp, c_double(k * H), c_double((k + 1) * H - k * H), 1)
+            for t, h in args:
+                step(comp, t, h, 1)
             times.append(time.perf_counter() - t0)
             s.reset()
         s.freeInstance()
