@@ -61,6 +61,7 @@ DEFECTS = {
     "RESET": ("reset", "the run after fmi2Reset differs from the first"),
     "STATE": ("state", "after fmi2SetFMUstate, stepping on from the restored point failed"),
     "LEAK": ("leak", "bytes per instantiate/free cycle"),
+    "RESET_NOT_RESET": ("reset", "returned OK, the FMU refused fmi2SetupExperiment"),
     "REFUSED_READ": ("getters", "fmi2GetReal of parameter p (value reference 3) after "
                                 "initialization returned status 3"),
 }

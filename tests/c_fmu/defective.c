@@ -131,6 +131,8 @@ fmi2Status fmi2Reset(fmi2Component c)
     double x = m->x;
     defaults(m);
     m->x = x; /* the state survives the reset */
+#elif defined(DEFECT_RESET_NOT_RESET)
+    m->state = S_TERMINATED; /* OK returned, the instance left as it was (terminated) */
 #else
     defaults(m);
 #endif

@@ -380,7 +380,18 @@ def check_reset(ctx: _Context) -> None:
         ctx.error("reset", f"{ctx.fn('Reset')} after a run returned status {st}")
         x.free()
         return
-    x.init()
+    # after fmi*Reset the FMU is in the state that instantiation leaves (FMI 2.0 section
+    # 2.1.6): a call the standard allows there that the FMU refuses is the FMU's error
+    try:
+        x.init()
+    except BatteryError as exc:
+        calls = (f"{ctx.fn('SetupExperiment')} / {ctx.fn('EnterInitializationMode')}"
+                 if ctx.version == 2 else ctx.fn("EnterInitializationMode"))
+        ctx.error("reset", f"after {ctx.fn('Reset')} returned OK, the FMU refused {calls} "
+                  f"and {ctx.fn('ExitInitializationMode')}, which the standard allows in the "
+                  f"state instantiation leaves ({exc})")
+        x.free()
+        return
     again = _continuation(ctx, x, "reset", ctx.fn("Reset"), STEPS, 0)
     if again is not None and again != first:
         ctx.error("reset", f"the run after {ctx.fn('Reset')} differs from the first")
