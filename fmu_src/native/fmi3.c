@@ -161,8 +161,14 @@ fmi3Status fmi3Reset(fmi3Instance inst)
     return fmi3OK;
 }
 
+/* The independent variable time has the value reference N_VARS, after the table's (the
+   modelDescription declares it there). FMI 3.0 section 2.4.7.4: "The actual value may be
+   inquired with fmi3Get{VariableType}": fmi3GetFloat64 reads it (the time of the last
+   communication point); no fmi3Set may set it. */
+#define VR_TIME ((fmi3ValueReference)N_VARS)
+
 static int check_refs(Instance *c, const char *call, const fmi3ValueReference vr[], size_t n,
-                      const void *values, size_t nValues, VarType type)
+                      const void *values, size_t nValues, VarType type, int time_ok)
 {
     if (n > 0 && (vr == NULL || values == NULL)) {
         fmu_error(c, "%s: NULL value reference or value array for %lu variables", call,
@@ -175,7 +181,7 @@ static int check_refs(Instance *c, const char *call, const fmi3ValueReference vr
         return 0;
     }
     for (size_t i = 0; i < n; i++)
-        if (!fmu_check_get(c, call, vr[i], type)) return 0;
+        if (!(time_ok && vr[i] == VR_TIME) && !fmu_check_get(c, call, vr[i], type)) return 0;
     return 1;
 }
 
@@ -184,7 +190,7 @@ static int check_refs(Instance *c, const char *call, const fmi3ValueReference vr
                           TY values[], size_t nValues)                                   \
     {                                                                                    \
         ENTER(inst, "fmi3Get" #T, M_ANY)                                                 \
-        if (!check_refs(c, "fmi3Get" #T, vr, n, values, nValues, TAG)) return fmi3Error;  \
+        if (!check_refs(c, "fmi3Get" #T, vr, n, values, nValues, TAG, 0)) return fmi3Error; \
         Status st = fmu_refresh(c, "fmi3Get" #T);                                        \
         for (size_t i = 0; i < n; i++) values[i] = CONV(c->s.v[vr[i]]);                  \
         return (fmi3Status)st;                                                           \
@@ -195,29 +201,11 @@ static int check_refs(Instance *c, const char *call, const fmi3ValueReference vr
 GETTER(Int32, fmi3Int32, T_INTEGER, AS_INT)
 GETTER(Boolean, fmi3Boolean, T_BOOLEAN, AS_BOOL)
 
-/* The independent variable time has the value reference N_VARS, after the table's (the
-   modelDescription declares it there). FMI 3.0 section 2.4.7.4: "The actual value may be
-   inquired with fmi3Get{VariableType}": fmi3GetFloat64 reads it (the time of the last
-   communication point); no fmi3Set may set it. */
-#define VR_TIME ((fmi3ValueReference)N_VARS)
-
 fmi3Status fmi3GetFloat64(fmi3Instance inst, const fmi3ValueReference vr[], size_t n,
                           fmi3Float64 values[], size_t nValues)
 {
     ENTER(inst, "fmi3GetFloat64", M_ANY)
-    if (n > 0 && (vr == NULL || values == NULL)) {
-        fmu_error(c, "fmi3GetFloat64: NULL value reference or value array for %lu variables",
-                  (unsigned long)n);
-        return fmi3Error;
-    }
-    if (nValues != n) {
-        fmu_error(c, "fmi3GetFloat64: nValues: expected %lu (one per value reference: every "
-                  "variable is a scalar), got %lu", (unsigned long)n, (unsigned long)nValues);
-        return fmi3Error;
-    }
-    for (size_t i = 0; i < n; i++)
-        if (vr[i] != VR_TIME && !fmu_check_get(c, "fmi3GetFloat64", vr[i], T_REAL))
-            return fmi3Error;
+    if (!check_refs(c, "fmi3GetFloat64", vr, n, values, nValues, T_REAL, 1)) return fmi3Error;
     Status st = fmu_refresh(c, "fmi3GetFloat64");
     for (size_t i = 0; i < n; i++) values[i] = vr[i] == VR_TIME ? c->s.time : c->s.v[vr[i]];
     return (fmi3Status)st;
@@ -242,7 +230,7 @@ static int refuse_time(Instance *c, const char *call, const fmi3ValueReference v
     {                                                                                    \
         ENTER(inst, "fmi3Set" #T, M(M_INSTANTIATED) | M(M_INIT) | M(M_STEP) | M(M_FAILED)) \
         if (refuse_time(c, "fmi3Set" #T, vr, n)) return fmi3Error;                       \
-        if (!check_refs(c, "fmi3Set" #T, vr, n, values, nValues, TAG)) return fmi3Error;  \
+        if (!check_refs(c, "fmi3Set" #T, vr, n, values, nValues, TAG, 0)) return fmi3Error; \
         for (size_t i = 0; i < n; i++) /* all or nothing */                              \
             if (!fmu_check_set(c, "fmi3Set" #T, vr[i], TAG, (double)values[i]))           \
                 return fmi3Error;                                                        \

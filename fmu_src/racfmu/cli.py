@@ -634,8 +634,10 @@ def _kept(args: argparse.Namespace) -> str:
         return (f"{kept} cases kept in {out}; the same command with --resume runs the "
                 "others")
     if args.command == "reproduce":
+        from racfmu.study.reproduce import cached_runs
+
         cache = Path(args.out or default_build_dir() / "report") / ".cache"
-        kept = len(list(cache.glob("*.pkl"))) if cache.is_dir() else 0
+        kept = cached_runs(cache)
         return (f"{kept} runs kept in {cache}; the same command reuses them and runs the "
                 "others")
     if args.command == "build":

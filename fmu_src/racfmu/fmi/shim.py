@@ -17,10 +17,12 @@ import sys
 import sysconfig
 import tempfile
 from pathlib import Path
+from types import SimpleNamespace
 from xml.etree import ElementTree as ET
 
 from racfmu.errors import RacfmuError
 from racfmu.fmi.toolchain import compile_shared
+from racfmu.values import admits_inf
 
 SHIM_SOURCE = Path(__file__).resolve().parent / "shim" / "racfmu_shim.c"
 
@@ -56,8 +58,9 @@ def model_header(md_xml: bytes) -> str:
         bounds = []
         for key in ("min", "max"):
             v = kind.get(key)
-            if v is None and key == "max" and kind.tag == "Real" and kind.get("start") == "INF":
-                v = "INF"  # (no max and start INF: +inf is "none", racfmu.values.admits_inf)
+            if v is None and key == "max" and admits_inf(SimpleNamespace(
+                    type=kind.tag, max=None, start=kind.get("start"))):
+                v = "INF"  # (+inf is "none" there: the master's rule, the shim's table)
             if v is None:
                 bounds.append(("0", "0.0"))
             else:

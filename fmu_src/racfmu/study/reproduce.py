@@ -313,6 +313,15 @@ def job_key(job: Job, ssp_digest: str, stop_time: float | None) -> str:
     return hashlib.sha256(spec.encode()).hexdigest()
 
 
+#: The ending of a run's entry in the per-run cache (one file per run, named by its key).
+CACHE_SUFFIX = ".pkl"
+
+
+def cached_runs(cache: Path) -> int:
+    """The number of runs kept in the per-run cache folder ``cache``."""
+    return len(list(cache.glob(f"*{CACHE_SUFFIX}"))) if cache.is_dir() else 0
+
+
 def run_study(ssp: str | Path, jobs: list[Job], stop_time: float | None = None, workers: int = 2,
               progress: bool = False, cache: Path | None = None, force: bool = False,
               loop: str | Path | None = None, scheduler: str | None = None
@@ -349,7 +358,7 @@ def run_study(ssp: str | Path, jobs: list[Job], stop_time: float | None = None, 
     keys = {job.key: key(job) for job in jobs} if cache is not None else {}
     if cache is not None and not force:
         for job in jobs:
-            f = cache / f"{keys[job.key]}.pkl"
+            f = cache / f"{keys[job.key]}{CACHE_SUFFIX}"
             if f.is_file():
                 try:
                     r = pickle.loads(f.read_bytes())
@@ -371,7 +380,7 @@ def run_study(ssp: str | Path, jobs: list[Job], stop_time: float | None = None, 
                 cache.mkdir(parents=True, exist_ok=True)
                 tmp = cache / f".{keys[r.job.key]}.tmp"
                 tmp.write_bytes(pickle.dumps(r))
-                tmp.replace(cache / f"{keys[r.job.key]}.pkl")
+                tmp.replace(cache / f"{keys[r.job.key]}{CACHE_SUFFIX}")
             status = _status(r)
             (logger.warning if r.error is not None else logger.info)(
                 "%s: %s (%.1f s)", r.job.key, status, r.wall)
