@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from fmpy.fmi1 import FMICallException
 from racfmu.fmi.battery import CHECKS, findings_of, run_battery
 from racfmu.fmi.interface import FMU_NAMES
 from racfmu.runtime import core
@@ -27,10 +28,6 @@ from racfmu.values import admits_inf
 from test_fmus import CTRL_OUT, Instance, drive_controller
 
 C_FMU = Path(__file__).parent / "c_fmu"
-#: Our FMUs' memory growth per instantiate/free cycle is about 1-2.5 KB, most of it
-#: pythonfmu 0.7.0's own (its findClass leaks the reprs of the slave class's MRO at each
-#: instantiation); the battery's default limit (1 KB) is the goal, this is the bound held.
-OUR_LEAK_LIMIT = 4096
 
 
 @pytest.fixture(scope="module")
@@ -53,9 +50,23 @@ def sloppy(tmp_path_factory) -> Path:
 
 
 @pytest.mark.parametrize("name", FMU_NAMES)
-def test_battery_finds_no_problem_in_our_fmus(built, name, monkeypatch):
-    monkeypatch.setenv("RACFMU_LEAK_LIMIT", str(OUR_LEAK_LIMIT))
-    assert [f.line() for f in findings_of(run_battery(built / f"{name}.fmu"))] == []
+def test_battery_finds_no_problem_in_our_fmus(built, name):
+    """Every check with its defaults, the leak limit of 64 B a cycle included (pythonfmu
+    0.7.0 loses 1.1 KB per fmi2Instantiate: the shim's instance pool keeps it from
+    happening more than once per instance name)."""
+    results = run_battery(built / f"{name}.fmu")
+    assert [f.line() for f in findings_of(results)] == []
+    leak = next(r for r in results if r.check == "leak").measured
+    assert leak["limit_bytes_per_cycle"] == 64, leak
+
+
+@pytest.mark.parametrize("container", ["ClosedLoop.fmu", "native/ClosedLoop.fmu"])
+def test_our_containers_lose_nothing_per_instance(built, container):
+    """fmpy's container loads its three FMUs at every fmi2Instantiate and unloads them at
+    fmi2FreeInstance: the pythonfmu shim stays loaded (RTLD_NODELETE) and takes its
+    instances back, so the container too stays within the default 64 B a cycle."""
+    results = run_battery(built / container, ["leak"])
+    assert [f.line() for f in findings_of(results)] == [], results[0].measured
 
 
 def test_battery_reports_every_broken_rule_of_a_sloppy_fmu(sloppy):
@@ -86,13 +97,51 @@ def test_battery_reports_every_broken_rule_of_a_sloppy_fmu(sloppy):
 
 
 def test_battery_leak_check_measures_growth(built, sloppy, monkeypatch):
-    """The leak check passes a C FMU that frees what it allocates and, at limit 0, reports
-    the growth it measured for ours (it measures; it does not assume)."""
+    """The leak check passes a C FMU that frees what it allocates and measures, not
+    assumes: below a limit of -1 B a cycle, even no growth is reported, with the figures
+    of every window (tests/test_battery_others.py has the FMUs that lose memory)."""
     assert findings_of(run_battery(sloppy, ["leak"])) == []
-    monkeypatch.setenv("RACFMU_LEAK_LIMIT", "0")
-    found = findings_of(run_battery(built / "PitchCommand.fmu", ["leak"]))
-    assert len(found) == 1 and found[0].level == "error"
-    assert "bytes per instantiate/free cycle over 500" in found[0].message
+    monkeypatch.setenv("RACFMU_LEAK_LIMIT", "-1")
+    (result,) = run_battery(built / "native" / "fmi2" / "PitchCommand.fmu", ["leak"])
+    found = findings_of([result])
+    assert len(found) == 1 and found[0].level == "error", [f.line() for f in found]
+    assert "bytes per instantiate/free cycle (the least of 4 windows of 250 cycles" in \
+        found[0].message and "the growth is not one block per cycle" in found[0].message
+    assert len(result.measured["bytes_per_cycle_by_window"]) == 4
+    assert result.measured["heap_bytes_per_cycle"] < 1
+
+
+def test_pythonfmu_instances_taken_back_start_anew(built):
+    """The shim's pool (racfmu_shim.c) gives a freed instance back only to an
+    fmi2Instantiate of the same name, renewed by fmi2Reset: a parameter set before the free
+    is back at its start, two live instances are two, and an instance of another name is
+    a new one (the Python slave's messages name it, not the freed one)."""
+    fmu = built / "PitchCommand.fmu"
+
+    def free(inst: Instance) -> None:  # the binary stays loaded (fmpy's would unload it)
+        inst.fmu.fmi2FreeInstance(inst.fmu.component)
+
+    first = Instance(fmu, name="pool")
+    start = first.get("amplitude")
+    first.init(amplitude=0.25)
+    first.fmu.doStep(0.0, 1.0)
+    assert first.get("amplitude") == [0.25]
+    free(first)
+    again = Instance(fmu, name="pool", extracted=first.unzip)
+    assert again.get("amplitude") == start
+    twin = Instance(fmu, name="pool", extracted=first.unzip)  # while `again` lives
+    twin.init(amplitude=0.5)
+    again.init()
+    assert again.get("amplitude") == start and twin.get("amplitude") == [0.5]
+    free(twin)  # an idle "pool" waits
+    other = Instance(fmu, name="other", extracted=first.unzip)
+    with pytest.raises(FMICallException):
+        other.init(omega=0.0)
+    said = [m for _, m in other.log if "omega" in m]
+    assert said and all(m.startswith("other: ") for m in said), other.log
+    free(again)
+    free(other)
+    first.fmu.freeLibrary()
 
 
 def test_battery_cli_errors_are_one_line(tmp_path):
@@ -416,7 +465,7 @@ def test_every_parameter_nan_inf_and_out_of_range_is_refused(built, name):
     and for a declared min/max a value beyond it (a wrong sign where min is 0), each give
     fmi2Error naming the variable; the start value stays and initialization still works.
     +inf is a value only where the description admits it (racfmu.values.admits_inf: no
-    max and start INF, "no limit", "never"): accepted there."""
+    max and a start of INF or the largest double, "no limit", "never"): accepted there."""
     inst = Instance(built / f"{name}.fmu")
     params = [v for v in inst.md.modelVariables if v.causality == "parameter"]
     checked = 0

@@ -60,7 +60,9 @@ DEFECTS = {
     "ZERO_STEP": ("time", "with step size 0 returned OK"),
     "RESET": ("reset", "the run after fmi2Reset differs from the first"),
     "STATE": ("state", "after fmi2SetFMUstate, stepping on from the restored point failed"),
-    "LEAK": ("leak", "bytes per instantiate/free cycle"),
+    "LEAK": ("leak", "one block of 65552 bytes (malloc's size of it) is lost in every cycle"),
+    "LOST_INSTANCE": ("leak", "one block of 272 bytes (malloc's size of it) is lost in "
+                              "every cycle"),
     "RESET_NOT_RESET": ("reset", "returned OK, the FMU refused fmi2SetupExperiment"),
     "REFUSED_READ": ("getters", "fmi2GetReal of parameter p (value reference 3) after "
                                 "initialization returned status 3"),

@@ -26,10 +26,13 @@ from racfmu.study import simulate
 class Instance:
     """An FMU2Slave with captured log messages, addressed by variable name."""
 
-    def __init__(self, fmu: Path, name: str = "inst", unzip: Path | None = None) -> None:
+    def __init__(self, fmu: Path, name: str = "inst", unzip: Path | None = None,
+                 extracted: str | None = None) -> None:
+        """``extracted``: the folder of an FMU extracted already (and maybe loaded: writing
+        its binary again would pull it from under the process)."""
         self.md = read_model_description(str(fmu))
         self.vars = {v.name: v for v in self.md.modelVariables}
-        self.unzip = extract(str(fmu), unzipdir=str(unzip) if unzip else None)
+        self.unzip = extracted or extract(str(fmu), unzipdir=str(unzip) if unzip else None)
         self.log: list[tuple[int, str]] = []
 
         def on_log(env, inst, status, cat, msg):

@@ -269,3 +269,40 @@ def test_every_fmu_carries_its_picture_and_licenses(built, name, family):
     others = {n for n in FMU_NAMES if n != name}
     with zipfile.ZipFile(fmu.parent / f"{sorted(others)[0]}.fmu") as z:
         assert z.read(icon) != png  # each block shows its own name and ports
+
+
+#: The variables whose default is "none" (no limit, never), per FMU.
+NONE_DEFAULTS = {"AircraftShortPeriod": ("t_fail", "u_limit", "u_rate_limit"),
+                 "RobustAdaptiveController": ("u_max", "u_rate_max")}
+
+
+@pytest.mark.parametrize("family", ["pythonfmu", "fmi2", "fmi3"])
+def test_none_is_written_as_the_largest_double_and_means_none(built, family):
+    """"None" as every family declares it: start is the largest double, written exactly
+    (FMIL's FMI 3.0 parser refuses INF), and no INF anywhere. Run by fmpy, the plant with
+    that default delivers delta_e = u for a 0.5 rad command, bit for bit as with inf set,
+    and a set limit of 0.1 rad clips it (the limit's meaning is kept both ways)."""
+    from fmpy import simulate_fmu
+
+    folder = built if family == "pythonfmu" else built / "native" / family
+    for name, names in NONE_DEFAULTS.items():
+        fmu = folder / f"{name}.fmu"
+        with zipfile.ZipFile(fmu) as z:
+            assert b"INF" not in z.read("modelDescription.xml"), fmu
+        md = read_model_description(str(fmu))
+        starts = {v.name: v.start for v in md.modelVariables if v.name in names}
+        assert starts == dict.fromkeys(names, repr(1.7976931348623157e308)), (fmu, starts)
+    fmu = str(folder / "AircraftShortPeriod.fmu")
+    import numpy as np
+
+    u = np.array([(0.0, 0.5), (1.0, 0.5)], dtype=[("time", float), ("u", float)])
+
+    def run(**start):
+        res = simulate_fmu(fmu, stop_time=0.05, output_interval=1e-3, input=u,
+                           start_values=start, output=["delta_e", "alpha"])
+        return res["delta_e"], res["alpha"]
+
+    default, inf_set, clipped = run(), run(u_limit=math.inf, t_fail=math.inf), \
+        run(u_limit=0.1)
+    assert np.array_equal(default[0], inf_set[0]) and np.array_equal(default[1], inf_set[1])
+    assert np.all(default[0][1:] == 0.5) and np.all(clipped[0][1:] == 0.1)

@@ -10,7 +10,8 @@ FMUs before, and what each test holds:
   ``time`` included (FMI 3.0 section 2.4.7.4): every FMI 3.0 FMU stopped at that read;
 - fmusim steps by (k+1)h - kh, which differs from h by one ulp in most steps: the closed
   loop under it equals fmpy's run of the same container FMU;
-- FMIL's FMI 3.0 parser refused ``max="INF"`` (see tests/c_host/fmil_host.c).
+- FMIL's FMI 3.0 parser refused ``max="INF"`` and ``start="INF"`` (see
+  tests/c_host/fmil_host.c).
 
 Each FMU runs with fmusim's defaults and must give exit 0 and not one warning or error.
 """
@@ -173,37 +174,28 @@ def fmil_host(tmp_path_factory) -> Path:
     return exe
 
 
-def _has_inf_start(fmu: Path) -> bool:
-    with zipfile.ZipFile(fmu) as z:
-        md = z.read("modelDescription.xml").decode()
-    return 'fmiVersion="3.0"' in md and 'start="INF"' in md
-
-
 def test_fmil_parses_and_runs_every_fmu_we_ship(tmp_path, built, fmil_host):
     """FMIL parses each FMU with its log at the most verbose level and runs it alone (1000
     steps, every Real / Float64 read at each point, ``time`` included): not one warning
     or error from FMIL or the FMU.
 
-    Known and open: FMIL's FMI 3.0 parser refuses ``start="INF"`` as it refused
-    ``max="INF"`` (a valid xs:double; its FMI 2.0 parser takes both). Our FMI 3.0 plant
-    and controller declare INF as the start of t_fail, u_limit, u_rate_limit, u_max and
-    u_rate_max ("none"); those two are asserted to fail exactly so, until a stand-in for
-    INF that keeps the binaries' bits is chosen.
+    FMIL's FMI 3.0 parser refuses INF in any attribute (a valid xs:double; its bounds
+    check stops at the largest double). The five variables whose default is "none"
+    (t_fail, u_limit, u_rate_limit, u_max, u_rate_max) start at the largest double, no
+    bound is infinite, and this holds for both families.
     """
     results = {}
     for fmu in _shipped(built):
         unzip = tmp_path / _label(fmu)
         unzip.mkdir()
+        with zipfile.ZipFile(fmu) as z:
+            md = z.read("modelDescription.xml").decode()
+        assert "INF" not in md, _label(fmu)
         res = subprocess.run([str(fmil_host), str(fmu), str(unzip), "1000"],
                              capture_output=True, text=True, timeout=900)
         lines = [ln for ln in res.stdout.splitlines()
                  if not any(w in ln for w in (" INFO]", " VERBOSE]", " DEBUG]"))]
-        results[_label(fmu)] = (res.returncode, lines, _has_inf_start(fmu))
-    clean = {k: r[1] for k, r in results.items() if not r[2] and
-             (r[0] != 0 or r[1][-1] != "fmil_host: 0 warnings, 0 errors")}
-    assert clean == {}
-    refused = {k: r for k, r in results.items() if r[2]}
-    assert sorted(refused) == ["fmi3-AircraftShortPeriod", "fmi3-RobustAdaptiveController"]
-    for k, (rc, lines, _) in refused.items():
-        assert rc == 1 and any("failed to parse attribute start='INF'" in ln
-                               for ln in lines), (k, lines[:5])
+        results[_label(fmu)] = (res.returncode, lines)
+    unclean = {k: lines for k, (rc, lines) in results.items()
+               if rc != 0 or lines[-1] != "fmil_host: 0 warnings, 0 errors"}
+    assert unclean == {}

@@ -64,8 +64,8 @@ int model_configure(Instance *c)
     k->sigma_mod = V(c, VR_sigma_mod);
     k->e_mod = V(c, VR_e_mod);
     k->dead_zone = V(c, VR_dead_zone);
-    k->u_max = V(c, VR_u_max);
-    k->u_rate_max = V(c, VR_u_rate_max);
+    k->u_max = fmu_none_as_inf(V(c, VR_u_max));
+    k->u_rate_max = fmu_none_as_inf(V(c, VR_u_rate_max));
     k->law_modified = k->projection || k->sigma_mod != 0 || k->e_mod != 0 || k->dead_zone != 0;
     c->s.m.st.pending = V(c, VR_x_m_init) == 1.0 ? 1.0 : 0.0;
     k->limited = k->u_max < INFINITY || k->u_rate_max < INFINITY;

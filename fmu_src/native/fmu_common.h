@@ -16,6 +16,8 @@
 #ifndef RACFMU_FMU_COMMON_H
 #define RACFMU_FMU_COMMON_H
 
+#include <float.h>
+#include <math.h>
 #include <stddef.h>
 #include <stdint.h>
 
@@ -132,6 +134,10 @@ int fmu_allowed(Instance *c, const char *call, unsigned mask);
    limit; inf: no limit), racfmu.runtime.common.limit */
 double fmu_limit(double value, double bound, double rate, int has_prev, double prev,
                  double dt);
+/* "none" (no limit, never) as the FMUs declare it, the largest double (FMI Library's FMI 3.0
+   parser refuses start="INF"), and inf: both as INFINITY, the kernels' one word for it;
+   racfmu.runtime.common.none_as_inf */
+static inline double fmu_none_as_inf(double x) { return x >= DBL_MAX ? INFINITY : x; }
 #define M(x) (1u << (x))
 #define M_ANY (M(M_INSTANTIATED) | M(M_INIT) | M(M_STEP) | M(M_FAILED) | M(M_TERMINATED) | M(M_ERROR))
 

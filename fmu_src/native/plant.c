@@ -47,7 +47,7 @@ int model_configure(Instance *c)
     if (k->tau_act < 0)
         return INIT_ERR(c, "%s: exitInitializationMode: tau_act: expected >= 0, got %g",
                         c->name, k->tau_act);
-    k->t_fail = V(c, VR_t_fail);
+    k->t_fail = fmu_none_as_inf(V(c, VR_t_fail));
     if (isnan(k->t_fail) || k->t_fail == -INFINITY)
         return INIT_ERR(c, "%s: exitInitializationMode: t_fail: expected a time in s (inf: "
                         "never), got %g", c->name, k->t_fail);
@@ -62,8 +62,8 @@ int model_configure(Instance *c)
                             "%g", c->name, i + 1, k->noise_std[i]);
     }
     k->noise_seed = (uint64_t)V(c, VR_noise_seed);
-    k->u_limit = V(c, VR_u_limit);
-    k->u_rate_limit = V(c, VR_u_rate_limit);
+    k->u_limit = fmu_none_as_inf(V(c, VR_u_limit));
+    k->u_rate_limit = fmu_none_as_inf(V(c, VR_u_rate_limit));
     if (!(k->u_limit > 0))
         return INIT_ERR(c, "%s: exitInitializationMode: u_limit: expected > 0 (inf: none), "
                         "got %g", c->name, k->u_limit);

@@ -15,6 +15,7 @@ import math
 from typing import Any, Protocol
 
 from racfmu.errors import RacfmuError
+from racfmu.runtime.common import NONE
 
 #: fmi2Integer / fmi3Int32 is a 32-bit signed integer.
 INT32 = (-(2**31), 2**31 - 1)
@@ -55,12 +56,13 @@ def _bound(text: Any) -> float | None:
 
 def admits_inf(var: Variable) -> bool:
     """Whether +inf is a value of its own for the Real ``var`` ("none": no failure, no
-    limit): where its description says so, by a declared max="INF", or by no max and
-    start="INF" (ours write no infinite bound, which FMI Library's FMI 3.0 parser refuses,
-    and keep the start at inf)."""
+    limit): where its description says so, by a declared max="INF", or by no max and a
+    start of none, INF or the largest double (ours write no infinite bound and start at
+    the largest double, since FMI Library's FMI 3.0 parser refuses INF in either)."""
     hi = _bound(var.max)
+    start = _bound(var.start)
     return var.type in ("Real", "Float64") and (
-        hi == math.inf or (hi is None and _bound(var.start) == math.inf))
+        hi == math.inf or (hi is None and start is not None and start >= NONE))
 
 
 def parameter_value(where: str, var: Variable, value: Any) -> bool | int | float:

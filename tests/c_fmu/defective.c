@@ -24,7 +24,7 @@ typedef struct {
     int k;
     void *leak;
     const fmi2CallbackFunctions *cb;
-    char name[64];
+    char name[192]; /* (the struct is 256 bytes on 64-bit platforms) */
 } Model;
 
 #define M(s) (1u << (s))
@@ -80,7 +80,11 @@ void fmi2FreeInstance(fmi2Component c)
 #ifndef DEFECT_LEAK
     if (c) free(((Model *)c)->leak);
 #endif
+#ifdef DEFECT_LOST_INSTANCE
+    (void)c; /* the whole instance is lost, every cycle */
+#else
     free(c);
+#endif
 }
 
 #ifdef DEFECT_STDOUT_UNLOAD

@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from racfmu.fmi.interface import Interface, Var
+from racfmu.runtime import common
 
 #: What a bad value gets, whatever the variable (the FMU binary and the adapter).
 STATUS_RULES = (
@@ -42,6 +43,8 @@ def _fmt(x: Any) -> str:
         return "true" if x else "false"
     if isinstance(x, int):
         return str(x)
+    if x >= common.NONE:  # (the largest double, as the FMUs declare "none")
+        return f"none ({x!r})" if math.isfinite(x) else "inf"
     return f"{x:.6g}"
 
 

@@ -317,9 +317,9 @@ def controller(states: tuple[str, ...], regressor: tuple[tuple[int, int], ...],
               "rate"),
           Var("dead_zone", "parameter", start=0.0, unit="1", min=0.0,
               description="no adaptation while |e| <= dead_zone"),
-          Var("u_max", "parameter", start=math.inf, unit="rad", min=0.0, max=math.inf,
+          Var("u_max", "parameter", start=common.NONE, unit="rad", min=0.0, max=math.inf,
               check=f"> 0 (inf: no limit), {INIT}", description="limit of |u|"),
-          Var("u_rate_max", "parameter", start=math.inf, unit="rad/s", min=0.0, max=math.inf,
+          Var("u_rate_max", "parameter", start=common.NONE, unit="rad/s", min=0.0, max=math.inf,
               check=f"> 0 (inf: no limit), {INIT}",
               description="limit of |u(t_k) - u(t_k-1)| / (t_k - t_k-1)"),
           Var("anti_windup", "parameter", "Boolean", start=True,
@@ -412,7 +412,7 @@ def plant(states: tuple[str, ...], regressor: tuple[tuple[int, int], ...], Ap: A
               description="elevator deflection acting on the plant (= u without actuator "
               "or limits)"),
           # beyond the paper (issue 10): in-flight failure, actuator limits, sensor noise
-          Var("t_fail", "parameter", start=math.inf, unit="s", max=math.inf,
+          Var("t_fail", "parameter", start=common.NONE, unit="s", max=math.inf,
               description="from the first communication point at or after t_fail, Lambda "
               "and theta_p are Lambda_fail and theta_p_fail (inf: never)"),
           Var("Lambda_fail", "parameter", start=float(Lambda), unit="1", origin="model",
@@ -420,9 +420,9 @@ def plant(states: tuple[str, ...], regressor: tuple[tuple[int, int], ...], Ap: A
     v += [Var(f"theta_p_fail[{k + 1}]", "parameter", start=float(c), unit=u, origin="model",
               description="theta_p after the failure")
           for k, (c, u) in enumerate(zip(theta_p, _theta_units(regressor), strict=True))]
-    v += [Var("u_limit", "parameter", start=math.inf, unit="rad", min=0.0, max=math.inf,
+    v += [Var("u_limit", "parameter", start=common.NONE, unit="rad", min=0.0, max=math.inf,
               check=f"> 0 (inf: none), {INIT}", description="actuator deflection limit"),
-          Var("u_rate_limit", "parameter", start=math.inf, unit="rad/s", min=0.0,
+          Var("u_rate_limit", "parameter", start=common.NONE, unit="rad/s", min=0.0,
               max=math.inf, check=f"> 0 (inf: none), {INIT}",
               description="actuator rate limit between communication points")]
     v += [Var(f"noise_std[{i + 1}]", "parameter", start=0.0, unit=u, min=0.0,

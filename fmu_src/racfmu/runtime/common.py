@@ -14,6 +14,19 @@ from racfmu.errors import ParameterError
 
 Vec = tuple[float, ...]
 
+#: "None" ("no limit", "never") as an FMU declares it: the largest double. FMI Library's
+#: FMI 3.0 parser refuses start="INF" (a valid xs:double), so the five limits and times
+#: whose default is none start here, and every value >= NONE (inf included) means none.
+NONE = sys.float_info.max
+
+
+def none_as_inf(value: float) -> float:
+    """``value`` with "none" (>= :data:`NONE`, the largest double, or +inf) as +inf, the
+    kernels' one word for it; any other value unchanged (nan stays nan, for the checks).
+    """
+    x = float(value)
+    return math.inf if x >= NONE else x
+
 
 def check_array(name: str, value: object, shape: tuple[int, ...]) -> np.ndarray:
     """``value`` as a float array of ``shape`` with finite entries, else ParameterError
@@ -41,10 +54,10 @@ def check_scalar(name: str, value: float, *, lo: float | None = None) -> float:
 
 
 def check_limit(name: str, value: float) -> float:
-    """A limit or a time: a number > 0, where +inf means none ("no limit", "never");
-    nan, 0 and negative values raise ParameterError.
+    """A limit or a time: a number > 0, where +inf (or :data:`NONE`, returned as +inf)
+    means none ("no limit", "never"); nan, 0 and negative values raise ParameterError.
     """
-    x = float(value)
+    x = none_as_inf(value)
     if not x > 0:  # (nan compares false)
         raise ParameterError(f"{name}: expected > 0 (inf: none), got {x:g}")
     return x

@@ -25,6 +25,7 @@ from racfmu.runtime.common import (
     check_max_step,
     check_scalar,
     limit,
+    none_as_inf,
     power,
     substeps,
 )
@@ -183,7 +184,7 @@ def make_plant(
     tau = check_scalar("tau_act", tau_act, lo=0.0)
     if len(disturbance) != n_p:
         raise ParameterError(f"disturbance: expected {n_p} components, got {len(disturbance)}")
-    tf = float(t_fail)
+    tf = none_as_inf(t_fail)
     if math.isnan(tf) or tf == -math.inf:
         raise ParameterError(f"t_fail: expected a time in s (inf: never), got {tf:g}")
     lam_f = lam if Lambda_fail is None else check_scalar("Lambda_fail", Lambda_fail)

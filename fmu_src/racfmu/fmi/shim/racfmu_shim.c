@@ -189,6 +189,15 @@ static int load_inner(char *err, size_t n)
             size_t dir = slash ? (size_t)(slash - info.dli_fname + 1) : 0;
             snprintf(path, sizeof path, "%.*s%s_pythonfmu.so", (int)dir, info.dli_fname,
                      SHIM_MODEL);
+            /* this binary stays loaded from now on (RTLD_NODELETE), as pythonfmu's, which
+               is never unloaded, does anyway: the instance pool below outlives a host's
+               dlclose, so a host that loads the FMU for every instance (fmpy's container)
+               takes its instances back too */
+            if (dlopen(info.dli_fname, RTLD_NOW | RTLD_NOLOAD | RTLD_NODELETE) == NULL) {
+                load_error(err, n, "cannot keep %s loaded: %s", info.dli_fname, dlerror());
+                pthread_mutex_unlock(&load_lock);
+                return 0;
+            }
             void *h = dlopen(path, RTLD_NOW | RTLD_LOCAL);
             if (h == NULL) {
                 load_error(err, n, "cannot load %s: %s", path, dlerror());
@@ -245,6 +254,8 @@ typedef struct Instance {
     int logging_on;
     fmi2Status worst;  /* worst status the slave logged during the current call */
     State *states;
+    char *resources;   /* the fmuResourceLocation the inner instance was made with */
+    struct Instance *next_idle;
 } Instance;
 
 #define INSTANCE_MAGIC 0x52414349u /* 'RACI' */
@@ -479,6 +490,64 @@ static int check_refs(Instance *s, const char *call, const fmi2ValueReference vr
     return 1;
 }
 
+/* ------------------------------------------------------------------ the instance pool */
+/* pythonfmu 0.7.0's fmi2Instantiate loses about 1.1 KB of Python objects each time (its
+ * findClass keeps a list of the slave class's MRO and the reprs it matches), which its
+ * fmi2Reset does not: it makes a new Python slave and keeps the class. So fmi2FreeInstance
+ * keeps the inner instance (and this struct, whose address its logger's environment is) on a
+ * short list, and an fmi2Instantiate with the same instanceName and fmuResourceLocation
+ * takes it back through the inner fmi2Reset: what a new instance would be, with no loss per
+ * cycle. At most POOL_MAX wait per loaded copy of the FMU; the others are freed. This binary
+ * is kept loaded once it has loaded pythonfmu's (load_inner), which is never unloaded
+ * anyway, so the list outlives a host's dlclose (fmpy's container loads its FMUs for every
+ * instance). The waiting instances end with the process: at exit Python may be finalized
+ * already, or held by another thread, and a call into it could crash or hang the exit. */
+#define POOL_MAX 8
+static pthread_mutex_t pool_lock = PTHREAD_MUTEX_INITIALIZER;
+static Instance *idle = NULL;
+static int n_idle = 0;
+
+static void discard(Instance *s)
+{
+    if (s->inner != NULL) inner_api.FreeInstance(s->inner);
+    free(s->resources);
+    s->magic = 0;
+    free(s);
+}
+
+/* An idle instance made with this name and resource location, taken off the list. */
+static Instance *take_idle(const char *name, const char *resources)
+{
+    Instance *s = NULL;
+    pthread_mutex_lock(&pool_lock);
+    for (Instance **p = &idle; *p != NULL; p = &(*p)->next_idle) {
+        if (strcmp((*p)->name, name) == 0 && strcmp((*p)->resources, resources) == 0) {
+            s = *p;
+            *p = s->next_idle;
+            s->next_idle = NULL;
+            n_idle--;
+            break;
+        }
+    }
+    pthread_mutex_unlock(&pool_lock);
+    return s;
+}
+
+/* Keep s for a later fmi2Instantiate (1), or 0 when the list is full. */
+static int keep_idle(Instance *s)
+{
+    int kept = 0;
+    pthread_mutex_lock(&pool_lock);
+    if (n_idle < POOL_MAX) {
+        s->next_idle = idle;
+        idle = s;
+        n_idle++;
+        kept = 1;
+    }
+    pthread_mutex_unlock(&pool_lock);
+    return kept;
+}
+
 /* ------------------------------------------------------------------ FMI functions */
 const char *fmi2GetTypesPlatform(void) { return fmi2TypesPlatform; }
 const char *fmi2GetVersion(void) { return fmi2Version; }
@@ -517,9 +586,32 @@ fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String guid,
         host_log(&tmp, fmi2Error, "logStatusError", "fmi2Instantiate: %s", err);
         return NULL;
     }
-    Instance *s = (Instance *)calloc(1, sizeof *s);
+    Instance *s = take_idle(name, resources);
+    if (s != NULL) { /* a freed instance of the same name: the inner fmi2Reset renews it */
+        s->host = tmp.host;
+        s->logging_on = loggingOn != fmi2False;
+        s->mode = S_INSTANTIATED;
+        s->time_known = 0;
+        s->terminated = 0;
+        s->worst = fmi2OK;
+        s->magic = INSTANCE_MAGIC;
+        instantiating = s;
+        fmi2Status st = inner_api.Reset(s->inner);
+        instantiating = NULL;
+        if (st <= fmi2Warning && s->worst < fmi2Error) {
+            s->worst = fmi2OK;
+            return s;
+        }
+        discard(s); /* it did not renew: a new one below, as if there had been none */
+    }
+    s = (Instance *)calloc(1, sizeof *s);
     if (s == NULL) return NULL;
     *s = tmp;
+    s->resources = strdup(resources);
+    if (s->resources == NULL) {
+        free(s);
+        return NULL;
+    }
     s->magic = INSTANCE_MAGIC;
     s->logging_on = loggingOn != fmi2False;
     s->own.logger = inner_logger;
@@ -538,9 +630,7 @@ fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String guid,
         host_log(s, fmi2Error, "logStatusError", "fmi2Instantiate: the Python slave of %s "
                  "failed to start: %s", SHIM_MODEL, s->worst >= fmi2Error
                  ? "see the message above" : why);
-        if (s->inner != NULL) inner_api.FreeInstance(s->inner);
-        s->magic = 0;
-        free(s);
+        discard(s);
         return NULL;
     }
     s->worst = fmi2OK;
@@ -567,9 +657,9 @@ void fmi2FreeInstance(fmi2Component c)
     Instance *s = as_instance(c);
     if (s == NULL) return;
     free_states(s);
-    inner_api.FreeInstance(s->inner);
-    s->magic = 0;
-    free(s);
+    s->magic = 0; /* (a stale pointer is refused while it waits) */
+    s->host.logger = NULL;
+    if (!keep_idle(s)) discard(s);
 }
 
 fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean on, size_t n,
