@@ -22,7 +22,7 @@ PACKAGE = Path(racfmu.__file__).resolve().parent
 
 #: The rooms of racfmu by floor: a module imports its own room or a lower floor, never up.
 FLOORS = {
-    0: ("racfmu", "errors"),
+    0: ("racfmu", "errors", "files"),
     1: ("values", "model", "ssp", "runtime", "templates"),
     2: ("fmi", "design"),
     3: ("cosim",),

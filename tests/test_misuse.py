@@ -508,3 +508,30 @@ def test_a_damaged_results_file_on_resume_is_one_line(small, tmp_path, built):
     res = _cli("campaign", str(out / "spec.toml"), "--out", str(part), "--build-dir",
                str(built), "--quiet", "--resume")
     _one_line_exit_2(res, "cases.jsonl line 3: not UTF-8")
+
+
+@pytest.mark.parametrize("command, args, words", [
+    ("reproduce", ["--out", "{file}"], ["--out {file}:", "is a file: expected a folder"]),
+    ("reproduce", ["--out", "/proc/racfmu"], ["--out /proc/racfmu: cannot make that folder"]),
+    ("reproduce", ["--workers", "0"], ["--workers: expected 1 to"]),
+    ("reproduce", ["--scheduler", "junk"], ["--scheduler: expected an address"]),
+    ("reproduce", ["--stop-time", "0.0005"],
+     ["--stop-time: expected at least the SSP's communication step, 0.001 s, got 0.0005 s"]),
+    ("margins", ["--modes", ""], ["--modes: expected one or more of", "got ''"]),
+    ("margins", ["--modes", "mrac,fast"], ["--modes: expected one or more of", "got fast"]),
+    ("margins", ["--out", "{file}"], ["--out {file}:", "is a file: expected a folder"]),
+    ("margins", ["--out", "/proc/racfmu"], ["--out /proc/racfmu: cannot make that folder"]),
+])
+def test_bad_flags_are_refused_before_any_work(tmp_path, built, command, args, words):
+    """A bad --out, --workers, --scheduler, --stop-time or --modes is one line and exit 2
+    before the design runs: the model folder given does not exist, so any work first
+    would end in another message (about the model) instead."""
+    file = tmp_path / "a-file"
+    file.write_text("x")
+    args = [a.format(file=file) for a in args]
+    ssp = [str(built / "native" / "ClosedLoop.ssp")] if command == "reproduce" else \
+        ["--ssp", str(built / "native" / "ClosedLoop.ssp")]
+    out = [] if "--out" in args else ["--out", str(tmp_path / "o")]
+    res = _cli(command, *ssp, "--model-dir", str(tmp_path / "no-model"), *out, *args)
+    _one_line_exit_2(res, *[w.format(file=file) for w in words])
+    assert not (tmp_path / "o").exists() or not any((tmp_path / "o").iterdir())

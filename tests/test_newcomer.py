@@ -10,6 +10,7 @@ message, and the campaign report's worst cases name their metric and quote their
 from __future__ import annotations
 
 import json
+import math
 import os
 import signal
 import subprocess
@@ -17,6 +18,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -310,4 +312,52 @@ def test_reproduce_reuses_what_did_not_change(tmp_path, built):
     assert (tmp_path / "r" / "metrics.json").read_text() == metrics
     forced = run("--force")
     assert f"reused 0 of {n} runs" in forced.stderr
+    assert (tmp_path / "r" / "metrics.json").read_text() == metrics
+    _attack_the_cache(tmp_path, n, run, metrics)
+
+
+class _Planted:
+    """An object whose unpickling creates a file: proof that a pickle ran."""
+
+    def __init__(self, marker: Path) -> None:
+        self.marker = marker
+
+    def __reduce__(self):
+        return (Path.touch, (self.marker,))
+
+
+def _attack_the_cache(tmp_path: Path, n: int, run, metrics: str) -> None:
+    """The per-run cache is data, checked (racfmu.study.runcache): a pickle planted beside
+    the entries and one planted as an entry never run; an entry whose metric was edited
+    and two entries swapped are each named in one line and run again; the metrics are the
+    same as before."""
+    import pickle
+
+    cache = tmp_path / "r" / ".cache"
+    entries = sorted(cache.glob("*.npz"))
+    assert len(entries) == n >= 4
+    ran = tmp_path / "pickle-ran"
+    (cache / "planted.pkl").write_bytes(pickle.dumps(_Planted(ran)))
+    with open(entries[0], "wb") as f:  # an object array, loadable only with pickle
+        np.savez(f, meta=np.array([_Planted(ran)], dtype=object))
+    with np.load(entries[1]) as z:
+        arrays = {k: z[k] for k in z.files}
+    meta = json.loads(str(arrays["meta"][()]))
+    name = next(k for k, v in meta["metrics"].items()
+                if isinstance(v, float) and math.isfinite(v) and v != 0)
+    meta["metrics"][name] *= 1000.0
+    with open(entries[1], "wb") as f:
+        np.savez(f, **{**arrays, "meta": np.array(json.dumps(meta))})
+    a, b = entries[2].read_bytes(), entries[3].read_bytes()
+    entries[2].write_bytes(b)
+    entries[3].write_bytes(a)
+    res = run()
+    assert res.returncode == 0 and f"reused {n - 4} of {n} runs" in res.stderr, res.stderr
+    assert not ran.exists()
+    ignored = [ln for ln in res.stderr.splitlines() if "cache: ignored" in ln]
+    assert len(ignored) == 5, ignored
+    assert any("planted.pkl" in ln and "never opened" in ln for ln in ignored)
+    assert any(entries[0].name in ln and "not a readable entry" in ln for ln in ignored)
+    assert any(entries[1].name in ln and "SHA-256" in ln for ln in ignored)
+    assert sum("made for run" in ln for ln in ignored) == 2
     assert (tmp_path / "r" / "metrics.json").read_text() == metrics

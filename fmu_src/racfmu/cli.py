@@ -188,6 +188,13 @@ def _default_ssp(given: str | None, *parts: str) -> Path:
     return path
 
 
+def _out_folder(path: Path) -> Path:
+    from racfmu.files import writable_folder
+
+    writable_folder(path)
+    return path
+
+
 def _positive(text: str) -> float:
     try:
         v = float(text)
@@ -288,6 +295,14 @@ def cmd_campaign(args: argparse.Namespace) -> int:
     return 0
 
 
+def _check_stop_time(stop_time: float, step: float, what: str) -> None:
+    """A stop time that holds at least one communication step (one line otherwise, before
+    any run: every run would be "not evaluated")."""
+    if stop_time < step * (1 - 1e-12):
+        raise RacfmuError(f"--stop-time: expected at least {what}, {step:g} s, got "
+                          f"{stop_time:g} s")
+
+
 def cmd_reproduce(args: argparse.Namespace) -> int:
     """``racfmu reproduce``: the paper's study through the FMUs, and the report."""
     import time
@@ -314,10 +329,16 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         raise RacfmuError(f"{ssp}: no racloop.so beside it: the native engine runs "
                           "build/native/ClosedLoop.ssp under the C loop (make fmus); for "
                           "another SSP use --engine python")
+    from racfmu.cosim.batch import check_workers, connect
     from racfmu.ssp import SSPArchive
 
     ssd = SSPArchive(ssp).ssd  # the default experiment of the study: the SSD's
     stop_time = args.stop_time if args.stop_time is not None else ssd.stop_time
+    _check_stop_time(stop_time, ssd.step_size, "the SSP's communication step")
+    out = _out_folder(Path(args.out))
+    workers = check_workers(args.workers, args.scheduler)  # (all of it before the design)
+    if args.scheduler is not None:
+        connect(args.scheduler).close()
     model = load_model(args.model_dir)
     design = run_design(model).to_dict()
     rbf_ssp, rbf = None, None
@@ -330,7 +351,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
             model.design, regressor="rbf"))
         rbf_design = run_design(rbf_model).to_dict()
         rbf = rbf_design["fmu"]["regressor"]
-        rbf_dir = Path(args.out) / "rbf_fmus"
+        rbf_dir = out / "rbf_fmus"
         rbf_ssp = rbf_dir.joinpath(*engine_dir, "ClosedLoop.ssp")
         import hashlib
         import json
@@ -346,15 +367,15 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
             stamp.write_text(want + "\n")
     jobs = study_jobs(design, scenario_values(ssp), sweeps=not args.no_sweeps,
                       rbf_ssp=rbf_ssp)
-    from racfmu.cosim.batch import check_workers
-
-    workers = check_workers(args.workers, args.scheduler)
+    longest = max((j.step_size for j in jobs if j.step_size is not None),
+                  default=ssd.step_size)
+    _check_stop_time(stop_time, max(longest, ssd.step_size), "the study's longest step")
     where = args.scheduler or f"a local cluster of {workers} workers"
     if not args.quiet:
         sys.stderr.write(f"racfmu reproduce: {len(jobs)} co-simulations of {ssp} "
                          f"({args.engine} FMUs), {stop_time:g} s each, on {where}\n")
     results, reused = run_study(ssp, jobs, stop_time=stop_time, workers=workers,
-                                progress=not args.quiet, cache=Path(args.out) / ".cache",
+                                progress=not args.quiet, cache=out / ".cache",
                                 force=args.force, loop=loop, scheduler=args.scheduler)
     sys.stderr.write(f"racfmu reproduce: reused {reused} of {len(jobs)} runs (inputs "
                      f"unchanged), ran {len(jobs) - reused}"
@@ -373,7 +394,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         lam = tuple(float(x) for x in model.design.Lambda_range)
         mres = loop_margins(model, read_design(design), ssp=nat if cosim else None,
                             loop=nat_loop if cosim else None)
-        _, fig = write_margins(mres, Path(args.out), lam)
+        _, fig = write_margins(mres, out, lam)
         margin_info = report_section(mres, lam, nat if cosim else None, fig)
     wall = time.perf_counter() - t0
     omegas = sorted({d.omega for d in plant_disturbance(ssp) if d.kind != "const" and d.omega > 0})
@@ -381,7 +402,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
             "workers": where, "disturbance_omegas": omegas, "rbf_regressor": rbf,
             "engine": args.engine, "ssp": str(ssp), "guids": SSPArchive(ssp).fmu_guids(),
             "margins": margin_info}
-    index, metrics, claims = write_report(Path(args.out), results, design, info)
+    index, metrics, claims = write_report(out, results, design, info)
     sys.stdout.write(summary_table(metrics, claims) + "\n")
     sys.stdout.write(f"report: {index.resolve()}  ({wall:.0f} s, {args.engine} FMUs)\n")
     if args.engine == "native":
@@ -403,14 +424,15 @@ def cmd_margins(args: argparse.Namespace) -> int:
     from racfmu.model import load_model
     from racfmu.study.margins import margins, table, write_margins
 
+    modes = tuple(m.strip() for m in args.modes.split(",") if m.strip())
+    bad = [m for m in modes if m not in ("mrac", "robust", "crm", "baseline", "l1")]
+    if bad or not modes:
+        raise RacfmuError(f"--modes: expected one or more of mrac, robust, crm, baseline, l1, "
+                          f"got {', '.join(bad) if bad else repr(args.modes)}")
+    out = _out_folder(Path(args.out) if args.out else default_build_dir() / "margins")
     model = load_model(args.model_dir)
     design = read_design(Path(args.design)) if args.design else \
         read_design(run_design(model).to_dict())
-    modes = tuple(m.strip() for m in args.modes.split(",") if m.strip())
-    bad = [m for m in modes if m not in ("mrac", "robust", "crm", "baseline", "l1")]
-    if bad:
-        raise RacfmuError(f"--modes: expected some of mrac, robust, crm, baseline, l1, got "
-                          f"{', '.join(bad)}")
     ssp = loop = None
     if not args.no_cosim:
         ssp = _default_ssp(args.ssp, "native", "ClosedLoop.ssp")
@@ -419,7 +441,6 @@ def cmd_margins(args: argparse.Namespace) -> int:
             raise RacfmuError(f"{ssp}: no racloop.so beside it (make fmus), or --no-cosim")
     lam = tuple(float(x) for x in model.design.Lambda_range)
     result = margins(model, design, modes, ssp=ssp, loop=loop)
-    out = Path(args.out) if args.out else default_build_dir() / "margins"
     path, fig = write_margins(result, out, lam)
     sys.stdout.write(table(result) + "\n")
     if fig:

@@ -37,6 +37,7 @@ from racfmu.campaign.spec import (
     CaseTable,
     parameter_names,
 )
+from racfmu.files import writable_folder
 from racfmu.study.metrics import METRIC_NAMES
 
 STATUSES = ("ok", "diverged", "failed")
@@ -82,12 +83,8 @@ class FolderLock:
 
     def __enter__(self) -> FolderLock:
         out = self.out
-        for parent in (out, *out.parents):
-            if parent.exists() and not parent.is_dir():
-                raise CampaignError(f"--out {out}: {parent} is a file: expected a folder")
+        self.created = writable_folder(out)
         try:
-            self.created = not out.exists()
-            out.mkdir(parents=True, exist_ok=True)
             self.fd = os.open(out / ".lock", os.O_RDWR | os.O_CREAT, 0o644)
         except OSError as exc:
             raise CampaignError(f"--out {out}: cannot use the folder ({exc.strerror})") from None

@@ -313,13 +313,11 @@ def job_key(job: Job, ssp_digest: str, stop_time: float | None) -> str:
     return hashlib.sha256(spec.encode()).hexdigest()
 
 
-#: The ending of a run's entry in the per-run cache (one file per run, named by its key).
-CACHE_SUFFIX = ".pkl"
-
-
 def cached_runs(cache: Path) -> int:
     """The number of runs kept in the per-run cache folder ``cache``."""
-    return len(list(cache.glob(f"*{CACHE_SUFFIX}"))) if cache.is_dir() else 0
+    from racfmu.study import runcache
+
+    return runcache.count(cache)
 
 
 def run_study(ssp: str | Path, jobs: list[Job], stop_time: float | None = None, workers: int = 2,
@@ -338,12 +336,11 @@ def run_study(ssp: str | Path, jobs: list[Job], stop_time: float | None = None, 
     ``progress``: a tqdm bar on stderr (only on a terminal). Returns the results and how
     many were reused.
     """
-    import pickle
-
     from tqdm import tqdm
 
     from racfmu.cosim.batch import batch_client, run_batch
     from racfmu.ssp import SSPArchive
+    from racfmu.study import runcache
 
     ssp = str(ssp)
     digests: dict[str, str] = {}
@@ -356,16 +353,21 @@ def run_study(ssp: str | Path, jobs: list[Job], stop_time: float | None = None, 
 
     results: dict[str, JobResult] = {}
     keys = {job.key: key(job) for job in jobs} if cache is not None else {}
+    if cache is not None and runcache.foreign(cache):
+        other = runcache.foreign(cache)
+        logger.warning("cache: ignored %d file(s) that are not entries of this racfmu, never "
+                       "opened (e.g. %s; an older racfmu's pickles can be deleted)",
+                       len(other), other[0].name)
     if cache is not None and not force:
         for job in jobs:
-            f = cache / f"{keys[job.key]}{CACHE_SUFFIX}"
+            f = runcache.entry_path(cache, keys[job.key])
             if f.is_file():
                 try:
-                    r = pickle.loads(f.read_bytes())
-                except Exception:  # noqa: BLE001 - a damaged entry is run again
+                    metrics, wall, signals = runcache.read(f, keys[job.key], job)
+                except runcache.EntryError as exc:  # named, and the run made again
+                    logger.warning("cache: ignored %s: %s", f, exc)
                     continue
-                if isinstance(r, JobResult) and r.job == job:
-                    results[job.key] = r
+                results[job.key] = JobResult(job, metrics, None, wall, signals)
     reused = len(results)
     order = sorted((j for j in jobs if j.key not in results), key=lambda j: j.step_size or 0.0)
     if not order:
@@ -376,11 +378,8 @@ def run_study(ssp: str | Path, jobs: list[Job], stop_time: float | None = None, 
 
         def done(r: JobResult) -> None:
             results[r.job.key] = r
-            if cache is not None and r.error is None:
-                cache.mkdir(parents=True, exist_ok=True)
-                tmp = cache / f".{keys[r.job.key]}.tmp"
-                tmp.write_bytes(pickle.dumps(r))
-                tmp.replace(cache / f"{keys[r.job.key]}{CACHE_SUFFIX}")
+            if cache is not None and r.error is None and r.metrics is not None:
+                runcache.write(cache, keys[r.job.key], r.job, r.metrics, r.wall, r.signals)
             status = _status(r)
             (logger.warning if r.error is not None else logger.info)(
                 "%s: %s (%.1f s)", r.job.key, status, r.wall)
