@@ -167,11 +167,74 @@ def test_stdout_while_unloading_does_not_garble_the_results(tmp_path):
     assert res.returncode == 0 and "goodbye" in res.stdout, res.stdout + res.stderr
 
 
-def test_a_hang_is_stopped_naming_the_call(tmp_path):
-    fmu = _build(tmp_path, "HANG")
-    found = findings_of(run_battery(fmu, ["reuse"], timeout=8))
-    assert len(found) == 1 and found[0].level == "battery"
-    assert "no answer within 8 s (in fmi2DoStep)" in found[0].message
+@pytest.mark.parametrize("defect, words", [
+    ("HANG", "no answer within 2 s (in fmi2DoStep): the FMU hangs"),
+    ("HANG_GET", "no answer within 2 s (in fmi2GetReal): the FMU hangs"),
+    ("EXIT", "ended the host process with exit status 3 (in fmi2DoStep)"),
+    ("SEGFAULT", "crashed the host: signal 11 (in fmi2DoStep)"),
+])
+def test_an_fmu_that_hangs_exits_or_crashes_is_its_error(tmp_path, monkeypatch, defect,
+                                                         words):
+    """A hang (a call limit, --call-timeout, here 2 s), an exit() and a segfault in the
+    FMU are errors of the check, naming the FMI call they happened in; the other checks go
+    on; no temporary folder is left behind, whatever the child did."""
+    import tempfile
+
+    fmu = _build(tmp_path, defect)
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    monkeypatch.setenv("TMPDIR", str(tmp))
+    monkeypatch.setattr(tempfile, "tempdir", None)
+    monkeypatch.setenv("RACFMU_CALL_TIMEOUT", "2")
+    results = run_battery(fmu, ["reuse", "references"])
+    first, second = findings_of(results[:1]), findings_of(results[1:])
+    assert len(first) == 1 and first[0].level == "error" and words in first[0].message, \
+        [f.line() for f in first]
+    assert second == [], [f.line() for f in second]  # (references never steps past 0.1)
+    assert list(tmp.iterdir()) == []
+
+
+def test_an_fmu_that_prints_100_mb_costs_neither_memory_nor_report(tmp_path):
+    """An FMU that prints 100 MB: the battery keeps the last 64 KiB of it, its reports stay
+    small and its processes' memory too (ru_maxrss of the command and its children)."""
+    fmu = _build(tmp_path, "NOISY")
+    probe = (
+        "import resource, subprocess, sys\n"
+        "r = subprocess.run([sys.executable, '-m', 'racfmu.cli', 'check', '--battery', "
+        f"{str(fmu)!r}, '--checks', 'reuse', '--json', {str(tmp_path / 'j.json')!r}, "
+        f"'--junit', {str(tmp_path / 'j.xml')!r}], capture_output=True)\n"
+        "print(r.returncode, resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss, "
+        "len(r.stdout) + len(r.stderr))\n")
+    res = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True,
+                         timeout=600)
+    rc, max_rss_kib, printed = (int(x) for x in res.stdout.split())
+    assert rc == 0 and printed < 10_000, res.stdout
+    assert max_rss_kib < 200 * 1024, max_rss_kib
+    for report in ("j.json", "j.xml"):
+        assert (tmp_path / report).stat().st_size < 2**20
+    import json
+
+    (data,) = json.loads((tmp_path / "j.json").read_text())
+    head = data["output"].splitlines()[0]  # (100 MiB from each of the 3 loaded copies)
+    assert head == "[314572800 bytes of output: the last 65536 kept]", head
+    assert len(data["output"]) < 70_000
+
+
+def test_members_that_leave_the_fmu_are_its_error(tmp_path):
+    """'..' and absolute member names are the FMU's error (FMU Distribution), before any
+    extraction: nothing is written outside."""
+    clean = _build(tmp_path, None)
+    for bad in ("../escaped.txt", "/tmp/racfmu-absolute.txt"):
+        fmu = tmp_path / "bad.fmu"
+        with zipfile.ZipFile(clean) as zin, zipfile.ZipFile(fmu, "w") as zout:
+            for item in zin.infolist():
+                zout.writestr(item, zin.read(item.filename))
+            zout.writestr(bad, "x")
+        found = findings_of(run_battery(fmu))
+        assert len(found) == 1 and found[0].level == "error" and found[0].check == "read", \
+            [f.line() for f in found]
+        assert "expected a relative path inside the FMU" in found[0].message
+        assert not (tmp_path.parent / "escaped.txt").exists()
 
 
 def test_junit_and_json_carry_the_levels(tmp_path):

@@ -458,6 +458,8 @@ def cmd_check(args: argparse.Namespace) -> int:
     if args.battery:
         if args.leak_limit is not None:  # read by the battery's child processes
             os.environ["RACFMU_LEAK_LIMIT"] = repr(args.leak_limit)
+        if args.call_timeout is not None:
+            os.environ["RACFMU_CALL_TIMEOUT"] = repr(args.call_timeout)
         return _battery(args)
     build = Path(args.build_dir) if args.build_dir else default_build_dir()
     problems = check_build(build)
@@ -633,8 +635,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="with --battery: comma-separated subset of the checks: reuse, reset, "
                    "state, sequence, time, nonfinite, references, getters, foreign-state, leak")
     p.add_argument("--leak-limit", type=_positive, default=None, metavar="BYTES",
-                   help="with --battery: allowed heap growth per instantiate/free cycle "
-                   "(default 1024)")
+                   help="with --battery: allowed memory growth per instantiate/free cycle "
+                   "(default 64)")
+    p.add_argument("--call-timeout", type=_positive, default=None, metavar="SECONDS",
+                   help="with --battery: the longest an FMI call may take before it counts "
+                   "as a hang of the FMU (default 10)")
     p.add_argument("--strict", action="store_true",
                    help="with --battery: warnings (advice beyond the standard) fail too")
     p.add_argument("--junit", default=None, metavar="FILE",

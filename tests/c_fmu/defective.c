@@ -147,6 +147,9 @@ fmi2Status fmi2Reset(fmi2Component c)
 fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Real v[])
 {
     ENTER(GETTERS, "fmi2GetReal")
+#ifdef DEFECT_HANG_GET
+    if (m->state == S_STEP && m->t > 0.1) for (volatile int spin = 1; spin;) {}
+#endif
     for (size_t i = 0; i < n; i++) {
 #ifdef DEFECT_REFUSED_READ
         if (vr[i] == 3 && m->state == S_STEP) /* a parameter's value refused after init */
@@ -228,6 +231,21 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean b)
 #endif
 #ifdef DEFECT_HANG
     if (t > 0.1) for (volatile int spin = 1; spin;) {}
+#endif
+#ifdef DEFECT_EXIT
+    if (t > 0.1) exit(3); /* the FMU ends its host */
+#endif
+#ifdef DEFECT_SEGFAULT
+    if (t > 0.1) *(volatile int *)0 = 1;
+#endif
+#ifdef DEFECT_NOISY /* 100 MB on stdout, once per process */
+    static int said = 0;
+    if (!said++) {
+        static char line[1024];
+        memset(line, 'x', sizeof line - 1);
+        for (int i = 0; i < 100 * 1024; i++) puts(line);
+        fflush(stdout);
+    }
 #endif
     m->x += h * m->p * m->u;
     m->t = t + h;

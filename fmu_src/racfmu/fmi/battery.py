@@ -57,6 +57,10 @@ LEAK_LIMIT_BYTES = 64
 STEADY_SHARE = 0.9
 #: Seconds a check may take.
 CHECK_TIMEOUT = 300.0
+#: Seconds one FMI call may take before it counts as a hang of the FMU (--call-timeout).
+CALL_TIMEOUT = 10.0
+#: Bytes of an FMU's own output (stdout and stderr) kept per check: the last ones.
+OUTPUT_CAP = 64 * 1024
 #: Seconds a doStep with a NaN step size may take before it counts as a hang.
 NAN_STEP_TIMEOUT = 5.0
 LEVELS = ("error", "warning", "battery")
@@ -134,9 +138,18 @@ class _Fmu:
         self.c: Any = None
 
     # -- bookkeeping
-    def f(self, name: str) -> Any:
-        self.ctx.at(f"fmi{self.v}{name}")
-        return getattr(self.dll, f"fmi{self.v}{name}")
+    def f(self, name: str) -> Callable[..., Any]:
+        """The FMU's function fmi2/3<name>, noted as in progress while it runs."""
+        fn = getattr(self.dll, f"fmi{self.v}{name}")
+        call, at = f"fmi{self.v}{name}", self.ctx.at
+
+        def noted(*args: Any) -> Any:
+            at(call)
+            r = fn(*args)
+            at("")
+            return r
+
+        return noted
 
     def last_message(self) -> str:
         return " ".join(self.messages[-1].split())[:300] if self.messages else "(none)"
@@ -157,6 +170,7 @@ class _Fmu:
         except Exception:  # noqa: BLE001 - fmpy raises a plain Exception on NULL
             raise BatteryError(f"fmi{self.v}Instantiate returned NULL; the FMU's last "
                                f"message: {self.last_message()}") from None
+        self.ctx.at("")
         self.c = self.slave.component
 
     def enter_init(self) -> int:
@@ -273,13 +287,15 @@ class _Context:
     """What the checks of one FMU share: its description, one extraction, the findings."""
 
     def __init__(self, fmu: Path, work: Path, check: str, where: Path | None) -> None:
-        from fmpy import extract, read_model_description
+        from fmpy import read_model_description
+
+        from racfmu.ssp import extract_fmu
 
         self.fmu, self.work, self.check = fmu, work, check
         self.md = read_model_description(str(fmu))
         self.version = 2 if self.md.fmiVersion.startswith("2") else 3
         self.rules = RULES[self.version]
-        self.unzip = Path(extract(str(fmu), unzipdir=str(work / "fmu")))
+        self.unzip = extract_fmu(fmu, work / "fmu", fmu.name)  # (the SSP reader's caps)
         de = self.md.defaultExperiment
         self.h = float(de.stepSize) if de is not None and de.stepSize else 1e-3
         self.t0 = float(de.startTime) if de is not None and de.startTime else 0.0
@@ -322,7 +338,8 @@ class _Context:
         return self._callbacks
 
     def at(self, call: str) -> None:
-        """Note the FMI call about to be made (read by the parent when time runs out)."""
+        """Note the FMI call about to be made, or "" when it returned (read by the parent:
+        the call in progress for longer than the call limit is a hang)."""
         if self._where is not None:
             data = call.encode()[:120].ljust(120)
             os.pwrite(self._where, data, 0)
@@ -763,30 +780,30 @@ CHECKS: dict[str, Callable[[_Context], None]] = {
 
 
 # ---------------------------------------------------------------- the harness
-def _child(name: str, fmu: Path, result: Path, where: Path) -> None:
-    """Run one check in this (child) process and write its CheckResult to ``result``."""
+def _child(name: str, fmu: Path, result: Path, where: Path, work: Path) -> None:
+    """Run one check in this (child) process and write its CheckResult to ``result``;
+    ``work`` is a folder of the parent's, which removes it whatever happens here."""
     import time
 
     t0 = time.perf_counter()
-    with tempfile.TemporaryDirectory(prefix="racfmu_battery_") as tmp:
-        ctx = _Context(fmu, Path(tmp), name, where)
-        try:
-            CHECKS[name](ctx)
-        except BatteryError as exc:
-            ctx.result.findings.append(Finding(fmu.name, name, "battery", str(exc)))
-        except Exception as exc:  # noqa: BLE001 - the battery's own failure, not the FMU's
-            ctx.result.findings.append(Finding(fmu.name, name, "battery",
-                                               f"battery error: {type(exc).__name__}: {exc}"))
-        ctx.result.seconds = time.perf_counter() - t0
-        result.write_text(json.dumps(asdict(ctx.result)))
-        if ctx.abandoned:  # (a call that never returned: no unloading after it)
-            sys.stdout.flush()
-            os._exit(0)
+    ctx = _Context(fmu, work, name, where)
+    try:
+        CHECKS[name](ctx)
+    except BatteryError as exc:
+        ctx.result.findings.append(Finding(fmu.name, name, "battery", str(exc)))
+    except Exception as exc:  # noqa: BLE001 - the battery's own failure, not the FMU's
+        ctx.result.findings.append(Finding(fmu.name, name, "battery",
+                                           f"battery error: {type(exc).__name__}: {exc}"))
+    ctx.result.seconds = time.perf_counter() - t0
+    result.write_text(json.dumps(asdict(ctx.result)))
+    if ctx.abandoned:  # (a call that never returned: no unloading after it)
+        sys.stdout.flush()
+        os._exit(0)
 
 
-def _instantiate_once(fmu: Path, work: Path) -> str | None:
+def _instantiate_once(fmu: Path, work: Path, where: Path | None = None) -> str | None:
     """None if the FMU instantiates and initializes with its defaults, else why not."""
-    ctx = _Context(fmu, work, "instantiate", None)
+    ctx = _Context(fmu, work, "instantiate", where)
     try:
         x = ctx.fresh("battery")
     except BatteryError as exc:
@@ -796,39 +813,96 @@ def _instantiate_once(fmu: Path, work: Path) -> str | None:
     return None
 
 
-def run_check(fmu: Path, name: str, timeout: float = CHECK_TIMEOUT) -> CheckResult:
-    """One check of ``fmu`` in a child process of its own."""
+def _tail(path: Path, cap: int = OUTPUT_CAP) -> str:
+    """The last ``cap`` bytes of the output file ``path``, saying how much there was."""
+    size = path.stat().st_size if path.is_file() else 0
+    with open(path, "rb") if size else open(os.devnull, "rb") as f:
+        if size > cap:
+            f.seek(size - cap)
+        text = f.read(cap).decode(errors="replace")
+    if size > cap:
+        text = f"[{size} bytes of output: the last {cap} kept]\n" + text
+    return text
+
+
+def _last_call(where: Path) -> str:
+    call = where.read_text(errors="replace").strip() if where.is_file() else ""
+    return call or "no FMI call yet"
+
+
+def run_check(fmu: Path, name: str, timeout: float = CHECK_TIMEOUT,
+              call_timeout: float | None = None) -> CheckResult:
+    """One check of ``fmu`` in a child process of its own.
+
+    The child's output goes to a file, of which the last :data:`OUTPUT_CAP` bytes are
+    kept; its folders are the parent's, removed whatever the child did. An FMI call that
+    takes more than ``call_timeout`` s (default :data:`CALL_TIMEOUT`, or
+    ``RACFMU_CALL_TIMEOUT``) is a hang of the FMU; a check that takes more than
+    ``timeout`` s is not evaluated. A child that ends without its result (a crash, an
+    exit or an abort in the FMU) is the FMU's error, naming the call it was in.
+    """
+    import time
+
+    if call_timeout is None:
+        call_timeout = float(os.environ.get("RACFMU_CALL_TIMEOUT", CALL_TIMEOUT))
     with tempfile.TemporaryDirectory(prefix="racfmu_battery_run_") as tmp:
         result, where = Path(tmp) / "result.json", Path(tmp) / "where"
+        work, log = Path(tmp) / "work", Path(tmp) / "output.log"
+        work.mkdir()
         cmd = [sys.executable, "-m", "racfmu.fmi.battery", name, str(fmu), str(result),
-               str(where)]
-        try:
-            res = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout,
-                                 errors="replace")
-        except subprocess.TimeoutExpired as exc:
-            call = where.read_text(errors="replace").strip() if where.is_file() else "?"
-            out = CheckResult(fmu.name, name, output=_text(exc.stdout) + _text(exc.stderr))
+               str(where), str(work)]
+        t0 = time.monotonic()
+        hang: str | None = None
+        with open(log, "wb") as out_file:
+            proc = subprocess.Popen(cmd, stdout=out_file, stderr=subprocess.STDOUT,
+                                    stdin=subprocess.DEVNULL)
+            while proc.poll() is None:
+                time.sleep(0.05)
+                now = time.monotonic()
+                busy = where.is_file() and where.read_bytes().strip() != b""
+                since = time.time() - where.stat().st_mtime if busy else None
+                if since is not None and since > call_timeout:
+                    hang = f"no answer within {call_timeout:g} s (in {_last_call(where)})"
+                elif now - t0 > timeout:
+                    hang = "battery"
+                if hang:
+                    proc.kill()
+                    proc.wait()
+                    break
+        output = _tail(log)
+        if hang == "battery":
+            out = CheckResult(fmu.name, name, output=output)
             out.findings.append(Finding(fmu.name, name, "battery",
-                                        f"no answer within {timeout:g} s (in {call})"))
+                                        f"no answer within {timeout:g} s (in "
+                                        f"{_last_call(where)})"))
             return out
-        output = res.stdout + res.stderr
+        if hang:
+            out = CheckResult(fmu.name, name, output=output)
+            out.findings.append(Finding(fmu.name, name, "error", f"{hang}: the FMU hangs",
+                                        "a call must return a status"))
+            return out
+        code = proc.returncode
         if result.is_file():
             data = json.loads(result.read_text())
             data["findings"] = [Finding(**f) for f in data["findings"]]
             out = CheckResult(**{**data, "output": output})
-            if res.returncode < 0:  # (after the result: while unloading)
+            if code < 0:  # (after the result: while unloading)
                 out.findings.append(Finding(fmu.name, name, "error",
                                             f"crashed the host while unloading: signal "
-                                            f"{-res.returncode}", RULES[2]["instance"]))
+                                            f"{-code}", RULES[2]["instance"]))
             return out
         out = CheckResult(fmu.name, name, output=output)
-        if res.returncode < 0:
-            call = where.read_text(errors="replace").strip() if where.is_file() else "?"
+        call = _last_call(where)
+        if code < 0:
             out.findings.append(Finding(fmu.name, name, "error",
-                                        f"crashed the host: signal {-res.returncode} (in "
-                                        f"{call})", "a call must return a status"))
+                                        f"crashed the host: signal {-code} (in {call})",
+                                        "a call must return a status"))
+        elif "Traceback (most recent call last)" not in output:
+            out.findings.append(Finding(fmu.name, name, "error",
+                                        f"ended the host process with exit status {code} "
+                                        f"(in {call})", "a call must return a status"))
         else:
-            tail = (res.stderr.strip().splitlines() or [f"exit {res.returncode}"])[-1]
+            tail = (output.strip().splitlines() or [f"exit {code}"])[-1]
             out.findings.append(Finding(fmu.name, name, "battery",
                                         f"battery error: the check could not run: "
                                         f"{tail[:300]}"))
@@ -857,6 +931,17 @@ def run_battery(fmu: Path, checks: list[str] | None = None,
         return [CheckResult(fmu.name, "read", [Finding(
             fmu.name, "read", "warning", f"FMI {md.fmiVersion}: not checked (the battery "
             "checks FMI 2.0 and 3.0)")])]
+    import zipfile
+
+    from racfmu.ssp import SSPError, fmu_members
+
+    try:
+        with zipfile.ZipFile(fmu) as z:
+            fmu_members(z, fmu.name)
+    except SSPError as exc:  # a member that leaves the folder or an archive too large
+        return [CheckResult(fmu.name, "read", [Finding(
+            fmu.name, "read", "error", str(exc), "FMI 2.0 and 3.0, FMU Distribution (a zip "
+            "archive whose members lie inside the FMU's folder)")])]
     if md.coSimulation is None:
         return [CheckResult(fmu.name, "read", [Finding(
             fmu.name, "read", "warning", "no co-simulation interface: not checked (the "
@@ -920,13 +1005,13 @@ def write_json(results: list[CheckResult], path: Path) -> None:
 
 if __name__ == "__main__":  # a child process of run_check
     if sys.argv[1] == "instantiate":
-        with tempfile.TemporaryDirectory(prefix="racfmu_battery_") as _tmp:
-            _why = _instantiate_once(Path(sys.argv[2]), Path(_tmp))
-            _res = CheckResult(Path(sys.argv[2]).name, "instantiate")
-            if _why is not None:
-                _res.findings.append(Finding(_res.fmu, "instantiate", "error", _why,
-                                             "the FMU must instantiate and initialize with "
-                                             "the defaults of its modelDescription.xml"))
-            Path(sys.argv[3]).write_text(json.dumps(asdict(_res)))
+        _why = _instantiate_once(Path(sys.argv[2]), Path(sys.argv[5]), Path(sys.argv[4]))
+        _res = CheckResult(Path(sys.argv[2]).name, "instantiate")
+        if _why is not None:
+            _res.findings.append(Finding(_res.fmu, "instantiate", "error", _why,
+                                         "the FMU must instantiate and initialize with "
+                                         "the defaults of its modelDescription.xml"))
+        Path(sys.argv[3]).write_text(json.dumps(asdict(_res)))
     else:
-        _child(sys.argv[1], Path(sys.argv[2]), Path(sys.argv[3]), Path(sys.argv[4]))
+        _child(sys.argv[1], Path(sys.argv[2]), Path(sys.argv[3]), Path(sys.argv[4]),
+               Path(sys.argv[5]))
