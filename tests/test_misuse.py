@@ -535,3 +535,75 @@ def test_bad_flags_are_refused_before_any_work(tmp_path, built, command, args, w
     res = _cli(command, *ssp, "--model-dir", str(tmp_path / "no-model"), *out, *args)
     _one_line_exit_2(res, *[w.format(file=file) for w in words])
     assert not (tmp_path / "o").exists() or not any((tmp_path / "o").iterdir())
+
+
+def test_a_full_disk_ends_in_one_line_and_the_resume_finishes(tmp_path, built):
+    """ENOSPC while the rows and the table are written (a 200 KiB tmpfs, mounted in a user
+    and mount namespace of its own): exit 2 and one line with the cases kept and --resume;
+    every kept row is whole, and the resume on a disk with room finishes the campaign."""
+    spec = _write(tmp_path, SPEC.format(samples=400, stop=5.0))
+    full, real = tmp_path / "full", tmp_path / "real"
+    full.mkdir()
+    real.mkdir()
+    racfmu = [sys.executable, "-m", "racfmu.cli"]
+    script = (f"mount -t tmpfs -o size=200k tmpfs {full} && "
+              f"{' '.join(racfmu)} campaign {spec} --out {full / 'o'} --build-dir {built} "
+              f"--quiet --workers 2; echo \"rc=$?\" >&2; cp -a {full / 'o'}/. {real}/")
+    res = subprocess.run(["unshare", "--user", "--map-root-user", "--mount", "sh", "-c",
+                          script], capture_output=True, text=True, timeout=600)
+    lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
+    assert lines[-1] == "rc=2", res.stderr[-3000:]
+    (line,) = lines[:-1]
+    rows = (real / "cases.jsonl").read_bytes().split(b"\n")
+    whole = [json.loads(r) for r in rows[:-1]]
+    assert "No space left on device" in line and f"{len(whole)} cases kept" in line \
+        and "--resume" in line, line
+    assert 0 < len(whole) < 400
+    res = _cli("campaign", str(spec), "--out", str(real), "--build-dir", str(built),
+               "--quiet", "--workers", "2", "--resume")
+    assert res.returncode == 0, res.stderr
+    assert f"({len(whole)} done before)" in res.stdout and "400 ok" in res.stdout
+
+
+def test_a_lost_scheduler_ends_in_one_line_with_the_cases_kept(tmp_path, built):
+    """kill -9 of the dask scheduler in the middle of a campaign on it: exit 2 and one line
+    naming the loss, the cases kept (every one a whole row) and --resume; no traceback."""
+    dask = Path(sys.executable).parent / "dask"
+    port = "8797"
+    sched = subprocess.Popen([str(dask), "scheduler", "--port", port, "--no-dashboard"],
+                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    worker = None
+    try:
+        address = f"tcp://127.0.0.1:{port}"
+        for _ in range(100):
+            try:
+                socket.create_connection(("127.0.0.1", int(port)), timeout=1).close()
+                break
+            except OSError:
+                time.sleep(0.2)
+        worker = subprocess.Popen([str(dask), "worker", address, "--nworkers", "1",
+                                   "--nthreads", "1", "--no-dashboard"],
+                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        spec = _write(tmp_path, SPEC.format(samples=3000, stop=30.0))
+        out = tmp_path / "o"
+        camp = subprocess.Popen([sys.executable, "-m", "racfmu.cli", "campaign", str(spec),
+                                 "--scheduler", address, "--out", str(out), "--build-dir",
+                                 str(built), "--quiet"], stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True)
+        rows = out / "cases.jsonl"
+        for _ in range(1200):
+            if rows.is_file() and rows.read_bytes().count(b"\n") >= 20:
+                break
+            time.sleep(0.1)
+        sched.kill()
+        _, err = camp.communicate(timeout=300)
+    finally:
+        for p in (sched, worker):
+            if p is not None and p.poll() is None:
+                p.kill()
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    kept = [json.loads(r) for r in rows.read_bytes().split(b"\n")[:-1]]
+    assert camp.returncode == 2 and len(lines) == 1, err[-3000:]
+    assert "lost the dask scheduler" in lines[0] and f"{len(kept)} cases kept" in lines[0] \
+        and "--resume" in lines[0], lines[0]
+    assert 20 <= len(kept) < 3000

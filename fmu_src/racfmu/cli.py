@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from racfmu import __version__
-from racfmu.errors import RacfmuError
+from racfmu.errors import ClusterLost, RacfmuError
 
 logger = logging.getLogger("racfmu")
 
@@ -698,8 +698,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     _stop_on_sigterm()
     try:
         return func(args)
+    except ClusterLost as exc:
+        sys.stderr.write(f"\nracfmu {args.command}: error: {exc}; {_kept(args)}\n")
+        return EXIT_USAGE
     except RacfmuError as exc:
         sys.stderr.write(f"racfmu {args.command}: error: {exc}\n")
+        return EXIT_USAGE
+    except OSError as exc:  # a full or read-only disk, a lost connection, while working
+        where = f" ({exc.filename})" if exc.filename else ""
+        what = exc.strerror or " ".join(str(exc).split())[:300] or type(exc).__name__
+        sys.stderr.write(f"\nracfmu {args.command}: error: {what}{where}; {_kept(args)}\n")
         return EXIT_USAGE
     except KeyboardInterrupt:
         # (a fresh line: a progress bar may stand on the current one)

@@ -34,3 +34,8 @@ class Diverged(RacfmuError, ArithmeticError):
 
 class NotHurwitzError(ParameterError, ModelError):
     """A_m = A + B K_x^T is not Hurwitz (eq. 5/7): a bad Kx, in a model file or an FMU."""
+
+
+class ClusterLost(RacfmuError):
+    """The dask cluster went away while a batch ran: the scheduler, or workers beyond
+    dask's retries (what was handed on before stays handed on)."""

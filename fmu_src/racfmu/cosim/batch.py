@@ -34,7 +34,7 @@ from typing import Any
 from distributed.diagnostics.plugin import WorkerPlugin
 
 from racfmu.cosim.interrupt import deferred_interrupt
-from racfmu.errors import RacfmuError
+from racfmu.errors import ClusterLost, RacfmuError
 
 logger = logging.getLogger(__name__)
 
@@ -179,15 +179,17 @@ def connect(address: str, timeout: float = CONNECT_TIMEOUT) -> Any:
 
 
 def _quiet_dask() -> None:
-    """Dask's own INFO lines only with --verbose (the workers' too)."""
+    """Dask's own messages only with --verbose: the workers' warnings and errors reach the
+    terminal, the driver's client says nothing below CRITICAL (what it would log, a lost
+    scheduler with its tracebacks, ends the batch in one line of ours: ClusterLost)."""
     if logger.isEnabledFor(logging.INFO):
         return
     import dask
 
     dask.config.set({"logging.distributed": "warning"})
     for name in [n for n in logging.root.manager.loggerDict if n.startswith("distributed")]:
-        logging.getLogger(name).setLevel(logging.WARNING)
-    logging.getLogger("distributed").setLevel(logging.WARNING)
+        logging.getLogger(name).setLevel(logging.CRITICAL)
+    logging.getLogger("distributed").setLevel(logging.CRITICAL)
 
 
 #: The launcher of the worker processes, once per driver process (see :func:`_worker_launcher`).
@@ -343,13 +345,27 @@ def run_batch(client: Any, fn: Callable[..., Any], items: Iterable[tuple[str, tu
             key, args = nxt
             pending.add(client.submit(fn, *args, key=key, pure=False))
 
-    for _ in range(window):
-        submit_next()
+    from concurrent.futures import CancelledError
+
+    from distributed.client import ClosedClientError
+    from distributed.comm.core import CommClosedError
+    from distributed.scheduler import KilledWorker
+
     n = 0
-    for fut in pending:
-        result = fut.result()
-        fut.release()
-        submit_next()
-        n += 1
-        on_result(result)
+    try:
+        for _ in range(window):
+            submit_next()
+        for fut in pending:
+            result = fut.result()
+            fut.release()
+            submit_next()
+            n += 1
+            on_result(result)
+    except KilledWorker as exc:
+        task = exc.args[0] if exc.args else "?"
+        raise ClusterLost(f"the dask workers died running {task} (dask's retries spent) "
+                          f"after {n} runs") from None
+    except (CancelledError, CommClosedError, ClosedClientError, TimeoutError) as exc:
+        raise ClusterLost(f"lost the dask scheduler ({type(exc).__name__}) after {n} runs"
+                          ) from None
     return n
