@@ -320,3 +320,26 @@ def test_the_design_carries_the_delay_margins(design, loops):
         got = [max(_closed_with_delay(loops["robust"], lam, k * d[2]).real) < 0
                for k in (0.9, 1.1)]
         assert tuple(got) == stable, lam
+
+
+def test_a_u_delay_refusal_says_the_same_in_both_families(built):
+    """u_delay = 0.005 + 1e-10 s at 1 ms (2e-8 off 5 steps, beyond the 1e-9 accepted): both
+    families refuse it at the first doStep with the Python runtime's words, which show the
+    delay as given and the nearest delay that is accepted (never a rounded "0.005 s (5
+    steps)" that looks valid)."""
+    from racfmu.errors import ParameterError
+    from racfmu.runtime import plant
+    from test_fmus import Instance
+
+    with pytest.raises(ParameterError) as info:
+        plant.delay_steps(0.005 + 1e-10, 0.001, 0.0)
+    words = str(info.value)
+    assert "got 0.0050000001 s (5.0000001 steps)" in words and "e.g. 0.005 s (5 steps)" in words
+    for fmu in (built / "AircraftShortPeriod.fmu",
+                built / "native" / "fmi2" / "AircraftShortPeriod.fmu"):
+        inst = Instance(fmu)
+        inst.init(u_delay=0.005 + 1e-10)
+        with pytest.raises(Exception):  # noqa: B017 - fmpy's plain exception on fmi2Error
+            inst.fmu.doStep(0.0, 0.001)
+        assert any(m.endswith(words) for _, m in inst.log), (fmu, inst.log)
+        inst.fmu.freeInstance()

@@ -489,6 +489,15 @@ def test_out_that_is_a_file(tmp_path, built, under):
     (SPEC.format(samples=4, stop=1e5), ["stop_time = 100000.0 s", "would need", "GiB"]),
     ('scenario = "lambda9"\n' + SPEC.format(samples=4, stop=1.0),
      ["scenario: expected one of", "got 'lambda9'"]),
+    # the plant's transport delay against the spec's step, before any case runs
+    (SPEC.format(samples=4, stop=1.0) + '[fixed]\n"plant.u_delay" = 0.0055\n',
+     ["[fixed] plant.u_delay: u_delay: expected a whole number of communication steps of "
+      "0.001 s", "got 0.0055 s (5.5 steps)"]),
+    (SPEC.format(samples=4, stop=1.0) + '"plant.u_delay" = {uniform = [0.0, 0.01]}\n',
+     ["[dispersions] plant.u_delay: a transport delay is a whole number of steps of 0.001 s:",
+      "got uniform"]),
+    (SPEC.format(samples=4, stop=1.0) + '"plant.u_delay" = {discrete = [0.003, 0.0045]}\n',
+     ["[dispersions] plant.u_delay:", "got 0.0045 s (4.5 steps)"]),
 ])
 def test_spec_misuse_is_refused_at_once(tmp_path, built, text, words):
     p = tmp_path / "spec.toml"
@@ -607,3 +616,13 @@ def test_a_lost_scheduler_ends_in_one_line_with_the_cases_kept(tmp_path, built):
     assert "lost the dask scheduler" in lines[0] and f"{len(kept)} cases kept" in lines[0] \
         and "--resume" in lines[0], lines[0]
     assert 20 <= len(kept) < 3000
+
+
+def test_delays_on_the_steps_grid_are_taken(tmp_path, built):
+    """The other side of the spec's delay check: no delay, and whole numbers of steps (to
+    round-off: 0.005 + 1e-13 s is 5 steps of 1 ms) pass it."""
+    from racfmu.campaign.spec import check_spec
+
+    spec = read_spec(_write(tmp_path, SPEC.format(samples=4, stop=1.0)
+                            + '"plant.u_delay" = {discrete = [0.0, 0.003, 0.0050000000001]}\n'))
+    assert check_spec(spec, built / "native" / "ClosedLoop.ssp")["plant.u_delay"] == "Real"

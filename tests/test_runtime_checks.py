@@ -513,12 +513,17 @@ def test_delay_steps(u_delay, h, h_first, m):
 
 
 @pytest.mark.parametrize(("u_delay", "h", "h_first", "message"), [
-    (0.0055, 0.001, 0.0, "u_delay: expected a whole number of communication steps of 0.001 s, "
-     "got 0.0055 s (5.5 steps)"),
+    (0.0055, 0.001, 0.0, "u_delay: expected a whole number of communication steps of 0.001 s "
+     "(within 1e-09 relative), e.g. 0.006 s (6 steps), got 0.0055 s (5.5 steps)"),
+    # (a refusal never shows a number that looks valid: the delay as given, every digit)
     (0.003 * (1 + 3e-9), 0.001, 0.0, "u_delay: expected a whole number of communication "
-     "steps of 0.001 s, got 0.003 s (3 steps)"),
-    (0.0004, 0.001, 0.0, "u_delay: expected a whole number of communication steps of 0.001 s, "
-     "got 0.0004 s (0.4 steps)"),
+     "steps of 0.001 s (within 1e-09 relative), e.g. 0.003 s (3 steps), got "
+     "0.003000000009 s (3.000000009 steps)"),
+    (0.005 + 1e-10, 0.001, 0.0, "u_delay: expected a whole number of communication steps of "
+     "0.001 s (within 1e-09 relative), e.g. 0.005 s (5 steps), got 0.0050000001 s "
+     "(5.0000001 steps)"),
+    (0.0004, 0.001, 0.0, "u_delay: expected a whole number of communication steps of 0.001 s "
+     "(within 1e-09 relative), e.g. 0.001 s (1 step), got 0.0004 s (0.4 steps)"),
     (4.097, 0.001, 0.0, "u_delay: expected at most 4096 communication steps of 0.001 s, got "
      "4097 (4.097 s)"),
     (0.004, 0.002, 0.001, "u_delay: a transport delay needs a constant communication step: "

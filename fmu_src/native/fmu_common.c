@@ -84,7 +84,7 @@ void fmu_free(Instance *c)
 
 /* x as a user would write it: the fewest digits that read back as x (1e-06, not
    9.9999999999999995e-07) */
-static const char *shortest(char *buf, double x)
+const char *fmu_shortest(char *buf, double x)
 {
     for (int p = 1; p < 17; p++) {
         snprintf(buf, 32, "%.*g", p, x);
@@ -175,11 +175,11 @@ int fmu_check_set(Instance *c, const char *call, unsigned vr, VarType type, doub
     if ((v->has_min && x < v->min) || (v->has_max && x > v->max)) {
         char range[96], lo[32], hi[32], got[32];
         if (v->has_min && v->has_max)
-            snprintf(range, sizeof range, "a value in [%s, %s]", shortest(lo, v->min),
-                     shortest(hi, v->max));
-        else if (v->has_min) snprintf(range, sizeof range, ">= %s", shortest(lo, v->min));
-        else snprintf(range, sizeof range, "<= %s", shortest(hi, v->max));
-        fmu_error(c, "%s: %s: expected %s, got %s", call, v->name, range, shortest(got, x));
+            snprintf(range, sizeof range, "a value in [%s, %s]", fmu_shortest(lo, v->min),
+                     fmu_shortest(hi, v->max));
+        else if (v->has_min) snprintf(range, sizeof range, ">= %s", fmu_shortest(lo, v->min));
+        else snprintf(range, sizeof range, "<= %s", fmu_shortest(hi, v->max));
+        fmu_error(c, "%s: %s: expected %s, got %s", call, v->name, range, fmu_shortest(got, x));
         return 0;
     }
     return 1;

@@ -138,6 +138,9 @@ double fmu_limit(double value, double bound, double rate, int has_prev, double p
    parser refuses start="INF"), and inf: both as INFINITY, the kernels' one word for it;
    racfmu.runtime.common.none_as_inf */
 static inline double fmu_none_as_inf(double x) { return x >= DBL_MAX ? INFINITY : x; }
+/* x as a user would write it into buf (32 bytes): the fewest digits that read back as x,
+   as Python's repr */
+const char *fmu_shortest(char *buf, double x);
 #define M(x) (1u << (x))
 #define M_ANY (M(M_INSTANTIATED) | M(M_INIT) | M(M_STEP) | M(M_FAILED) | M(M_TERMINATED) | M(M_ERROR))
 

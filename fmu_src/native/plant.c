@@ -91,6 +91,9 @@ int model_state_ok(const Instance *c)
            s->fifo_head >= 0 && s->fifo_head < MAX_DELAY_STEPS;
 }
 
+/* racfmu.runtime.plant.DELAY_TOLERANCE */
+#define DELAY_TOLERANCE 1e-9
+
 /* mirror of racfmu.runtime.plant.delay_steps: u_delay as m whole steps of h (0: none), or
    -1 with the error logged */
 static long delay_steps(Instance *c, double t, double h)
@@ -102,10 +105,15 @@ static long delay_steps(Instance *c, double t, double h)
                          "constant communication step: expected h = %.16g s (the first step), "
                          "got %.16g s", c->name, t, h0, h), -1;
     double mr = floor(d / h + 0.5);
-    if (mr < 1 || fabs(mr * h - d) > 1e-9 * d)
+    if (mr < 1 || fabs(mr * h - d) > DELAY_TOLERANCE * d) {
+        char hs[32], near[32], got[32];
+        const double n = mr < 1 ? 1 : mr; /* the nearest valid delay, as it is accepted */
         return fmu_error(c, "%s: doStep at t = %.16g: u_delay: expected a whole number of "
-                         "communication steps of %.6g s, got %.6g s (%.6g steps)", c->name, t,
-                         h, d, d / h), -1;
+                         "communication steps of %s s (within %g relative), e.g. %s s (%.0f "
+                         "step%s), got %s s (%.10g steps)", c->name, t, fmu_shortest(hs, h),
+                         DELAY_TOLERANCE, fmu_shortest(near, n * h), n, n == 1 ? "" : "s",
+                         fmu_shortest(got, d), d / h), -1;
+    }
     if (mr > MAX_DELAY_STEPS)
         return fmu_error(c, "%s: doStep at t = %.16g: u_delay: expected at most %d "
                          "communication steps of %.6g s, got %.0f (%.6g s)", c->name, t,

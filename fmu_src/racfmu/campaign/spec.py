@@ -344,10 +344,11 @@ def check_spec(spec: CampaignSpec, ssp: Path) -> dict[str, str]:
     if spec.scenario is not None and spec.scenario not in arch.scenarios():
         raise CampaignError(f"scenario: expected one of {', '.join(arch.scenarios())}, got "
                             f"{spec.scenario!r}")
-    variables = {}
+    variables, models = {}, {}
     for c in arch.ssd.components.values():
         md = read_model_description(io.BytesIO(arch.files[c.source]), validate=False)
         variables[c.name] = {v.name: v for v in md.modelVariables}
+        models[c.name] = md.modelName
     types = {}
     for name in parameter_names(spec):
         comp, var = _component_variable(name, name)
@@ -372,7 +373,29 @@ def check_spec(spec: CampaignSpec, ssp: Path) -> dict[str, str]:
                 parameter_value(where, v, value)
             except ValueRefused as exc:
                 raise CampaignError(str(exc)) from None
+        if var == "u_delay" and models[comp] == "AircraftShortPeriod":
+            _check_delays(where, spec, disp, given)
     return types
+
+
+def _check_delays(where: str, spec: CampaignSpec, disp: Dispersion | None,
+                  given: list[Any]) -> None:
+    """The plant's transport delay is a whole number of the spec's steps: every value is
+    checked against step_size before any case runs (the FMU refuses the others at its
+    first doStep, a case "not evaluated"), and only a discrete dispersion can give them.
+    """
+    from racfmu.errors import ParameterError
+    from racfmu.runtime.plant import delay_steps
+
+    if disp is not None and disp.kind != "discrete":
+        raise CampaignError(f"{where}: a transport delay is a whole number of steps of "
+                            f"{spec.step_size!r} s: expected a discrete distribution of such "
+                            f"delays, got {disp.kind}")
+    for value in given:
+        try:
+            delay_steps(float(value), spec.step_size, 0.0)
+        except ParameterError as exc:
+            raise CampaignError(f"{where}: {exc}") from None
 
 
 def parameter_names(spec: CampaignSpec) -> list[str]:

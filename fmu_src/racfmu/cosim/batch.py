@@ -181,7 +181,8 @@ def connect(address: str, timeout: float = CONNECT_TIMEOUT) -> Any:
 def _quiet_dask() -> None:
     """Dask's own messages only with --verbose: the workers' warnings and errors reach the
     terminal, the driver's client says nothing below CRITICAL (what it would log, a lost
-    scheduler with its tracebacks, ends the batch in one line of ours: ClusterLost)."""
+    scheduler with its tracebacks, ends the batch in one line of ours: ClusterLost).
+    """
     if logger.isEnabledFor(logging.INFO):
         return
     import dask

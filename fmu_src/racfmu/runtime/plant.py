@@ -118,6 +118,11 @@ MAX_DELAY_STEPS = 4096
 MAX_DELAY = 10.0
 
 
+#: How near a whole number of steps a delay must be, relative (the stop time's tolerance
+#: in n_steps): within it the delay is that whole number, in both families.
+DELAY_TOLERANCE = 1e-9
+
+
 def delay_steps(u_delay: float, h: float, h_first: float) -> int:
     """The transport delay u_delay as m whole communication steps of h (0 without delay).
 
@@ -139,7 +144,7 @@ def delay_steps(u_delay: float, h: float, h_first: float) -> int:
     Raises
     ------
     ParameterError
-        u_delay not a whole number of steps h (within 1e-9 relative), more than
+        u_delay not a whole number of steps h (within :data:`DELAY_TOLERANCE`), more than
         :data:`MAX_DELAY_STEPS` steps, or h other than the first step.
     """
     if u_delay == 0.0:
@@ -149,9 +154,13 @@ def delay_steps(u_delay: float, h: float, h_first: float) -> int:
                              f"step: expected h = {h_first:.16g} s (the first step), got "
                              f"{h:.16g} s")
     m = math.floor(u_delay / h + 0.5)
-    if m < 1 or abs(m * h - u_delay) > 1e-9 * u_delay:
+    if m < 1 or abs(m * h - u_delay) > DELAY_TOLERANCE * u_delay:
+        near = max(m, 1)  # (the nearest valid delay, exactly as it is accepted)
+        steps = f"{near} step{'s' if near != 1 else ''}"
         raise ParameterError(f"u_delay: expected a whole number of communication steps of "
-                             f"{h:.6g} s, got {u_delay:.6g} s ({u_delay / h:.6g} steps)")
+                             f"{h!r} s (within {DELAY_TOLERANCE:g} relative), e.g. "
+                             f"{near * h!r} s ({steps}), got {u_delay!r} s "
+                             f"({u_delay / h:.10g} steps)")
     if m > MAX_DELAY_STEPS:
         raise ParameterError(f"u_delay: expected at most {MAX_DELAY_STEPS} communication "
                              f"steps of {h:.6g} s, got {m} ({u_delay:.6g} s)")
