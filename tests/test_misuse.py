@@ -626,3 +626,38 @@ def test_delays_on_the_steps_grid_are_taken(tmp_path, built):
     spec = read_spec(_write(tmp_path, SPEC.format(samples=4, stop=1.0)
                             + '"plant.u_delay" = {discrete = [0.0, 0.003, 0.0050000000001]}\n'))
     assert check_spec(spec, built / "native" / "ClosedLoop.ssp")["plant.u_delay"] == "Real"
+
+
+def test_simulate_says_the_step_limit_and_names_it_when_the_loop_diverges(tmp_path, built):
+    """Robust MRAC at 12.5 ms, above its h_max (9.74 ms, the frozen loop's stability limit
+    the design computes): the controller's warning reaches the terminal once, the run
+    diverges (a result: exit 0) and its line names the step limit; the side JSON keeps the
+    FMUs' warnings. At 1 ms no warning at all."""
+    out = tmp_path / "o.csv"
+    res = _cli("simulate", str(built / "ClosedLoop.ssp"), "--mode", "robust", "--step-size",
+               "0.0125", "--stop-time", "10", "--out", str(out), "--quiet")
+    assert res.returncode == 0, res.stderr
+    lines = res.stderr.splitlines()
+    said = [ln for ln in lines if "is above h_max" in ln]
+    assert len(said) == 1 and said[0].startswith("racfmu simulate: warning: controller: "), lines
+    assert any(ln.startswith("racfmu simulate: the closed loop diverged at t = ") and
+               "above the controller's h_max" in ln for ln in lines), lines
+    meta = json.loads(out.with_name("o.csv.json").read_text())
+    assert meta["status"] == "diverged" and any("above h_max" in w for w in meta["warnings"])
+    res = _cli("simulate", str(built / "ClosedLoop.ssp"), "--mode", "robust", "--stop-time",
+               "1", "--out", str(out), "--quiet")
+    assert res.returncode == 0 and "warning" not in res.stderr, res.stderr
+
+
+def test_a_campaign_above_the_step_limit_says_so_once(tmp_path, built):
+    """A campaign of robust MRAC at 12.5 ms (above its h_max): one line before the cases
+    run names the limit, the diverged cases are results, and nothing else is printed (no
+    numpy warning from the report of a campaign whose every case diverged)."""
+    spec = _write(tmp_path, "samples = 4\nseed = 3\nstop_time = 5.0\nstep_size = 0.0125\n"
+                  '[fixed]\n"controller.mode" = 2\n')
+    res = _cli("campaign", str(spec), "--out", str(tmp_path / "o"), "--build-dir", str(built),
+               "--quiet", "--workers", "1")
+    assert res.returncode == 0 and "4 diverged" in res.stdout, res.stderr
+    lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and "the step 0.0125 s is above the controller's h_max = " \
+        "0.00974" in lines[0] and "of mode 2" in lines[0], lines

@@ -232,13 +232,20 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
     meta = {"status": "ok" if res.diverged_at is None else "diverged",
             "diverged_at": res.diverged_at, "scenario": res.scenario, "mode": res.mode,
-            "step_size": res.step_size, "rows": len(res.data), "parameters": res.parameters}
+            "step_size": res.step_size, "rows": len(res.data), "parameters": res.parameters,
+            "warnings": list(res.warnings)}
     side = out.with_name(out.name + ".json")
     side.write_text(json.dumps(meta, indent=1) + "\n")
+    for w in res.warnings:  # (each once: the FMUs' own words)
+        sys.stderr.write(f"racfmu simulate: warning: {w}\n")
     if res.diverged_at is not None:  # a result, said where the user looks (exit 0)
+        above = any("above h_max" in w for w in res.warnings)
         sys.stderr.write(f"racfmu simulate: the closed loop diverged at t = "
-                         f"{res.diverged_at:.6g} s; {out} holds the run up to then "
-                         f"({side.name}: status diverged)\n")
+                         f"{res.diverged_at:.6g} s"
+                         + (f", with the step h = {res.step_size:g} s above the controller's "
+                            "h_max (its warning above)" if above else "")
+                         + f"; {out} holds the run up to then ({side.name}: status "
+                         "diverged)\n")
     if args.plot:
         from racfmu.study.plots import plot_run
 

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 import shlex
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -103,7 +104,8 @@ def _envelope_png(out: Path) -> str:
         x = data[key].astype(float) * deg
         if x.size == 0 or not np.isfinite(x).any():
             continue
-        with np.errstate(all="ignore"):
+        with warnings.catch_warnings():  # (times where every case has diverged: no band)
+            warnings.simplefilter("ignore", RuntimeWarning)
             p = np.nanpercentile(x, [0, 5, 50, 95, 100], axis=0)
         ax.fill_between(t, p[0], p[4], color="0.85", label="min-max")
         ax.fill_between(t, p[1], p[3], color="tab:blue", alpha=0.4, label="5-95 %")

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import logging
 import math
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
@@ -24,6 +25,8 @@ import numpy as np
 from racfmu.errors import RacfmuError
 from racfmu.model import tomllib
 from racfmu.study.metrics import METRIC_COLUMNS, METRIC_NAMES
+
+logger = logging.getLogger(__name__)
 
 #: Distributions of a dispersion: name -> the number of arguments it takes.
 DISTRIBUTIONS = {"uniform": 2, "normal": 2, "truncnormal": 4, "discrete": None}
@@ -375,7 +378,39 @@ def check_spec(spec: CampaignSpec, ssp: Path) -> dict[str, str]:
                 raise CampaignError(str(exc)) from None
         if var == "u_delay" and models[comp] == "AircraftShortPeriod":
             _check_delays(where, spec, disp, given)
+    for line in step_limit_warnings(spec, arch, variables, models):
+        logger.warning("%s", line)
     return types
+
+
+def step_limit_warnings(spec: CampaignSpec, arch: Any, variables: dict[str, dict[str, Any]],
+                        models: dict[str, str]) -> list[str]:
+    """One line per mode of the campaign whose stable-step limit (the controller's
+    ``h_max[mode + 1]``, the frozen loop's, from the design) the spec's step exceeds: its
+    cases may diverge, and that is why (the FMU says so once per run, in a worker).
+    """
+    comp = next((c for c, m in models.items() if m == "RobustAdaptiveController"), None)
+    if comp is None:
+        return []
+    name = f"{comp}.mode"
+    disp = next((d for d in spec.dispersions if d.name == name), None)
+    if disp is not None:
+        modes = [int(m) for m in disp.args] if disp.kind == "discrete" else []
+    elif name in spec.fixed:
+        modes = [int(spec.fixed[name])]
+    else:
+        default = arch.parameters(spec.scenario).get(comp, {}).get(
+            "mode", variables[comp]["mode"].start)
+        modes = [int(float(default))]
+    out = []
+    for mode in sorted(set(modes)):
+        v = variables[comp].get(f"h_max[{mode + 1}]")
+        h_max = float(v.start) if v is not None and v.start is not None else math.inf
+        if spec.step_size > h_max:
+            out.append(f"the step {spec.step_size:g} s is above the controller's h_max = "
+                       f"{h_max:.6g} s of mode {mode} (the frozen loop's stability limit, "
+                       "racfmu margins): its cases may diverge for that reason")
+    return out
 
 
 def _check_delays(where: str, spec: CampaignSpec, disp: Dispersion | None,

@@ -63,8 +63,10 @@ class _Slave:
         self.vars = {v.name: v for v in md.modelVariables}
         unzip = str(extract_fmu(fmu_path, workdir / name, f"{name}: {fmu_path.name}"))
         self.log: list[str] = []
+        #: this run's warnings (fmi2Warning messages), each once
+        self.warnings: list[str] = []
         self.fatal = False  # (it returned fmi2Fatal: no further call, not even a free)
-        log = self.log
+        log, warnings = self.log, self.warnings
 
         def on_log(env: Any, inst: bytes, status: int, cat: bytes, msg: bytes) -> None:
             text = " ".join((msg.decode(errors="replace") if msg else "").split())
@@ -72,6 +74,11 @@ class _Slave:
                 # (one prefix: our FMUs name themselves, a foreign FMU may not)
                 log.append(text if text.startswith(f"{name}: ") else f"{name}: {text}")
                 logger.info("%s: %s", name, text)
+            elif status == 1:  # a warning: said to the user once, with the result
+                said = text if text.startswith(f"{name}: ") else f"{name}: {text}"
+                if said not in warnings:
+                    warnings.append(said)
+                logger.debug("%s: %s", name, text)
             else:
                 logger.debug("%s: %s", name, text)
 
@@ -114,6 +121,9 @@ class CosimResult:
     #: time at which the plant reported that the closed loop diverged (the data end there),
     #: None for a run that went to the stop time
     diverged_at: float | None = None
+    #: the FMUs' warnings of the run, each once, in order (e.g. the controller's step
+    #: above its h_max: a run may diverge for it)
+    warnings: tuple[str, ...] = ()
 
 
 def run_ssp(
@@ -282,6 +292,7 @@ class Session:
         if self.runs:
             for s in self.slaves.values():
                 s.log.clear()
+                s.warnings.clear()
                 s.call("reset", s.fmu.reset)
         self.runs += 1
         # Ctrl-C is honoured at the next communication point (a pythonfmu slave runs in this
@@ -299,8 +310,10 @@ class Session:
                 except Exception as exc:  # noqa: BLE001 - not allowed after an fmi2Error
                     logger.debug("%s: fmi2Terminate after the run: %s", s.name, exc)
         mode_code = params["controller"].get("mode", 2)
+        said = tuple(w for s in self.slaves.values() for w in s.warnings)
         return CosimResult(data=data, scenario=scenario, mode=MODE_NAMES.get(mode_code, "?"),
-                           step_size=h, parameters=params, diverged_at=diverged_at)
+                           step_size=h, parameters=params, diverged_at=diverged_at,
+                           warnings=said)
 
     def close(self) -> None:
         """Free every instance and remove the extraction."""
