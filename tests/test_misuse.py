@@ -595,10 +595,13 @@ def test_a_lost_scheduler_ends_in_one_line_with_the_cases_kept(tmp_path, built):
                                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         spec = _write(tmp_path, SPEC.format(samples=3000, stop=30.0))
         out = tmp_path / "o"
+        # (dask's client tries to reconnect for its connect timeout, 30 s, before it gives
+        # up: 3 s here, so that the test does not wait for it)
+        env = {**os.environ, "DASK_DISTRIBUTED__COMM__TIMEOUTS__CONNECT": "3s"}
         camp = subprocess.Popen([sys.executable, "-m", "racfmu.cli", "campaign", str(spec),
                                  "--scheduler", address, "--out", str(out), "--build-dir",
                                  str(built), "--quiet"], stdout=subprocess.PIPE,
-                                stderr=subprocess.PIPE, text=True)
+                                stderr=subprocess.PIPE, text=True, env=env)
         rows = out / "cases.jsonl"
         for _ in range(1200):
             if rows.is_file() and rows.read_bytes().count(b"\n") >= 20:
