@@ -180,8 +180,9 @@ def connect(address: str, timeout: float = CONNECT_TIMEOUT) -> Any:
 
 def _quiet_dask() -> None:
     """Dask's own messages only with --verbose: the workers' warnings and errors reach the
-    terminal, the driver's client says nothing below CRITICAL (what it would log, a lost
-    scheduler with its tracebacks, ends the batch in one line of ours: ClusterLost).
+    terminal, the driver's client and event loop say nothing below CRITICAL (what they
+    would log, a lost scheduler or an interrupted wait with its tracebacks, ends the batch
+    in one line of ours: ClusterLost, or the interrupted line).
     """
     if logger.isEnabledFor(logging.INFO):
         return
@@ -190,7 +191,10 @@ def _quiet_dask() -> None:
     dask.config.set({"logging.distributed": "warning"})
     for name in [n for n in logging.root.manager.loggerDict if n.startswith("distributed")]:
         logging.getLogger(name).setLevel(logging.CRITICAL)
-    logging.getLogger("distributed").setLevel(logging.CRITICAL)
+    # (and the event loop's: a Ctrl-C while dask's sync() waits makes tornado log the
+    # traceback of dask's own cancel callback, a NameError in distributed.utils)
+    for name in ("distributed", "tornado", "tornado.application", "asyncio"):
+        logging.getLogger(name).setLevel(logging.CRITICAL)
 
 
 #: The launcher of the worker processes, once per driver process (see :func:`_worker_launcher`).
