@@ -17,6 +17,7 @@ from typing import Any
 
 from racfmu import __version__
 from racfmu.errors import ClusterLost, RacfmuError
+from racfmu.files import writable_folder
 
 logger = logging.getLogger("racfmu")
 
@@ -188,13 +189,6 @@ def _default_ssp(given: str | None, *parts: str) -> Path:
     return path
 
 
-def _out_folder(path: Path) -> Path:
-    from racfmu.files import writable_folder
-
-    writable_folder(path)
-    return path
-
-
 def _positive(text: str) -> float:
     try:
         v = float(text)
@@ -342,7 +336,8 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     ssd = SSPArchive(ssp).ssd  # the default experiment of the study: the SSD's
     stop_time = args.stop_time if args.stop_time is not None else ssd.stop_time
     _check_stop_time(stop_time, ssd.step_size, "the SSP's communication step")
-    out = _out_folder(Path(args.out))
+    out = Path(args.out)
+    writable_folder(out)
     workers = check_workers(args.workers, args.scheduler)  # (all of it before the design)
     if args.scheduler is not None:
         connect(args.scheduler).close()
@@ -436,7 +431,8 @@ def cmd_margins(args: argparse.Namespace) -> int:
     if bad or not modes:
         raise RacfmuError(f"--modes: expected one or more of mrac, robust, crm, baseline, l1, "
                           f"got {', '.join(bad) if bad else repr(args.modes)}")
-    out = _out_folder(Path(args.out) if args.out else default_build_dir() / "margins")
+    out = Path(args.out) if args.out else default_build_dir() / "margins"
+    writable_folder(out)
     model = load_model(args.model_dir)
     design = read_design(Path(args.design)) if args.design else \
         read_design(run_design(model).to_dict())
@@ -667,10 +663,10 @@ def _kept(args: argparse.Namespace) -> str:
         return (f"{kept} cases kept in {out}; the same command with --resume runs the "
                 "others")
     if args.command == "reproduce":
-        from racfmu.study.reproduce import cached_runs
+        from racfmu.study import runcache
 
         cache = Path(args.out or default_build_dir() / "report") / ".cache"
-        kept = cached_runs(cache)
+        kept = runcache.count(cache)
         return (f"{kept} runs kept in {cache}; the same command reuses them and runs the "
                 "others")
     if args.command == "build":

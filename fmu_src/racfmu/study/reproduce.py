@@ -313,13 +313,6 @@ def job_key(job: Job, ssp_digest: str, stop_time: float | None) -> str:
     return hashlib.sha256(spec.encode()).hexdigest()
 
 
-def cached_runs(cache: Path) -> int:
-    """The number of runs kept in the per-run cache folder ``cache``."""
-    from racfmu.study import runcache
-
-    return runcache.count(cache)
-
-
 def run_study(ssp: str | Path, jobs: list[Job], stop_time: float | None = None, workers: int = 2,
               progress: bool = False, cache: Path | None = None, force: bool = False,
               loop: str | Path | None = None, scheduler: str | None = None
@@ -353,8 +346,8 @@ def run_study(ssp: str | Path, jobs: list[Job], stop_time: float | None = None, 
 
     results: dict[str, JobResult] = {}
     keys = {job.key: key(job) for job in jobs} if cache is not None else {}
-    if cache is not None and runcache.foreign(cache):
-        other = runcache.foreign(cache)
+    other = runcache.foreign(cache) if cache is not None else []
+    if other:
         logger.warning("cache: ignored %d file(s) that are not entries of this racfmu, never "
                        "opened (e.g. %s; an older racfmu's pickles can be deleted)",
                        len(other), other[0].name)
