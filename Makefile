@@ -82,9 +82,11 @@ bench: venv fmus
 	$(BIN)/python tests/bench/bench_native.py
 	$(BIN)/python tests/bench/bench_campaign.py
 
-# 1 hour simulated at 1 ms with RSS sampled, and 500 instantiate/free cycles per FMU
+# 1 hour simulated at 1 ms with RSS sampled, and 500 instantiate/free cycles per FMU; a
+# campaign of 10^5 cases x 1 s with the driver's RSS sampled (SOAK_CASES=N for fewer)
 soak: venv fmus
 	$(BIN)/python tests/bench/soak.py
+	$(BIN)/python tests/bench/soak_campaign.py $(SOAK_CASES)
 
 clean:
 	rm -rf build/*.fmu build/*.ssp build/*.csv build/*.png build/report build/cross-check build/site

@@ -1,4 +1,4 @@
-"""Issue 20: the battery on FMUs we did not write, and on FMUs broken one rule at a time.
+"""The battery on FMUs we did not write, and on FMUs broken one rule at a time.
 
 - The FMI standard's Reference FMUs (test data in ../shared/reference-fmus/, read from the
   project's root; CI has that folder): FMI 2.0 and 3.0, no error, and the checks keep working
@@ -103,7 +103,7 @@ def test_reference_fmus_have_no_error(fmu):
 
 
 def test_reference_fmus_through_the_cli_exit_0(tmp_path):
-    """The command of the issue's 'done when' (one check set, all FMUs), with --junit."""
+    """One check set over all the FMUs at once, with --junit (the command a CI job runs)."""
     fmus = sorted(str(p) for p in need(REFERENCE).glob("fmi*/*.fmu"))
     assert fmus, f"no FMU in {REFERENCE}"
     res = subprocess.run([sys.executable, "-m", "racfmu.cli", "check", "--battery", *fmus,

@@ -158,7 +158,7 @@ def rbf_build(tmp_path_factory):
 
 
 def test_rbf_regressor_reaches_the_fmu(rbf_build):
-    """issue 10, point 3: theta_hat[1..5] follows the design's five RBFs (unit rad, an RBF
+    """The RBF regressor: theta_hat[1..5] follows the design's five RBFs (unit rad, an RBF
     being dimensionless); the plant keeps the paper's theta_p; the FMU loop equals the
     in-process loop with that regressor, on the plant with the matched sin(alpha) term;
     Theta(x) of an RBF is exp(-((alpha - c) / w)^2 / 2) (written here by hand)."""

@@ -1,4 +1,4 @@
-"""Monte Carlo campaigns (tool #11, "issue 9"): ``racfmu campaign`` on dask.distributed.
+"""Monte Carlo campaigns: ``racfmu campaign`` on dask.distributed.
 
 Independent checks: the statistics against scipy's exact binomial interval and the published
 Wilks table (59, 93, 124, 153 runs for the 1st-4th largest at 95 %/95 %); the Latin hypercube
@@ -182,6 +182,37 @@ def test_every_case_is_the_co_simulation_of_its_parameters(reference, native_ssp
                  "Worst cases", "racfmu simulate"):
         assert part in text
     assert (out / "envelope.png").is_file() and (out / "scatter_rms_e.png").is_file()
+
+
+def test_the_tables_written_block_by_block_are_the_rows_in_case_order(reference, tmp_path,
+                                                                     monkeypatch):
+    """results.parquet and series.npz are written CHUNK_CASES rows at a time (what the driver
+    holds does not grow with the cases): with blocks of 3 and the rows of cases.jsonl in
+    reverse order (with a duplicate), the table and the series are those of the rows sorted
+    by case, read here from the JSON lines themselves; numpy reads the npz without pickle."""
+    from racfmu.campaign import store
+
+    spec, out, _ = reference
+    lines = (out / "cases.jsonl").read_text().splitlines()
+    mixed = tmp_path / "mixed"
+    mixed.mkdir()
+    (mixed / "cases.jsonl").write_text("\n".join([*lines[::-1], lines[4]]) + "\n")
+    monkeypatch.setattr(store, "CHUNK_CASES", 3)
+    store.write_results(spec, mixed, sample(spec))
+    import pyarrow.parquet as pq
+
+    assert pq.ParquetFile(mixed / "results.parquet").num_row_groups == 7  # (20 rows by 3)
+    rows = sorted((json.loads(x) for x in lines), key=lambda r: r["case"])
+    table = load_results(mixed)
+    assert list(table["case"]) == list(range(20))
+    for key in ("status", "worker", "rms_e", "max_u", "t_cosim"):
+        assert list(table[key]) == [r[key] for r in rows], key
+    with np.load(mixed / "series.npz", allow_pickle=False) as npz:
+        assert list(npz["case"]) == list(range(20))
+        for key in ("theta", "u"):
+            assert npz[key].dtype == np.float32 and npz[key].shape == (20, len(npz["time"]))
+            expect = np.array([store.unpack(r[f"{key}_series"]) for r in rows])
+            assert np.array_equal(npz[key], expect, equal_nan=True), key
 
 
 def test_one_worker_gives_the_same_table(reference, tmp_path, native_ssp, native_loop):

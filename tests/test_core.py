@@ -445,7 +445,7 @@ def _golden_runs(model) -> dict:
 
 
 def test_default_runs_are_bit_identical_to_the_paper_law(model, write_regression_data):
-    """Defaults change nothing (issue 10): the runtime with every robustness option at its
+    """Defaults change nothing: the runtime with every robustness option at its
     default gives, bit for bit, the runs recorded before the options existed (the paper's
     law alone; rewrite with --write-regression-data only on purpose)."""
     got = _golden_runs(model)

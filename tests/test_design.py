@@ -450,7 +450,7 @@ def test_theorem1_as_printed_gamma_from_nu(model, design):
 
 
 def test_the_shipped_pair_gets_a_certificate(model, design):
-    """Issue 24: the paper's K_rc with the Lyapunov P has no ultimate bound (eq. 25's Q is
+    """The paper's K_rc with the Lyapunov P has no ultimate bound (eq. 25's Q is
     indefinite at the ends of the Lambda range); the common P of eq. 20's LMI for that K_rc
     makes Q positive definite on the whole range: checked here by numpy's eigenvalues on a
     grid of Lambda (not only the vertices the LMI used), and then eq. 27/31 give alpha,
@@ -503,7 +503,7 @@ def test_krc_lmi_ships_the_certified_P(model, design):
     assert "L1 adaptive control (mode 4: designed here, not in the FMUs yet)" in out
 
 
-# ------------------------------------------------------------------ L1 (issue 25, part 2)
+# ------------------------------------------------------------------ L1: the filter condition
 @pytest.mark.parametrize(("a", "w"), [(2.0, 30.0), (5.0, 0.7), (1.0, 1000.0)])
 def test_l1_norm_against_the_closed_form(a, w):
     """G(s) = s / ((s + a)(s + w)), H = 1 / (s + a) through 1 - C(s) = s / (s + w): its

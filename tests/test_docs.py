@@ -1,4 +1,4 @@
-"""Issue 21: the documentation beside the code.
+"""The documentation beside the code.
 
 ``make docs`` builds docs/ into a static site with mkdocs (material theme) in strict mode,
 where every link to a page, a file or an anchor that does not exist is an error. These tests

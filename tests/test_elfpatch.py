@@ -125,7 +125,8 @@ def test_valgrind_sees_no_invalid_access_with_our_binary(built, tmp_path):
 
 def test_c_host_exits_cleanly_with_our_binary_whatever_the_heap_layout(built, c_host, tmp_path):
     """In a host with no Python of its own, pythonfmu's binary aborts the host at exit
-    ('free(): corrupted unsorted chunks', as in pythonfmu issue #228): with this test's
+    ('free(): corrupted unsorted chunks', as reported at
+    github.com/NTNU-IHB/PythonFMU/issues/228): with this test's
     five runs all five aborted, but from a shell a 64-character unzip path once did not.
     It depends on the heap layout, so the abort itself is not asserted (valgrind above is
     the deterministic check). Ours must exit 0 at every layout: unzip paths of several

@@ -41,7 +41,8 @@ def test_model_description_is_the_table(built, name):
             (v.name, vr, v.causality, v.variability, v.type)
         if v.type == "Real":
             assert sv.unit == v.unit, v.name
-        if v.causality == "output":  # computed at initialization (issue 22)
+        # (outputs are computed at initialization: readable after exitInitializationMode)
+        if v.causality == "output":
             assert sv.initial == "calculated" and sv.start is None, v.name
         elif v.type == "Boolean":
             assert sv.start == ("true" if v.start else "false"), v.name
@@ -80,7 +81,7 @@ def test_documentation_lists_every_variable(built, name):
     if design is not None:
         text = " ".join(doc.text_content().split())
         assert f"Kx {design['Kx_source']}" in text and f"P {design['P_source']}" in text
-        # the step limits of the design, per mode, in ms (issue 24)
+        # the step limits of the design, per mode, in ms
         assert "h_max [ms]" in text
         for h in design["h_max"]:
             assert f"{h * 1e3:.3g}" in cells
@@ -221,7 +222,7 @@ def _outputs_after_initialization(fmu: Path, values: dict[str, float]) -> dict[s
 @pytest.mark.parametrize("family", ["python", "native"])
 @pytest.mark.parametrize("name", FMU_NAMES)
 def test_outputs_after_initialization_are_what_the_description_promises(built, name, family):
-    """Issue 22: every output read right after exitInitializationMode. An output declared
+    """Every output read right after exitInitializationMode. An output declared
     initial="exact" must read its start; every output that reads another value than the
     table's start (theta0 = 0.1 moves the plant's theta, an input the controller's u) must be
     declared "calculated" and listed among the InitialUnknowns (FMI 2.0 section 2.2.8)."""
@@ -247,7 +248,7 @@ def test_outputs_after_initialization_are_what_the_description_promises(built, n
 @pytest.mark.parametrize("family", ["python", "native2", "native3"])
 @pytest.mark.parametrize("name", FMU_NAMES)
 def test_every_fmu_carries_its_picture_and_licenses(built, name, family):
-    """Issue 22: a tool shows model.png (FMI 2.0) or terminalsAndIcons/icon.png (FMI 3.0):
+    """A tool shows model.png (FMI 2.0) or terminalsAndIcons/icon.png (FMI 3.0):
     a PNG of the block, different for each FMU; documentation/licenses/ holds racfmu's MIT
     license and the license of what else the FMU carries."""
     import struct

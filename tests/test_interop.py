@@ -1,4 +1,4 @@
-"""Compliance and interoperability (issue 5): `racfmu check`, the FMI cross-check
+"""Compliance and interoperability: `racfmu check`, the FMI cross-check
 folders, the closed-loop container FMU from fmpy's command line, the SSP in
 independent masters (libcosim; fmpy.ssp is in test_fmus.py), open-loop CLI runs."""
 

@@ -1,4 +1,4 @@
-"""Mode 4, L1 adaptive control (beyond the paper; issue 25): the state predictor, the
+"""Mode 4, L1 adaptive control (beyond the paper): the state predictor, the
 piecewise-constant adaptation law and the low-pass filter C(s), checked against things that
 do not come from racfmu.runtime.core:
 

@@ -1,4 +1,4 @@
-"""Issue 21: the house a newcomer can walk.
+"""The house a newcomer can walk.
 
 The import graph of ``racfmu`` (every import, the function-local ones too) has no circle,
 and every import between rooms goes down the floors of :data:`FLOORS` (the picture in
@@ -13,6 +13,8 @@ hinf, certificate, pipeline) and ``racfmu.design`` only re-exports; the campaign
 from __future__ import annotations
 
 import ast
+import re
+import subprocess
 from pathlib import Path
 
 import racfmu
@@ -183,3 +185,36 @@ def test_campaign_by_stage():
         "__init__", "spec", "store", "runner", "report"}
     tree = ast.parse((PACKAGE / "campaign" / "__init__.py").read_text())
     assert [n for n in tree.body if isinstance(n, (ast.FunctionDef, ast.ClassDef))] == []
+
+
+#: How a tracker's number reads in prose: issue or tool, a space, maybe '#', the number.
+TRACKER_NUMBER = re.compile(r"\b(?:[Ii]ssues?|[Tt]ools?)\s+#?\d+")
+
+
+def test_no_file_names_a_tracker_number():
+    """The issues are not in the repository: a docstring or a comment says the reason or
+    the finding, never the issue's number (a reader cannot look it up). Every file git
+    tracks is read, the test data aside; another project's issue is cited by its address."""
+    root = PACKAGE.parents[1]
+    files = subprocess.run(["git", "ls-files"], cwd=root, capture_output=True, text=True,
+                           check=True).stdout.split()
+    hits = []
+    for name in files:
+        if name.startswith("tests/data/"):
+            continue
+        try:
+            text = (root / name).read_text(encoding="utf-8")
+        except (UnicodeDecodeError, FileNotFoundError):
+            continue  # (binary files, images)
+        for n, line in enumerate(text.splitlines(), 1):
+            if TRACKER_NUMBER.search(line):
+                hits.append(f"{name}:{n}: {line.strip()[:100]}")
+    assert hits == []
+
+
+def test_the_tracker_number_pattern_finds_what_it_must():
+    for word, number in (("(issue", "24)"), ("Issue", "19, item 7"), ("tool", "#11"),
+                         ("issues", "19 and 20")):
+        assert TRACKER_NUMBER.search(f"{word} {number}"), word
+    for fine in ("github.com/NTNU-IHB/PythonFMU/issues/228", "the tool-chain", "an issue"):
+        assert not TRACKER_NUMBER.search(fine), fine

@@ -1,4 +1,4 @@
-"""Issue 24: the stable communication step and the delay margin (racfmu margins).
+"""The stable communication step and the delay margin (racfmu margins).
 
 Each prediction of :mod:`racfmu.design.margins` is checked against something it did not
 compute: the sampled-data loop against one built here step by step from scipy's ZOH
@@ -291,7 +291,7 @@ def _controller_log(fmu, steps, mode=2):
 
 @pytest.mark.parametrize("family", ["python", "native"])
 def test_the_controller_warns_once_above_its_stable_step(built, family):
-    """Issue 24: h_max[mode + 1] (the design's, 9.74 ms for robust MRAC): a doStep above it
+    """h_max[mode + 1] (the design's, 9.74 ms for robust MRAC): a doStep above it
     logs one warning per run naming h and the limit, and still returns fmi2OK; below it and
     in a mode whose limit is larger nothing is logged."""
     fmu = (built if family == "python" else built / "native" / "fmi2") / \

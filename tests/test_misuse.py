@@ -1,9 +1,10 @@
-"""Issue 19: nothing lost, nothing silently wrong (campaigns, values, the plant under misuse).
+"""Nothing lost, nothing silently wrong (campaigns, values, the plant under misuse).
 
-Each test is a row of the issue's list, tried through the real CLI (one readable line, exit 2)
-or the real engines. Independent checks: the actuator lag against its closed form
-u (1 - e^(-t / tau)); the campaign's rows against the number of cases it was asked for; the
-lock against a second real process; the driver's memory read from /proc.
+Each test is a misuse a user or a hostile file was seen to try, tried through the real CLI
+(one readable line, exit 2) or the real engines. Independent checks: the actuator lag
+against its closed form u (1 - e^(-t / tau)); the campaign's rows against the number of
+cases it was asked for; the lock against a second real process; the driver's memory read
+from /proc.
 """
 
 from __future__ import annotations
@@ -572,6 +573,58 @@ def test_a_full_disk_ends_in_one_line_and_the_resume_finishes(tmp_path, built):
                "--quiet", "--workers", "2", "--resume")
     assert res.returncode == 0, res.stderr
     assert f"({len(whole)} done before)" in res.stdout and "400 ok" in res.stdout
+
+
+def test_a_read_only_file_system_is_one_line_and_loses_nothing(tmp_path, small, built):
+    """EROFS: a results folder with a half campaign on a file system mounted read-only (a
+    tmpfs remounted ro in a user and mount namespace of its own). ``campaign --resume``
+    there, a new campaign, ``reproduce --out`` and ``margins --out`` under it: each is one
+    line and exit 2 naming the read-only file system, before any work (no cluster starts,
+    no design runs: the model folder given does not exist), and the rows are all still
+    there, byte for byte."""
+    spec, out = small
+    part = _copy(out, tmp_path / "p", _lines(out)[:3])
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    racfmu = f"{sys.executable} -m racfmu.cli"
+    nat = built / "native" / "ClosedLoop.ssp"
+    no_model = tmp_path / "no-model"
+    runs = [f"campaign {out / 'spec.toml'} --out {ro / 'p'} --build-dir {built} --quiet "
+            "--resume",
+            f"campaign {out / 'spec.toml'} --out {ro / 'new'} --build-dir {built} --quiet",
+            f"reproduce {nat} --model-dir {no_model} --out {ro / 'report'}",
+            f"margins --ssp {nat} --model-dir {no_model} --out {ro / 'margins'}"]
+    script = " && ".join([f"mount -t tmpfs tmpfs {ro}", f"cp -a {part} {ro}/p",
+                          f"mount -o remount,ro {ro}"])
+    script += "".join(f"; {racfmu} {r}; echo \"rc=$?\" >&2; echo @@ >&2" for r in runs)
+    script += f"; cp {ro}/p/cases.jsonl {tmp_path}/kept.jsonl"
+    res = subprocess.run(["unshare", "--user", "--map-root-user", "--mount", "sh", "-c",
+                          script], capture_output=True, text=True, timeout=600)
+    said = [[ln for ln in part.splitlines() if ln.strip()]
+            for part in res.stderr.split("@@")[:-1]]
+    assert len(said) == len(runs), res.stderr[-3000:]
+    for run, lines in zip(runs, said, strict=True):
+        assert lines[-1] == "rc=2" and len(lines) == 2, (run, lines)
+        assert "Read-only file system" in lines[0] and ": error: " in lines[0], (run, lines)
+    assert (tmp_path / "kept.jsonl").read_bytes() == b"".join(_lines(out)[:3])
+
+
+def test_workers_that_die_on_a_run_end_the_batch_in_one_error():
+    """A run that kills every worker it is given (os._exit in the worker): once dask's
+    retries are spent (allowed-failures 1 here, 3 by default) the batch ends in ClusterLost
+    naming the run and how many ended before it, which the CLI says in one line (as for a
+    lost scheduler)."""
+    import dask
+    from racfmu.cosim.batch import batch_client, run_batch
+    from racfmu.errors import ClusterLost
+
+    got: list = []
+    with dask.config.set({"distributed.scheduler.allowed-failures": 1}), \
+            batch_client(1, None) as client:
+        with pytest.raises(ClusterLost, match=r"^the dask workers died running job-0 "
+                           r"\(dask's retries spent\) after 0 runs$"):
+            run_batch(client, os._exit, [("job-0", (3,))], got.append)
+    assert got == []
 
 
 def test_a_lost_scheduler_ends_in_one_line_with_the_cases_kept(tmp_path, built):

@@ -1,4 +1,4 @@
-"""The native twin (tool #10, "issue 8"): the C FMUs of build/native against the Python FMUs.
+"""The native twin: the C FMUs of build/native against the Python FMUs.
 
 What is checked, and which mutation each check catches:
 
@@ -15,7 +15,7 @@ What is checked, and which mutation each check catches:
 - the masters: fmpy (FMI 2.0 and 3.0), the C host with an empty environment (no Python in
   the process), valgrind, fmpy's container FMU, libcosim with the native SSP, and the
   sources rebuilt by fmpy's cmake helper;
-- the semantics the issue asks for: fmi2Error/fmi3Error with a message naming variable,
+- the semantics of the Python FMUs' contract: fmi2Error/fmi3Error with a message naming variable,
   expected and given value; the communication-point check; FMU states (get/set/serialize,
   in another instance); reset; many instances with no shared state.
 """
@@ -41,7 +41,7 @@ from racfmu.cosim import run_ssp
 from racfmu.fmi.interface import FMU_NAMES
 from racfmu.ssp import SSPArchive
 
-TOL = 1e-9  # the issue's bound; measured: 0.0
+TOL = 1e-9  # the twins' agreement required; measured: 0.0
 
 
 @pytest.fixture(scope="module")
@@ -349,7 +349,7 @@ def test_valgrind_clean_and_no_allocation_per_step(native, loop_host, tmp_path, 
 
 
 def test_native_container_equals_the_python_container(built, native):
-    """fmpy's container FMU (issue 6) made of the native FMUs, run from fmpy: the same as
+    """fmpy's container FMU made of the native FMUs, run from fmpy: the same as
     the container of the Python FMUs (the same master, so the same bits)."""
     from fmpy import simulate_fmu
 
@@ -693,7 +693,7 @@ def _fnv1a(data: bytes) -> int:
 
 @pytest.mark.parametrize("version", [2, 3])
 def test_communication_point_to_a_few_ulps(native, tmp_path, version):
-    """Issue 19, item 7: the communication point must be the last one plus the step to a few
+    """The communication point must be the last one plus the step to a few
     ulps of t, not to a fraction of h: at h = 1e6 s a point off by 1 s is refused (the old
     tolerance, 1e-6 h, took it), at h = 1 ms one off by 1e-9 s too; one ulp off (a master that
     computes t0 + k h, or sums the steps) is taken."""
@@ -716,7 +716,7 @@ def test_communication_point_to_a_few_ulps(native, tmp_path, version):
 
 @pytest.mark.parametrize("version", [2, 3])
 def test_a_forged_state_is_refused(native, tmp_path, version):
-    """Issue 19, item 7: a serialized state whose checksum was recomputed after an edit is
+    """A serialized state whose checksum was recomputed after an edit is
     restored only if its life-cycle fields agree (mode vs configured vs steps vs time); a
     forged one is an error naming why, and doStep does not return OK on it."""
     from ctypes import byref, c_char, c_size_t, c_ubyte, c_void_p
@@ -767,7 +767,7 @@ def test_a_forged_state_is_refused(native, tmp_path, version):
     a.free()
 
 
-# ------------------------------------------------------------------ symbols (issue 22)
+# ------------------------------------------------------------------ symbols
 @pytest.mark.parametrize("version", [2, 3])
 @pytest.mark.parametrize("name", FMU_NAMES)
 def test_only_the_fmi_functions_are_exported(native, name, version, tmp_path):

@@ -1,6 +1,6 @@
-"""Issue 26: a newcomer's first hour, through the real CLI and the real Makefile.
+"""A newcomer's first hour, through the real CLI and the real Makefile.
 
-Each test is an item of the issue: the repository stands on its own (no file cites
+Each test is something a newcomer met in that hour: the repository stands on its own (no file cites
 ../shared but the tests that read its test data), make says how long it took, Ctrl-C of a
 campaign is one line, a diverging simulate says so, -v after the subcommand, the choices in
 --help, default paths from any folder, numbers as a user writes them, one prefix per
@@ -197,6 +197,36 @@ def test_every_command_that_starts_work_honours_ctrl_c(tmp_path, built, command,
     lines, took = _signal_when(p, events, signal.SIGINT, True)
     assert lines[0].startswith(f"racfmu {command.split()[0]}: interrupted: "), lines[0]
     assert KEPT[command] in lines[0] and took < 10, (lines[0], took)
+
+
+def test_a_ctrl_c_a_library_drops_still_ends_the_command_as_interrupted(monkeypatch,
+                                                                        capsys, tmp_path):
+    """A Ctrl-C that arrives inside code that catches and drops KeyboardInterrupt (a bare
+    ``except:`` in a library, an exception ignored in a finalizer): the command runs on,
+    but main() remembers the signal and ends it as interrupted (exit 130, the one line),
+    not with exit 0 as if no one had pressed Ctrl-C. A command with no signal is not."""
+    from racfmu import cli
+
+    def build_that_drops_it(args) -> int:
+        try:
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(5)  # (the handler raises at once)
+        except KeyboardInterrupt:  # noqa: S110 - what a careless library does
+            pass
+        return 0
+
+    old = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        monkeypatch.setattr(cli, "cmd_build", build_that_drops_it)
+        assert cli.main(["build", "--out-dir", str(tmp_path), "--quiet"]) == 130
+        err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+        assert len(err) == 1 and err[0].startswith("racfmu build: interrupted: "), err
+        monkeypatch.setattr(cli, "cmd_build", lambda args: 0)
+        assert cli.main(["build", "--out-dir", str(tmp_path), "--quiet"]) == 0
+        assert capsys.readouterr().err == ""
+    finally:
+        for s, handler in old.items():
+            signal.signal(s, handler)
 
 
 def test_a_diverging_simulate_says_so(tmp_path, built):

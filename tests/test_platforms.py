@@ -1,4 +1,4 @@
-"""Issue 22: one FMU for every tool-chain. The native FMUs' other platforms, run here.
+"""One FMU for every tool-chain. The native FMUs' other platforms, run here.
 
 Each native FMU carries linux64 + win64 (FMI 2.0) and x86_64-linux + x86_64-windows +
 aarch64-linux (FMI 3.0). The binaries are not only built: the closed loop of the paper's

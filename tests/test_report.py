@@ -45,7 +45,7 @@ def test_reproduce_writes_the_report(built, tmp_path, design):
     assert set(metrics) == set(SCENARIOS)  # exactly {scenario: {mode: {...}}}
     beyond = json.loads((out / "beyond.json").read_text())
     assert set(metrics["lambda0.5-rho10"]) == {"mrac", "robust", "crm", "l1"}
-    # L1 beside them (issue 25): its sweep and its section, with a reading from the numbers
+    # L1 beside them: its sweep and its section, with a reading from the numbers
     assert set(beyond["l1_sweep"]) == {"tracking", "noise"}
     assert len(beyond["l1_sweep"]["tracking"]) == len(beyond["l1_sweep"]["noise"]) == 5
     assert "L1" in beyond["robustness"]["failure"]
@@ -70,7 +70,7 @@ def test_reproduce_writes_the_report(built, tmp_path, design):
     assert set(beyond["regressor"]) == {"paper", "rbf"}
     assert (out / "rbf_fmus" / "ClosedLoop.ssp").is_file()  # the RBF controller's build
     assert "How hf_fraction depends on the cutoff" in page
-    # issue 24: the margins (co-simulated with the native FMUs), the start both ways, the
+    # the margins (co-simulated with the native FMUs), the start both ways, the
     # certified P beside the paper's
     marg = json.loads((out / "margins.json").read_text())["modes"]
     assert set(marg["robust"]["h_max_cosimulated"]) == {"gauss-seidel", "jacobi"}
@@ -95,7 +95,7 @@ def test_reproduce_writes_the_report(built, tmp_path, design):
 
 
 def test_both_engines_give_the_same_metrics_to_the_bit(built, tmp_path):
-    """Issue 23: the paper's runs (2 s each) through the pythonfmu FMUs under our Python
+    """The paper's runs (2 s each) through the pythonfmu FMUs under our Python
     master and through the native FMUs under the C loop: metrics.json is the same file. A
     native SSP without the C loop beside it, or the Python SSP with the native engine, is
     refused with one line naming --engine."""
@@ -192,3 +192,46 @@ def test_scenario_numbers_come_from_the_ssp(ssp, tmp_path):
     with pytest.raises(RacfmuError, match="scenario lambda0.5-rho10: expected a value of "
                        "Lambda"):
         scenario_values(broken)
+
+
+def test_a_run_above_the_step_limit_is_named_so_by_both_engines(built, caplog):
+    """Robust MRAC at 12.5 ms, above its h_max of 9.74 ms (the frozen loop's stability
+    limit): under the C loop and under the Python master the run keeps the controller's
+    warning (the FMU's own words, the same from both families), reproduce logs it once and
+    its status says the divergence came with the step above h_max. The same SSP at 1 ms on
+    the same session after it keeps no warning (a run's warnings are its own, cleared at each
+    run). (The plant's Discard at the divergence is a warning of the run too.)"""
+    import logging
+
+    from racfmu.study.reproduce import Job, _status
+
+    jobs = [Job("osc/h12.5ms/robust", "lambda0.8-rho1", "robust", "oscillation",
+                step_size=0.0125),
+            Job("lambda0.8-rho1/robust", "lambda0.8-rho1", "robust", "paper")]
+    said = {}
+    for engine, ssp, loop in (("native", built / "native" / "ClosedLoop.ssp",
+                               built / "native" / "racloop.so"),
+                              ("python", built / "ClosedLoop.ssp", None)):
+        caplog.clear()
+        with caplog.at_level(logging.WARNING, logger="racfmu"):
+            results, _ = run_study(ssp, jobs, stop_time=10.0, workers=1, loop=loop)
+        above, fine = results["osc/h12.5ms/robust"], results["lambda0.8-rho1/robust"]
+        assert above.error is None and above.metrics["diverged_at"] is not None, engine
+        assert _status(above).endswith("(the step above the controller's h_max)"), engine
+        (w,) = [w for w in above.metrics["warnings"] if "above h_max" in w]
+        assert "h = 0.0125 s is above h_max = 0.00974" in w, (engine, w)
+        said[engine] = w.split(": ", 1)[1]  # (the instance's name: the C loop names it by
+        # its model identifier, our master by the SSP's component name)
+        assert fine.metrics["warnings"] == [] and _status(fine) == "ok", engine
+        logged = [r.getMessage() for r in caplog.records if "is above h_max" in r.getMessage()]
+        assert logged == [f"osc/h12.5ms/robust: warning: {w}"], (engine, logged)
+    assert said["native"] == said["python"]
+    from racfmu.cosim.cloop import CSession
+    from racfmu.cosim.master import Session
+
+    for session in (CSession(built / "native" / "ClosedLoop.ssp", built / "native" /
+                             "racloop.so"), Session(built / "ClosedLoop.ssp")):
+        with session:
+            runs = [session.run(scenario="lambda0.8-rho1", mode="robust", stop_time=3.0,
+                                step_size=h) for h in (0.0125, 0.001)]
+        assert any("above h_max" in w for w in runs[0].warnings) and runs[1].warnings == ()

@@ -1,4 +1,4 @@
-"""Beyond the paper (issue 10): the adaptive-law modifications (projection, sigma- and
+"""Beyond the paper: the adaptive-law modifications (projection, sigma- and
 e-modification, dead zone), the limits of u with anti-windup, and the plant's in-flight
 failure, actuator limits and sensor noise: closed forms, bounds at every communication
 point, and the FMUs under our master."""
@@ -209,7 +209,7 @@ def test_noise_in_the_fmu_is_reproducible_and_survives_reset(built):
     assert 0.5e-3 < np.std(a["plant.alpha"] - clean["plant.alpha"]) < 5e-3
 
 
-# ------------------------------------------------------------------ x_m_init (issue 24)
+# ------------------------------------------------------------------ x_m_init
 XM = [f"controller.xm[{i}]" for i in range(1, 5)]
 E = [f"controller.e[{i}]" for i in range(1, 5)]
 START = {"alpha0": 0.05, "theta0": 0.03, "q0": -0.04}  # a plant that does not start at rest

@@ -1,6 +1,6 @@
 """The runtime's parameter checks at their boundaries, and the noise generator's bits.
 
-Issue 21: the mutants that survived ``make mutation`` in ``runtime/`` were mostly the
+The mutants that survived ``make mutation`` in ``runtime/`` were mostly the
 checks of :func:`racfmu.runtime.plant.make_plant` and :func:`racfmu.runtime.core.make_mods`
 (a boundary moved, a message changed: the FMU tests see them, the fast in-process tests did
 not) and the hash constants of the sensor noise. These tests call the in-process API on
@@ -499,7 +499,7 @@ def test_the_limited_command_keeps_its_parts(model):
     assert (b.u_bl, b.u_ad, b.u_rc, b.e, b.u_unlimited) == (a.u_bl, a.u_ad, a.u_rc, a.e, a.u)
 
 
-# ------------------------------------------------------------------ u_delay (issue 24)
+# ------------------------------------------------------------------ u_delay
 @pytest.mark.parametrize(("u_delay", "h", "h_first", "m"), [
     (0.0, 0.001, 0.0, 0), (0.0, 0.001, 0.002, 0),  # no delay: any step, no check
     (0.003, 0.001, 0.0, 3), (0.015, 0.001, 0.001, 15), (0.02, 0.02, 0.0, 1),

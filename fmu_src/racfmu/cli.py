@@ -233,7 +233,9 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     for w in res.warnings:  # (each once: the FMUs' own words)
         sys.stderr.write(f"racfmu simulate: warning: {w}\n")
     if res.diverged_at is not None:  # a result, said where the user looks (exit 0)
-        above = any("above h_max" in w for w in res.warnings)
+        from racfmu.study.metrics import ABOVE_H_MAX
+
+        above = any(ABOVE_H_MAX in w for w in res.warnings)
         sys.stderr.write(f"racfmu simulate: the closed loop diverged at t = "
                          f"{res.diverged_at:.6g} s"
                          + (f", with the step h = {res.step_size:g} s above the controller's "
@@ -382,7 +384,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     sys.stderr.write(f"racfmu reproduce: reused {reused} of {len(jobs)} runs (inputs "
                      f"unchanged), ran {len(jobs) - reused}"
                      + ("; --force runs every one again\n" if reused else "\n"))
-    # what an integrator must know (issue 24): the margins, co-simulated with the native
+    # what an integrator must know: the margins, co-simulated with the native
     # FMUs when they are there (the C loop), else the frozen loop's alone
     from racfmu.build import read_design
     from racfmu.study.margins import margins as loop_margins
@@ -675,18 +677,21 @@ def _kept(args: argparse.Namespace) -> str:
     return "nothing was written (its files are written when it ends)"
 
 
-def _sigterm(signum: int, frame: Any) -> None:
-    raise KeyboardInterrupt
-
-
-def _stop_on_sigterm() -> None:
+def _stop_on_signals() -> None:
     """A job scheduler's SIGTERM stops a command as Ctrl-C does (exit 130, one line, what
-    was kept kept), from before the command starts any work to after it ends."""
+    was kept kept), from before the command starts any work to after it ends; both are
+    remembered (:func:`racfmu.cosim.interrupt.received`), so that one a library caught and
+    dropped still ends the command as interrupted."""
     import signal
     import threading
 
+    from racfmu.cosim import interrupt
+
+    interrupt.forget()
     if threading.current_thread() is threading.main_thread():
-        signal.signal(signal.SIGTERM, _sigterm)
+        for s in (signal.SIGTERM, signal.SIGINT):
+            if signal.getsignal(s) is not signal.SIG_IGN:  # (ignored stays ignored)
+                signal.signal(s, interrupt.stop_now)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -698,9 +703,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         format="racfmu: %(message)s",
     )
     func: Callable[[argparse.Namespace], int] = args.func
-    _stop_on_sigterm()
+    _stop_on_signals()
     try:
-        return func(args)
+        code = func(args)
     except ClusterLost as exc:
         sys.stderr.write(f"\nracfmu {args.command}: error: {exc}; {_kept(args)}\n")
         return EXIT_USAGE
@@ -713,9 +718,18 @@ def main(argv: Sequence[str] | None = None) -> int:
         sys.stderr.write(f"\nracfmu {args.command}: error: {what}{where}; {_kept(args)}\n")
         return EXIT_USAGE
     except KeyboardInterrupt:
-        # (a fresh line: a progress bar may stand on the current one)
-        sys.stderr.write(f"\nracfmu {args.command}: interrupted: {_kept(args)}\n")
-        return 130
+        return _interrupted(args)
+    from racfmu.cosim import interrupt
+
+    if interrupt.received():  # (a Ctrl-C some library caught: the command did not stop
+        return _interrupted(args)  # where it came, but it is not lost)
+    return code
+
+
+def _interrupted(args: argparse.Namespace) -> int:
+    # (a fresh line: a progress bar may stand on the current one)
+    sys.stderr.write(f"\nracfmu {args.command}: interrupted: {_kept(args)}\n")
+    return 130
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -1,5 +1,5 @@
 """Benchmark of the closed loop and the FMUs' per-step cost (``make bench``): prints wall
-times and the goals of issue 7, asserts nothing.
+times against their goals, asserts nothing.
 
 1. per FMU: the cost of one doStep at h = 1 ms, through fmpy's FMU2Slave wrapper and
    through the binary's own fmi2DoStep (what a C master pays), and of a whole communication
@@ -90,7 +90,7 @@ def print_per_step(build: Path, label: str) -> None:
     racfmu: each build's FMUs bring their own copy)."""
     print(f"per-step cost at h = 1 ms, {label} (best of 3 x 20000 steps), in microseconds:")
     print(f"  {'FMU':26s} {'doStep (fmpy)':>14s} {'doStep (binary)':>16s} "
-          f"{'set+doStep+get':>15s}  goal (issue 7)")
+          f"{'set+doStep+get':>15s}  goal")
     for name, inputs in INPUTS.items():
         a, b, c = per_step_costs(build / f"{name}.fmu", inputs)
         goal = GOALS.get(name)

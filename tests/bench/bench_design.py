@@ -1,4 +1,4 @@
-"""Benchmark of the offline design (issue 2): prints wall times, asserts nothing.
+"""Benchmark of the offline design: prints wall times, asserts nothing.
 
 Run with ``make bench``. Times are after imports (cvxpy, scipy already loaded).
 """

@@ -1,5 +1,5 @@
-"""Benchmark of the native twin (``make bench``): prints wall times and the goals of tool
-#10 ("issue 8"), asserts nothing.
+"""Benchmark of the native twin (``make bench``): prints wall times against their
+goals, asserts nothing.
 
 1. per native FMU: one doStep at h = 1 ms through fmpy's wrapper and through the binary,
    and a whole communication step (as bench_cosim.py measures the Python FMUs);
@@ -8,7 +8,7 @@
 3. the native closed loop, 120 s at 1 ms, in the C host against real time (goal: >= 1000x
    real time, i.e. <= 0.12 s);
 4. the same closed loop under our Python master (racfmu.cosim.run_ssp): the native SSP, the
-   pythonfmu SSP and the plain scipy script of issue 7;
+   pythonfmu SSP and the plain scipy script (tests/bench/scipy_loop.py);
 5. the native controller's doStep with steps an ulp off h, as fmusim hands them
    ((k+1)h - kh), against exact steps (goal: <= 1.1x; the step in force is kept).
 """

@@ -58,6 +58,7 @@ from racfmu.campaign.store import (
     append_row,
     check_identity,
     identity,
+    new_index,
     pack,
     read_rows,
     series_grid,
@@ -223,49 +224,50 @@ def _run_locked(spec: CampaignSpec, out: Path, ssp: Path, loop: Path | None,
                             "empty folder or a campaign's results folder")
     cases = case_table(spec, types)
     counts = {"ok": 0, "diverged": 0, "failed": 0}
-    done: set[int] = set()
+    index = new_index(spec)  # (where each finished case's row is: 8 bytes a sample)
     if resume:
-        for row in read_rows(out, spec, cases, repair=True):
-            done.add(row["case"])
+        for row in read_rows(out, spec, cases, repair=True, index=index):
             counts[row["status"]] += 1
+    n_done = int(np.count_nonzero(index >= 0))
     meta = dict(ident, samples=spec.samples, ssp=str(ssp),
                 loop=None if loop is None else str(loop))
     meta_path.write_text(json.dumps(meta, indent=1))
     (out / "spec.toml").write_text(spec.text)
-    todo = (k for k in range(spec.samples) if k not in done)
-    n_todo = spec.samples - len(done)
-    logger.info("campaign: %d cases, %d done before, %d to run", spec.samples, len(done),
+    todo = (int(k) for k in np.flatnonzero(index < 0))
+    n_todo = spec.samples - n_done
+    logger.info("campaign: %d cases, %d done before, %d to run", spec.samples, n_done,
                 n_todo)
     if on_start is not None:
-        on_start(n_todo, len(done))
+        on_start(n_todo, n_done)
     t0 = time.perf_counter()
-    stats = {"finished": len(done), "t_write": 0.0}
-    with tqdm(total=spec.samples, initial=len(done), unit="case", desc="campaign",
+    stats = {"finished": n_done, "t_write": 0.0}
+    with tqdm(total=spec.samples, initial=n_done, unit="case", desc="campaign",
               disable=None if progress else True, file=sys.stderr) as bar:
         if n_todo:
             try:
-                _collect(spec, out, cases, todo, Path(ssp), loop, workers, scheduler, counts,
-                         bar, stats, on_result)
+                _collect(spec, out, cases, index, todo, Path(ssp), loop, workers, scheduler,
+                         counts, bar, stats, on_result)
             except BaseException:  # (Ctrl-C, a lost scheduler): the table of what finished
                 if jsonl.is_file():
-                    write_results(spec, out, cases)
+                    write_results(spec, out, cases, index)
                 raise
     if n_todo:  # (what writing a case cost the driver, for the report)
         meta["write_seconds_per_case"] = stats["t_write"] / n_todo
         meta["seconds"] = time.perf_counter() - t0
         meta_path.write_text(json.dumps(meta, indent=1))
     if jsonl.is_file():
-        write_results(spec, out, cases)
-    return CampaignResult(out=out, done_before=len(done), ran=n_todo, counts=counts,
+        write_results(spec, out, cases, index)
+    return CampaignResult(out=out, done_before=n_done, ran=n_todo, counts=counts,
                           seconds=time.perf_counter() - t0)
 
 
-def _collect(spec: CampaignSpec, out: Path, cases: Any, todo: Iterator[int], ssp: Path,
+def _collect(spec: CampaignSpec, out: Path, cases: Any, index: np.ndarray,
+             todo: Iterator[int], ssp: Path,
              loop: Path | None, workers: int, scheduler: str | None, counts: dict[str, int],
              bar: tqdm, stats: dict[str, Any],
              on_result: Callable[[int, dict[str, Any]], None] | None) -> None:
     """Run the cases ``todo`` with the batch engine and append each row as it ends."""
-    with batch_client(workers, scheduler) as client, (out / "cases.jsonl").open("a") as f:
+    with batch_client(workers, scheduler) as client, (out / "cases.jsonl").open("ab") as f:
         blob = client.scatter(Path(ssp).read_bytes(), broadcast=True)
         lib = client.scatter(Path(loop).read_bytes(), broadcast=True) if loop else None
         last_table = time.perf_counter()
@@ -273,7 +275,7 @@ def _collect(spec: CampaignSpec, out: Path, cases: Any, todo: Iterator[int], ssp
         def done(row: dict[str, Any]) -> None:
             nonlocal last_table
             tw = time.perf_counter()
-            append_row(f, row)
+            index[row["case"]] = append_row(f, row)
             stats["t_write"] += time.perf_counter() - tw
             counts[row["status"]] += 1
             stats["finished"] += 1
@@ -283,7 +285,7 @@ def _collect(spec: CampaignSpec, out: Path, cases: Any, todo: Iterator[int], ssp
             if on_result is not None:
                 on_result(stats["finished"], row)
             if time.perf_counter() - last_table > TABLE_EVERY:  # readable meanwhile
-                write_results(spec, out, cases)
+                write_results(spec, out, cases, index)
                 last_table = time.perf_counter()
 
         run_batch(client, run_case, ((f"case-{k}", (k, cases[k], spec, blob, lib))

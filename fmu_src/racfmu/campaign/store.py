@@ -175,6 +175,14 @@ def _row_error(row: Any, spec: CampaignSpec, cases: CaseTable, n_grid: int) -> s
         if row["status"] == "ok" and not (isinstance(v, (int, float))
                                           and not isinstance(v, bool)):
             return f"{m}: expected a number, got {v!r}"
+    if not isinstance(row["error"], str):
+        return f"error: expected a string, got {row['error']!r}"
+    for key in ("diverged_at", *TIMINGS):
+        v = row[key]
+        if key == "worker" and not isinstance(v, str):
+            return f"worker: expected a string, got {v!r}"
+        if key != "worker" and (isinstance(v, bool) or not isinstance(v, (int, float))):
+            return f"{key}: expected a number, got {v!r}"
     for s in ("theta_series", "u_series"):
         try:
             n = len(unpack(row[s])) if isinstance(row[s], str) else -1
@@ -186,17 +194,33 @@ def _row_error(row: Any, spec: CampaignSpec, cases: CaseTable, n_grid: int) -> s
     return None
 
 
-def _fingerprint(row: dict[str, Any]) -> str:
-    """What two rows of one case must agree on (everything but the timings)."""
-    return json.dumps({k: v for k, v in row.items() if k not in TIMINGS}, sort_keys=True)
+def _fingerprint(row: dict[str, Any]) -> bytes:
+    """What two rows of one case must agree on (everything but the timings), as 16 bytes."""
+    text = json.dumps({k: v for k, v in row.items() if k not in TIMINGS}, sort_keys=True)
+    return hashlib.blake2b(text.encode(), digest_size=FINGERPRINT_BYTES).digest()
 
 
-def read_rows(out: Path, spec: CampaignSpec, cases: CaseTable, *, repair: bool = False
-              ) -> Iterator[dict[str, Any]]:
+FINGERPRINT_BYTES = 16
+#: Cases per row group of results.parquet (and per block of series.npz) when the tables are
+#: written: what the driver holds of the rows at a time, whatever the number of cases.
+CHUNK_CASES = 2048
+
+
+def new_index(spec: CampaignSpec) -> np.ndarray:
+    """Where each case's row starts in cases.jsonl (-1: not there), one int64 per sample."""
+    return np.full(spec.samples, -1, np.int64)
+
+
+def read_rows(out: Path, spec: CampaignSpec, cases: CaseTable, *, repair: bool = False,
+              index: np.ndarray | None = None) -> Iterator[dict[str, Any]]:
     """The rows of ``out/cases.jsonl``, validated, the first of each case (in file order).
 
     ``repair`` (only under the folder's lock): cut off a last line without its newline (a
-    kill while it was written).
+    kill while it was written). ``index`` (from :func:`new_index`) gets the byte offset of
+    each case's row.
+
+    What is held while reading is one fingerprint of 16 bytes per sample (to compare a
+    duplicate with the first row of its case), not the rows.
 
     Raises
     ------
@@ -210,7 +234,8 @@ def read_rows(out: Path, spec: CampaignSpec, cases: CaseTable, *, repair: bool =
     if not path.is_file():
         return
     n_grid = len(series_grid(spec))
-    seen: dict[int, str] = {}
+    seen = np.zeros(spec.samples, bool)
+    prints = np.zeros((spec.samples, FINGERPRINT_BYTES), np.uint8)
     with path.open("rb") as f:
         lineno, pos = 0, 0
         for raw in f:
@@ -233,21 +258,29 @@ def read_rows(out: Path, spec: CampaignSpec, cases: CaseTable, *, repair: bool =
             if problem is not None:
                 raise CampaignError(f"{where}: {problem}")
             k = row["case"]
-            fp = _fingerprint(row)
-            if k in seen:
-                if seen[k] != fp:
+            fp = np.frombuffer(_fingerprint(row), np.uint8)
+            if seen[k]:
+                if not np.array_equal(prints[k], fp):
                     raise CampaignError(f"{where}: case {k} again, with other results than "
                                         "its first row: the file mixes two campaigns")
                 continue
-            seen[k] = fp
+            seen[k] = True
+            prints[k] = fp
+            if index is not None:
+                index[k] = start
             yield row
 
 
-def append_row(f: Any, row: dict[str, Any]) -> None:
-    """Append one row to the open cases.jsonl and sync it to the disk."""
-    f.write(json.dumps(row) + "\n")
+def append_row(f: Any, row: dict[str, Any]) -> int:
+    """Append one row to cases.jsonl (open for binary append) and sync it to the disk.
+
+    Returns the byte offset where the row starts (for the index of :func:`write_results`).
+    """
+    start = f.seek(0, os.SEEK_END)
+    f.write((json.dumps(row) + "\n").encode())
     f.flush()
     os.fsync(f.fileno())
+    return int(start)
 
 
 def _replace(dest: Path, write: Any) -> None:
@@ -259,40 +292,128 @@ def _replace(dest: Path, write: Any) -> None:
         tmp.unlink(missing_ok=True)
 
 
-def write_results(spec: CampaignSpec, out: Path, cases: CaseTable) -> Path:
+def _chunks(out: Path, index: np.ndarray) -> Iterator[tuple[np.ndarray, list[dict[str, Any]]]]:
+    """The rows of cases.jsonl in case order, :data:`CHUNK_CASES` at a time (read at the
+    offsets of ``index``; the rows were validated when the index was made).
+    """
+    order = np.flatnonzero(index >= 0)
+    with (out / "cases.jsonl").open("rb") as f:
+        for i in range(0, len(order), CHUNK_CASES):
+            ks = order[i:i + CHUNK_CASES]
+            rows = []
+            for k in ks:
+                f.seek(int(index[k]))
+                rows.append(json.loads(f.readline()))
+            yield ks, rows
+
+
+class _NpyMember:
+    """One ``.npy`` member of a zip (``numpy.load`` reads it), written block by block: the
+    shape is known up front, the data come in rows.
+    """
+
+    def __init__(self, zf: Any, name: str, dtype: np.dtype, shape: tuple[int, ...]) -> None:
+        self.f = zf.open(name + ".npy", "w", force_zip64=True)
+        self.dtype = np.dtype(dtype)
+        np.lib.format.write_array_header_2_0(self.f, {
+            "descr": np.lib.format.dtype_to_descr(self.dtype), "fortran_order": False,
+            "shape": shape})
+
+    def write(self, block: np.ndarray) -> None:
+        self.f.write(np.ascontiguousarray(block, self.dtype).tobytes())
+
+    def close(self) -> None:
+        self.f.close()
+
+
+def write_results(spec: CampaignSpec, out: Path, cases: CaseTable,
+                  index: np.ndarray | None = None) -> Path:
     """``out/results.parquet`` (one row per case, in case order) and ``out/series.npz`` from
     ``out/cases.jsonl``, each replaced whole (a reader never sees a half-written table).
+
+    ``index`` (kept by the runner as it appends rows; made by reading the file if None)
+    says where each case's row is. The rows are read and written :data:`CHUNK_CASES` at a
+    time, so what this holds does not grow with the number of cases: row groups of the
+    Parquet file, and blocks of the series streamed into the ``.npy`` members of the zip
+    (the ``u`` block spooled to a temporary file meanwhile, as a zip is written one member
+    at a time).
     """
+    import tempfile
+    import zipfile
+
     import pyarrow as pa
     import pyarrow.parquet as pq
 
-    rows = {r["case"]: r for r in read_rows(out, spec, cases)}
-    order = sorted(rows)
-    cols: dict[str, list[Any]] = {"case": order,
-                                  "status": [rows[k]["status"] for k in order],
-                                  "error": [rows[k]["error"] for k in order],
-                                  "diverged_at": [rows[k]["diverged_at"] for k in order]}
-    for name in parameter_names(spec):
-        cols[name] = [rows[k]["params"].get(name) for k in order]
-    for m in METRIC_NAMES:
-        cols[m] = [rows[k].get(m, math.nan) for k in order]
-    for key in TIMINGS:
-        cols[key] = [rows[k][key] for k in order]
-    dest = out / "results.parquet"
-    table = pa.table(cols)
-    _replace(dest, lambda tmp: pq.write_table(table, tmp))
+    if index is None:
+        index = new_index(spec)
+        for _ in read_rows(out, spec, cases, index=index):
+            pass
+    order = np.flatnonzero(index >= 0)
+    names = parameter_names(spec)
     grid = series_grid(spec)
-    theta = np.array([unpack(rows[k]["theta_series"]) for k in order],
-                     dtype=np.float32).reshape(len(order), len(grid))
-    u = np.array([unpack(rows[k]["u_series"]) for k in order], dtype=np.float32).reshape(
-        len(order), len(grid))
+    shape = (len(order), len(grid))
 
-    def npz(tmp: Path) -> None:
-        with tmp.open("wb") as f:
-            np.savez_compressed(f, time=grid, case=np.array(order), theta=theta, u=u)
+    def columns(ks: np.ndarray, rows: list[dict[str, Any]]) -> dict[str, Any]:
+        cols: dict[str, Any] = {"case": pa.array(ks, pa.int64()),
+                                "status": [r["status"] for r in rows],
+                                "error": pa.array([r["error"] for r in rows], pa.string()),
+                                "diverged_at": pa.array([r["diverged_at"] for r in rows],
+                                                        pa.float64())}
+        for name in names:
+            cols[name] = [r["params"].get(name) for r in rows]
+        for m in METRIC_NAMES:
+            cols[m] = pa.array([r.get(m, math.nan) for r in rows], pa.float64())
+        for key in TIMINGS:
+            cols[key] = pa.array([r[key] for r in rows],
+                                 pa.string() if key == "worker" else pa.float64())
+        return cols
 
-    _replace(out / "series.npz", npz)
+    def both(parquet_tmp: Path) -> None:
+        npz_tmp = out / f".series.npz.{os.getpid()}.tmp"
+        writer = None
+        try:
+            with zipfile.ZipFile(npz_tmp, "w", zipfile.ZIP_DEFLATED) as zf, \
+                    tempfile.TemporaryFile(dir=out) as spool:
+                zf.writestr("time.npy", _npy_bytes(grid))
+                zf.writestr("case.npy", _npy_bytes(order.astype(np.int64)))
+                theta = _NpyMember(zf, "theta", np.dtype(np.float32), shape)
+                for ks, rows in _chunks(out, index):
+                    table = pa.table(columns(ks, rows))
+                    if writer is None:
+                        writer = pq.ParquetWriter(parquet_tmp, table.schema)
+                    writer.write_table(table.cast(writer.schema))
+                    theta.write(np.array([unpack(r["theta_series"]) for r in rows]))
+                    spool.write(np.array([unpack(r["u_series"]) for r in rows],
+                                         np.float32).tobytes())
+                theta.close()
+                if writer is None:  # (no case yet: an empty table of the same columns)
+                    pq.write_table(pa.table(columns(order, [])), parquet_tmp)
+                else:
+                    writer.close()
+                    writer = None
+                u = _NpyMember(zf, "u", np.dtype(np.float32), shape)
+                spool.seek(0)
+                for block in iter(lambda: spool.read(1 << 20), b""):
+                    u.f.write(block)
+                u.close()
+            os.replace(npz_tmp, out / "series.npz")
+        finally:
+            if writer is not None:
+                writer.close()
+            npz_tmp.unlink(missing_ok=True)
+
+    dest = out / "results.parquet"
+    _replace(dest, both)
     return dest
+
+
+def _npy_bytes(x: np.ndarray) -> bytes:
+    """An array as the bytes of a ``.npy`` file."""
+    import io
+
+    buf = io.BytesIO()
+    np.lib.format.write_array(buf, x, allow_pickle=False)
+    return buf.getvalue()
 
 
 def load_results(out: Path) -> dict[str, np.ndarray]:

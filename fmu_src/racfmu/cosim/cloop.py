@@ -64,6 +64,8 @@ def _bind(lib: ctypes.CDLL) -> ctypes.CDLL:
                                 ctypes.POINTER(D), I, ctypes.POINTER(D), ctypes.c_char_p,
                                 ctypes.c_size_t]
     lib.racloop_run.restype = ctypes.c_long
+    lib.racloop_warnings.argtypes = [P, ctypes.c_char_p, ctypes.c_size_t]
+    lib.racloop_warnings.restype = ctypes.c_size_t
     lib.racloop_close.argtypes = [P]
     lib.racloop_close.restype = None
     return lib
@@ -198,9 +200,12 @@ class CSession:
         data = out[:rows].view(np.dtype([(c, "f8") for c in columns])).reshape(rows).view(
             np.recarray)
         mode_code = params["controller"].get("mode", 2)
+        said = ctypes.create_string_buffer(4096)
+        self.lib.racloop_warnings(self.handle, said, len(said))
+        warnings = tuple(w for w in said.value.decode(errors="replace").split("\n") if w)
         return CosimResult(data=data, scenario=scenario, mode=MODE_NAMES.get(mode_code, "?"),
                            step_size=h, parameters=params,
-                           diverged_at=div.value if rows <= N else None)
+                           diverged_at=div.value if rows <= N else None, warnings=warnings)
 
     def close(self) -> None:
         """Free the instances, unload the binaries, remove the extraction."""

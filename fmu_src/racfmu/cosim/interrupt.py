@@ -18,6 +18,30 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from typing import Any
 
+#: The SIGINT and SIGTERM this process got under racfmu's handlers (:func:`stop_now` and
+#: :func:`deferred_interrupt`'s), for :func:`received`.
+_RECEIVED: list[int] = []
+
+
+def stop_now(signum: int, frame: Any) -> None:
+    """The handler of SIGINT and SIGTERM outside :func:`deferred_interrupt`: remembered
+    (:func:`received`), and KeyboardInterrupt raised.
+    """
+    _RECEIVED.append(signum)
+    raise KeyboardInterrupt
+
+
+def received() -> bool:
+    """Whether a SIGINT or SIGTERM came since :func:`forget`: the command's last check
+    (a KeyboardInterrupt that a library caught and dropped is not a lost Ctrl-C).
+    """
+    return bool(_RECEIVED)
+
+
+def forget() -> None:
+    """Start a command with no signal received."""
+    _RECEIVED.clear()
+
 
 @contextmanager
 def deferred_interrupt() -> Iterator[list[int]]:
@@ -36,6 +60,7 @@ def deferred_interrupt() -> Iterator[list[int]]:
 
     def remember(signum: int, frame: Any) -> None:
         got.append(signum)
+        _RECEIVED.append(signum)
 
     # (a signal the process ignores stays ignored: nobody asked for it to be honoured)
     old = {s: signal.signal(s, remember) for s in (signal.SIGINT, signal.SIGTERM)

@@ -54,6 +54,7 @@ typedef struct {
     Library lib;
     fmi2Component c;
     char last[512]; /* its last message at Warning or worse */
+    char warned[1024]; /* this run's fmi2Warning messages, each once, one per line */
     fmi2CallbackFunctions cb; /* (outlives the instance; its environment is this Fmu) */
     fmi2InstantiateTYPE *Instantiate;
     fmi2FreeInstanceTYPE *FreeInstance;
@@ -86,8 +87,15 @@ static void logger(fmi2ComponentEnvironment env, fmi2String instance, fmi2Status
 {
     Fmu *f = (Fmu *)env;
     (void)instance, (void)category;
-    if (f != NULL && status >= fmi2Warning && message != NULL)
-        snprintf(f->last, sizeof f->last, "%s", message);
+    if (f == NULL || status < fmi2Warning || message == NULL) return;
+    snprintf(f->last, sizeof f->last, "%s", message);
+    size_t used = strlen(f->warned), len = strlen(message);
+    if (status == fmi2Warning && strstr(f->warned, message) == NULL
+        && used + len + 2 <= sizeof f->warned) {
+        memcpy(f->warned + used, message, len);
+        f->warned[used + len] = '\n';
+        f->warned[used + len + 1] = '\0';
+    }
 }
 
 static int fail(char *err, size_t n, const char *fmt, ...)
@@ -179,6 +187,20 @@ RacLoop *racloop_open(int nf, const char *const dirs[], const char *const models
     return L;
 }
 
+size_t racloop_warnings(const RacLoop *L, char *buf, size_t n)
+{
+    size_t k = 0;
+    if (n == 0) return 0;
+    buf[0] = '\0';
+    for (int i = 0; i < L->nf; i++) {
+        size_t len = strlen(L->f[i].warned);
+        if (k + len + 1 > n) break;
+        memcpy(buf + k, L->f[i].warned, len + 1);
+        k += len;
+    }
+    return k;
+}
+
 void racloop_close(RacLoop *L)
 {
     if (L == NULL) return;
@@ -233,7 +255,7 @@ long racloop_run(RacLoop *L, double t0, double h, long n, int nc, const int conn
     int used = L->runs++; /* (counted before any call: a run that fails still resets next) */
     for (int i = 0; i < L->nf; i++) {
         Fmu *f = &L->f[i];
-        f->last[0] = '\0';
+        f->last[0] = f->warned[0] = '\0';
         if (used) CALL(f, f->Reset(f->c), "fmi2Reset", t);
         CALL(f, f->SetupExperiment(f->c, fmi2False, 0.0, t0, fmi2False, 0.0),
              "fmi2SetupExperiment", t);

@@ -44,6 +44,11 @@ long racloop_run(RacLoop *L, double t0, double h, long n, int nc, const int conn
 #define RACLOOP_ROUND_TRIP 1
 #define RACLOOP_JACOBI 2
 
+/* The last run's fmi2Warning messages of every FMU, each once, one per line, in buf (at
+   most n bytes with the terminating NUL; the FMUs whose lines do not fit are left out).
+   Returns the length written. */
+size_t racloop_warnings(const RacLoop *L, char *buf, size_t n);
+
 /* Free every instance and unload the binaries. */
 void racloop_close(RacLoop *L);
 

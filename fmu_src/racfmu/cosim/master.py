@@ -301,6 +301,8 @@ class Session:
             with deferred_interrupt() as interrupted:
                 data, diverged_at = _loop(ssd, self.slaves, params, ssd.start_time, h, N,
                                           progress, coupling == "jacobi", interrupted)
+            if interrupted:  # (a signal in the last step, after the loop's last look)
+                raise KeyboardInterrupt
         finally:
             for s in self.slaves.values():
                 if s.fatal:

@@ -1,4 +1,4 @@
-r"""The L1 adaptive controller's filter condition (issue 25, part 2: the design).
+r"""The L1 adaptive controller's filter condition (the design side of mode 4).
 
 For the matched system x' = A_m x + b (Lambda u + f(x)) with f Lipschitz, |f(x_1) - f(x_2)|
 <= L |x_1 - x_2|_inf on the set the design considers, the L1 adaptive controller with the

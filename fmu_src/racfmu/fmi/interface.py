@@ -13,8 +13,8 @@ direct-feedthrough dependencies). Everything else is made from these tables:
   the range from the modelDescription);
 - the interface table of docs/fmus.md (:mod:`racfmu.fmi.docs`, checked by a test).
 
-Pure data and the standard library only: the FMUs bundle this module, and the native FMUs of
-issue 8 generate their modelDescription from the same tables.
+Pure data and the standard library only: the FMUs bundle this module, and the native FMUs
+(fmu_src/native) generate their modelDescription from the same tables.
 """
 
 from __future__ import annotations
@@ -253,7 +253,7 @@ def controller(states: tuple[str, ...], regressor: tuple[tuple[int, int], ...],
               description="u_bl + u_ad + u_rc before the limits u_max, u_rate_max"),
           Var("limited", "output", "Boolean", start=False, depends=st,
               description="true while a limit makes u differ from u_unlimited")]
-    # beyond the paper (issue 25): mode 4, L1 adaptive control
+    # beyond the paper: mode 4, L1 adaptive control
     matched = common.matched_index(design["Bp"])
     others = [i for i in range(n) if i != matched]
     x_names = (*states, "xe")
@@ -300,7 +300,7 @@ def controller(states: tuple[str, ...], regressor: tuple[tuple[int, int], ...],
               origin="model", description="adaptation gain of theta_hat (eq. 10)"),
           Var("crm_gain", "parameter", start=0.0, unit="1/s", min=0.0,
               description="CRM feedback l: xm' = Am xm + Br r + l (x - xm) in mode 3"),
-          # beyond the paper (issue 10): robustness modifications and limits of u
+          # beyond the paper: robustness modifications and limits of u
           Var("projection", "parameter", "Boolean", start=False,
               description="projection operator on lambda_hat and theta_hat (Lavretsky & Wise): "
               "|v| <= v_max sqrt(1 + projection_eps) at every communication point"),
@@ -411,7 +411,7 @@ def plant(states: tuple[str, ...], regressor: tuple[tuple[int, int], ...], Ap: A
           Var("delta_e", "output", unit="rad", depends=("u",),
               description="elevator deflection acting on the plant (= u without actuator "
               "or limits)"),
-          # beyond the paper (issue 10): in-flight failure, actuator limits, sensor noise
+          # beyond the paper: in-flight failure, actuator limits, sensor noise
           Var("t_fail", "parameter", start=common.NONE, unit="s", max=math.inf,
               description="from the first communication point at or after t_fail, Lambda "
               "and theta_p are Lambda_fail and theta_p_fail (inf: never)"),

@@ -7,6 +7,7 @@ paper's scenarios) over the whole run.
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 
@@ -172,3 +173,20 @@ def cosim_metrics(data: np.ndarray, ym: np.ndarray | None = None) -> dict[str, f
     lam = block([f"{c}lambda_hat[{i}]" for i in range(1, 5)])
     th = block([k for k in names if k.startswith(c + "theta_hat[")])
     return run_metrics(data["time"], data["plant.theta"], data[c + "u"], x, xm, lam, th, ym)
+
+
+#: What an FMU's warning says when the master's step is above the controller's h_max (the
+#: frozen loop's stable-step limit, ``racfmu margins``): a divergence may be the step's.
+ABOVE_H_MAX = "above h_max"
+
+
+def diverged_text(m: dict[str, Any]) -> str | None:
+    """``diverged at t = ... s`` for the metrics of a run that diverged (None otherwise),
+    saying so when the run's step was above the controller's h_max (``m["warnings"]``: the
+    FMUs' warnings of the run).
+    """
+    if m.get("diverged_at") is None:
+        return None
+    above = any(ABOVE_H_MAX in w for w in m.get("warnings") or ())
+    return f"diverged at t = {m['diverged_at']:.4g} s" + (
+        " (the step above the controller's h_max)" if above else "")

@@ -20,7 +20,13 @@ from racfmu.study.claims import (  # noqa: F401  (HF_PRESENT, NOT_EVALUATED: rep
     Claim,
     judge_claims,
 )
-from racfmu.study.metrics import HF_CUTOFF, HF_CUTOFFS_REPORTED, hf_fraction, power_spectrum
+from racfmu.study.metrics import (
+    HF_CUTOFF,
+    HF_CUTOFFS_REPORTED,
+    diverged_text,
+    hf_fraction,
+    power_spectrum,
+)
 from racfmu.study.plots import subplots
 from racfmu.study.reproduce import RHO_SWEEP, SCENARIOS, JobResult
 
@@ -322,7 +328,7 @@ def write_html(out: Path, metrics: dict[str, Any], claims: list[Claim], design: 
         for mode in ("mrac", "robust"):
             m = d.get(mode) if d else None
             if m and m.get("diverged_at") is not None:  # a result: the loop went unstable
-                row += [f"diverged at t = {m['diverged_at']:.3g} s", "", ""]
+                row += [diverged_text(m), "", ""]
             else:
                 row += ([f"{m['hf_fraction']:.2e}", f"{m['tv_u'] * DEG:.0f}",
                          f"{m['rms_e']:.4f}"] if m else
@@ -430,8 +436,7 @@ def robustness_sections(rob: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
             if m is None:
                 rows.append([name, {"text": "failed (not evaluated)", "cls": "na"}] + [""] * 6)
                 continue
-            res = (f"diverged at t = {m['diverged_at']:.3g} s"
-                   if m.get("diverged_at") is not None else "ran to the end")
+            res = diverged_text(m) or "ran to the end"
             aft = m.get("after_failure")
             track = f"{m['rms_tracking'] * DEG:.4f}" + (
                 f" (after the failure {aft['rms_tracking'] * DEG:.4f})" if aft else "")
@@ -488,8 +493,7 @@ def regressor_section(reg: dict[str, dict[str, Any]], rbf: list[list[float]] | N
             rows.append([name, mode] + (
                 [f"{m['rms_tracking'] * DEG:.4f}", f"{m['rms_e']:.2e}",
                  f"{m['max_theta_hat']:.3g}", f"{m['tv_u'] * DEG:.0f}",
-                 "ran to the end" if m.get("diverged_at") is None else
-                 f"diverged at t = {m['diverged_at']:.3g} s"]
+                 diverged_text(m) or "ran to the end"]
                 if m else [{"text": "failed (not evaluated)", "cls": "na"}, "", "", "", ""]))
     notes = []
     for mode in ("mrac", "robust"):
@@ -532,7 +536,7 @@ def certified_table(metrics: dict[str, Any], design: dict[str, Any]) -> dict[str
 
 def start_peak_table(beyond: dict[str, Any]) -> dict[str, Any] | None:
     """The t = 0 peak of u with the reference model started at 0 and at the plant's state
-    (issue 24: ``x_m_init``), from the ``start`` group of the study (None: not run)."""
+    (``x_m_init``), from the ``start`` group of the study (None: not run)."""
     start = beyond.get("start") or {}
     if not start:
         return None
@@ -601,7 +605,7 @@ def l1_section(metrics: dict[str, Any], design: dict[str, Any]) -> dict[str, Any
         if not (l1 and mrac):
             continue
         if l1.get("diverged_at") is not None:
-            notes.append(f"{cond}: L1 diverged at t = {l1['diverged_at']:.3g} s")
+            notes.append(f"{cond}: L1 {diverged_text(l1)}")
             continue
         key = "after_failure" if l1.get("after_failure") and mrac.get("after_failure") else None
         a, b = (l1[key], mrac[key]) if key else (l1, mrac)

@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 
 from racfmu.errors import RacfmuError
-from racfmu.study.metrics import cosim_metrics
+from racfmu.study.metrics import cosim_metrics, diverged_text
 
 logger = logging.getLogger(__name__)
 
@@ -54,7 +54,7 @@ STEP_SWEEP = (0.005, 0.01, 0.02)
 #: (bandwidths 50 and 20 rad/s; the paper's model has none).
 ACTUATOR_SWEEP = (0.02, 0.05)
 
-#: Beyond the paper (issue 10): each condition is a scenario of the SSP (its numbers are in
+#: Beyond the paper: each condition is a scenario of the SSP (its numbers are in
 #: its .ssv files) ...
 ROBUSTNESS_CONDITIONS: dict[str, str] = {
     "failure": "fail-lambda1to0.4-t60",
@@ -78,7 +78,7 @@ ROBUSTNESS_VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
 #: The saturation condition also flies robust MRAC without its anti-windup.
 NO_ANTI_WINDUP = ("robust, no anti-windup", ("robust", {"anti_windup": False}))
 
-#: The start (issue 24): the plant away from trim, at the corner of the default campaign's
+#: The start: the plant away from trim, at the corner of the default campaign's
 #: dispersion (alpha0, q0 in rad, rad/s), flown with x_m_init 0 (the paper's) and 1.
 START_SCENARIO = "lambda0.8-rho1"
 START_STATE = {"alpha0": 0.0349, "q0": 0.0349}
@@ -171,7 +171,7 @@ def plant_disturbance(ssp: str | Path) -> tuple[Any, ...]:
         return load_plant(path).disturbance
 
 
-#: The regressor comparison (issue 10): a plant with a matched sin(alpha) term, flown with
+#: The regressor comparison: a plant with a matched sin(alpha) term, flown with
 #: the paper's Theta(x) and with the RBF network of design.toml (built by racfmu reproduce).
 REGRESSOR_SCENARIO = "sin-lambda0.8-rho1"
 
@@ -280,6 +280,7 @@ def run_job(job: Job, stop_time: float | None, ssp_bytes: dict[str, bytes],
     metrics = cosim_metrics(data)
     # a diverged closed loop is a result: its metrics cover the run up to that time
     metrics["diverged_at"] = res.diverged_at
+    metrics["warnings"] = list(res.warnings)  # (the FMUs' own words, e.g. the step limit)
     t_fail = float(res.parameters.get("plant", {}).get("t_fail", np.inf))
     after = data["time"] >= t_fail - 1e-9
     if np.isfinite(t_fail) and after.sum() > 2:  # the same metrics after the failure alone
@@ -366,6 +367,7 @@ def run_study(ssp: str | Path, jobs: list[Job], stop_time: float | None = None, 
     if not order:
         return results, reused
 
+    said: set[str] = set()
     with tqdm(total=len(jobs), initial=reused, unit="run", desc="reproduce",
               disable=None if progress else True, file=sys.stderr) as bar:
 
@@ -374,6 +376,10 @@ def run_study(ssp: str | Path, jobs: list[Job], stop_time: float | None = None, 
             if cache is not None and r.error is None and r.metrics is not None:
                 runcache.write(cache, keys[r.job.key], r.job, r.metrics, r.wall, r.signals)
             status = _status(r)
+            for w in (r.metrics or {}).get("warnings") or ():
+                if w not in said:  # (each once in a reproduce: the FMU's own words)
+                    said.add(w)
+                    logger.warning("%s: warning: %s", r.job.key, w)
             (logger.warning if r.error is not None else logger.info)(
                 "%s: %s (%.1f s)", r.job.key, status, r.wall)
             bar.update(1)
@@ -394,6 +400,4 @@ def _status(r: JobResult) -> str:
     """``ok``, ``diverged at t = ...`` or ``FAILED (not evaluated): ...``."""
     if r.error is not None:
         return "FAILED (not evaluated): " + r.error[:200]
-    if r.metrics is not None and r.metrics.get("diverged_at") is not None:
-        return f"diverged at t = {r.metrics['diverged_at']:.4g} s"
-    return "ok"
+    return (diverged_text(r.metrics) if r.metrics is not None else None) or "ok"
