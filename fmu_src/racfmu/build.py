@@ -115,7 +115,8 @@ def default_design() -> dict[str, Any]:
 
 def build_ssp(out_dir: Path, fmu_dir: Path | None = None) -> Path:
     """Zip ssp/ and the built FMUs (of ``fmu_dir``, default ``out_dir``) into
-    ``out_dir/ClosedLoop.ssp``."""
+    ``out_dir/ClosedLoop.ssp``.
+    """
     dest = out_dir / "ClosedLoop.ssp"
     fmu_dir = out_dir if fmu_dir is None else fmu_dir
     with zipfile.ZipFile(dest, "w", zipfile.ZIP_DEFLATED) as z:

@@ -136,7 +136,8 @@ def cmd_build(args: argparse.Namespace) -> int:
 
 class _Progress:
     """A tqdm bar on stderr for the master's ``progress(k, N)`` calls (only on a terminal,
-    and not with --quiet)."""
+    and not with --quiet).
+    """
 
     def __init__(self, label: str, enabled: bool) -> None:
         self.label, self.enabled = label, enabled
@@ -168,7 +169,8 @@ def _scenarios() -> list[str]:
 
 def default_build_dir() -> Path:
     """``build/`` of the current folder if it has one, else the checkout's (the way
-    ``racfmu design`` finds its model: from any folder)."""
+    ``racfmu design`` finds its model: from any folder).
+    """
     here = Path("build")
     if here.is_dir():
         return here
@@ -178,7 +180,8 @@ def default_build_dir() -> Path:
 
 def _default_ssp(given: str | None, *parts: str) -> Path:
     """The SSP given, or the default one under :func:`default_build_dir` (an error saying
-    where it looked when there is none)."""
+    where it looked when there is none).
+    """
     if given is not None:
         return Path(given)
     path = default_build_dir().joinpath(*parts)
@@ -201,7 +204,6 @@ def _positive(text: str) -> float:
 
 def cmd_simulate(args: argparse.Namespace) -> int:
     """``racfmu simulate``: co-simulate ClosedLoop.ssp with the fmpy master."""
-
     from racfmu.cosim import run_ssp, write_csv
 
     out = Path(args.out)
@@ -253,7 +255,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 def _overrides(items: list[str]) -> dict[str, dict[str, Any]]:
     """``--set component.variable=VALUE`` items as run_ssp overrides; each value is checked
     against its variable's type and range by the master (:func:`racfmu.cosim.run_parameters`),
-    so ``controller.mode=2.7`` is refused, never cut to 2."""
+    so ``controller.mode=2.7`` is refused, never cut to 2.
+    """
     out: dict[str, dict[str, Any]] = {}
     for item in items:
         name, eq, text = item.partition("=")
@@ -300,7 +303,8 @@ def cmd_campaign(args: argparse.Namespace) -> int:
 
 def _check_stop_time(stop_time: float, step: float, what: str) -> None:
     """A stop time that holds at least one communication step (one line otherwise, before
-    any run: every run would be "not evaluated")."""
+    any run: every run would be "not evaluated").
+    """
     if stop_time < step * (1 - 1e-12):
         raise RacfmuError(f"--stop-time: expected at least {what}, {step:g} s, got "
                           f"{stop_time:g} s")
@@ -422,7 +426,6 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 
 def cmd_margins(args: argparse.Namespace) -> int:
     """``racfmu margins``: the stable communication step and the delay margin per mode."""
-
     from racfmu.build import read_design
     from racfmu.design import run_design
     from racfmu.model import load_model
@@ -457,7 +460,6 @@ def cmd_margins(args: argparse.Namespace) -> int:
 
 def cmd_check(args: argparse.Namespace) -> int:
     """``racfmu check``: compliance of the built FMUs and SSP, and cross-check artifacts."""
-
     from racfmu.fmi.check import check_build, write_cross_check
 
     if args.battery:
@@ -484,8 +486,8 @@ def cmd_check(args: argparse.Namespace) -> int:
 def _battery(args: argparse.Namespace) -> int:
     """``racfmu check --battery FMU ...``: the reliability battery on any FMI 2.0 or 3.0
     co-simulation FMU; exit 1 for an error (or a warning with --strict) or a check the
-    battery could not carry out."""
-
+    battery could not carry out.
+    """
     from racfmu.fmi.battery import CHECKS, findings_of, run_battery, write_json, write_junit
 
     names = args.checks.split(",") if args.checks else list(CHECKS)
@@ -681,7 +683,8 @@ def _stop_on_signals() -> None:
     """A job scheduler's SIGTERM stops a command as Ctrl-C does (exit 130, one line, what
     was kept kept), from before the command starts any work to after it ends; both are
     remembered (:func:`racfmu.cosim.interrupt.received`), so that one a library caught and
-    dropped still ends the command as interrupted."""
+    dropped still ends the command as interrupted.
+    """
     import signal
     import threading
 

@@ -38,4 +38,5 @@ class NotHurwitzError(ParameterError, ModelError):
 
 class ClusterLost(RacfmuError):
     """The dask cluster went away while a batch ran: the scheduler, or workers beyond
-    dask's retries (what was handed on before stays handed on)."""
+    dask's retries (what was handed on before stays handed on).
+    """

@@ -13,7 +13,8 @@ def writable_folder(out: Path, flag: str = "--out") -> bool:
     """Make ``out`` the folder a command writes into, before any work: made if missing
     (True then); a path that is or lies under a file, that cannot be made or is not
     writable (a file made there and removed: no permission, a read-only file system) is a
-    one-line RacfmuError naming ``flag`` and the system's reason."""
+    one-line RacfmuError naming ``flag`` and the system's reason.
+    """
     for parent in (out, *out.parents):
         if parent.exists() and not parent.is_dir():
             raise RacfmuError(f"{flag} {out}: {parent} is a file: expected a folder")

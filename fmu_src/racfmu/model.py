@@ -350,7 +350,8 @@ def load_design(path: Path, n: int) -> DesignSettings:
 
 def controller_regressor(model: Model) -> tuple[tuple, ...]:
     """Theta(x) of the controller: the plant's monomials (the paper, eq. 32) or Gaussian
-    RBFs (alpha index, centre, width) over alpha (design.toml adaptive_law.regressor)."""
+    RBFs (alpha index, centre, width) over alpha (design.toml adaptive_law.regressor).
+    """
     if model.design.regressor == "paper":
         return tuple(model.plant.regressor)
     i = model.plant.states.index("alpha")

@@ -104,6 +104,10 @@ def extract_fmu(fmu: Path | bytes, dest: Path, where: str) -> Path:
 
 @dataclass(frozen=True)
 class Component:
+    """One component of an SSD: its name, its FMU (a member of the SSP), its connectors
+    and the parameter sets bound to it.
+    """
+
     name: str
     source: str
     connectors: dict[str, str]  # name -> kind
@@ -250,9 +254,10 @@ class SSPArchive:
                 raise SSPError(f"{self.path}: component {c.name}: {c.source} not in the archive")
 
     def fmu_guids(self) -> dict[str, str]:
-        """component -> its FMU's guid (FMI 2.0) or instantiationToken (FMI 3.0), each FMU's
+        """Component -> its FMU's guid (FMI 2.0) or instantiationToken (FMI 3.0), each FMU's
         members checked as :func:`extract_fmu` will check them (a campaign refuses a bad FMU
-        at once, not in every case)."""
+        at once, not in every case).
+        """
         import io
 
         out = {}
@@ -270,7 +275,8 @@ class SSPArchive:
     def content_digest(self) -> str:
         """SHA-256 of what the archive holds, not of how it was zipped: every member's name
         and CRC-32, and inside each FMU every member's name and CRC-32 (a rebuild with the
-        same content, other timestamps, has the same digest)."""
+        same content, other timestamps, has the same digest).
+        """
         import hashlib
         import io
 

@@ -58,7 +58,8 @@ def admits_inf(var: Variable) -> bool:
     """Whether +inf is a value of its own for the Real ``var`` ("none": no failure, no
     limit): where its description says so, by a declared max="INF", or by no max and a
     start of none, INF or the largest double (ours write no infinite bound and start at
-    the largest double, since FMI Library's FMI 3.0 parser refuses INF in either)."""
+    the largest double, since FMI Library's FMI 3.0 parser refuses INF in either).
+    """
     hi = _bound(var.max)
     start = _bound(var.start)
     return var.type in ("Real", "Float64") and (

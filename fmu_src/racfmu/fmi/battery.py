@@ -120,7 +120,8 @@ class BatteryError(RuntimeError):
 class _Fmu:
     """One instance of an FMI 2.0 or 3.0 co-simulation FMU through its binary's own
     functions: every status returned (never raised), every log message kept, the current
-    call written where the parent can read it when a time limit strikes."""
+    call written where the parent can read it when a time limit strikes.
+    """
 
     def __init__(self, ctx: _Context, name: str, unzip: Path | None = None) -> None:
         from fmpy import fmi2, fmi3
@@ -265,8 +266,9 @@ class _Fmu:
 
     # -- runs
     def run(self, steps: int, k0: int = 0) -> list[list[float]]:
-        """doStep ``steps`` times from step k0; the Real outputs after each (an error status
-        is the battery's failure: the check's preconditions do not hold)."""
+        """DoStep ``steps`` times from step k0; the Real outputs after each (an error status
+        is the battery's failure: the check's preconditions do not hold).
+        """
         vrs = [v.valueReference for v in self.ctx.outputs]
         rows = []
         for k in range(k0, k0 + steps):
@@ -318,7 +320,8 @@ class _Context:
     def callbacks(self) -> Any:
         """The fmi2CallbackFunctions of every FMI 2.0 instance of this check: the FMU's
         printf-style messages formatted by fmpy's native proxy (ctypes cannot take the
-        variadic arguments), each kept under its instance's name."""
+        variadic arguments), each kept under its instance's name.
+        """
         if self._callbacks is None:
             from racfmu.fmi.callbacks import logging_callbacks
 
@@ -339,7 +342,8 @@ class _Context:
 
     def at(self, call: str) -> None:
         """Note the FMI call about to be made, or "" when it returned (read by the parent:
-        the call in progress for longer than the call limit is a hang)."""
+        the call in progress for longer than the call limit is a hang).
+        """
         if self._where is not None:
             data = call.encode()[:120].ljust(120)
             os.pwrite(self._where, data, 0)
@@ -388,7 +392,8 @@ def check_reuse(ctx: _Context) -> None:
 def _continuation(ctx: _Context, x: _Fmu, rule: str, after: str, steps: int, k0: int
                   ) -> list[list[float]] | None:
     """The run after a restore or a reset; a doStep that fails there is the FMU's error (the
-    restored point is the one the battery steps from), not the battery's."""
+    restored point is the one the battery steps from), not the battery's.
+    """
     try:
         return x.run(steps, k0)
     except BatteryError as exc:
@@ -494,7 +499,8 @@ def check_sequence(ctx: _Context) -> None:
 
 def check_time(ctx: _Context) -> None:
     """A skipped or repeated communication point, a step size <= 0: not OK (errors); a NaN
-    step size: not OK and no hang (advice: the standard asks the master for h > 0)."""
+    step size: not OK and no hang (advice: the standard asks the master for h > 0).
+    """
     import threading
 
     t1 = ctx.t0 + ctx.h
@@ -539,7 +545,8 @@ def check_nonfinite(ctx: _Context) -> None:
 
 def check_references(ctx: _Context) -> None:
     """Unknown value references, wrong types, fixed parameters and outputs set after
-    initialization: not OK (each probe on its own instance)."""
+    initialization: not OK (each probe on its own instance).
+    """
     rule, real = "values", ctx.fn("SetReal" if ctx.version == 2 else "SetFloat64")
     get_real = ctx.fn("GetReal" if ctx.version == 2 else "GetFloat64")
     used = {v.valueReference for v in ctx.md.modelVariables}
@@ -594,7 +601,8 @@ def check_getters(ctx: _Context) -> None:
     Int32 variable read with its type's getter, one at a time, the independent variable
     included (fmusim reads them all so): a refusal is the FMU's error. FMI 3.0 says of the
     independent variable that its value may be inquired with fmi3Get{VariableType}
-    (section 2.4.7.4); FMI 2.0 says nothing of it, so there a refusal is advice."""
+    (section 2.4.7.4); FMI 2.0 says nothing of it, so there a refusal is advice.
+    """
     ints = [v for v in ctx.md.modelVariables if v.type in ("Integer", "Int32")
             and not getattr(v, "dimensions", None)]
     for steps, when in ((0, "after initialization"), (1, "after one step")):
@@ -623,7 +631,8 @@ def check_getters(ctx: _Context) -> None:
 
 def check_foreign_state(ctx: _Context) -> None:
     """Garbage serialized states (advice) and another instance's state (its continuation
-    must be that instance's)."""
+    must be that instance's).
+    """
     cs = ctx.md.coSimulation
     if not cs.canGetAndSetFMUstate:
         ctx.result.measured["skipped"] = "canGetAndSetFMUstate is false"
@@ -680,7 +689,8 @@ def heap_in_use() -> int | None:
     """Bytes the C allocator has handed out and not taken back (glibc's mallinfo2: small
     blocks in use plus mmapped blocks): an allocation counts whether or not its pages were
     ever touched. None where mallinfo2 does not exist. (The function is looked up once:
-    a lookup per call would itself allocate.)"""
+    a lookup per call would itself allocate.)
+    """
     fn = _mallinfo2()
     if fn is None:
         return None
@@ -697,7 +707,8 @@ def rss_bytes() -> int:
 def steady_step(deltas: list[int]) -> tuple[int, int] | None:
     """The heap's growth per cycle when it is one and the same positive number of bytes in
     at least :data:`STEADY_SHARE` of the cycles, with how many cycles grew by it (a block
-    of that size lost each cycle); None for any other pattern."""
+    of that size lost each cycle); None for any other pattern.
+    """
     grew = [d for d in deltas if d > 0]
     if not grew:
         return None
@@ -715,7 +726,8 @@ def check_leak(ctx: _Context) -> None:
     The cycles run on one loaded binary (instantiate, initialize, one step, terminate,
     free), so that the figure is the FMU's own (reloading the library each time adds about
     2 KB per cycle of fmpy and loader overhead even for an FMU written in C). A heap that
-    grows by the same bytes in nearly every cycle is named: one block lost per cycle."""
+    grows by the same bytes in nearly every cycle is named: one block lost per cycle.
+    """
     x = _Fmu(ctx, "leak")
 
     def cycle() -> None:
@@ -782,7 +794,8 @@ CHECKS: dict[str, Callable[[_Context], None]] = {
 # ---------------------------------------------------------------- the harness
 def _child(name: str, fmu: Path, result: Path, where: Path, work: Path) -> None:
     """Run one check in this (child) process and write its CheckResult to ``result``;
-    ``work`` is a folder of the parent's, which removes it whatever happens here."""
+    ``work`` is a folder of the parent's, which removes it whatever happens here.
+    """
     import time
 
     t0 = time.perf_counter()
@@ -916,7 +929,8 @@ def _text(x: Any) -> str:
 def run_battery(fmu: Path, checks: list[str] | None = None,
                 timeout: float = CHECK_TIMEOUT) -> list[CheckResult]:
     """The battery on ``fmu``: one result per check (an FMU that cannot be checked: one
-    result ``instantiate`` saying why)."""
+    result ``instantiate`` saying why).
+    """
     from fmpy import read_model_description
 
     fmu = Path(fmu).resolve()
@@ -959,7 +973,8 @@ def findings_of(results: list[CheckResult]) -> list[Finding]:
 
 def write_junit(results: list[CheckResult], path: Path) -> None:
     """JUnit XML: a testsuite per FMU, a testcase per check; errors are failures, battery
-    errors are errors, warnings and measurements are properties and system-out."""
+    errors are errors, warnings and measurements are properties and system-out.
+    """
     from xml.etree import ElementTree as ET
 
     suites = ET.Element("testsuites", name="racfmu check --battery")

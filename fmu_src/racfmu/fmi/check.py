@@ -107,7 +107,7 @@ def model_description_problems(md_xml: bytes, where: str) -> list[str]:
 
 
 def _fmu_variables(fmu_bytes: bytes) -> dict[str, tuple[str, str, str]]:
-    """name -> (type, causality, variability) of an FMU given as bytes."""
+    """Name -> (type, causality, variability) of an FMU given as bytes."""
     with zipfile.ZipFile(io.BytesIO(fmu_bytes)) as z:
         root = ET.fromstring(z.read("modelDescription.xml"))
     out = {}
@@ -230,7 +230,8 @@ def fmutool_problems(fmu: Path) -> list[str]:
 def fmu_problems(fmu: Path, where: str, version: int = 2) -> list[str]:
     """Every problem of one FMU: fmpy's validator, the FMI schema of its version (and for
     FMI 3.0 of sources/buildDescription.xml), our modelDescription checks, pythonfmu's exit
-    hook and fmu-manipulation-toolbox (FMI 2.0)."""
+    hook and fmu-manipulation-toolbox (FMI 2.0).
+    """
     from fmpy.validation import validate_fmu
 
     if not fmu.is_file():

@@ -46,7 +46,8 @@ EXPOSED: dict[str, tuple[str, list[tuple[str, str]]]] = {
 def build_container(build_dir: Path, ssp_path: Path | None = None,
                     fmu_dir: Path | None = None) -> Path:
     """Write ``build_dir/ClosedLoop.fmu`` from the FMUs (in ``fmu_dir``, default
-    ``build_dir``) and the SSP in ``build_dir``."""
+    ``build_dir``) and the SSP in ``build_dir``.
+    """
     import attrs
     from fmpy import read_model_description
     from fmpy.container_fmu.cli import create_container_fmu

@@ -83,7 +83,8 @@ def html(iface: Interface, design: dict[str, Any] | None = None,
     status each bad input gets, with ``design`` the controller's design and step limits,
     and with ``platforms`` (folder under ``binaries/`` -> how it was tested) the platforms
     the FMU carries. It links :data:`racfmu.templates.STYLESHEET`, which
-    :func:`documentation` puts beside it."""
+    :func:`documentation` puts beside it.
+    """
     from racfmu.templates import render
 
     rows = []
@@ -111,7 +112,8 @@ def documentation(iface: Interface, design: dict[str, Any] | None = None,
                   platforms: dict[str, str] | None = None, family: str = "python",
                   version: int = 2) -> dict[str, str]:
     """The files of an FMU's ``documentation/`` folder: index.html (:func:`html`) and the
-    stylesheet it links."""
+    stylesheet it links.
+    """
     from racfmu.templates import STYLESHEET, stylesheet
 
     return {"documentation/index.html": html(iface, design, platforms, family, version),
@@ -174,7 +176,8 @@ def replace_block(text: str, table: str) -> str:
 
 def interface_table() -> str:
     """The table for the shipped model and the paper's gains (design-dependent start values
-    are not printed: they show as "the design's")."""
+    are not printed: they show as "the design's").
+    """
     from racfmu.fmi import interface
     from racfmu.model import load_model
 

@@ -125,7 +125,8 @@ class Var:
     @property
     def variability(self) -> str:
         """``fixed`` for parameters (set before initialization only), ``discrete`` for the
-        other Booleans and Integers, else ``continuous``."""
+        other Booleans and Integers, else ``continuous``.
+        """
         if self.causality == "parameter":
             return "fixed"
         return "continuous" if self.type == "Real" else "discrete"
@@ -174,7 +175,8 @@ def _gain_units(n_p: int) -> list[str]:
 
 def _theta_units(regressor: tuple[tuple, ...]) -> list[str]:
     """Units of theta_hat / theta_p: theta . Theta(x) is an angle like u (eq. 8, 32); an RBF
-    is dimensionless."""
+    is dimensionless.
+    """
     return [unit_name(div(RAD, (STATE_DIMS[b[0]][0] * b[1], STATE_DIMS[b[0]][1] * b[1])))
             if len(b) == 2 else "rad" for b in regressor]
 

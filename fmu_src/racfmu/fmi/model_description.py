@@ -195,7 +195,8 @@ def model_description(iface: Interface, version: int, guid: str, *, family: str,
 def build_description(iface: Interface, sources: list[str],
                       options: tuple[str, ...] = FMU_OPTIONS) -> bytes:
     """``sources/buildDescription.xml`` of an FMI 3.0 FMU: C99, the compiler options its
-    bits depend on (:data:`racfmu.fmi.toolchain.FMU_OPTIONS`), no definitions needed."""
+    bits depend on (:data:`racfmu.fmi.toolchain.FMU_OPTIONS`), no definitions needed.
+    """
     root = ET.Element("fmiBuildDescription", fmiVersion="3.0")
     bc = ET.SubElement(root, "BuildConfiguration", modelIdentifier=iface.model)
     sfs = ET.SubElement(bc, "SourceFileSet", language="C99",

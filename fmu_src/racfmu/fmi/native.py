@@ -157,7 +157,8 @@ def source_files(name: str, version: int) -> list[str]:
 
 def platforms_to_build(version: int) -> list[Platform]:
     """The platforms FMI ``version`` has a name for and whose compiler is here (the build
-    machine's always; a missing cross compiler is logged as a warning naming its package)."""
+    machine's always; a missing cross compiler is logged as a warning naming its package).
+    """
     out = []
     for plat in PLATFORMS:
         if plat.dir(version) is None:

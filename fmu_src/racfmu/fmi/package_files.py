@@ -46,7 +46,7 @@ puts its own shim in front of it.
 
 
 def racfmu_license() -> str:
-    """racfmu's MIT license text (the repository's LICENSE)."""
+    """Racfmu's MIT license text (the repository's LICENSE)."""
     for candidate in (_LICENSE, data_dir("models").parent / "LICENSE"):
         if candidate.is_file():
             return candidate.read_text()
@@ -68,7 +68,8 @@ def licenses(family: str) -> dict[str, str]:
 
 def block_png(iface: Interface) -> bytes:
     """The FMU as a block: its name, the inputs' names on the left, the outputs' on the right
-    (structured arrays as ``name[1..n]``), 200 px wide or more, PNG bytes."""
+    (structured arrays as ``name[1..n]``), 200 px wide or more, PNG bytes.
+    """
     import matplotlib
 
     matplotlib.use("Agg")

@@ -71,7 +71,8 @@ def build_fmu(name: str, out_dir: Path, design: dict[str, Any],
               experiment: tuple[float, float, float] | None = None) -> Path:
     """Build ``out_dir/<name>.fmu`` from ``racfmu/fmi/slaves/<name>.py``, with the model
     folder of ``design`` (a checked ``fmu`` block, :func:`racfmu.build.read_design`) and, in the
-    controller, the design itself as ``resources/design.json``."""
+    controller, the design itself as ``resources/design.json``.
+    """
     from pythonfmu.builder import FmuBuilder
 
     digest = package_digest()

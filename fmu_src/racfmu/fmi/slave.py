@@ -140,7 +140,8 @@ DESIGN_FILE = "design.json"
 
 def bundled_design(resources: str | None) -> dict[str, Any]:
     """The design in an FMU's ``resources/design.json`` (written by ``racfmu build``):
-    the start values of the controller's gains, P and nominal plant."""
+    the start values of the controller's gains, P and nominal plant.
+    """
     import json
 
     path = Path(resources or ".") / DESIGN_FILE
@@ -295,7 +296,8 @@ class AdapterSlave(Fmi2Slave):
 
     def compute_checked(self) -> bool:
         """compute_outputs, then refuse (ParameterError) any output that is not finite;
-        the outputs keep their last values then."""
+        the outputs keep their last values then.
+        """
         try:
             vals = list(self.compute_outputs())
             # a finite sum means every term is finite (any inf or nan propagates); only a
@@ -354,6 +356,10 @@ class AdapterSlave(Fmi2Slave):
 
     # ------------------------------------------------------------ FMI calls
     def exit_initialization_mode(self) -> None:
+        """fmi2ExitInitializationMode: the model configured from the parameters set
+        (:meth:`configure`), its outputs computed and checked finite; a failure is an
+        fmi2Error remembered until reset.
+        """
         self.error = None
 
         def init() -> bool:
@@ -368,6 +374,13 @@ class AdapterSlave(Fmi2Slave):
         self.guarded("exitInitializationMode", init)
 
     def do_step(self, current_time: float, step_size: float) -> bool:
+        """fmi2DoStep over [current_time, current_time + step_size] (:meth:`advance`).
+
+        Refused with fmi2Error after an error, before initialization, for a step that is not
+        a positive finite number and for a non-finite input (the state then unchanged). A
+        state that would not stay finite is restored and the step is an fmi2Error; a
+        divergence (:class:`Diverged`) is a warning and fmi2Discard, the state restored.
+        """
         if self.error is not None:
             self.log(f"{self.instance_name}: doStep refused after an error: {self.error}",
                      Fmi2Status.error)
@@ -411,6 +424,10 @@ class AdapterSlave(Fmi2Slave):
         return True
 
     def set_real(self, vrs: list[int], values: list[float]) -> None:
+        """fmi2SetReal of ``vrs`` (parameters or inputs; the binary has checked each value
+        against its declaration): the outputs are recomputed when next read.
+        """
+
         def put() -> None:
             real, vals = self._real, self.values
             for vr, value in zip(vrs, values, strict=True):
@@ -426,7 +443,8 @@ class AdapterSlave(Fmi2Slave):
 
     def get_real(self, vrs: list[int]) -> list[float]:
         """The Reals of ``vrs`` (outputs recomputed first when stale), without pythonfmu's
-        per-variable getter calls: the per-step path of a master that records many outputs."""
+        per-variable getter calls: the per-step path of a master that records many outputs.
+        """
         if self.stale:
             self.output(0)
         real, vals, outs = self._real, self.values, self.out_vals
@@ -496,16 +514,23 @@ class AdapterSlave(Fmi2Slave):
 
     # ------------------------------------------------------------ subclass API
     def configure(self) -> None:  # pragma: no cover - abstract
+        """Build the model from :attr:`values` at exitInitializationMode (a subclass's)."""
         raise NotImplementedError
 
     def advance(self, t: float, h: float) -> None:  # pragma: no cover - abstract
+        """Integrate the model from ``t`` over the step ``h`` (a subclass's)."""
         raise NotImplementedError
 
     def compute_outputs(self) -> None:  # pragma: no cover - abstract
+        """The outputs at the current state and inputs, in :attr:`out_names` order (a
+        subclass's).
+        """
         raise NotImplementedError
 
     def internal_state(self) -> Any:  # pragma: no cover - abstract
+        """The model's state as a flat sequence of floats (FMU states, the finite check)."""
         raise NotImplementedError
 
     def restore_internal_state(self, data: Any) -> None:  # pragma: no cover - abstract
+        """Set the model's state from what :meth:`internal_state` returned."""
         raise NotImplementedError

@@ -45,7 +45,8 @@ _OPS: dict[str, Callable[[float, float], bool]] = {
 @dataclass(frozen=True)
 class Ref:
     """One metric of one run: ``run`` a scenario id or ``sweep:<id>``, ``mode`` a controller
-    mode (baseline, mrac, robust, crm), ``metric`` a name of racfmu.study.metrics."""
+    mode (baseline, mrac, robust, crm), ``metric`` a name of racfmu.study.metrics.
+    """
 
     run: str
     mode: str
@@ -70,7 +71,8 @@ class Cond:
 @dataclass(frozen=True)
 class Rule:
     """A claim of the paper: wording, figures, checks (each a tuple of conditions that must
-    all hold), how to print the numbers, and what the thresholds mean."""
+    all hold), how to print the numbers, and what the thresholds mean.
+    """
 
     text: str
     figures: str
@@ -91,12 +93,12 @@ class Claim:
 
 
 def verdict(ok: int, total: int) -> str:
-    """reproduced (all checks hold), partly (some), not reproduced (none)."""
+    """Reproduced (all checks hold), partly (some), not reproduced (none)."""
     return "reproduced" if ok == total else ("partly" if ok > 0 else "not reproduced")
 
 
 def _div(a: float, b: float) -> float:
-    """a / b for the printed ratios (inf or NaN instead of an exception)."""
+    """A / b for the printed ratios (inf or NaN instead of an exception)."""
     return a / b if b else (math.nan if a == 0 else math.copysign(math.inf, a))
 
 

@@ -95,7 +95,8 @@ def frozen_loop(model: Any, design: dict[str, Any], mode: str, crm_gain: float) 
 def _verdict(res: Any, bound: float) -> str:
     """``ok`` or why the run counts as lost: diverged, theta left the reference model's
     theta_m by more than ``bound`` after the first second, or alpha or theta left
-    :data:`ENVELOPE` (the short-period model's range)."""
+    :data:`ENVELOPE` (the short-period model's range).
+    """
     if res.diverged_at is not None:
         return f"diverged at t = {res.diverged_at:.3g} s"
     d = res.data
@@ -115,7 +116,8 @@ def _bisect_largest(holds: Any, n_start: int, n_limit: int, grow: bool) -> int |
     """The largest "good" index by doubling then bisection (to 1 %).
 
     ``grow``: indices grow towards losing (a delay of n steps), ``holds(n_start)`` first;
-    else they shrink towards losing (h = T / n). Returns None when ``n_start`` is lost."""
+    else they shrink towards losing (h = T / n). Returns None when ``n_start`` is lost.
+    """
     if not holds(n_start):
         return None
     good, bad, n = n_start, None, n_start
@@ -144,7 +146,8 @@ def cosim_max_step(ssp: Path, loop: Path, mode: str, Lambda: float,
                    ) -> tuple[float | None, list]:
     """The largest h = T / N (N from ``n_max`` down to ``n_min``) at which the co-simulated
     loop holds with ``coupling``, by bisection on N after halving N; None when even
-    T / n_max does not hold. Returns it and the (h, verdict) of every run."""
+    T / n_max does not hold. Returns it and the (h, verdict) of every run.
+    """
     from racfmu.cosim import CSession
 
     runs: list[tuple[float, str]] = []
@@ -169,7 +172,8 @@ def cosim_delay_margin(ssp: Path, loop: Path, mode: str, Lambda: float,
     """The largest transport delay u_delay = m h (the plant's parameter, m from 1 up to
     ``m_max``) at which the co-simulated loop holds (Gauss-Seidel), by doubling then
     bisection on m; None when even one step of delay is lost. Returns it and the
-    (u_delay, verdict) of every run."""
+    (u_delay, verdict) of every run.
+    """
     from racfmu.cosim import CSession
 
     runs: list[tuple[float, str]] = []
@@ -209,7 +213,8 @@ def margins(model: Any, design: dict[str, Any], modes: tuple[str, ...] = ("mrac"
 
     L1 (mode 4) has no frozen estimate: its prediction is its whole sampled loop
     (:func:`racfmu.design.margins.l1_sampled_loop`), the delay in whole 1 ms steps; it has
-    no rho, so its co-simulated delay margin is run once and stands for every rho."""
+    no rho, so its co-simulated delay margin is run once and stands for every rho.
+    """
     lam_range = tuple(float(x) for x in model.design.Lambda_range)
     lam_c = lam_range[1] if cosim_lambda is None else cosim_lambda
     out = {}
@@ -290,7 +295,8 @@ def table(result: dict[str, ModeMargins]) -> str:
 def delay_figure(result: dict[str, ModeMargins], path: Path) -> bool:
     """The co-simulated delay margin against rho per mode (log axes), with each mode's
     frozen-loop prediction at the co-simulated Lambda as a dashed line; False (no file) when
-    nothing was co-simulated."""
+    nothing was co-simulated.
+    """
     from racfmu.study.plots import subplots
 
     runs = {mode: m for mode, m in result.items() if m.delay_cosim}
@@ -319,7 +325,8 @@ def delay_figure(result: dict[str, ModeMargins], path: Path) -> bool:
 
 def report_rows(result: dict[str, ModeMargins]) -> list[list[str]]:
     """One row per mode for a report: the step limits (GS and Jacobi, predicted and
-    co-simulated) and the delay margins (predicted, co-simulated per rho), in ms."""
+    co-simulated) and the delay margins (predicted, co-simulated per rho), in ms.
+    """
     def ms(x: float | None, low: bool = False) -> str:
         if x is None:
             return "-"
@@ -348,7 +355,8 @@ REPORT_HEAD = ["mode", "h_max GS, frozen [ms]", "h_max GS, co-simulated [ms]",
 
 def reading(result: dict[str, ModeMargins]) -> list[str]:
     """What the numbers say, one sentence per mode: the co-simulated against the frozen
-    step limit, and how the co-simulated delay margin moves with rho."""
+    step limit, and how the co-simulated delay margin moves with rho.
+    """
     notes = []
     for mode, m in result.items():
         parts = []
@@ -377,7 +385,8 @@ def reading(result: dict[str, ModeMargins]) -> list[str]:
 def write_margins(result: dict[str, ModeMargins], out: Path,
                   lambda_range: tuple[float, float]) -> tuple[Path, Path | None]:
     """``out/margins.json`` (:func:`to_json`, co-simulated at the range's largest Lambda) and
-    ``out/delay_margin_rho.png`` (:func:`delay_figure`, None when nothing was co-simulated)."""
+    ``out/delay_margin_rho.png`` (:func:`delay_figure`, None when nothing was co-simulated).
+    """
     import json
 
     out.mkdir(parents=True, exist_ok=True)
@@ -390,7 +399,8 @@ def write_margins(result: dict[str, ModeMargins], out: Path,
 def report_section(result: dict[str, ModeMargins], lambda_range: tuple[float, float],
                    cosim_ssp: Path | None, figure: Path | None) -> dict[str, Any]:
     """What the study report shows of the margins: the table, a reading, the figure (by
-    name, beside the report) and where the numbers come from."""
+    name, beside the report) and where the numbers come from.
+    """
     lo, hi = lambda_range
     cosim = (f"{cosim_ssp} under the C loop at Lambda {hi:g}, the adaptation running, the "
              "step by bisection (Gauss-Seidel and Jacobi exchange), the delay with the plant's "

@@ -128,7 +128,8 @@ def run_metrics(time: np.ndarray, theta: np.ndarray, u: np.ndarray, x: np.ndarra
 def _squared_norms(v: np.ndarray, w: np.ndarray | None = None) -> np.ndarray:
     """|v_k - w_k|^2 of each row k (w = 0 when None), summed column by column: a few long
     vector operations instead of a reduction over a short axis (the same order of the
-    sum, so the same bits)."""
+    sum, so the same bits).
+    """
     acc = np.zeros(v.shape[0])
     for j in range(v.shape[1]):
         d = v[:, j] if w is None else v[:, j] - w[:, j]
@@ -137,7 +138,7 @@ def _squared_norms(v: np.ndarray, w: np.ndarray | None = None) -> np.ndarray:
 
 
 def _max_norm(v: np.ndarray) -> float:
-    """max over time of the Euclidean norm of the rows of ``v`` (0 for no columns)."""
+    """Max over time of the Euclidean norm of the rows of ``v`` (0 for no columns)."""
     return float(np.sqrt(np.max(_squared_norms(v)))) if v.shape[1] else 0.0
 
 

@@ -1,5 +1,6 @@
 """Figures with matplotlib's object API (no pyplot: no backend is switched, no global figure
-state, safe in a host application); never imported by the FMU runtime."""
+state, safe in a host application); never imported by the FMU runtime.
+"""
 
 from __future__ import annotations
 
@@ -12,7 +13,8 @@ import numpy as np
 
 def subplots(nrows: int, ncols: int, **kwargs: Any) -> tuple[Any, Any]:
     """A matplotlib Figure and its axes, like pyplot.subplots but without pyplot (the figure
-    is saved with its own savefig and freed with its last reference)."""
+    is saved with its own savefig and freed with its last reference).
+    """
     from matplotlib.figure import Figure
 
     figsize = kwargs.pop("figsize", None)

@@ -221,7 +221,8 @@ def cutoff_sensitivity(results: dict[str, JobResult]) -> dict[str, dict[str, dic
 # --------------------------------------------------------------------------- metrics
 def collect_metrics(results: dict[str, JobResult]) -> dict[str, Any]:
     """The paper's scenarios at the top level (metrics.json), the rest under 'beyond'
-    (written to beyond.json)."""
+    (written to beyond.json).
+    """
     paper: dict[str, Any] = {}
     beyond: dict[str, Any] = {"rho_sweep": {}, "synthesized_krc": {}, "oscillation": {},
                               "hf_cutoff": cutoff_sensitivity(results), "failed": {},
@@ -280,6 +281,9 @@ def collect_metrics(results: dict[str, JobResult]) -> dict[str, Any]:
 # --------------------------------------------------------------------------- claims
 # --------------------------------------------------------------------------- html
 def metrics_rows(metrics: dict[str, Any]) -> list[list[str]]:
+    """The table of the paper's runs: one row per scenario and mode (degrees where the
+    paper plots degrees).
+    """
     rows = []
     for sid in SCENARIOS:
         for mode, m in metrics.get(sid, {}).items():
@@ -395,7 +399,7 @@ def summary_table(metrics: dict[str, Any], claims: list[Claim]) -> str:
 
 
 def robustness_figure(results: dict[str, JobResult], out: Path) -> str:
-    """theta against the command, and u, in the failure condition, for each variant."""
+    """Theta against the command, and u, in the failure condition, for each variant."""
     runs = [(r.job.label["variant"], r.signals) for k, r in sorted(results.items())
             if r.job.group == "robustness" and r.job.label["condition"] == "failure"
             and r.signals is not None]
@@ -428,7 +432,8 @@ ROBUSTNESS_HEAD = ["variant", "rms |theta - r| [deg]", "rms track [deg]", "rms |
 
 def robustness_sections(rob: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
     """The "beyond the paper" sections: each condition's rows and a reading made from the
-    numbers (best and worst variant, what each modification changed against its base)."""
+    numbers (best and worst variant, what each modification changed against its base).
+    """
     sections = []
     for cond, by_var in rob.items():
         rows: list[list[Any]] = []
@@ -484,7 +489,8 @@ def regressor_section(reg: dict[str, dict[str, Any]], rbf: list[list[float]] | N
                       ) -> dict[str, Any] | None:
     """The comparison of the controller's Theta(x): the paper's monomials against the RBF
     network, on the plant with the matched sin(alpha) term, with a reading of the numbers
-    (None: not run)."""
+    (None: not run).
+    """
     if not reg:
         return None
     rows: list[list[Any]] = []
@@ -510,7 +516,8 @@ def regressor_section(reg: dict[str, dict[str, Any]], rbf: list[list[float]] | N
 def certified_table(metrics: dict[str, Any], design: dict[str, Any]) -> dict[str, Any] | None:
     """The paper's robust MRAC runs (the shipped K_rc, the Lyapunov P) beside the same runs
     with the P that certifies the shipped K_rc (eq. 25-31), and the bounds of each pair
-    (None: not run)."""
+    (None: not run).
+    """
     cert = metrics["beyond"].get("certified") or {}
     if not cert:
         return None
@@ -536,7 +543,8 @@ def certified_table(metrics: dict[str, Any], design: dict[str, Any]) -> dict[str
 
 def start_peak_table(beyond: dict[str, Any]) -> dict[str, Any] | None:
     """The t = 0 peak of u with the reference model started at 0 and at the plant's state
-    (``x_m_init``), from the ``start`` group of the study (None: not run)."""
+    (``x_m_init``), from the ``start`` group of the study (None: not run).
+    """
     start = beyond.get("start") or {}
     if not start:
         return None
@@ -560,7 +568,8 @@ L1_SWEEP_HEAD = ["l1_omega [rad/s]", "rms track, Lambda 0.5 [deg]", "max |u|, La
 def l1_predicted(design: dict[str, Any], omega: float) -> tuple[float, float]:
     """L1's predicted delay margin [s] at ``omega`` (its sampled loop at 1 ms, the smallest
     over the design's Lambda range: :func:`racfmu.design.margins.l1_delay_margin`) and the
-    L1 condition's value there (:func:`racfmu.design.l1.l1_condition`)."""
+    L1 condition's value there (:func:`racfmu.design.l1.l1_condition`).
+    """
     from racfmu.design import l1 as l1_design
     from racfmu.design.margins import l1_config, l1_delay_margin
 
@@ -575,7 +584,8 @@ def l1_section(metrics: dict[str, Any], design: dict[str, Any]) -> dict[str, Any
     """L1 beside the paper's controllers: its trade-off table over l1_omega (tracking at
     Lambda 0.5, u under sensor noise, the predicted delay margin and the L1 condition) and
     a reading made from the numbers (where L1 is better and where it is not). None when
-    L1 did not fly."""
+    L1 did not fly.
+    """
     beyond = metrics["beyond"]
     paper = {sid: m for sid, m in metrics.items() if sid != "beyond"}
     if not any("l1" in m for m in paper.values()):

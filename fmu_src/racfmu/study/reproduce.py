@@ -181,7 +181,8 @@ def study_jobs(design: dict[str, Any] | None, scenarios: dict[str, tuple[float, 
     """All runs of the study; ``design`` is :meth:`racfmu.design.Design.to_dict`
     (needed only for the sweeps: our K_rc and the LMI's P), ``scenarios`` the
     (Lambda, rho) of each scenario (:func:`scenario_values`), ``rbf_ssp`` the SSP whose
-    controller has the RBF regressor (the comparison of regressors; None: not run)."""
+    controller has the RBF regressor (the comparison of regressors; None: not run).
+    """
     jobs = [Job(f"{sid}/{mode}", sid, mode, "paper", keep=True,
                 label={"Lambda": scenarios[sid][0], "rho": scenarios[sid][1]})
             for sid, modes in SCENARIOS.items() for mode in modes]
@@ -303,7 +304,8 @@ _RESULT_CODE = ("cosim/master.py", "cosim/cloop.py", "cosim/loop.c", "cosim/batc
 
 def job_key(job: Job, ssp_digest: str, stop_time: float | None) -> str:
     """What determines a job's result: the SSP's content, the job's scenario, mode,
-    overrides, step and kept signals, the stop time and the code that runs and measures it."""
+    overrides, step and kept signals, the stop time and the code that runs and measures it.
+    """
     import hashlib
     import json
 

@@ -68,7 +68,8 @@ def entry_path(cache: Path, key: str) -> Path:
 
 def foreign(cache: Path) -> list[Path]:
     """Files in ``cache`` that are not entries and never read (an older racfmu's pickles,
-    ``*.pkl``, among them)."""
+    ``*.pkl``, among them).
+    """
     if not cache.is_dir():
         return []
     return sorted(p for p in cache.iterdir()
@@ -101,7 +102,8 @@ def write(cache: Path, key: str, job: Any, metrics: dict[str, Any], wall: float,
 def read(path: Path, key: str, job: Any) -> tuple[dict[str, Any], float,
                                                    dict[str, np.ndarray] | None]:
     """The metrics, wall time and signals of the entry ``path``, checked to be the run
-    ``key`` of ``job``; raises EntryError saying why not."""
+    ``key`` of ``job``; raises EntryError saying why not.
+    """
     try:
         with zipfile.ZipFile(path) as z:
             size = sum(i.file_size for i in z.infolist())

@@ -19,7 +19,8 @@ from racfmu.runtime.common import n_steps
 
 def columns(n: int, n_theta: int) -> tuple[str, ...]:
     """The recorded signals for an augmented state of size n and n_theta basis functions
-    (time first)."""
+    (time first).
+    """
     return ("time", "r", "alpha", "theta", "q", "u", "u_bl", "u_ad", "u_rc", "xe",
             *(f"xm[{i}]" for i in range(1, n + 1)), *(f"e[{i}]" for i in range(1, n + 1)),
             *(f"lambda_hat[{i}]" for i in range(1, n + 1)),

@@ -45,9 +45,11 @@ class AircraftShortPeriod(AdapterSlave):
         self.h_delay = 0.0
 
     def setup_experiment(self, start_time, stop_time, tolerance):
+        """fmi2SetupExperiment: the start time of the plant's state."""
         self.t0 = float(start_time)
 
     def configure(self):
+        """The plant of eq. 32-34 (and the robustness options) from the parameters; x_p at x0."""
         n_p, v = self.n_p, self.values
         self.cfg = plant.make_plant(
             Ap=self.matrix("Ap", n_p, n_p),
@@ -73,7 +75,8 @@ class AircraftShortPeriod(AdapterSlave):
 
     def _command(self) -> float:
         """The command acting now: u, or with u_delay the one received m communication
-        points ago (0 before the m-th: :func:`racfmu.runtime.plant.delay_steps`)."""
+        points ago (0 before the m-th: :func:`racfmu.runtime.plant.delay_steps`).
+        """
         if self.cfg.u_delay == 0.0:
             return self.values["u"]
         m = plant.delay_steps(self.cfg.u_delay, self.h_delay, self.h_delay) \
@@ -86,6 +89,7 @@ class AircraftShortPeriod(AdapterSlave):
                              self.ua_prev if self.h_prev > 0 else None, self.h_prev)
 
     def advance(self, t, h):
+        """x_p over [t, t + h] with the delivered deflection (eq. 32); Diverged past the bound."""
         m = plant.delay_steps(self.cfg.u_delay, h, self.h_delay)
         if m and self.h_delay == 0.0:
             self.h_delay = h
@@ -108,15 +112,18 @@ class AircraftShortPeriod(AdapterSlave):
                 self.fifo.popleft()
 
     def compute_outputs(self):
+        """alpha, theta, q as measured (sensor noise) and delta_e."""
         # the table's order: alpha, theta, q (measured: with the sensor noise), delta_e
         delta = self.xp[-1] if self.cfg.tau_act > 0 else self._applied()
         return (*plant.measure(self.cfg, self.xp, self.t), delta)
 
     def internal_state(self):
+        """x_p, t, the last deflection and its age, the delay's step and line of commands."""
         return [float(len(self.xp)), *self.xp, self.t, self.ua_prev, self.h_prev,
                 self.h_delay, *self.fifo]
 
     def restore_internal_state(self, data):
+        """Set what :meth:`internal_state` returned."""
         data = [float(x) for x in data]
         n = int(data[0])
         self.xp = tuple(data[1: 1 + n])

@@ -32,9 +32,11 @@ class PitchCommand(AdapterSlave):
         self.t = 0.0
 
     def setup_experiment(self, start_time, stop_time, tolerance):
+        """fmi2SetupExperiment: the command's clock starts at the start time."""
         self.t = float(start_time)
 
     def configure(self):
+        """The pitch command r(t) from the parameters (signal, amplitude, omega, ...)."""
         v = self.values
         self.cfg = command.make_command(
             signal=int(v["signal"]), amplitude=v["amplitude"], omega=v["omega"], t0=v["t0"],
@@ -44,13 +46,17 @@ class PitchCommand(AdapterSlave):
             raise command.ParameterError(f"start time: expected finite, got {self.t}")
 
     def advance(self, t, h):
+        """The clock to t + h (r is a function of time only)."""
         self.t = t + h
 
     def compute_outputs(self):
+        """The command r at the current time."""
         return (command.pitch_command(self.cfg, self.t),)
 
     def internal_state(self):
+        """The clock."""
         return [self.t]
 
     def restore_internal_state(self, data):
+        """Set the clock."""
         self.t = float(data[0])

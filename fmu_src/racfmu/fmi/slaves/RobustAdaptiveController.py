@@ -54,6 +54,7 @@ class RobustAdaptiveController(AdapterSlave):
         self.pending = False  # x_m_init = 1 before the first doStep: x_m follows x
 
     def configure(self):
+        """The controller of the mode chosen (eq. 2-21, or L1) from the parameters."""
         n, n_p = self.n, self.n_p
         v = self.values
         P = None if v["P_auto"] else self.matrix("P", n, n)
@@ -73,6 +74,7 @@ class RobustAdaptiveController(AdapterSlave):
         self.warned = False
 
     def advance(self, t, h):
+        """The controller's states (x_e, x_m, the adaptive gains) over [t, t + h] (eq. 4, 9-10)."""
         if h > self.h_max and not self.warned:  # once per run: a master's step, not an error
             self.warned = True
             self.log(f"{self.instance_name}: doStep: communication step h = {h:g} s is above "
@@ -95,6 +97,7 @@ class RobustAdaptiveController(AdapterSlave):
         self.pending = False
 
     def compute_outputs(self):
+        """U = u_bl + u_ad + u_rc (eq. 2, 8, 11) and the signals beside it, now."""
         if self.pending:
             self.state = core.reference_from_plant(self.state, self.xp_of(self.values))
         s, n, i = self.state, self.n, self.cfg.l1_offset
@@ -107,9 +110,11 @@ class RobustAdaptiveController(AdapterSlave):
                 *sigma)
 
     def internal_state(self):
+        """The controller's states, the last u and its age, and the pending x_m start."""
         return [*self.state, self.u_prev, self.h_prev, float(self.pending)]
 
     def restore_internal_state(self, data):
+        """Set what :meth:`internal_state` returned (its size checked against the mode)."""
         *state, u_prev, h_prev, pending = (float(x) for x in data)
         if len(state) != self.cfg.state_size:
             raise ValueError(f"FMU state: expected {self.cfg.state_size} controller states for "
