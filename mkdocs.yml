@@ -12,6 +12,20 @@ plugins:
   - search
   # the README is the front page: docs/index.md includes it, its links rewritten to the site's
   - include-markdown
+  # docs/api.md: the public API's reference from the numpydoc docstrings
+  - mkdocstrings:
+      default_handler: python
+      handlers:
+        python:
+          paths: [fmu_src]
+          options:
+            docstring_style: numpy
+            show_source: false
+            show_root_heading: true
+            show_root_full_path: false
+            heading_level: 3
+            members_order: source
+            filters: ["!^_"]
 markdown_extensions:
   - tables
   - toc:
@@ -33,4 +47,5 @@ nav:
   - Campaigns: campaigns.md
   - The battery: battery.md
   - For tool users: tool-users.md
+  - API reference: api.md
   - Development: development.md

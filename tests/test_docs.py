@@ -85,7 +85,7 @@ def site(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def test_the_site_builds_with_every_page(site: Path):
     pages = {p.parent.name for p in site.rglob("index.html") if p.parent != site}
     assert {"design", "fmus", "native", "reproduction", "campaigns", "battery", "tool-users",
-            "development", "commands"} <= pages
+            "development", "commands", "api"} <= pages
     home = (site / "index.html").read_text()
     assert "make demo" in home and "make test" in home  # the README is the front page
     assert "include-markdown" not in home
@@ -100,6 +100,31 @@ def test_the_interface_table_is_in_the_site(site: Path):
     assert "RobustAdaptiveController" in page and "<table>" in page
 
 
+def test_the_api_reference_documents_every_public_name(site: Path):
+    """racfmu's __all__ is the public API: each name imports from racfmu, is the object of
+    the module docs/api.md names for it, and the built page has its heading with its
+    docstring (mkdocstrings read it); the page names nothing that is not public."""
+    import importlib
+    import re
+
+    import racfmu
+
+    page = (site / "api" / "index.html").read_text()
+    text = (ROOT / "docs" / "api.md").read_text()
+    documented = re.findall(r"^::: (racfmu\.\S+)$", text, re.M)
+    public = [n for n in racfmu.__all__ if n != "__version__"]
+    by_name = {path.rsplit(".", 1)[1]: path for path in documented}
+    assert sorted(by_name) == sorted(public)
+    for name, path in by_name.items():
+        module, attr = path.rsplit(".", 1)
+        obj = getattr(racfmu, name)
+        assert getattr(importlib.import_module(module), attr) is obj, name
+        assert f'id="{path}"' in page, name
+        words = " ".join((obj.__doc__ or "").replace("`", "").split()[:3])
+        shown = " ".join(re.sub(r"<[^>]+>", " ", page).split())
+        assert words and words in shown, (name, words)
+
+
 def test_a_broken_link_fails_the_build(tmp_path: Path):
     """The same docs with one link to a missing anchor and one to a missing page: mkdocs
     --strict refuses them, and so does the HTML check (on a page written by hand)."""
@@ -108,6 +133,7 @@ def test_a_broken_link_fails_the_build(tmp_path: Path):
     shutil.copytree(ROOT / "docs", src / "docs")
     shutil.copy2(ROOT / "mkdocs.yml", src / "mkdocs.yml")
     shutil.copy2(ROOT / "README.md", src / "README.md")
+    (src / "fmu_src").symlink_to(ROOT / "fmu_src")  # (the API page's docstrings)
     page = src / "docs" / "battery.md"
     page.write_text(page.read_text() + "\nSee [nowhere](design.md#no-such-section).\n")
     res = _build(src, tmp_path / "site1")
