@@ -7,7 +7,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: venv test tools demo fmus check bench soak lint typecheck docs clean mutation mutation-full
+.PHONY: venv test tools demo fmus check bench soak lint typecheck docs clean mutation mutation-full format
 
 venv: $(STAMP)
 
@@ -54,6 +54,10 @@ typecheck: venv
 
 # the documentation as a static site: build/site/index.html (mkdocs, material theme; strict:
 # a broken link or anchor is an error)
+# the C in the style of .clang-format (tests/test_layout.py checks it)
+format: venv
+	$(BIN)/clang-format --style=file -i $$(git ls-files '*.c' '*.h')
+
 docs: venv
 	NO_MKDOCS_2_WARNING=1 $(BIN)/python -m mkdocs build --strict
 	@echo "make docs: build/site/index.html"

@@ -15,6 +15,7 @@ from __future__ import annotations
 import ast
 import re
 import subprocess
+import sys
 from pathlib import Path
 
 import racfmu
@@ -218,3 +219,26 @@ def test_the_tracker_number_pattern_finds_what_it_must():
         assert TRACKER_NUMBER.search(f"{word} {number}"), word
     for fine in ("github.com/NTNU-IHB/PythonFMU/issues/228", "the tool-chain", "an issue"):
         assert not TRACKER_NUMBER.search(fine), fine
+
+
+def test_the_c_is_in_the_house_style():
+    """Every C file git tracks is as clang-format makes it with the repository's
+    .clang-format (``make format`` applies it): one layout to read, whoever wrote it."""
+    root = PACKAGE.parents[1]
+    files = subprocess.run(["git", "ls-files", "*.c", "*.h"], cwd=root, capture_output=True,
+                           text=True, check=True).stdout.split()
+    assert len(files) > 10
+    exe = Path(sys.executable).parent / "clang-format"  # (a dev dependency: pyproject.toml)
+    res = subprocess.run([str(exe), "--style=file", "--dry-run", "-Werror", *files],
+                         cwd=root, capture_output=True, text=True)
+    assert res.returncode == 0, res.stderr[-3000:]
+
+
+def test_the_style_check_sees_a_misformatted_file(tmp_path):
+    root = PACKAGE.parents[1]
+    (tmp_path / ".clang-format").write_bytes((root / ".clang-format").read_bytes())
+    (tmp_path / "a.c").write_text("int  f( int x ){return x;}\n")
+    exe = Path(sys.executable).parent / "clang-format"
+    res = subprocess.run([str(exe), "--style=file", "--dry-run", "-Werror", "a.c"],
+                         cwd=tmp_path, capture_output=True, text=True)
+    assert res.returncode != 0 and "a.c" in res.stderr

@@ -11,7 +11,7 @@ enum { SQUARE = 0, STEP = 1, DOUBLET = 2, SINE = 3 };
 
 /* switching instants tolerate round-off in k h (e.g. 30000 * 0.001) */
 #define SWITCH_TOL 1e-9
-#define V(c, vr) ((c)->s.v[(vr)])
+#define V(c, vr)   ((c)->s.v[(vr)])
 
 int model_configure(Instance *c)
 {
@@ -29,13 +29,11 @@ int model_configure(Instance *c)
         return -1;
     }
     if ((k->signal == SQUARE || k->signal == SINE) && !(k->omega > 0)) {
-        fmu_error(c, "%s: exitInitializationMode: omega: expected > 0, got %g", c->name,
-                  k->omega);
+        fmu_error(c, "%s: exitInitializationMode: omega: expected > 0, got %g", c->name, k->omega);
         return -1;
     }
     if (k->signal == DOUBLET && !(k->width > 0)) {
-        fmu_error(c, "%s: exitInitializationMode: width: expected > 0, got %g", c->name,
-                  k->width);
+        fmu_error(c, "%s: exitInitializationMode: width: expected > 0, got %g", c->name, k->width);
         return -1;
     }
     c->s.m.st.t = c->s.start_time;
@@ -56,8 +54,10 @@ void model_outputs(Instance *c, double out[])
         r = k->offset + (t >= k->t0 - SWITCH_TOL ? a : 0.0);
     } else if (k->signal == DOUBLET) {
         double tau = t - k->t0;
-        if (tau < -SWITCH_TOL || tau >= 2 * k->width - SWITCH_TOL) r = k->offset;
-        else r = k->offset + (tau < k->width - SWITCH_TOL ? a : -a);
+        if (tau < -SWITCH_TOL || tau >= 2 * k->width - SWITCH_TOL)
+            r = k->offset;
+        else
+            r = k->offset + (tau < k->width - SWITCH_TOL ? a : -a);
     } else {
         r = k->offset + (t >= k->t0 ? a * sin(k->omega * (t - k->t0)) : 0.0);
     }

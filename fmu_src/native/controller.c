@@ -22,7 +22,7 @@ enum { BASELINE = 0, MRAC = 1, ROBUST = 2, CRM = 3, L1 = 4 };
 
 static const Basis REGRESSOR[N_THETA > 0 ? N_THETA : 1] = REGRESSOR_INIT;
 
-#define V(c, vr) ((c)->s.v[(vr)])
+#define V(c, vr)         ((c)->s.v[(vr)])
 #define INIT_ERR(c, ...) (fmu_error((c), __VA_ARGS__), -1)
 
 /* Theta(x) (eq. 32 / the RBFs of the design) of the plant states x[0..N_P-1] */
@@ -50,8 +50,10 @@ int model_configure(Instance *c)
     /* the modifications first (as the Python adapter evaluates them) */
     double eps = V(c, VR_projection_eps);
     if (!(eps > 0 && eps <= 1))
-        return INIT_ERR(c, "%s: exitInitializationMode: projection_eps: expected a value in "
-                        "(0, 1], got %g", c->name, eps);
+        return INIT_ERR(c,
+                        "%s: exitInitializationMode: projection_eps: expected a value in "
+                        "(0, 1], got %g",
+                        c->name, eps);
     if (check_positive(c, VR_lambda_hat_max, "") || check_positive(c, VR_theta_hat_max, "") ||
         check_positive(c, VR_u_max, " (inf: none)") ||
         check_positive(c, VR_u_rate_max, " (inf: none)"))
@@ -72,8 +74,10 @@ int model_configure(Instance *c)
 
     int mode = (int)V(c, VR_mode);
     if (mode < BASELINE || mode > L1)
-        return INIT_ERR(c, "%s: exitInitializationMode: mode: expected one of 0, 1, 2, 3, 4, "
-                        "got %d", c->name, mode);
+        return INIT_ERR(c,
+                        "%s: exitInitializationMode: mode: expected one of 0, 1, 2, 3, 4, "
+                        "got %d",
+                        c->name, mode);
     k->mode = mode;
     k->h_max = V(c, VR_h_max + mode);
     k->warned = 0;
@@ -81,9 +85,10 @@ int model_configure(Instance *c)
     k->rho_theta = V(c, VR_rho_theta);
     k->crm_gain = V(c, VR_crm_gain);
     if (k->rho_lambda < 0 || k->rho_theta < 0 || k->crm_gain < 0)
-        return INIT_ERR(c, "%s: exitInitializationMode: rho_lambda, rho_theta, crm_gain: "
-                        "expected >= 0, got %g, %g, %g", c->name, k->rho_lambda, k->rho_theta,
-                        k->crm_gain);
+        return INIT_ERR(c,
+                        "%s: exitInitializationMode: rho_lambda, rho_theta, crm_gain: "
+                        "expected >= 0, got %g, %g, %g",
+                        c->name, k->rho_lambda, k->rho_theta, k->crm_gain);
     /* A, B of eq. 4 and A_m = A + B Kx^T (eq. 5/7) */
     double A[NX][NX];
     memset(A, 0, sizeof A);
@@ -104,17 +109,21 @@ int model_configure(Instance *c)
     /* A_m Hurwitz <=> A_m^T X + X A_m = -I has a positive definite solution (Lyapunov) */
     double X[NX][NX];
     if (la_lyapunov(NX, &k->Am[0][0], 1.0, &X[0][0]) != 0 || !(la_min_eig_sym(NX, &X[0][0]) > 0))
-        return INIT_ERR(c, "%s: exitInitializationMode: Kx: expected A_m = A + B Kx^T Hurwitz "
+        return INIT_ERR(c,
+                        "%s: exitInitializationMode: Kx: expected A_m = A + B Kx^T Hurwitz "
                         "(eq. 5/7), got an A_m with an eigenvalue of real part >= 0 (no "
                         "positive definite solution of A_m^T X + X A_m = -I) for Kx = [%g, %g, "
-                        "%g, %g]", c->name, k->Kx[0], k->Kx[1], k->Kx[2], k->Kx[NX - 1]);
+                        "%g, %g]",
+                        c->name, k->Kx[0], k->Kx[1], k->Kx[2], k->Kx[NX - 1]);
     double q = V(c, VR_q_P);
     if (!(q > 0))
         return INIT_ERR(c, "%s: exitInitializationMode: q_P: expected > 0, got %g", c->name, q);
     if (V(c, VR_P_auto) != 0.0) {
         if (la_lyapunov(NX, &k->Am[0][0], q, &k->P[0][0]) != 0)
-            return INIT_ERR(c, "%s: exitInitializationMode: P: the Lyapunov equation "
-                            "A_m^T P + P A_m = -q_P I is singular", c->name);
+            return INIT_ERR(c,
+                            "%s: exitInitializationMode: P: the Lyapunov equation "
+                            "A_m^T P + P A_m = -q_P I is singular",
+                            c->name);
     } else {
         double pmax = 1.0, asym = 0.0;
         for (int i = 0; i < NX; i++)
@@ -125,12 +134,16 @@ int model_configure(Instance *c)
         for (int i = 0; i < NX; i++)
             for (int j = 0; j < NX; j++) asym = fmax(asym, fabs(k->P[i][j] - k->P[j][i]));
         if (asym > 1e-9 * pmax)
-            return INIT_ERR(c, "%s: exitInitializationMode: P: expected a symmetric matrix, "
-                            "got P != P^T (largest difference %g)", c->name, asym);
+            return INIT_ERR(c,
+                            "%s: exitInitializationMode: P: expected a symmetric matrix, "
+                            "got P != P^T (largest difference %g)",
+                            c->name, asym);
         double lo = la_min_eig_sym(NX, &k->P[0][0]);
         if (!(lo > 0))
-            return INIT_ERR(c, "%s: exitInitializationMode: P: expected positive definite, "
-                            "got smallest eigenvalue %g", c->name, lo);
+            return INIT_ERR(c,
+                            "%s: exitInitializationMode: P: expected positive definite, "
+                            "got smallest eigenvalue %g",
+                            c->name, lo);
     }
     for (int i = 0; i < NX; i++) {
         double acc = 0.0;
@@ -145,7 +158,8 @@ int model_configure(Instance *c)
     for (int i = 0; i < NX; i++)
         for (int j = 0; j < NX; j++) k->As[i][j] = V(c, VR_l1_As + i * NX + j);
     if (la_lyapunov(NX, &k->As[0][0], 1.0, &X[0][0]) != 0 || !(la_min_eig_sym(NX, &X[0][0]) > 0))
-        return INIT_ERR(c, "%s: exitInitializationMode: l1_As: expected a Hurwitz matrix (the "
+        return INIT_ERR(c,
+                        "%s: exitInitializationMode: l1_As: expected a Hurwitz matrix (the "
                         "L1 state predictor's error dynamics), got one with an eigenvalue of "
                         "real part >= 0 (no positive definite solution of As^T X + X As = -I)",
                         c->name);
@@ -202,8 +216,8 @@ static void control(const ModelConfig *k, const ModelState *s, const double *xp,
     o->u_ad = u_ad;
     o->u_rc = u_rc;
     o->u_unlimited = u;
-    o->u = k->limited
-        ? fmu_limit(u, k->u_max, k->u_rate_max, s->h_prev > 0, s->u_prev, s->h_prev) : u;
+    o->u =
+        k->limited ? fmu_limit(u, k->u_max, k->u_rate_max, s->h_prev > 0, s->u_prev, s->h_prev) : u;
     o->limited = o->u != u;
 }
 
@@ -258,8 +272,10 @@ static void exact_map(const ModelConfig *k, double h, int hedge, double *E, int 
     for (int i = 0; i < n; i++) {
         for (int j = 0; j < n; j++) F[i * N + j] = k->Am[i][j] - (i == j ? l : 0.0);
         F[i * N + n + i] = l;
-        if (hedge) F[i * N + 2 * NX + 4] = -k->B[i];
-        else F[i * N + ir] = k->Br[i];
+        if (hedge)
+            F[i * N + 2 * NX + 4] = -k->B[i];
+        else
+            F[i * N + ir] = k->Br[i];
         F[i0 * N + n + i] = k->PB[i];
         F[i0 * N + i] = -k->PB[i];
     }
@@ -316,8 +332,8 @@ static int l1_map(ModelConfig *k, double h)
         for (int j = 0; j < N_P; j++) F[i * N + n + j] += k->Ap[i][j];
         F[i * N + iu] = k->B[i];
     }
-    F[N_P * N + ic] = 1.0;           /* x_hat_e' gets c */
-    F[(2 * n - 1) * N + ic] = 1.0;   /* x_e' = c */
+    F[N_P * N + ic] = 1.0;         /* x_hat_e' gets c */
+    F[(2 * n - 1) * N + ic] = 1.0; /* x_e' = c */
     for (int i = 0; i < n; i++) F[i * N + iv + i] = 1.0;
     for (int i = 0; i < N * N; i++) F[i] *= h;
     la_expm(N, F, E);
@@ -402,8 +418,7 @@ static void advance(ModelConfig *k, const ModelState *s, double r, const double 
     double c = r - cs; /* x_e' (eq. 2) */
     int hedging = hedge != 0.0 && k->anti_windup;
     if (hedging) {
-        double dudxe = k->Kx[n - 1] +
-                       (k->mode >= MRAC && k->mode <= CRM ? s->lam[n - 1] : 0.0) +
+        double dudxe = k->Kx[n - 1] + (k->mode >= MRAC && k->mode <= CRM ? s->lam[n - 1] : 0.0) +
                        (k->mode == ROBUST ? k->Krc[n - 1] : 0.0);
         if (hedge * dudxe * c > 0) c = 0.0; /* conditional integration */
     }
@@ -475,11 +490,13 @@ Status model_step(Instance *c, double t, double h)
 {
     ModelConfig *k = &c->s.m.cfg;
     ModelState cur = c->s.m.st, next, *s = &cur; /* (the instance's state changes on success) */
-    if (h > k->h_max && !k->warned) { /* once per run: a master's step, not an error */
+    if (h > k->h_max && !k->warned) {            /* once per run: a master's step, not an error */
         k->warned = 1;
-        fmu_log(c, ST_WARNING, "%s: doStep: communication step h = %g s is above h_max = %g s "
+        fmu_log(c, ST_WARNING,
+                "%s: doStep: communication step h = %g s is above h_max = %g s "
                 "of mode %d (the frozen loop's stability limit, racfmu margins): the closed "
-                "loop may diverge", c->name, h, k->h_max, k->mode);
+                "loop may diverge",
+                c->name, h, k->h_max, k->mode);
     }
     double xp[N_P], hedge = 0.0;
     measured(c, xp);
@@ -494,15 +511,19 @@ Status model_step(Instance *c, double t, double h)
         u_prev = u = o.u;
     }
     if (k->mode == L1 && l1_map(k, h) != 0)
-        return fmu_error(c, "%s: doStep at t = %.16g: l1_As: Phi(h) = int_0^h e^(A_s t) dt is "
+        return fmu_error(c,
+                         "%s: doStep at t = %.16g: l1_As: Phi(h) = int_0^h e^(A_s t) dt is "
                          "singular at h = %g s: expected an invertible Phi (a Hurwitz l1_As); "
-                         "state unchanged", c->name, t, h);
+                         "state unchanged",
+                         c->name, t, h);
     advance(k, s, c->s.v[INPUT_VRS[0]], xp, h, hedge, u, &next);
     next.u_prev = u_prev;
     next.h_prev = h;
     if (!state_finite(&next))
-        return fmu_error(c, "%s: doStep at t = %.16g: the state would not stay finite over "
-                         "[%.16g, %.16g] s; state unchanged", c->name, t, t, t + h);
+        return fmu_error(c,
+                         "%s: doStep at t = %.16g: the state would not stay finite over "
+                         "[%.16g, %.16g] s; state unchanged",
+                         c->name, t, t, t + h);
     next.pending = 0.0;
     c->s.m.st = next;
     return ST_OK;

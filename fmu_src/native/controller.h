@@ -5,8 +5,8 @@
 #ifndef RACFMU_CONTROLLER_H
 #define RACFMU_CONTROLLER_H
 
-#define NX (N_P + 1)          /* x = [x_p; x_e] (eq. 3) */
-#define NZ (2 * NX + 2)       /* z = [x_m, x, r, c] of the step map */
+#define NX (N_P + 1)    /* x = [x_p; x_e] (eq. 3) */
+#define NZ (2 * NX + 2) /* z = [x_m, x, r, c] of the step map */
 
 typedef struct {
     int mode;

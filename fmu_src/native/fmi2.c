@@ -20,8 +20,7 @@ static void sink(void *front, int status, const char *category, const char *mess
 {
     Front *f = (Front *)front;
     if (f->cb.logger != NULL)
-        f->cb.logger(f->cb.componentEnvironment, f->name, (fmi2Status)status, category,
-                     message);
+        f->cb.logger(f->cb.componentEnvironment, f->name, (fmi2Status)status, category, message);
 }
 
 static Instance *as_instance(fmi2Component c)
@@ -30,17 +29,17 @@ static Instance *as_instance(fmi2Component c)
     return (s != NULL && s->magic == INSTANCE_MAGIC) ? s : NULL;
 }
 
-#define ENTER(comp, call, mask)                   \
-    Instance *c = as_instance(comp);              \
-    if (c == NULL) return fmi2Error;              \
+#define ENTER(comp, call, mask)      \
+    Instance *c = as_instance(comp); \
+    if (c == NULL) return fmi2Error; \
     if (!fmu_allowed(c, call, mask)) return fmi2Error;
 
 const char *fmi2GetTypesPlatform(void) { return fmi2TypesPlatform; }
 const char *fmi2GetVersion(void) { return fmi2Version; }
 
-fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String guid,
-                              fmi2String resources, const fmi2CallbackFunctions *functions,
-                              fmi2Boolean visible, fmi2Boolean loggingOn)
+fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String guid, fmi2String resources,
+                              const fmi2CallbackFunctions *functions, fmi2Boolean visible,
+                              fmi2Boolean loggingOn)
 {
     (void)visible;
     (void)resources; /* (the model needs no resources: its constants are compiled in) */
@@ -50,10 +49,13 @@ fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String guid,
     snprintf(tmp.name, sizeof tmp.name, "%s", name ? name : MODEL_NAME);
     const char *why = NULL;
     char buf[256];
-    if (name == NULL || name[0] == '\0') why = "instanceName: expected a non-empty string";
+    if (name == NULL || name[0] == '\0')
+        why = "instanceName: expected a non-empty string";
     else if (type != fmi2CoSimulation) {
-        snprintf(buf, sizeof buf, "fmuType: expected fmi2CoSimulation (1), got %d (%s supports "
-                 "co-simulation only)", (int)type, MODEL_NAME);
+        snprintf(buf, sizeof buf,
+                 "fmuType: expected fmi2CoSimulation (1), got %d (%s supports "
+                 "co-simulation only)",
+                 (int)type, MODEL_NAME);
         why = buf;
     } else if (guid == NULL || strcmp(guid, MODEL_GUID) != 0) {
         snprintf(buf, sizeof buf, "fmuGUID: expected %s, got %.64s", MODEL_GUID,
@@ -99,8 +101,10 @@ fmi2Status fmi2SetupExperiment(fmi2Component comp, fmi2Boolean tolDefined, fmi2R
     (void)tolDefined;
     (void)tol;
     if (stopDefined && !(stop >= start))
-        return (fmi2Status)fmu_error(c, "fmi2SetupExperiment: stopTime: expected >= startTime "
-                                     "= %.17g, got %g", start, stop);
+        return (fmi2Status)fmu_error(c,
+                                     "fmi2SetupExperiment: stopTime: expected >= startTime "
+                                     "= %.17g, got %g",
+                                     start, stop);
     return (fmi2Status)fmu_setup(c, "fmi2SetupExperiment", start);
 }
 
@@ -144,36 +148,34 @@ static int check_refs(Instance *c, const char *call, const fmi2ValueReference vr
     return 1;
 }
 
-#define GETTER(T, TY, TAG, CONV)                                                         \
-    fmi2Status fmi2Get##T(fmi2Component comp, const fmi2ValueReference vr[], size_t n,   \
-                          TY value[])                                                    \
-    {                                                                                    \
-        ENTER(comp, "fmi2Get" #T, M_ANY)                                                 \
-        if (!check_refs(c, "fmi2Get" #T, vr, n, value, TAG)) return fmi2Error;            \
-        Status st = fmu_refresh(c, "fmi2Get" #T);                                        \
-        for (size_t i = 0; i < n; i++) value[i] = CONV(c->s.v[vr[i]]);                   \
-        return (fmi2Status)st;                                                           \
+#define GETTER(T, TY, TAG, CONV)                                                                   \
+    fmi2Status fmi2Get##T(fmi2Component comp, const fmi2ValueReference vr[], size_t n, TY value[]) \
+    {                                                                                              \
+        ENTER(comp, "fmi2Get" #T, M_ANY)                                                           \
+        if (!check_refs(c, "fmi2Get" #T, vr, n, value, TAG)) return fmi2Error;                     \
+        Status st = fmu_refresh(c, "fmi2Get" #T);                                                  \
+        for (size_t i = 0; i < n; i++) value[i] = CONV(c->s.v[vr[i]]);                             \
+        return (fmi2Status)st;                                                                     \
     }
 
 #define AS_REAL(x) (x)
-#define AS_INT(x) ((fmi2Integer)(x))
+#define AS_INT(x)  ((fmi2Integer)(x))
 #define AS_BOOL(x) ((x) != 0.0 ? fmi2True : fmi2False)
 GETTER(Real, fmi2Real, T_REAL, AS_REAL)
 GETTER(Integer, fmi2Integer, T_INTEGER, AS_INT)
 GETTER(Boolean, fmi2Boolean, T_BOOLEAN, AS_BOOL)
 
-#define SETTER(T, TY, TAG)                                                               \
-    fmi2Status fmi2Set##T(fmi2Component comp, const fmi2ValueReference vr[], size_t n,   \
-                          const TY value[])                                              \
-    {                                                                                    \
-        ENTER(comp, "fmi2Set" #T, M(M_INSTANTIATED) | M(M_INIT) | M(M_STEP) | M(M_FAILED)) \
-        if (!check_refs(c, "fmi2Set" #T, vr, n, value, TAG)) return fmi2Error;            \
-        for (size_t i = 0; i < n; i++) /* all or nothing */                              \
-            if (!fmu_check_set(c, "fmi2Set" #T, vr[i], TAG, (double)value[i]))            \
-                return fmi2Error;                                                        \
-        for (size_t i = 0; i < n; i++) c->s.v[vr[i]] = (double)value[i];                 \
-        if (n > 0) c->s.stale = 1;                                                       \
-        return fmi2OK;                                                                   \
+#define SETTER(T, TY, TAG)                                                                       \
+    fmi2Status fmi2Set##T(fmi2Component comp, const fmi2ValueReference vr[], size_t n,           \
+                          const TY value[])                                                      \
+    {                                                                                            \
+        ENTER(comp, "fmi2Set" #T, M(M_INSTANTIATED) | M(M_INIT) | M(M_STEP) | M(M_FAILED))       \
+        if (!check_refs(c, "fmi2Set" #T, vr, n, value, TAG)) return fmi2Error;                   \
+        for (size_t i = 0; i < n; i++) /* all or nothing */                                      \
+            if (!fmu_check_set(c, "fmi2Set" #T, vr[i], TAG, (double)value[i])) return fmi2Error; \
+        for (size_t i = 0; i < n; i++) c->s.v[vr[i]] = (double)value[i];                         \
+        if (n > 0) c->s.stale = 1;                                                               \
+        return fmi2OK;                                                                           \
     }
 
 SETTER(Real, fmi2Real, T_REAL)
@@ -186,9 +188,10 @@ fmi2Status fmi2GetString(fmi2Component comp, const fmi2ValueReference vr[], size
     ENTER(comp, "fmi2GetString", M_ANY)
     (void)value;
     if (n == 0) return fmi2OK;
-    return (fmi2Status)fmu_error(c, "fmi2GetString: value reference %u is not a String "
-                                 "variable of %s (it has none)", vr ? (unsigned)vr[0] : 0u,
-                                 MODEL_NAME);
+    return (fmi2Status)fmu_error(c,
+                                 "fmi2GetString: value reference %u is not a String "
+                                 "variable of %s (it has none)",
+                                 vr ? (unsigned)vr[0] : 0u, MODEL_NAME);
 }
 
 fmi2Status fmi2SetString(fmi2Component comp, const fmi2ValueReference vr[], size_t n,
@@ -197,9 +200,10 @@ fmi2Status fmi2SetString(fmi2Component comp, const fmi2ValueReference vr[], size
     ENTER(comp, "fmi2SetString", M_ANY)
     (void)value;
     if (n == 0) return fmi2OK;
-    return (fmi2Status)fmu_error(c, "fmi2SetString: value reference %u is not a String "
-                                 "variable of %s (it has none)", vr ? (unsigned)vr[0] : 0u,
-                                 MODEL_NAME);
+    return (fmi2Status)fmu_error(c,
+                                 "fmi2SetString: value reference %u is not a String "
+                                 "variable of %s (it has none)",
+                                 vr ? (unsigned)vr[0] : 0u, MODEL_NAME);
 }
 
 fmi2Status fmi2DoStep(fmi2Component comp, fmi2Real t, fmi2Real h, fmi2Boolean noSetPrior)
@@ -213,7 +217,7 @@ fmi2Status fmi2CancelStep(fmi2Component comp)
 {
     ENTER(comp, "fmi2CancelStep", M_ANY)
     return (fmi2Status)fmu_error(c, "fmi2CancelStep: doStep never returns fmi2Pending "
-                                 "(canRunAsynchronuously is false)");
+                                    "(canRunAsynchronuously is false)");
 }
 
 fmi2Status fmi2GetStatus(fmi2Component comp, const fmi2StatusKind k, fmi2Status *v)
@@ -256,33 +260,32 @@ fmi2Status fmi2GetStringStatus(fmi2Component comp, const fmi2StatusKind k, fmi2S
     return fmi2Discard;
 }
 
-fmi2Status fmi2SetRealInputDerivatives(fmi2Component comp, const fmi2ValueReference vr[],
-                                       size_t n, const fmi2Integer order[],
-                                       const fmi2Real value[])
+fmi2Status fmi2SetRealInputDerivatives(fmi2Component comp, const fmi2ValueReference vr[], size_t n,
+                                       const fmi2Integer order[], const fmi2Real value[])
 {
     ENTER(comp, "fmi2SetRealInputDerivatives", M_ANY)
     (void)vr, (void)n, (void)order, (void)value;
     return (fmi2Status)fmu_error(c, "fmi2SetRealInputDerivatives: canInterpolateInputs is "
-                                 "false (the inputs are held over a step)");
+                                    "false (the inputs are held over a step)");
 }
 
-fmi2Status fmi2GetRealOutputDerivatives(fmi2Component comp, const fmi2ValueReference vr[],
-                                        size_t n, const fmi2Integer order[], fmi2Real value[])
+fmi2Status fmi2GetRealOutputDerivatives(fmi2Component comp, const fmi2ValueReference vr[], size_t n,
+                                        const fmi2Integer order[], fmi2Real value[])
 {
     ENTER(comp, "fmi2GetRealOutputDerivatives", M_ANY)
     (void)vr, (void)n, (void)order, (void)value;
     return (fmi2Status)fmu_error(c, "fmi2GetRealOutputDerivatives: maxOutputDerivativeOrder "
-                                 "is 0");
+                                    "is 0");
 }
 
-fmi2Status fmi2GetDirectionalDerivative(fmi2Component comp, const fmi2ValueReference u[],
-                                        size_t nu, const fmi2ValueReference z[], size_t nz,
+fmi2Status fmi2GetDirectionalDerivative(fmi2Component comp, const fmi2ValueReference u[], size_t nu,
+                                        const fmi2ValueReference z[], size_t nz,
                                         const fmi2Real dv[], fmi2Real dz[])
 {
     ENTER(comp, "fmi2GetDirectionalDerivative", M_ANY)
     (void)u, (void)nu, (void)z, (void)nz, (void)dv, (void)dz;
     return (fmi2Status)fmu_error(c, "fmi2GetDirectionalDerivative: "
-                                 "providesDirectionalDerivative is false");
+                                    "providesDirectionalDerivative is false");
 }
 
 /* ---------------------------------------------------------------- FMU states */
@@ -293,8 +296,10 @@ fmi2Status fmi2GetFMUstate(fmi2Component comp, fmi2FMUstate *p)
     FmuState *reuse = NULL;
     if (*p != NULL) {
         if (!fmu_owns_state(c, (FmuState *)*p))
-            return (fmi2Status)fmu_error(c, "fmi2GetFMUstate: FMUstate %p is not a state of "
-                                         "this instance (pass NULL for a new one)", *p);
+            return (fmi2Status)fmu_error(c,
+                                         "fmi2GetFMUstate: FMUstate %p is not a state of "
+                                         "this instance (pass NULL for a new one)",
+                                         *p);
         reuse = (FmuState *)*p;
     }
     FmuState *st = fmu_get_state(c, reuse);
@@ -307,9 +312,11 @@ fmi2Status fmi2SetFMUstate(fmi2Component comp, fmi2FMUstate p)
 {
     ENTER(comp, "fmi2SetFMUstate", M_ANY)
     if (!fmu_owns_state(c, (FmuState *)p))
-        return (fmi2Status)fmu_error(c, "fmi2SetFMUstate: FMUstate %p is not a state of this "
+        return (fmi2Status)fmu_error(c,
+                                     "fmi2SetFMUstate: FMUstate %p is not a state of this "
                                      "instance (made by fmi2GetFMUstate or fmi2DeSerializeFMUstate "
-                                     "of this instance, or freed)", p);
+                                     "of this instance, or freed)",
+                                     p);
     return (fmi2Status)fmu_set_state(c, "fmi2SetFMUstate", &((FmuState *)p)->s);
 }
 
@@ -318,8 +325,10 @@ fmi2Status fmi2FreeFMUstate(fmi2Component comp, fmi2FMUstate *p)
     ENTER(comp, "fmi2FreeFMUstate", M_ANY)
     if (p == NULL || *p == NULL) return fmi2OK;
     if (!fmu_owns_state(c, (FmuState *)*p))
-        return (fmi2Status)fmu_error(c, "fmi2FreeFMUstate: FMUstate %p is not a state of this "
-                                     "instance", *p);
+        return (fmi2Status)fmu_error(c,
+                                     "fmi2FreeFMUstate: FMUstate %p is not a state of this "
+                                     "instance",
+                                     *p);
     fmu_free_state(c, (FmuState *)*p);
     *p = NULL;
     return fmi2OK;
@@ -329,23 +338,27 @@ fmi2Status fmi2SerializedFMUstateSize(fmi2Component comp, fmi2FMUstate p, size_t
 {
     ENTER(comp, "fmi2SerializedFMUstateSize", M_ANY)
     if (!fmu_owns_state(c, (FmuState *)p) || size == NULL)
-        return (fmi2Status)fmu_error(c, "fmi2SerializedFMUstateSize: FMUstate %p is not a "
-                                     "state of this instance", p);
+        return (fmi2Status)fmu_error(c,
+                                     "fmi2SerializedFMUstateSize: FMUstate %p is not a "
+                                     "state of this instance",
+                                     p);
     *size = fmu_serialized_size();
     return fmi2OK;
 }
 
-fmi2Status fmi2SerializeFMUstate(fmi2Component comp, fmi2FMUstate p, fmi2Byte bytes[],
-                                 size_t size)
+fmi2Status fmi2SerializeFMUstate(fmi2Component comp, fmi2FMUstate p, fmi2Byte bytes[], size_t size)
 {
     ENTER(comp, "fmi2SerializeFMUstate", M_ANY)
     if (!fmu_owns_state(c, (FmuState *)p))
-        return (fmi2Status)fmu_error(c, "fmi2SerializeFMUstate: FMUstate %p is not a state of "
-                                     "this instance", p);
+        return (fmi2Status)fmu_error(c,
+                                     "fmi2SerializeFMUstate: FMUstate %p is not a state of "
+                                     "this instance",
+                                     p);
     if (bytes == NULL || size != fmu_serialized_size())
-        return (fmi2Status)fmu_error(c, "fmi2SerializeFMUstate: size: expected %lu bytes, got "
-                                     "%lu", (unsigned long)fmu_serialized_size(),
-                                     (unsigned long)size);
+        return (fmi2Status)fmu_error(c,
+                                     "fmi2SerializeFMUstate: size: expected %lu bytes, got "
+                                     "%lu",
+                                     (unsigned long)fmu_serialized_size(), (unsigned long)size);
     fmu_serialize((FmuState *)p, (unsigned char *)bytes);
     return fmi2OK;
 }
@@ -358,12 +371,13 @@ fmi2Status fmi2DeSerializeFMUstate(fmi2Component comp, const fmi2Byte bytes[], s
         return (fmi2Status)fmu_error(c, "fmi2DeSerializeFMUstate: FMUstate pointer is NULL");
     Snapshot *snap = (Snapshot *)malloc(sizeof *snap);
     if (snap == NULL) return (fmi2Status)fmu_error(c, "fmi2DeSerializeFMUstate: out of memory");
-    Status st = fmu_deserialize(c, "fmi2DeSerializeFMUstate", (const unsigned char *)bytes,
-                                size, snap);
+    Status st =
+        fmu_deserialize(c, "fmi2DeSerializeFMUstate", (const unsigned char *)bytes, size, snap);
     if (st == ST_OK) {
         FmuState *fs = (*p != NULL && fmu_owns_state(c, (FmuState *)*p)) ? (FmuState *)*p
-                                                                          : fmu_get_state(c, NULL);
-        if (fs == NULL) st = fmu_error(c, "fmi2DeSerializeFMUstate: out of memory");
+                                                                         : fmu_get_state(c, NULL);
+        if (fs == NULL)
+            st = fmu_error(c, "fmi2DeSerializeFMUstate: out of memory");
         else {
             fs->s = *snap;
             *p = fs;

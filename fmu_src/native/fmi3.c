@@ -30,23 +30,25 @@ static Instance *as_instance(fmi3Instance i)
     return (s != NULL && s->magic == INSTANCE_MAGIC) ? s : NULL;
 }
 
-#define ENTER(inst, call, mask)                   \
-    Instance *c = as_instance(inst);              \
-    if (c == NULL) return fmi3Error;              \
+#define ENTER(inst, call, mask)      \
+    Instance *c = as_instance(inst); \
+    if (c == NULL) return fmi3Error; \
     if (!fmu_allowed(c, call, mask)) return fmi3Error;
 
-#define UNSUPPORTED(inst, call, why)              \
-    ENTER(inst, call, M_ANY)                      \
+#define UNSUPPORTED(inst, call, why) \
+    ENTER(inst, call, M_ANY)         \
     return (fmi3Status)fmu_error(c, "%s: %s", call, why);
 
 const char *fmi3GetVersion(void) { return fmi3Version; }
 
-fmi3Instance fmi3InstantiateCoSimulation(
-    fmi3String name, fmi3String token, fmi3String resourcePath, fmi3Boolean visible,
-    fmi3Boolean loggingOn, fmi3Boolean eventModeUsed, fmi3Boolean earlyReturnAllowed,
-    const fmi3ValueReference requiredIntermediateVariables[],
-    size_t nRequiredIntermediateVariables, fmi3InstanceEnvironment env,
-    fmi3LogMessageCallback logMessage, fmi3IntermediateUpdateCallback intermediateUpdate)
+fmi3Instance fmi3InstantiateCoSimulation(fmi3String name, fmi3String token, fmi3String resourcePath,
+                                         fmi3Boolean visible, fmi3Boolean loggingOn,
+                                         fmi3Boolean eventModeUsed, fmi3Boolean earlyReturnAllowed,
+                                         const fmi3ValueReference requiredIntermediateVariables[],
+                                         size_t nRequiredIntermediateVariables,
+                                         fmi3InstanceEnvironment env,
+                                         fmi3LogMessageCallback logMessage,
+                                         fmi3IntermediateUpdateCallback intermediateUpdate)
 {
     (void)resourcePath, (void)visible, (void)earlyReturnAllowed;
     (void)requiredIntermediateVariables, (void)intermediateUpdate;
@@ -54,16 +56,22 @@ fmi3Instance fmi3InstantiateCoSimulation(
     char msg[320];
     msg[0] = '\0';
     if (name == NULL || name[0] == '\0')
-        snprintf(msg, sizeof msg, "fmi3InstantiateCoSimulation: instanceName: expected a "
+        snprintf(msg, sizeof msg,
+                 "fmi3InstantiateCoSimulation: instanceName: expected a "
                  "non-empty string");
     else if (token == NULL || strcmp(token, MODEL_GUID) != 0)
-        snprintf(msg, sizeof msg, "fmi3InstantiateCoSimulation: instantiationToken: expected "
-                 "%s, got %.64s", MODEL_GUID, token ? token : "NULL");
+        snprintf(msg, sizeof msg,
+                 "fmi3InstantiateCoSimulation: instantiationToken: expected "
+                 "%s, got %.64s",
+                 MODEL_GUID, token ? token : "NULL");
     else if (eventModeUsed)
-        snprintf(msg, sizeof msg, "fmi3InstantiateCoSimulation: eventModeUsed: expected false "
-                 "(%s has no event mode), got true", MODEL_NAME);
+        snprintf(msg, sizeof msg,
+                 "fmi3InstantiateCoSimulation: eventModeUsed: expected false "
+                 "(%s has no event mode), got true",
+                 MODEL_NAME);
     else if (nRequiredIntermediateVariables > 0)
-        snprintf(msg, sizeof msg, "fmi3InstantiateCoSimulation: requiredIntermediateVariables: "
+        snprintf(msg, sizeof msg,
+                 "fmi3InstantiateCoSimulation: requiredIntermediateVariables: "
                  "expected none (providesIntermediateUpdate is false), got %lu",
                  (unsigned long)nRequiredIntermediateVariables);
     if (msg[0]) {
@@ -85,22 +93,24 @@ fmi3Instance fmi3InstantiateModelExchange(fmi3String name, fmi3String token,
 {
     (void)name, (void)token, (void)resourcePath, (void)visible, (void)loggingOn;
     if (logMessage != NULL)
-        logMessage(env, fmi3Error, "logStatusError", "fmi3InstantiateModelExchange: " MODEL_NAME
-                   " supports co-simulation only");
+        logMessage(env, fmi3Error, "logStatusError",
+                   "fmi3InstantiateModelExchange: " MODEL_NAME " supports co-simulation only");
     return NULL;
 }
 
-fmi3Instance fmi3InstantiateScheduledExecution(
-    fmi3String name, fmi3String token, fmi3String resourcePath, fmi3Boolean visible,
-    fmi3Boolean loggingOn, fmi3InstanceEnvironment env, fmi3LogMessageCallback logMessage,
-    fmi3ClockUpdateCallback clockUpdate, fmi3LockPreemptionCallback lock,
-    fmi3UnlockPreemptionCallback unlock)
+fmi3Instance fmi3InstantiateScheduledExecution(fmi3String name, fmi3String token,
+                                               fmi3String resourcePath, fmi3Boolean visible,
+                                               fmi3Boolean loggingOn, fmi3InstanceEnvironment env,
+                                               fmi3LogMessageCallback logMessage,
+                                               fmi3ClockUpdateCallback clockUpdate,
+                                               fmi3LockPreemptionCallback lock,
+                                               fmi3UnlockPreemptionCallback unlock)
 {
     (void)name, (void)token, (void)resourcePath, (void)visible, (void)loggingOn;
     (void)clockUpdate, (void)lock, (void)unlock;
     if (logMessage != NULL)
-        logMessage(env, fmi3Error, "logStatusError", "fmi3InstantiateScheduledExecution: "
-                   MODEL_NAME " supports co-simulation only");
+        logMessage(env, fmi3Error, "logStatusError",
+                   "fmi3InstantiateScheduledExecution: " MODEL_NAME " supports co-simulation only");
     return NULL;
 }
 
@@ -129,8 +139,10 @@ fmi3Status fmi3EnterInitializationMode(fmi3Instance inst, fmi3Boolean toleranceD
     ENTER(inst, "fmi3EnterInitializationMode", M(M_INSTANTIATED))
     (void)toleranceDefined, (void)tolerance;
     if (stopTimeDefined && !(stopTime >= startTime))
-        return (fmi3Status)fmu_error(c, "fmi3EnterInitializationMode: stopTime: expected >= "
-                                     "startTime = %.17g, got %g", startTime, stopTime);
+        return (fmi3Status)fmu_error(c,
+                                     "fmi3EnterInitializationMode: stopTime: expected >= "
+                                     "startTime = %.17g, got %g",
+                                     startTime, stopTime);
     Status st = fmu_setup(c, "fmi3EnterInitializationMode", startTime);
     if (st == ST_OK) c->s.mode = M_INIT;
     return (fmi3Status)st;
@@ -142,10 +154,8 @@ fmi3Status fmi3ExitInitializationMode(fmi3Instance inst)
     return (fmi3Status)fmu_exit_init(c, "fmi3ExitInitializationMode");
 }
 
-fmi3Status fmi3EnterEventMode(fmi3Instance inst)
-{
-    UNSUPPORTED(inst, "fmi3EnterEventMode", "the FMU has no event mode (hasEventMode false)")
-}
+fmi3Status fmi3EnterEventMode(fmi3Instance inst){
+    UNSUPPORTED(inst, "fmi3EnterEventMode", "the FMU has no event mode (hasEventMode false)")}
 
 fmi3Status fmi3Terminate(fmi3Instance inst)
 {
@@ -176,8 +186,10 @@ static int check_refs(Instance *c, const char *call, const fmi3ValueReference vr
         return 0;
     }
     if (nValues != n) {
-        fmu_error(c, "%s: nValues: expected %lu (one per value reference: every variable is a "
-                  "scalar), got %lu", call, (unsigned long)n, (unsigned long)nValues);
+        fmu_error(c,
+                  "%s: nValues: expected %lu (one per value reference: every variable is a "
+                  "scalar), got %lu",
+                  call, (unsigned long)n, (unsigned long)nValues);
         return 0;
     }
     for (size_t i = 0; i < n; i++)
@@ -185,18 +197,18 @@ static int check_refs(Instance *c, const char *call, const fmi3ValueReference vr
     return 1;
 }
 
-#define GETTER(T, TY, TAG, CONV)                                                         \
-    fmi3Status fmi3Get##T(fmi3Instance inst, const fmi3ValueReference vr[], size_t n,    \
-                          TY values[], size_t nValues)                                   \
-    {                                                                                    \
-        ENTER(inst, "fmi3Get" #T, M_ANY)                                                 \
-        if (!check_refs(c, "fmi3Get" #T, vr, n, values, nValues, TAG, 0)) return fmi3Error; \
-        Status st = fmu_refresh(c, "fmi3Get" #T);                                        \
-        for (size_t i = 0; i < n; i++) values[i] = CONV(c->s.v[vr[i]]);                  \
-        return (fmi3Status)st;                                                           \
+#define GETTER(T, TY, TAG, CONV)                                                                   \
+    fmi3Status fmi3Get##T(fmi3Instance inst, const fmi3ValueReference vr[], size_t n, TY values[], \
+                          size_t nValues)                                                          \
+    {                                                                                              \
+        ENTER(inst, "fmi3Get" #T, M_ANY)                                                           \
+        if (!check_refs(c, "fmi3Get" #T, vr, n, values, nValues, TAG, 0)) return fmi3Error;        \
+        Status st = fmu_refresh(c, "fmi3Get" #T);                                                  \
+        for (size_t i = 0; i < n; i++) values[i] = CONV(c->s.v[vr[i]]);                            \
+        return (fmi3Status)st;                                                                     \
     }
 
-#define AS_INT(x) ((fmi3Int32)(x))
+#define AS_INT(x)  ((fmi3Int32)(x))
 #define AS_BOOL(x) ((x) != 0.0)
 GETTER(Int32, fmi3Int32, T_INTEGER, AS_INT)
 GETTER(Boolean, fmi3Boolean, T_BOOLEAN, AS_BOOL)
@@ -215,28 +227,28 @@ static int refuse_time(Instance *c, const char *call, const fmi3ValueReference v
 {
     for (size_t i = 0; vr != NULL && i < n; i++)
         if (vr[i] == VR_TIME) {
-            fmu_error(c, "%s: value reference %u is the independent variable time of %s: "
+            fmu_error(c,
+                      "%s: value reference %u is the independent variable time of %s: "
                       "the master sets it only through fmi3EnterInitializationMode and "
-                      "fmi3DoStep, never with fmi3Set (FMI 3.0 section 2.4.7.4)", call,
-                      (unsigned)vr[i], MODEL_NAME);
+                      "fmi3DoStep, never with fmi3Set (FMI 3.0 section 2.4.7.4)",
+                      call, (unsigned)vr[i], MODEL_NAME);
             return 1;
         }
     return 0;
 }
 
-#define SETTER(T, TY, TAG)                                                               \
-    fmi3Status fmi3Set##T(fmi3Instance inst, const fmi3ValueReference vr[], size_t n,    \
-                          const TY values[], size_t nValues)                             \
-    {                                                                                    \
-        ENTER(inst, "fmi3Set" #T, M(M_INSTANTIATED) | M(M_INIT) | M(M_STEP) | M(M_FAILED)) \
-        if (refuse_time(c, "fmi3Set" #T, vr, n)) return fmi3Error;                       \
-        if (!check_refs(c, "fmi3Set" #T, vr, n, values, nValues, TAG, 0)) return fmi3Error; \
-        for (size_t i = 0; i < n; i++) /* all or nothing */                              \
-            if (!fmu_check_set(c, "fmi3Set" #T, vr[i], TAG, (double)values[i]))           \
-                return fmi3Error;                                                        \
-        for (size_t i = 0; i < n; i++) c->s.v[vr[i]] = (double)values[i];                \
-        if (n > 0) c->s.stale = 1;                                                       \
-        return fmi3OK;                                                                   \
+#define SETTER(T, TY, TAG)                                                                        \
+    fmi3Status fmi3Set##T(fmi3Instance inst, const fmi3ValueReference vr[], size_t n,             \
+                          const TY values[], size_t nValues)                                      \
+    {                                                                                             \
+        ENTER(inst, "fmi3Set" #T, M(M_INSTANTIATED) | M(M_INIT) | M(M_STEP) | M(M_FAILED))        \
+        if (refuse_time(c, "fmi3Set" #T, vr, n)) return fmi3Error;                                \
+        if (!check_refs(c, "fmi3Set" #T, vr, n, values, nValues, TAG, 0)) return fmi3Error;       \
+        for (size_t i = 0; i < n; i++) /* all or nothing */                                       \
+            if (!fmu_check_set(c, "fmi3Set" #T, vr[i], TAG, (double)values[i])) return fmi3Error; \
+        for (size_t i = 0; i < n; i++) c->s.v[vr[i]] = (double)values[i];                         \
+        if (n > 0) c->s.stale = 1;                                                                \
+        return fmi3OK;                                                                            \
     }
 
 SETTER(Float64, fmi3Float64, T_REAL)
@@ -244,16 +256,17 @@ SETTER(Int32, fmi3Int32, T_INTEGER)
 SETTER(Boolean, fmi3Boolean, T_BOOLEAN)
 
 /* the types this FMU has no variable of: any value reference is refused */
-#define NO_TYPE(DIR, T, TY, CONST)                                                       \
-    fmi3Status fmi3##DIR##T(fmi3Instance inst, const fmi3ValueReference vr[], size_t n,  \
-                            CONST TY values[], size_t nValues)                           \
-    {                                                                                    \
-        ENTER(inst, "fmi3" #DIR #T, M_ANY)                                               \
-        (void)values, (void)nValues;                                                     \
-        if (n == 0) return fmi3OK;                                                       \
-        return (fmi3Status)fmu_error(c, "fmi3" #DIR #T ": value reference %u is not a "   \
-                                     #T " variable of %s (it has none)",                 \
-                                     vr ? (unsigned)vr[0] : 0u, MODEL_NAME);             \
+#define NO_TYPE(DIR, T, TY, CONST)                                                      \
+    fmi3Status fmi3##DIR##T(fmi3Instance inst, const fmi3ValueReference vr[], size_t n, \
+                            CONST TY values[], size_t nValues)                          \
+    {                                                                                   \
+        ENTER(inst, "fmi3" #DIR #T, M_ANY)                                              \
+        (void)values, (void)nValues;                                                    \
+        if (n == 0) return fmi3OK;                                                      \
+        return (fmi3Status)fmu_error(c,                                                 \
+                                     "fmi3" #DIR #T ": value reference %u is not a " #T \
+                                     " variable of %s (it has none)",                   \
+                                     vr ? (unsigned)vr[0] : 0u, MODEL_NAME);            \
     }
 #define NO_TYPES(T, TY) NO_TYPE(Get, T, TY, ) NO_TYPE(Set, T, TY, const)
 NO_TYPES(Float32, fmi3Float32)
@@ -266,8 +279,8 @@ NO_TYPES(Int64, fmi3Int64)
 NO_TYPES(UInt64, fmi3UInt64)
 NO_TYPES(String, fmi3String)
 
-fmi3Status fmi3GetBinary(fmi3Instance inst, const fmi3ValueReference vr[], size_t n,
-                         size_t sizes[], fmi3Binary values[], size_t nValues)
+fmi3Status fmi3GetBinary(fmi3Instance inst, const fmi3ValueReference vr[], size_t n, size_t sizes[],
+                         fmi3Binary values[], size_t nValues)
 {
     (void)vr, (void)n, (void)sizes, (void)values, (void)nValues;
     UNSUPPORTED(inst, "fmi3GetBinary", "the FMU has no Binary variable")
@@ -294,17 +307,16 @@ fmi3Status fmi3SetClock(fmi3Instance inst, const fmi3ValueReference vr[], size_t
     UNSUPPORTED(inst, "fmi3SetClock", "the FMU has no clock")
 }
 
-fmi3Status fmi3GetNumberOfVariableDependencies(fmi3Instance inst, fmi3ValueReference vr,
-                                               size_t *n)
+fmi3Status fmi3GetNumberOfVariableDependencies(fmi3Instance inst, fmi3ValueReference vr, size_t *n)
 {
     (void)vr, (void)n;
     UNSUPPORTED(inst, "fmi3GetNumberOfVariableDependencies",
                 "not provided: the dependencies are in modelDescription.xml")
 }
 
-fmi3Status fmi3GetVariableDependencies(fmi3Instance inst, fmi3ValueReference dependent,
-                                       size_t a[], fmi3ValueReference b[], size_t d[],
-                                       fmi3DependencyKind k[], size_t n)
+fmi3Status fmi3GetVariableDependencies(fmi3Instance inst, fmi3ValueReference dependent, size_t a[],
+                                       fmi3ValueReference b[], size_t d[], fmi3DependencyKind k[],
+                                       size_t n)
 {
     (void)dependent, (void)a, (void)b, (void)d, (void)k, (void)n;
     UNSUPPORTED(inst, "fmi3GetVariableDependencies",
@@ -319,8 +331,10 @@ fmi3Status fmi3GetFMUState(fmi3Instance inst, fmi3FMUState *p)
     FmuState *reuse = NULL;
     if (*p != NULL) {
         if (!fmu_owns_state(c, (FmuState *)*p))
-            return (fmi3Status)fmu_error(c, "fmi3GetFMUState: FMUState %p is not a state of "
-                                         "this instance (pass NULL for a new one)", *p);
+            return (fmi3Status)fmu_error(c,
+                                         "fmi3GetFMUState: FMUState %p is not a state of "
+                                         "this instance (pass NULL for a new one)",
+                                         *p);
         reuse = (FmuState *)*p;
     }
     FmuState *st = fmu_get_state(c, reuse);
@@ -333,9 +347,11 @@ fmi3Status fmi3SetFMUState(fmi3Instance inst, fmi3FMUState p)
 {
     ENTER(inst, "fmi3SetFMUState", M_ANY)
     if (!fmu_owns_state(c, (FmuState *)p))
-        return (fmi3Status)fmu_error(c, "fmi3SetFMUState: FMUState %p is not a state of this "
+        return (fmi3Status)fmu_error(c,
+                                     "fmi3SetFMUState: FMUState %p is not a state of this "
                                      "instance (made by fmi3GetFMUState or fmi3DeserializeFMUState "
-                                     "of this instance, or freed)", p);
+                                     "of this instance, or freed)",
+                                     p);
     return (fmi3Status)fmu_set_state(c, "fmi3SetFMUState", &((FmuState *)p)->s);
 }
 
@@ -344,8 +360,10 @@ fmi3Status fmi3FreeFMUState(fmi3Instance inst, fmi3FMUState *p)
     ENTER(inst, "fmi3FreeFMUState", M_ANY)
     if (p == NULL || *p == NULL) return fmi3OK;
     if (!fmu_owns_state(c, (FmuState *)*p))
-        return (fmi3Status)fmu_error(c, "fmi3FreeFMUState: FMUState %p is not a state of this "
-                                     "instance", *p);
+        return (fmi3Status)fmu_error(c,
+                                     "fmi3FreeFMUState: FMUState %p is not a state of this "
+                                     "instance",
+                                     *p);
     fmu_free_state(c, (FmuState *)*p);
     *p = NULL;
     return fmi3OK;
@@ -355,23 +373,27 @@ fmi3Status fmi3SerializedFMUStateSize(fmi3Instance inst, fmi3FMUState p, size_t 
 {
     ENTER(inst, "fmi3SerializedFMUStateSize", M_ANY)
     if (!fmu_owns_state(c, (FmuState *)p) || size == NULL)
-        return (fmi3Status)fmu_error(c, "fmi3SerializedFMUStateSize: FMUState %p is not a "
-                                     "state of this instance", p);
+        return (fmi3Status)fmu_error(c,
+                                     "fmi3SerializedFMUStateSize: FMUState %p is not a "
+                                     "state of this instance",
+                                     p);
     *size = fmu_serialized_size();
     return fmi3OK;
 }
 
-fmi3Status fmi3SerializeFMUState(fmi3Instance inst, fmi3FMUState p, fmi3Byte bytes[],
-                                 size_t size)
+fmi3Status fmi3SerializeFMUState(fmi3Instance inst, fmi3FMUState p, fmi3Byte bytes[], size_t size)
 {
     ENTER(inst, "fmi3SerializeFMUState", M_ANY)
     if (!fmu_owns_state(c, (FmuState *)p))
-        return (fmi3Status)fmu_error(c, "fmi3SerializeFMUState: FMUState %p is not a state of "
-                                     "this instance", p);
+        return (fmi3Status)fmu_error(c,
+                                     "fmi3SerializeFMUState: FMUState %p is not a state of "
+                                     "this instance",
+                                     p);
     if (bytes == NULL || size != fmu_serialized_size())
-        return (fmi3Status)fmu_error(c, "fmi3SerializeFMUState: size: expected %lu bytes, got "
-                                     "%lu", (unsigned long)fmu_serialized_size(),
-                                     (unsigned long)size);
+        return (fmi3Status)fmu_error(c,
+                                     "fmi3SerializeFMUState: size: expected %lu bytes, got "
+                                     "%lu",
+                                     (unsigned long)fmu_serialized_size(), (unsigned long)size);
     fmu_serialize((FmuState *)p, (unsigned char *)bytes);
     return fmi3OK;
 }
@@ -384,12 +406,13 @@ fmi3Status fmi3DeserializeFMUState(fmi3Instance inst, const fmi3Byte bytes[], si
         return (fmi3Status)fmu_error(c, "fmi3DeserializeFMUState: FMUState pointer is NULL");
     Snapshot *snap = (Snapshot *)malloc(sizeof *snap);
     if (snap == NULL) return (fmi3Status)fmu_error(c, "fmi3DeserializeFMUState: out of memory");
-    Status st = fmu_deserialize(c, "fmi3DeserializeFMUState", (const unsigned char *)bytes,
-                                size, snap);
+    Status st =
+        fmu_deserialize(c, "fmi3DeserializeFMUState", (const unsigned char *)bytes, size, snap);
     if (st == ST_OK) {
         FmuState *fs = (*p != NULL && fmu_owns_state(c, (FmuState *)*p)) ? (FmuState *)*p
-                                                                          : fmu_get_state(c, NULL);
-        if (fs == NULL) st = fmu_error(c, "fmi3DeserializeFMUState: out of memory");
+                                                                         : fmu_get_state(c, NULL);
+        if (fs == NULL)
+            st = fmu_error(c, "fmi3DeserializeFMUState: out of memory");
         else {
             fs->s = *snap;
             *p = fs;
@@ -400,8 +423,8 @@ fmi3Status fmi3DeserializeFMUState(fmi3Instance inst, const fmi3Byte bytes[], si
 }
 
 /* ---------------------------------------------------------------- not provided */
-fmi3Status fmi3GetDirectionalDerivative(fmi3Instance inst, const fmi3ValueReference u[],
-                                        size_t nu, const fmi3ValueReference k[], size_t nk,
+fmi3Status fmi3GetDirectionalDerivative(fmi3Instance inst, const fmi3ValueReference u[], size_t nu,
+                                        const fmi3ValueReference k[], size_t nk,
                                         const fmi3Float64 s[], size_t ns, fmi3Float64 d[],
                                         size_t nd)
 {
@@ -409,24 +432,19 @@ fmi3Status fmi3GetDirectionalDerivative(fmi3Instance inst, const fmi3ValueRefere
     UNSUPPORTED(inst, "fmi3GetDirectionalDerivative", "providesDirectionalDerivatives is false")
 }
 
-fmi3Status fmi3GetAdjointDerivative(fmi3Instance inst, const fmi3ValueReference u[],
-                                    size_t nu, const fmi3ValueReference k[], size_t nk,
-                                    const fmi3Float64 s[], size_t ns, fmi3Float64 d[],
-                                    size_t nd)
+fmi3Status fmi3GetAdjointDerivative(fmi3Instance inst, const fmi3ValueReference u[], size_t nu,
+                                    const fmi3ValueReference k[], size_t nk, const fmi3Float64 s[],
+                                    size_t ns, fmi3Float64 d[], size_t nd)
 {
     (void)u, (void)nu, (void)k, (void)nk, (void)s, (void)ns, (void)d, (void)nd;
     UNSUPPORTED(inst, "fmi3GetAdjointDerivative", "providesAdjointDerivatives is false")
 }
 
-fmi3Status fmi3EnterConfigurationMode(fmi3Instance inst)
-{
-    UNSUPPORTED(inst, "fmi3EnterConfigurationMode", "the FMU has no structural parameters")
-}
+fmi3Status fmi3EnterConfigurationMode(fmi3Instance inst){
+    UNSUPPORTED(inst, "fmi3EnterConfigurationMode", "the FMU has no structural parameters")}
 
-fmi3Status fmi3ExitConfigurationMode(fmi3Instance inst)
-{
-    UNSUPPORTED(inst, "fmi3ExitConfigurationMode", "the FMU has no structural parameters")
-}
+fmi3Status fmi3ExitConfigurationMode(fmi3Instance inst){
+    UNSUPPORTED(inst, "fmi3ExitConfigurationMode", "the FMU has no structural parameters")}
 
 #define NO_CLOCK "the FMU has no clock"
 fmi3Status fmi3GetIntervalDecimal(fmi3Instance inst, const fmi3ValueReference vr[], size_t n,
@@ -486,27 +504,22 @@ fmi3Status fmi3SetShiftFraction(fmi3Instance inst, const fmi3ValueReference vr[]
     UNSUPPORTED(inst, "fmi3SetShiftFraction", NO_CLOCK)
 }
 
-fmi3Status fmi3EvaluateDiscreteStates(fmi3Instance inst)
-{
-    UNSUPPORTED(inst, "fmi3EvaluateDiscreteStates", "the FMU has no event mode")
-}
+fmi3Status fmi3EvaluateDiscreteStates(fmi3Instance inst){
+    UNSUPPORTED(inst, "fmi3EvaluateDiscreteStates", "the FMU has no event mode")}
 
 fmi3Status fmi3UpdateDiscreteStates(fmi3Instance inst, fmi3Boolean *a, fmi3Boolean *b,
-                                    fmi3Boolean *d, fmi3Boolean *e, fmi3Boolean *f,
-                                    fmi3Float64 *g)
+                                    fmi3Boolean *d, fmi3Boolean *e, fmi3Boolean *f, fmi3Float64 *g)
 {
     (void)a, (void)b, (void)d, (void)e, (void)f, (void)g;
     UNSUPPORTED(inst, "fmi3UpdateDiscreteStates", "the FMU has no event mode")
 }
 
 #define ME_ONLY "model exchange is not supported (co-simulation only)"
-fmi3Status fmi3EnterContinuousTimeMode(fmi3Instance inst)
-{
-    UNSUPPORTED(inst, "fmi3EnterContinuousTimeMode", ME_ONLY)
-}
+fmi3Status fmi3EnterContinuousTimeMode(fmi3Instance inst){
+    UNSUPPORTED(inst, "fmi3EnterContinuousTimeMode", ME_ONLY)}
 
-fmi3Status fmi3CompletedIntegratorStep(fmi3Instance inst, fmi3Boolean noSet,
-                                       fmi3Boolean *enter, fmi3Boolean *term)
+fmi3Status fmi3CompletedIntegratorStep(fmi3Instance inst, fmi3Boolean noSet, fmi3Boolean *enter,
+                                       fmi3Boolean *term)
 {
     (void)noSet, (void)enter, (void)term;
     UNSUPPORTED(inst, "fmi3CompletedIntegratorStep", ME_ONLY)
@@ -560,15 +573,13 @@ fmi3Status fmi3GetNumberOfContinuousStates(fmi3Instance inst, size_t *n)
     UNSUPPORTED(inst, "fmi3GetNumberOfContinuousStates", ME_ONLY)
 }
 
-fmi3Status fmi3EnterStepMode(fmi3Instance inst)
-{
-    UNSUPPORTED(inst, "fmi3EnterStepMode", "the FMU has no event mode: exitInitializationMode "
-                "enters step mode")
-}
+fmi3Status fmi3EnterStepMode(fmi3Instance inst){
+    UNSUPPORTED(inst, "fmi3EnterStepMode",
+                "the FMU has no event mode: exitInitializationMode "
+                "enters step mode")}
 
 fmi3Status fmi3GetOutputDerivatives(fmi3Instance inst, const fmi3ValueReference vr[], size_t n,
-                                    const fmi3Int32 orders[], fmi3Float64 values[],
-                                    size_t nValues)
+                                    const fmi3Int32 orders[], fmi3Float64 values[], size_t nValues)
 {
     (void)vr, (void)n, (void)orders, (void)values, (void)nValues;
     UNSUPPORTED(inst, "fmi3GetOutputDerivatives", "maxOutputDerivativeOrder is 0")
@@ -588,8 +599,7 @@ fmi3Status fmi3DoStep(fmi3Instance inst, fmi3Float64 t, fmi3Float64 h, fmi3Boole
     return (fmi3Status)st;
 }
 
-fmi3Status fmi3ActivateModelPartition(fmi3Instance inst, fmi3ValueReference clock,
-                                      fmi3Float64 time)
+fmi3Status fmi3ActivateModelPartition(fmi3Instance inst, fmi3ValueReference clock, fmi3Float64 time)
 {
     (void)clock, (void)time;
     UNSUPPORTED(inst, "fmi3ActivateModelPartition", "scheduled execution is not supported")

@@ -21,8 +21,9 @@
 #include <stdlib.h>
 #include <string.h>
 
-static const char *MODE_NAMES[] = {"Instantiated", "InitializationMode", "StepMode",
-                                   "Discarded (the simulation ended)", "Terminated", "Error"};
+static const char *MODE_NAMES[] = {"Instantiated", "InitializationMode",
+                                   "StepMode",     "Discarded (the simulation ended)",
+                                   "Terminated",   "Error"};
 
 static void vlog(Instance *c, Status status, const char *fmt, va_list args)
 {
@@ -31,8 +32,11 @@ static void vlog(Instance *c, Status status, const char *fmt, va_list args)
     char msg[2 * ERROR_LEN];
     vsnprintf(msg, sizeof msg, fmt, args);
     c->sink(c->front, (int)status,
-            status >= ST_ERROR ? "logStatusError" : status == ST_WARNING ? "logStatusWarning"
-            : status == ST_DISCARD ? "logStatusDiscard" : "logAll", msg);
+            status >= ST_ERROR     ? "logStatusError"
+            : status == ST_WARNING ? "logStatusWarning"
+            : status == ST_DISCARD ? "logStatusDiscard"
+                                   : "logAll",
+            msg);
 }
 
 void fmu_log(Instance *c, Status status, const char *fmt, ...)
@@ -110,8 +114,7 @@ int fmu_allowed(Instance *c, const char *call, unsigned mask)
     return 0;
 }
 
-double fmu_limit(double value, double bound, double rate, int has_prev, double prev,
-                 double dt)
+double fmu_limit(double value, double bound, double rate, int has_prev, double prev, double dt)
 {
     double lo = -bound, hi = bound;
     if (has_prev && dt > 0) {
@@ -135,8 +138,8 @@ int fmu_check_get(Instance *c, const char *call, unsigned vr, VarType type)
     const VarInfo *v = fmu_var(vr);
     if (v != NULL && v->type == type) return 1;
     fmu_error(c, "%s: value reference %u is not a%s %s variable of %s%s%s%s", call, vr,
-              type == T_INTEGER ? "n" : "", type_name(c, type), MODEL_NAME,
-              v ? " (it is " : "", v ? v->name : "", v ? ")" : "");
+              type == T_INTEGER ? "n" : "", type_name(c, type), MODEL_NAME, v ? " (it is " : "",
+              v ? v->name : "", v ? ")" : "");
     return 0;
 }
 
@@ -148,14 +151,16 @@ int fmu_check_set(Instance *c, const char *call, unsigned vr, VarType type, doub
     /* outputs (initial exact): their start may be set before initialization ends; it is
        replaced by the computed value at exitInitializationMode */
     int ok = v->causality == C_INPUT ? (m == M_INSTANTIATED || m == M_INIT || m == M_STEP)
-           : (m == M_INSTANTIATED || m == M_INIT);
+                                     : (m == M_INSTANTIATED || m == M_INIT);
     if (!ok) {
-        fmu_error(c, "%s: %s %s", call, v->name,
-                  v->causality == C_PARAMETER
-                  ? "is a fixed parameter: set it before exitInitializationMode (or after reset)"
-                  : v->causality == C_INPUT ? "is an input: settable from instantiation until "
-                  "the simulation ends" : "is an output: its start can be set only before "
-                  "exitInitializationMode");
+        fmu_error(
+            c, "%s: %s %s", call, v->name,
+            v->causality == C_PARAMETER
+                ? "is a fixed parameter: set it before exitInitializationMode (or after reset)"
+            : v->causality == C_INPUT ? "is an input: settable from instantiation until "
+                                        "the simulation ends"
+                                      : "is an output: its start can be set only before "
+                                        "exitInitializationMode");
         return 0;
     }
     if (type == T_BOOLEAN) {
@@ -177,8 +182,10 @@ int fmu_check_set(Instance *c, const char *call, unsigned vr, VarType type, doub
         if (v->has_min && v->has_max)
             snprintf(range, sizeof range, "a value in [%s, %s]", fmu_shortest(lo, v->min),
                      fmu_shortest(hi, v->max));
-        else if (v->has_min) snprintf(range, sizeof range, ">= %s", fmu_shortest(lo, v->min));
-        else snprintf(range, sizeof range, "<= %s", fmu_shortest(hi, v->max));
+        else if (v->has_min)
+            snprintf(range, sizeof range, ">= %s", fmu_shortest(lo, v->min));
+        else
+            snprintf(range, sizeof range, "<= %s", fmu_shortest(hi, v->max));
         fmu_error(c, "%s: %s: expected %s, got %s", call, v->name, range, fmu_shortest(got, x));
         return 0;
     }
@@ -206,9 +213,10 @@ Status fmu_refresh(Instance *c, const char *call)
         if (!isfinite(out[i])) {
             char given[256];
             inputs_text(c, given, sizeof given);
-            return fmu_error(c, "%s: %s: output %s: expected finite, got %g for the inputs "
-                             "%s at step %lld", c->name, call, VARS[OUTPUT_VRS[i]].name, out[i],
-                             given, s->steps);
+            return fmu_error(c,
+                             "%s: %s: output %s: expected finite, got %g for the inputs "
+                             "%s at step %lld",
+                             c->name, call, VARS[OUTPUT_VRS[i]].name, out[i], given, s->steps);
         }
     }
     for (int i = 0; i < N_OUTPUTS; i++) s->v[OUTPUT_VRS[i]] = out[i];
@@ -231,8 +239,7 @@ Status fmu_setup(Instance *c, const char *call, double start)
    ulp of t off h; that is rounding, and the controller's maps over h are kept). */
 static double fmu_step_in_force(double prev, double h, double t)
 {
-    if (prev > 0.0 && fabs(h - prev) <= POINT_ULPS * DBL_EPSILON * fmax(fabs(t), prev))
-        return prev;
+    if (prev > 0.0 && fabs(h - prev) <= POINT_ULPS * DBL_EPSILON * fmax(fabs(t), prev)) return prev;
     return h;
 }
 
@@ -268,21 +275,24 @@ Status fmu_do_step(Instance *c, const char *call, double t, double h)
     if (s->error[0])
         return fmu_error(c, "%s: %s refused after an error: %s", c->name, call, s->error);
     if (!(isfinite(h) && h > 0.0))
-        return fmu_error(c, "%s: communicationStepSize: expected a finite number > 0, got %g",
-                         call, h);
+        return fmu_error(c, "%s: communicationStepSize: expected a finite number > 0, got %g", call,
+                         h);
     /* the point the master gives is the last one plus the last step, to a few ulps of the
        larger of the two times and the step (a master may compute t_k = t_0 + k h, or sum the
        steps, or convert integer nanoseconds): never a fraction of h */
     const double tol = POINT_ULPS * DBL_EPSILON * fmax(fmax(fabs(t), fabs(s->time)), h);
     if (!isfinite(t) || fabs(t - s->time) > tol)
-        return fmu_error(c, "%s: Expected currentCommunicationPoint = %.16g, but was %.16g "
+        return fmu_error(c,
+                         "%s: Expected currentCommunicationPoint = %.16g, but was %.16g "
                          "(a step was skipped or repeated; restore an FMU state to go back)",
                          call, s->time, t);
     for (int i = 0; i < N_INPUTS; i++) {
         double x = s->v[INPUT_VRS[i]];
         if (!isfinite(x))
-            return fmu_error(c, "%s: %s at t = %.16g: input %s: expected a finite number, got "
-                             "%g", c->name, call, t, VARS[INPUT_VRS[i]].name, x);
+            return fmu_error(c,
+                             "%s: %s at t = %.16g: input %s: expected a finite number, got "
+                             "%g",
+                             c->name, call, t, VARS[INPUT_VRS[i]].name, x);
     }
     const double hm = fmu_step_in_force(c->step_h, h, t);
     Status st = model_step(c, t, hm);
@@ -339,14 +349,12 @@ static const char *state_inconsistency(const Snapshot *s)
     const int stepping = s->mode == M_STEP || s->mode == M_FAILED || s->mode == M_TERMINATED;
     if ((s->configured | s->stale | s->terminated | s->time_known) & ~1)
         return "a flag that is neither 0 nor 1";
-    if (stepping && !(s->configured && s->time_known))
-        return "stepping but not initialized";
+    if (stepping && !(s->configured && s->time_known)) return "stepping but not initialized";
     if ((s->mode == M_INSTANTIATED || s->mode == M_INIT) && (s->configured || s->steps != 0))
         return "not initialized but configured or stepped";
     if (s->terminated && !(s->mode == M_FAILED || s->mode == M_TERMINATED || s->mode == M_ERROR))
         return "terminated by the model but not in a state after it";
-    if (s->mode == M_FAILED && !s->terminated)
-        return "failed without the model ending the run";
+    if (s->mode == M_FAILED && !s->terminated) return "failed without the model ending the run";
     if (s->error[0] != '\0' && s->mode != M_ERROR)
         return "an initialization error outside the error state";
     if (memchr(s->error, '\0', ERROR_LEN) == NULL) return "an unterminated error message";
@@ -369,13 +377,14 @@ Status fmu_set_state(Instance *c, const char *call, const Snapshot *s)
         int inf_ok = v->has_max && isinf(v->max) && isinf(x) && x > 0;
         if ((!isfinite(x) && !inf_ok) || (v->type == T_BOOLEAN && x != 0.0 && x != 1.0) ||
             (v->type == T_INTEGER && (x != floor(x) || fabs(x) > 2147483647.0)))
-            return fmu_error(c, "%s: FMU state: %s: expected a finite %s, got %g", call,
-                             v->name, v->type == T_REAL ? "number" : v->type == T_INTEGER
-                             ? "integer" : "Boolean", x);
+            return fmu_error(c, "%s: FMU state: %s: expected a finite %s, got %g", call, v->name,
+                             v->type == T_REAL      ? "number"
+                             : v->type == T_INTEGER ? "integer"
+                                                    : "Boolean",
+                             x);
     }
     if (!isfinite(s->time))
-        return fmu_error(c, "%s: FMU state: time: expected a finite number, got %g", call,
-                         s->time);
+        return fmu_error(c, "%s: FMU state: time: expected a finite number, got %g", call, s->time);
     const char *bad = state_inconsistency(s);
     if (bad != NULL)
         return fmu_error(c, "%s: FMU state: not a state this FMU can be in (%s): refused", call,
@@ -405,7 +414,7 @@ Status fmu_set_state(Instance *c, const char *call, const Snapshot *s)
 
 /* Serialized: "RACFMUN1", the guid (64 bytes, NUL padded), the snapshot's size and an FNV-1a
    checksum of it (8 bytes each, this platform's byte order), then the snapshot. */
-#define SER_TAG "RACFMUN1"
+#define SER_TAG  "RACFMUN1"
 #define SER_HEAD (8 + 64 + 8 + 8)
 
 static uint64_t fnv1a(const unsigned char *p, size_t n)
@@ -436,21 +445,24 @@ Status fmu_deserialize(Instance *c, const char *call, const unsigned char *b, si
                        Snapshot *out)
 {
     if (b == NULL || size < SER_HEAD || memcmp(b, SER_TAG, 8) != 0)
-        return fmu_error(c, "%s: expected a state serialized by a racfmu native FMU (tag %s), "
-                         "got %lu bytes without it", call, SER_TAG, (unsigned long)size);
+        return fmu_error(c,
+                         "%s: expected a state serialized by a racfmu native FMU (tag %s), "
+                         "got %lu bytes without it",
+                         call, SER_TAG, (unsigned long)size);
     char guid[65];
     memcpy(guid, b + 8, 64);
     guid[64] = '\0';
     if (strcmp(guid, MODEL_GUID) != 0)
-        return fmu_error(c, "%s: state of FMU %s, expected one of %s (%s)", call, guid,
-                         MODEL_NAME, MODEL_GUID);
+        return fmu_error(c, "%s: state of FMU %s, expected one of %s (%s)", call, guid, MODEL_NAME,
+                         MODEL_GUID);
     uint64_t n, sum;
     memcpy(&n, b + 72, 8);
     memcpy(&sum, b + 80, 8);
     if (n != sizeof(Snapshot) || size != SER_HEAD + n || fnv1a(b + SER_HEAD, n) != sum)
-        return fmu_error(c, "%s: state corrupted (length %lu, checksum or size field wrong; "
-                         "expected %lu bytes)", call, (unsigned long)size,
-                         (unsigned long)fmu_serialized_size());
+        return fmu_error(c,
+                         "%s: state corrupted (length %lu, checksum or size field wrong; "
+                         "expected %lu bytes)",
+                         call, (unsigned long)size, (unsigned long)fmu_serialized_size());
     memcpy(out, b + SER_HEAD, sizeof *out);
     return ST_OK;
 }

@@ -35,9 +35,9 @@ typedef struct {
 
 /* A basis function of a regressor Theta(x) (eq. 32, or the design's RBFs). */
 typedef struct {
-    int kind;     /* 0: monomial x_i^p, 1: Gaussian RBF exp(-((x_i - c) / w)^2 / 2) */
-    int state;    /* i */
-    double a, w;  /* p, or the centre c and the width w */
+    int kind;    /* 0: monomial x_i^p, 1: Gaussian RBF exp(-((x_i - c) / w)^2 / 2) */
+    int state;   /* i */
+    double a, w; /* p, or the centre c and the width w */
 } Basis;
 
 /* The statuses, numbered as fmi2Status and fmi3Status both are. */
@@ -60,18 +60,18 @@ typedef struct {
 typedef void (*LogSink)(void *front, int status, const char *category, const char *message);
 
 #define INSTANCE_MAGIC 0x52414346u /* "RACF" */
-#define STATE_MAGIC 0x52414353u    /* "RACS" */
-#define ERROR_LEN 512
+#define STATE_MAGIC    0x52414353u /* "RACS" */
+#define ERROR_LEN      512
 
 /* Everything an FMU state holds: copied by get/set FMU state, written by serialize. */
 typedef struct {
     Mode mode;
-    int configured;  /* exitInitializationMode succeeded */
-    int stale;       /* the outputs need computing (inputs set or a step taken) */
-    int terminated;  /* the model ended the simulation (fmi2Discard / terminateSimulation) */
-    int time_known;  /* a start time was given */
+    int configured; /* exitInitializationMode succeeded */
+    int stale;      /* the outputs need computing (inputs set or a step taken) */
+    int terminated; /* the model ended the simulation (fmi2Discard / terminateSimulation) */
+    int time_known; /* a start time was given */
     long long steps;
-    double time;     /* the current communication point */
+    double time; /* the current communication point */
     double start_time;
     char error[ERROR_LEN]; /* non-empty: a failed initialization, doStep refused until reset */
     double v[N_VARS];
@@ -82,9 +82,9 @@ typedef struct Instance {
     uint32_t magic;
     char name[128];
     LogSink sink;
-    void *front;      /* the front end's host callbacks */
+    void *front; /* the front end's host callbacks */
     int logging_on;
-    int fmi_version;  /* 2 or 3 (for the names in messages) */
+    int fmi_version; /* 2 or 3 (for the names in messages) */
     Snapshot s;
     struct FmuState *states; /* the FMU states this instance made (freed with it) */
     double step_h;           /* the step in force, 0 before the first (fmu_step_in_force) */
@@ -132,8 +132,7 @@ Status fmu_deserialize(Instance *c, const char *call, const unsigned char *bytes
 int fmu_allowed(Instance *c, const char *call, unsigned mask);
 /* value within +-bound and within rate dt of prev (has_prev false or dt = 0: no rate
    limit; inf: no limit), racfmu.runtime.common.limit */
-double fmu_limit(double value, double bound, double rate, int has_prev, double prev,
-                 double dt);
+double fmu_limit(double value, double bound, double rate, int has_prev, double prev, double dt);
 /* "none" (no limit, never) as the FMUs declare it, the largest double (FMI Library's FMI 3.0
    parser refuses start="INF"), and inf: both as INFINITY, the kernels' one word for it;
    racfmu.runtime.common.none_as_inf */
@@ -142,7 +141,8 @@ static inline double fmu_none_as_inf(double x) { return x >= DBL_MAX ? INFINITY 
    as Python's repr */
 const char *fmu_shortest(char *buf, double x);
 #define M(x) (1u << (x))
-#define M_ANY (M(M_INSTANTIATED) | M(M_INIT) | M(M_STEP) | M(M_FAILED) | M(M_TERMINATED) | M(M_ERROR))
+#define M_ANY \
+    (M(M_INSTANTIATED) | M(M_INIT) | M(M_STEP) | M(M_FAILED) | M(M_TERMINATED) | M(M_ERROR))
 
 /* ---------------------------------------------------------------- the model file */
 /* Validate the parameters in c->s.v and set the model's configuration and initial state;

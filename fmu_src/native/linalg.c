@@ -50,13 +50,13 @@ int la_lyapunov(int n, const double *A, double q, double *P)
     int m = n * n;
     double K[NN * NN] = {0.0}, rhs[NN] = {0.0}, p[NN];
     if (n > 4) return -1;
-    for (int i = 0; i < n; i++)          /* block row */
-        for (int a = 0; a < n; a++)      /* row inside the block */
-            for (int j = 0; j < n; j++)  /* block column */
+    for (int i = 0; i < n; i++)         /* block row */
+        for (int a = 0; a < n; a++)     /* row inside the block */
+            for (int j = 0; j < n; j++) /* block column */
                 for (int b = 0; b < n; b++) {
                     double v = 0.0;
-                    if (i == j) v += A[b * n + a];          /* I kron A^T */
-                    if (a == b) v += A[j * n + i];          /* A^T kron I */
+                    if (i == j) v += A[b * n + a]; /* I kron A^T */
+                    if (a == b) v += A[j * n + i]; /* A^T kron I */
                     K[(i * n + a) * m + j * n + b] = v;
                 }
     for (int i = 0; i < n; i++) rhs[i * n + i] = -q;

@@ -18,10 +18,10 @@
 static const Basis REGRESSOR[N_THETA_P > 0 ? N_THETA_P : 1] = PLANT_REGRESSOR_INIT;
 static const DistTerm DIST[N_P] = DISTURBANCE_INIT;
 
-#define V(c, vr) ((c)->s.v[(vr)])
+#define V(c, vr)         ((c)->s.v[(vr)])
 #define INIT_ERR(c, ...) (fmu_error((c), __VA_ARGS__), -1)
 #define DIVERGENCE_BOUND 1e6
-#define MAX_SUBSTEPS 100000
+#define MAX_SUBSTEPS     100000
 
 int model_configure(Instance *c)
 {
@@ -45,36 +45,46 @@ int model_configure(Instance *c)
     k->max_step = V(c, VR_max_step);
     k->tau_act = V(c, VR_tau_act);
     if (k->tau_act < 0)
-        return INIT_ERR(c, "%s: exitInitializationMode: tau_act: expected >= 0, got %g",
-                        c->name, k->tau_act);
+        return INIT_ERR(c, "%s: exitInitializationMode: tau_act: expected >= 0, got %g", c->name,
+                        k->tau_act);
     k->t_fail = fmu_none_as_inf(V(c, VR_t_fail));
     if (isnan(k->t_fail) || k->t_fail == -INFINITY)
-        return INIT_ERR(c, "%s: exitInitializationMode: t_fail: expected a time in s (inf: "
-                        "never), got %g", c->name, k->t_fail);
+        return INIT_ERR(c,
+                        "%s: exitInitializationMode: t_fail: expected a time in s (inf: "
+                        "never), got %g",
+                        c->name, k->t_fail);
     k->failed.Lambda = V(c, VR_Lambda_fail);
     if (!(k->failed.Lambda > 0))
-        return INIT_ERR(c, "%s: exitInitializationMode: Lambda_fail: expected > 0, got %g",
-                        c->name, k->failed.Lambda);
+        return INIT_ERR(c, "%s: exitInitializationMode: Lambda_fail: expected > 0, got %g", c->name,
+                        k->failed.Lambda);
     for (int i = 0; i < N_P; i++) {
         k->noise_std[i] = V(c, VR_noise_std + i);
         if (k->noise_std[i] < 0)
-            return INIT_ERR(c, "%s: exitInitializationMode: noise_std[%d]: expected >= 0, got "
-                            "%g", c->name, i + 1, k->noise_std[i]);
+            return INIT_ERR(c,
+                            "%s: exitInitializationMode: noise_std[%d]: expected >= 0, got "
+                            "%g",
+                            c->name, i + 1, k->noise_std[i]);
     }
     k->noise_seed = (uint64_t)V(c, VR_noise_seed);
     k->u_limit = fmu_none_as_inf(V(c, VR_u_limit));
     k->u_rate_limit = fmu_none_as_inf(V(c, VR_u_rate_limit));
     if (!(k->u_limit > 0))
-        return INIT_ERR(c, "%s: exitInitializationMode: u_limit: expected > 0 (inf: none), "
-                        "got %g", c->name, k->u_limit);
+        return INIT_ERR(c,
+                        "%s: exitInitializationMode: u_limit: expected > 0 (inf: none), "
+                        "got %g",
+                        c->name, k->u_limit);
     if (!(k->u_rate_limit > 0))
-        return INIT_ERR(c, "%s: exitInitializationMode: u_rate_limit: expected > 0 (inf: "
-                        "none), got %g", c->name, k->u_rate_limit);
+        return INIT_ERR(c,
+                        "%s: exitInitializationMode: u_rate_limit: expected > 0 (inf: "
+                        "none), got %g",
+                        c->name, k->u_rate_limit);
     k->theta_sin = V(c, VR_theta_sin);
     k->u_delay = V(c, VR_u_delay);
     if (!(k->u_delay >= 0 && k->u_delay <= MAX_DELAY))
-        return INIT_ERR(c, "%s: exitInitializationMode: u_delay: expected a delay in [0, %g] s, "
-                        "got %g", c->name, MAX_DELAY, k->u_delay);
+        return INIT_ERR(c,
+                        "%s: exitInitializationMode: u_delay: expected a delay in [0, %g] s, "
+                        "got %g",
+                        c->name, MAX_DELAY, k->u_delay);
     for (int i = 0; i < N_P; i++) s->x[i] = V(c, VR_X0 + i);
     s->x[N_P] = 0.0; /* the actuator at rest */
     s->t = c->s.start_time;
@@ -101,23 +111,31 @@ static long delay_steps(Instance *c, double t, double h)
     const double d = c->s.m.cfg.u_delay, h0 = c->s.m.st.h_delay;
     if (d == 0.0) return 0;
     if (h0 > 0.0 && fabs(h - h0) > 1e-12 * h0)
-        return fmu_error(c, "%s: doStep at t = %.16g: u_delay: a transport delay needs a "
+        return fmu_error(c,
+                         "%s: doStep at t = %.16g: u_delay: a transport delay needs a "
                          "constant communication step: expected h = %.16g s (the first step), "
-                         "got %.16g s", c->name, t, h0, h), -1;
+                         "got %.16g s",
+                         c->name, t, h0, h),
+               -1;
     double mr = floor(d / h + 0.5);
     if (mr < 1 || fabs(mr * h - d) > DELAY_TOLERANCE * d) {
         char hs[32], near[32], got[32];
         const double n = mr < 1 ? 1 : mr; /* the nearest valid delay, as it is accepted */
-        return fmu_error(c, "%s: doStep at t = %.16g: u_delay: expected a whole number of "
+        return fmu_error(c,
+                         "%s: doStep at t = %.16g: u_delay: expected a whole number of "
                          "communication steps of %s s (within %g relative), e.g. %s s (%.0f "
-                         "step%s), got %s s (%.10g steps)", c->name, t, fmu_shortest(hs, h),
-                         DELAY_TOLERANCE, fmu_shortest(near, n * h), n, n == 1 ? "" : "s",
-                         fmu_shortest(got, d), d / h), -1;
+                         "step%s), got %s s (%.10g steps)",
+                         c->name, t, fmu_shortest(hs, h), DELAY_TOLERANCE,
+                         fmu_shortest(near, n * h), n, n == 1 ? "" : "s", fmu_shortest(got, d),
+                         d / h),
+               -1;
     }
     if (mr > MAX_DELAY_STEPS)
-        return fmu_error(c, "%s: doStep at t = %.16g: u_delay: expected at most %d "
-                         "communication steps of %.6g s, got %.0f (%.6g s)", c->name, t,
-                         MAX_DELAY_STEPS, h, mr, d), -1;
+        return fmu_error(c,
+                         "%s: doStep at t = %.16g: u_delay: expected at most %d "
+                         "communication steps of %.6g s, got %.0f (%.6g s)",
+                         c->name, t, MAX_DELAY_STEPS, h, mr, d),
+               -1;
     return (long)mr;
 }
 
@@ -144,13 +162,14 @@ static double applied(const Instance *c)
 static void dist(const ModelConfig *k, double t, double *d)
 {
     for (int i = 0; i < N_P; i++)
-        d[i] = DIST[i].kind == 0 ? k->d_amp[i] * cos(DIST[i].omega * t)
-             : DIST[i].kind == 1 ? k->d_amp[i] * sin(DIST[i].omega * t) : k->d_amp[i];
+        d[i] = DIST[i].kind == 0   ? k->d_amp[i] * cos(DIST[i].omega * t)
+               : DIST[i].kind == 1 ? k->d_amp[i] * sin(DIST[i].omega * t)
+                                   : k->d_amp[i];
 }
 
 /* eq. 32 for the three states, with Lambda u (or Lambda delta) given as lu */
-static void rhs(const ModelConfig *k, const Effect *f, double lu, const double *x,
-                const double *d, double *dx)
+static void rhs(const ModelConfig *k, const Effect *f, double lu, const double *x, const double *d,
+                double *dx)
 {
     double acc = 0.0;
     for (int i = 0; i < N_THETA_P; i++)
@@ -190,8 +209,8 @@ void model_outputs(Instance *c, double out[])
         uint64_t k1 = mix(mix(mix(k->noise_seed) ^ tb) ^ (uint64_t)ch), k2 = mix(k1);
         double u1 = ((double)(k1 >> 11) + 0.5) / 9007199254740992.0; /* in (0, 1) */
         double u2 = (double)(k2 >> 11) / 9007199254740992.0;
-        out[ch] = s->x[ch] + k->noise_std[ch] * sqrt(-2.0 * log(u1)) *
-                  cos(2.0 * 3.141592653589793 * u2);
+        out[ch] =
+            s->x[ch] + k->noise_std[ch] * sqrt(-2.0 * log(u1)) * cos(2.0 * 3.141592653589793 * u2);
     }
     out[N_P] = k->tau_act > 0 ? s->x[N_P] : applied(c);
 }
@@ -205,15 +224,16 @@ Status model_step(Instance *c, double t, double h)
     double m_real = ceil(h / k->max_step - 1e-9);
     long m = m_real < 1 ? 1 : (long)fmin(m_real, 2.0 * MAX_SUBSTEPS);
     if (m > MAX_SUBSTEPS)
-        return fmu_error(c, "%s: doStep at t = %.16g: communicationStepSize: expected <= %g s "
-                         "(%d internal steps of max_step = %g s), got %g", c->name, t,
-                         MAX_SUBSTEPS * k->max_step, MAX_SUBSTEPS, k->max_step, h);
+        return fmu_error(c,
+                         "%s: doStep at t = %.16g: communicationStepSize: expected <= %g s "
+                         "(%d internal steps of max_step = %g s), got %g",
+                         c->name, t, MAX_SUBSTEPS * k->max_step, MAX_SUBSTEPS, k->max_step, h);
     const double h_delay_before = s->h_delay;
     if (md && s->h_delay == 0.0) s->h_delay = h;
     /* a step starting at t_fail, to round-off, is after the failure */
-    const Effect *f = isfinite(k->t_fail) &&
-                      t >= k->t_fail - 1e-9 * fmax(1.0, fabs(k->t_fail)) ? &k->failed
-                                                                          : &k->nominal;
+    const Effect *f = isfinite(k->t_fail) && t >= k->t_fail - 1e-9 * fmax(1.0, fabs(k->t_fail))
+                          ? &k->failed
+                          : &k->nominal;
     const double ua = applied(c), lam = f->Lambda, tau = k->tau_act;
     const int act = tau > 0;
     double x[N_P], dl = act ? s->x[N_P] : ua;
@@ -248,7 +268,8 @@ Status model_step(Instance *c, double t, double h)
             dist(k, ti + dt, d1);
             rhs(k, f, lu, y, d1, k4);
         }
-        for (int j = 0; j < N_P; j++) x[j] = x[j] + s6 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j]);
+        for (int j = 0; j < N_P; j++)
+            x[j] = x[j] + s6 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j]);
     }
     double worst = 0.0, acc = 0.0;
     for (int j = 0; j < N_P; j++) {
@@ -261,9 +282,11 @@ Status model_step(Instance *c, double t, double h)
     }
     if (!(worst <= DIVERGENCE_BOUND && isfinite(acc))) {
         s->h_delay = h_delay_before; /* (the state stays at t) */
-        fmu_log(c, ST_WARNING, "%s: diverged at t = %.6g s: |x_p| left %g during [%.6g, %.6g] s "
+        fmu_log(c, ST_WARNING,
+                "%s: diverged at t = %.6g s: |x_p| left %g during [%.6g, %.6g] s "
                 "(last alpha = %.3g rad); the state stays at t and the simulation ends "
-                "(Discard, terminated)", c->name, t + h, DIVERGENCE_BOUND, t, t + h, s->x[0]);
+                "(Discard, terminated)",
+                c->name, t + h, DIVERGENCE_BOUND, t, t + h, s->x[0]);
         return ST_DISCARD;
     }
     for (int j = 0; j < N_P; j++) s->x[j] = x[j];
@@ -271,7 +294,7 @@ Status model_step(Instance *c, double t, double h)
     s->t = t + h;
     s->ua_prev = ua;
     s->h_prev = h;
-    if (md) { /* the command of t joins the line; the one of t - m h has acted */
+    if (md) {                  /* the command of t joins the line; the one of t - m h has acted */
         if (s->fifo_n == md) { /* drop the oldest */
             s->fifo_head = (s->fifo_head + 1) % MAX_DELAY_STEPS;
             s->fifo_n--;

@@ -25,11 +25,11 @@ typedef struct {
 
 /* mirror of racfmu.runtime.plant.MAX_DELAY_STEPS and MAX_DELAY */
 #define MAX_DELAY_STEPS 4096
-#define MAX_DELAY 10.0
+#define MAX_DELAY       10.0
 
 typedef struct {
-    double x[N_P + 1]; /* alpha, theta, q and, with tau_act > 0, the deflection */
-    double t;          /* the time of x */
+    double x[N_P + 1];      /* alpha, theta, q and, with tau_act > 0, the deflection */
+    double t;               /* the time of x */
     double ua_prev, h_prev; /* the last deflection commanded and the time since (0: none) */
     /* u_delay: the commands of the last fifo_n communication points, the oldest at
        fifo[fifo_head] (a ring of MAX_DELAY_STEPS), and the run's step (0: none yet) */

@@ -43,7 +43,9 @@ static int allowed(Model *m, unsigned mask, const char *call)
     fail(m, msg);
     return 0;
 }
-#define ENTER(mask, call) Model *m = (Model *)c; if (!allowed(m, (mask), (call))) return fmi2Error;
+#define ENTER(mask, call)  \
+    Model *m = (Model *)c; \
+    if (!allowed(m, (mask), (call))) return fmi2Error;
 
 const char *fmi2GetTypesPlatform(void) { return fmi2TypesPlatform; }
 const char *fmi2GetVersion(void) { return fmi2Version; }
@@ -51,13 +53,19 @@ const char *fmi2GetVersion(void) { return fmi2Version; }
 static void defaults(Model *m)
 {
     m->state = S_INSTANTIATED;
-    m->x = 0.0; m->u = 1.0; m->p = 1.0; m->t = 0.0; m->k = 1;
+    m->x = 0.0;
+    m->u = 1.0;
+    m->p = 1.0;
+    m->t = 0.0;
+    m->k = 1;
 }
 
 fmi2Component fmi2Instantiate(fmi2String n, fmi2Type t, fmi2String g, fmi2String r,
                               const fmi2CallbackFunctions *f, fmi2Boolean v, fmi2Boolean l)
 {
-    (void)r; (void)v; (void)l;
+    (void)r;
+    (void)v;
+    (void)l;
     if (t != fmi2CoSimulation || g == NULL || strcmp(g, GUID) != 0) {
         if (f && f->logger)
             f->logger(f->componentEnvironment, n, fmi2Error, "error",
@@ -96,13 +104,22 @@ __attribute__((destructor)) static void goodbye(void)
 #endif
 
 fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean o, size_t n, const fmi2String s[])
-{ (void)c; (void)o; (void)n; (void)s; return fmi2OK; }
+{
+    (void)c;
+    (void)o;
+    (void)n;
+    (void)s;
+    return fmi2OK;
+}
 
 fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean a, fmi2Real b, fmi2Real start,
                                fmi2Boolean e, fmi2Real f)
 {
     ENTER(M(S_INSTANTIATED), "fmi2SetupExperiment")
-    (void)a; (void)b; (void)e; (void)f;
+    (void)a;
+    (void)b;
+    (void)e;
+    (void)f;
     m->t = start;
     return fmi2OK;
 }
@@ -148,38 +165,45 @@ fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t n,
 {
     ENTER(GETTERS, "fmi2GetReal")
 #ifdef DEFECT_HANG_GET
-    if (m->state == S_STEP && m->t > 0.1) for (volatile int spin = 1; spin;) {}
+    if (m->state == S_STEP && m->t > 0.1)
+        for (volatile int spin = 1; spin;) {}
 #endif
     for (size_t i = 0; i < n; i++) {
 #ifdef DEFECT_REFUSED_READ
         if (vr[i] == 3 && m->state == S_STEP) /* a parameter's value refused after init */
             return fail(m, "fmi2GetReal: p cannot be read now");
 #endif
-        if (vr[i] == 0) v[i] = m->x;
-        else if (vr[i] == 1) v[i] = m->u;
-        else if (vr[i] == 3) v[i] = m->p;
-        else return fail(m, "fmi2GetReal: unknown value reference");
+        if (vr[i] == 0)
+            v[i] = m->x;
+        else if (vr[i] == 1)
+            v[i] = m->u;
+        else if (vr[i] == 3)
+            v[i] = m->p;
+        else
+            return fail(m, "fmi2GetReal: unknown value reference");
     }
     return fmi2OK;
 }
-fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t n,
-                       const fmi2Real v[])
+fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Real v[])
 {
     ENTER(M(S_INSTANTIATED) | M(S_INIT) | M(S_STEP), "fmi2SetReal")
     for (size_t i = 0; i < n; i++) {
         if (!isfinite(v[i])) return fail(m, "fmi2SetReal: expected a finite number");
-        if (vr[i] == 1) m->u = v[i];
-        else if (vr[i] == 3 && m->state != S_STEP) m->p = v[i];
+        if (vr[i] == 1)
+            m->u = v[i];
+        else if (vr[i] == 3 && m->state != S_STEP)
+            m->p = v[i];
 #ifdef DEFECT_UNKNOWN_VR
-        else continue; /* anything else is taken silently */
+        else
+            continue; /* anything else is taken silently */
 #else
-        else return fail(m, "fmi2SetReal: not a settable Real value reference");
+        else
+            return fail(m, "fmi2SetReal: not a settable Real value reference");
 #endif
     }
     return fmi2OK;
 }
-fmi2Status fmi2GetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t n,
-                          fmi2Integer v[])
+fmi2Status fmi2GetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Integer v[])
 {
     ENTER(GETTERS, "fmi2GetInteger")
     for (size_t i = 0; i < n; i++) {
@@ -202,10 +226,14 @@ fmi2Status fmi2SetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t
     }
     return fmi2OK;
 }
-#define NONE(name, T)                                                                     \
-    fmi2Status name(fmi2Component c, const fmi2ValueReference vr[], size_t n, T v[])     \
-    { (void)vr; (void)v; ENTER(GETTERS | M(S_INSTANTIATED), #name)                        \
-      return n ? fail(m, #name ": no such variables") : fmi2OK; }
+#define NONE(name, T)                                                                \
+    fmi2Status name(fmi2Component c, const fmi2ValueReference vr[], size_t n, T v[]) \
+    {                                                                                \
+        (void)vr;                                                                    \
+        (void)v;                                                                     \
+        ENTER(GETTERS | M(S_INSTANTIATED), #name)                                    \
+        return n ? fail(m, #name ": no such variables") : fmi2OK;                    \
+    }
 NONE(fmi2GetBoolean, fmi2Boolean)
 NONE(fmi2GetString, fmi2String)
 NONE(fmi2SetBoolean, const fmi2Boolean)
@@ -230,7 +258,8 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean b)
         return fail(m, "fmi2DoStep: unexpected currentCommunicationPoint");
 #endif
 #ifdef DEFECT_HANG
-    if (t > 0.1) for (volatile int spin = 1; spin;) {}
+    if (t > 0.1)
+        for (volatile int spin = 1; spin;) {}
 #endif
 #ifdef DEFECT_EXIT
     if (t > 0.1) exit(3); /* the FMU ends its host */
@@ -251,7 +280,11 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean b)
     m->t = t + h;
     return fmi2OK;
 }
-fmi2Status fmi2CancelStep(fmi2Component c) { (void)c; return fmi2Error; }
+fmi2Status fmi2CancelStep(fmi2Component c)
+{
+    (void)c;
+    return fmi2Error;
+}
 
 /* FMU states: a copy of the model, serialized with a tag and its size */
 #define TAG "DEFECT01"
@@ -277,9 +310,19 @@ fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate s)
     return fmi2OK;
 }
 fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *s)
-{ (void)c; free(*s); *s = NULL; return fmi2OK; }
+{
+    (void)c;
+    free(*s);
+    *s = NULL;
+    return fmi2OK;
+}
 fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate s, size_t *n)
-{ (void)c; (void)s; *n = 8 + sizeof(Model); return fmi2OK; }
+{
+    (void)c;
+    (void)s;
+    *n = 8 + sizeof(Model);
+    return fmi2OK;
+}
 fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate s, fmi2Byte b[], size_t n)
 {
     ENTER(GETTERS | M(S_INSTANTIATED), "fmi2SerializeFMUstate")
@@ -288,8 +331,7 @@ fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate s, fmi2Byte b[], 
     memcpy(b + 8, s, sizeof(Model));
     return fmi2OK;
 }
-fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte b[], size_t n,
-                                   fmi2FMUstate *s)
+fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte b[], size_t n, fmi2FMUstate *s)
 {
     ENTER(GETTERS | M(S_INSTANTIATED), "fmi2DeSerializeFMUstate")
 #ifndef DEFECT_GARBAGE_STATE

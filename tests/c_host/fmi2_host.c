@@ -105,8 +105,8 @@ int main(int argc, char **argv)
     fmi2FreeInstanceTYPE *free_instance = (fmi2FreeInstanceTYPE *)lookup(lib, "fmi2FreeInstance");
 
     fmi2CallbackFunctions callbacks = {logger, calloc, free, NULL, NULL};
-    fmi2Component c = instantiate("host", fmi2CoSimulation, guid, resources, &callbacks,
-                                  fmi2False, fmi2False);
+    fmi2Component c =
+        instantiate("host", fmi2CoSimulation, guid, resources, &callbacks, fmi2False, fmi2False);
     if (c == NULL) {
         fprintf(stderr, "fmi2_host: fmi2Instantiate returned NULL\n");
         return 1;

@@ -51,8 +51,8 @@ static void fmu_status(int status, const char *msg)
     }
 }
 
-static void fmi2_logger(fmi2_component_environment_t env, fmi2_string_t name,
-                        fmi2_status_t status, fmi2_string_t category, fmi2_string_t message, ...)
+static void fmi2_logger(fmi2_component_environment_t env, fmi2_string_t name, fmi2_status_t status,
+                        fmi2_string_t category, fmi2_string_t message, ...)
 {
     char buf[4096];
     va_list ap;
@@ -135,8 +135,7 @@ static void run3(fmi_import_context_t *ctx, const char *dir, int steps)
         errors++;
         return;
     }
-    if (fmi3_import_create_dllfmu(fmu, fmi3_fmu_kind_cs, NULL, fmi3_logger) !=
-        jm_status_success) {
+    if (fmi3_import_create_dllfmu(fmu, fmi3_fmu_kind_cs, NULL, fmi3_logger) != jm_status_success) {
         errors++;
         fmi3_import_free(fmu);
         return;
@@ -152,18 +151,15 @@ static void run3(fmi_import_context_t *ctx, const char *dir, int steps)
     }
     double t = fmi3_import_get_default_experiment_start(fmu);
     double h = fmi3_import_get_default_experiment_step_size(fmu);
-    if (fmi3_import_instantiate_co_simulation(fmu, "fmil", NULL, fmi3_false, fmi3_true,
-                                              fmi3_false, fmi3_false, NULL, 0, NULL) !=
-        jm_status_success) {
+    if (fmi3_import_instantiate_co_simulation(fmu, "fmil", NULL, fmi3_false, fmi3_true, fmi3_false,
+                                              fmi3_false, NULL, 0, NULL) != jm_status_success) {
         errors++;
     } else {
         if (!bad("fmi3EnterInitializationMode",
-                 fmi3_import_enter_initialization_mode(fmu, fmi3_false, 0.0, t, fmi3_false,
-                                                       0.0)) &&
+                 fmi3_import_enter_initialization_mode(fmu, fmi3_false, 0.0, t, fmi3_false, 0.0)) &&
             !bad("fmi3ExitInitializationMode", fmi3_import_exit_initialization_mode(fmu))) {
             for (int k = 0; k <= steps; k++) {
-                if (bad("fmi3GetFloat64", fmi3_import_get_float64(fmu, vr, nr, val, nr)))
-                    break;
+                if (bad("fmi3GetFloat64", fmi3_import_get_float64(fmu, vr, nr, val, nr))) break;
                 if (k == steps) break;
                 fmi3_boolean_t event = 0, stop = 0, early = 0;
                 double last = 0.0;

@@ -13,36 +13,36 @@
 
 #include "fmi2FunctionTypes.h"
 
-#define DECLARE(P)                                                                         \
-    extern fmi2InstantiateTYPE P##_fmi2Instantiate;                                        \
-    extern fmi2FreeInstanceTYPE P##_fmi2FreeInstance;                                      \
-    extern fmi2SetupExperimentTYPE P##_fmi2SetupExperiment;                                \
-    extern fmi2EnterInitializationModeTYPE P##_fmi2EnterInitializationMode;                \
-    extern fmi2ExitInitializationModeTYPE P##_fmi2ExitInitializationMode;                  \
-    extern fmi2ResetTYPE P##_fmi2Reset;                                                    \
-    extern fmi2TerminateTYPE P##_fmi2Terminate;                                            \
-    extern fmi2GetRealTYPE P##_fmi2GetReal;                                                \
-    extern fmi2SetRealTYPE P##_fmi2SetReal;                                                \
-    extern fmi2SetIntegerTYPE P##_fmi2SetInteger;                                          \
-    extern fmi2SetBooleanTYPE P##_fmi2SetBoolean;                                          \
-    extern fmi2DoStepTYPE P##_fmi2DoStep;                                                  \
-    extern fmi2GetBooleanStatusTYPE P##_fmi2GetBooleanStatus;                              \
-    extern fmi2GetFMUstateTYPE P##_fmi2GetFMUstate;                                        \
-    extern fmi2SetFMUstateTYPE P##_fmi2SetFMUstate;                                        \
-    extern fmi2FreeFMUstateTYPE P##_fmi2FreeFMUstate;                                      \
-    extern fmi2SerializedFMUstateSizeTYPE P##_fmi2SerializedFMUstateSize;                  \
-    extern fmi2SerializeFMUstateTYPE P##_fmi2SerializeFMUstate;                            \
+#define DECLARE(P)                                                          \
+    extern fmi2InstantiateTYPE P##_fmi2Instantiate;                         \
+    extern fmi2FreeInstanceTYPE P##_fmi2FreeInstance;                       \
+    extern fmi2SetupExperimentTYPE P##_fmi2SetupExperiment;                 \
+    extern fmi2EnterInitializationModeTYPE P##_fmi2EnterInitializationMode; \
+    extern fmi2ExitInitializationModeTYPE P##_fmi2ExitInitializationMode;   \
+    extern fmi2ResetTYPE P##_fmi2Reset;                                     \
+    extern fmi2TerminateTYPE P##_fmi2Terminate;                             \
+    extern fmi2GetRealTYPE P##_fmi2GetReal;                                 \
+    extern fmi2SetRealTYPE P##_fmi2SetReal;                                 \
+    extern fmi2SetIntegerTYPE P##_fmi2SetInteger;                           \
+    extern fmi2SetBooleanTYPE P##_fmi2SetBoolean;                           \
+    extern fmi2DoStepTYPE P##_fmi2DoStep;                                   \
+    extern fmi2GetBooleanStatusTYPE P##_fmi2GetBooleanStatus;               \
+    extern fmi2GetFMUstateTYPE P##_fmi2GetFMUstate;                         \
+    extern fmi2SetFMUstateTYPE P##_fmi2SetFMUstate;                         \
+    extern fmi2FreeFMUstateTYPE P##_fmi2FreeFMUstate;                       \
+    extern fmi2SerializedFMUstateSizeTYPE P##_fmi2SerializedFMUstateSize;   \
+    extern fmi2SerializeFMUstateTYPE P##_fmi2SerializeFMUstate;             \
     extern fmi2DeSerializeFMUstateTYPE P##_fmi2DeSerializeFMUstate;
 
 #define ROW(P, name) {#P, #name, (void *)P##_##name}
-#define ROWS(P)                                                                            \
-    ROW(P, fmi2Instantiate), ROW(P, fmi2FreeInstance), ROW(P, fmi2SetupExperiment),       \
-    ROW(P, fmi2EnterInitializationMode), ROW(P, fmi2ExitInitializationMode),               \
-    ROW(P, fmi2Reset), ROW(P, fmi2Terminate), ROW(P, fmi2GetReal), ROW(P, fmi2SetReal),    \
-    ROW(P, fmi2SetInteger), ROW(P, fmi2SetBoolean), ROW(P, fmi2DoStep),                   \
-    ROW(P, fmi2GetBooleanStatus), ROW(P, fmi2GetFMUstate), ROW(P, fmi2SetFMUstate),        \
-    ROW(P, fmi2FreeFMUstate), ROW(P, fmi2SerializedFMUstateSize),                          \
-    ROW(P, fmi2SerializeFMUstate), ROW(P, fmi2DeSerializeFMUstate)
+#define ROWS(P)                                                                             \
+    ROW(P, fmi2Instantiate), ROW(P, fmi2FreeInstance), ROW(P, fmi2SetupExperiment),         \
+        ROW(P, fmi2EnterInitializationMode), ROW(P, fmi2ExitInitializationMode),            \
+        ROW(P, fmi2Reset), ROW(P, fmi2Terminate), ROW(P, fmi2GetReal), ROW(P, fmi2SetReal), \
+        ROW(P, fmi2SetInteger), ROW(P, fmi2SetBoolean), ROW(P, fmi2DoStep),                 \
+        ROW(P, fmi2GetBooleanStatus), ROW(P, fmi2GetFMUstate), ROW(P, fmi2SetFMUstate),     \
+        ROW(P, fmi2FreeFMUstate), ROW(P, fmi2SerializedFMUstateSize),                       \
+        ROW(P, fmi2SerializeFMUstate), ROW(P, fmi2DeSerializeFMUstate)
 
 DECLARE(PitchCommand)
 DECLARE(RobustAdaptiveController)

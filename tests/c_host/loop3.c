@@ -25,7 +25,7 @@
 /* The binaries of the platform this host is compiled for. */
 #ifdef _WIN32
 #include <windows.h>
-#define PLATFORM3 "x86_64-windows"
+#define PLATFORM3  "x86_64-windows"
 #define LIB_SUFFIX ".dll"
 typedef HMODULE Library;
 static Library lib_open(const char *path) { return LoadLibraryA(path); }
@@ -90,9 +90,9 @@ static void logger(fmi3InstanceEnvironment env, fmi3Status status, fmi3String ca
     if (status >= fmi3Warning) snprintf(f->last, sizeof f->last, "%s", message);
 }
 
-#define SYM(f, field, name)                                                              \
-    do {                                                                                 \
-        *(void **)(&(f)->field) = lib_sym((f)->lib, name);                               \
+#define SYM(f, field, name)                                                                     \
+    do {                                                                                        \
+        *(void **)(&(f)->field) = lib_sym((f)->lib, name);                                      \
         if ((f)->field == NULL) return fail(err, errlen, "%s: %s not found", (f)->model, name); \
     } while (0)
 
@@ -136,8 +136,8 @@ RacLoop *racloop_open(int nf, const char *const dirs[], const char *const models
             return NULL;
         }
         L->nf = i + 1;
-        f->c = f->Instantiate(f->model, f->token, NULL, fmi3False, fmi3False, fmi3False,
-                              fmi3False, NULL, 0, f, logger, NULL);
+        f->c = f->Instantiate(f->model, f->token, NULL, fmi3False, fmi3False, fmi3False, fmi3False,
+                              NULL, 0, f, logger, NULL);
         if (f->c == NULL) {
             fail(err, errlen, "%s: fmi3InstantiateCoSimulation failed: %s", f->model, f->last);
             racloop_close(L);
@@ -157,22 +157,25 @@ void racloop_close(RacLoop *L)
     free(L);
 }
 
-#define CALL(f, call, what, t)                                                           \
-    do {                                                                                 \
-        fmi3Status st_ = (call);                                                         \
-        if (st_ != fmi3OK)                                                               \
-            return fail(err, errlen, "%s: %s at t = %.6g returned status %d: %s",         \
-                        (f)->model, what, t, (int)st_, (f)->last);                       \
+#define CALL(f, call, what, t)                                                                \
+    do {                                                                                      \
+        fmi3Status st_ = (call);                                                              \
+        if (st_ != fmi3OK)                                                                    \
+            return fail(err, errlen, "%s: %s at t = %.6g returned status %d: %s", (f)->model, \
+                        what, t, (int)st_, (f)->last);                                        \
     } while (0)
 
-long racloop_run(RacLoop *L, double t0, double h, long n, int nc, const int conns[],
-                 int np, const int pfmu[], const unsigned pvr[], const int pkind[],
-                 const double pval[], int nr, const int rfmu[], const unsigned rvr[],
-                 double out[], int flags, double *diverged_at, char *err, size_t errlen)
+long racloop_run(RacLoop *L, double t0, double h, long n, int nc, const int conns[], int np,
+                 const int pfmu[], const unsigned pvr[], const int pkind[], const double pval[],
+                 int nr, const int rfmu[], const unsigned rvr[], double out[], int flags,
+                 double *diverged_at, char *err, size_t errlen)
 {
-    if (nr > MAX_RECS) return fail(err, errlen, "expected at most %d records, got %d", MAX_RECS, nr);
-    if (flags & RACLOOP_ROUND_TRIP) return fail(err, errlen, "loop3: --state is not implemented (FMI 2.0 only)");
-    if (flags & RACLOOP_JACOBI) return fail(err, errlen, "loop3: --jacobi is not implemented (FMI 2.0 only)");
+    if (nr > MAX_RECS)
+        return fail(err, errlen, "expected at most %d records, got %d", MAX_RECS, nr);
+    if (flags & RACLOOP_ROUND_TRIP)
+        return fail(err, errlen, "loop3: --state is not implemented (FMI 2.0 only)");
+    if (flags & RACLOOP_JACOBI)
+        return fail(err, errlen, "loop3: --jacobi is not implemented (FMI 2.0 only)");
     double t = t0;
     int used = L->runs++;
     for (int i = 0; i < L->nf; i++) {
@@ -219,8 +222,7 @@ long racloop_run(RacLoop *L, double t0, double h, long n, int nc, const int conn
             Fmu *f = &L->f[i];
             fmi3Boolean event = false, terminate = false, early = false;
             fmi3Float64 reached = t;
-            fmi3Status st = f->DoStep(f->c, t, h, fmi3True, &event, &terminate, &early,
-                                      &reached);
+            fmi3Status st = f->DoStep(f->c, t, h, fmi3True, &event, &terminate, &early, &reached);
             if (st == fmi3Discard && terminate) {
                 *diverged_at = t + h; /* the FMU ended the run: a result */
                 for (int m = 0; m < L->nf; m++) L->f[m].Terminate(L->f[m].c);
@@ -229,6 +231,7 @@ long racloop_run(RacLoop *L, double t0, double h, long n, int nc, const int conn
             CALL(f, st, "fmi3DoStep", t);
         }
     }
-    for (int i = 0; i < L->nf; i++) CALL(&L->f[i], L->f[i].Terminate(L->f[i].c), "fmi3Terminate", t);
+    for (int i = 0; i < L->nf; i++)
+        CALL(&L->f[i], L->f[i].Terminate(L->f[i].c), "fmi3Terminate", t);
     return n + 1;
 }

@@ -27,7 +27,7 @@
 
 #include "loop.h"
 
-#define MAX_FMUS 8
+#define MAX_FMUS  8
 #define MAX_ITEMS 256
 
 static int nf, nc, np, nr;
@@ -46,22 +46,30 @@ int main(int argc, char **argv)
 {
     int cycles = 1, flags = 0, quiet = 0, a = 1;
     for (; a < argc && strncmp(argv[a], "--", 2) == 0 && argv[a][2]; a++) {
-        if (strcmp(argv[a], "--cycles") == 0 && a + 1 < argc) cycles = atoi(argv[++a]);
-        else if (strcmp(argv[a], "--state") == 0) flags |= RACLOOP_ROUND_TRIP;
-        else if (strcmp(argv[a], "--jacobi") == 0) flags |= RACLOOP_JACOBI;
-        else if (strcmp(argv[a], "--quiet") == 0) quiet = 1;
-        else return bad("option", argv[a]);
+        if (strcmp(argv[a], "--cycles") == 0 && a + 1 < argc)
+            cycles = atoi(argv[++a]);
+        else if (strcmp(argv[a], "--state") == 0)
+            flags |= RACLOOP_ROUND_TRIP;
+        else if (strcmp(argv[a], "--jacobi") == 0)
+            flags |= RACLOOP_JACOBI;
+        else if (strcmp(argv[a], "--quiet") == 0)
+            quiet = 1;
+        else
+            return bad("option", argv[a]);
     }
     if (argc - a < 4) {
         fprintf(stderr, "usage: loop_host [--cycles N] [--state] [--jacobi] [--quiet] STOP STEP "
-                "DIR:MODEL:GUID... -- I.VR>J.VR... -- [I.VR=VALUE...] -- [I.VR...]\n");
+                        "DIR:MODEL:GUID... -- I.VR>J.VR... -- [I.VR=VALUE...] -- [I.VR...]\n");
         return 1;
     }
     double stop = atof(argv[a++]), h = atof(argv[a++]);
     int part = 0;
     for (; a < argc; a++) {
         const char *s = argv[a];
-        if (strcmp(s, "--") == 0) { part++; continue; }
+        if (strcmp(s, "--") == 0) {
+            part++;
+            continue;
+        }
         if (part == 0 && nf < MAX_FMUS) {
             if (sscanf(s, "%1023[^:]:%127[^:]:%127s", dirs[nf], models[nf], guids[nf]) != 3)
                 return bad("FMU", s);
@@ -73,8 +81,9 @@ int main(int argc, char **argv)
             nc++;
         } else if (part == 2 && np < MAX_ITEMS) {
             pkind[np] = strstr(s, ":=") ? 1 : strstr(s, "?=") ? 2 : 0;
-            const char *fmt = pkind[np] == 1 ? "%d.%u:=%lf" : pkind[np] == 2 ? "%d.%u?=%lf"
-                                                                              : "%d.%u=%lf";
+            const char *fmt = pkind[np] == 1   ? "%d.%u:=%lf"
+                              : pkind[np] == 2 ? "%d.%u?=%lf"
+                                               : "%d.%u=%lf";
             if (sscanf(s, fmt, &pfmu[np], &pvr[np], &pval[np]) != 3) return bad("parameter", s);
             np++;
         } else if (part == 3 && nr < MAX_ITEMS) {
@@ -99,8 +108,8 @@ int main(int argc, char **argv)
         for (int run = 0; run < (cycles > 1 ? 2 : 1); run++) {
             struct timespec t0, t1;
             clock_gettime(CLOCK_MONOTONIC, &t0);
-            rows = racloop_run(L, 0.0, h, n, nc, conns, np, pfmu, pvr, pkind, pval, nr, rfmu,
-                               rvr, out, flags, &diverged, err, sizeof err);
+            rows = racloop_run(L, 0.0, h, n, nc, conns, np, pfmu, pvr, pkind, pval, nr, rfmu, rvr,
+                               out, flags, &diverged, err, sizeof err);
             clock_gettime(CLOCK_MONOTONIC, &t1);
             if (rows < 0) {
                 fprintf(stderr, "loop_host: %s\n", err);
@@ -108,7 +117,8 @@ int main(int argc, char **argv)
                 return 1;
             }
             if (run == 0)
-                seconds = (double)(t1.tv_sec - t0.tv_sec) + 1e-9 * (double)(t1.tv_nsec - t0.tv_nsec);
+                seconds =
+                    (double)(t1.tv_sec - t0.tv_sec) + 1e-9 * (double)(t1.tv_nsec - t0.tv_nsec);
         }
         racloop_close(L);
     }
@@ -121,8 +131,8 @@ int main(int argc, char **argv)
         for (int j = 0; j < nr; j++) printf(",%.17g", row[1 + j]);
         printf("\n");
     }
-    if (rows <= n) fprintf(stderr, "loop_host: the run ended at t = %.17g (an FMU ended it)\n",
-                           diverged);
+    if (rows <= n)
+        fprintf(stderr, "loop_host: the run ended at t = %.17g (an FMU ended it)\n", diverged);
     fprintf(stderr, "loop_seconds=%.9f\n", seconds);
     free(out);
     return 0;

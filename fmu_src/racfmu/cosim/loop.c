@@ -13,13 +13,13 @@
    RACLOOP_LINKED the FMUs are linked into the program (source FMUs compiled with
    FMI2_FUNCTION_PREFIX=<model>_) and the program provides their functions by name. */
 #if defined(RACLOOP_LINKED)
-#define PLATFORM "linux64"
+#define PLATFORM   "linux64"
 #define LIB_SUFFIX ".so"
 typedef void *Library;
 void *racloop_linked_symbol(const char *model, const char *name);
 #elif defined(_WIN32)
 #include <windows.h>
-#define PLATFORM "win64"
+#define PLATFORM   "win64"
 #define LIB_SUFFIX ".dll"
 typedef HMODULE Library;
 static Library lib_open(const char *path) { return LoadLibraryA(path); }
@@ -36,7 +36,7 @@ static const char *lib_error(void)
 }
 #else
 #include <dlfcn.h>
-#define PLATFORM "linux64"
+#define PLATFORM   "linux64"
 #define LIB_SUFFIX ".so"
 typedef void *Library;
 static Library lib_open(const char *path) { return dlopen(path, RTLD_NOW | RTLD_LOCAL); }
@@ -45,16 +45,16 @@ static void lib_close(Library lib) { dlclose(lib); }
 static const char *lib_error(void) { return dlerror(); }
 #endif
 
-#define MAX_FMUS 8
-#define MAX_RECS 512
+#define MAX_FMUS  8
+#define MAX_RECS  512
 #define MAX_CONNS 64
 
 typedef struct {
     char model[128], guid[128], dir[1024];
     Library lib;
     fmi2Component c;
-    char last[512]; /* its last message at Warning or worse */
-    char warned[1024]; /* this run's fmi2Warning messages, each once, one per line */
+    char last[512];           /* its last message at Warning or worse */
+    char warned[1024];        /* this run's fmi2Warning messages, each once, one per line */
     fmi2CallbackFunctions cb; /* (outlives the instance; its environment is this Fmu) */
     fmi2InstantiateTYPE *Instantiate;
     fmi2FreeInstanceTYPE *FreeInstance;
@@ -90,8 +90,8 @@ static void logger(fmi2ComponentEnvironment env, fmi2String instance, fmi2Status
     if (f == NULL || status < fmi2Warning || message == NULL) return;
     snprintf(f->last, sizeof f->last, "%s", message);
     size_t used = strlen(f->warned), len = strlen(message);
-    if (status == fmi2Warning && strstr(f->warned, message) == NULL
-        && used + len + 2 <= sizeof f->warned) {
+    if (status == fmi2Warning && strstr(f->warned, message) == NULL &&
+        used + len + 2 <= sizeof f->warned) {
         memcpy(f->warned + used, message, len);
         f->warned[used + len] = '\n';
         f->warned[used + len + 1] = '\0';
@@ -112,9 +112,9 @@ static int fail(char *err, size_t n, const char *fmt, ...)
 #else
 #define FIND(f, name) lib_sym((f)->lib, name)
 #endif
-#define SYM(f, field, name)                                                           \
-    do {                                                                              \
-        *(void **)(&(f)->field) = FIND(f, name);                                      \
+#define SYM(f, field, name)                                                                     \
+    do {                                                                                        \
+        *(void **)(&(f)->field) = FIND(f, name);                                                \
         if ((f)->field == NULL) return fail(err, errlen, "%s: %s not found", (f)->model, name); \
     } while (0)
 
@@ -176,8 +176,8 @@ RacLoop *racloop_open(int nf, const char *const dirs[], const char *const models
         f->cb.allocateMemory = calloc;
         f->cb.freeMemory = free;
         f->cb.componentEnvironment = f;
-        f->c = f->Instantiate(f->model, fmi2CoSimulation, f->guid, uri, &f->cb, fmi2False,
-                              fmi2False);
+        f->c =
+            f->Instantiate(f->model, fmi2CoSimulation, f->guid, uri, &f->cb, fmi2False, fmi2False);
         if (f->c == NULL) {
             fail(err, errlen, "%s: fmi2Instantiate failed: %s", f->model, f->last);
             racloop_close(L);
@@ -213,12 +213,12 @@ void racloop_close(RacLoop *L)
     free(L);
 }
 
-#define CALL(f, call, what, t)                                                           \
-    do {                                                                                 \
-        fmi2Status st_ = (call);                                                         \
-        if (st_ != fmi2OK)                                                               \
-            return fail(err, errlen, "%s: %s at t = %.6g returned status %d: %s",         \
-                        (f)->model, what, t, (int)st_, (f)->last);                       \
+#define CALL(f, call, what, t)                                                                \
+    do {                                                                                      \
+        fmi2Status st_ = (call);                                                              \
+        if (st_ != fmi2OK)                                                                    \
+            return fail(err, errlen, "%s: %s at t = %.6g returned status %d: %s", (f)->model, \
+                        what, t, (int)st_, (f)->last);                                        \
     } while (0)
 
 static int round_trip_states(RacLoop *L, double t, char *err, size_t errlen)
@@ -242,23 +242,25 @@ static int round_trip_states(RacLoop *L, double t, char *err, size_t errlen)
     return 0;
 }
 
-long racloop_run(RacLoop *L, double t0, double h, long n, int nc, const int conns[],
-                 int np, const int pfmu[], const unsigned pvr[], const int pkind[],
-                 const double pval[], int nr, const int rfmu[], const unsigned rvr[],
-                 double out[], int flags, double *diverged_at, char *err, size_t errlen)
+long racloop_run(RacLoop *L, double t0, double h, long n, int nc, const int conns[], int np,
+                 const int pfmu[], const unsigned pvr[], const int pkind[], const double pval[],
+                 int nr, const int rfmu[], const unsigned rvr[], double out[], int flags,
+                 double *diverged_at, char *err, size_t errlen)
 {
     const int round_trip = flags & RACLOOP_ROUND_TRIP, jacobi = flags & RACLOOP_JACOBI;
     double cval[MAX_CONNS];
-    if (nc > MAX_CONNS) return fail(err, errlen, "expected at most %d connections, got %d", MAX_CONNS, nc);
-    if (nr > MAX_RECS) return fail(err, errlen, "expected at most %d records, got %d", MAX_RECS, nr);
+    if (nc > MAX_CONNS)
+        return fail(err, errlen, "expected at most %d connections, got %d", MAX_CONNS, nc);
+    if (nr > MAX_RECS)
+        return fail(err, errlen, "expected at most %d records, got %d", MAX_RECS, nr);
     double t = t0;
     int used = L->runs++; /* (counted before any call: a run that fails still resets next) */
     for (int i = 0; i < L->nf; i++) {
         Fmu *f = &L->f[i];
         f->last[0] = f->warned[0] = '\0';
         if (used) CALL(f, f->Reset(f->c), "fmi2Reset", t);
-        CALL(f, f->SetupExperiment(f->c, fmi2False, 0.0, t0, fmi2False, 0.0),
-             "fmi2SetupExperiment", t);
+        CALL(f, f->SetupExperiment(f->c, fmi2False, 0.0, t0, fmi2False, 0.0), "fmi2SetupExperiment",
+             t);
         CALL(f, f->EnterInit(f->c), "fmi2EnterInitializationMode", t);
         for (int p = 0; p < np; p++) {
             if (pfmu[p] != i) continue;
@@ -336,6 +338,7 @@ long racloop_run(RacLoop *L, double t0, double h, long n, int nc, const int conn
             CALL(f, st, "fmi2DoStep", t);
         }
     }
-    for (int i = 0; i < L->nf; i++) CALL(&L->f[i], L->f[i].Terminate(L->f[i].c), "fmi2Terminate", t);
+    for (int i = 0; i < L->nf; i++)
+        CALL(&L->f[i], L->f[i].Terminate(L->f[i].c), "fmi2Terminate", t);
     return n + 1;
 }

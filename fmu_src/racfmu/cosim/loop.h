@@ -36,13 +36,13 @@ RacLoop *racloop_open(int nf, const char *const dirs[], const char *const models
  * Returns the number of rows written (n + 1 for a complete run); fewer when an FMU ended
  * the run with Discard and terminated (then *diverged_at is the time it reached); -1 on an
  * error, with the call, the FMU and its last logged message in err. */
-long racloop_run(RacLoop *L, double t0, double h, long n, int nc, const int conns[],
-                 int np, const int pfmu[], const unsigned pvr[], const int pkind[],
-                 const double pval[], int nr, const int rfmu[], const unsigned rvr[],
-                 double out[], int flags, double *diverged_at, char *err, size_t errlen);
+long racloop_run(RacLoop *L, double t0, double h, long n, int nc, const int conns[], int np,
+                 const int pfmu[], const unsigned pvr[], const int pkind[], const double pval[],
+                 int nr, const int rfmu[], const unsigned rvr[], double out[], int flags,
+                 double *diverged_at, char *err, size_t errlen);
 
 #define RACLOOP_ROUND_TRIP 1
-#define RACLOOP_JACOBI 2
+#define RACLOOP_JACOBI     2
 
 /* The last run's fmi2Warning messages of every FMU, each once, one per line, in buf (at
    most n bytes with the terminating NUL; the FMUs whose lines do not fit are left out).

@@ -124,19 +124,21 @@ static int set_python_home(char *err, size_t n)
         python_home[0] != L'\0')
         return 1; /* the host's Python, the host's PYTHONHOME, or set already */
     char landmark[4200];
-    snprintf(landmark, sizeof landmark, "%s/lib/python%s/os.py", SHIM_PYTHON_HOME,
-             SHIM_PY_VERSION);
+    snprintf(landmark, sizeof landmark, "%s/lib/python%s/os.py", SHIM_PYTHON_HOME, SHIM_PY_VERSION);
     FILE *f = fopen(landmark, "r");
     if (f == NULL)
-        return load_error(err, n, "the Python home this FMU was built with (%s) is gone (no "
-                          "%s): set PYTHONHOME to the prefix of a CPython %s", SHIM_PYTHON_HOME,
-                          landmark, SHIM_PY_VERSION);
+        return load_error(err, n,
+                          "the Python home this FMU was built with (%s) is gone (no "
+                          "%s): set PYTHONHOME to the prefix of a CPython %s",
+                          SHIM_PYTHON_HOME, landmark, SHIM_PY_VERSION);
     fclose(f);
     if (set_home == NULL)
-        return load_error(err, n, "libpython %s has no Py_SetPythonHome: set PYTHONHOME to "
-                          "%s", SHIM_PY_VERSION, SHIM_PYTHON_HOME);
-    if (mbstowcs(python_home, SHIM_PYTHON_HOME, sizeof python_home / sizeof python_home[0] - 1)
-        == (size_t)-1)
+        return load_error(err, n,
+                          "libpython %s has no Py_SetPythonHome: set PYTHONHOME to "
+                          "%s",
+                          SHIM_PY_VERSION, SHIM_PYTHON_HOME);
+    if (mbstowcs(python_home, SHIM_PYTHON_HOME, sizeof python_home / sizeof python_home[0] - 1) ==
+        (size_t)-1)
         return load_error(err, n, "the Python home %s is not a valid path here: set PYTHONHOME",
                           SHIM_PYTHON_HOME);
     set_home(python_home);
@@ -162,15 +164,18 @@ static int ensure_python(char *err, size_t n)
             version = (const char *(*)(void))dlsym(RTLD_DEFAULT, "Py_GetVersion");
         }
         if (version == NULL)
-            return load_error(err, n, "cannot load libpython %s: tried%s set RACFMU_LIBPYTHON "
-                              "to the path of libpython%s.so", SHIM_PY_VERSION, why,
-                              SHIM_PY_VERSION);
+            return load_error(err, n,
+                              "cannot load libpython %s: tried%s set RACFMU_LIBPYTHON "
+                              "to the path of libpython%s.so",
+                              SHIM_PY_VERSION, why, SHIM_PY_VERSION);
     }
     const char *v = version();
     size_t k = strlen(SHIM_PY_VERSION);
     if (strncmp(v, SHIM_PY_VERSION, k) != 0 || (v[k] != '.' && v[k] != ' ' && v[k] != '\0'))
-        return load_error(err, n, "this FMU needs CPython %s, but the host process runs "
-                          "Python %.20s", SHIM_PY_VERSION, v);
+        return load_error(err, n,
+                          "this FMU needs CPython %s, but the host process runs "
+                          "Python %.20s",
+                          SHIM_PY_VERSION, v);
     return set_python_home(err, n);
 }
 
@@ -203,16 +208,32 @@ static int load_inner(char *err, size_t n)
                 load_error(err, n, "cannot load %s: %s", path, dlerror());
             } else {
                 ok = 1;
-#define BIND(f)                                                                    \
-    if (ok && (inner_api.f = (fmi2##f##TYPE *)dlsym(h, "fmi2" #f)) == NULL)        \
-        ok = load_error(err, n, "fmi2" #f " missing in %s", path);
-                BIND(Instantiate) BIND(FreeInstance) BIND(SetDebugLogging)
-                BIND(SetupExperiment) BIND(EnterInitializationMode)
-                BIND(ExitInitializationMode) BIND(Terminate) BIND(Reset) BIND(GetReal)
-                BIND(GetInteger) BIND(GetBoolean) BIND(GetString) BIND(SetReal)
-                BIND(SetInteger) BIND(SetBoolean) BIND(SetString) BIND(GetFMUstate)
-                BIND(SetFMUstate) BIND(FreeFMUstate) BIND(SerializedFMUstateSize)
-                BIND(SerializeFMUstate) BIND(DeSerializeFMUstate) BIND(DoStep)
+#define BIND(f)                                                             \
+    if (ok && (inner_api.f = (fmi2##f##TYPE *)dlsym(h, "fmi2" #f)) == NULL) \
+    ok = load_error(err, n, "fmi2" #f " missing in %s", path)
+                BIND(Instantiate);
+                BIND(FreeInstance);
+                BIND(SetDebugLogging);
+                BIND(SetupExperiment);
+                BIND(EnterInitializationMode);
+                BIND(ExitInitializationMode);
+                BIND(Terminate);
+                BIND(Reset);
+                BIND(GetReal);
+                BIND(GetInteger);
+                BIND(GetBoolean);
+                BIND(GetString);
+                BIND(SetReal);
+                BIND(SetInteger);
+                BIND(SetBoolean);
+                BIND(SetString);
+                BIND(GetFMUstate);
+                BIND(SetFMUstate);
+                BIND(FreeFMUstate);
+                BIND(SerializedFMUstateSize);
+                BIND(SerializeFMUstate);
+                BIND(DeSerializeFMUstate);
+                BIND(DoStep);
 #undef BIND
                 inner_loaded = ok;
             }
@@ -225,10 +246,10 @@ static int load_inner(char *err, size_t n)
 /* ------------------------------------------------------------------ instances */
 typedef enum { S_INSTANTIATED, S_INIT, S_STEP, S_FAILED, S_TERMINATED, S_ERROR } Mode;
 static const char *MODE_NAMES[] = {"Instantiated", "InitializationMode", "StepComplete",
-                                   "StepFailed", "Terminated", "Error"};
+                                   "StepFailed",   "Terminated",         "Error"};
 
 #define STATE_MAGIC 0x52414346u /* 'RACF' */
-#define SER_MAGIC "RACFMUS1"
+#define SER_MAGIC   "RACFMUS1"
 
 typedef struct State {
     uint32_t magic;
@@ -248,13 +269,13 @@ typedef struct Instance {
     fmi2CallbackFunctions own;
     char name[256];
     Mode mode;
-    double time;       /* the next expected communication point */
+    double time; /* the next expected communication point */
     int time_known;
-    int terminated;    /* the slave asked to end the simulation (fmi2Discard) */
+    int terminated; /* the slave asked to end the simulation (fmi2Discard) */
     int logging_on;
-    fmi2Status worst;  /* worst status the slave logged during the current call */
+    fmi2Status worst; /* worst status the slave logged during the current call */
     State *states;
-    char *resources;   /* the fmuResourceLocation the inner instance was made with */
+    char *resources; /* the fmuResourceLocation the inner instance was made with */
     struct Instance *next_idle;
 } Instance;
 
@@ -263,8 +284,7 @@ typedef struct Instance {
 /* The host's logger gets the message as its format string with every '%' doubled and no
  * arguments: right in hosts that format (as the standard says) and readable in hosts
  * that print the format as it is (fmpy's ctypes loggers without its proxy). */
-static void forward(const Instance *s, fmi2Status status, const char *category,
-                    const char *msg)
+static void forward(const Instance *s, fmi2Status status, const char *category, const char *msg)
 {
     char esc[8192];
     size_t j = 0;
@@ -276,8 +296,8 @@ static void forward(const Instance *s, fmi2Status status, const char *category,
     s->host.logger(s->host.componentEnvironment, s->name, status, category, esc);
 }
 
-static void host_log(const Instance *s, fmi2Status status, const char *category,
-                     const char *fmt, ...)
+static void host_log(const Instance *s, fmi2Status status, const char *category, const char *fmt,
+                     ...)
 {
     char msg[2048];
     va_list ap;
@@ -320,8 +340,7 @@ static void diagnose_python(char *out, size_t n)
     void (*fetch)(void **, void **, void **) =
         (void (*)(void **, void **, void **))dlsym(RTLD_DEFAULT, "PyErr_Fetch");
     void *(*str)(void *) = (void *(*)(void *))dlsym(RTLD_DEFAULT, "PyObject_Str");
-    const char *(*utf8)(void *) = (const char *(*)(void *))dlsym(RTLD_DEFAULT,
-                                                                 "PyUnicode_AsUTF8");
+    const char *(*utf8)(void *) = (const char *(*)(void *))dlsym(RTLD_DEFAULT, "PyUnicode_AsUTF8");
     void (*decref)(void *) = (void (*)(void *))dlsym(RTLD_DEFAULT, "Py_DecRef");
     void (*clear)(void) = (void (*)(void))dlsym(RTLD_DEFAULT, "PyErr_Clear");
     void *(*getattr)(void *, const char *) =
@@ -346,13 +365,18 @@ static void diagnose_python(char *out, size_t n)
     const char *mods[] = {"numpy", "pythonfmu"};
     for (int i = 0; i < 2; i++) {
         void *m = import(mods[i]);
-        if (m != NULL) { decref(m); continue; }
+        if (m != NULL) {
+            decref(m);
+            continue;
+        }
         void *type = NULL, *value = NULL, *tb = NULL;
         fetch(&type, &value, &tb);
         void *text = value ? str(value) : NULL;
         const char *msg = text ? utf8(text) : NULL;
-        snprintf(out, n, "the embedded Python cannot import %s (%s): put the site-packages "
-                 "that hold numpy and pythonfmu on PYTHONPATH", mods[i], msg ? msg : "?");
+        snprintf(out, n,
+                 "the embedded Python cannot import %s (%s): put the site-packages "
+                 "that hold numpy and pythonfmu on PYTHONPATH",
+                 mods[i], msg ? msg : "?");
         if (text) decref(text);
         if (type) decref(type);
         if (value) decref(value);
@@ -402,10 +426,10 @@ static int allowed(Instance *s, const char *call, unsigned mask)
 #define M(x) (1u << (x))
 #define ANY (M(S_INSTANTIATED) | M(S_INIT) | M(S_STEP) | M(S_FAILED) | M(S_TERMINATED) | M(S_ERROR))
 
-#define ENTER(c, call, mask)                                       \
-    Instance *s = as_instance(c);                                  \
-    if (s == NULL) return fmi2Error;                               \
-    if (!allowed(s, call, mask)) return fmi2Error;                 \
+#define ENTER(c, call, mask)                       \
+    Instance *s = as_instance(c);                  \
+    if (s == NULL) return fmi2Error;               \
+    if (!allowed(s, call, mask)) return fmi2Error; \
     s->worst = fmi2OK;
 
 /* ------------------------------------------------------------------ variables */
@@ -415,7 +439,10 @@ static const ShimVar *find_var(fmi2ValueReference vr)
     while (lo < hi) {
         size_t mid = (lo + hi) / 2;
         if (SHIM_VARS[mid].vr == vr) return &SHIM_VARS[mid];
-        if (SHIM_VARS[mid].vr < vr) lo = mid + 1; else hi = mid;
+        if (SHIM_VARS[mid].vr < vr)
+            lo = mid + 1;
+        else
+            hi = mid;
     }
     return NULL;
 }
@@ -426,64 +453,79 @@ static int check_refs(Instance *s, const char *call, const fmi2ValueReference vr
                       const void *values, VarType type, int setting)
 {
     if (nvr > 0 && (vr == NULL || values == NULL)) {
-        host_log(s, fmi2Error, "logStatusError", "%s: NULL value reference or value array "
-                 "for %zu variables", call, nvr);
+        host_log(s, fmi2Error, "logStatusError",
+                 "%s: NULL value reference or value array "
+                 "for %zu variables",
+                 call, nvr);
         return 0;
     }
     for (size_t i = 0; i < nvr; i++) {
         const ShimVar *v = find_var(vr[i]);
         if (v == NULL || v->type != type) {
-            host_log(s, fmi2Error, "logStatusError", "%s: value reference %u is not a%s %s "
-                     "variable of %s%s%s%s", call, (unsigned)vr[i],
-                     type == T_INTEGER ? "n" : "", TYPE_NAMES[type], SHIM_MODEL,
-                     v ? " (it is " : "", v ? v->name : "", v ? ")" : "");
+            host_log(s, fmi2Error, "logStatusError",
+                     "%s: value reference %u is not a%s %s "
+                     "variable of %s%s%s%s",
+                     call, (unsigned)vr[i], type == T_INTEGER ? "n" : "", TYPE_NAMES[type],
+                     SHIM_MODEL, v ? " (it is " : "", v ? v->name : "", v ? ")" : "");
             return 0;
         }
         if (!setting) continue;
         int ok;
-        if (v->causality == C_INPUT) ok = s->mode != S_TERMINATED;
-        else if (v->causality == C_PARAMETER && v->variability == V_TUNABLE) ok = 1;
-        else if ((v->causality == C_PARAMETER && v->variability == V_FIXED) ||
-                 v->start_settable)
+        if (v->causality == C_INPUT)
+            ok = s->mode != S_TERMINATED;
+        else if (v->causality == C_PARAMETER && v->variability == V_TUNABLE)
+            ok = 1;
+        else if ((v->causality == C_PARAMETER && v->variability == V_FIXED) || v->start_settable)
             ok = s->mode == S_INSTANTIATED || s->mode == S_INIT;
-        else ok = 0;
+        else
+            ok = 0;
         if (!ok) {
-            const char *why = v->causality == C_PARAMETER
-                ? "is a fixed parameter: set it before fmi2ExitInitializationMode (or after fmi2Reset)"
-                : v->causality == C_INPUT ? "is an input: not settable after fmi2Terminate"
-                : v->start_settable ? "can be set only before fmi2ExitInitializationMode"
-                : "is not settable (not an input or parameter)";
+            const char *why =
+                v->causality == C_PARAMETER ? "is a fixed parameter: set it before "
+                                              "fmi2ExitInitializationMode (or after fmi2Reset)"
+                : v->causality == C_INPUT   ? "is an input: not settable after fmi2Terminate"
+                : v->start_settable         ? "can be set only before fmi2ExitInitializationMode"
+                                            : "is not settable (not an input or parameter)";
             host_log(s, fmi2Error, "logStatusError", "%s: %s %s", call, v->name, why);
             return 0;
         }
         double x = 0.0;
-        if (type == T_REAL) x = ((const fmi2Real *)values)[i];
-        else if (type == T_INTEGER) x = ((const fmi2Integer *)values)[i];
+        if (type == T_REAL)
+            x = ((const fmi2Real *)values)[i];
+        else if (type == T_INTEGER)
+            x = ((const fmi2Integer *)values)[i];
         else if (type == T_BOOLEAN) {
             fmi2Boolean b = ((const fmi2Boolean *)values)[i];
             if (b != fmi2True && b != fmi2False) {
-                host_log(s, fmi2Error, "logStatusError", "%s: %s: expected fmi2True (1) or "
-                         "fmi2False (0), got %d", call, v->name, (int)b);
+                host_log(s, fmi2Error, "logStatusError",
+                         "%s: %s: expected fmi2True (1) or "
+                         "fmi2False (0), got %d",
+                         call, v->name, (int)b);
                 return 0;
             }
             continue;
-        } else continue;
+        } else
+            continue;
         /* +inf is a value only where the declared max is INF ("no limit", "never") */
         int inf_ok = v->has_max && isinf(v->max) && v->max > 0 && isinf(x) && x > 0;
         if (!isfinite(x) && !inf_ok) {
-            host_log(s, fmi2Error, "logStatusError", "%s: %s: expected a finite number%s, "
-                     "got %g", call, v->name, v->has_max && isinf(v->max) ? " or +inf" : "", x);
+            host_log(s, fmi2Error, "logStatusError",
+                     "%s: %s: expected a finite number%s, "
+                     "got %g",
+                     call, v->name, v->has_max && isinf(v->max) ? " or +inf" : "", x);
             return 0;
         }
         if ((v->has_min && x < v->min) || (v->has_max && x > v->max)) {
             char range[96], lo[32], hi[32], got[32];
             if (v->has_min && v->has_max)
                 snprintf(range, sizeof range, "a value in [%s, %s]", shortest(lo, v->min),
-                     shortest(hi, v->max));
-            else if (v->has_min) snprintf(range, sizeof range, ">= %s", shortest(lo, v->min));
-            else snprintf(range, sizeof range, "<= %s", shortest(hi, v->max));
-            host_log(s, fmi2Error, "logStatusError", "%s: %s: expected %s, got %s", call,
-                     v->name, range, shortest(got, x));
+                         shortest(hi, v->max));
+            else if (v->has_min)
+                snprintf(range, sizeof range, ">= %s", shortest(lo, v->min));
+            else
+                snprintf(range, sizeof range, "<= %s", shortest(hi, v->max));
+            host_log(s, fmi2Error, "logStatusError", "%s: %s: expected %s, got %s", call, v->name,
+                     range, shortest(got, x));
             return 0;
         }
     }
@@ -552,32 +594,38 @@ static int keep_idle(Instance *s)
 const char *fmi2GetTypesPlatform(void) { return fmi2TypesPlatform; }
 const char *fmi2GetVersion(void) { return fmi2Version; }
 
-fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String guid,
-                              fmi2String resources, const fmi2CallbackFunctions *functions,
-                              fmi2Boolean visible, fmi2Boolean loggingOn)
+fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String guid, fmi2String resources,
+                              const fmi2CallbackFunctions *functions, fmi2Boolean visible,
+                              fmi2Boolean loggingOn)
 {
     Instance tmp;
     memset(&tmp, 0, sizeof tmp);
     if (functions != NULL) tmp.host = *functions;
     snprintf(tmp.name, sizeof tmp.name, "%s", name ? name : SHIM_MODEL);
     if (name == NULL || name[0] == '\0') {
-        host_log(&tmp, fmi2Error, "logStatusError", "fmi2Instantiate: instanceName: expected "
-                 "a non-empty string, got %s", name ? "\"\"" : "NULL");
+        host_log(&tmp, fmi2Error, "logStatusError",
+                 "fmi2Instantiate: instanceName: expected "
+                 "a non-empty string, got %s",
+                 name ? "\"\"" : "NULL");
         return NULL;
     }
     if (type != fmi2CoSimulation) {
-        host_log(&tmp, fmi2Error, "logStatusError", "fmi2Instantiate: fmuType: expected "
-                 "fmi2CoSimulation (1), got %d (%s supports co-simulation only)", (int)type,
-                 SHIM_MODEL);
+        host_log(&tmp, fmi2Error, "logStatusError",
+                 "fmi2Instantiate: fmuType: expected "
+                 "fmi2CoSimulation (1), got %d (%s supports co-simulation only)",
+                 (int)type, SHIM_MODEL);
         return NULL;
     }
     if (guid == NULL || strcmp(guid, SHIM_GUID) != 0) {
-        host_log(&tmp, fmi2Error, "logStatusError", "fmi2Instantiate: fmuGUID: expected %s, "
-                 "got %s", SHIM_GUID, guid ? guid : "NULL");
+        host_log(&tmp, fmi2Error, "logStatusError",
+                 "fmi2Instantiate: fmuGUID: expected %s, "
+                 "got %s",
+                 SHIM_GUID, guid ? guid : "NULL");
         return NULL;
     }
     if (resources == NULL) {
-        host_log(&tmp, fmi2Error, "logStatusError", "fmi2Instantiate: fmuResourceLocation: "
+        host_log(&tmp, fmi2Error, "logStatusError",
+                 "fmi2Instantiate: fmuResourceLocation: "
                  "expected the file:// URI of the FMU's resources folder, got NULL");
         return NULL;
     }
@@ -627,9 +675,10 @@ fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String guid,
     if (s->inner == NULL || s->worst >= fmi2Error) {
         char why[1024];
         diagnose_python(why, sizeof why);
-        host_log(s, fmi2Error, "logStatusError", "fmi2Instantiate: the Python slave of %s "
-                 "failed to start: %s", SHIM_MODEL, s->worst >= fmi2Error
-                 ? "see the message above" : why);
+        host_log(s, fmi2Error, "logStatusError",
+                 "fmi2Instantiate: the Python slave of %s "
+                 "failed to start: %s",
+                 SHIM_MODEL, s->worst >= fmi2Error ? "see the message above" : why);
         discard(s);
         return NULL;
     }
@@ -675,13 +724,16 @@ fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean tolDefined, fmi2Real
                                fmi2Real start, fmi2Boolean stopDefined, fmi2Real stop)
 {
     ENTER(c, "fmi2SetupExperiment", M(S_INSTANTIATED))
-    if (!isfinite(start)) return ERR(s, "fmi2SetupExperiment: startTime: expected a finite "
-                                     "number, got %g", start);
+    if (!isfinite(start))
+        return ERR(s,
+                   "fmi2SetupExperiment: startTime: expected a finite "
+                   "number, got %g",
+                   start);
     if (stopDefined && !(stop >= start))
-        return ERR(s, "fmi2SetupExperiment: stopTime: expected >= startTime = %.17g, got %g",
-                   start, stop);
-    fmi2Status st = merged(s, inner_api.SetupExperiment(s->inner, tolDefined, tol, start,
-                                                        stopDefined, stop));
+        return ERR(s, "fmi2SetupExperiment: stopTime: expected >= startTime = %.17g, got %g", start,
+                   stop);
+    fmi2Status st =
+        merged(s, inner_api.SetupExperiment(s->inner, tolDefined, tol, start, stopDefined, stop));
     if (st <= fmi2Warning) {
         s->time = start;
         s->time_known = 1;
@@ -732,14 +784,13 @@ fmi2Status fmi2Reset(fmi2Component c)
     return st;
 }
 
-#define GETTER(T, TY, TAG, GET)                                                          \
-    fmi2Status fmi2Get##T(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,    \
-                          TY value[])                                                    \
-    {                                                                                    \
-        ENTER(c, "fmi2Get" #T, ANY) /* also in state Error, for diagnosis */            \
-        if (!check_refs(s, "fmi2Get" #T, vr, nvr, value, TAG, 0)) return fmi2Error;       \
-        if (nvr == 0) return fmi2OK;                                                     \
-        return merged(s, inner_api.GET(s->inner, vr, nvr, value));                       \
+#define GETTER(T, TY, TAG, GET)                                                                   \
+    fmi2Status fmi2Get##T(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, TY value[]) \
+    {                                                                                             \
+        ENTER(c, "fmi2Get" #T, ANY) /* also in state Error, for diagnosis */                      \
+        if (!check_refs(s, "fmi2Get" #T, vr, nvr, value, TAG, 0)) return fmi2Error;               \
+        if (nvr == 0) return fmi2OK;                                                              \
+        return merged(s, inner_api.GET(s->inner, vr, nvr, value));                                \
     }
 
 GETTER(Real, fmi2Real, T_REAL, GetReal)
@@ -747,14 +798,14 @@ GETTER(Integer, fmi2Integer, T_INTEGER, GetInteger)
 GETTER(Boolean, fmi2Boolean, T_BOOLEAN, GetBoolean)
 GETTER(String, fmi2String, T_STRING, GetString)
 
-#define SETTER(T, TY, TAG, SET)                                                          \
-    fmi2Status fmi2Set##T(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,    \
-                          const TY value[])                                              \
-    {                                                                                    \
-        ENTER(c, "fmi2Set" #T, M(S_INSTANTIATED) | M(S_INIT) | M(S_STEP) | M(S_FAILED))   \
-        if (!check_refs(s, "fmi2Set" #T, vr, nvr, value, TAG, 1)) return fmi2Error;       \
-        if (nvr == 0) return fmi2OK;                                                     \
-        return merged(s, inner_api.SET(s->inner, vr, nvr, value));                       \
+#define SETTER(T, TY, TAG, SET)                                                         \
+    fmi2Status fmi2Set##T(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,   \
+                          const TY value[])                                             \
+    {                                                                                   \
+        ENTER(c, "fmi2Set" #T, M(S_INSTANTIATED) | M(S_INIT) | M(S_STEP) | M(S_FAILED)) \
+        if (!check_refs(s, "fmi2Set" #T, vr, nvr, value, TAG, 1)) return fmi2Error;     \
+        if (nvr == 0) return fmi2OK;                                                    \
+        return merged(s, inner_api.SET(s->inner, vr, nvr, value));                      \
     }
 
 SETTER(Real, fmi2Real, T_REAL, SetReal)
@@ -766,14 +817,14 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean noSet
 {
     ENTER(c, "fmi2DoStep", M(S_STEP))
     if (!(isfinite(h) && h > 0.0))
-        return ERR(s, "fmi2DoStep: communicationStepSize: expected a finite number > 0, got %g",
-                   h);
+        return ERR(s, "fmi2DoStep: communicationStepSize: expected a finite number > 0, got %g", h);
     /* the point the master gives is the last one plus the last step, to a few ulps of the
        larger of the two times and the step (a master may compute t_k = t_0 + k h, or sum the
        steps, or convert integer nanoseconds): never a fraction of h */
     const double tol = 8.0 * DBL_EPSILON * fmax(fmax(fabs(t), fabs(s->time)), h);
     if (!isfinite(t) || fabs(t - s->time) > tol)
-        return ERR(s, "fmi2DoStep: Expected currentCommunicationPoint = %.16g, but was %.16g "
+        return ERR(s,
+                   "fmi2DoStep: Expected currentCommunicationPoint = %.16g, but was %.16g "
                    "(a step was skipped or repeated; restore an FMU state to go back)",
                    s->time, t);
     fmi2Status st = merged(s, inner_api.DoStep(s->inner, t, h, noSetPrior));
@@ -790,7 +841,7 @@ fmi2Status fmi2CancelStep(fmi2Component c)
 {
     ENTER(c, "fmi2CancelStep", ANY)
     return ERR(s, "fmi2CancelStep: doStep never returns fmi2Pending (canRunAsynchronuously "
-               "is false)");
+                  "is false)");
 }
 
 fmi2Status fmi2GetStatus(fmi2Component c, const fmi2StatusKind k, fmi2Status *v)
@@ -864,7 +915,7 @@ fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *out)
     State *old = NULL;
     if (*out != NULL && (old = find_state(s, *out)) == NULL)
         return ERR(s, "fmi2GetFMUstate: *FMUstate is neither NULL nor a state of this "
-                   "instance");
+                      "instance");
     fmi2FMUstate inner = NULL;
     fmi2Status st = merged(s, inner_api.GetFMUstate(s->inner, &inner));
     if (st > fmi2Warning) return st;
@@ -880,8 +931,10 @@ fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate p)
     ENTER(c, "fmi2SetFMUstate", ANY)
     State *st = find_state(s, p);
     if (st == NULL)
-        return ERR(s, "fmi2SetFMUstate: FMUstate %p was not made by fmi2GetFMUstate or "
-                   "fmi2DeSerializeFMUstate of this instance (or was freed)", p);
+        return ERR(s,
+                   "fmi2SetFMUstate: FMUstate %p was not made by fmi2GetFMUstate or "
+                   "fmi2DeSerializeFMUstate of this instance (or was freed)",
+                   p);
     fmi2Status r = merged(s, inner_api.SetFMUstate(s->inner, st->inner));
     if (r <= fmi2Warning) {
         s->mode = st->mode;
@@ -920,8 +973,10 @@ fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate p, size_t *s
     ENTER(c, "fmi2SerializedFMUstateSize", ANY)
     State *st = find_state(s, p);
     if (st == NULL || size == NULL)
-        return ERR(s, "fmi2SerializedFMUstateSize: FMUstate %p is not a state of this "
-                   "instance", p);
+        return ERR(s,
+                   "fmi2SerializedFMUstateSize: FMUstate %p is not a state of this "
+                   "instance",
+                   p);
     size_t n = 0;
     fmi2Status r = merged(s, inner_api.SerializedFMUstateSize(s->inner, st->inner, &n));
     if (r <= fmi2Warning) *size = SER_HEAD + n;
@@ -961,8 +1016,10 @@ fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte bytes[], size
     ENTER(c, "fmi2DeSerializeFMUstate", ANY)
     const unsigned char *b = (const unsigned char *)bytes;
     if (b == NULL || out == NULL || size < SER_HEAD || memcmp(b, SER_MAGIC, 8) != 0)
-        return ERR(s, "fmi2DeSerializeFMUstate: expected a state serialized by a racfmu FMU "
-                   "(%zu bytes without its header)", size);
+        return ERR(s,
+                   "fmi2DeSerializeFMUstate: expected a state serialized by a racfmu FMU "
+                   "(%zu bytes without its header)",
+                   size);
     char guid[65] = {0};
     memcpy(guid, b + 8, 64);
     if (strcmp(guid, SHIM_GUID) != 0)
@@ -977,11 +1034,13 @@ fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte bytes[], size
     memcpy(&sum, b + 100, 8);
     if (len != size - SER_HEAD || fnv1a(b + SER_HEAD, (size_t)len) != sum || u[0] > S_ERROR ||
         !isfinite(time))
-        return ERR(s, "fmi2DeSerializeFMUstate: state corrupted (length %zu, checksum or "
-                   "header mismatch)", size);
+        return ERR(s,
+                   "fmi2DeSerializeFMUstate: state corrupted (length %zu, checksum or "
+                   "header mismatch)",
+                   size);
     fmi2FMUstate inner = NULL;
     fmi2Status r = merged(s, inner_api.DeSerializeFMUstate(s->inner, (const fmi2Byte *)b + SER_HEAD,
-                                                            (size_t)len, &inner));
+                                                           (size_t)len, &inner));
     if (r > fmi2Warning) return r;
     State *st = new_state(s, inner);
     if (st == NULL) return ERR(s, "fmi2DeSerializeFMUstate: out of memory");
@@ -999,24 +1058,35 @@ fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2ValueReferenc
                                         const fmi2Real dv[], fmi2Real dz[])
 {
     ENTER(c, "fmi2GetDirectionalDerivative", ANY)
-    (void)u; (void)nu; (void)z; (void)nz; (void)dv; (void)dz;
+    (void)u;
+    (void)nu;
+    (void)z;
+    (void)nz;
+    (void)dv;
+    (void)dz;
     return ERR(s, "fmi2GetDirectionalDerivative: not provided "
-               "(providesDirectionalDerivative is false)");
+                  "(providesDirectionalDerivative is false)");
 }
 
 fmi2Status fmi2SetRealInputDerivatives(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
                                        const fmi2Integer order[], const fmi2Real value[])
 {
     ENTER(c, "fmi2SetRealInputDerivatives", ANY)
-    (void)vr; (void)nvr; (void)order; (void)value;
+    (void)vr;
+    (void)nvr;
+    (void)order;
+    (void)value;
     return ERR(s, "fmi2SetRealInputDerivatives: not supported (canInterpolateInputs is false)");
 }
 
-fmi2Status fmi2GetRealOutputDerivatives(fmi2Component c, const fmi2ValueReference vr[],
-                                        size_t nvr, const fmi2Integer order[], fmi2Real value[])
+fmi2Status fmi2GetRealOutputDerivatives(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+                                        const fmi2Integer order[], fmi2Real value[])
 {
     ENTER(c, "fmi2GetRealOutputDerivatives", ANY)
-    (void)vr; (void)nvr; (void)order; (void)value;
+    (void)vr;
+    (void)nvr;
+    (void)order;
+    (void)value;
     return ERR(s, "fmi2GetRealOutputDerivatives: not supported "
-               "(maxOutputDerivativeOrder is 0)");
+                  "(maxOutputDerivativeOrder is 0)");
 }
