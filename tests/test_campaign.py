@@ -30,7 +30,7 @@ from racfmu.campaign import (
     run_campaign,
     sample,
 )
-from racfmu.campaign.report import clopper_pearson, wilks_order, write_report
+from racfmu.campaign.campaign_report import clopper_pearson, wilks_order, write_report
 from racfmu.cosim import run_ssp
 from racfmu.study.metrics import METRIC_NAMES, cosim_metrics
 

@@ -272,11 +272,11 @@ def test_derivatives_refuse_mode_4(ctrl):
 
 
 def test_l1_sampled_loop_is_the_independent_one(model, ctrl):
-    """racfmu.design.margins.l1_sampled_loop (made from the runtime's functions) against the
+    """racfmu.design.frozen_loop.l1_sampled_loop (made from the runtime's functions) against the
     loop matrix of the independent implementation above with the plant stepped exactly
     (scipy), Lambda 0.7, h = 20 ms, Gauss-Seidel: every eigenvalue of the independent loop
     is one of the runtime's (which has the reference model's e^{A_m h} besides)."""
-    from racfmu.design import margins as dm
+    from racfmu.design import frozen_loop as dm
 
     p = model.plant
     h, Lam = 0.02, 0.7

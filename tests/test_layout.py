@@ -7,7 +7,7 @@ docs/development.md).
 No module imports another module's private name (``from racfmu.x import _y``): what is
 shared across modules is public and documented there. The design lives by topic (lqr,
 hinf, certificate, pipeline) and ``racfmu.design`` only re-exports; the campaign by stage
-(spec, store, runner, report).
+(spec, store, runner, campaign_report).
 """
 
 from __future__ import annotations
@@ -183,7 +183,7 @@ def test_design_init_only_re_exports():
 
 def test_campaign_by_stage():
     assert {p.stem for p in (PACKAGE / "campaign").glob("*.py")} == {
-        "__init__", "spec", "store", "runner", "report"}
+        "__init__", "spec", "store", "runner", "campaign_report"}
     tree = ast.parse((PACKAGE / "campaign" / "__init__.py").read_text())
     assert [n for n in tree.body if isinstance(n, (ast.FunctionDef, ast.ClassDef))] == []
 

@@ -1,6 +1,6 @@
 """The stable communication step and the delay margin (racfmu margins).
 
-Each prediction of :mod:`racfmu.design.margins` is checked against something it did not
+Each prediction of :mod:`racfmu.design.frozen_loop` is checked against something it did not
 compute: the sampled-data loop against one built here step by step from scipy's ZOH
 discretization (``scipy.signal.cont2discrete``), the step limit against the spectral radius
 of that matrix on both sides, the co-simulated onset of divergence through the native FMUs
@@ -18,8 +18,8 @@ import sys
 
 import numpy as np
 import pytest
-from racfmu.design import margins as dm
-from racfmu.study.margins import cosim_delay_margin, cosim_max_step, frozen_loop
+from racfmu.design import frozen_loop as dm
+from racfmu.study.cosim_margins import cosim_delay_margin, cosim_max_step, frozen_loop
 from scipy.linalg import expm
 from scipy.signal import cont2discrete, tf2ss
 
@@ -220,10 +220,10 @@ def test_mrac_and_crm_have_the_baseline_margins(loops):
 def test_l1_cosimulated_delay_margin_is_its_sampled_loops(model, design, built, omega):
     """L1 (mode 4) through the native FMUs (the nonlinear plant of eq. 32-34, d_p on),
     Lambda = 1, the shipped l1_omega and 30 rad/s: the largest u_delay at which the loop
-    holds is within 10 % of the linear sampled loop's (racfmu.design.margins.l1_delay_margin;
+    holds is within 10 % of the linear sampled loop's (racfmu.design.frozen_loop.l1_delay_margin;
     measured 111 against 109 ms at 10 rad/s), and a longer delay was lost; a faster filter
     has a smaller margin."""
-    from racfmu.design.margins import l1_config
+    from racfmu.design.frozen_loop import l1_config
 
     native = built / "native"
     fmu = dict(design.fmu, **({"l1_omega": omega} if omega else {}))

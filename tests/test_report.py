@@ -16,8 +16,8 @@ from pathlib import Path
 
 import pytest
 from racfmu.study.metrics import METRIC_NAMES
-from racfmu.study.report import collect_metrics
 from racfmu.study.reproduce import SCENARIOS, run_study, scenario_values, study_jobs
+from racfmu.study.reproduction_report import collect_metrics
 
 REF = Path(__file__).parent / "data" / "metrics_5s.json"
 
@@ -86,7 +86,7 @@ def test_reproduce_writes_the_report(built, tmp_path, design):
     # the verdicts on the page are the rules applied to the metrics the page was made from
     import re
 
-    from racfmu.study.report import judge_claims
+    from racfmu.study.reproduction_report import judge_claims
 
     shown = re.findall(r"<span class=[\"'](?:ok|part|no|na)[\"']>([^<]+)</span>", page)
     expected = judge_claims({**metrics, "beyond": beyond}, design.to_dict())
@@ -150,7 +150,7 @@ def _fake_metrics(value: float = 0.01) -> dict:
 def test_a_failed_run_makes_its_claims_not_evaluated(design):
     """Claims whose inputs come from a run that failed get "not evaluated" naming what is
     missing; claims that do not need it keep a verdict (docs/design.md section 5)."""
-    from racfmu.study.report import NOT_EVALUATED, judge_claims
+    from racfmu.study.reproduction_report import NOT_EVALUATED, judge_claims
 
     full = {sid: {mode: _fake_metrics() for mode in modes}
             for sid, modes in SCENARIOS.items()}

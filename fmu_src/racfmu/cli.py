@@ -271,7 +271,7 @@ def _overrides(items: list[str]) -> dict[str, dict[str, Any]]:
 def cmd_campaign(args: argparse.Namespace) -> int:
     """``racfmu campaign``: a Monte Carlo campaign on dask.distributed, and its report."""
     from racfmu.campaign import engine_files, read_spec, run_campaign
-    from racfmu.campaign.report import write_report
+    from racfmu.campaign.campaign_report import write_report
 
     spec = read_spec(args.spec)
     build = Path(args.build_dir) if args.build_dir else default_build_dir()
@@ -316,13 +316,13 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 
     from racfmu.design import run_design
     from racfmu.model import load_model
-    from racfmu.study.report import summary_table, write_report
     from racfmu.study.reproduce import (
         plant_disturbance,
         run_study,
         scenario_values,
         study_jobs,
     )
+    from racfmu.study.reproduction_report import summary_table, write_report
 
     t0 = time.perf_counter()
     engine_dir = ("native",) if args.engine == "native" else ()
@@ -391,8 +391,8 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     # what an integrator must know: the margins, co-simulated with the native
     # FMUs when they are there (the C loop), else the frozen loop's alone
     from racfmu.build import read_design
-    from racfmu.study.margins import margins as loop_margins
-    from racfmu.study.margins import report_section, write_margins
+    from racfmu.study.cosim_margins import margins as loop_margins
+    from racfmu.study.cosim_margins import report_section, write_margins
 
     nat = ssp if args.engine == "native" else default_build_dir() / "native" / "ClosedLoop.ssp"
     nat_loop = nat.parent / "racloop.so"
@@ -429,7 +429,7 @@ def cmd_margins(args: argparse.Namespace) -> int:
     from racfmu.build import read_design
     from racfmu.design import run_design
     from racfmu.model import load_model
-    from racfmu.study.margins import margins, table, write_margins
+    from racfmu.study.cosim_margins import margins, table, write_margins
 
     modes = tuple(m.strip() for m in args.modes.split(",") if m.strip())
     bad = [m for m in modes if m not in ("mrac", "robust", "crm", "baseline", "l1")]

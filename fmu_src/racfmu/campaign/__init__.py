@@ -3,7 +3,7 @@
 - :mod:`racfmu.campaign.spec`: the spec read and checked, the cases it draws;
 - :mod:`racfmu.campaign.store`: the results folder (its lock, cases.jsonl, resume, tables);
 - :mod:`racfmu.campaign.runner`: the cases on dask.distributed;
-- :mod:`racfmu.campaign.report`: the HTML report (statistics, envelopes, worst cases).
+- :mod:`racfmu.campaign.campaign_report`: the HTML report (statistics, envelopes, worst cases).
 """
 
 from racfmu.campaign.runner import CampaignResult, engine_files, run_campaign, run_case

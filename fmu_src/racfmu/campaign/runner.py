@@ -23,7 +23,7 @@ those of the reproduction (:func:`racfmu.study.metrics.cosim_metrics`).
 
 Results: ``DIR/results.parquet`` (one row per case), ``DIR/series.npz`` (theta and u of
 each case on a coarse grid, for the envelopes) and the report ``DIR/index.html``
-(:mod:`racfmu.campaign.report`).
+(:mod:`racfmu.campaign.campaign_report`).
 """
 
 from __future__ import annotations

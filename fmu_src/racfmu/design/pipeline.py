@@ -152,9 +152,9 @@ def fmu_parameters(plant: PlantData, Kx: np.ndarray, Krc: np.ndarray, P: np.ndar
 def l1_controller(plant: PlantData, Kx: np.ndarray, Krc: np.ndarray) -> core.ControllerConfig:
     """Mode 4 with the design's defaults (l1_omega = core.L1_OMEGA, l1_As = A_m): what the
     step limit and delay margin of L1 are computed for
-    (:func:`racfmu.design.margins.l1_config`).
+    (:func:`racfmu.design.frozen_loop.l1_config`).
     """
-    from racfmu.design.margins import l1_config
+    from racfmu.design.frozen_loop import l1_config
 
     return l1_config({"Ap": plant.Ap, "Bp": plant.Bp, "Cp": plant.Cp, "Kx": Kx, "Krc": Krc,
                       "l1_omega": core.L1_OMEGA})
@@ -185,11 +185,11 @@ def delay_margins(plant: PlantData, Kx: np.ndarray, Krc: np.ndarray,
     """The delay margin [s] at the plant input of each controller mode (0 baseline, 1
     MRAC, 2 robust MRAC, 3 CRM with l = 10 rad/s, the study's) for these gains: the smallest
     over the ends of the Lambda range of the frozen loop's phase margin / crossover
-    (:func:`racfmu.design.margins.delay_margin`; inf: no crossover); for 4 (L1) the
+    (:func:`racfmu.design.frozen_loop.delay_margin`; inf: no crossover); for 4 (L1) the
     largest whole number of 1 ms steps its sampled loop stays stable with
-    (:func:`racfmu.design.margins.l1_delay_margin`).
+    (:func:`racfmu.design.frozen_loop.l1_delay_margin`).
     """
-    from racfmu.design.margins import FrozenLoop, delay_margin, l1_delay_margin
+    from racfmu.design.frozen_loop import FrozenLoop, delay_margin, l1_delay_margin
 
     out = []
     for mode in range(4):
@@ -206,10 +206,10 @@ def step_limits(plant: PlantData, Kx: np.ndarray, Krc: np.ndarray,
                 Lambda_range: tuple[float, float]) -> list[float]:
     """The largest stable communication step [s] of each controller mode (0 baseline, 1
     MRAC, 2 robust MRAC, 3 CRM, 4 L1) for these gains over the Lambda range, as our masters
-    couple the loop (:func:`racfmu.design.margins.max_stable_step`, Gauss-Seidel): what the
+    couple the loop (:func:`racfmu.design.frozen_loop.max_stable_step`, Gauss-Seidel): what the
     controller FMU warns above (``h_max[mode + 1]``).
     """
-    from racfmu.design.margins import FrozenLoop, max_stable_step
+    from racfmu.design.frozen_loop import FrozenLoop, max_stable_step
 
     out = []
     for mode in range(4):

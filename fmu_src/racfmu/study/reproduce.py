@@ -13,7 +13,7 @@ of :mod:`racfmu.cosim.batch` (dask, the campaign's). The study:
   communication step, a first-order actuator).
 
 The report (figures, metrics.json, index.html) is written by
-:mod:`racfmu.study.report`.
+:mod:`racfmu.study.reproduction_report`.
 """
 
 from __future__ import annotations

@@ -567,11 +567,11 @@ L1_SWEEP_HEAD = ["l1_omega [rad/s]", "rms track, Lambda 0.5 [deg]", "max |u|, La
 
 def l1_predicted(design: dict[str, Any], omega: float) -> tuple[float, float]:
     """L1's predicted delay margin [s] at ``omega`` (its sampled loop at 1 ms, the smallest
-    over the design's Lambda range: :func:`racfmu.design.margins.l1_delay_margin`) and the
+    over the design's Lambda range: :func:`racfmu.design.frozen_loop.l1_delay_margin`) and the
     L1 condition's value there (:func:`racfmu.design.l1.l1_condition`).
     """
     from racfmu.design import l1 as l1_design
-    from racfmu.design.margins import l1_config, l1_delay_margin
+    from racfmu.design.frozen_loop import l1_config, l1_delay_margin
 
     cfg = l1_config(design["fmu"], omega)
     lams = tuple(design["Lambda_range"])

@@ -1,7 +1,7 @@
 """``racfmu margins``: the stable communication step and the delay margin, predicted and
 co-simulated.
 
-The prediction is :mod:`racfmu.design.margins` (the frozen-parameter sampled-data loop, for
+The prediction is :mod:`racfmu.design.frozen_loop` (the frozen-parameter sampled-data loop, for
 the Gauss-Seidel and the Jacobi coupling, and the continuous loop's delay margin). The
 confirmation co-simulates the adaptive, nonlinear loop through the native FMUs under the C
 loop, with the Gauss-Seidel and the Jacobi exchange, for steps h = T / N and finds, by
@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from racfmu.design.margins import (
+from racfmu.design.frozen_loop import (
     MODES,
     ORDERS,
     FrozenLoop,
@@ -212,7 +212,7 @@ def margins(model: Any, design: dict[str, Any], modes: tuple[str, ...] = ("mrac"
     the frozen loop's step limit is smallest for the robust compensator).
 
     L1 (mode 4) has no frozen estimate: its prediction is its whole sampled loop
-    (:func:`racfmu.design.margins.l1_sampled_loop`), the delay in whole 1 ms steps; it has
+    (:func:`racfmu.design.frozen_loop.l1_sampled_loop`), the delay in whole 1 ms steps; it has
     no rho, so its co-simulated delay margin is run once and stands for every rho.
     """
     lam_range = tuple(float(x) for x in model.design.Lambda_range)

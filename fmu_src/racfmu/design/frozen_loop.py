@@ -16,7 +16,7 @@ left is a linear sampled-data loop whose spectral radius decides stability.
 :func:`max_stable_step` is the largest h with spectral radius < 1 over the Lambda range;
 :func:`delay_margin` the continuous-time loop's phase margin at the plant input and the
 transport delay it allows. Both are predictions of the frozen model: the adaptive loop
-moves its estimates, which :mod:`racfmu.study.margins` checks by co-simulation.
+moves its estimates, which :mod:`racfmu.study.cosim_margins` checks by co-simulation.
 """
 
 from __future__ import annotations
