@@ -98,8 +98,7 @@ fmi2Status fmi2SetupExperiment(fmi2Component comp, fmi2Boolean tolDefined, fmi2R
                                fmi2Real start, fmi2Boolean stopDefined, fmi2Real stop)
 {
     ENTER(comp, "fmi2SetupExperiment", M(M_INSTANTIATED))
-    (void)tolDefined;
-    (void)tol;
+    (void)tolDefined, (void)tol;
     if (stopDefined && !(stop >= start))
         return (fmi2Status)fmu_error(c,
                                      "fmi2SetupExperiment: stopTime: expected >= startTime "
@@ -223,8 +222,7 @@ fmi2Status fmi2CancelStep(fmi2Component comp)
 fmi2Status fmi2GetStatus(fmi2Component comp, const fmi2StatusKind k, fmi2Status *v)
 {
     ENTER(comp, "fmi2GetStatus", M_ANY)
-    (void)k;
-    (void)v;
+    (void)k, (void)v;
     return fmi2Discard; /* only meaningful after fmi2Pending, which never happens */
 }
 
@@ -239,8 +237,7 @@ fmi2Status fmi2GetRealStatus(fmi2Component comp, const fmi2StatusKind k, fmi2Rea
 fmi2Status fmi2GetIntegerStatus(fmi2Component comp, const fmi2StatusKind k, fmi2Integer *v)
 {
     ENTER(comp, "fmi2GetIntegerStatus", M_ANY)
-    (void)k;
-    (void)v;
+    (void)k, (void)v;
     return fmi2Discard;
 }
 
@@ -255,8 +252,7 @@ fmi2Status fmi2GetBooleanStatus(fmi2Component comp, const fmi2StatusKind k, fmi2
 fmi2Status fmi2GetStringStatus(fmi2Component comp, const fmi2StatusKind k, fmi2String *v)
 {
     ENTER(comp, "fmi2GetStringStatus", M_ANY)
-    (void)k;
-    (void)v;
+    (void)k, (void)v;
     return fmi2Discard;
 }
 

@@ -63,9 +63,7 @@ static void defaults(Model *m)
 fmi2Component fmi2Instantiate(fmi2String n, fmi2Type t, fmi2String g, fmi2String r,
                               const fmi2CallbackFunctions *f, fmi2Boolean v, fmi2Boolean l)
 {
-    (void)r;
-    (void)v;
-    (void)l;
+    (void)r, (void)v, (void)l;
     if (t != fmi2CoSimulation || g == NULL || strcmp(g, GUID) != 0) {
         if (f && f->logger)
             f->logger(f->componentEnvironment, n, fmi2Error, "error",
@@ -105,10 +103,7 @@ __attribute__((destructor)) static void goodbye(void)
 
 fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean o, size_t n, const fmi2String s[])
 {
-    (void)c;
-    (void)o;
-    (void)n;
-    (void)s;
+    (void)c, (void)o, (void)n, (void)s;
     return fmi2OK;
 }
 
@@ -116,10 +111,7 @@ fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean a, fmi2Real b, fmi2R
                                fmi2Boolean e, fmi2Real f)
 {
     ENTER(M(S_INSTANTIATED), "fmi2SetupExperiment")
-    (void)a;
-    (void)b;
-    (void)e;
-    (void)f;
+    (void)a, (void)b, (void)e, (void)f;
     m->t = start;
     return fmi2OK;
 }
@@ -318,8 +310,7 @@ fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *s)
 }
 fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate s, size_t *n)
 {
-    (void)c;
-    (void)s;
+    (void)c, (void)s;
     *n = 8 + sizeof(Model);
     return fmi2OK;
 }

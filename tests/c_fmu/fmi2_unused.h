@@ -21,32 +21,18 @@ fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2ValueReferenc
                                         const fmi2ValueReference d[], size_t e, const fmi2Real f[],
                                         fmi2Real g[])
 {
-    (void)c;
-    (void)a;
-    (void)b;
-    (void)d;
-    (void)e;
-    (void)f;
-    (void)g;
+    (void)c, (void)a, (void)b, (void)d, (void)e, (void)f, (void)g;
     return fmi2Error;
 }
 fmi2Status fmi2SetRealInputDerivatives(fmi2Component c, const fmi2ValueReference a[], size_t b,
                                        const fmi2Integer d[], const fmi2Real e[])
 {
-    (void)c;
-    (void)a;
-    (void)b;
-    (void)d;
-    (void)e;
+    (void)c, (void)a, (void)b, (void)d, (void)e;
     return fmi2Error;
 }
 fmi2Status fmi2GetRealOutputDerivatives(fmi2Component c, const fmi2ValueReference a[], size_t b,
                                         const fmi2Integer d[], fmi2Real e[])
 {
-    (void)c;
-    (void)a;
-    (void)b;
-    (void)d;
-    (void)e;
+    (void)c, (void)a, (void)b, (void)d, (void)e;
     return fmi2Error;
 }

@@ -20,33 +20,19 @@ const char *fmi2GetVersion(void) { return fmi2Version; }
 fmi2Component fmi2Instantiate(fmi2String n, fmi2Type t, fmi2String g, fmi2String r,
                               const fmi2CallbackFunctions *f, fmi2Boolean v, fmi2Boolean l)
 {
-    (void)n;
-    (void)t;
-    (void)g;
-    (void)r;
-    (void)f;
-    (void)v;
-    (void)l;
+    (void)n, (void)t, (void)g, (void)r, (void)f, (void)v, (void)l;
     return calloc(1, sizeof(Model));
 }
 void fmi2FreeInstance(fmi2Component c) { free(c); }
 fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean o, size_t n, const fmi2String s[])
 {
-    (void)c;
-    (void)o;
-    (void)n;
-    (void)s;
+    (void)c, (void)o, (void)n, (void)s;
     return fmi2OK;
 }
 fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean a, fmi2Real b, fmi2Real d,
                                fmi2Boolean e, fmi2Real f)
 {
-    (void)c;
-    (void)a;
-    (void)b;
-    (void)d;
-    (void)e;
-    (void)f;
+    (void)c, (void)a, (void)b, (void)d, (void)e, (void)f;
     return fmi2OK;
 }
 fmi2Status fmi2EnterInitializationMode(fmi2Component c)
@@ -102,8 +88,7 @@ ANY_OK(fmi2SetString, const fmi2String)
 fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean b)
 {
     Model *m = (Model *)c;
-    (void)t;
-    (void)b;
+    (void)t, (void)b;
     m->x += h * m->u;
     return fmi2OK;
 }
@@ -134,8 +119,7 @@ fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *s)
 }
 fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate s, size_t *n)
 {
-    (void)c;
-    (void)s;
+    (void)c, (void)s;
     *n = sizeof(Model);
     return fmi2OK;
 }

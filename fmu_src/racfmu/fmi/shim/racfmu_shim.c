@@ -847,8 +847,7 @@ fmi2Status fmi2CancelStep(fmi2Component c)
 fmi2Status fmi2GetStatus(fmi2Component c, const fmi2StatusKind k, fmi2Status *v)
 {
     ENTER(c, "fmi2GetStatus", ANY)
-    (void)k;
-    (void)v;
+    (void)k, (void)v;
     return fmi2Discard; /* only meaningful after fmi2Pending, which never happens */
 }
 
@@ -863,8 +862,7 @@ fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind k, fmi2Real *
 fmi2Status fmi2GetIntegerStatus(fmi2Component c, const fmi2StatusKind k, fmi2Integer *v)
 {
     ENTER(c, "fmi2GetIntegerStatus", ANY)
-    (void)k;
-    (void)v;
+    (void)k, (void)v;
     return fmi2Discard;
 }
 
@@ -879,8 +877,7 @@ fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind k, fmi2Boo
 fmi2Status fmi2GetStringStatus(fmi2Component c, const fmi2StatusKind k, fmi2String *v)
 {
     ENTER(c, "fmi2GetStringStatus", ANY)
-    (void)k;
-    (void)v;
+    (void)k, (void)v;
     return fmi2Discard;
 }
 
@@ -1058,12 +1055,7 @@ fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2ValueReferenc
                                         const fmi2Real dv[], fmi2Real dz[])
 {
     ENTER(c, "fmi2GetDirectionalDerivative", ANY)
-    (void)u;
-    (void)nu;
-    (void)z;
-    (void)nz;
-    (void)dv;
-    (void)dz;
+    (void)u, (void)nu, (void)z, (void)nz, (void)dv, (void)dz;
     return ERR(s, "fmi2GetDirectionalDerivative: not provided "
                   "(providesDirectionalDerivative is false)");
 }
@@ -1072,10 +1064,7 @@ fmi2Status fmi2SetRealInputDerivatives(fmi2Component c, const fmi2ValueReference
                                        const fmi2Integer order[], const fmi2Real value[])
 {
     ENTER(c, "fmi2SetRealInputDerivatives", ANY)
-    (void)vr;
-    (void)nvr;
-    (void)order;
-    (void)value;
+    (void)vr, (void)nvr, (void)order, (void)value;
     return ERR(s, "fmi2SetRealInputDerivatives: not supported (canInterpolateInputs is false)");
 }
 
@@ -1083,10 +1072,7 @@ fmi2Status fmi2GetRealOutputDerivatives(fmi2Component c, const fmi2ValueReferenc
                                         const fmi2Integer order[], fmi2Real value[])
 {
     ENTER(c, "fmi2GetRealOutputDerivatives", ANY)
-    (void)vr;
-    (void)nvr;
-    (void)order;
-    (void)value;
+    (void)vr, (void)nvr, (void)order, (void)value;
     return ERR(s, "fmi2GetRealOutputDerivatives: not supported "
                   "(maxOutputDerivativeOrder is 0)");
 }
