@@ -708,11 +708,21 @@ def test_simulate_says_the_step_limit_and_names_it_when_the_loop_diverges(tmp_pa
 def test_a_campaign_above_the_step_limit_says_so_once(tmp_path, built):
     """A campaign of robust MRAC at 12.5 ms (above its h_max): one line before the cases
     run names the limit, the diverged cases are results, and nothing else is printed (no
-    numpy warning from the report of a campaign whose every case diverged)."""
+    numpy warning from the report of a campaign whose every case diverged, no dask warning
+    when its default HTTP port 8787 is held by another program)."""
     spec = _write(tmp_path, "samples = 4\nseed = 3\nstop_time = 5.0\nstep_size = 0.0125\n"
                   '[fixed]\n"controller.mode" = 2\n')
-    res = _cli("campaign", str(spec), "--out", str(tmp_path / "o"), "--build-dir", str(built),
-               "--quiet", "--workers", "1")
+    taken = socket.socket()  # (dask's default HTTP port held by someone else: still quiet)
+    try:
+        taken.bind(("", 8787))
+        taken.listen()
+    except OSError:
+        pass  # (held already)
+    try:
+        res = _cli("campaign", str(spec), "--out", str(tmp_path / "o"), "--build-dir",
+                   str(built), "--quiet", "--workers", "1")
+    finally:
+        taken.close()
     assert res.returncode == 0 and "4 diverged" in res.stdout, res.stderr
     lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1 and "the step 0.0125 s is above the controller's h_max = " \

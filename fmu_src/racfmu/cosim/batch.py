@@ -251,8 +251,11 @@ def local_cluster(workers: int) -> Any:
         os.environ[env_key] = "warning"
     try:
         with deferred_interrupt() as got:
+            # (no dashboard; the scheduler's own HTTP routes on a free port: on its default,
+            # 8787, another dask on the machine made it warn on the user's terminal)
             cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                   dashboard_address=None, silence_logs=logging.WARNING)
+                                   dashboard_address=None, silence_logs=logging.WARNING,
+                                   scheduler_kwargs={"dashboard_address": ":0"})
     finally:
         if env_old is None:
             os.environ.pop(env_key, None)
