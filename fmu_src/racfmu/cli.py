@@ -235,9 +235,9 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     for w in res.warnings:  # (each once: the FMUs' own words)
         sys.stderr.write(f"racfmu simulate: warning: {w}\n")
     if res.diverged_at is not None:  # a result, said where the user looks (exit 0)
-        from racfmu.study.metrics import ABOVE_H_MAX
+        from racfmu.study.metrics import step_above_h_max
 
-        above = any(ABOVE_H_MAX in w for w in res.warnings)
+        above = step_above_h_max(res.warnings)
         sys.stderr.write(f"racfmu simulate: the closed loop diverged at t = "
                          f"{res.diverged_at:.6g} s"
                          + (f", with the step h = {res.step_size:g} s above the controller's "

@@ -368,8 +368,7 @@ def write_results(spec: CampaignSpec, out: Path, cases: CaseTable,
                                  pa.string() if key == "worker" else pa.float64())
         return cols
 
-    def both(parquet_tmp: Path) -> None:
-        npz_tmp = out / f".series.npz.{os.getpid()}.tmp"
+    def both(parquet_tmp: Path, npz_tmp: Path) -> None:
         writer = None
         try:
             with zipfile.ZipFile(npz_tmp, "w", zipfile.ZIP_DEFLATED) as zf, \
@@ -388,22 +387,17 @@ def write_results(spec: CampaignSpec, out: Path, cases: CaseTable,
                 theta.close()
                 if writer is None:  # (no case yet: an empty table of the same columns)
                     pq.write_table(pa.table(columns(order, [])), parquet_tmp)
-                else:
-                    writer.close()
-                    writer = None
                 u = _NpyMember(zf, "u", np.dtype(np.float32), shape)
                 spool.seek(0)
                 for block in iter(lambda: spool.read(1 << 20), b""):
-                    u.f.write(block)
+                    u.write(np.frombuffer(block, np.float32))
                 u.close()
-            os.replace(npz_tmp, out / "series.npz")
         finally:
             if writer is not None:
                 writer.close()
-            npz_tmp.unlink(missing_ok=True)
 
-    dest = out / "results.parquet"
-    _replace(dest, both)
+    dest = out / "results.parquet"  # (series.npz renamed into place first, then the table)
+    _replace(dest, lambda ptmp: _replace(out / "series.npz", lambda ntmp: both(ptmp, ntmp)))
     return dest
 
 

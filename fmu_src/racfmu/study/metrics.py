@@ -7,6 +7,7 @@ paper's scenarios) over the whole run.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from typing import Any
 
 import numpy as np
@@ -188,6 +189,11 @@ def diverged_text(m: dict[str, Any]) -> str | None:
     """
     if m.get("diverged_at") is None:
         return None
-    above = any(ABOVE_H_MAX in w for w in m.get("warnings") or ())
     return f"diverged at t = {m['diverged_at']:.4g} s" + (
-        " (the step above the controller's h_max)" if above else "")
+        " (the step above the controller's h_max)" if step_above_h_max(m.get("warnings"))
+        else "")
+
+
+def step_above_h_max(warnings: Iterable[str] | None) -> bool:
+    """Whether an FMU's warning of a run says its step was above the controller's h_max."""
+    return any(ABOVE_H_MAX in w for w in warnings or ())
