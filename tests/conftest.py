@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 from chost import compile_host
-from racfmu.build import build_all
 from racfmu.design import run_design
+from racfmu.export.build import build_all
 from racfmu.model import DEFAULT_MODEL_DIR, load_model
 
 #: Scripts, not test modules: --doctest-modules must not import them.

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from fmpy.fmi1 import FMICallException
-from racfmu.fmi.battery import CHECKS, findings_of, run_battery
+from racfmu.battery import CHECKS, findings_of, run_battery
 from racfmu.fmi.interface import FMU_NAMES
 from racfmu.runtime import core
 from racfmu.values import admits_inf

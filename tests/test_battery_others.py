@@ -21,7 +21,7 @@ from pathlib import Path
 from xml.etree import ElementTree as ET
 
 import pytest
-from racfmu.fmi.battery import findings_of, run_battery
+from racfmu.battery import findings_of, run_battery
 from shared_data import REFERENCE, need, reference_fmus
 
 C_FMU = Path(__file__).parent / "c_fmu"

@@ -14,8 +14,8 @@ from xml.etree import ElementTree as ET
 import numpy as np
 import pytest
 import scipy.linalg as sla
-from racfmu.build import read_design
 from racfmu.cosim import run_ssp
+from racfmu.export.build import read_design
 from racfmu.model import DEFAULT_MODEL_DIR, load_model
 from racfmu.runtime import command, core, plant
 from racfmu.runtime.linear import augment

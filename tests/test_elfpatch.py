@@ -21,8 +21,8 @@ import pytest
 import pythonfmu
 from chost import host_env, run_plant
 from racfmu.errors import RacfmuError
-from racfmu.fmi.check import binary_problems
-from racfmu.fmi.elfpatch import drop_exit_hook, find_exit_hook
+from racfmu.export.check import binary_problems
+from racfmu.export.elfpatch import drop_exit_hook, find_exit_hook
 
 PYTHONFMU_SO = (Path(pythonfmu.__file__).parent / "resources" / "binaries" / "linux64"
                 / "libpythonfmu-export.so")
@@ -62,7 +62,7 @@ def _with_binary(fmu: Path, so: bytes, dest: Path) -> Path:
         for item in zin.infolist():
             data = zin.read(item.filename)
             if item.filename.startswith("binaries/linux64/") and "_pythonfmu" in item.filename:
-                data = so  # pythonfmu's binary, behind our own (racfmu.fmi.shim)
+                data = so  # pythonfmu's binary, behind our own (racfmu.export.shim)
             zout.writestr(item, data)
     return dest
 

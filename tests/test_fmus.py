@@ -16,8 +16,8 @@ import pytest
 from fmpy import extract, read_model_description
 from fmpy.fmi2 import FMU2Slave
 from fmpy.validation import validate_fmu
+from racfmu.battery.host import logging_callbacks
 from racfmu.cosim import run_ssp
-from racfmu.fmi.callbacks import logging_callbacks
 from racfmu.fmi.interface import FMU_NAMES
 from racfmu.runtime import command, core, plant
 from racfmu.study import simulate

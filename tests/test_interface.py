@@ -12,7 +12,8 @@ from pathlib import Path
 import lxml.html
 import pytest
 from fmpy import read_model_description
-from racfmu.fmi import docs, interface
+from racfmu.export import docs
+from racfmu.fmi import interface
 from racfmu.fmi.interface import FMU_NAMES
 from racfmu.model import load_model
 from racfmu.values import admits_inf
@@ -93,10 +94,10 @@ def test_documentation_lists_every_variable(built, name):
 
 def test_docs_table_is_the_tables():
     """The interface table of docs/fmus.md is made from the tables (regenerate it with
-    ``python -m racfmu.fmi.docs docs/fmus.md``)."""
+    ``python -m racfmu.export.docs docs/fmus.md``)."""
     text = (ROOT / "docs" / "fmus.md").read_text()
     assert docs.replace_block(text, docs.interface_table()) == text, \
-        "docs/fmus.md's interface table differs: run python -m racfmu.fmi.docs docs/fmus.md"
+        "docs/fmus.md's interface table differs: run python -m racfmu.export.docs docs/fmus.md"
     with pytest.raises(ValueError, match="expected the markers"):
         docs.replace_block("no markers", "x")
 

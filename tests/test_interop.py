@@ -14,9 +14,9 @@ import numpy as np
 import pytest
 from chost import fmpy_rows, host_env, run_plant
 from fmpy import read_model_description
-from racfmu.build import MODEL_SRC
 from racfmu.cosim import run_ssp
-from racfmu.fmi.check import (
+from racfmu.export.build import MODEL_SRC
+from racfmu.export.check import (
     ALL_FMUS,
     check_build,
     model_description_problems,
@@ -362,7 +362,7 @@ def test_open_loop_plant_from_fmpy_cli(built, tmp_path):
 
 # ------------------------------------------------------------------ a host with no Python in it
 def test_plant_fmu_in_a_c_host_without_preload_matches_fmpy(built, c_host, tmp_path):
-    """A non-Python host needs no LD_PRELOAD: our binary (racfmu.fmi.shim) loads libpython
+    """A non-Python host needs no LD_PRELOAD: our binary (racfmu.export.shim) loads libpython
     itself; only numpy must be on the embedded interpreter's path (PYTHONPATH). Without
     it instantiation fails with the Python error in the log, not a crash. With it the
     plant FMU (eq. 32-34) in the C host gives, bit for bit, what fmpy's FMU2Slave gives in

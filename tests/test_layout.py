@@ -26,12 +26,13 @@ PACKAGE = Path(racfmu.__file__).resolve().parent
 #: The rooms of racfmu by floor: a module imports its own room or a lower floor, never up.
 FLOORS = {
     0: ("racfmu", "errors", "files"),
-    1: ("values", "model", "ssp", "runtime", "templates"),
-    2: ("fmi", "design"),
-    3: ("cosim",),
-    4: ("study",),
-    5: ("campaign", "build"),
-    6: ("cli",),
+    1: ("battery",),
+    2: ("values", "model", "ssp", "runtime", "templates"),
+    3: ("fmi", "design"),
+    4: ("cosim",),
+    5: ("study", "export"),
+    6: ("campaign",),
+    7: ("cli",),
 }
 ROOM_FLOOR = {room: floor for floor, rooms in FLOORS.items() for room in rooms}
 
@@ -116,21 +117,21 @@ def test_every_import_goes_down_the_floors():
 
 
 def test_the_build_is_in_one_place():
-    """racfmu.build alone puts a build together: no FMU family's builder imports another's,
+    """racfmu.export.build alone puts a build together: no FMU family's builder imports another's,
     the C loop is compiled by the build (not by the native family), and compilers and the
     modelDescription writer have one module each."""
     graph = import_graph()
-    families = {"racfmu.fmi.pythonfmus", "racfmu.fmi.native", "racfmu.cosim.cloop"}
+    families = {"racfmu.export.pythonfmus", "racfmu.export.native", "racfmu.cosim.cloop"}
     for fam in families:
         assert not graph[fam] & (families - {fam}), fam
-        assert "racfmu.build" not in graph[fam]
-    assert {"racfmu.fmi.pythonfmus", "racfmu.fmi.native"} <= graph["racfmu.build"]
-    assert "racfmu.cosim.cloop" in graph["racfmu.build"]
-    assert "racfmu.fmi.model_description" in graph["racfmu.fmi.pythonfmus"] & \
-        graph["racfmu.fmi.native"]
+        assert "racfmu.export.build" not in graph[fam]
+    assert {"racfmu.export.pythonfmus", "racfmu.export.native"} <= graph["racfmu.export.build"]
+    assert "racfmu.cosim.cloop" in graph["racfmu.export.build"]
+    assert "racfmu.export.model_description" in graph["racfmu.export.pythonfmus"] & \
+        graph["racfmu.export.native"]
     compilers = [m for m, f in ((module_name(f), f) for f in PACKAGE.rglob("*.py"))
                  if "shutil.which(\"cc\")" in f.read_text()]
-    assert compilers == ["racfmu.fmi.toolchain"]
+    assert compilers == ["racfmu.export.toolchain"]
 
 
 def test_both_masters_are_in_cosim():

@@ -263,7 +263,7 @@ def _controller_log(fmu, steps, mode=2):
     in ``mode``; the messages it logged and the statuses doStep returned."""
     from fmpy import extract, read_model_description
     from fmpy.fmi2 import FMU2Slave
-    from racfmu.fmi.callbacks import logging_callbacks
+    from racfmu.battery.host import logging_callbacks
 
     md = read_model_description(str(fmu))
     vr = {v.name: v.valueReference for v in md.modelVariables}

@@ -85,7 +85,7 @@ def test_model_description_is_the_python_fmus(built, native, name, version):
 def test_six_fmus_the_ssp_and_the_container_pass_the_checks(native):
     """fmpy validate, the FMI 2.0/3.0 and buildDescription schemas, fmu-manipulation-toolbox
     and our SSP checks: no problem (what racfmu check reports for build/native)."""
-    from racfmu.fmi.check import native_problems
+    from racfmu.export.check import native_problems
 
     assert native_problems(native) == []
     for version, plat in ((2, "linux64"), (3, "x86_64-linux")):
@@ -546,7 +546,7 @@ def test_controller_parameter_checks(native, tmp_path, version):
 def test_hurwitz_check_agrees_with_the_eigenvalues(native, tmp_path):
     """eq. 5/7: the native check (A_m^T X + X A_m = -I has a positive definite solution)
     accepts a random Kx exactly when A_m's eigenvalues (numpy) all have negative real parts."""
-    from racfmu.build import default_design, read_design
+    from racfmu.export.build import default_design, read_design
     from racfmu.runtime import linear
 
     d = read_design(default_design())
@@ -647,7 +647,7 @@ def test_battery_finds_no_problem_in_the_native_fmus(native, name, version):
     """racfmu check --battery (re-use, reset, states, call sequence, time, non-finite
     values, wrong references, foreign states, 500 instantiate/free cycles within 1 KB of
     heap), FMI 2.0 and 3.0: no finding at any level."""
-    from racfmu.fmi.battery import findings_of, run_battery
+    from racfmu.battery import findings_of, run_battery
 
     results = run_battery(native / f"fmi{version}" / f"{name}.fmu")
     assert [f.line() for f in findings_of(results)] == []

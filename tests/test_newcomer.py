@@ -277,7 +277,7 @@ def test_numbers_as_a_user_writes_them(built, tmp_path):
 
     from fmpy import extract, read_model_description
     from fmpy.fmi2 import FMU2Slave
-    from racfmu.fmi.callbacks import logging_callbacks
+    from racfmu.battery.host import logging_callbacks
 
     fmu = built / "native" / "fmi2" / "AircraftShortPeriod.fmu"
     md = read_model_description(str(fmu))

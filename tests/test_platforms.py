@@ -28,8 +28,8 @@ import pytest
 from chost import LOOP_FILES, exported_functions, loop_command
 from racfmu.cosim import run_ssp
 from racfmu.cosim.cloop import LOOP_SRC
+from racfmu.export.toolchain import PLATFORMS, fmi_headers_dir
 from racfmu.fmi.interface import FMU_NAMES
-from racfmu.fmi.toolchain import PLATFORMS, fmi_headers_dir
 from racfmu.ssp import SSPArchive
 
 HOSTS = Path(__file__).parent / "c_host"

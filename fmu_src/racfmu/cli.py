@@ -126,7 +126,7 @@ def cmd_design(args: argparse.Namespace) -> int:
 
 def cmd_build(args: argparse.Namespace) -> int:
     """``racfmu build``: the three FMUs and ClosedLoop.ssp (what ``make fmus`` runs)."""
-    from racfmu.build import build_all
+    from racfmu.export.build import build_all
 
     for path in build_all(args.out_dir, Path(args.design) if args.design else None,
                           progress=not args.quiet):
@@ -353,7 +353,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     if not args.no_sweeps and model.design.rbf_centres:  # the regressor comparison needs
         import dataclasses  # a controller FMU with the RBFs of design.toml
 
-        from racfmu.build import build_all
+        from racfmu.export.build import build_all
 
         rbf_model = dataclasses.replace(model, design=dataclasses.replace(
             model.design, regressor="rbf"))
@@ -390,7 +390,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
                      + ("; --force runs every one again\n" if reused else "\n"))
     # what an integrator must know: the margins, co-simulated with the native
     # FMUs when they are there (the C loop), else the frozen loop's alone
-    from racfmu.build import read_design
+    from racfmu.export.build import read_design
     from racfmu.study.cosim_margins import margins as loop_margins
     from racfmu.study.cosim_margins import report_section, write_margins
 
@@ -426,8 +426,8 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 
 def cmd_margins(args: argparse.Namespace) -> int:
     """``racfmu margins``: the stable communication step and the delay margin per mode."""
-    from racfmu.build import read_design
     from racfmu.design import run_design
+    from racfmu.export.build import read_design
     from racfmu.model import load_model
     from racfmu.study.cosim_margins import margins, table, write_margins
 
@@ -460,7 +460,7 @@ def cmd_margins(args: argparse.Namespace) -> int:
 
 def cmd_check(args: argparse.Namespace) -> int:
     """``racfmu check``: compliance of the built FMUs and SSP, and cross-check artifacts."""
-    from racfmu.fmi.check import check_build, write_cross_check
+    from racfmu.export.check import check_build, write_cross_check
 
     if args.battery:
         if args.leak_limit is not None:  # read by the battery's child processes
@@ -488,7 +488,7 @@ def _battery(args: argparse.Namespace) -> int:
     co-simulation FMU; exit 1 for an error (or a warning with --strict) or a check the
     battery could not carry out.
     """
-    from racfmu.fmi.battery import CHECKS, findings_of, run_battery, write_json, write_junit
+    from racfmu.battery import CHECKS, failed, run_battery, text_lines, write_json, write_junit
 
     names = args.checks.split(",") if args.checks else list(CHECKS)
     unknown = [n for n in names if n not in CHECKS]
@@ -501,26 +501,14 @@ def _battery(args: argparse.Namespace) -> int:
     for opt, dest in (("--junit", args.junit), ("--json", args.json)):
         if dest is not None and not Path(dest).parent.is_dir():
             raise RacfmuError(f"{opt}: folder {Path(dest).parent} does not exist")
-    results = []
-    for f in args.battery:
-        results += run_battery(Path(f), names)
-    found = findings_of(results)
-    for x in found:
-        sys.stdout.write(x.line() + "\n")
-    if args.verbose:
-        for r in results:
-            if r.output.strip():
-                sys.stdout.write(f"--- {r.fmu}: {r.check}: the FMU's output\n{r.output}\n")
+    results = [r for f in args.battery for r in run_battery(Path(f), names)]
+    sys.stdout.write("".join(line + "\n" for line in
+                             text_lines(results, len(args.battery), len(names), args.verbose)))
     if args.junit:
         write_junit(results, Path(args.junit))
     if args.json:
         write_json(results, Path(args.json))
-    n = {lv: sum(x.level == lv for x in found) for lv in ("error", "warning", "battery")}
-    sys.stdout.write(f"racfmu check --battery: {n['error']} error(s), {n['warning']} "
-                     f"warning(s), {n['battery']} check(s) not evaluated in "
-                     f"{len(args.battery)} FMU(s), {len(names)} checks each\n")
-    bad = n["error"] + n["battery"] + (n["warning"] if args.strict else 0)
-    return 1 if bad else 0
+    return 1 if failed(results, args.strict) else 0
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -12,6 +12,12 @@ class RacfmuError(Exception):
     """Base class of every error racfmu raises on bad input."""
 
 
+class ArchiveError(RacfmuError):
+    """An FMU or SSP archive that is not a zip, or a member that leaves its folder or
+    inflates past the caps (:mod:`racfmu.battery.host`).
+    """
+
+
 class ModelError(RacfmuError, ValueError):
     """A model or parameter file is missing, malformed or inconsistent."""
 

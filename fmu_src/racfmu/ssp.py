@@ -10,11 +10,12 @@ import math
 import zipfile
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
-from pathlib import Path, PurePosixPath
+from pathlib import Path
 from typing import Any
 from xml.etree import ElementTree as ET
 
-from racfmu.errors import RacfmuError
+from racfmu.battery.host import fmu_members, member_path, read_member
+from racfmu.errors import ArchiveError
 
 NS = {
     "ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
@@ -24,82 +25,8 @@ NS = {
 
 
 
-class SSPError(RacfmuError):
+class SSPError(ArchiveError):
     """An SSP archive, SSD or SSV is missing, malformed or inconsistent."""
-
-
-#: Largest member of an SSP or FMU that is read or extracted [bytes] (our largest, an FMU
-#: with its Python sources, is under 2 MiB); a member that claims or inflates to more is
-#: refused before it reaches the memory or the disk.
-MAX_MEMBER_BYTES = 64 << 20
-#: Largest sum of the members of one FMU that is extracted [bytes].
-MAX_EXTRACT_BYTES = 256 << 20
-
-
-def read_member(z: zipfile.ZipFile, name: str, where: str,
-                cap: int = MAX_MEMBER_BYTES) -> bytes:
-    """A zip member's bytes, refused past ``cap`` (by its header and while it inflates)."""
-    info = z.getinfo(name)
-    if info.file_size > cap:
-        raise SSPError(f"{where}: member {name} is {info.file_size} bytes: expected at most "
-                       f"{cap} ({cap >> 20} MiB)")
-    with z.open(info) as f:
-        data = f.read(cap + 1)
-    if len(data) > cap:
-        raise SSPError(f"{where}: member {name} inflates past {cap} bytes ({cap >> 20} MiB): "
-                       "refused")
-    return data
-
-
-def fmu_members(z: zipfile.ZipFile, where: str) -> list[zipfile.ZipInfo]:
-    """The members of an FMU, checked before anything is extracted: every name relative and
-    inside the FMU's folder, their sum under :data:`MAX_EXTRACT_BYTES`.
-
-    Raises
-    ------
-    SSPError
-        Naming the member or the size.
-    """
-    infos = z.infolist()
-    total = 0
-    for info in infos:
-        try:
-            _member(info.filename.rstrip("/") or "/", f"{where}: member")
-        except SSPError:
-            raise SSPError(f"{where}: member: expected a relative path inside the FMU, got "
-                           f"{info.filename!r}") from None
-        total += info.file_size
-    if total > MAX_EXTRACT_BYTES:
-        raise SSPError(f"{where}: {total} bytes when extracted: expected at most "
-                       f"{MAX_EXTRACT_BYTES} ({MAX_EXTRACT_BYTES >> 20} MiB)")
-    return infos
-
-
-def extract_fmu(fmu: Path | bytes, dest: Path, where: str) -> Path:
-    """Extract an FMU into ``dest``: every member name relative and inside it, every member
-    and their sum under the caps (:data:`MAX_MEMBER_BYTES`, :data:`MAX_EXTRACT_BYTES`).
-
-    Raises
-    ------
-    SSPError
-        Not a zip archive, a member name that leaves the folder, a member too large.
-    """
-    import io
-
-    try:
-        z = zipfile.ZipFile(io.BytesIO(fmu) if isinstance(fmu, bytes) else fmu)
-    except (zipfile.BadZipFile, OSError) as exc:
-        raise SSPError(f"{where}: not an FMU (zip) archive ({exc})") from None
-    with z:
-        infos = fmu_members(z, where)
-        for info in infos:
-            target = dest / info.filename
-            if info.is_dir():
-                target.mkdir(parents=True, exist_ok=True)
-                continue
-            target.parent.mkdir(parents=True, exist_ok=True)
-            target.write_bytes(read_member(z, info.filename, where))
-    return dest
 
 
 @dataclass(frozen=True)
@@ -139,14 +66,6 @@ def _number(text: str | None, kind: type, where: str) -> Any:
     return v
 
 
-def _member(path: str | None, where: str) -> str:
-    """An archive member path that stays inside the archive (no absolute path, no '..')."""
-    p = PurePosixPath(path or "")
-    if not path or p.is_absolute() or ".." in p.parts or "\\" in path or ":" in p.parts[0]:
-        raise SSPError(f"{where}: expected a relative path inside the SSP, got {path!r}")
-    return str(p)
-
-
 def read_ssd(text: bytes) -> SystemDescription:
     """Parse SystemStructure.ssd (flat system, SSP 1.0)."""
     try:
@@ -165,9 +84,11 @@ def read_ssd(text: bytes) -> SystemDescription:
         if not name.isidentifier():
             raise SSPError(f"SystemStructure.ssd: component name: expected a plain name "
                              f"(letters, digits, _), got {name!r}")
-        bindings = tuple(_member(b.get("source"), f"SystemStructure.ssd: {name}: binding")
+        bindings = tuple(member_path(b.get("source"), f"SystemStructure.ssd: {name}: binding",
+                                   "the SSP", SSPError)
                          for b in c.findall("ssd:ParameterBindings/ssd:ParameterBinding", NS))
-        source = _member(c.get("source"), f"SystemStructure.ssd: {name}: source")
+        source = member_path(c.get("source"), f"SystemStructure.ssd: {name}: source",
+                             "the SSP", SSPError)
         comps[name] = Component(name, source, connectors, bindings)
     conns = tuple(
         (k.get("startElement"), k.get("startConnector"), k.get("endElement"), k.get("endConnector"))
@@ -224,7 +145,7 @@ class _Members(Mapping[str, bytes]):
         if name not in self.names:
             raise KeyError(name)
         with zipfile.ZipFile(self.path) as z:
-            return read_member(z, name, str(self.path))
+            return read_member(z, name, str(self.path), error=SSPError)
 
     def __iter__(self) -> Iterator[str]:
         return iter(self.names)
@@ -266,7 +187,8 @@ class SSPArchive:
             try:
                 with zipfile.ZipFile(io.BytesIO(self.files[c.source])) as z:
                     fmu_members(z, where)
-                    root = ET.fromstring(read_member(z, "modelDescription.xml", where))
+                    root = ET.fromstring(read_member(z, "modelDescription.xml", where,
+                                                     error=SSPError))
             except (zipfile.BadZipFile, KeyError, ET.ParseError) as exc:
                 raise SSPError(f"{where}: no readable modelDescription.xml ({exc})") from None
             out[c.name] = root.get("guid") or root.get("instantiationToken") or ""

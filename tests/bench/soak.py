@@ -4,7 +4,7 @@
    communication steps of three FMUs), the resident set size sampled every simulated
    minute: growth over the run and per simulated hour.
 2. 500 instantiate/initialize/step/free cycles of each FMU on one loaded binary
-   (racfmu.fmi.battery's leak check): memory growth per cycle.
+   (racfmu.battery's leak check): memory growth per cycle.
 """
 
 from __future__ import annotations
@@ -14,8 +14,9 @@ import tempfile
 import time
 from pathlib import Path
 
+from racfmu.battery.instance import Context, Instance
+from racfmu.battery.leak import rss_bytes
 from racfmu.cosim import run_ssp
-from racfmu.fmi.battery import _Run, rss_bytes
 
 ROOT = Path(__file__).resolve().parents[2]
 BUILD = ROOT / "build"
@@ -56,14 +57,17 @@ def soak_run() -> None:
 
 def cycles(name: str, n: int = 500) -> None:
     with tempfile.TemporaryDirectory() as tmp:
-        r = _Run(BUILD / f"{name}.fmu", Path(tmp), "soak")
+        ctx = Context(BUILD / f"{name}.fmu", Path(tmp), "soak", None)
+        x = Instance(ctx, "soak")
 
         def cycle() -> None:
-            r.instantiate()
-            r.init()
-            r.slave.doStep(r.t0, r.h)
-            r.slave.terminate()
-            r.slave.fmi2FreeInstance(r.slave.component)
+            x.instantiate()
+            x.init()
+            x.step(ctx.t0, ctx.h)
+            x.terminate()
+            x.f("FreeInstance")(x.c)
+            x.c = None
+            x.messages.clear()
 
         for _ in range(30):
             cycle()

@@ -22,8 +22,8 @@ NATIVE = ROOT / "build" / "native"
 
 
 def main() -> None:
+    from racfmu.battery.leak import rss_bytes
     from racfmu.campaign import read_spec, run_campaign
-    from racfmu.fmi.battery import rss_bytes
 
     n = int(sys.argv[1]) if len(sys.argv) > 1 else 100_000
     spec = dataclasses.replace(read_spec(ROOT / "models" / "gtm_m08_30kft" / "campaign.toml"),
@@ -58,7 +58,7 @@ def dask_alone(n: int) -> None:
     import subprocess
 
     code = ("import sys; from racfmu.cosim.batch import batch_client, run_batch\n"
-            "from racfmu.fmi.battery import rss_bytes\n"
+            "from racfmu.battery.leak import rss_bytes\n"
             "def main():\n"
             "    n, got = int(sys.argv[1]), []\n"
             "    def done(r):\n"

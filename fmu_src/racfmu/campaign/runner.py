@@ -64,7 +64,7 @@ from racfmu.campaign.store import (
     series_grid,
     write_results,
 )
-from racfmu.cosim.batch import batch_client, check_workers, run_batch, worker_session
+from racfmu.cosim.batch import check_workers, run_batches, worker_session
 from racfmu.errors import RacfmuError
 from racfmu.study.metrics import METRIC_COLUMNS
 
@@ -267,9 +267,7 @@ def _collect(spec: CampaignSpec, out: Path, cases: Any, index: np.ndarray,
              bar: tqdm, stats: dict[str, Any],
              on_result: Callable[[int, dict[str, Any]], None] | None) -> None:
     """Run the cases ``todo`` with the batch engine and append each row as it ends."""
-    with batch_client(workers, scheduler) as client, (out / "cases.jsonl").open("ab") as f:
-        blob = client.scatter(Path(ssp).read_bytes(), broadcast=True)
-        lib = client.scatter(Path(loop).read_bytes(), broadcast=True) if loop else None
+    with (out / "cases.jsonl").open("ab") as f:
         last_table = time.perf_counter()
 
         def done(row: dict[str, Any]) -> None:
@@ -288,5 +286,6 @@ def _collect(spec: CampaignSpec, out: Path, cases: Any, index: np.ndarray,
                 write_results(spec, out, cases, index)
                 last_table = time.perf_counter()
 
-        run_batch(client, run_case, ((f"case-{k}", (k, cases[k], spec, blob, lib))
-                                     for k in todo), done)
+        shared = (Path(ssp).read_bytes(), Path(loop).read_bytes() if loop else None)
+        run_batches(workers, scheduler, run_case,
+                    ((f"case-{k}", (k, cases[k], spec)) for k in todo), shared, done)

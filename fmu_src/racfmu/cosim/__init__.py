@@ -8,7 +8,7 @@
 This module only re-exports their public names.
 """
 
-from racfmu.cosim.cloop import CSession, compile_loop
+from racfmu.cosim.cloop import CSession
 from racfmu.cosim.master import (
     MAX_RECORD_BYTES,
     MODES,
@@ -24,5 +24,5 @@ from racfmu.cosim.master import (
 )
 
 __all__ = ["MAX_RECORD_BYTES", "MODES", "CSession", "CosimError", "CosimResult", "Session",
-           "check_record", "compile_loop", "record_plan", "run_grid",
+           "check_record", "record_plan", "run_grid",
            "run_parameters", "run_ssp", "write_csv"]

@@ -12,7 +12,11 @@
   ends (in the order they finish);
 - an SSP travels to the workers as bytes (no shared file system is assumed); each worker
   extracts it once (:func:`worker_session`) and keeps its FMU instances between runs
-  (fmi2Reset), and removes its folders when it closes (:class:`Cleanup`).
+  (fmi2Reset), and removes its folders when it closes (:class:`Cleanup`);
+- :func:`run_batches` gives a local cluster at most :data:`RUNS_PER_CLUSTER` runs and
+  starts a fresh one for the next: a LocalCluster's scheduler lives in the driver's process
+  and keeps about 500 bytes per task it ever ran (dask's bookkeeping, measured by
+  ``make soak``), so the driver's memory stays flat over any number of runs.
 """
 
 from __future__ import annotations
@@ -28,6 +32,7 @@ import threading
 import time
 from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
+from itertools import chain, islice
 from pathlib import Path
 from typing import Any
 
@@ -42,6 +47,9 @@ logger = logging.getLogger(__name__)
 CONNECT_TIMEOUT = 10.0
 #: Runs in flight per worker thread (the submission window).
 WINDOW_PER_WORKER = 4
+#: Runs a local cluster serves before :func:`run_batches` starts a fresh one (a restart
+#: costs a few seconds: under 1 % of 20,000 one-second runs on two workers).
+RUNS_PER_CLUSTER = 20_000
 
 
 class BatchError(RacfmuError):
@@ -376,4 +384,31 @@ def run_batch(client: Any, fn: Callable[..., Any], items: Iterable[tuple[str, tu
     except (CancelledError, CommClosedError, ClosedClientError, TimeoutError) as exc:
         raise ClusterLost(f"lost the dask scheduler ({type(exc).__name__}) after {n} runs"
                           ) from None
+    return n
+
+
+def run_batches(workers: int, scheduler: str | None, fn: Callable[..., Any],
+                items: Iterable[tuple[str, tuple[Any, ...]]], shared: tuple[Any, ...],
+                on_result: Callable[[Any], None],
+                runs_per_cluster: int = RUNS_PER_CLUSTER) -> int:
+    """:func:`run_batch` of ``fn(*args, *shared)`` for each ``(key, args)`` of ``items``,
+    on the client of :func:`batch_client`.
+
+    ``shared`` is scattered to every worker once per cluster (the SSP's bytes, the loop's).
+    A local cluster serves at most ``runs_per_cluster`` runs, then closes, and the next
+    runs go to a fresh one (see the module's note: the scheduler's memory); a cluster at
+    ``scheduler`` is one for the whole batch (its memory is not the driver's). Returns the
+    number of runs.
+    """
+    it = iter(items)
+    n = 0
+    while (first := next(it, None)) is not None:
+        chunk = chain([first], it if scheduler else islice(it, runs_per_cluster - 1))
+        with batch_client(workers, scheduler) as client:
+            # (each in a list: a dict is one object, not one future per value)
+            futures = tuple(client.scatter([x], broadcast=True)[0] if x is not None else None
+                            for x in shared)
+            n += run_batch(client, fn, ((key, (*args, *futures)) for key, args in chunk),
+                           on_result)
+        logger.debug("batch: %d runs done", n)
     return n

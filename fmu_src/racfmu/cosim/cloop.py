@@ -6,7 +6,8 @@ stepping loop in C (``racloop.so``, loaded with ctypes): the FMUs' own cost per 
 1 us for the three native FMUs against the Python master's 12 us. The master for the native
 engine of ``racfmu campaign``; any FMI 2.0 co-simulation FMU with a linux64 binary works.
 
-``racfmu build`` compiles ``build/native/racloop.so`` (:func:`compile_loop`).
+``racfmu build`` compiles ``build/native/racloop.so``
+(:func:`racfmu.export.build.compile_loop`).
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from racfmu.battery.host import extract_fmu
 from racfmu.cosim.master import (
     COUPLINGS,
     CosimError,
@@ -28,29 +30,12 @@ from racfmu.cosim.master import (
     run_grid,
     run_parameters,
 )
-from racfmu.errors import RacfmuError
-from racfmu.fmi.toolchain import compile_shared
 from racfmu.runtime.core import MODE_NAMES
-from racfmu.ssp import SSPArchive, extract_fmu
+from racfmu.ssp import SSPArchive
 
 #: The loop's source: ``loop.c`` and ``loop.h`` beside this module (a master is not an FMU).
 LOOP_SRC = Path(__file__).resolve().parent
 KINDS = {"Real": 0, "Integer": 1, "Boolean": 2}
-
-
-def compile_loop(dest: Path) -> Path:
-    """Compile ``loop.c`` into the shared library ``dest`` with the system C compiler.
-
-    Raises
-    ------
-    CosimError
-        No C compiler, or the compilation failed.
-    """
-    try:
-        return compile_shared([LOOP_SRC / "loop.c"], dest, what="the C loop",
-                              flags=("-D_GNU_SOURCE",), libs=("-ldl",))
-    except RacfmuError as exc:
-        raise CosimError(str(exc)) from None
 
 
 def _bind(lib: ctypes.CDLL) -> ctypes.CDLL:

@@ -27,9 +27,9 @@ from typing import Any
 
 import numpy as np
 
+from racfmu.battery.host import logging_callbacks
 from racfmu.cosim.interrupt import deferred_interrupt
 from racfmu.errors import RacfmuError
-from racfmu.fmi.callbacks import logging_callbacks
 from racfmu.runtime.common import n_steps
 from racfmu.runtime.core import MODE_NAMES
 from racfmu.ssp import SSPArchive, SystemDescription
@@ -53,7 +53,7 @@ class _Slave:
         from fmpy import read_model_description
         from fmpy.fmi2 import FMU2Slave
 
-        from racfmu.ssp import extract_fmu
+        from racfmu.battery.host import extract_fmu
 
         try:
             md = read_model_description(str(fmu_path), validate=False)

@@ -135,7 +135,7 @@ def fmu_parameters(plant: PlantData, Kx: np.ndarray, Krc: np.ndarray, P: np.ndar
                    ) -> dict[str, Any]:
     """What the controller FMU starts from (``racfmu build --design``): the nominal plant
     A_p, B_p, C_p (eq. 33), K_x (eq. 7), K_rc (eq. 11), P (eq. 10, with ``P_auto`` false)
-    and where each came from. JSON-ready; read back by :func:`racfmu.build.read_design`.
+    and where each came from. JSON-ready; read back by :func:`racfmu.export.build.read_design`.
     """
     return {
         "Ap": plant.Ap.tolist(), "Bp": plant.Bp.tolist(), "Cp": plant.Cp.tolist(),

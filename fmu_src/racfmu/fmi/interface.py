@@ -8,10 +8,10 @@ direct-feedthrough dependencies). Everything else is made from these tables:
   <racfmu.fmi.slave.AdapterSlave.register>`), so the value references are the rows' indices;
 - ``racfmu build`` writes the units, ranges, exact start values and the ModelStructure
   dependencies of each modelDescription.xml from them, and each FMU's
-  ``documentation/index.html`` (:mod:`racfmu.fmi.docs`);
+  ``documentation/index.html`` (:mod:`racfmu.export.docs`);
 - the FMU binary refuses a value outside the declared range at fmi2SetReal/Integer (it reads
   the range from the modelDescription);
-- the interface table of docs/fmus.md (:mod:`racfmu.fmi.docs`, checked by a test).
+- the interface table of docs/fmus.md (:mod:`racfmu.export.docs`, checked by a test).
 
 Pure data and the standard library only: the FMUs bundle this module, and the native FMUs
 (fmu_src/native) generate their modelDescription from the same tables.
@@ -216,7 +216,7 @@ def controller(states: tuple[str, ...], regressor: tuple[tuple[int, int], ...],
     regressor : tuple of (int, int)
         Theta(x) monomials (eq. 32): the length of ``theta_hat``.
     design : dict
-        The design's ``fmu`` block (:func:`racfmu.build.read_design`): start values of
+        The design's ``fmu`` block (:func:`racfmu.export.build.read_design`): start values of
         Ap, Bp, Cp, Kx, Krc, P and q_P.
     rho_lambda, rho_theta : float
         Default adaptation gains (design.toml).

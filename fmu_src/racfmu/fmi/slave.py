@@ -6,7 +6,7 @@ fmi2Fatal, and later calls on such an instance can crash the host. So an
 exitInitializationMode, outputs or a step that would not be finite, a bad FMU
 state) is logged with status fmi2Error, naming the variable, the expected and
 the actual value, and the instance keeps its last valid state. pythonfmu itself
-cannot return fmi2Error from Python; the FMU's own binary (:mod:`racfmu.fmi.shim`)
+cannot return fmi2Error from Python; the FMU's own binary (:mod:`racfmu.export.shim`)
 returns fmi2Error for any call during which the slave logged at fmi2Error. A
 closed loop that diverges is not an error but a result: the plant logs a
 warning and its doStep returns False (fmi2Discard, fmi2Terminated true).
@@ -171,7 +171,7 @@ class _OutputGetter:
 
 
 #: Why the last instantiation of a racfmu slave failed: pythonfmu 0.7.0 drops the
-#: exception, so the FMU's binary (racfmu.fmi.shim) reads this to tell the host.
+#: exception, so the FMU's binary (racfmu.export.shim) reads this to tell the host.
 LAST_INIT_ERROR: str | None = None
 
 

@@ -334,7 +334,7 @@ def run_study(ssp: str | Path, jobs: list[Job], stop_time: float | None = None, 
     """
     from tqdm import tqdm
 
-    from racfmu.cosim.batch import batch_client, run_batch
+    from racfmu.cosim.batch import run_batches
     from racfmu.ssp import SSPArchive
     from racfmu.study import runcache
 
@@ -388,13 +388,11 @@ def run_study(ssp: str | Path, jobs: list[Job], stop_time: float | None = None, 
             if status != "ok":
                 bar.set_postfix_str(f"{r.job.key}: {status[:40]}", refresh=False)
 
-        with batch_client(workers, scheduler) as client:
-            blobs = {"": Path(ssp).read_bytes()}
-            blobs.update({j.ssp: Path(j.ssp).read_bytes() for j in order if j.ssp})
-            blob = client.scatter([blobs], broadcast=True)[0]  # (one object: the dict)
-            lib = client.scatter(Path(loop).read_bytes(), broadcast=True) if loop else None
-            run_batch(client, run_job, ((f"job-{i}", (job, stop_time, blob, lib))
-                                        for i, job in enumerate(order)), done)
+        blobs = {"": Path(ssp).read_bytes()}
+        blobs.update({j.ssp: Path(j.ssp).read_bytes() for j in order if j.ssp})
+        run_batches(workers, scheduler, run_job,
+                    ((f"job-{i}", (job, stop_time)) for i, job in enumerate(order)),
+                    (blobs, Path(loop).read_bytes() if loop else None), done)
     return results, reused
 
 

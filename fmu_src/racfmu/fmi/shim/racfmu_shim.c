@@ -18,7 +18,7 @@
  *  - wrap FMU states: a state pointer or serialized state that this instance did not
  *    make is refused with fmi2Error instead of being dereferenced.
  *
- * Written for racfmu; compiled by racfmu.fmi.shim (flags: racfmu.fmi.toolchain).
+ * Written for racfmu; compiled by racfmu.export.shim (flags: racfmu.export.toolchain).
  */
 #define _GNU_SOURCE
 #include <dlfcn.h>

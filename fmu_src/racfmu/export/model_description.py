@@ -1,8 +1,8 @@
 """The modelDescription.xml of every FMU we build, from its interface table, in one place.
 
-Both families write it here: the Python FMUs (:mod:`racfmu.fmi.pythonfmus`, whose
+Both families write it here: the Python FMUs (:mod:`racfmu.export.pythonfmus`, whose
 pythonfmu-written description is checked against the table and then replaced) and the
-native FMUs (:mod:`racfmu.fmi.native`, FMI 2.0 and 3.0). Names, value references,
+native FMUs (:mod:`racfmu.export.native`, FMI 2.0 and 3.0). Names, value references,
 causality, variability, units with display units, starts (shortest exact repr), declared
 ranges and output dependencies all come from :class:`racfmu.fmi.interface.Interface`, so
 the two families declare the same interface by construction.
@@ -17,9 +17,9 @@ from xml.etree import ElementTree as ET
 
 from racfmu import __version__
 from racfmu.errors import RacfmuError
+from racfmu.export.toolchain import FMU_OPTIONS
 from racfmu.fmi import interface
 from racfmu.fmi.interface import Interface, unit_dims
-from racfmu.fmi.toolchain import FMU_OPTIONS
 
 #: The FMU families: ``python`` (pythonfmu 0.7.0 under our shim) and ``native`` (C).
 FAMILIES = ("python", "native")
@@ -195,7 +195,7 @@ def model_description(iface: Interface, version: int, guid: str, *, family: str,
 def build_description(iface: Interface, sources: list[str],
                       options: tuple[str, ...] = FMU_OPTIONS) -> bytes:
     """``sources/buildDescription.xml`` of an FMI 3.0 FMU: C99, the compiler options its
-    bits depend on (:data:`racfmu.fmi.toolchain.FMU_OPTIONS`), no definitions needed.
+    bits depend on (:data:`racfmu.export.toolchain.FMU_OPTIONS`), no definitions needed.
     """
     root = ET.Element("fmiBuildDescription", fmiVersion="3.0")
     bc = ET.SubElement(root, "BuildConfiguration", modelIdentifier=iface.model)

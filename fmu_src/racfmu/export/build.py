@@ -3,15 +3,15 @@
 The one place a build is put together. It reads (or computes) the design, then calls each
 family's builder with it:
 
-- :func:`racfmu.fmi.pythonfmus.build_fmu`: the Python FMUs ``build/<Model>.fmu``;
-- :func:`racfmu.fmi.native.build_native_fmu`: the native FMUs ``build/native/fmi2/`` and
+- :func:`racfmu.export.pythonfmus.build_fmu`: the Python FMUs ``build/<Model>.fmu``;
+- :func:`racfmu.export.native.build_native_fmu`: the native FMUs ``build/native/fmi2/`` and
   ``build/native/fmi3/``;
 - :func:`build_ssp`: ``ClosedLoop.ssp`` of each family (``ssp/`` and its FMUs), and
-  :func:`racfmu.fmi.container.build_container`: ``ClosedLoop.fmu`` (fmpy's container);
-- :func:`racfmu.cosim.cloop.compile_loop`: the C master ``build/native/racloop.so``.
+  :func:`racfmu.export.container.build_container`: ``ClosedLoop.fmu`` (fmpy's container);
+- :func:`compile_loop`: the C master ``build/native/racloop.so``.
 
-Both families write their modelDescription.xml through :mod:`racfmu.fmi.model_description`
-and compile through :mod:`racfmu.fmi.toolchain`; no builder imports another.
+Both families write their modelDescription.xml through :mod:`racfmu.export.model_description`
+and compile through :mod:`racfmu.export.toolchain`; no builder imports another.
 """
 
 from __future__ import annotations
@@ -129,6 +129,22 @@ def build_ssp(out_dir: Path, fmu_dir: Path | None = None) -> Path:
     return dest
 
 
+def compile_loop(dest: Path) -> Path:
+    """Compile the C co-simulation loop (``loop.c`` of :data:`racfmu.cosim.cloop.LOOP_SRC`)
+    into the shared library ``dest`` with the system C compiler.
+
+    Raises
+    ------
+    RacfmuError
+        No C compiler, or the compilation failed.
+    """
+    from racfmu.cosim.cloop import LOOP_SRC
+    from racfmu.export.toolchain import compile_shared
+
+    return compile_shared([LOOP_SRC / "loop.c"], dest, what="the C loop",
+                          flags=("-D_GNU_SOURCE",), libs=("-ldl",))
+
+
 def build_all(out_dir: Path | None = None,
               design: Path | dict[str, Any] | None = None, progress: bool = False
               ) -> list[Path]:
@@ -160,10 +176,9 @@ def build_all(out_dir: Path | None = None,
     """
     from tqdm import tqdm
 
-    from racfmu.cosim.cloop import compile_loop
-    from racfmu.fmi.container import build_container
-    from racfmu.fmi.native import build_native_fmu
-    from racfmu.fmi.pythonfmus import build_fmu
+    from racfmu.export.container import build_container
+    from racfmu.export.native import build_native_fmu
+    from racfmu.export.pythonfmus import build_fmu
 
     out = Path(out_dir) if out_dir is not None else DEFAULT_OUT
     checked = read_design(default_design() if design is None else design)

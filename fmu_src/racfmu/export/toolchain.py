@@ -1,7 +1,7 @@
 """Compilers and flags, in one place: what every C binary of a build is compiled with.
 
 Three kinds of binary are compiled by ``racfmu build``: the native FMUs
-(:mod:`racfmu.fmi.native`), the FMI shim of the pythonfmu FMUs (:mod:`racfmu.fmi.shim`) and
+(:mod:`racfmu.export.native`), the FMI shim of the pythonfmu FMUs (:mod:`racfmu.export.shim`) and
 the C co-simulation loop (:mod:`racfmu.cosim.cloop`). They all get their compiler, flags and
 the FMI headers from here.
 """

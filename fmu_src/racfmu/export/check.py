@@ -32,7 +32,7 @@ import numpy as np
 
 from racfmu import __version__
 from racfmu.errors import RacfmuError
-from racfmu.fmi.elfpatch import find_exit_hook
+from racfmu.export.elfpatch import find_exit_hook
 from racfmu.fmi.interface import FMU_NAMES
 from racfmu.model import DEFAULT_MODEL_DIR
 from racfmu.ssp import NS, SSPArchive, SSPError, read_ssv
@@ -185,7 +185,7 @@ def ssp_problems(ssp: Path) -> list[str]:
 def binary_problems(fmu: Path) -> list[str]:
     """Linux binaries of ``fmu`` (and of FMUs nested in it) that still run pythonfmu's exit hook.
 
-    See :mod:`racfmu.fmi.elfpatch`: pythonfmu 0.7.0's library destructor releases
+    See :mod:`racfmu.export.elfpatch`: pythonfmu 0.7.0's library destructor releases
     its interpreter state a second time at process exit, which can abort any
     host that loaded the FMU.
     """

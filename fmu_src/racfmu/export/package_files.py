@@ -40,7 +40,7 @@ OR IMPLIED WARRANTIES ARE DISCLAIMED. (the full text: https://fmi-standard.org)
 
 PYTHONFMU_LICENSE = """binaries/linux64/<Model>_pythonfmu.so and the Python entry point in
 resources/ come from pythonfmu 0.7.0 (https://github.com/NTNU-IHB/PythonFMU), MIT license,
-Copyright (c) 2020 NTNU Aalesund. racfmu patches its exit hook (racfmu.fmi.elfpatch) and
+Copyright (c) 2020 NTNU Aalesund. racfmu patches its exit hook (racfmu.export.elfpatch) and
 puts its own shim in front of it.
 """
 

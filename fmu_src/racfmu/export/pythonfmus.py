@@ -1,14 +1,14 @@
 """Build the Python FMUs (the pythonfmu family): ``build/<Model>.fmu``.
 
-:mod:`racfmu.build` calls :func:`build_fmu` for each model. Steps per FMU: copy the slave
+:mod:`racfmu.export.build` calls :func:`build_fmu` for each model. Steps per FMU: copy the slave
 script with the package digest filled in, let pythonfmu 0.7.0 package it with ``racfmu/``
 and the model data (``resources/model/``), check the modelDescription.xml it wrote against
-the interface table and replace it by ours (:mod:`racfmu.fmi.model_description`: unit
+the interface table and replace it by ours (:mod:`racfmu.export.model_description`: unit
 definitions with deg and deg/s display units, the unit of every Real, declared ranges, the
 output dependencies, exact start values, a guid from the content), and drop pythonfmu
-0.7.0's exit-time double release from the linux64 binary (:mod:`racfmu.fmi.elfpatch`),
+0.7.0's exit-time double release from the linux64 binary (:mod:`racfmu.export.elfpatch`),
 move that binary aside as ``<Model>_pythonfmu.so`` and put our own in its place
-(:mod:`racfmu.fmi.shim`: FMI call checks, error statuses, libpython for non-Python hosts).
+(:mod:`racfmu.export.shim`: FMI call checks, error statuses, libpython for non-Python hosts).
 """
 
 from __future__ import annotations
@@ -23,14 +23,15 @@ from pathlib import Path
 from typing import Any
 
 from racfmu.errors import RacfmuError
-from racfmu.fmi import docs, interface, package_files
-from racfmu.fmi.elfpatch import drop_exit_hook
-from racfmu.fmi.model_description import (
+from racfmu.export import docs, package_files
+from racfmu.export.elfpatch import drop_exit_hook
+from racfmu.export.model_description import (
     check_against_table,
     model_description,
     stable_identity,
 )
-from racfmu.fmi.shim import compile_shim
+from racfmu.export.shim import compile_shim
+from racfmu.fmi import interface
 from racfmu.fmi.slave import (
     DESIGN_FILE,
     PACKAGE_DIR,
@@ -42,7 +43,7 @@ from racfmu.model import load_model
 logger = logging.getLogger(__name__)
 
 #: The slave scripts (pythonfmu's entry points), one per FMU.
-SLAVES = Path(__file__).resolve().parent / "slaves"
+SLAVES = Path(__file__).resolve().parents[1] / "fmi" / "slaves"
 
 #: What ``resources/<Model>.py`` holds in a built FMU. pythonfmu 0.7.0 compiles and runs
 #: that file again at every instantiation (its ``findClass``), leaking a reference to every
@@ -70,8 +71,8 @@ def adapter_module(name: str) -> str:
 def build_fmu(name: str, out_dir: Path, design: dict[str, Any],
               experiment: tuple[float, float, float] | None = None) -> Path:
     """Build ``out_dir/<name>.fmu`` from ``racfmu/fmi/slaves/<name>.py``, with the model
-    folder of ``design`` (a checked ``fmu`` block, :func:`racfmu.build.read_design`) and, in the
-    controller, the design itself as ``resources/design.json``.
+    folder of ``design`` (a checked ``fmu`` block, :func:`racfmu.export.build.read_design`)
+    and, in the controller, the design itself as ``resources/design.json``.
     """
     from pythonfmu.builder import FmuBuilder
 
@@ -118,7 +119,7 @@ def build_fmu(name: str, out_dir: Path, design: dict[str, Any],
                 if item.filename == "modelDescription.xml":
                     data = md
                 elif item.filename == f"binaries/linux64/{name}.so":
-                    # pythonfmu's binary moves aside; ours (racfmu.fmi.shim) takes its name
+                    # pythonfmu's binary moves aside; ours (racfmu.export.shim) takes its name
                     zout.writestr(f"binaries/linux64/{name}_pythonfmu.so", drop_exit_hook(data))
                     info = zipfile.ZipInfo(item.filename, date_time=item.date_time)
                     info.external_attr = item.external_attr

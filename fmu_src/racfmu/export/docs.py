@@ -1,7 +1,7 @@
 """Documentation made from the interface tables: each FMU's ``documentation/index.html`` and
 the interface table of ``docs/fmus.md``.
 
-``python -m racfmu.fmi.docs docs/fmus.md`` rewrites that page's table between its
+``python -m racfmu.export.docs docs/fmus.md`` rewrites that page's table between its
 ``<!-- interface-table -->`` markers; a test fails when the page and the tables differ.
 """
 
@@ -197,7 +197,7 @@ def main(argv: list[str] | None = None) -> int:
     """Rewrite the interface table of the page given as the only argument (docs/fmus.md)."""
     args = sys.argv[1:] if argv is None else argv
     if len(args) != 1:
-        raise SystemExit("usage: python -m racfmu.fmi.docs docs/fmus.md")
+        raise SystemExit("usage: python -m racfmu.export.docs docs/fmus.md")
     path = Path(args[0])
     path.write_text(replace_block(path.read_text(), interface_table()))
     return 0

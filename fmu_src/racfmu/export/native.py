@@ -1,8 +1,8 @@
 """Build the native twin of the FMUs: the same three models in C, FMI 2.0 and FMI 3.0.
 
-:mod:`racfmu.build` (``make fmus``) calls :func:`build_native_fmu` for
+:mod:`racfmu.export.build` (``make fmus``) calls :func:`build_native_fmu` for
 ``build/native/fmi2/<Model>.fmu`` and ``build/native/fmi3/<Model>.fmu``. Each FMU is
-compiled (:mod:`racfmu.fmi.toolchain`) from ``fmu_src/native/``:
+compiled (:mod:`racfmu.export.toolchain`) from ``fmu_src/native/``:
 
 - ``fmi2.c`` or ``fmi3.c``: the standard's API over ``fmu_common.c`` (the life cycle, the
   checks of every value, FMU states), the same for every model;
@@ -13,7 +13,7 @@ compiled (:mod:`racfmu.fmi.toolchain`) from ``fmu_src/native/``:
   value-reference order with its type, causality, start and declared range, and the model's
   constants (the design's regressor, the model's disturbance).
 
-The modelDescription.xml comes from the same table (:mod:`racfmu.fmi.model_description`),
+The modelDescription.xml comes from the same table (:mod:`racfmu.export.model_description`),
 so names, value references, causality, units, starts and ranges are those of the Python
 FMUs. Each FMU carries its sources (with
 the FMI headers fmpy ships, and for FMI 3.0 ``sources/buildDescription.xml``), so a user on
@@ -35,16 +35,17 @@ from pathlib import Path
 from typing import Any
 
 from racfmu.errors import RacfmuError
-from racfmu.fmi import docs, interface, package_files
-from racfmu.fmi.interface import Interface
-from racfmu.fmi.model_description import build_description, cmake_lists, model_description
-from racfmu.fmi.toolchain import (
+from racfmu.export import docs, package_files
+from racfmu.export.model_description import build_description, cmake_lists, model_description
+from racfmu.export.toolchain import (
     FMU_OPTIONS,
     PLATFORMS,
     Platform,
     compile_shared,
     fmi_header,
 )
+from racfmu.fmi import interface
+from racfmu.fmi.interface import Interface
 from racfmu.model import load_model
 
 logger = logging.getLogger(__name__)
