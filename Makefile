@@ -7,7 +7,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: venv test tools demo fmus check bench soak lint typecheck docs clean mutation mutation-full format
+.PHONY: venv test tools demo fmus check bench soak lint typecheck docs clean mutation mutation-full format c-tables
 
 venv: $(STAMP)
 
@@ -57,6 +57,12 @@ typecheck: venv
 # the C in the style of .clang-format (tests/test_layout.py checks it)
 format: venv
 	$(BIN)/clang-format --style=file -i $$(git ls-files '*.c' '*.h')
+
+# the C tables committed beside the models and the shim (fmu_src/c/README.md), made again
+# from a build of the shipped model (after a change of an interface table)
+c-tables: venv fmus
+	$(BIN)/python -c "from racfmu.export.build import c_tables; \
+	[p.write_text(t) for p, t in c_tables('build').items()]"
 
 docs: venv
 	NO_MKDOCS_2_WARNING=1 $(BIN)/python -m mkdocs build --strict

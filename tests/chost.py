@@ -109,7 +109,7 @@ LOOP_FILES = {"command": "PitchCommand", "controller": "RobustAdaptiveController
 
 
 def compile_loop_host(dest_dir: Path) -> Path:
-    """Compile tests/c_host/loop_host.c with racfmu's C loop (racfmu/cosim/loop.c)
+    """Compile tests/c_host/loop_host.c with racfmu's C loop (fmu_src/c/loop/loop.c)
     against the FMI 2.0 headers fmpy ships."""
     import fmpy
     from racfmu.cosim.cloop import LOOP_SRC

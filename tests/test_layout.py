@@ -139,8 +139,7 @@ def test_both_masters_are_in_cosim():
     a Ctrl-C stops them cleanly) in cosim/;
     reproduce and campaign submit through that one engine, no process pool of their own."""
     assert {p.name for p in (PACKAGE / "cosim").iterdir() if p.suffix in (".py", ".c", ".h")} \
-        == {"__init__.py", "master.py", "cloop.py", "loop.c", "loop.h", "batch.py",
-            "interrupt.py"}
+        == {"__init__.py", "master.py", "cloop.py", "batch.py", "interrupt.py"}
     for f in sorted(PACKAGE.rglob("*.py")):
         text = f.read_text()
         assert "ProcessPoolExecutor" not in text and "multiprocessing.Pool" not in text, f
@@ -243,3 +242,16 @@ def test_the_style_check_sees_a_misformatted_file(tmp_path):
     res = subprocess.run([str(exe), "--style=file", "--dry-run", "-Werror", "a.c"],
                          cwd=tmp_path, capture_output=True, text=True)
     assert res.returncode != 0 and "a.c" in res.stderr
+
+
+def test_the_cli_is_thin():
+    """cli.py parses arguments and hands each command to one library function: no command
+    body over 30 lines, 300 lines in all (FMPy's cli.py, the model, is 213)."""
+    path = PACKAGE / "cli.py"
+    assert len(path.read_text().splitlines()) <= 300
+    tree = ast.parse(path.read_text())
+    cmds = [n for n in tree.body if isinstance(n, ast.FunctionDef) and n.name.startswith("cmd_")]
+    assert {c.name for c in cmds} == {"cmd_design", "cmd_build", "cmd_simulate", "cmd_campaign",
+                                      "cmd_reproduce", "cmd_margins", "cmd_check"}
+    for c in cmds:
+        assert c.end_lineno - c.lineno + 1 <= 30, c.name

@@ -9,7 +9,7 @@ What is checked, and which mutation each check catches:
   robustness scenarios (failure, noise, saturation with anti-windup, a matched sin term),
   the RBF regressor and random parameter sets (every modification and limit). The two are
   independent implementations of the same algorithm (Python racfmu.runtime, C
-  fmu_src/native): any wrong term of either shows here. Measured: they agree bit for bit
+  fmu_src/c): any wrong term of either shows here. Measured: they agree bit for bit
   (0.0) in every case; the test demands 1e-9.
 - FMI 3.0 against FMI 2.0 bit for bit (the same model code behind both front ends);
 - the masters: fmpy (FMI 2.0 and 3.0), the C host with an empty environment (no Python in
@@ -657,7 +657,7 @@ def test_battery_finds_no_problem_in_the_native_fmus(native, name, version):
 
 # ------------------------------------------------------------------ the C loop
 def test_c_loop_is_our_master_in_c(native):
-    """racfmu.cosim.cloop (racfmu/cosim/loop.c under ctypes): every recorded signal equals our
+    """racfmu.cosim.cloop (fmu_src/c/loop/loop.c under ctypes): every recorded signal equals our
     Python master's, bit for bit, in a normal run, with saturation and an FMU-state round
     trip half-way, and in a loop that diverges (the plant's Bp reversed: the same
     'diverged at t'); a run that fails at initialization leaves the session usable."""

@@ -42,7 +42,8 @@ def test_wheel_carries_its_data(installed):
     tmp, _ = installed
     names = zipfile.ZipFile(next((tmp / "dist").glob("racfmu-*.whl"))).namelist()
     for member in ("racfmu/fmi/slaves/RobustAdaptiveController.py",
-                   "racfmu/fmi/shim/racfmu_shim.c",
+                   "racfmu/c/shim/racfmu_shim.c", "racfmu/c/loop/loop.c",
+                   "racfmu/c/models/plant/model_vars.h", "racfmu/c/fmi/fmu_common.c",
                    "racfmu/data/models/gtm_m08_30kft/plant.toml",
                    "racfmu/data/models/gtm_m08_30kft/design.toml",
                    "racfmu/data/models/gtm_m08_30kft/inputs/controller_in.csv",

@@ -32,3 +32,37 @@ def writable_folder(out: Path, flag: str = "--out") -> bool:
     os.close(fd)
     os.unlink(probe)
     return created
+
+
+#: All the C of racfmu (its README.md names each file): ``fmu_src/c`` in a checkout,
+#: ``racfmu/c`` in a wheel. ``fmi/``: the FMI 2.0 and 3.0 fronts and their shared glue;
+#: ``models/``: each native model in a folder of its own with its committed variable table
+#: (``model_vars.h``), and linalg; ``shim/``: the pythonfmu FMUs' own binary; ``loop/``:
+#: the C co-simulation loop.
+_PKG = Path(__file__).resolve().parent
+C_SRC = (_PKG.parent / "c") if (_PKG.parent / "c").is_dir() else _PKG / "c"
+
+
+def default_build_dir() -> Path:
+    """``build/`` of the current folder if it has one, else the checkout's (the way
+    ``racfmu design`` finds its model: from any folder).
+    """
+    here = Path("build")
+    if here.is_dir():
+        return here
+    checkout = _PKG.parents[1] / "build"
+    return checkout if checkout.is_dir() else here
+
+
+def default_ssp(given: str | Path | None, *parts: str) -> Path:
+    """The SSP given, or ``parts`` under :func:`default_build_dir` (an error saying where it
+    looked when there is none).
+    """
+    if given is not None:
+        return Path(given)
+    path = default_build_dir().joinpath(*parts)
+    if not path.is_file():
+        checkout = _PKG.parents[1] / "build"
+        raise RacfmuError(f"no {'/'.join(parts)}: looked in {Path('build').resolve()} and "
+                          f"{checkout}: run make fmus, or give the SSP file")
+    return path

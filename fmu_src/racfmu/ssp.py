@@ -262,3 +262,11 @@ def default_experiment(ssd_path: str | Path) -> tuple[float, float, float]:
         raise SSPError(f"{ssd_path}: expected a DefaultExperiment with stopTime and a fixed "
                        "step size, got none")
     return ssd.start_time, ssd.stop_time, ssd.step_size
+
+
+def scenario_ids() -> list[str]:
+    """The scenario ids of the shipped parameter sets (ssp/resources/<id>.<component>.ssv)."""
+    from racfmu.model import data_dir
+
+    return sorted({f.name.rsplit(".", 2)[0] for f in (data_dir("ssp") / "resources").glob(
+        "*.ssv")})

@@ -15,7 +15,7 @@ import time
 from pathlib import Path
 
 from racfmu.battery.instance import Context, Instance
-from racfmu.battery.leak import rss_bytes
+from racfmu.battery.leak import instance_cycle, rss_bytes
 from racfmu.cosim import run_ssp
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -61,13 +61,7 @@ def cycles(name: str, n: int = 500) -> None:
         x = Instance(ctx, "soak")
 
         def cycle() -> None:
-            x.instantiate()
-            x.init()
-            x.step(ctx.t0, ctx.h)
-            x.terminate()
-            x.f("FreeInstance")(x.c)
-            x.c = None
-            x.messages.clear()
+            instance_cycle(ctx, x)
 
         for _ in range(30):
             cycle()

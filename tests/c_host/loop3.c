@@ -1,7 +1,7 @@
 /*
- * loop3.c: the C loop's API (racfmu/cosim/loop.h) over FMI 3.0 co-simulation FMUs.
+ * loop3.c: the C loop's API (fmu_src/c/loop/loop.h) over FMI 3.0 co-simulation FMUs.
  *
- * The Gauss-Seidel scheme of racfmu/cosim/loop.c, the same calls in FMI 3.0's words
+ * The Gauss-Seidel scheme of fmu_src/c/loop/loop.c, the same calls in FMI 3.0's words
  * (fmi3InstantiateCoSimulation, fmi3EnterInitializationMode with the start time,
  * fmi3Get/SetFloat64, fmi3DoStep's terminateSimulation flag for a run the FMU ended). Linked
  * with loop_host.c it gives a closed-loop FMI 3.0 host, which the tests compile for the

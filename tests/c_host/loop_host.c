@@ -1,7 +1,7 @@
 /*
  * loop_host: a closed-loop FMI 2.0 co-simulation host in C, with no Python in it.
  *
- * A command line over racfmu's C loop (fmu_src/racfmu/cosim/loop.c: the Gauss-Seidel scheme of
+ * A command line over racfmu's C loop (fmu_src/c/loop/loop.c: the Gauss-Seidel scheme of
  * racfmu.cosim): at each point t_k = k h every connection is evaluated in the order given,
  * the recorded Reals are read, then every FMU steps in the order given. Used by the tests
  * (the native FMUs under valgrind, a host with an empty environment) and by make bench.

@@ -227,3 +227,48 @@ def child_main(argv: list[str]) -> None:
         result.write_text(json.dumps(asdict(res)))
     else:
         _child(name, fmu, result, where, work)
+
+
+def battery_command(fmus: list[str], checks: str | None = None, *,
+                    junit: str | None = None, json_file: str | None = None,
+                    verbose: bool = False, strict: bool = False,
+                    leak_limit: float | None = None,
+                    call_timeout: float | None = None) -> tuple[list[str], int]:
+    """``racfmu check --battery FMU ...``: the battery on each FMU, the reports written
+    (JUnit, JSON), and the text report's lines; the exit status is 1 for an error (or a
+    warning, ``strict``) or a check the battery could not carry out, else 0.
+
+    ``checks`` is a comma-separated subset of :data:`CHECKS`; ``leak_limit`` and
+    ``call_timeout`` reach the checks' child processes (``RACFMU_LEAK_LIMIT``,
+    ``RACFMU_CALL_TIMEOUT``).
+
+    Raises
+    ------
+    RacfmuError
+        An unknown check, a missing FMU, a report in a missing folder (before any check).
+    """
+    from racfmu.battery.report import failed, text_lines, write_json, write_junit
+    from racfmu.errors import RacfmuError
+
+    names = checks.split(",") if checks else list(CHECKS)
+    unknown = [n for n in names if n not in CHECKS]
+    if unknown:
+        raise RacfmuError(f"--checks: unknown check {unknown[0]}: expected some of "
+                          f"{', '.join(CHECKS)}")
+    for f in fmus:
+        if not Path(f).is_file():
+            raise RacfmuError(f"{f}: FMU file not found")
+    for opt, dest in (("--junit", junit), ("--json", json_file)):
+        if dest is not None and not Path(dest).parent.is_dir():
+            raise RacfmuError(f"{opt}: folder {Path(dest).parent} does not exist")
+    if leak_limit is not None:
+        os.environ["RACFMU_LEAK_LIMIT"] = repr(leak_limit)
+    if call_timeout is not None:
+        os.environ["RACFMU_CALL_TIMEOUT"] = repr(call_timeout)
+    results = [r for f in fmus for r in run_battery(Path(f), names)]
+    if junit:
+        write_junit(results, Path(junit))
+    if json_file:
+        write_json(results, Path(json_file))
+    return (text_lines(results, len(fmus), len(names), verbose),
+            1 if failed(results, strict) else 0)

@@ -70,6 +70,19 @@ def steady_step(deltas: list[int]) -> tuple[int, int] | None:
     return (step, n) if n >= STEADY_SHARE * len(deltas) else None
 
 
+def instance_cycle(ctx: Context, x: Instance) -> None:
+    """One cycle of the leak check on the loaded binary of ``x``: instantiate, initialize,
+    one step, terminate, free (not fmpy's freeInstance, which would also unload it).
+    """
+    x.instantiate()
+    x.init()
+    x.step(ctx.t0, ctx.h)
+    x.terminate()
+    x.f("FreeInstance")(x.c)
+    x.c = None
+    x.messages.clear()
+
+
 def check_leak(ctx: Context) -> None:
     """Memory growth per instantiate/free cycle: the C allocator's own counters (bytes
     handed out and not taken back) and the resident set (which also sees Python's arenas
@@ -84,13 +97,7 @@ def check_leak(ctx: Context) -> None:
     x = Instance(ctx, "leak")
 
     def cycle() -> None:
-        x.instantiate()
-        x.init()
-        x.step(ctx.t0, ctx.h)
-        x.terminate()
-        x.f("FreeInstance")(x.c)  # (fmpy's freeInstance would also unload the binary)
-        x.c = None
-        x.messages.clear()
+        instance_cycle(ctx, x)
 
     for _ in range(LEAK_WARMUP):  # warm up caches and allocator pools
         cycle()

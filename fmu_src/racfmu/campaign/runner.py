@@ -52,6 +52,7 @@ from racfmu.campaign.spec import (
     case_table,
     check_spec,
     overrides_of,
+    read_spec,
 )
 from racfmu.campaign.store import (
     FolderLock,
@@ -202,7 +203,8 @@ def run_campaign(spec: CampaignSpec, out: Path, *, ssp: Path, loop: Path | None 
             return _run_locked(spec, out, ssp, loop, types, ident, n_workers, scheduler,
                                resume, progress, on_result, on_start)
         except RacfmuError:  # (CampaignError, BatchError: no cluster)
-            if lock.created and not (out / "cases.jsonl").is_file():
+            rows = out / "cases.jsonl"
+            if lock.created and not (rows.is_file() and rows.stat().st_size > 0):
                 shutil.rmtree(out, ignore_errors=True)  # (a run that never started)
             raise
 
@@ -289,3 +291,63 @@ def _collect(spec: CampaignSpec, out: Path, cases: Any, index: np.ndarray,
         shared = (Path(ssp).read_bytes(), Path(loop).read_bytes() if loop else None)
         run_batches(workers, scheduler, run_case,
                     ((f"case-{k}", (k, cases[k], spec)) for k in todo), shared, done)
+
+
+def default_out(build_dir: Path | None) -> Path:
+    """A campaign's folder when none is given: ``campaign/`` in the build folder."""
+    from racfmu.files import default_build_dir
+
+    return (Path(build_dir) if build_dir else default_build_dir()) / "campaign"
+
+
+def kept_text(out: Path) -> str:
+    """What an interrupted or failed campaign kept in ``out``, for its one line."""
+    rows = out / "cases.jsonl"
+    kept = rows.read_bytes().count(b"\n") if rows.is_file() else 0
+    return f"{kept} cases kept in {out}; the same command with --resume runs the others"
+
+
+def campaign_command(spec_file: str | Path, *, out: Path | None = None,
+                     build_dir: Path | None = None, engine: str = "native",
+                     workers: int | None = None, scheduler: str | None = None,
+                     resume: bool = False, progress: bool = True,
+                     say: Callable[[str], None] = logger.warning) -> tuple[list[str], int]:
+    """``racfmu campaign``: the campaign of ``spec_file`` (:func:`run_campaign`) and its
+    report (:func:`racfmu.campaign.campaign_report.write_report`).
+
+    ``say`` tells the user what runs where before it starts (unless ``progress`` is off)
+    and how many cases failed. Returns the lines for the user (counts, the table, the
+    report) and the exit status: 1 when a case failed (not evaluated), else 0.
+
+    Raises
+    ------
+    RacfmuError
+        A bad spec, engine, worker count or scheduler (before any case runs).
+    """
+    from racfmu.campaign.campaign_report import write_report
+    from racfmu.files import default_build_dir
+
+    spec = read_spec(spec_file)
+    ssp, loop = engine_files(engine, Path(build_dir) if build_dir else default_build_dir())
+    if workers is not None and workers < 1:
+        raise CampaignError(f"--workers: expected >= 1, got {workers}")
+    out = Path(out) if out else default_out(build_dir)
+    where = scheduler or f"a local cluster of {workers or os.cpu_count()} workers"
+
+    def announce(todo: int, before: int) -> None:
+        say(f"{todo} cases of {ssp} ({before} done before), {spec.stop_time:g} s each, on "
+            f"{where}")
+
+    res = run_campaign(spec, out, ssp=ssp, loop=loop, workers=workers, scheduler=scheduler,
+                       resume=resume, progress=progress,
+                       on_start=announce if progress else None)
+    index = write_report(spec, out, str(ssp))
+    c = res.counts
+    lines = [f"{res.ran} cases run ({res.done_before} done before) in {res.seconds:.1f} s: "
+             f"{c.get('ok', 0)} ok, {c.get('diverged', 0)} diverged, {c.get('failed', 0)} "
+             f"failed", f"results: {(out / 'results.parquet').resolve()}",
+             f"report: {index.resolve()}"]
+    if c.get("failed", 0):
+        say(f"{c['failed']} cases failed and were not evaluated (see the report)")
+        return lines, 1
+    return lines, 0

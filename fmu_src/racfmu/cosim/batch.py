@@ -13,10 +13,9 @@
 - an SSP travels to the workers as bytes (no shared file system is assumed); each worker
   extracts it once (:func:`worker_session`) and keeps its FMU instances between runs
   (fmi2Reset), and removes its folders when it closes (:class:`Cleanup`);
-- :func:`run_batches` gives a local cluster at most :data:`RUNS_PER_CLUSTER` runs and
-  starts a fresh one for the next: a LocalCluster's scheduler lives in the driver's process
-  and keeps about 500 bytes per task it ever ran (dask's bookkeeping, measured by
-  ``make soak``), so the driver's memory stays flat over any number of runs.
+- a LocalCluster's scheduler lives in the driver's process: the runs go to it in blocks
+  (:func:`run_batch`), so that dask's record of each submission and its key cache do not
+  grow with the number of runs (measured by ``make soak``).
 """
 
 from __future__ import annotations
@@ -32,7 +31,7 @@ import threading
 import time
 from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
-from itertools import chain, islice
+from itertools import islice
 from pathlib import Path
 from typing import Any
 
@@ -45,11 +44,10 @@ logger = logging.getLogger(__name__)
 
 #: Seconds within which a scheduler at ``--scheduler`` must answer as dask does.
 CONNECT_TIMEOUT = 10.0
-#: Runs in flight per worker thread (the submission window).
-WINDOW_PER_WORKER = 4
-#: Runs a local cluster serves before :func:`run_batches` starts a fresh one (a restart
-#: costs a few seconds: under 1 % of 20,000 one-second runs on two workers).
-RUNS_PER_CLUSTER = 20_000
+#: Runs in flight per worker thread (the submission window; it goes out half at a time).
+WINDOW_PER_WORKER = 8
+#: Runs between two clearings of dask's key cache (:func:`run_batch`).
+KEY_CACHE_EVERY = 10_000
 
 
 class BatchError(RacfmuError):
@@ -344,22 +342,30 @@ def run_batch(client: Any, fn: Callable[..., Any], items: Iterable[tuple[str, tu
     window of them in flight, calling ``on_result`` with each result as it ends.
 
     ``items`` is consumed lazily (a generator of a million runs costs nothing up front);
-    ``args`` may hold futures of :meth:`Client.scatter`. ``fn`` should not raise: an
-    exception of a run ends the batch (re-raised here), after the runs that ended before it
-    were handed on. Returns the number of runs.
+    ``args`` may hold futures of :meth:`Client.scatter`, and every ``args`` has the same
+    length. ``fn`` should not raise: an exception of a run ends the batch (re-raised here),
+    after the runs that ended before it were handed on. Returns the number of runs.
+
+    The runs go out half a window at a time, each half in one :meth:`Client.map` (one
+    message to the scheduler): dask's scheduler keeps a record of every submission it was
+    sent in the default span (measured: 200 bytes a ``submit``), and the cache of
+    :func:`dask.utils.key_split` keeps every key it saw (up to 10^5), which is emptied every
+    :data:`KEY_CACHE_EVERY` runs, so that neither grows with the number of runs.
     """
+    import dask.utils
     from dask.distributed import as_completed
 
     it = iter(items)
     threads = sum(client.nthreads().values()) or 1
     window = window_per_worker * threads + 4
+    chunk = max(1, window // 2)
     pending = as_completed()
 
-    def submit_next() -> None:
-        nxt = next(it, None)
-        if nxt is not None:
-            key, args = nxt
-            pending.add(client.submit(fn, *args, key=key, pure=False))
+    def submit(count: int) -> None:
+        nxt = list(islice(it, count))
+        if nxt:
+            pending.update(client.map(fn, *zip(*(args for _, args in nxt), strict=True),
+                                      key=[key for key, _ in nxt], pure=False))
 
     from concurrent.futures import CancelledError
 
@@ -367,15 +373,19 @@ def run_batch(client: Any, fn: Callable[..., Any], items: Iterable[tuple[str, tu
     from distributed.comm.core import CommClosedError
     from distributed.scheduler import KilledWorker
 
-    n = 0
+    n = done = 0
     try:
-        for _ in range(window):
-            submit_next()
+        submit(window)
         for fut in pending:
             result = fut.result()
             fut.release()
-            submit_next()
             n += 1
+            done += 1
+            if done >= chunk or pending.count() == 0:
+                submit(done)
+                done = 0
+            if n % KEY_CACHE_EVERY == 0:
+                dask.utils.key_split.cache_clear()
             on_result(result)
     except KilledWorker as exc:
         task = exc.args[0] if exc.args else "?"
@@ -389,26 +399,14 @@ def run_batch(client: Any, fn: Callable[..., Any], items: Iterable[tuple[str, tu
 
 def run_batches(workers: int, scheduler: str | None, fn: Callable[..., Any],
                 items: Iterable[tuple[str, tuple[Any, ...]]], shared: tuple[Any, ...],
-                on_result: Callable[[Any], None],
-                runs_per_cluster: int = RUNS_PER_CLUSTER) -> int:
-    """:func:`run_batch` of ``fn(*args, *shared)`` for each ``(key, args)`` of ``items``,
-    on the client of :func:`batch_client`.
-
-    ``shared`` is scattered to every worker once per cluster (the SSP's bytes, the loop's).
-    A local cluster serves at most ``runs_per_cluster`` runs, then closes, and the next
-    runs go to a fresh one (see the module's note: the scheduler's memory); a cluster at
-    ``scheduler`` is one for the whole batch (its memory is not the driver's). Returns the
-    number of runs.
+                on_result: Callable[[Any], None]) -> int:
+    """:func:`run_batch` of ``fn(*args, *shared)`` for each ``(key, args)`` of ``items``, on
+    the client of :func:`batch_client`; ``shared`` (the SSP's bytes, the C loop's) is
+    scattered to every worker once. Returns the number of runs.
     """
-    it = iter(items)
-    n = 0
-    while (first := next(it, None)) is not None:
-        chunk = chain([first], it if scheduler else islice(it, runs_per_cluster - 1))
-        with batch_client(workers, scheduler) as client:
-            # (each in a list: a dict is one object, not one future per value)
-            futures = tuple(client.scatter([x], broadcast=True)[0] if x is not None else None
-                            for x in shared)
-            n += run_batch(client, fn, ((key, (*args, *futures)) for key, args in chunk),
-                           on_result)
-        logger.debug("batch: %d runs done", n)
-    return n
+    with batch_client(workers, scheduler) as client:
+        # (each in a list: a dict is one object, not one future per value)
+        futures = tuple(client.scatter([x], broadcast=True)[0] if x is not None else None
+                        for x in shared)
+        return run_batch(client, fn, ((key, (*args, *futures)) for key, args in items),
+                         on_result)

@@ -1,4 +1,4 @@
-"""The C co-simulation loop (``loop.c`` beside this file) for native FMUs, from Python.
+"""The C co-simulation loop (``c/loop/loop.c``) for native FMUs, from Python.
 
 :class:`CSession` runs ClosedLoop.ssp like :class:`racfmu.cosim.master.Session` (the same
 Gauss-Seidel scheme, the same connections, parameters, columns and result) but with the
@@ -30,11 +30,12 @@ from racfmu.cosim.master import (
     run_grid,
     run_parameters,
 )
+from racfmu.files import C_SRC
 from racfmu.runtime.core import MODE_NAMES
 from racfmu.ssp import SSPArchive
 
-#: The loop's source: ``loop.c`` and ``loop.h`` beside this module (a master is not an FMU).
-LOOP_SRC = Path(__file__).resolve().parent
+#: The loop's source: ``loop.c`` and ``loop.h`` in ``c/loop/`` (:data:`racfmu.files.C_SRC`).
+LOOP_SRC = C_SRC / "loop"
 KINDS = {"Real": 0, "Integer": 1, "Boolean": 2}
 
 

@@ -70,3 +70,20 @@ def deferred_interrupt() -> Iterator[list[int]]:
     finally:
         for s, handler in old.items():
             signal.signal(s, handler)
+
+
+def install_stop_handlers() -> None:
+    """A job scheduler's SIGTERM stops a command as Ctrl-C does (exit 130, one line, what
+    was kept kept), from before the command starts any work to after it ends; both are
+    remembered (:func:`received`), so that one a library caught and dropped still ends the
+    command as interrupted. A signal that is ignored stays ignored; off the main thread
+    nothing is installed.
+    """
+    import signal
+    import threading
+
+    forget()
+    if threading.current_thread() is threading.main_thread():
+        for s in (signal.SIGTERM, signal.SIGINT):
+            if signal.getsignal(s) is not signal.SIG_IGN:
+                signal.signal(s, stop_now)

@@ -497,3 +497,24 @@ def write_csv(path: str | Path, data: np.ndarray) -> None:
                          f"dtype {data.dtype}")
     arr = np.column_stack([data[n] for n in names])
     np.savetxt(path, arr, delimiter=",", header=",".join(names), comments="", fmt="%.17g")
+
+
+def parse_overrides(items: list[str]) -> dict[str, dict[str, Any]]:
+    """``component.variable=VALUE`` items (``racfmu simulate --set``) as :func:`run_ssp`
+    overrides; each value is checked against its variable's type and range by
+    :func:`run_parameters`, so ``controller.mode=2.7`` is refused, never cut to 2.
+
+    Raises
+    ------
+    CosimError
+        An item that is not ``component.variable=VALUE``.
+    """
+    out: dict[str, dict[str, Any]] = {}
+    for item in items:
+        name, eq, text = item.partition("=")
+        comp, dot, var = name.partition(".")
+        if not (eq and dot and comp and var and text.strip()):
+            raise CosimError(f"--set {item}: expected component.variable=VALUE, e.g. "
+                             "plant.Lambda=0.5")
+        out.setdefault(comp, {})[var] = text.strip()
+    return out

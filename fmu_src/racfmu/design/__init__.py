@@ -33,6 +33,7 @@ from racfmu.design.hinf import (
 )
 from racfmu.design.lqr import baseline_gain, check_controllable, lqr_gain, lyapunov_P
 from racfmu.design.pipeline import Design, fmu_parameters, run_design
+from racfmu.design.summary import summary_text
 from racfmu.runtime.linear import (
     Augmented,
     augment,
@@ -46,5 +47,5 @@ __all__ = ["Augmented", "Design", "GainCertificate", "Synthesis", "Theorem1Resul
            "baseline_gain", "certify_gain", "check_controllable", "closed_loop_matrix",
            "eq16_nu_max", "eq19_gamma", "fmu_parameters", "gain_lmi_gamma", "is_hurwitz",
            "lqr_gain", "lyapunov_P", "lyapunov_solve", "parameter_error_bounds",
-           "reference_matrix", "run_design", "synthesize_krc", "theorem1_as_printed",
-           "ultimate_bound"]
+           "reference_matrix", "run_design", "summary_text", "synthesize_krc",
+           "theorem1_as_printed", "ultimate_bound"]

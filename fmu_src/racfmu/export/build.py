@@ -19,6 +19,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+import os
 import sys
 import zipfile
 from collections.abc import Callable
@@ -202,3 +203,55 @@ def build_all(out_dir: Path | None = None,
             bar.set_postfix_str(label, refresh=True)
             paths.append(make())
     return paths
+
+
+def c_tables(build_dir: Path) -> dict[Path, str]:
+    """The committed C tables (:data:`racfmu.files.C_SRC`) as a build of the shipped model
+    in ``build_dir`` makes them: each native model's ``model_vars.h`` (the one in its FMU's
+    sources/), and the shim's ``example_model.h`` (from the controller's modelDescription,
+    with the placeholders of :mod:`racfmu.export.shim`), each in the house style
+    (clang-format with the repository's ``.clang-format``).
+
+    ``make c-tables`` writes them; a test checks that the committed files are these.
+
+    Raises
+    ------
+    RacfmuError
+        An FMU of the build is missing.
+    """
+    from racfmu.export.native import MODEL_FILES
+    from racfmu.export.shim import EXAMPLE_GUID, EXAMPLE_MODEL, EXAMPLE_PYTHON, model_header
+    from racfmu.files import C_SRC
+
+    out = {}
+    for name, model in MODEL_FILES.items():
+        fmu = Path(build_dir) / "native" / "fmi2" / f"{name}.fmu"
+        if not fmu.is_file():
+            raise RacfmuError(f"{fmu}: not built (make fmus)")
+        with zipfile.ZipFile(fmu) as z:
+            out[C_SRC / "models" / model / "model_vars.h"] = z.read(
+                "sources/model_vars.h").decode()
+    fmu = Path(build_dir) / f"{EXAMPLE_MODEL}.fmu"
+    if not fmu.is_file():
+        raise RacfmuError(f"{fmu}: not built (make fmus)")
+    with zipfile.ZipFile(fmu) as z:
+        md = z.read("modelDescription.xml")
+    out[C_SRC / "shim" / "example_model.h"] = model_header(md, EXAMPLE_PYTHON, EXAMPLE_GUID)
+    return {path: _house_style(text, path) for path, text in out.items()}
+
+
+def _house_style(text: str, path: Path) -> str:
+    """``text`` through clang-format with the style file above ``path``."""
+    import shutil
+    import subprocess
+
+    exe = shutil.which("clang-format", path=f"{Path(sys.executable).parent}:"
+                       f"{os.environ.get('PATH', '')}")
+    if exe is None:
+        raise RacfmuError("clang-format not found: pip install clang-format (a dev "
+                          "dependency of racfmu)")
+    res = subprocess.run([exe, "--style=file", f"--assume-filename={path}"], input=text,
+                         capture_output=True, text=True, check=False)
+    if res.returncode != 0:
+        raise RacfmuError(f"clang-format on {path.name}: {res.stderr.strip()[:300]}")
+    return res.stdout

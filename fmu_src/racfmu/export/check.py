@@ -21,6 +21,7 @@ second simulation, and validates each folder with fmpy's cross-check validator.
 from __future__ import annotations
 
 import io
+import logging
 import shutil
 import subprocess
 import sys
@@ -36,6 +37,8 @@ from racfmu.export.elfpatch import find_exit_hook
 from racfmu.fmi.interface import FMU_NAMES
 from racfmu.model import DEFAULT_MODEL_DIR
 from racfmu.ssp import NS, SSPArchive, SSPError, read_ssv
+
+logger = logging.getLogger(__name__)
 
 ALL_FMUS = (*FMU_NAMES, "ClosedLoop")
 SSD_KIND = {"input": "input", "output": "output", "parameter": "parameter"}
@@ -328,3 +331,23 @@ def write_cross_check(build_dir: Path) -> tuple[list[Path], list[str]]:
         problems += [f"{d}: {p}" for p in validate_test_fmu(str(d))]
         folders.append(d)
     return folders, problems
+
+
+def check_command(build_dir: str | Path | None = None,
+                  cross_check: bool = True) -> tuple[list[str], int]:
+    """``racfmu check``: :func:`check_build` on ``build_dir`` (default the build folder)
+    and, with ``cross_check`` and every FMU there, :func:`write_cross_check`. Returns one
+    line per problem and a count, and the exit status: 1 for any problem, else 0.
+    """
+    from racfmu.files import default_build_dir
+
+    build = Path(build_dir) if build_dir else default_build_dir()
+    problems = check_build(build)
+    folders: list[Path] = []
+    if cross_check and not any("missing" in p for p in problems):
+        folders, cc_problems = write_cross_check(build)
+        problems += cc_problems
+    for f in folders:
+        logger.info("cross-check folder %s", f)
+    return [*problems, f"racfmu check: {len(problems)} problem(s); {len(folders)} "
+            "cross-check folder(s) written"], 1 if problems else 0

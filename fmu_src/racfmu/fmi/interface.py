@@ -14,7 +14,7 @@ direct-feedthrough dependencies). Everything else is made from these tables:
 - the interface table of docs/fmus.md (:mod:`racfmu.export.docs`, checked by a test).
 
 Pure data and the standard library only: the FMUs bundle this module, and the native FMUs
-(fmu_src/native) generate their modelDescription from the same tables.
+(fmu_src/c) generate their modelDescription from the same tables.
 """
 
 from __future__ import annotations

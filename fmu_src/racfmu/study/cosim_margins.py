@@ -412,3 +412,51 @@ def report_section(result: dict[str, ModeMargins], lambda_range: tuple[float, fl
                       f"{hi:g}]; for L1 (no frozen estimate) its whole sampled loop, the "
                       f"delay in whole 1 ms steps. Co-simulated: {cosim}. margins.json has "
                       "every run."}
+
+
+#: The modes ``racfmu margins`` knows.
+MARGIN_MODES = ("mrac", "robust", "crm", "baseline", "l1")
+
+
+def margins_command(design_file: str | Path | None = None, *,
+                    model_dir: str | Path | None = None, modes: str = "mrac,robust,crm,l1",
+                    ssp: str | Path | None = None, cosim: bool = True,
+                    out: str | Path | None = None) -> list[str]:
+    """``racfmu margins``: the stable communication step and the delay margin of each of
+    the comma-separated ``modes``, predicted (:mod:`racfmu.design.frozen_loop`) and, with
+    ``cosim``, co-simulated with the native FMUs of ``ssp`` (default the build's) under the
+    C loop. Writes ``out/margins.json`` (default build/margins) and its figure; returns the
+    lines for the user.
+
+    Raises
+    ------
+    RacfmuError
+        Unknown modes, an unwritable ``out``, no native SSP or C loop (before any work).
+    """
+    from racfmu.design import run_design
+    from racfmu.errors import RacfmuError
+    from racfmu.export.build import read_design
+    from racfmu.files import default_build_dir, default_ssp, writable_folder
+    from racfmu.model import load_model
+
+    wanted = tuple(m.strip() for m in modes.split(",") if m.strip())
+    bad = [m for m in wanted if m not in MARGIN_MODES]
+    if bad or not wanted:
+        raise RacfmuError(f"--modes: expected one or more of {', '.join(MARGIN_MODES)}, got "
+                          f"{', '.join(bad) if bad else repr(modes)}")
+    folder = Path(out) if out else default_build_dir() / "margins"
+    writable_folder(folder)
+    model = load_model(model_dir)
+    design = read_design(Path(design_file)) if design_file else \
+        read_design(run_design(model).to_dict())
+    path = loop = None
+    if cosim:
+        path = default_ssp(ssp, "native", "ClosedLoop.ssp")
+        loop = path.parent / "racloop.so"
+        if not loop.is_file():
+            raise RacfmuError(f"{path}: no racloop.so beside it (make fmus), or --no-cosim")
+    lam = tuple(float(x) for x in model.design.Lambda_range)
+    result = margins(model, design, wanted, ssp=path, loop=loop)
+    written, fig = write_margins(result, folder, lam)
+    return [table(result), *([f"figure: {fig.resolve()}"] if fig else []),
+            f"margins: {written.resolve()} (Lambda in [{lam[0]:g}, {lam[1]:g}]; steps in ms)"]

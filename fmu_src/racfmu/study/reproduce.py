@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 
 from racfmu.errors import RacfmuError
+from racfmu.files import C_SRC
 from racfmu.study.metrics import cosim_metrics, diverged_text
 
 logger = logging.getLogger(__name__)
@@ -298,8 +299,9 @@ def run_job(job: Job, stop_time: float | None, ssp_bytes: dict[str, bytes],
 
 
 #: The modules whose code makes a run's result (a change in any of them: nothing reused).
-_RESULT_CODE = ("cosim/master.py", "cosim/cloop.py", "cosim/loop.c", "cosim/batch.py",
-                "study/metrics.py", "study/reproduce.py", "values.py", "ssp.py")
+_RESULT_CODE = tuple(Path(__file__).resolve().parents[1] / f for f in (
+    "cosim/master.py", "cosim/cloop.py", "cosim/batch.py", "study/metrics.py",
+    "study/reproduce.py", "values.py", "ssp.py", "battery/host.py")) + (C_SRC / "loop" / "loop.c",)
 
 
 def job_key(job: Job, ssp_digest: str, stop_time: float | None) -> str:
@@ -309,8 +311,7 @@ def job_key(job: Job, ssp_digest: str, stop_time: float | None) -> str:
     import hashlib
     import json
 
-    here = Path(__file__).resolve().parents[1]
-    code = hashlib.sha256(b"".join((here / f).read_bytes() for f in _RESULT_CODE)).hexdigest()
+    code = hashlib.sha256(b"".join(f.read_bytes() for f in _RESULT_CODE)).hexdigest()
     spec = json.dumps([ssp_digest, code, stop_time, job.key, job.scenario, job.mode,
                        job.overrides, job.step_size, job.keep], sort_keys=True, default=repr)
     return hashlib.sha256(spec.encode()).hexdigest()

@@ -2,10 +2,12 @@
  * fmu_common.h: what the FMI 2.0 and FMI 3.0 front ends (fmi2.c, fmi3.c) share with the
  * model files (controller.c, plant.c, command.c) of racfmu's native FMUs.
  *
- * One FMU is compiled from: one front end, fmu_common.c, linalg.c, one model file and the
- * model table model_vars.h that racfmu build generates from the FMU's interface table
- * (racfmu.fmi.interface): variables in value-reference order with their type, causality,
- * start and declared range, and the model's constants (regressor, disturbance).
+ * One FMU is compiled from: one front end, fmu_common.c, linalg.c, one model file, the
+ * model's table model_vars.h (committed beside the model, written again by racfmu build
+ * from the FMU's interface table, racfmu.fmi.interface: the sizes and value references)
+ * and model_data.c, which racfmu build generates: the variables in value-reference order
+ * with their type, causality, start and declared range, the GUID, and the model's data
+ * (regressor, disturbance).
  *
  * An instance holds every variable's value in v[vr] (Integers and Booleans as doubles) and
  * its model data in plain structs (no pointers), so that an FMU state is one memcpy. Nothing
@@ -47,7 +49,7 @@ typedef enum { ST_OK = 0, ST_WARNING = 1, ST_DISCARD = 2, ST_ERROR = 3, ST_FATAL
 typedef enum { M_INSTANTIATED, M_INIT, M_STEP, M_FAILED, M_TERMINATED, M_ERROR } Mode;
 
 #include "model_vars.h" /* N_VARS, VARS, VR_*, N_OUTPUTS, OUTPUT_VRS, N_INPUTS, INPUT_VRS, the
-                           model's constants, its ModelConfig and ModelState (via its header) */
+                           model's sizes, its ModelConfig and ModelState (via its header) */
 
 /* The model's data: its configuration (made from the parameters at initialization) and its
    state (ModelConfig and ModelState come from the model's header). */

@@ -49,7 +49,14 @@ typedef struct {
     double min, max;
 } ShimVar;
 
-#include "shim_model.h" /* SHIM_MODEL, SHIM_GUID, SHIM_LIBPYTHON, SHIM_PY_VERSION, SHIM_PYTHON_HOME, SHIM_VARS */
+/* SHIM_MODEL, SHIM_GUID, SHIM_LIBPYTHON, SHIM_PY_VERSION, SHIM_PYTHON_HOME, SHIM_VARS: the build
+ * compiles each FMU with its own table (-DSHIM_MODEL_HEADER="shim_model.h"); the committed
+ * example_model.h (the controller's, placeholders for the GUID and libpython) lets the file
+ * read and compile on its own */
+#ifndef SHIM_MODEL_HEADER
+#define SHIM_MODEL_HEADER "example_model.h"
+#endif
+#include SHIM_MODEL_HEADER
 
 #define N_VARS (sizeof SHIM_VARS / sizeof SHIM_VARS[0])
 

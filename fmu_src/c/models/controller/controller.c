@@ -20,7 +20,8 @@
 
 enum { BASELINE = 0, MRAC = 1, ROBUST = 2, CRM = 3, L1 = 4 };
 
-static const Basis REGRESSOR[N_THETA > 0 ? N_THETA : 1] = REGRESSOR_INIT;
+/* REGRESSOR[N_THETA]: the design's regressor (model_vars.h declares it, the build's model_data.c
+ * defines it) */
 
 #define V(c, vr)         ((c)->s.v[(vr)])
 #define INIT_ERR(c, ...) (fmu_error((c), __VA_ARGS__), -1)

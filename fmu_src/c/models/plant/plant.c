@@ -15,8 +15,8 @@
 #include <stdint.h>
 #include <string.h>
 
-static const Basis REGRESSOR[N_THETA_P > 0 ? N_THETA_P : 1] = PLANT_REGRESSOR_INIT;
-static const DistTerm DIST[N_P] = DISTURBANCE_INIT;
+/* REGRESSOR[N_THETA_P] and DIST[N_P]: the plant's matched regressor and d_p(t) of plant.toml
+ * (model_vars.h declares them, the build's model_data.c defines them) */
 
 #define V(c, vr)         ((c)->s.v[(vr)])
 #define INIT_ERR(c, ...) (fmu_error((c), __VA_ARGS__), -1)

@@ -1,6 +1,6 @@
 /*
  * plant.h: the model data of the native AircraftShortPeriod (plant.c). N_P, N_THETA_P and
- * the disturbance come from model_vars.h (the model folder's plant.toml).
+ * the disturbance come from model_vars.h and model_data.c (the model folder's plant.toml).
  */
 #ifndef RACFMU_PLANT_H
 #define RACFMU_PLANT_H
