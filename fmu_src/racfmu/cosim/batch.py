@@ -308,6 +308,9 @@ def batch_client(workers: int, scheduler: str | None = None) -> Iterator[Any]:
         # cannot close: a hang and a traceback); a signal meanwhile is honoured after it
         with deferred_interrupt() as got:
             if client is not None and cluster is not None and finished:
+                # (a worker that heartbeats while it is retired warns "Scheduler was
+                # unaware of this worker" on the user's terminal: seen once in 10^5 cases)
+                _silence_workers(client)
                 client.retire_workers(close_workers=True)
             if client is not None:
                 client.close()
