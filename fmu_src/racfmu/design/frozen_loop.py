@@ -313,7 +313,9 @@ def delay_margin(loop: FrozenLoop, Lambda: float, w_min: float = 1e-3, w_max: fl
         return complex(-(C @ np.linalg.solve(1j * w * eye - A, B))[0, 0])
 
     ws = np.geomspace(w_min, w_max, n)
-    mags = np.array([abs(L(w)) for w in ws])
+    # (the grid at once: one batched solve of the same systems L solves one at a time)
+    grid = np.linalg.solve(1j * ws[:, None, None] * eye - A, np.broadcast_to(B, (n, *B.shape)))
+    mags = np.abs((C @ grid)[:, 0, 0])
     best = DelayMargin(math.nan, math.nan, math.inf)
     for i in np.flatnonzero(np.diff(np.sign(mags - 1.0)) != 0):
         lo, hi = ws[i], ws[i + 1]
