@@ -41,6 +41,8 @@ def writable_folder(out: Path, flag: str = "--out") -> bool:
 #: the C co-simulation loop.
 _PKG = Path(__file__).resolve().parent
 C_SRC = (_PKG.parent / "c") if (_PKG.parent / "c").is_dir() else _PKG / "c"
+#: The checkout's build folder (where make fmus writes), found from any folder.
+CHECKOUT_BUILD = _PKG.parents[1] / "build"
 
 
 def default_build_dir() -> Path:
@@ -50,8 +52,7 @@ def default_build_dir() -> Path:
     here = Path("build")
     if here.is_dir():
         return here
-    checkout = _PKG.parents[1] / "build"
-    return checkout if checkout.is_dir() else here
+    return CHECKOUT_BUILD if CHECKOUT_BUILD.is_dir() else here
 
 
 def default_ssp(given: str | Path | None, *parts: str) -> Path:
@@ -62,7 +63,6 @@ def default_ssp(given: str | Path | None, *parts: str) -> Path:
         return Path(given)
     path = default_build_dir().joinpath(*parts)
     if not path.is_file():
-        checkout = _PKG.parents[1] / "build"
         raise RacfmuError(f"no {'/'.join(parts)}: looked in {Path('build').resolve()} and "
-                          f"{checkout}: run make fmus, or give the SSP file")
+                          f"{CHECKOUT_BUILD}: run make fmus, or give the SSP file")
     return path

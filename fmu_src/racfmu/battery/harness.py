@@ -21,7 +21,7 @@ from racfmu.battery.sequence import check_sequence
 from racfmu.battery.state import check_foreign_state, check_state
 from racfmu.battery.timeline import check_time
 from racfmu.battery.values import check_getters, check_nonfinite, check_references
-from racfmu.errors import ArchiveError
+from racfmu.errors import ArchiveError, RacfmuError
 
 #: Seconds a check may take.
 CHECK_TIMEOUT = 300.0
@@ -248,7 +248,6 @@ def battery_command(fmus: list[str], checks: str | None = None, *,
         An unknown check, a missing FMU, a report in a missing folder (before any check).
     """
     from racfmu.battery.report import failed, text_lines, write_json, write_junit
-    from racfmu.errors import RacfmuError
 
     names = checks.split(",") if checks else list(CHECKS)
     unknown = [n for n in names if n not in CHECKS]
