@@ -98,7 +98,7 @@ def test_study_report_in_chromium(browser, built, tmp_path):
     assert_clean(got, min_images=5)
     metrics = json.loads((out / "metrics.json").read_text())
     metrics["beyond"] = json.loads((out / "beyond.json").read_text())
-    claims = judge_claims(metrics, run_design(load_model()).to_dict())
+    claims = judge_claims(metrics, run_design(load_model()))
     verdicts = got["tables"]["verdicts"]
     assert [(row[0], row[3]) for row in verdicts] == [(c.text, c.verdict) for c in claims]
     assert len(got["tables"]["metrics"]) == sum(len(m) for m in SCENARIOS.values())

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 import scipy.linalg as sla
 from racfmu.cosim import run_ssp
-from racfmu.export.build import read_design
+from racfmu.design import Design
 from racfmu.model import DEFAULT_MODEL_DIR, load_model
 from racfmu.runtime import command, core, plant
 from racfmu.runtime.linear import augment
@@ -119,8 +119,8 @@ def test_fmus_built_from_the_design_equal_the_inprocess_loop(lqr_build):
 
 
 @pytest.mark.parametrize("edit,match", [
-    (lambda d: d.pop("fmu"), "an object with an 'fmu' block"),
-    (lambda d: d["fmu"].pop("P"), "fmu block: expected keys P"),
+    (lambda d: d.pop("fmu"), "fmu: expected an object, got no such key"),
+    (lambda d: d["fmu"].pop("P"), "fmu: expected keys P"),
     (lambda d: d["fmu"].__setitem__("Kx", [0.0, 0.0, 0.0, 0.0]),
      "fmu.Kx: expected A_m = A \\+ B Kx\\^T Hurwitz"),
     (lambda d: d["fmu"].__setitem__("P", [[1.0, 0, 0, 0]] * 4), "fmu.P: expected"),
@@ -134,7 +134,7 @@ def test_bad_design_is_refused_with_the_key(lqr_build, tmp_path, edit, match):
     d = json.loads(text)
     edit(d)
     with pytest.raises(Exception, match=match):
-        read_design(d)
+        Design.from_json(d)
     (tmp_path / "bad.json").write_text(json.dumps(d))
     res = _cli("build", "--design", str(tmp_path / "bad.json"), "--out-dir", str(tmp_path / "o"))
     assert res.returncode == 2, res.stderr

@@ -298,7 +298,7 @@ def test_run_design_with_lqr_kx_and_q_p(model, P_source, fmu_Krc):
     """The whole design (eq. 4-7, 10, 15-21, 25-31) from non-default settings, checked
     with scipy's own solvers: K_x = -R^-1 B^T X of the CARE (eq. 7, the paper's sign),
     A_m = A + B K_x^T (eq. 5), P solves A_m^T P + P A_m = -q_P I (eq. 10) or is the
-    synthesis' X^-1, and to_dict() reports those numbers and the ultimate bound of the P in use."""
+    synthesis' X^-1, and to_json() reports those numbers and the ultimate bound of the P in use."""
     import dataclasses
 
     import scipy.linalg as sla
@@ -318,7 +318,7 @@ def test_run_design_with_lqr_kx_and_q_p(model, P_source, fmu_Krc):
     else:
         P = d.synthesis.P
     np.testing.assert_allclose(d.P, P, rtol=1e-8, atol=1e-12)
-    j = d.to_dict()
+    j = d.to_json()
     assert (j["Kx_source"], j["P_source"]) == ("lqr", P_source)
     np.testing.assert_allclose(j["Kx"], Kx, rtol=1e-8)
     np.testing.assert_allclose(j["P"], P, rtol=1e-8, atol=1e-12)
@@ -458,7 +458,7 @@ def test_the_shipped_pair_gets_a_certificate(model, design):
     from racfmu.design import augment, reference_matrix
     from racfmu.runtime.linear import closed_loop_matrix
 
-    d = design.to_dict()
+    d = design.to_json()
     assert d["ultimate_bound"]["fmu"]["valid"] is False
     assert d["certified"]["shipped_pair_certified"] is False
     P = np.array(d["certified"]["P"])
@@ -491,10 +491,10 @@ def test_krc_lmi_ships_the_certified_P(model, design):
 
     from racfmu.design import run_design
 
-    P = np.array(design.to_dict()["certified"]["P"])
+    P = np.array(design.to_json()["certified"]["P"])
     cert = dataclasses.replace(model, design=dataclasses.replace(model.design,
                                                                  P_source="krc_lmi"))
-    dc = run_design(cert).to_dict()
+    dc = run_design(cert).to_json()
     assert dc["ultimate_bound"]["fmu"]["valid"] and np.allclose(dc["fmu"]["P"], P, rtol=1e-6)
     assert dc["certified"]["shipped_pair_certified"] is True
     out = subprocess.run([sys.executable, "-m", "racfmu.cli", "design"], capture_output=True,
@@ -536,7 +536,7 @@ def test_l1_smallest_bandwidth_is_where_the_condition_turns(model, design):
     bandwidth it fails (1 - C(s) -> 1 leaves H's static gain in G's slow tail)."""
     from racfmu.design import augment, l1, reference_matrix
 
-    d = design.to_dict()["l1"]
+    d = design.to_json()["l1"]
     aug = augment(model.plant.Ap, model.plant.Bp, model.plant.Cp)
     Am = reference_matrix(aug, np.array(design.Kx))
     lam = tuple(model.design.Lambda_range)

@@ -16,6 +16,7 @@ from racfmu.export import docs
 from racfmu.fmi import interface
 from racfmu.fmi.interface import FMU_NAMES
 from racfmu.model import load_model
+from racfmu.runtime.fmu_design import FmuDesign
 from racfmu.values import admits_inf
 from test_fmus import Instance
 
@@ -24,7 +25,8 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def _table(built: Path, name: str) -> interface.Interface:
     with zipfile.ZipFile(built / f"{name}.fmu") as z:
-        design = (json.loads(z.read("resources/design.json"))
+        design = (FmuDesign.from_json(json.loads(z.read("resources/design.json")),
+                                      model_on_disk=False)
                   if name == "RobustAdaptiveController" else None)
     return interface.of_model(name, load_model(), design)
 
@@ -66,7 +68,8 @@ def test_documentation_lists_every_variable(built, name):
     the status of each bad input; the controller's names the design's sources."""
     with zipfile.ZipFile(built / f"{name}.fmu") as z:
         page = z.read("documentation/index.html").decode()
-        design = (json.loads(z.read("resources/design.json"))
+        design = (FmuDesign.from_json(json.loads(z.read("resources/design.json")),
+                                      model_on_disk=False)
                   if name == "RobustAdaptiveController" else None)
     table = _table(built, name)
     doc = lxml.html.fromstring(page)
@@ -81,10 +84,10 @@ def test_documentation_lists_every_variable(built, name):
         assert what in cells
     if design is not None:
         text = " ".join(doc.text_content().split())
-        assert f"Kx {design['Kx_source']}" in text and f"P {design['P_source']}" in text
+        assert f"Kx {design.Kx_source}" in text and f"P {design.P_source}" in text
         # the step limits of the design, per mode, in ms
         assert "h_max [ms]" in text
-        for h in design["h_max"]:
+        for h in design.h_max:
             assert f"{h * 1e3:.3g}" in cells
     # the stylesheet it links is beside it
     with zipfile.ZipFile(built / f"{name}.fmu") as z:

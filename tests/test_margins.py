@@ -15,6 +15,7 @@ import json
 import math
 import subprocess
 import sys
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -27,7 +28,7 @@ from scipy.signal import cont2discrete, tf2ss
 @pytest.fixture(scope="module")
 def loops(model):
     d = model.design
-    design = {"Kx": d.Kx_paper, "Krc": d.Krc_paper}
+    design = SimpleNamespace(Kx=d.Kx_paper, Krc=d.Krc_paper)  # the gains of an FmuDesign
     return {mode: frozen_loop(model, design, mode, 10.0) for mode in ("mrac", "robust", "crm")}
 
 
@@ -226,8 +227,7 @@ def test_l1_cosimulated_delay_margin_is_its_sampled_loops(model, design, built, 
     from racfmu.design.frozen_loop import l1_config
 
     native = built / "native"
-    fmu = dict(design.fmu, **({"l1_omega": omega} if omega else {}))
-    cfg = l1_config(fmu)
+    cfg = l1_config(design.fmu, omega)
     predicted = dm.l1_delay_margin(cfg, 1.0)
     over = {"controller": {"l1_omega": omega}} if omega else None
     d, runs = cosim_delay_margin(native / "ClosedLoop.ssp", native / "racloop.so", "l1", 1.0,
@@ -235,7 +235,7 @@ def test_l1_cosimulated_delay_margin_is_its_sampled_loops(model, design, built, 
     assert d is not None and abs(d - predicted) <= 0.1 * predicted, (d, predicted)
     assert any(v != "ok" and x > d for x, v in runs)
     if omega is None:
-        assert design.fmu["delay_margin"][4] == pytest.approx(
+        assert design.fmu.delay_margin[4] == pytest.approx(
             min(dm.l1_delay_margin(cfg, lam) for lam in (0.5, 1.0)))
     else:
         assert predicted < 0.6 * dm.l1_delay_margin(l1_config(design.fmu), 1.0)
@@ -311,7 +311,7 @@ def test_the_design_carries_the_delay_margins(design, loops):
     margin, the smallest over the Lambda range: for robust MRAC the loop closed through the
     Pade delay is stable at 90 % of it and unstable at 110 % at the worst end (Lambda = 1);
     with the estimates frozen baseline, MRAC and CRM are the LQR-PI loop (one number)."""
-    d = design.fmu["delay_margin"]
+    d = design.fmu.delay_margin
     # (the same loop computed three times: equal but for the last bits, which numpy's BLAS
     # kernel of the CPU decides)
     assert len(d) == 5 and d[2] < d[1] / 20

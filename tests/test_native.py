@@ -546,16 +546,16 @@ def test_controller_parameter_checks(native, tmp_path, version):
 def test_hurwitz_check_agrees_with_the_eigenvalues(native, tmp_path):
     """eq. 5/7: the native check (A_m^T X + X A_m = -I has a positive definite solution)
     accepts a random Kx exactly when A_m's eigenvalues (numpy) all have negative real parts."""
-    from racfmu.export.build import default_design, read_design
+    from racfmu.export.build import shipped_design
     from racfmu.runtime import linear
 
-    d = read_design(default_design())
-    aug = linear.augment(np.array(d["Ap"]), np.array(d["Bp"]), np.array(d["Cp"]))
+    d = shipped_design().fmu
+    aug = linear.augment(d.Ap, d.Bp, d.Cp)
     x = Raw(native / "fmi2" / "RobustAdaptiveController.fmu", 2, tmp_path)
     rng = np.random.default_rng(5)
     verdicts = set()
     for _ in range(60):
-        K = np.array(d["Kx"]) * rng.uniform(-1.0, 3.0, 4)
+        K = d.Kx * rng.uniform(-1.0, 3.0, 4)
         stable = linear.is_hurwitz(aug.A + aug.B @ K.reshape(1, -1))
         assert x.f("Reset")(x.c) == 0
         got = x.init(**{f"Kx[{i + 1}]": float(k) for i, k in enumerate(K)})

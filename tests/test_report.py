@@ -89,7 +89,7 @@ def test_reproduce_writes_the_report(built, tmp_path, design):
     from racfmu.study.reproduction_report import judge_claims
 
     shown = re.findall(r"<span class=[\"'](?:ok|part|no|na)[\"']>([^<]+)</span>", page)
-    expected = judge_claims({**metrics, "beyond": beyond}, design.to_dict())
+    expected = judge_claims({**metrics, "beyond": beyond}, design)
     assert shown == [c.verdict for c in expected]
     assert len(shown) == 15
 
@@ -155,11 +155,11 @@ def test_a_failed_run_makes_its_claims_not_evaluated(design):
     full = {sid: {mode: _fake_metrics() for mode in modes}
             for sid, modes in SCENARIOS.items()}
     full["beyond"] = {"rho_sweep": {}, "failed": {}}
-    judged = judge_claims(full, design.to_dict())
+    judged = judge_claims(full, design)
     assert all(c.verdict != NOT_EVALUATED for c in judged[:-1])  # (the last needs the sweep)
     broken = json.loads(json.dumps(full))
     del broken["lambda0.8-rho0.01"]["mrac"]  # as collect_metrics leaves a failed run
-    claims = judge_claims(broken, design.to_dict())
+    claims = judge_claims(broken, design)
     assert len(claims) == len(judged)
     na = [c for c in claims if c.verdict == NOT_EVALUATED]
     assert na and all("mrac" in c.why for c in na)

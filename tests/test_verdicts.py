@@ -8,9 +8,11 @@ every claim, or moved a threshold, fails here.
 
 from __future__ import annotations
 
-import copy
+import dataclasses
 import math
+from types import SimpleNamespace
 
+import numpy as np
 import pytest
 from racfmu.study import claims as claims_mod
 from racfmu.study.claims import HF_PRESENT, NOT_EVALUATED, judge_claims
@@ -35,13 +37,15 @@ def _metrics() -> dict:
     return m
 
 
-def _design() -> dict:
-    """The design numbers the claims read (synthetic; the real design is in the last test)."""
-    return {"paper": {"theorem1_as_printed": {"Krc_norm": 0.0, "nu": 0.1, "gamma_inv_sq": -1.0,
-                                              "degenerate": True},
-                      "eq19_gamma_with_adaptive_law_P": {"Lambda=0.5": None, "Lambda=1": None},
-                      "hinf_norm": 0.01, "gamma": 0.02},
-            "ultimate_bound": {"paper_Krc_with_adaptive_law_P": {"lambda_min_Q": -1.0}}}
+def _design() -> SimpleNamespace:
+    """The design numbers the claims read, in a stand-in with the attributes of a
+    racfmu.design.Design (synthetic; the real design is in the last test)."""
+    return SimpleNamespace(
+        theorem1=SimpleNamespace(Krc=np.zeros(4), nu=0.1, gamma_inv_sq=-1.0),
+        theorem1_degenerate=True,
+        paper_eq19_gamma={"Lambda=0.5": None, "Lambda=1": None},
+        paper_certificate=SimpleNamespace(hinf_norm=0.01), paper_gamma=0.02,
+        ultimate={"paper_Krc_with_adaptive_law_P": {"lambda_min_Q": -1.0}})
 
 
 def _set(m: dict, where: tuple, value: float) -> None:
@@ -257,14 +261,12 @@ def test_every_run_based_claim_has_cases():
 
 
 def test_design_claims_follow_the_design(design):
-    d = design.to_dict()
-    claims = judge_claims(_metrics(), d)
+    claims = judge_claims(_metrics(), design)
     assert claims[0].verdict == N  # Theorem 1 as printed is degenerate (docs/design.md 6)
-    d2 = copy.deepcopy(d)
-    d2["paper"]["theorem1_as_printed"]["degenerate"] = False
+    d2 = dataclasses.replace(design, theorem1=dataclasses.replace(
+        design.theorem1, Krc=np.ones(4), gamma=1.0))
     assert judge_claims(_metrics(), d2)[0].verdict == R
-    d2["paper"]["eq19_gamma_with_adaptive_law_P"] = {
-        k: 0.5 for k in d["paper"]["eq19_gamma_with_adaptive_law_P"]}
+    d2 = dataclasses.replace(d2, paper_eq19_gamma={k: 0.5 for k in design.paper_eq19_gamma})
     assert judge_claims(_metrics(), d2)[1].verdict == R
     assert claims[1].verdict == N
 

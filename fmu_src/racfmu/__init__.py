@@ -24,6 +24,7 @@ _API = {
     "load_model": "racfmu.model",
     "Design": "racfmu.design",
     "run_design": "racfmu.design",
+    "FmuDesign": "racfmu.runtime.fmu_design",
     "build_all": "racfmu.export.build",
     "run_ssp": "racfmu.cosim",
     "Session": "racfmu.cosim",

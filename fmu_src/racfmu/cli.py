@@ -55,8 +55,8 @@ def cmd_design(args: argparse.Namespace) -> int:
     from racfmu.design import run_design, summary_text
     from racfmu.model import load_model
 
-    design = run_design(load_model(args.model_dir), solver=args.solver).to_dict()
-    return _print([json.dumps(design, indent=2) if args.json else summary_text(design)])
+    design = run_design(load_model(args.model_dir), solver=args.solver)
+    return _print([json.dumps(design.to_json(), indent=2) if args.json else summary_text(design)])
 
 
 def cmd_build(args: argparse.Namespace) -> int:

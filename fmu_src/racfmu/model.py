@@ -259,7 +259,7 @@ def load_plant(path: Path) -> PlantData:
     )
 
 
-def load_design(path: Path, n: int) -> DesignSettings:
+def load_design_settings(path: Path, n: int) -> DesignSettings:
     """Read and validate ``design.toml`` for an augmented state of size ``n``."""
     data = _read_toml(path)
     w = str(path)
@@ -381,5 +381,5 @@ def load_model(model_dir: str | Path | None = None) -> Model:
     if not path.is_dir():
         raise ModelError(f"{path}: model folder not found")
     plant = load_plant(path / "plant.toml")
-    design = load_design(path / "design.toml", len(plant.states) + 1)
+    design = load_design_settings(path / "design.toml", len(plant.states) + 1)
     return Model(path=path, plant=plant, design=design)

@@ -22,6 +22,7 @@ from racfmu.design.certificate import (
     parameter_error_bounds,
     ultimate_bound,
 )
+from racfmu.design.document import Design
 from racfmu.design.hinf import (
     Synthesis,
     Theorem1Result,
@@ -32,7 +33,7 @@ from racfmu.design.hinf import (
     theorem1_as_printed,
 )
 from racfmu.design.lqr import baseline_gain, check_controllable, lqr_gain, lyapunov_P
-from racfmu.design.pipeline import Design, fmu_parameters, run_design
+from racfmu.design.pipeline import fmu_parameters, run_design
 from racfmu.design.summary import summary_text
 from racfmu.runtime.linear import (
     Augmented,

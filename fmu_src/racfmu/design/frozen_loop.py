@@ -30,6 +30,7 @@ from scipy.linalg import expm
 
 from racfmu.runtime import core
 from racfmu.runtime.core import ControllerConfig
+from racfmu.runtime.fmu_design import FmuDesign
 
 #: The controller modes (runtime.core): 0 baseline, 1 MRAC, 2 robust MRAC, 3 CRM, 4 L1.
 MODES = {"baseline": 0, "mrac": 1, "robust": 2, "crm": 3, "l1": 4}
@@ -132,14 +133,22 @@ def sampled_loop(loop: FrozenLoop, Lambda: float, h: float, order: str = "gauss-
     return T
 
 
-def l1_config(fmu: dict[str, Any], l1_omega: float | None = None) -> ControllerConfig:
-    """Mode 4 (L1) as the controller FMU starts it from a design's ``fmu`` block (its A_p,
-    B_p, C_p, K_x, K_rc, l1_omega and l1_As; l1_As None: A_m), or at another ``l1_omega``.
+def l1_gains(Ap: Any, Bp: Any, Cp: Any, Kx: Any, Krc: Any, l1_omega: float,
+             l1_As: Any = None) -> ControllerConfig:
+    """Mode 4 (L1) of the controller for a nominal plant A_p, B_p, C_p, gains K_x, K_rc and
+    filter bandwidth ``l1_omega`` (``l1_As`` None: A_m), with the adaptation off.
     """
     return core.make_controller(
-        Ap=fmu["Ap"], Bp=np.ravel(fmu["Bp"]), Cp=np.ravel(fmu["Cp"]), Kx=np.ravel(fmu["Kx"]),
-        Krc=np.ravel(fmu["Krc"]), rho_lambda=0.0, rho_theta=0.0, mode=core.L1,
-        l1_omega=fmu["l1_omega"] if l1_omega is None else l1_omega, l1_As=fmu.get("l1_As"))
+        Ap=Ap, Bp=np.ravel(Bp), Cp=np.ravel(Cp), Kx=np.ravel(Kx), Krc=np.ravel(Krc),
+        rho_lambda=0.0, rho_theta=0.0, mode=core.L1, l1_omega=l1_omega, l1_As=l1_As)
+
+
+def l1_config(fmu: FmuDesign, l1_omega: float | None = None) -> ControllerConfig:
+    """Mode 4 (L1) as the controller FMU starts it from a design (its A_p, B_p, C_p, K_x,
+    K_rc, l1_omega and l1_As), or at another ``l1_omega``.
+    """
+    return l1_gains(fmu.Ap, fmu.Bp, fmu.Cp, fmu.Kx, fmu.Krc,
+                    fmu.l1_omega if l1_omega is None else l1_omega, fmu.l1_As)
 
 
 def l1_sampled_loop(cfg: ControllerConfig, Lambda: float, h: float,

@@ -6,20 +6,17 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 from racfmu.design.certificate import (
-    GainCertificate,
     certify_gain,
     parameter_error_bounds,
     ultimate_bound,
 )
+from racfmu.design.document import Design
 from racfmu.design.hinf import (
-    Synthesis,
-    Theorem1Result,
     eq16_nu_max,
     eq19_gamma,
     gain_lmi_gamma,
@@ -29,105 +26,10 @@ from racfmu.design.hinf import (
 from racfmu.design.lqr import baseline_gain, lyapunov_P
 from racfmu.model import Model, PlantData, controller_regressor
 from racfmu.runtime import core
+from racfmu.runtime.fmu_design import FmuDesign
 from racfmu.runtime.linear import augment, closed_loop_matrix, reference_matrix
 
 logger = logging.getLogger(__name__)
-
-
-# --------------------------------------------------------------------------- whole design
-@dataclass(frozen=True)
-class Design:
-    """Everything the offline design produces (serializable with :meth:`to_dict`)."""
-
-    model: str
-    Kx: np.ndarray
-    Kx_source: str
-    Am: np.ndarray
-    P: np.ndarray
-    P_source: str
-    synthesis: Synthesis
-    certificate: GainCertificate
-    paper_Krc: np.ndarray
-    paper_certificate: GainCertificate
-    gamma_we: float
-    paper_gamma: float
-    paper_eq19_gamma: dict[str, float | None]
-    theorem1: Theorem1Result
-    theorem1_certificate: dict[str, Any]
-    ultimate: dict[str, Any]
-    Lambda_range: tuple[float, float]
-    w_u: float
-    max_pole_radius: float
-    fmu: dict[str, Any] = field(default_factory=dict)
-    timings: dict[str, float] = field(default_factory=dict)
-    #: The common P of eq. 20's LMI for the shipped K_rc over the Lambda range (adaptive_law.P
-    #: = "krc_lmi" ships it): the P that certifies the shipped pair (eq. 25-31).
-    certified_P: np.ndarray | None = None
-    #: The L1 adaptive controller's filter condition (:func:`l1_design`).
-    l1: dict[str, Any] = field(default_factory=dict)
-
-    def to_dict(self) -> dict[str, Any]:
-        """The design as JSON-ready nested lists and numbers."""
-
-        def cert(c: GainCertificate) -> dict[str, Any]:
-            return {
-                "hinf_norm": c.hinf_norm, "hinf_norm_sweep": c.hinf_norm_sweep,
-                "worst_Lambda": c.worst_Lambda, "omega_peak": c.omega_peak,
-                "stable": c.stable, "fastest_pole": c.fastest_pole,
-                "closed_loop_eigenvalues": c.eigenvalues,
-            }
-
-        am_eig = np.linalg.eigvals(self.Am)
-        am_eig = am_eig[np.lexsort((am_eig.imag, am_eig.real))]
-        t1 = self.theorem1
-        return {
-            "model": self.model,
-            "Kx": self.Kx.tolist(),
-            "Kx_source": self.Kx_source,
-            "Am_eigenvalues": [[float(z.real), float(z.imag)] for z in am_eig],
-            "P": self.P.tolist(),
-            "P_source": self.P_source,
-            "Krc": self.synthesis.Krc.tolist(),
-            "gamma": self.gamma_we,
-            "hinf_norm": self.certificate.hinf_norm,
-            "Lambda_range": list(self.Lambda_range),
-            "certificate": cert(self.certificate),
-            "synthesis": {
-                "gamma_wz": self.synthesis.gamma,
-                "w_u": self.w_u,
-                "max_pole_radius": self.max_pole_radius,
-                "P": self.synthesis.P.tolist(),
-                "solver": self.synthesis.info,
-            },
-            "paper": {
-                "Krc": self.paper_Krc.tolist(),
-                "gamma": self.paper_gamma,
-                "hinf_norm": self.paper_certificate.hinf_norm,
-                "certificate": cert(self.paper_certificate),
-                "eq19_gamma_with_adaptive_law_P": self.paper_eq19_gamma,
-                "theorem1_certificate": self.theorem1_certificate,
-                "theorem1_as_printed": {
-                    "Krc": t1.Krc.tolist(),
-                    "Krc_norm": float(np.linalg.norm(t1.Krc)),
-                    "nu": t1.nu,
-                    "gamma_inv_sq": t1.gamma_inv_sq,
-                    "gamma": t1.gamma,
-                    "degenerate": bool(np.linalg.norm(t1.Krc) < 1e-4 and t1.gamma is None),
-                    "solver": t1.info,
-                },
-            },
-            "ultimate_bound": self.ultimate,
-            "certified": {
-                "P": None if self.certified_P is None else self.certified_P.tolist(),
-                "source": "the common P of eq. 20's LMI for the shipped K_rc over the Lambda "
-                          "range (adaptive_law.P = 'krc_lmi')",
-                "ultimate_bound": self.ultimate.get("fmu_Krc_with_its_lmi_P"),
-                "shipped_pair_certified": bool(self.ultimate["fmu"]["valid"]),
-            },
-            "l1": self.l1,
-            "fmu": self.fmu,
-            "timings": self.timings,
-        }
 
 
 def fmu_parameters(plant: PlantData, Kx: np.ndarray, Krc: np.ndarray, P: np.ndarray,
@@ -135,7 +37,8 @@ def fmu_parameters(plant: PlantData, Kx: np.ndarray, Krc: np.ndarray, P: np.ndar
                    ) -> dict[str, Any]:
     """What the controller FMU starts from (``racfmu build --design``): the nominal plant
     A_p, B_p, C_p (eq. 33), K_x (eq. 7), K_rc (eq. 11), P (eq. 10, with ``P_auto`` false)
-    and where each came from. JSON-ready; read back by :func:`racfmu.export.build.read_design`.
+    and where each came from, JSON-ready: the block :class:`racfmu.runtime.fmu_design.FmuDesign`
+    is made from, with the step limits and delay margins.
     """
     return {
         "Ap": plant.Ap.tolist(), "Bp": plant.Bp.tolist(), "Cp": plant.Cp.tolist(),
@@ -152,17 +55,16 @@ def fmu_parameters(plant: PlantData, Kx: np.ndarray, Krc: np.ndarray, P: np.ndar
 def l1_controller(plant: PlantData, Kx: np.ndarray, Krc: np.ndarray) -> core.ControllerConfig:
     """Mode 4 with the design's defaults (l1_omega = core.L1_OMEGA, l1_As = A_m): what the
     step limit and delay margin of L1 are computed for
-    (:func:`racfmu.design.frozen_loop.l1_config`).
+    (:func:`racfmu.design.frozen_loop.l1_gains`).
     """
-    from racfmu.design.frozen_loop import l1_config
+    from racfmu.design.frozen_loop import l1_gains
 
-    return l1_config({"Ap": plant.Ap, "Bp": plant.Bp, "Cp": plant.Cp, "Kx": Kx, "Krc": Krc,
-                      "l1_omega": core.L1_OMEGA})
+    return l1_gains(plant.Ap, plant.Bp, plant.Cp, Kx, Krc, core.L1_OMEGA)
 
 
-def l1_design(Am: np.ndarray, B: np.ndarray, theta_p: np.ndarray,
-              regressor: tuple[tuple[int, int], ...], Lambda_range: tuple[float, float]
-              ) -> dict[str, Any]:
+def l1_filter_condition(Am: np.ndarray, B: np.ndarray, theta_p: np.ndarray,
+                        regressor: tuple[tuple[int, int], ...],
+                        Lambda_range: tuple[float, float]) -> dict[str, Any]:
     """The L1 filter's condition ||H (1 - C)||_L1 L < 1 (:mod:`racfmu.design.l1`): the
     Lipschitz bound of the matched term, the smallest filter bandwidth that satisfies the
     condition over the Lambda range, and the condition at a few bandwidths.
@@ -295,18 +197,19 @@ def run_design(model: Model, solver: str | None = None) -> Design:
         "synthesized_Krc_with_adaptive_law_P": ultimate_bound(P, Am, aug.B, syn.Krc, **ub_args),
         "paper_Krc_with_adaptive_law_P": ultimate_bound(P, Am, aug.B, s.Krc_paper, **ub_args),
     }
-    fmu = {"model_dir": str(model.path),
-           **fmu_parameters(p, Kx, Krc_fmu, P, s, controller_regressor(model))}
+    block = {"model_dir": str(model.path),
+             **fmu_parameters(p, Kx, Krc_fmu, P, s, controller_regressor(model))}
     t_steps = time.perf_counter()
-    fmu["h_max"] = step_limits(p, Kx, Krc_fmu, s.Lambda_range)
-    fmu["h_max_source"] = (f"frozen-loop spectral radius < 1, Gauss-Seidel coupling, Lambda in "
-                           f"[{s.Lambda_range[0]:g}, {s.Lambda_range[1]:g}] (racfmu margins)")
-    fmu["delay_margin"] = delay_margins(p, Kx, Krc_fmu, s.Lambda_range)
+    block["h_max"] = step_limits(p, Kx, Krc_fmu, s.Lambda_range)
+    block["h_max_source"] = (f"frozen-loop spectral radius < 1, Gauss-Seidel coupling, Lambda "
+                             f"in [{s.Lambda_range[0]:g}, {s.Lambda_range[1]:g}] (racfmu margins)")
+    block["delay_margin"] = delay_margins(p, Kx, Krc_fmu, s.Lambda_range)
     timings["step_limits"] = time.perf_counter() - t_steps
+    fmu = FmuDesign.from_json(block, f"design of {p.name}: fmu")
     ultimate["fmu"] = ultimate_bound(P, Am, aug.B, Krc_fmu, **ub_args)
     ultimate["fmu_Krc_with_its_lmi_P"] = ultimate_bound(P_fmu_lmi, Am, aug.B, Krc_fmu, **ub_args)
     t = time.perf_counter()
-    l1 = l1_design(Am, aug.B, p.theta_p, p.regressor, s.Lambda_range)
+    l1 = l1_filter_condition(Am, aug.B, p.theta_p, p.regressor, s.Lambda_range)
     timings["l1_condition"] = time.perf_counter() - t
     if s.regressor != "paper" and s.parameter_error_bounds == "ideal":
         # the ideal weights of another basis are not known: say what the bound assumed

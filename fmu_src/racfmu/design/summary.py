@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Any
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from racfmu.design.document import Design
 
 
 def _fmt_vec(v: Sequence[float], fmt: str = "{:10.4f}") -> str:
@@ -11,40 +14,36 @@ def _fmt_vec(v: Sequence[float], fmt: str = "{:10.4f}") -> str:
     return "[" + ", ".join(fmt.format(x) for x in v) + "]"
 
 
-def summary_text(d: dict[str, Any]) -> str:
-    """The design as ``racfmu design`` prints it, from :meth:`Design.to_dict
-    <racfmu.design.pipeline.Design.to_dict>`: K_x (eq. 7), eig(A_m), the robust gain K_rc
+def summary_text(d: Design) -> str:
+    """The design as ``racfmu design`` prints it: K_x (eq. 7), eig(A_m), the robust gain K_rc
     with gamma (eq. 20) and ||T_we||inf (eq. 15), Theorem 1 as printed (eq. 21), the
     ultimate bounds (eq. 25-31), what the controller FMU starts from, and L1.
     """
-    paper = d["paper"]
-    t1 = paper["theorem1_as_printed"]
-    cert = d["certificate"]
+    t1, cert, pc = d.theorem1, d.certificate, d.paper_certificate
     lines = [
-        f"racfmu design: {d['model']}",
-        f"  Kx ({d['Kx_source']:>5})      {_fmt_vec(d['Kx'])}   (eq. 7)",
+        f"racfmu design: {d.model}",
+        f"  Kx ({d.Kx_source:>5})      {_fmt_vec(d.Kx)}   (eq. 7)",
         "  eig(A_m)          "
-        + ", ".join(f"{re:.4f}{im:+.4f}j" for re, im in d["Am_eigenvalues"]),
-        f"  Lambda range      {d['Lambda_range']}",
+        + ", ".join(f"{re:.4f}{im:+.4f}j" for re, im in d.am_eigenvalues),
+        f"  Lambda range      {list(d.Lambda_range)}",
         "",
         "  robust gain K_rc (well-posed H-inf synthesis, z = [e; w_u u_rc], pole disk):",
-        f"    ours            {_fmt_vec(d['Krc'])}",
-        f"    gamma (eq. 20)  {d['gamma']:.6f}   LMI bound on ||T_we||inf over Lambda range",
-        f"    ||T_we||inf     {d['hinf_norm']:.6f}   Hamiltonian bisection "
-        f"(sweep {cert['hinf_norm_sweep']:.6f}), worst Lambda {cert['worst_Lambda']:.3g}",
-        f"    fastest pole    {cert['fastest_pole']:.1f} rad/s",
-        f"    paper           {_fmt_vec(paper['Krc'])}",
-        f"    gamma (eq. 20)  {paper['gamma']:.6f}",
-        f"    ||T_we||inf     {paper['hinf_norm']:.6f}, fastest pole "
-        f"{paper['certificate']['fastest_pole']:.1f} rad/s",
-        f"    eq. 19 with the adaptive-law P: {paper['eq19_gamma_with_adaptive_law_P']}",
+        f"    ours            {_fmt_vec(d.synthesis.Krc)}",
+        f"    gamma (eq. 20)  {d.gamma_we:.6f}   LMI bound on ||T_we||inf over Lambda range",
+        f"    ||T_we||inf     {cert.hinf_norm:.6f}   Hamiltonian bisection "
+        f"(sweep {cert.hinf_norm_sweep:.6f}), worst Lambda {cert.worst_Lambda:.3g}",
+        f"    fastest pole    {cert.fastest_pole:.1f} rad/s",
+        f"    paper           {_fmt_vec(d.paper_Krc)}",
+        f"    gamma (eq. 20)  {d.paper_gamma:.6f}",
+        f"    ||T_we||inf     {pc.hinf_norm:.6f}, fastest pole {pc.fastest_pole:.1f} rad/s",
+        f"    eq. 19 with the adaptive-law P: {d.paper_eq19_gamma}",
         "",
         "  Theorem 1 as printed (eq. 21, minimize nu^-1):",
-        f"    K_rc = {_fmt_vec(t1['Krc'], '{:.2e}')}, nu = {t1['nu']:.6f}, "
-        f"gamma^-2 = nu - eps sigma^2 = {t1['gamma_inv_sq']:.6f}"
-        + ("  -> degenerate: K_rc = 0 and no gamma" if t1["degenerate"] else ""),
+        f"    K_rc = {_fmt_vec(t1.Krc, '{:.2e}')}, nu = {t1.nu:.6f}, "
+        f"gamma^-2 = nu - eps sigma^2 = {t1.gamma_inv_sq:.6f}"
+        + ("  -> degenerate: K_rc = 0 and no gamma" if d.theorem1_degenerate else ""),
     ]
-    for name, ub in d["ultimate_bound"].items():
+    for name, ub in d.ultimate.items():
         if ub["valid"]:
             lines.append(
                 f"  ultimate bound ({name}): alpha = {ub['alpha']:.4f}, beta = {ub['beta']:.4f}"
@@ -55,16 +54,16 @@ def summary_text(d: dict[str, Any]) -> str:
                 f"  ultimate bound ({name}): not available, lambda_min(Q) = "
                 f"{ub['lambda_min_Q']:.4f} <= 0"
             )
-    f = d["fmu"]
+    f = d.fmu
     lines += [
         "",
         "  the controller FMU (racfmu build) starts from:",
-        f"    Kx ({f['Kx_source']}), K_rc ({f['Krc_source']}) {_fmt_vec(f['Krc'])}, "
-        f"Theta(x) ({f['regressor_source']}, {len(f['regressor'])} functions),",
-        f"    P ({f['P_source']}" + (f", q_P = {f['q_P']:g}" if f["P_source"] == "lyapunov"
-                                    else "") + "); the ultimate bound 'fmu' above is for these",
+        f"    Kx ({f.Kx_source}), K_rc ({f.Krc_source}) {_fmt_vec(f.Krc)}, "
+        f"Theta(x) ({f.regressor_source}, {len(f.regressor)} functions),",
+        f"    P ({f.P_source}" + (f", q_P = {f.q_P:g}" if f.P_source == "lyapunov"
+                                 else "") + "); the ultimate bound 'fmu' above is for these",
     ]
-    fu, alt = d["ultimate_bound"]["fmu"], d["certified"]["ultimate_bound"]
+    fu, alt = d.ultimate["fmu"], d.ultimate.get("fmu_Krc_with_its_lmi_P")
     if fu["valid"]:
         lines.append(f"  the shipped pair is certified (eq. 25-31): alpha = {fu['alpha']:.4f}, "
                      f"beta = {fu['beta']:.4f}")
@@ -74,7 +73,7 @@ def summary_text(d: dict[str, Any]) -> str:
                      + (f"; adaptive_law.P = 'krc_lmi' in design.toml certifies it: alpha = "
                         f"{alt['alpha']:.4f}, beta = {alt['beta']:.4f}" if alt and alt["valid"]
                         else "; no common P of eq. 20's LMI certifies it either"))
-    l1 = d.get("l1")
+    l1 = d.l1
     if l1:
         at = ", ".join(f"{v:.3f} at {w} rad/s" for w, v in l1["condition_at"].items())
         lines += [
@@ -86,5 +85,5 @@ def summary_text(d: dict[str, Any]) -> str:
             + (f"for every w >= {l1['min_bandwidth']:.4g} rad/s" if l1["min_bandwidth"]
                else "for no w up to 1e4 rad/s") + f"; the condition is {at}",
         ]
-    lines.append(f"  design time {d['timings']['total'] * 1e3:.0f} ms")
+    lines.append(f"  design time {d.timings['total'] * 1e3:.0f} ms")
     return "\n".join(lines)

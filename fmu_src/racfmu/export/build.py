@@ -16,17 +16,15 @@ and compile through :mod:`racfmu.export.toolchain`; no builder imports another.
 
 from __future__ import annotations
 
-import json
 import logging
-import math
 import os
 import sys
 import zipfile
 from collections.abc import Callable
 from functools import partial
 from pathlib import Path
-from typing import Any
 
+from racfmu.design.document import Design
 from racfmu.errors import RacfmuError
 from racfmu.fmi.interface import FMU_NAMES
 from racfmu.model import DEFAULT_MODEL_DIR, data_dir
@@ -42,76 +40,12 @@ MODEL_SRC = DEFAULT_MODEL_DIR
 DEFAULT_OUT = Path("build")
 
 
-#: Keys of a design's ``fmu`` block (:func:`racfmu.design.fmu_parameters`).
-DESIGN_KEYS = ("model_dir", "Ap", "Bp", "Cp", "Kx", "Kx_source", "Krc", "Krc_source", "P",
-               "P_source", "q_P", "regressor", "regressor_source", "h_max", "h_max_source",
-               "delay_margin", "l1_omega", "l1_As")
-
-
-#: The controller's modes (runtime.core.MODE_NAMES): one h_max and delay margin each.
-N_MODES = 5
-
-
-def read_design(source: Path | dict[str, Any]) -> dict[str, Any]:
-    """The ``fmu`` block of a design (``racfmu design --json`` output, a file or a dict),
-    checked the way the controller FMU checks its parameters.
-
-    Raises
-    ------
-    RacfmuError
-        Not JSON, no ``fmu`` block or a key missing, the model folder missing, or a value
-        the controller would refuse (shape, non-finite, A_m not Hurwitz, P not symmetric
-        positive definite): the message names the key, what was expected and what was given.
-    """
-    from racfmu.runtime import core
-
-    where = "design"
-    if not isinstance(source, dict):
-        where = str(source)
-        try:
-            source = json.loads(Path(source).read_text())
-        except OSError as exc:
-            raise RacfmuError(f"{where}: cannot read ({exc.strerror})") from None
-        except json.JSONDecodeError as exc:
-            raise RacfmuError(f"{where}: not JSON ({exc})") from None
-    fmu = source.get("fmu") if isinstance(source, dict) else None
-    if not isinstance(fmu, dict):
-        raise RacfmuError(f"{where}: expected the output of 'racfmu design --json' "
-                          "(an object with an 'fmu' block), got none")
-    missing = [k for k in DESIGN_KEYS if k not in fmu]
-    if missing:
-        raise RacfmuError(f"{where}: fmu block: expected keys {', '.join(missing)}, "
-                          "got none (made by an older racfmu? run racfmu design again)")
-    if not (Path(fmu["model_dir"]) / "plant.toml").is_file():
-        raise RacfmuError(f"{where}: fmu.model_dir: expected a model folder with plant.toml, "
-                          f"got {fmu['model_dir']}")
-    try:
-        core.make_controller(Ap=fmu["Ap"], Bp=fmu["Bp"], Cp=fmu["Cp"], Kx=fmu["Kx"],
-                             Krc=fmu["Krc"], P=fmu["P"], rho_lambda=1.0, rho_theta=1.0,
-                             regressor=tuple(tuple(b) for b in fmu["regressor"]),
-                             l1_omega=fmu["l1_omega"], l1_As=fmu["l1_As"])
-    except (RacfmuError, TypeError, ValueError) as exc:
-        raise RacfmuError(f"{where}: fmu.{exc}") from None
-    h = fmu["h_max"]
-    if not (isinstance(h, list) and len(h) == N_MODES and all(
-            isinstance(x, (int, float)) and not isinstance(x, bool) and x > 0 and
-            math.isfinite(x) for x in h)):
-        raise RacfmuError(f"{where}: fmu.h_max: expected {N_MODES} positive step limits in s "
-                          f"(modes 0 to {N_MODES - 1}), got {h!r}")
-    d = fmu["delay_margin"]
-    if not (isinstance(d, list) and len(d) == N_MODES and all(
-            isinstance(x, (int, float)) and not isinstance(x, bool) and x > 0 for x in d)):
-        raise RacfmuError(f"{where}: fmu.delay_margin: expected {N_MODES} positive delays in s "
-                          f"(modes 0 to {N_MODES - 1}, inf: none), got {d!r}")
-    return {k: fmu[k] for k in DESIGN_KEYS}
-
-
-def default_design() -> dict[str, Any]:
+def shipped_design() -> Design:
     """``racfmu design`` of the shipped model: what ``racfmu build`` uses without --design."""
     from racfmu.design import run_design
     from racfmu.model import load_model
 
-    return run_design(load_model(DEFAULT_MODEL_DIR)).to_dict()
+    return run_design(load_model(DEFAULT_MODEL_DIR))
 
 
 def build_ssp(out_dir: Path, fmu_dir: Path | None = None) -> Path:
@@ -147,7 +81,7 @@ def compile_loop(dest: Path) -> Path:
 
 
 def build_all(out_dir: Path | None = None,
-              design: Path | dict[str, Any] | None = None, progress: bool = False
+              design: Path | Design | None = None, progress: bool = False
               ) -> list[Path]:
     """Build every FMU of both families, their SSPs and containers, and the C loop.
 
@@ -155,9 +89,10 @@ def build_all(out_dir: Path | None = None,
     ----------
     out_dir : Path, optional
         Default ``build/``.
-    design : Path or dict, optional
-        ``racfmu design --json`` output (file or dict). Default: the design of the shipped
-        model, so that the default FMUs and ``racfmu design`` agree.
+    design : Path or Design, optional
+        A design, or a file of ``racfmu design --json`` (read with :meth:`Design.read`).
+        Default: the design of the shipped model, so that the default FMUs and
+        ``racfmu design`` agree.
     progress : bool
         A tqdm bar on stderr (only on a terminal): the cross-compiled platforms take a
         while.
@@ -172,7 +107,7 @@ def build_all(out_dir: Path | None = None,
     Raises
     ------
     RacfmuError
-        A design that does not read or check (:func:`read_design`), no C compiler, or a
+        A design file that does not read or check (:meth:`Design.read`), no C compiler, or a
         compilation that failed.
     """
     from tqdm import tqdm
@@ -182,7 +117,11 @@ def build_all(out_dir: Path | None = None,
     from racfmu.export.pythonfmus import build_fmu
 
     out = Path(out_dir) if out_dir is not None else DEFAULT_OUT
-    checked = read_design(default_design() if design is None else design)
+    if design is None:
+        design = shipped_design()
+    elif not isinstance(design, Design):
+        design = Design.read(Path(design))
+    checked = design.fmu
     experiment = default_experiment(SSP_SRC / "SystemStructure.ssd")
     native = out / "native"
     steps: list[tuple[str, Callable[[], Path]]] = [

@@ -13,8 +13,11 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from racfmu.fmi.interface import Interface, Var
 from racfmu.runtime import common
+from racfmu.runtime.fmu_design import FmuDesign
 
 #: What a bad value gets, whatever the variable (the FMU binary and the adapter).
 STATUS_RULES = (
@@ -75,7 +78,7 @@ PLATFORM_TESTS = {
 MODE_NAMES = ("baseline", "mrac", "robust", "crm", "l1")
 
 
-def html(iface: Interface, design: dict[str, Any] | None = None,
+def html(iface: Interface, design: FmuDesign | None = None,
          platforms: dict[str, str] | None = None, family: str = "python",
          version: int = 2) -> str:
     """The FMU's ``documentation/index.html`` (template ``fmu.html.j2``): what it computes,
@@ -96,19 +99,19 @@ def html(iface: Interface, design: dict[str, Any] | None = None,
             f" (start: the {v.origin})" if v.origin else "")
         rows.append([str(vr), {"code": v.name}, v.causality, v.type, v.unit, _fmt(v.start),
                      check, text])
-    fmu = (design or {}).get("fmu", design or {})
-    delays = fmu.get("delay_margin") or [math.nan] * len(MODE_NAMES)
-    h_max = [[m, f"{h * 1e3:.3g}", "none" if d == math.inf else f"{d * 1e3:.3g}"]
-             for m, h, d in zip(MODE_NAMES, fmu.get("h_max") or (), delays, strict=False)]
+    h_max = [] if design is None else [
+        [m, f"{h * 1e3:.3g}", "none" if d == math.inf else f"{d * 1e3:.3g}"]
+        for m, h, d in zip(MODE_NAMES, design.h_max, design.delay_margin, strict=True)]
     return render("fmu.html.j2", model=iface.model, description=iface.description,
                   version=version, equations=iface.equations, notes=iface.notes,
                   kind="racfmu (pythonfmu)" if family == "python" else "racfmu (native C)",
-                  design=design, h_max=h_max, h_max_source=fmu.get("h_max_source", ""),
+                  design=design, h_max=h_max,
+                  h_max_source="" if design is None else design.h_max_source,
                   variables=rows, status_rules=[list(r) for r in STATUS_RULES],
                   platforms=[[{"code": k}, v] for k, v in (platforms or {}).items()])
 
 
-def documentation(iface: Interface, design: dict[str, Any] | None = None,
+def documentation(iface: Interface, design: FmuDesign | None = None,
                   platforms: dict[str, str] | None = None, family: str = "python",
                   version: int = 2) -> dict[str, str]:
     """The files of an FMU's ``documentation/`` folder: index.html (:func:`html`) and the
@@ -183,12 +186,12 @@ def interface_table() -> str:
 
     m = load_model()
     n = len(m.plant.states) + 1
-    stand_in = {"Ap": m.plant.Ap.tolist(), "Bp": m.plant.Bp.tolist(), "Cp": m.plant.Cp.tolist(),
-                "Kx": m.design.Kx_paper.tolist(), "Krc": m.design.Krc_paper.tolist(),
-                "P": [[float(i == j) for j in range(n)] for i in range(n)], "q_P": 1.0,
-                "regressor": [list(b) for b in m.plant.regressor],
-                "h_max": [1.0] * len(MODE_NAMES), "l1_omega": 10.0,
-                "l1_As": [[-float(i == j) for j in range(n)] for i in range(n)]}
+    stand_in = FmuDesign(
+        model_dir=m.path, Ap=m.plant.Ap, Bp=m.plant.Bp, Cp=m.plant.Cp, Kx=m.design.Kx_paper,
+        Kx_source="paper", Krc=m.design.Krc_paper, Krc_source="paper", P=np.eye(n),
+        P_source="stand-in", q_P=1.0, regressor=tuple(tuple(b) for b in m.plant.regressor),
+        regressor_source="paper", h_max=(1.0,) * len(MODE_NAMES), h_max_source="stand-in",
+        delay_margin=(math.inf,) * len(MODE_NAMES), l1_omega=10.0, l1_As=-np.eye(n))
     return markdown(interface.of_model(name, m, stand_in) for name in
                     ("RobustAdaptiveController", "AircraftShortPeriod", "PitchCommand"))
 

@@ -51,6 +51,7 @@ from racfmu.files import C_SRC
 from racfmu.fmi import interface
 from racfmu.fmi.interface import Interface
 from racfmu.model import load_model
+from racfmu.runtime.fmu_design import FmuDesign
 
 logger = logging.getLogger(__name__)
 
@@ -173,12 +174,12 @@ def model_data(iface: Interface, guid: str, constants: dict[str, str]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def model_constants(name: str, model: Any, design: dict[str, Any]) -> dict[str, str]:
+def model_constants(name: str, model: Any, design: FmuDesign) -> dict[str, str]:
     """The compile-time constants of one model: sizes, the regressor, the disturbance."""
     p = model.plant
     n_p = len(p.states)
     if name == "RobustAdaptiveController":
-        reg = tuple(tuple(b) for b in design["regressor"])
+        reg = design.regressor
         return {"N_P": str(n_p), "N_THETA": str(len(reg)), "REGRESSOR_INIT": _basis_init(reg)}
     if name == "AircraftShortPeriod":
         kinds = {"cos": 0, "sin": 1, "const": 2}
@@ -225,7 +226,7 @@ def platforms_to_build(version: int) -> list[Platform]:
     return out
 
 
-def build_native_fmu(name: str, version: int, out_dir: Path, design: dict[str, Any],
+def build_native_fmu(name: str, version: int, out_dir: Path, design: FmuDesign,
                      experiment: tuple[float, float, float] | None = None) -> Path:
     """Compile and package ``out_dir/<name>.fmu`` (FMI ``version`` 2 or 3).
 
@@ -234,7 +235,7 @@ def build_native_fmu(name: str, version: int, out_dir: Path, design: dict[str, A
     RacfmuError
         No C compiler, or the compilation failed (its output in the message).
     """
-    model = load_model(Path(design["model_dir"]))
+    model = load_model(design.model_dir)
     iface = interface.of_model(name, model, design)
     sources = source_files(name, version)
     headers = [*COMMON_HEADERS, f"{MODEL_FILES[name]}.h", *FMI_HEADERS[version]]
@@ -277,7 +278,7 @@ def build_native_fmu(name: str, version: int, out_dir: Path, design: dict[str, A
             z.writestr("sources/CMakeLists.txt", cmake_lists(iface, sources))
             # the model data the FMU was built from (its numbers are compiled in): provenance,
             # and d_p(t) for a reader of the SSP (racfmu.study.reproduce.plant_disturbance)
-            z.write(Path(design["model_dir"]) / "plant.toml", "resources/model/plant.toml")
+            z.write(design.model_dir / "plant.toml", "resources/model/plant.toml")
             z.writestr("model.png" if version == 2 else "terminalsAndIcons/icon.png",
                        package_files.block_png(iface))
             for fname, text in package_files.licenses("native").items():

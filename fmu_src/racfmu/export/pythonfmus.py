@@ -20,7 +20,6 @@ import sys
 import tempfile
 import zipfile
 from pathlib import Path
-from typing import Any
 
 from racfmu.errors import RacfmuError
 from racfmu.export import docs, package_files
@@ -39,6 +38,7 @@ from racfmu.fmi.slave import (
     package_digest,
 )
 from racfmu.model import load_model
+from racfmu.runtime.fmu_design import FmuDesign
 
 logger = logging.getLogger(__name__)
 
@@ -68,11 +68,11 @@ def adapter_module(name: str) -> str:
     return f"racfmu_adapter_{name}"
 
 
-def build_fmu(name: str, out_dir: Path, design: dict[str, Any],
+def build_fmu(name: str, out_dir: Path, design: FmuDesign,
               experiment: tuple[float, float, float] | None = None) -> Path:
     """Build ``out_dir/<name>.fmu`` from ``racfmu/fmi/slaves/<name>.py``, with the model
-    folder of ``design`` (a checked ``fmu`` block, :func:`racfmu.export.build.read_design`)
-    and, in the controller, the design itself as ``resources/design.json``.
+    folder of ``design`` (:attr:`racfmu.design.Design.fmu`) and, in the controller, the design
+    itself as ``resources/design.json`` (:meth:`FmuDesign.to_json`).
     """
     from pythonfmu.builder import FmuBuilder
 
@@ -89,12 +89,12 @@ def build_fmu(name: str, out_dir: Path, design: dict[str, Any],
             (pkg / rel).parent.mkdir(parents=True, exist_ok=True)
             shutil.copy2(PACKAGE_DIR / rel, pkg / rel)
         model = tmp_dir / "model"
-        shutil.copytree(Path(design["model_dir"]), model)
+        shutil.copytree(design.model_dir, model)
         files = [pkg, model]
         if name == "RobustAdaptiveController":
             files.append(tmp_dir / DESIGN_FILE)
-            files[-1].write_text(json.dumps(design, indent=1))
-        iface = interface.of_model(name, load_model(Path(design["model_dir"])), design)
+            files[-1].write_text(json.dumps(design.to_json(), indent=1))
+        iface = interface.of_model(name, load_model(design.model_dir), design)
         before = list(sys.path)
         try:
             fmu = FmuBuilder.build_FMU(

@@ -26,6 +26,7 @@ from typing import Any
 from racfmu.runtime import command as cmd
 from racfmu.runtime import common
 from racfmu.runtime import plant as plant_rt
+from racfmu.runtime.fmu_design import FmuDesign
 
 # ---------------------------------------------------------------- units
 #: Exponents (rad, s) of the units used by the FMUs.
@@ -206,7 +207,7 @@ def _plant_matrices(Ap: Any, Bp: Any, what: str, origin: str) -> list[Var]:
 
 
 def controller(states: tuple[str, ...], regressor: tuple[tuple[int, int], ...],
-               design: dict[str, Any], rho_lambda: float, rho_theta: float) -> Interface:
+               design: FmuDesign, rho_lambda: float, rho_theta: float) -> Interface:
     """The RobustAdaptiveController FMU (eq. 2-11, docs/design.md section 3).
 
     Parameters
@@ -215,9 +216,9 @@ def controller(states: tuple[str, ...], regressor: tuple[tuple[int, int], ...],
         The plant's states (its inputs), ``("alpha", "theta", "q")``.
     regressor : tuple of (int, int)
         Theta(x) monomials (eq. 32): the length of ``theta_hat``.
-    design : dict
-        The design's ``fmu`` block (:func:`racfmu.export.build.read_design`): start values of
-        Ap, Bp, Cp, Kx, Krc, P and q_P.
+    design : FmuDesign
+        What the FMU is built from (:attr:`racfmu.design.Design.fmu`): the start values of
+        Ap, Bp, Cp, Kx, Krc, P, q_P, l1_omega, l1_As and the step limits.
     rho_lambda, rho_theta : float
         Default adaptation gains (design.toml).
     """
@@ -256,7 +257,7 @@ def controller(states: tuple[str, ...], regressor: tuple[tuple[int, int], ...],
           Var("limited", "output", "Boolean", start=False, depends=st,
               description="true while a limit makes u differ from u_unlimited")]
     # beyond the paper: mode 4, L1 adaptive control
-    matched = common.matched_index(design["Bp"])
+    matched = common.matched_index(design.Bp)
     others = [i for i in range(n) if i != matched]
     x_names = (*states, "xe")
     um_names = ", ".join(f"{x_names[i]}'" for i in others)
@@ -272,26 +273,26 @@ def controller(states: tuple[str, ...], regressor: tuple[tuple[int, int], ...],
     v.append(Var("mode", "parameter", "Integer", start=2, min=0, max=4,
                   description="0 baseline, 1 MRAC, 2 robust MRAC (the paper's), 3 CRM, 4 L1 "
                   "adaptive control (not in the paper)"))
-    v += _plant_matrices(design["Ap"], design["Bp"], "nominal plant ", "design")
-    v += [Var(f"Cp[{j + 1}]", "parameter", start=float(design["Cp"][j]),
+    v += _plant_matrices(design.Ap, design.Bp, "nominal plant ", "design")
+    v += [Var(f"Cp[{j + 1}]", "parameter", start=float(design.Cp[j]),
               unit=unit_name(div(RAD, STATE_DIMS[j])), description="output row (y = theta)",
               origin="design") for j in range(n_p)]
     hurwitz = f"with Ap, Bp, Cp: A_m = A + B Kx^T Hurwitz (eq. 5/7), {INIT}"
     v += [Var(name, "parameter", start=float(k), unit=u, origin="design", check=hurwitz,
               description="baseline gain (eq. 7)")
-          for name, k, u in zip(matrix_names("Kx", n), design["Kx"], gains, strict=True)]
+          for name, k, u in zip(matrix_names("Kx", n), design.Kx, gains, strict=True)]
     v += [Var(name, "parameter", start=float(k), unit=u, origin="design",
               description="robust gain (eq. 11)")
-          for name, k, u in zip(matrix_names("Krc", n), design["Krc"], gains, strict=True)]
+          for name, k, u in zip(matrix_names("Krc", n), design.Krc, gains, strict=True)]
     v += [Var(name, "parameter", start=float(p), unit="1", origin="design",
               check=f"symmetric positive definite when P_auto is false, {INIT}",
               description="adaptive-law matrix (eq. 10), used when P_auto is false")
-          for name, p in zip(matrix_names("P", n, n), [x for row in design["P"] for x in row],
+          for name, p in zip(matrix_names("P", n, n), design.P.ravel(),
                              strict=True)]
     v += [Var("P_auto", "parameter", "Boolean", start=False,
               description="true: P solves Am^T P + P Am = -q_P I at initialization "
               "(set it when you change Kx)"),
-          Var("q_P", "parameter", start=float(design["q_P"]), unit="1", min=0.0,
+          Var("q_P", "parameter", start=design.q_P, unit="1", min=0.0,
               origin="design", check=f"> 0, {INIT}",
               description="Q_P = q_P I of the Lyapunov equation (eq. 10), used when P_auto "
               "is true"),
@@ -331,7 +332,7 @@ def controller(states: tuple[str, ...], regressor: tuple[tuple[int, int], ...],
               description="the reference model's start: 0 xm(0) = 0 (the paper's), 1 the "
               "plant's state: xm = x (the inputs and xe) until the first doStep, so e(0) = 0 "
               "and u(0) has no jolt from a plant that does not start at rest")]
-    v.append(Var("l1_omega", "parameter", start=float(design["l1_omega"]), unit="rad/s",
+    v.append(Var("l1_omega", "parameter", start=design.l1_omega, unit="rad/s",
                  min=0.0, origin="design", check=f"> 0, {INIT}",
                  description="mode 4: bandwidth of the low-pass filter C(s) = omega / "
                  "(s + omega) on the matched estimate"))
@@ -340,13 +341,13 @@ def controller(states: tuple[str, ...], regressor: tuple[tuple[int, int], ...],
               description="mode 4: the state predictor's error dynamics x_tilde' = l1_As "
               "x_tilde + ... (default A_m)")
           for name, a in zip(matrix_names("l1_As", n, n),
-                             [x for row in design["l1_As"] for x in row], strict=True)]
+                             design.l1_As.ravel(), strict=True)]
     v += [Var(f"h_max[{i + 1}]", "parameter", start=float(h), unit="s", min=0.0,
               origin="design", check="doStep with a larger step in this mode logs one warning "
               "per run (status stays fmi2OK)",
               description=f"largest stable communication step of mode {i} (the frozen loop's "
               "spectral radius < 1 over the design's Lambda range, racfmu margins)")
-          for i, h in enumerate(design["h_max"])]
+          for i, h in enumerate(design.h_max)]
     return Interface(
         model="RobustAdaptiveController",
         description="Robust adaptive pitch controller: LQR-PI + MRAC + H-inf compensator",
@@ -493,7 +494,7 @@ def command() -> Interface:
 FMU_NAMES = ("RobustAdaptiveController", "AircraftShortPeriod", "PitchCommand")
 
 
-def of_model(name: str, model: Any, design: dict[str, Any] | None = None) -> Interface:
+def of_model(name: str, model: Any, design: FmuDesign | None = None) -> Interface:
     """The interface of FMU ``name`` for a loaded model (and, for the controller, a design).
 
     Raises
@@ -507,7 +508,7 @@ def of_model(name: str, model: Any, design: dict[str, Any] | None = None) -> Int
     if name == "RobustAdaptiveController":
         if design is None:
             raise ValueError("RobustAdaptiveController: the interface needs a design")
-        return controller(tuple(p.states), tuple(tuple(b) for b in design["regressor"]),
+        return controller(tuple(p.states), design.regressor,
                           design, model.design.rho_lambda, model.design.rho_theta)
     if name == "AircraftShortPeriod":
         dist = "[" + ", ".join(

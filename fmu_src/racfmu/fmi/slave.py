@@ -39,6 +39,7 @@ from racfmu import __version__, model  # noqa: F401
 from racfmu.errors import Diverged, ParameterError, RacfmuError
 from racfmu.fmi.interface import Interface, matrix_names  # noqa: F401 (re-exported)
 from racfmu.runtime import command, common, core, linear, plant  # noqa: F401
+from racfmu.runtime.fmu_design import FmuDesign
 
 #: The racfmu folder (this file is racfmu/fmi/slave.py).
 PACKAGE_DIR = Path(__file__).resolve().parents[1]
@@ -48,6 +49,7 @@ PACKAGE_DIR = Path(__file__).resolve().parents[1]
 RUNTIME_MODULES = (
     "__init__.py", "errors.py", "model.py", "runtime/__init__.py", "runtime/common.py",
     "runtime/linear.py", "runtime/core.py", "runtime/plant.py", "runtime/command.py",
+    "runtime/fmu_design.py",
     "fmi/__init__.py", "fmi/interface.py", "fmi/slave.py",
 )
 
@@ -138,18 +140,19 @@ def bundled_model(resources: str | None) -> Any:
 DESIGN_FILE = "design.json"
 
 
-def bundled_design(resources: str | None) -> dict[str, Any]:
-    """The design in an FMU's ``resources/design.json`` (written by ``racfmu build``):
+def bundled_design(resources: str | None) -> FmuDesign:
+    """The design in an FMU's ``resources/design.json`` (written by ``racfmu build``), checked:
     the start values of the controller's gains, P and nominal plant.
     """
     import json
 
     path = Path(resources or ".") / DESIGN_FILE
     try:
-        return json.loads(path.read_text())
+        doc = json.loads(path.read_text())
     except (OSError, ValueError) as exc:
         raise RacfmuError(f"{path}: the design of this FMU is missing or unreadable ({exc}); "
                           "rebuild it with racfmu build") from None
+    return FmuDesign.from_json(doc, str(path), model_on_disk=False)
 
 
 class _OutputGetter:

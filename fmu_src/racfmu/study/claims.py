@@ -17,9 +17,14 @@ import math
 import operator
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
 
 from racfmu.study.metrics import HF_CUTOFF
+
+if TYPE_CHECKING:
+    from racfmu.design import Design
 
 #: The three scenarios of the paper (ids of ssp/resources/<id>.*.ssv).
 A, B, C = "lambda0.8-rho0.01", "lambda0.8-rho1", "lambda0.5-rho10"
@@ -260,18 +265,17 @@ def judge(rule: Rule, metrics: dict[str, Any]) -> Claim:
     return Claim(rule.text, rule.figures, numbers, verdict(ok, len(rule.checks)), rule.why)
 
 
-def design_claims(design: dict[str, Any]) -> list[Claim]:
-    """The two claims about the design (Theorem 1 as printed, eq. 19), from the design JSON."""
-    t1 = design["paper"]["theorem1_as_printed"]
-    paper = design["paper"]
-    lam_q = design["ultimate_bound"]["paper_Krc_with_adaptive_law_P"]["lambda_min_Q"]
-    eq19 = paper["eq19_gamma_with_adaptive_law_P"]
+def design_claims(design: Design) -> list[Claim]:
+    """The two claims about the design (Theorem 1 as printed, eq. 19)."""
+    t1 = design.theorem1
+    lam_q = design.ultimate["paper_Krc_with_adaptive_law_P"]["lambda_min_Q"]
+    eq19 = design.paper_eq19_gamma
     return [
         Claim("K_rc = [17.99, 251.5, 56.99, -181.7] is obtained by solving the LMI of "
               "Theorem 1", "eq. 16-21",
-              f"Theorem 1 as printed returns K_rc = 0 (norm {t1['Krc_norm']:.1e}), nu = "
-              f"{t1['nu']:.4f}, gamma^-2 = {t1['gamma_inv_sq']:.3f}",
-              "not reproduced" if t1["degenerate"] else "reproduced",
+              f"Theorem 1 as printed returns K_rc = 0 (norm {np.linalg.norm(t1.Krc):.1e}), "
+              f"nu = {t1.nu:.4f}, gamma^-2 = {t1.gamma_inv_sq:.3f}",
+              "not reproduced" if design.theorem1_degenerate else "reproduced",
               "K_rc enters eq. 16 only through eps^-1 K_rc^T K_rc >= 0, so K_rc = 0 is always "
               "the most feasible choice; with sigma = eps = 1 gamma^-2 < 0 (no gamma)."),
         Claim("The paper's P and K_rc satisfy eq. 19, which guarantees the ultimate bound "
@@ -280,11 +284,12 @@ def design_claims(design: dict[str, Any]) -> list[Claim]:
               "not reproduced" if all(v is None for v in eq19.values()) else "reproduced",
               "With P from A_m^T P + P A_m = -I (the P of the adaptive law) the closed-loop "
               "Lyapunov derivative is indefinite. The gain is nevertheless stable on Lambda "
-              f"in [0.5, 1], ||T_we||inf = {paper['hinf_norm']:.4f} (measured), and another "
-              f"P certifies it (eq. 20 bound {paper['gamma']:.4f})."),
+              f"in [0.5, 1], ||T_we||inf = {design.paper_certificate.hinf_norm:.4f} "
+              f"(measured), and another P certifies it (eq. 20 bound "
+              f"{design.paper_gamma:.4f})."),
     ]
 
 
-def judge_claims(metrics: dict[str, Any], design: dict[str, Any]) -> list[Claim]:
+def judge_claims(metrics: dict[str, Any], design: Design) -> list[Claim]:
     """Every claim of the paper: the design's two, then :data:`RULES` on the metrics."""
     return design_claims(design) + [judge(rule, metrics) for rule in RULES]

@@ -29,6 +29,7 @@ from racfmu.design.frozen_loop import (
     l1_delay_margin,
     max_stable_step,
 )
+from racfmu.runtime.fmu_design import FmuDesign
 
 logger = logging.getLogger(__name__)
 
@@ -84,12 +85,12 @@ class ModeMargins:
         return bool(runs) and all(v == "ok" for _, v in runs)
 
 
-def frozen_loop(model: Any, design: dict[str, Any], mode: str, crm_gain: float) -> FrozenLoop:
-    """The frozen loop of ``mode`` for a design's ``fmu`` block and the model's plant."""
+def frozen_loop(model: Any, design: FmuDesign, mode: str, crm_gain: float) -> FrozenLoop:
+    """The frozen loop of ``mode`` for a design's gains and the model's plant."""
     p = model.plant
     return FrozenLoop(np.asarray(p.Ap, float), np.ravel(np.asarray(p.Bp, float)),
-                      np.ravel(np.asarray(p.Cp, float)), np.ravel(np.asarray(design["Kx"])),
-                      np.ravel(np.asarray(design["Krc"])), MODES[mode], crm_gain)
+                      np.ravel(np.asarray(p.Cp, float)), np.ravel(design.Kx),
+                      np.ravel(design.Krc), MODES[mode], crm_gain)
 
 
 def _verdict(res: Any, bound: float) -> str:
@@ -202,8 +203,8 @@ def _merge(base: dict[str, dict[str, Any]], extra: dict[str, dict[str, Any]] | N
 DELAY_RHOS = (0.01, 1.0, 10.0, 100.0)
 
 
-def margins(model: Any, design: dict[str, Any], modes: tuple[str, ...] = ("mrac", "robust",
-                                                                          "crm", "l1"),
+def margins(model: Any, design: FmuDesign,
+            modes: tuple[str, ...] = ("mrac", "robust", "crm", "l1"),
             crm_gain: float = 10.0, ssp: Path | None = None, loop: Path | None = None,
             cosim_lambda: float | None = None, rhos: tuple[float, ...] = DELAY_RHOS
             ) -> dict[str, ModeMargins]:
@@ -433,9 +434,8 @@ def margins_command(design_file: str | Path | None = None, *,
     RacfmuError
         Unknown modes, an unwritable ``out``, no native SSP or C loop (before any work).
     """
-    from racfmu.design import run_design
+    from racfmu.design import Design, run_design
     from racfmu.errors import RacfmuError
-    from racfmu.export.build import read_design
     from racfmu.files import default_build_dir, default_ssp, writable_folder
     from racfmu.model import load_model
 
@@ -447,8 +447,7 @@ def margins_command(design_file: str | Path | None = None, *,
     folder = Path(out) if out else default_build_dir() / "margins"
     writable_folder(folder)
     model = load_model(model_dir)
-    design = read_design(Path(design_file)) if design_file else \
-        read_design(run_design(model).to_dict())
+    design = (Design.read(Path(design_file)) if design_file else run_design(model)).fmu
     path = loop = None
     if cosim:
         path = default_ssp(ssp, "native", "ClosedLoop.ssp")

@@ -24,13 +24,16 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from racfmu.errors import RacfmuError
 from racfmu.files import C_SRC
 from racfmu.study.metrics import cosim_metrics, diverged_text
+
+if TYPE_CHECKING:
+    from racfmu.design import Design
 
 logger = logging.getLogger(__name__)
 
@@ -177,10 +180,10 @@ def plant_disturbance(ssp: str | Path) -> tuple[Any, ...]:
 REGRESSOR_SCENARIO = "sin-lambda0.8-rho1"
 
 
-def study_jobs(design: dict[str, Any] | None, scenarios: dict[str, tuple[float, float]],
+def study_jobs(design: Design | None, scenarios: dict[str, tuple[float, float]],
                sweeps: bool = True, rbf_ssp: str | Path | None = None) -> list[Job]:
-    """All runs of the study; ``design`` is :meth:`racfmu.design.Design.to_dict`
-    (needed only for the sweeps: our K_rc and the LMI's P), ``scenarios`` the
+    """All runs of the study; ``design`` (:class:`racfmu.design.Design`) is needed only for
+    the sweeps (our K_rc and the LMI's P), ``scenarios`` the
     (Lambda, rho) of each scenario (:func:`scenario_values`), ``rbf_ssp`` the SSP whose
     controller has the RBF regressor (the comparison of regressors; None: not run).
     """
@@ -200,13 +203,13 @@ def study_jobs(design: dict[str, Any] | None, scenarios: dict[str, tuple[float, 
                 jobs.append(Job(f"sweep/Lambda{Lam:g}-rho{rho:g}/{mode}", "lambda0.8-rho1",
                                 mode, "rho_sweep", _override(Lam, rho),
                                 label={"Lambda": Lam, "rho": rho}))
-    krc = {f"Krc[{i + 1}]": v for i, v in enumerate(design["Krc"])}
+    krc = {f"Krc[{i + 1}]": float(v) for i, v in enumerate(design.synthesis.Krc)}
     for sid, (Lam, rho) in scenarios.items():
         jobs.append(Job(f"ours/{sid}/robust", sid, "robust", "synthesized_krc",
                         _override(controller=krc), keep=True, label={"Lambda": Lam, "rho": rho}))
     # what could make MRAC's high-frequency oscillation appear (Lambda 0.5, rho 10)
-    n = len(design["synthesis"]["P"])
-    P_lmi = {f"P[{i + 1},{j + 1}]": design["synthesis"]["P"][i][j]
+    n = len(design.synthesis.P)
+    P_lmi = {f"P[{i + 1},{j + 1}]": float(design.synthesis.P[i, j])
              for i in range(n) for j in range(n)}
     for mode in ("mrac", "robust"):
         jobs.append(Job(f"osc/P_lmi/{mode}", "lambda0.5-rho10", mode, "oscillation",
@@ -230,9 +233,9 @@ def study_jobs(design: dict[str, Any] | None, scenarios: dict[str, tuple[float, 
             jobs.append(Job(f"robustness/{cond}/{name}", sid, mode, "robustness",
                             {"controller": dict(params)}, keep=cond == "failure",
                             label={"condition": cond, "variant": name}))
-    cP = (design.get("certified") or {}).get("P")
+    cP = design.certified_P
     if cP is not None:  # the shipped K_rc with the P that certifies it (eq. 25-31)
-        P_cert = {f"P[{i + 1},{j + 1}]": cP[i][j] for i in range(n) for j in range(n)}
+        P_cert = {f"P[{i + 1},{j + 1}]": float(cP[i, j]) for i in range(n) for j in range(n)}
         for sid, (Lam, rho) in scenarios.items():
             jobs.append(Job(f"certified/{sid}/robust", sid, "robust", "certified",
                             _override(controller={"P_auto": False, **P_cert}),

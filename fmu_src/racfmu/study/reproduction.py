@@ -15,10 +15,13 @@ import logging
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from racfmu.errors import RacfmuError
 from racfmu.files import default_build_dir, default_ssp, writable_folder
+
+if TYPE_CHECKING:
+    from racfmu.design import Design
 
 logger = logging.getLogger(__name__)
 
@@ -66,7 +69,8 @@ def engine_ssp(ssp: str | Path | None, engine: str) -> tuple[Path, Path | None]:
     return path, loop
 
 
-def rbf_fmus(model: Any, out: Path, engine: str, force: bool) -> tuple[Path, list[Any]]:
+def rbf_fmus(model: Any, out: Path, engine: str, force: bool
+             ) -> tuple[Path, tuple[tuple[int, int], ...]]:
     """The controller FMUs with the RBFs of design.toml (the regressor comparison), in
     ``out/rbf_fmus``: built again only when their design or the FMU code moved (or
     ``force``). Returns their SSP and the RBF regressor.
@@ -81,32 +85,31 @@ def rbf_fmus(model: Any, out: Path, engine: str, force: bool) -> tuple[Path, lis
 
     rbf_model = dataclasses.replace(model, design=dataclasses.replace(model.design,
                                                                       regressor="rbf"))
-    rbf_design = run_design(rbf_model).to_dict()
+    rbf_design = run_design(rbf_model)
     rbf_dir = out / "rbf_fmus"
     rbf_ssp = rbf_dir.joinpath(*(("native",) if engine == "native" else ()), "ClosedLoop.ssp")
     stamp = rbf_dir / "design-key.txt"
-    want = hashlib.sha256((json.dumps(rbf_design, sort_keys=True, default=repr)
+    want = hashlib.sha256((json.dumps(rbf_design.fmu.to_json(), sort_keys=True)
                            + package_digest()).encode()).hexdigest()
     if force or not rbf_ssp.is_file() or not stamp.is_file() or \
             stamp.read_text().strip() != want:
         build_all(rbf_dir, rbf_design)
         stamp.write_text(want + "\n")
-    return rbf_ssp, rbf_design["fmu"]["regressor"]
+    return rbf_ssp, rbf_design.fmu.regressor
 
 
-def margins_section(model: Any, design: dict[str, Any], ssp: Path, engine: str,
+def margins_section(model: Any, design: Design, ssp: Path, engine: str,
                     out: Path) -> dict[str, Any]:
     """The margins for the report: co-simulated with the native FMUs when they are there
     (the C loop), else the frozen loop's predictions alone.
     """
-    from racfmu.export.build import read_design
     from racfmu.study.cosim_margins import margins, report_section, write_margins
 
     nat = ssp if engine == "native" else default_build_dir() / "native" / "ClosedLoop.ssp"
     nat_loop = nat.parent / "racloop.so"
     cosim = nat.is_file() and nat_loop.is_file()
     lam = tuple(float(x) for x in model.design.Lambda_range)
-    mres = margins(model, read_design(design), ssp=nat if cosim else None,
+    mres = margins(model, design.fmu, ssp=nat if cosim else None,
                    loop=nat_loop if cosim else None)
     _, fig = write_margins(mres, out, lam)
     return report_section(mres, lam, nat if cosim else None, fig)
@@ -148,7 +151,7 @@ def reproduce(ssp: str | Path | None = None, *, out: str | Path | None = None,
     if scheduler is not None:
         connect(scheduler).close()
     model = load_model(model_dir)
-    design = run_design(model).to_dict()
+    design = run_design(model)
     rbf_ssp, rbf = rbf_fmus(model, folder, engine, force) if sweeps and \
         model.design.rbf_centres else (None, None)
     jobs = study_jobs(design, scenario_values(path), sweeps=sweeps, rbf_ssp=rbf_ssp)

@@ -10,7 +10,7 @@ import json
 import math
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -29,6 +29,9 @@ from racfmu.study.metrics import (
 )
 from racfmu.study.plots import subplots
 from racfmu.study.reproduce import RHO_SWEEP, SCENARIOS, JobResult
+
+if TYPE_CHECKING:
+    from racfmu.design import Design
 
 DEG = 180.0 / math.pi
 COLORS = {"mrac": "tab:red", "robust": "tab:blue", "crm": "tab:green", "ours": "tab:purple",
@@ -299,7 +302,7 @@ METRICS_HEAD = ["scenario", "mode", "rms |e| [rad, rad/s]", "rms track [deg]", "
                 "max |theta_hat|"]
 
 
-def write_html(out: Path, metrics: dict[str, Any], claims: list[Claim], design: dict[str, Any],
+def write_html(out: Path, metrics: dict[str, Any], claims: list[Claim], design: Design,
                figs: dict[int, tuple[str, str]], extra: list[tuple[str, str]],
                info: dict[str, Any]) -> Path:
     """Write index.html (template ``study.html.j2``, the stylesheet beside it)."""
@@ -309,20 +312,19 @@ def write_html(out: Path, metrics: dict[str, Any], claims: list[Claim], design: 
                    NOT_EVALUATED: "na"}
     claim_rows = [[c.text, c.figures, c.numbers, {"text": c.verdict, "cls": verdict_css[c.verdict]},
                    c.why] for c in claims]
-    p = design["paper"]
-    t1 = p["theorem1_as_printed"]
+    pc, cert, t1 = design.paper_certificate, design.certificate, design.theorem1
     vec = lambda v: "[" + ", ".join(f"{x:.4g}" for x in v) + "]"  # noqa: E731
     design_rows = [
-        ["Kx (" + design["Kx_source"] + ")", vec(design["Kx"]), "eq. 7"],
-        ["eig(A_m)", ", ".join(f"{a:.3f}{b:+.3f}j" for a, b in design["Am_eigenvalues"]), "eq. 5"],
-        ["K_rc, paper", vec(p["Krc"]),
-         f"||T_we||inf = {p['hinf_norm']:.5f}, eq. 20 bound {p['gamma']:.5f}, fastest pole "
-         f"{p['certificate']['fastest_pole']:.0f} rad/s"],
-        ["K_rc, ours (well-posed H-inf, z = [e; w_u u_rc], pole disk)", vec(design["Krc"]),
-         f"gamma = {design['gamma']:.5f}, ||T_we||inf = {design['hinf_norm']:.5f}, fastest "
-         f"pole {design['certificate']['fastest_pole']:.0f} rad/s"],
-        ["Theorem 1 as printed", vec(t1["Krc"]),
-         f"nu = {t1['nu']:.4f}, gamma^-2 = {t1['gamma_inv_sq']:.3f}: degenerate"],
+        ["Kx (" + design.Kx_source + ")", vec(design.Kx), "eq. 7"],
+        ["eig(A_m)", ", ".join(f"{a:.3f}{b:+.3f}j" for a, b in design.am_eigenvalues), "eq. 5"],
+        ["K_rc, paper", vec(design.paper_Krc),
+         f"||T_we||inf = {pc.hinf_norm:.5f}, eq. 20 bound {design.paper_gamma:.5f}, fastest "
+         f"pole {pc.fastest_pole:.0f} rad/s"],
+        ["K_rc, ours (well-posed H-inf, z = [e; w_u u_rc], pole disk)", vec(design.synthesis.Krc),
+         f"gamma = {design.gamma_we:.5f}, ||T_we||inf = {cert.hinf_norm:.5f}, fastest "
+         f"pole {cert.fastest_pole:.0f} rad/s"],
+        ["Theorem 1 as printed", vec(t1.Krc),
+         f"nu = {t1.nu:.4f}, gamma^-2 = {t1.gamma_inv_sq:.3f}: degenerate"],
     ]
     osc = metrics["beyond"]["oscillation"]
     base = {m: metrics.get("lambda0.5-rho10", {}).get(m) for m in ("mrac", "robust")}
@@ -513,7 +515,7 @@ def regressor_section(reg: dict[str, dict[str, Any]], rbf: list[list[float]] | N
     return {"rows": rows, "notes": notes, "centres": centres}
 
 
-def certified_table(metrics: dict[str, Any], design: dict[str, Any]) -> dict[str, Any] | None:
+def certified_table(metrics: dict[str, Any], design: Design) -> dict[str, Any] | None:
     """The paper's robust MRAC runs (the shipped K_rc, the Lyapunov P) beside the same runs
     with the P that certifies the shipped K_rc (eq. 25-31), and the bounds of each pair
     (None: not run).
@@ -537,8 +539,8 @@ def certified_table(metrics: dict[str, Any], design: dict[str, Any]) -> dict[str
             return f"none: lambda_min(Q) = {ub['lambda_min_Q']:.4g} <= 0 (eq. 25)"
         return f"alpha = {ub['alpha']:.4g}, beta = {ub['beta']:.4g}"
 
-    return {"rows": rows, "shipped": bound(design["ultimate_bound"].get("fmu")),
-            "certified": bound(design["certified"]["ultimate_bound"])}
+    return {"rows": rows, "shipped": bound(design.ultimate.get("fmu")),
+            "certified": bound(design.ultimate.get("fmu_Krc_with_its_lmi_P"))}
 
 
 def start_peak_table(beyond: dict[str, Any]) -> dict[str, Any] | None:
@@ -565,7 +567,7 @@ L1_SWEEP_HEAD = ["l1_omega [rad/s]", "rms track, Lambda 0.5 [deg]", "max |u|, La
                  "delay margin, sampled loop [ms]", "L1 condition ||G||_L1 L"]
 
 
-def l1_predicted(design: dict[str, Any], omega: float) -> tuple[float, float]:
+def l1_predicted(design: Design, omega: float) -> tuple[float, float]:
     """L1's predicted delay margin [s] at ``omega`` (its sampled loop at 1 ms, the smallest
     over the design's Lambda range: :func:`racfmu.design.frozen_loop.l1_delay_margin`) and the
     L1 condition's value there (:func:`racfmu.design.l1.l1_condition`).
@@ -573,14 +575,14 @@ def l1_predicted(design: dict[str, Any], omega: float) -> tuple[float, float]:
     from racfmu.design import l1 as l1_design
     from racfmu.design.frozen_loop import l1_config, l1_delay_margin
 
-    cfg = l1_config(design["fmu"], omega)
-    lams = tuple(design["Lambda_range"])
+    cfg = l1_config(design.fmu, omega)
+    lams = design.Lambda_range
     cond = l1_design.l1_condition(np.array(cfg.Am), np.array(cfg.B), omega,
-                                  design["l1"]["lipschitz"], lams).value
+                                  design.l1["lipschitz"], lams).value
     return min(l1_delay_margin(cfg, lam) for lam in lams), cond
 
 
-def l1_section(metrics: dict[str, Any], design: dict[str, Any]) -> dict[str, Any] | None:
+def l1_section(metrics: dict[str, Any], design: Design) -> dict[str, Any] | None:
     """L1 beside the paper's controllers: its trade-off table over l1_omega (tracking at
     Lambda 0.5, u under sensor noise, the predicted delay margin and the L1 condition) and
     a reading made from the numbers (where L1 is better and where it is not). None when
@@ -643,10 +645,10 @@ def l1_section(metrics: dict[str, Any], design: dict[str, Any]) -> dict[str, Any
                      f"TV(u) with sensor noise from {n0 * DEG:.0f} to {n1 * DEG:.0f} deg and the "
                      f"predicted delay margin from {d0 * 1e3:.0f} to {d1 * 1e3:.0f} ms")
     return {"rows": rows, "head": L1_SWEEP_HEAD, "notes": notes,
-            "omega": design["fmu"]["l1_omega"], "min_bandwidth": design["l1"]["min_bandwidth"]}
+            "omega": design.fmu.l1_omega, "min_bandwidth": design.l1["min_bandwidth"]}
 
 
-def write_report(out: Path, results: dict[str, JobResult], design: dict[str, Any],
+def write_report(out: Path, results: dict[str, JobResult], design: Design,
                  info: dict[str, Any]) -> tuple[Path, dict[str, Any], list[Claim]]:
     """Write figures, metrics.json and index.html into ``out``."""
     out.mkdir(parents=True, exist_ok=True)

@@ -45,7 +45,7 @@ class RobustAdaptiveController(AdapterSlave):
         self.register(interface.of_model("RobustAdaptiveController", m, g))
         p = m.plant
         self.n_p, self.n = len(p.states), len(p.states) + 1
-        self.regressor = tuple(tuple(b) for b in g["regressor"])  # the design's Theta(x)
+        self.regressor = g.regressor  # the design's Theta(x)
         self.cfg: core.ControllerConfig | None = None
         self.state: tuple[float, ...] = ()
         self.xp_of = itemgetter(*p.states)  # the measured plant state from self.values
