@@ -88,6 +88,7 @@ check: venv fmus
 # BASELINE=DIR: also the per-step costs of the FMUs built in DIR (e.g. an older release)
 bench: venv fmus
 	$(BIN)/python tests/bench/bench_design.py
+	$(BIN)/python tests/bench/bench_demo.py
 	$(BIN)/python tests/bench/bench_cosim.py $(if $(BASELINE),--baseline $(BASELINE))
 	$(BIN)/python tests/bench/bench_native.py
 	$(BIN)/python tests/bench/bench_campaign.py

@@ -25,7 +25,7 @@ PACKAGE = Path(racfmu.__file__).resolve().parent
 
 #: The rooms of racfmu by floor: a module imports its own room or a lower floor, never up.
 FLOORS = {
-    0: ("racfmu", "errors", "files"),
+    0: ("racfmu", "errors", "files", "products"),
     1: ("battery",),
     2: ("values", "model", "ssp", "runtime", "templates"),
     3: ("fmi", "design"),

@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -334,12 +335,21 @@ def test_reproduce_reuses_what_did_not_change(tmp_path, built):
 
     first = run()
     assert first.returncode == 0, first.stderr
-    n = int(first.stderr.split("racfmu reproduce: ")[1].split()[0])
+    n = int(re.search(r"racfmu reproduce: (\d+) co-simulations", first.stderr)[1])
     assert f"reused 0 of {n} runs" in first.stderr
     metrics = (tmp_path / "r" / "metrics.json").read_text()
     again = run()
     assert again.returncode == 0 and f"reused {n} of {n} runs" in again.stderr, again.stderr
+    assert "and the report made from them" in again.stderr  # (not written again)
     assert (tmp_path / "r" / "metrics.json").read_text() == metrics
+    assert again.stdout.splitlines()[:-2] == first.stdout.splitlines()[:-2]  # the claims
+    # a file of the report changed: the report is made again (from the kept runs), named
+    with (tmp_path / "r" / "index.html").open("a") as fh:
+        fh.write("<!-- edited -->")
+    edited = run()
+    assert "index.html" in edited.stderr and f"reused {n} of {n} runs" in edited.stderr
+    assert "and the report made from them" not in edited.stderr
+    assert "<!-- edited -->" not in (tmp_path / "r" / "index.html").read_text()
     forced = run("--force")
     assert f"reused 0 of {n} runs" in forced.stderr
     assert (tmp_path / "r" / "metrics.json").read_text() == metrics
@@ -381,6 +391,8 @@ def _attack_the_cache(tmp_path: Path, n: int, run, metrics: str) -> None:
     a, b = entries[2].read_bytes(), entries[3].read_bytes()
     entries[2].write_bytes(b)
     entries[3].write_bytes(a)
+    # (a kept report needs no run read: without its page it is made again from the runs)
+    (tmp_path / "r" / "index.html").unlink()
     res = run()
     assert res.returncode == 0 and f"reused {n - 4} of {n} runs" in res.stderr, res.stderr
     assert not ran.exists()

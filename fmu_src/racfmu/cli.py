@@ -8,7 +8,6 @@ command that needs them.
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import sys
 from collections.abc import Callable, Sequence
@@ -52,11 +51,10 @@ def _print(lines: list[str], code: int = 0) -> int:
 
 def cmd_design(args: argparse.Namespace) -> int:
     """``racfmu design``: run the offline design and print it, or emit JSON."""
-    from racfmu.design import run_design, summary_text
-    from racfmu.model import load_model
+    from racfmu.design.summary import design_command
 
-    design = run_design(load_model(args.model_dir), solver=args.solver)
-    return _print([json.dumps(design.to_json(), indent=2) if args.json else summary_text(design)])
+    return _print([design_command(args.model_dir, solver=args.solver, force=args.force,
+                                  as_json=args.json, say=_say("design"))])
 
 
 def cmd_build(args: argparse.Namespace) -> int:
@@ -156,6 +154,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")
     p.add_argument("--solver", choices=["CLARABEL", "SCS"], default=None,
                    help="override the SDP solver of design.toml")
+    p.add_argument("--force", action="store_true", help="compute it again (default: reuse "
+                   "the one kept in build/cache for the same inputs)")
     p.set_defaults(func=cmd_design)
 
     p = sub.add_parser("build", parents=[quiet], help="build the FMUs and ClosedLoop.ssp")

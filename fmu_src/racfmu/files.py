@@ -55,6 +55,14 @@ def default_build_dir() -> Path:
     return CHECKOUT_BUILD if CHECKOUT_BUILD.is_dir() else here
 
 
+def product_folder() -> Path | None:
+    """Where products keyed by content are kept (:mod:`racfmu.products`): ``cache/`` of
+    :func:`default_build_dir` when that folder exists; None (keep nothing) otherwise.
+    """
+    build = default_build_dir()
+    return build / "cache" if build.is_dir() else None
+
+
 def default_ssp(given: str | Path | None, *parts: str) -> Path:
     """The SSP given, or ``parts`` under :func:`default_build_dir` (an error saying where it
     looked when there is none).

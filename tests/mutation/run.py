@@ -88,7 +88,11 @@ PARTS: dict[str, tuple[list[str], list[str]]] = {
              "test_the_sampled_loop_is_the_scheme", "test_h_max_is_where_the_radius_crosses_one",
              "test_the_delay_margin_by_the_eigenvalues_of_the_delayed_loop",
              "test_mrac_and_crm_have_the_baseline_margins",
-             "test_the_design_carries_the_delay_margins"))]),
+             "test_the_design_carries_the_delay_margins")),
+         # the design's JSON edge, in process
+         *(f"tests/test_design_document.py::{t}" for t in (
+             "test_the_document_reads_back_to_the_same_design",
+             "test_a_bad_document_is_refused_naming_the_key", "test_the_fmu_part_is_frozen"))]),
 }
 
 #: Lines that are not equations: text (a line that starts with a string literal: claim texts,

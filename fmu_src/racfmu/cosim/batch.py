@@ -237,11 +237,13 @@ def _worker_launcher() -> Path:
     return exe
 
 
-def local_cluster(workers: int) -> Any:
+def local_cluster(workers: int, scratch: Path | None = None) -> Any:
     """A LocalCluster of ``workers`` processes that ignore SIGINT (:func:`_worker_launcher`):
     a terminal's Ctrl-C goes to the whole process group, and the driver alone stops the
     batch (one line, no worker tracebacks), from the first instant, the cluster's start
-    included.
+    included. With ``scratch``, the workers' temporary folder (``TMPDIR``) is that folder:
+    what they leave there (a worker killed on a slow retirement runs no teardown) the driver
+    removes with it.
     """
     import multiprocessing.spawn
 
@@ -252,9 +254,11 @@ def local_cluster(workers: int) -> Any:
     # the worker processes configure their logging when they import distributed, from the
     # environment they inherit: INFO lines of theirs only with --verbose
     env_key = "DASK_LOGGING__DISTRIBUTED"
-    env_old = os.environ.get(env_key)
+    env_old, tmp_old = os.environ.get(env_key), os.environ.get("TMPDIR")
     if not logger.isEnabledFor(logging.INFO):
         os.environ[env_key] = "warning"
+    if scratch is not None:
+        os.environ["TMPDIR"] = str(scratch)
     try:
         with deferred_interrupt() as got:
             # (no dashboard; the scheduler's own HTTP routes on a free port: on its default,
@@ -263,10 +267,11 @@ def local_cluster(workers: int) -> Any:
                                    dashboard_address=None, silence_logs=logging.WARNING,
                                    scheduler_kwargs={"dashboard_address": ":0"})
     finally:
-        if env_old is None:
-            os.environ.pop(env_key, None)
-        else:
-            os.environ[env_key] = env_old
+        for k, v in ((env_key, env_old), ("TMPDIR", tmp_old)):
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
     if got:  # (Ctrl-C or SIGTERM while it started: honoured now that it can close cleanly)
         cluster.close()
         raise KeyboardInterrupt
@@ -286,13 +291,14 @@ def batch_client(workers: int, scheduler: str | None = None) -> Iterator[Any]:
     from dask.distributed import Client
 
     _quiet_dask()
-    cluster = client = None
+    cluster = client = scratch = None
     finished = False
     try:
         if scheduler:
             client = connect(scheduler)
         else:
-            cluster = local_cluster(workers)
+            scratch = Path(tempfile.mkdtemp(prefix="racfmu_batch_"))
+            cluster = local_cluster(workers, scratch)
             client = Client(cluster)
         client.register_plugin(Cleanup(), name=Cleanup.name)
         try:
@@ -316,6 +322,8 @@ def batch_client(workers: int, scheduler: str | None = None) -> Iterator[Any]:
                 client.close()
             if cluster is not None:
                 cluster.close()
+            if scratch is not None:  # (the workers' folders, also of one killed on close)
+                shutil.rmtree(scratch, ignore_errors=True)
     if got:
         raise KeyboardInterrupt
 

@@ -33,7 +33,7 @@ from racfmu.design.hinf import (
     theorem1_as_printed,
 )
 from racfmu.design.lqr import baseline_gain, check_controllable, lqr_gain, lyapunov_P
-from racfmu.design.pipeline import fmu_parameters, run_design
+from racfmu.design.pipeline import designed, fmu_parameters, run_design
 from racfmu.design.summary import summary_text
 from racfmu.runtime.linear import (
     Augmented,
@@ -45,7 +45,7 @@ from racfmu.runtime.linear import (
 )
 
 __all__ = ["Augmented", "Design", "GainCertificate", "Synthesis", "Theorem1Result", "augment",
-           "baseline_gain", "certify_gain", "check_controllable", "closed_loop_matrix",
+           "baseline_gain", "certify_gain", "check_controllable", "closed_loop_matrix", "designed",
            "eq16_nu_max", "eq19_gamma", "fmu_parameters", "gain_lmi_gamma", "is_hurwitz",
            "lqr_gain", "lyapunov_P", "lyapunov_solve", "parameter_error_bounds",
            "reference_matrix", "run_design", "summary_text", "synthesize_krc",

@@ -227,3 +227,34 @@ def run_design(model: Model, solver: str | None = None) -> Design:
         w_u=s.w_u, max_pole_radius=s.max_pole_radius, fmu=fmu, timings=timings,
         certified_P=P_fmu_lmi, l1=l1,
     )
+
+
+#: The source a design is computed from besides the model's data (the design, the runtime
+#: it calls, the model's reader) and the libraries whose numbers it reports.
+DESIGN_SOURCES = ("design/*.py", "runtime/*.py", "model.py", "errors.py")
+DESIGN_LIBRARIES = ("numpy", "scipy", "cvxpy", "clarabel", "scs")
+
+
+def design_key(model: Model, solver: str | None = None) -> str:
+    """The key of a model's design (:mod:`racfmu.products`): the model's data (plant,
+    design settings, folder), the solver asked for, the design's source and the libraries'
+    versions; a comment in a TOML file changes nothing, a number does.
+    """
+    from racfmu.products import digest, library_versions, source_digest
+
+    return digest("design", model, solver, source_digest(DESIGN_SOURCES),
+                  library_versions(DESIGN_LIBRARIES))
+
+
+def designed(model: Model, solver: str | None = None, products: Any = None,
+             what: str | None = None) -> Design:
+    """:func:`run_design`, or the design kept in ``products`` (a
+    :class:`racfmu.products.Products`) for the same inputs (:func:`design_key`), checked by
+    :meth:`Design.from_json` before it is trusted; ``what`` names it in the products' lines.
+    """
+    if products is None:
+        return run_design(model, solver)
+    return products.get("design", design_key(model, solver),
+                        lambda: run_design(model, solver), Design.to_json,
+                        lambda doc: Design.from_json(doc, "the kept design"),
+                        what or f"design of {model.plant.name}")

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
@@ -87,3 +87,23 @@ def summary_text(d: Design) -> str:
         ]
     lines.append(f"  design time {d.timings['total'] * 1e3:.0f} ms")
     return "\n".join(lines)
+
+
+def design_command(model_dir: str | None = None, *, solver: str | None = None,
+                   force: bool = False, as_json: bool = False,
+                   say: Callable[[str], None] | None = None) -> str:
+    """``racfmu design``: the design of a model folder (default the shipped one), as text
+    (:func:`summary_text`) or as the JSON document (:meth:`Design.to_json`). The design kept
+    in the build's product folder for the same inputs is reused (``force``: computed
+    again); ``say`` is told which.
+    """
+    import json
+
+    from racfmu.design.pipeline import designed
+    from racfmu.files import product_folder
+    from racfmu.model import load_model
+    from racfmu.products import Products
+
+    products = Products(product_folder(), force=force, say=say)
+    design = designed(load_model(model_dir), solver, products)
+    return json.dumps(design.to_json(), indent=2) if as_json else summary_text(design)

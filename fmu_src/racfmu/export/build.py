@@ -41,11 +41,16 @@ DEFAULT_OUT = Path("build")
 
 
 def shipped_design() -> Design:
-    """``racfmu design`` of the shipped model: what ``racfmu build`` uses without --design."""
-    from racfmu.design import run_design
+    """``racfmu design`` of the shipped model: what ``racfmu build`` uses without --design
+    (the one ``racfmu design`` kept for the same inputs, :func:`racfmu.design.designed`).
+    """
+    from racfmu.design import designed
+    from racfmu.files import product_folder
     from racfmu.model import load_model
+    from racfmu.products import Products
 
-    return run_design(load_model(DEFAULT_MODEL_DIR))
+    return designed(load_model(DEFAULT_MODEL_DIR), products=Products(product_folder(),
+                                                                     say=logger.info))
 
 
 def build_ssp(out_dir: Path, fmu_dir: Path | None = None) -> Path:

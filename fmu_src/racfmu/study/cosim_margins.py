@@ -252,6 +252,70 @@ def margins(model: Any, design: FmuDesign,
     return out
 
 
+def margins_to_data(result: dict[str, ModeMargins]) -> dict[str, Any]:
+    """The margins as plain data, every field of each mode (read back by
+    :func:`margins_from_json`; what :mod:`racfmu.products` keeps).
+    """
+    return {mode: {
+        "h_max": m.h_max, "h_max_at": m.h_max_at, "h_max_cosim": m.h_max_cosim,
+        "cosim_runs": {o: [[h, v] for h, v in runs] for o, runs in m.cosim_runs.items()},
+        "delay": m.delay,
+        "delay_cosim": {rho: {"delay": d["delay"], "at_least": d["at_least"],
+                              "runs": [[x, v] for x, v in d["runs"]]}
+                        for rho, d in m.delay_cosim.items()},
+    } for mode, m in result.items()}
+
+
+def margins_from_json(data: Any) -> dict[str, ModeMargins]:
+    """The margins of :func:`margins_to_data`, checked.
+
+    Raises
+    ------
+    ValueError
+        A mode or field missing, or a value of the wrong type (named).
+    """
+    def num(x: Any, none: bool = False) -> bool:
+        return (none and x is None) or (isinstance(x, (int, float)) and not isinstance(x, bool))
+
+    def runs(r: Any, what: str) -> list[tuple[float, str]]:
+        if not (isinstance(r, list) and all(isinstance(e, list) and len(e) == 2 and num(e[0])
+                                            and isinstance(e[1], str) for e in r)):
+            raise ValueError(f"{what}: expected [[step or delay, verdict], ...]")
+        return [(float(a), b) for a, b in r]
+
+    if not isinstance(data, dict) or not data:
+        raise ValueError("expected the margins of at least one mode")
+    out = {}
+    for mode, m in data.items():
+        if mode not in MODES or not isinstance(m, dict):
+            raise ValueError(f"{mode}: expected a controller mode's margins")
+        for k in ("h_max", "h_max_at", "h_max_cosim", "cosim_runs", "delay", "delay_cosim"):
+            if not isinstance(m.get(k), dict):
+                raise ValueError(f"{mode}.{k}: expected an object")
+        if not all(num(v) for v in (*m["h_max"].values(), *m["h_max_at"].values())) or \
+                not all(num(v, none=True) for v in m["h_max_cosim"].values()):
+            raise ValueError(f"{mode}.h_max: expected steps in s")
+        if not all(isinstance(d, dict) and all(num(x) for x in d.values())
+                   for d in m["delay"].values()):
+            raise ValueError(f"{mode}.delay: expected crossover, phase margin and delay")
+        cosim = {}
+        for rho, d in m["delay_cosim"].items():
+            if not (isinstance(d, dict) and num(d.get("delay"), none=True)
+                    and isinstance(d.get("at_least"), bool)):
+                raise ValueError(f"{mode}.delay_cosim.{rho}: expected delay and at_least")
+            cosim[rho] = {"delay": d["delay"], "at_least": d["at_least"],
+                          "runs": runs(d.get("runs"), f"{mode}.delay_cosim.{rho}.runs")}
+        out[mode] = ModeMargins(
+            h_max={k: float(v) for k, v in m["h_max"].items()},
+            h_max_at={k: float(v) for k, v in m["h_max_at"].items()},
+            h_max_cosim={k: None if v is None else float(v)
+                         for k, v in m["h_max_cosim"].items()},
+            cosim_runs={o: runs(r, f"{mode}.cosim_runs.{o}") for o, r in m["cosim_runs"].items()},
+            delay={lam: {k: float(x) for k, x in d.items()} for lam, d in m["delay"].items()},
+            delay_cosim=cosim)
+    return out
+
+
 def to_json(result: dict[str, ModeMargins], lambda_range: tuple[float, float],
             cosim_lambda: float) -> dict[str, Any]:
     """The margins as JSON (seconds, rad/s, degrees), with what they assume."""

@@ -320,10 +320,25 @@ def job_key(job: Job, ssp_digest: str, stop_time: float | None) -> str:
     return hashlib.sha256(spec.encode()).hexdigest()
 
 
+def study_keys(ssp: str | Path, jobs: list[Job], stop_time: float | None) -> dict[str, str]:
+    """The key of each job's result (:func:`job_key`), by job: the SSPs' contents read once."""
+    from racfmu.ssp import SSPArchive
+
+    digests: dict[str, str] = {}
+
+    def key(job: Job) -> str:
+        path = str(job.ssp or ssp)
+        if path not in digests:
+            digests[path] = SSPArchive(path).content_digest()
+        return job_key(job, digests[path], stop_time)
+
+    return {job.key: key(job) for job in jobs}
+
+
 def run_study(ssp: str | Path, jobs: list[Job], stop_time: float | None = None, workers: int = 2,
               progress: bool = False, cache: Path | None = None, force: bool = False,
-              loop: str | Path | None = None, scheduler: str | None = None
-              ) -> tuple[dict[str, JobResult], int]:
+              loop: str | Path | None = None, scheduler: str | None = None,
+              keys: dict[str, str] | None = None) -> tuple[dict[str, JobResult], int]:
     """Run ``jobs`` with the batch engine (:mod:`racfmu.cosim.batch`, the campaign's): on a
     LocalCluster of ``workers`` processes, or on the dask cluster at ``scheduler``; under
     the C loop ``loop`` (racloop.so, native FMUs) when given, else our Python master.
@@ -333,26 +348,19 @@ def run_study(ssp: str | Path, jobs: list[Job], stop_time: float | None = None, 
     With ``cache`` (a folder), a job whose inputs did not change (:func:`job_key`) is read
     from there instead of run again, unless ``force``; each job is stored there as it ends
     (an interrupted study resumes where it stopped); a job that failed is never kept.
-    ``progress``: a tqdm bar on stderr (only on a terminal). Returns the results and how
-    many were reused.
+    ``progress``: a tqdm bar on stderr (only on a terminal); ``keys``: the jobs' keys when
+    already computed (:func:`study_keys`). Returns the results and how many were reused.
     """
     from tqdm import tqdm
 
     from racfmu.cosim.batch import run_batches
-    from racfmu.ssp import SSPArchive
     from racfmu.study import runcache
 
     ssp = str(ssp)
-    digests: dict[str, str] = {}
-
-    def key(job: Job) -> str:
-        path = job.ssp or ssp
-        if path not in digests:
-            digests[path] = SSPArchive(path).content_digest()
-        return job_key(job, digests[path], stop_time)
-
     results: dict[str, JobResult] = {}
-    keys = {job.key: key(job) for job in jobs} if cache is not None else {}
+    if cache is not None and keys is None:
+        keys = study_keys(ssp, jobs, stop_time)
+    keys = keys or {}
     other = runcache.foreign(cache) if cache is not None else []
     if other:
         logger.warning("cache: ignored %d file(s) that are not entries of this racfmu, never "

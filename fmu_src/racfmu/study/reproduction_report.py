@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import math
 from collections.abc import Callable
+from functools import partial
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -304,8 +305,11 @@ METRICS_HEAD = ["scenario", "mode", "rms |e| [rad, rad/s]", "rms track [deg]", "
 
 def write_html(out: Path, metrics: dict[str, Any], claims: list[Claim], design: Design,
                figs: dict[int, tuple[str, str]], extra: list[tuple[str, str]],
-               info: dict[str, Any]) -> Path:
-    """Write index.html (template ``study.html.j2``, the stylesheet beside it)."""
+               info: dict[str, Any], predicted: L1Prediction | None = None) -> Path:
+    """Write index.html (template ``study.html.j2``, the stylesheet beside it);
+    ``predicted`` gives L1's predicted delay margin and condition at a bandwidth (default
+    :func:`l1_predicted` of the design).
+    """
     from racfmu.templates import write_page
 
     verdict_css = {"reproduced": "ok", "partly": "part", "not reproduced": "no",
@@ -382,7 +386,7 @@ def write_html(out: Path, metrics: dict[str, Any], claims: list[Claim], design: 
         robustness_head=ROBUSTNESS_HEAD,
         regressor=regressor_section(metrics["beyond"]["regressor"], info.get("rbf_regressor")),
         syn_rows=syn_rows, extra=extra, figures=[fc for _, fc in sorted(figs.items())],
-        l1=l1_section(metrics, design), l1_sweep_head=L1_SWEEP_HEAD)
+        l1=l1_section(metrics, design, predicted), l1_sweep_head=L1_SWEEP_HEAD)
 
 
 def summary_table(metrics: dict[str, Any], claims: list[Claim]) -> str:
@@ -567,6 +571,10 @@ L1_SWEEP_HEAD = ["l1_omega [rad/s]", "rms track, Lambda 0.5 [deg]", "max |u|, La
                  "delay margin, sampled loop [ms]", "L1 condition ||G||_L1 L"]
 
 
+#: L1's predicted delay margin [s] and L1 condition at a filter bandwidth [rad/s].
+L1Prediction = Callable[[float], tuple[float, float]]
+
+
 def l1_predicted(design: Design, omega: float) -> tuple[float, float]:
     """L1's predicted delay margin [s] at ``omega`` (its sampled loop at 1 ms, the smallest
     over the design's Lambda range: :func:`racfmu.design.frozen_loop.l1_delay_margin`) and the
@@ -582,7 +590,8 @@ def l1_predicted(design: Design, omega: float) -> tuple[float, float]:
     return min(l1_delay_margin(cfg, lam) for lam in lams), cond
 
 
-def l1_section(metrics: dict[str, Any], design: Design) -> dict[str, Any] | None:
+def l1_section(metrics: dict[str, Any], design: Design,
+               predicted: L1Prediction | None = None) -> dict[str, Any] | None:
     """L1 beside the paper's controllers: its trade-off table over l1_omega (tracking at
     Lambda 0.5, u under sensor noise, the predicted delay margin and the L1 condition) and
     a reading made from the numbers (where L1 is better and where it is not). None when
@@ -630,7 +639,7 @@ def l1_section(metrics: dict[str, Any], design: Design) -> dict[str, Any] | None
     rows, trade = [], []
     for w in sorted({float(k) for d in sweep.values() for k in d}):
         tr, nz = sweep.get("tracking", {}).get(f"{w:g}"), sweep.get("noise", {}).get(f"{w:g}")
-        delay, cond = l1_predicted(design, w)
+        delay, cond = (predicted or partial(l1_predicted, design))(w)
         cell = (lambda m, k, f=DEG, fmt=".4f": "failed" if m is None else  # noqa: E731
                 f"{m[k] * f:{fmt}}")
         rows.append([f"{w:g}", cell(tr, "rms_tracking"), cell(tr, "max_u", fmt=".2f"),
@@ -649,8 +658,11 @@ def l1_section(metrics: dict[str, Any], design: Design) -> dict[str, Any] | None
 
 
 def write_report(out: Path, results: dict[str, JobResult], design: Design,
-                 info: dict[str, Any]) -> tuple[Path, dict[str, Any], list[Claim]]:
-    """Write figures, metrics.json and index.html into ``out``."""
+                 info: dict[str, Any], predicted: L1Prediction | None = None
+                 ) -> tuple[Path, dict[str, Any], list[Claim]]:
+    """Write figures, metrics.json and index.html into ``out`` (``predicted``: as for
+    :func:`write_html`).
+    """
     out.mkdir(parents=True, exist_ok=True)
     metrics = collect_metrics(results)
     paper = {k: v for k, v in metrics.items() if k != "beyond"}
@@ -672,5 +684,6 @@ def write_report(out: Path, results: dict[str, JobResult], design: Design,
         extra.append((robustness_figure(results, out),
                       "beyond the paper: the failure scenario, theta and u for each variant"))
     claims = judge_claims(metrics, design)
-    return write_html(out, metrics, claims, design, figs, extra, info), metrics, claims
+    return write_html(out, metrics, claims, design, figs, extra, info, predicted), metrics, \
+        claims
 
