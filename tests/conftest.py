@@ -95,3 +95,15 @@ def pytest_terminal_summary(terminalreporter, exitstatus, config):
                                     "(tests/conftest.py ALLOWED_SKIPS):", red=True)
         for line in bad:
             terminalreporter.write_line(f"  {line}", red=True)
+
+
+@pytest.fixture
+def model_copy(tmp_path):
+    """A copy of the shipped model folder, for a test to edit."""
+    import shutil
+
+    from racfmu.model import DEFAULT_MODEL_DIR
+
+    dst = tmp_path / "m"
+    shutil.copytree(DEFAULT_MODEL_DIR, dst)
+    return dst

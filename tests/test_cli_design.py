@@ -3,14 +3,11 @@
 from __future__ import annotations
 
 import json
-import shutil
 import subprocess
 import sys
 from pathlib import Path
 
-import pytest
 from racfmu.cli import main
-from racfmu.model import DEFAULT_MODEL_DIR
 
 
 def run_cli(*args: str) -> subprocess.CompletedProcess:
@@ -41,13 +38,6 @@ def test_design_summary_is_readable(capsys):
     out = capsys.readouterr().out
     assert "Theorem 1 as printed" in out and "degenerate" in out
     assert "||T_we||inf" in out
-
-
-@pytest.fixture
-def model_copy(tmp_path: Path) -> Path:
-    dst = tmp_path / "m"
-    shutil.copytree(DEFAULT_MODEL_DIR, dst)
-    return dst
 
 
 def _edit(path: Path, old: str, new: str) -> None:

@@ -11,13 +11,13 @@ import logging
 import shutil
 import subprocess
 import sys
-from pathlib import Path
 
 import pytest
 from racfmu.design import pipeline
 from racfmu.errors import RacfmuError
-from racfmu.model import DEFAULT_MODEL_DIR, load_model
+from racfmu.model import load_model
 from racfmu.products import KEEP, Products, digest, source_digest
+from test_cli_design import _edit
 
 
 def test_a_kept_value_reads_back_and_a_tampered_one_is_refused(tmp_path, caplog):
@@ -62,19 +62,6 @@ def test_keys_follow_the_content(tmp_path):
     assert source_digest((tmp_path,)) != before
     with pytest.raises(RacfmuError, match="no source file matches"):
         source_digest(("no_such_room/*.py",))
-
-
-@pytest.fixture()
-def model_copy(tmp_path):
-    folder = tmp_path / "model"
-    shutil.copytree(DEFAULT_MODEL_DIR, folder)
-    return folder
-
-
-def _edit(path: Path, old: str, new: str) -> None:
-    text = path.read_text()
-    assert old in text, old
-    path.write_text(text.replace(old, new, 1))
 
 
 def test_the_design_is_made_again_exactly_when_an_input_changes(tmp_path, model_copy,
@@ -169,3 +156,22 @@ def test_the_margins_read_back_as_they_were_made(model, design):
     with pytest.raises(ValueError, match="mrac.h_max"):
         margins_from_json(bad)
     assert dataclasses.is_dataclass(back["mrac"])
+
+
+def test_the_run_cache_keeps_this_study_and_one_study_back(tmp_path):
+    """runcache.prune: every entry of the current keys stays, whatever its age; of the
+    others only the newest ``others``; files that are not entries are never touched."""
+    import os
+
+    from racfmu.study import runcache
+
+    for i in range(10):
+        p = runcache.entry_path(tmp_path, f"k{i}")
+        p.write_bytes(b"x")
+        os.utime(p, (1000 + i, 1000 + i))  # k9 the newest
+    (tmp_path / "planted.pkl").write_bytes(b"never opened")
+    assert runcache.prune(tmp_path, {"k0", "k1"}, 3) == 5
+    left = sorted(p.stem for p in tmp_path.glob("*.npz"))
+    assert left == ["k0", "k1", "k7", "k8", "k9"]
+    assert (tmp_path / "planted.pkl").is_file()
+    assert runcache.prune(tmp_path / "none", set(), 0) == 0

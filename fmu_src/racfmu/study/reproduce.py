@@ -405,6 +405,11 @@ def run_study(ssp: str | Path, jobs: list[Job], stop_time: float | None = None, 
         run_batches(workers, scheduler, run_job,
                     ((f"job-{i}", (job, stop_time)) for i, job in enumerate(order)),
                     (blobs, Path(loop).read_bytes() if loop else None), done)
+    if cache is not None:  # (bounded: this study's entries and one study's worth of others)
+        gone = runcache.prune(cache, set(keys.values()), len(jobs))
+        if gone:
+            logger.info("cache: removed %d entries of earlier studies (%s keeps this "
+                        "study's and the %d newest others)", gone, cache, len(jobs))
     return results, reused
 
 

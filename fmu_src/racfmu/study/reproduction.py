@@ -247,8 +247,8 @@ def reproduce(ssp: str | Path | None = None, *, out: str | Path | None = None,
     (``out/.cache``), the margins, L1's predictions and the report itself; with nothing
     changed nothing is computed again, and ``force`` makes every one again.
 
-    ``say`` tells the user what runs where (unless ``progress`` is off), one line per
-    product (reused or made), how many runs were reused and which failed. Returns the lines
+    ``say`` tells the user what runs where and one line per product, reused or made (both
+    unless ``progress`` is off), how many runs were reused and which failed. Returns the lines
     for the user (the claims' table, the report's path) and the exit status: 1 when a run
     failed (not evaluated), else 0.
 
@@ -284,7 +284,7 @@ def reproduce(ssp: str | Path | None = None, *, out: str | Path | None = None,
     if scheduler is not None:
         connect(scheduler).close()
     model = load_model(model_dir)
-    products = Products(product_folder(), force=force, say=say)
+    products = Products(product_folder(), force=force, say=say if progress else None)
     design = designed(model, products=products)
     rbf_ssp, rbf = rbf_fmus(model, folder, engine, products) if sweeps and \
         model.design.rbf_centres else (None, None)

@@ -81,6 +81,20 @@ def count(cache: Path) -> int:
     return len(list(cache.glob(f"*{SUFFIX}"))) if cache.is_dir() else 0
 
 
+def prune(cache: Path, keep: set[str], others: int) -> int:
+    """Bound the folder: every entry whose key is in ``keep`` stays, and of the others only
+    the ``others`` most recently written (an earlier study's, to switch back to); the rest
+    are removed. Returns how many were removed.
+    """
+    if not cache.is_dir():
+        return 0
+    old = sorted((p for p in cache.glob(f"*{SUFFIX}") if p.stem not in keep),
+                 key=lambda p: p.stat().st_mtime, reverse=True)
+    for p in old[others:]:
+        p.unlink(missing_ok=True)
+    return max(0, len(old) - others)
+
+
 def write(cache: Path, key: str, job: Any, metrics: dict[str, Any], wall: float,
           signals: dict[str, np.ndarray] | None) -> Path:
     """Store one finished run (atomically: a temporary file renamed into place)."""
