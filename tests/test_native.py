@@ -808,3 +808,23 @@ def test_the_closed_loop_with_every_fmu_loaded_global(native, loop_host, tmp_pat
                            env={"LD_PRELOAD": ":".join(map(str, libs))})
     assert mixed.returncode == 0, mixed.stderr[-2000:]
     assert mixed.stdout == alone.stdout
+
+
+@pytest.mark.parametrize("version", [2, 3])
+def test_a_rebuild_gives_the_same_bytes(tmp_path, version):
+    """The same sources built twice, into folders of other names (the compilers run in
+    temporary folders of their own): every member of the FMU is the same, every platform's
+    binary included. Found: mingw's ld put the link time and an image base derived from the
+    output path into each DLL, so every make fmus changed the SSP's content and no kept run
+    was reused after any edit."""
+    from racfmu.export.build import shipped_design
+    from racfmu.export.native import build_native_fmu
+
+    fmu = shipped_design().fmu
+    crcs = []
+    for folder in ("a", "other-name"):
+        path = build_native_fmu("PitchCommand", version, tmp_path / folder, fmu)
+        with zipfile.ZipFile(path) as z:
+            crcs.append({i.filename: i.CRC for i in z.infolist()})
+    assert any(name.endswith(".dll") for name in crcs[0]), sorted(crcs[0])
+    assert crcs[0] == crcs[1]

@@ -76,7 +76,11 @@ class Platform:
 #: (no cross compiler or SDK in Debian).
 PLATFORMS = (
     Platform("x86_64-linux", "linux64", "cc", ".so", ("-fPIC",), ("-lm",), "gcc"),
-    Platform("x86_64-windows", "win64", "x86_64-w64-mingw32-gcc", ".dll", (), (),
+    # (no link time in the DLL's header, and not the image base ld derives from the output
+    # path, a temporary folder: the same sources give the same bytes, so a rebuild keeps the
+    # SSP's content digest and every run kept for it)
+    Platform("x86_64-windows", "win64", "x86_64-w64-mingw32-gcc", ".dll",
+             ("-Wl,--no-insert-timestamp", "-Wl,--disable-auto-image-base"), (),
              "gcc-mingw-w64-x86-64", ("wine64",)),
     Platform("aarch64-linux", None, "aarch64-linux-gnu-gcc", ".so", ("-fPIC",), ("-lm",),
              "gcc-aarch64-linux-gnu", ("qemu-aarch64", "-L", "/usr/aarch64-linux-gnu")),
