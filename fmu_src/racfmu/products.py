@@ -188,6 +188,19 @@ class Products:
             p.unlink(missing_ok=True)
         return path
 
+    def reuse(self, kind: str, key: str, from_json: Callable[[Any], T]) -> T | None:
+        """The kept product ``kind`` for ``key`` when it checks (:meth:`load`) and
+        ``from_json`` accepts its value; None otherwise (a refusal named in one log line).
+        """
+        value = self.load(kind, key)
+        if value is None:
+            return None
+        try:
+            return from_json(value)
+        except (RacfmuError, ValueError, TypeError, KeyError) as exc:
+            logger.warning("products: ignored %s: %s; made again", self.path(kind, key), exc)
+            return None
+
     def get(self, kind: str, key: str, make: Callable[[], T], to_json: Callable[[T], Any],
             from_json: Callable[[Any], T], what: str) -> T:
         """Product ``kind`` for ``key``: the stored one when it checks and ``from_json``
@@ -200,16 +213,10 @@ class Products:
         """
         import time
 
-        value = self.load(kind, key)
-        if value is not None:
-            try:
-                out = from_json(value)
-            except (RacfmuError, ValueError, TypeError, KeyError) as exc:
-                logger.warning("products: ignored %s: %s; made again", self.path(kind, key),
-                               exc)
-            else:
-                self.tell(f"{what}: reused (inputs unchanged)")
-                return out
+        kept = self.reuse(kind, key, from_json)
+        if kept is not None:
+            self.tell(f"{what}: reused (inputs unchanged)")
+            return kept
         t0 = time.perf_counter()
         out = make()
         where = self.store(kind, key, to_json(out))

@@ -22,6 +22,7 @@ import numpy as np
 from racfmu.design.certificate import GainCertificate
 from racfmu.design.hinf import Synthesis, Theorem1Result
 from racfmu.errors import RacfmuError
+from racfmu.runtime.common import is_number
 from racfmu.runtime.fmu_design import FmuDesign
 
 #: What a design document says it is: its ``kind`` and the ``version`` of its layout (the
@@ -55,7 +56,7 @@ class _Reader:
 
     def number(self, path: str, optional: bool = False) -> float | None:
         """A number (``None`` allowed when ``optional``)."""
-        ok = (lambda v: v is None or _number(v)) if optional else _number
+        ok = (lambda v: v is None or is_number(v)) if optional else is_number
         v = self.get(path, ok, "a number" + (" or null" if optional else ""))
         return None if v is None else float(v)
 
@@ -89,11 +90,6 @@ class _Reader:
             fastest_pole=self.number(f"{path}.fastest_pole"),  # type: ignore[arg-type]
             eigenvalues=self.table(f"{path}.closed_loop_eigenvalues"),
         )
-
-
-def _number(v: Any) -> bool:
-    """A JSON number (not a boolean); inf and nan are numbers too (json writes them)."""
-    return isinstance(v, (int, float)) and not isinstance(v, bool)
 
 
 def _short(v: Any) -> str:
@@ -284,17 +280,17 @@ class Design:
                               f"{doc.get('version')!r} ({_AGAIN})")
         r = _Reader(doc, where)
         lam = r.get("Lambda_range", lambda v: isinstance(v, list) and len(v) == 2 and all(
-            _number(x) and math.isfinite(x) for x in v), "[Lambda_min, Lambda_max]")
+            is_number(x) and math.isfinite(x) for x in v), "[Lambda_min, Lambda_max]")
         cert_P = r.get("certified.P", lambda v: v is None or isinstance(v, list),
                        "a matrix or null")
         eq19 = r.table("paper.eq19_gamma_with_adaptive_law_P")
-        if not all(v is None or _number(v) for v in eq19.values()):
+        if not all(v is None or is_number(v) for v in eq19.values()):
             raise RacfmuError(f"{where}: paper.eq19_gamma_with_adaptive_law_P: expected "
                               f"numbers or null, got {_short(eq19)}")
         ultimate = r.table("ultimate_bound")
         r.get("ultimate_bound.fmu.valid", lambda v: isinstance(v, bool), "true or false")
         timings = r.table("timings")
-        if not all(_number(v) for v in timings.values()):
+        if not all(is_number(v) for v in timings.values()):
             raise RacfmuError(f"{where}: timings: expected seconds, got {_short(timings)}")
         fmu = FmuDesign.from_json(r.table("fmu"), f"{where}: fmu", model_on_disk)
         return cls(

@@ -25,6 +25,7 @@ from racfmu.design.hinf import (
 )
 from racfmu.design.lqr import baseline_gain, lyapunov_P
 from racfmu.model import Model, PlantData, controller_regressor
+from racfmu.products import Products
 from racfmu.runtime import core
 from racfmu.runtime.fmu_design import FmuDesign
 from racfmu.runtime.linear import augment, closed_loop_matrix, reference_matrix
@@ -246,7 +247,7 @@ def design_key(model: Model, solver: str | None = None) -> str:
                   library_versions(DESIGN_LIBRARIES))
 
 
-def designed(model: Model, solver: str | None = None, products: Any = None,
+def designed(model: Model, solver: str | None = None, products: Products | None = None,
              what: str | None = None) -> Design:
     """:func:`run_design`, or the design kept in ``products`` (a
     :class:`racfmu.products.Products`) for the same inputs (:func:`design_key`), checked by

@@ -28,6 +28,11 @@ def none_as_inf(value: float) -> float:
     return math.inf if x >= NONE else x
 
 
+def is_number(x: Any) -> bool:
+    """A number as JSON has it: an int or a float (inf and nan included), not a boolean."""
+    return isinstance(x, (int, float)) and not isinstance(x, bool)
+
+
 def check_array(name: str, value: object, shape: tuple[int, ...]) -> np.ndarray:
     """``value`` as a float array of ``shape`` with finite entries, else ParameterError
     naming the first bad entry (1-based, as the FMU variables).

@@ -19,6 +19,7 @@ import numpy as np
 
 from racfmu.errors import RacfmuError
 from racfmu.runtime import core
+from racfmu.runtime.common import is_number
 
 #: The keys of the JSON form, in the order they are written.
 KEYS = ("model_dir", "Ap", "Bp", "Cp", "Kx", "Kx_source", "Krc", "Krc_source", "P",
@@ -136,12 +137,12 @@ class FmuDesign:
             raise RacfmuError(f"{where}.{exc}") from None
         h = obj["h_max"]
         if not (isinstance(h, list) and len(h) == N_MODES and all(
-                _number(x) and x > 0 and math.isfinite(x) for x in h)):
+                is_number(x) and x > 0 and math.isfinite(x) for x in h)):
             raise RacfmuError(f"{where}.h_max: expected {N_MODES} positive step limits in s "
                               f"(modes 0 to {N_MODES - 1}), got {h!r}")
         d = obj["delay_margin"]
         if not (isinstance(d, list) and len(d) == N_MODES and all(
-                _number(x) and x > 0 for x in d)):
+                is_number(x) and x > 0 for x in d)):
             raise RacfmuError(f"{where}.delay_margin: expected {N_MODES} positive delays in s "
                               f"(modes 0 to {N_MODES - 1}, inf: none), got {d!r}")
         return cls(
@@ -166,8 +167,3 @@ class FmuDesign:
             "h_max_source": self.h_max_source, "delay_margin": list(self.delay_margin),
             "l1_omega": self.l1_omega, "l1_As": self.l1_As.tolist(),
         }
-
-
-def _number(x: Any) -> bool:
-    """A JSON number (not a boolean)."""
-    return isinstance(x, (int, float)) and not isinstance(x, bool)

@@ -29,6 +29,7 @@ from racfmu.design.frozen_loop import (
     l1_delay_margin,
     max_stable_step,
 )
+from racfmu.runtime.common import is_number
 from racfmu.runtime.fmu_design import FmuDesign
 
 logger = logging.getLogger(__name__)
@@ -275,7 +276,7 @@ def margins_from_json(data: Any) -> dict[str, ModeMargins]:
         A mode or field missing, or a value of the wrong type (named).
     """
     def num(x: Any, none: bool = False) -> bool:
-        return (none and x is None) or (isinstance(x, (int, float)) and not isinstance(x, bool))
+        return (none and x is None) or is_number(x)
 
     def runs(r: Any, what: str) -> list[tuple[float, str]]:
         if not (isinstance(r, list) and all(isinstance(e, list) and len(e) == 2 and num(e[0])

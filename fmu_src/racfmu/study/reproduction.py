@@ -138,11 +138,10 @@ def margins_key(model: Any, design: Design, ssp: Path, engine: str) -> str:
 
 
 def margins_section(model: Any, design: Design, ssp: Path, engine: str,
-                    out: Path, products: Products) -> tuple[dict[str, Any], str]:
+                    out: Path, products: Products, key: str) -> dict[str, Any]:
     """The margins for the report: co-simulated with the native FMUs when they are there
-    (the C loop), else the frozen loop's predictions alone; kept in ``products`` by the
-    content of what they are computed from (the model, the design's FMU part, the native
-    SSP and C loop, the code). Returns the section and the margins' key.
+    (the C loop), else the frozen loop's predictions alone; kept in ``products`` under
+    ``key`` (:func:`margins_key`).
     """
     from racfmu.study.cosim_margins import (
         margins,
@@ -154,12 +153,11 @@ def margins_section(model: Any, design: Design, ssp: Path, engine: str,
 
     nat, nat_loop, cosim = _margin_engine(ssp, engine)
     lam = tuple(float(x) for x in model.design.Lambda_range)
-    key = margins_key(model, design, ssp, engine)
     mres = products.get("margins", key, lambda: margins(
         model, design.fmu, ssp=nat if cosim else None, loop=nat_loop if cosim else None),
         margins_to_data, margins_from_json, "the margins (frozen loop and co-simulated)")
     _, fig = write_margins(mres, out, lam)
-    return report_section(mres, lam, nat if cosim else None, fig), key
+    return report_section(mres, lam, nat if cosim else None, fig)
 
 
 #: The source of L1's predicted delay margin and filter condition.
@@ -294,23 +292,18 @@ def reproduce(ssp: str | Path | None = None, *, out: str | Path | None = None,
     check_stop_time(stop, max(longest, ssd.step_size), "the study's longest step")
     where = scheduler or f"a local cluster of {n_workers} workers"
     keys = study_keys(path, jobs, stop)
+    m_key = margins_key(model, design, path, engine) if sweeps else None
     report_key = digest(
-        "report", keys, design_key(model), rbf, margins_key(model, design, path, engine)
-        if sweeps else None, [stop, ssd.step_size, where, engine, str(path), str(folder)],
+        "report", keys, design_key(model), rbf, m_key,
+        [stop, ssd.step_size, where, engine, str(path), str(folder)],
         source_digest(REPORT_SOURCES), library_versions(REPORT_LIBRARIES))
-    kept = products.load("report", report_key)
-    if kept is not None:
-        try:
-            lines = _kept_report(folder)(kept)
-        except ValueError as exc:
-            logger.warning("products: ignored the kept report of %s: %s; made again",
-                           folder, exc)
-        else:
-            say(f"reused {len(jobs)} of {len(jobs)} runs (inputs unchanged), ran 0, and the "
-                "report made from them (its runs, designs, margins and code did not change); "
-                "--force makes everything again")
-            return [*lines, f"report: {(folder / 'index.html').resolve()}  (reused)",
-                    *_engine_note(engine)], 0
+    lines = products.reuse("report", report_key, _kept_report(folder))
+    if lines is not None:
+        say(f"reused {len(jobs)} of {len(jobs)} runs (inputs unchanged), ran 0, and the "
+            "report made from them (its runs, designs, margins and code did not change); "
+            "--force makes everything again")
+        return [*lines, f"report: {(folder / 'index.html').resolve()}  (reused)",
+                *_engine_note(engine)], 0
     if progress:
         say(f"{len(jobs)} co-simulations of {path} ({engine} FMUs), {stop:g} s each, on "
             f"{where}")
@@ -319,8 +312,8 @@ def reproduce(ssp: str | Path | None = None, *, out: str | Path | None = None,
                                 loop=loop, scheduler=scheduler, keys=keys)
     say(f"reused {reused} of {len(jobs)} runs (inputs unchanged), ran {len(jobs) - reused}"
         + ("; --force runs every one again" if reused else ""))
-    margin_info = margins_section(model, design, path, engine, folder, products)[0] \
-        if sweeps else None
+    margin_info = margins_section(model, design, path, engine, folder, products, m_key) \
+        if m_key is not None else None
     predicted = l1_predictions(design, products)
     wall = time.perf_counter() - t0
     omegas = sorted({d.omega for d in plant_disturbance(path) if d.kind != "const"
