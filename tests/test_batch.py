@@ -55,3 +55,15 @@ def test_the_runs_go_out_in_blocks_and_the_key_cache_is_emptied(client, monkeypa
     assert len(GRAPHS) <= 1 + n // (window // 2) + 1, GRAPHS
     assert max(GRAPHS) > 1
     assert dask.utils.key_split.cache_info().currsize < 25 + window
+
+
+def test_the_workers_keep_glibc_malloc_as_it_is(client):
+    """dask's nanny gives its workers MALLOC_TRIM_THRESHOLD_=65536, which turns off glibc's
+    dynamic mmap threshold: every array of a run's record and metrics a fresh mmap (the
+    campaign's metrics 3x slower). Ours start without it, and the driver's environment is
+    left as it was (the nanny writes it into os.environ before each spawn)."""
+    import os
+
+    assert batch._TRIM_AT_START is None  # (the suite's environment does not set it)
+    assert set(client.run(os.environ.get, batch.MALLOC_TRIM).values()) == {None}
+    assert batch.MALLOC_TRIM not in os.environ

@@ -663,6 +663,7 @@ def test_c_loop_is_our_master_in_c(native):
     'diverged at t'); a run that fails at initialization leaves the session usable."""
     from racfmu.cosim import CosimError
     from racfmu.cosim.cloop import CSession
+    from racfmu.study.metrics import cosim_metrics
 
     ssp = native / "ClosedLoop.ssp"
     with CSession(ssp, native / "racloop.so") as s:
@@ -676,6 +677,15 @@ def test_c_loop_is_our_master_in_c(native):
             assert got.diverged_at == ref.diverged_at
             assert got.data.dtype.names == ref.data.dtype.names
             assert np.array_equal(got.data, ref.data), kw
+            # the column layout (the campaign's): the same points, each signal contiguous
+            cols = s.run(stop_time=30.0, round_trip=trip, layout="columns", **kw)
+            assert cols.diverged_at == ref.diverged_at and len(cols.data) == len(ref.data)
+            assert cols.data.names == ref.data.dtype.names
+            for name in ref.data.dtype.names:
+                assert cols.data[name].flags.c_contiguous
+                assert np.array_equal(cols.data[name], ref.data[name]), (kw, name)
+            if ref.diverged_at is None:
+                assert cosim_metrics(cols.data) == cosim_metrics(ref.data)
         assert got.diverged_at is not None and got.diverged_at < 30.0
         with pytest.raises(CosimError, match="Lambda: expected > 0, got -1"):
             s.run(stop_time=1.0, overrides={"plant": {"Lambda": -1.0}})

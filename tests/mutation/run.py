@@ -187,15 +187,68 @@ def restore_baseline(where: Path, recorded: dict, digest: str) -> int:
 
 def record_baseline(where: Path, digest: str) -> dict:
     """A part's mutmut results after a run, to record: per file, each mutant's exit code and
-    each function's source hash (from mutmut's .meta files)."""
+    each mutated function's source hash (from mutmut's .meta files), and the hash of every
+    function of the file as it was (:func:`function_hashes`: what :func:`stale` compares)."""
     root = where / "mutants"
     files = {}
     for p in sorted(root.rglob("*.py.meta")):
         meta = json.loads(p.read_text())
-        files[str(p.relative_to(root))[: -len(".meta")]] = {
+        rel = str(p.relative_to(root))[: -len(".meta")]
+        files[rel] = {
             "exit_code_by_key": meta["exit_code_by_key"],
-            "hash_by_function_name": meta["hash_by_function_name"]}
+            "hash_by_function_name": meta["hash_by_function_name"],
+            "functions": function_hashes((where / rel).read_text())}
     return {"tests": digest, "files": files}
+
+
+def function_hashes(source: str) -> dict[str, str]:
+    """Every function of a module's source (mutmut's key, e.g. ``x_run_design``) and
+    mutmut's own hash of it (12 hex digits of the SHA-256 of its AST: a docstring counts, a
+    comment does not)."""
+    from mutmut.mutation.file_mutation import compute_function_hashes
+
+    return compute_function_hashes(source)
+
+
+def mutated_files(mutate: list[str]) -> list[str]:
+    """The files of a part (its ``src/`` patterns against ``fmu_src/``), as the baseline
+    names them."""
+    out = set()
+    for pattern in mutate:
+        for p in (ROOT / "fmu_src").glob(pattern.removeprefix("src/")):
+            if p.suffix == ".py":
+                out.add("src/" + str(p.relative_to(ROOT / "fmu_src")))
+    return sorted(out)
+
+
+def stale(baseline: dict) -> list[str]:
+    """What ``baseline`` does not cover of the code as it is: a part or a file it lacks, a
+    file it has that is gone, a function added, removed or changed since it was recorded
+    (each names the part, file and function). Empty: the baseline is current, and ``make
+    mutation`` reruns no mutant of it."""
+    out = []
+    for part, (mutate, _) in PARTS.items():
+        rec = baseline.get(part)
+        if rec is None:
+            out.append(f"{part}: no results recorded")
+            continue
+        now = mutated_files(mutate)
+        for rel in sorted(set(now) ^ set(rec["files"])):
+            out.append(f"{part}: {rel}: " + ("not in the baseline" if rel in now else
+                                             "in the baseline, no longer mutated"))
+        for rel in sorted(set(now) & set(rec["files"])):
+            was = rec["files"][rel].get("functions")
+            if was is None:
+                out.append(f"{part}: {rel}: recorded without its functions' hashes")
+                continue
+            cur = function_hashes((ROOT / "fmu_src" / rel.removeprefix("src/")).read_text())
+            for key in sorted(set(was) | set(cur)):
+                if was.get(key) != cur.get(key):
+                    what = "added" if key not in was else "removed" if key not in cur \
+                        else "changed"
+                    out.append(f"{part}: {rel}: {key.removeprefix('x_')} {what} since the "
+                               "baseline")
+    return out
 
 
 #: mutmut's statuses that count as killed: a failing test, or a test that hung.

@@ -248,6 +248,9 @@ long racloop_run(RacLoop *L, double t0, double h, long n, int nc, const int conn
                  double *diverged_at, char *err, size_t errlen)
 {
     const int round_trip = flags & RACLOOP_ROUND_TRIP, jacobi = flags & RACLOOP_JACOBI;
+    /* where column j of point k goes: out[k * rs + j * cs] */
+    const long rs = (flags & RACLOOP_COLUMNS) ? 1 : 1 + nr,
+               cs = (flags & RACLOOP_COLUMNS) ? n + 1 : 1;
     double cval[MAX_CONNS];
     if (nc > MAX_CONNS)
         return fail(err, errlen, "expected at most %d connections, got %d", MAX_CONNS, nc);
@@ -288,7 +291,6 @@ long racloop_run(RacLoop *L, double t0, double h, long n, int nc, const int conn
         gcol[i][gn[i]++] = j;
     }
     *diverged_at = 0.0;
-    const int w = 1 + nr;
     for (long k = 0; k <= n; k++) {
         t = t0 + (double)k * h;
         if (jacobi && k > 0) { /* every source read first, then every destination set */
@@ -314,13 +316,13 @@ long racloop_run(RacLoop *L, double t0, double h, long n, int nc, const int conn
                 CALL(dst, dst->SetReal(dst->c, &vt, 1, &v), "fmi2SetReal", t);
             }
         }
-        double *row = &out[k * w];
+        double *row = &out[k * rs];
         row[0] = t;
         for (int i = 0; i < L->nf; i++) {
             if (!gn[i]) continue;
             Fmu *f = &L->f[i];
             CALL(f, f->GetReal(f->c, gvr[i], (size_t)gn[i], gval), "fmi2GetReal", t);
-            for (int j = 0; j < gn[i]; j++) row[1 + gcol[i][j]] = gval[j];
+            for (int j = 0; j < gn[i]; j++) row[(1 + gcol[i][j]) * cs] = gval[j];
         }
         if (k == n) break;
         if (round_trip && k == n / 2 && round_trip_states(L, t, err, errlen) != 0) return -1;

@@ -25,14 +25,16 @@ RacLoop *racloop_open(int nf, const char *const dirs[], const char *const models
  *   conns  nc rows of 4 ints: source FMU, source vr, destination FMU, destination vr
  *   params np parameters: FMU, vr, kind (0 Real, 1 Integer, 2 Boolean), value
  *   recs   nr Reals recorded at every point: FMU, vr; out holds (n + 1) rows of 1 + nr
- *          doubles (time first)
+ *          doubles (time first), or with RACLOOP_COLUMNS the same 1 + nr columns one after
+ *          the other, each of n + 1 doubles (column j of point k at out[j * (n + 1) + k])
  *   flags  RACLOOP_ROUND_TRIP: get, serialize, deserialize and set every FMU's state
  *          half-way; RACLOOP_JACOBI: after the first point, every connection's source is
  *          read before any destination is set (the exchange of libcosim and Ecos: a
  *          controller's output then reflects its inputs of the previous point); without it
  *          the connections go in their order (Gauss-Seidel: the controller's u at t_k
  *          reflects the plant's state at t_k). The first point is exchanged in order by
- *          both, as masters do at initialization.
+ *          both, as masters do at initialization; RACLOOP_COLUMNS: out column by column
+ *          (each signal contiguous, what a reader of whole signals wants).
  * Returns the number of rows written (n + 1 for a complete run); fewer when an FMU ended
  * the run with Discard and terminated (then *diverged_at is the time it reached); -1 on an
  * error, with the call, the FMU and its last logged message in err. */
@@ -43,6 +45,7 @@ long racloop_run(RacLoop *L, double t0, double h, long n, int nc, const int conn
 
 #define RACLOOP_ROUND_TRIP 1
 #define RACLOOP_JACOBI     2
+#define RACLOOP_COLUMNS    4
 
 /* The last run's fmi2Warning messages of every FMU, each once, one per line, in buf (at
    most n bytes with the terminating NUL; the FMUs whose lines do not fit are left out).

@@ -38,6 +38,7 @@ import sys
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
+from itertools import islice
 from pathlib import Path
 from typing import Any
 
@@ -56,7 +57,7 @@ from racfmu.campaign.spec import (
 )
 from racfmu.campaign.store import (
     FolderLock,
-    append_row,
+    append_rows,
     check_identity,
     identity,
     new_index,
@@ -75,6 +76,11 @@ ENGINES = ("native", "python")
 #: Seconds between two writes of results.parquet while a campaign runs (cases.jsonl gets
 #: every case at once).
 TABLE_EVERY = 60.0
+#: Cases per dask task under the C loop (one case each under the Python master, which takes
+#: seconds a case): dask's scheduler and client cost the driver about 4.6 ms of CPU a task,
+#: taken from the workers' two cores (measured: 4.6 ms a task of one case, 1.8 ms a case in
+#: tasks of four; ``make bench``).
+CASES_PER_TASK = 4
 
 
 # ---------------------------------------------------------------- one case (on a worker)
@@ -94,18 +100,20 @@ def run_case(case: int, params: dict[str, Any], spec: CampaignSpec,
     try:
         session, t_start = worker_session(ssp_bytes, loop_bytes)
         t0 = time.perf_counter()
-        kw = {}
-        if hasattr(session, "columns"):  # the C loop: record only what the metrics read
-            kw["record"] = [*METRIC_COLUMNS, *(c for c in session.columns
+        kw: dict[str, Any] = {}
+        if hasattr(session, "columns"):  # the C loop: record only what the metrics read,
+            kw["record"] = [*METRIC_COLUMNS, *(c for c in session.columns  # column by
                                                if c.startswith("controller.theta_hat["))]
+            kw["layout"] = "columns"  # column (the metrics read whole signals)
         res = session.run(scenario=spec.scenario, stop_time=spec.stop_time,
                           step_size=spec.step_size, overrides=overrides_of(params), **kw)
         t_cosim = time.perf_counter() - t0
         t0 = time.perf_counter()
         data = res.data
         stride = max(1, round(SERIES_DT / spec.step_size))
-        theta_s[: len(data[::stride])] = data["plant.theta"][::stride][:n]
-        u_s[: len(data[::stride])] = data["controller.u"][::stride][:n]
+        for into, name in ((theta_s, "plant.theta"), (u_s, "controller.u")):
+            coarse = data[name][::stride][:n]
+            into[: len(coarse)] = coarse
         if res.diverged_at is not None:
             row["status"] = "diverged"
             row["diverged_at"] = float(res.diverged_at)
@@ -123,6 +131,14 @@ def run_case(case: int, params: dict[str, Any], spec: CampaignSpec,
     row["theta_series"] = pack(theta_s)
     row["u_series"] = pack(u_s)
     return row
+
+
+def run_cases(block: list[tuple[int, dict[str, Any]]], spec: CampaignSpec,
+              ssp_bytes: bytes, loop_bytes: bytes | None = None) -> list[dict[str, Any]]:
+    """The rows of :func:`run_case` for each ``(case, params)`` of ``block`` (one dask
+    task).
+    """
+    return [run_case(k, params, spec, ssp_bytes, loop_bytes) for k, params in block]
 
 
 # ---------------------------------------------------------------- the campaign (driver)
@@ -268,29 +284,37 @@ def _collect(spec: CampaignSpec, out: Path, cases: Any, index: np.ndarray,
              loop: Path | None, workers: int, scheduler: str | None, counts: dict[str, int],
              bar: tqdm, stats: dict[str, Any],
              on_result: Callable[[int, dict[str, Any]], None] | None) -> None:
-    """Run the cases ``todo`` with the batch engine and append each row as it ends."""
+    """Run the cases ``todo`` with the batch engine, :data:`CASES_PER_TASK` a task under the
+    C loop, and append each block's rows as it ends.
+    """
     with (out / "cases.jsonl").open("ab") as f:
         last_table = time.perf_counter()
 
-        def done(row: dict[str, Any]) -> None:
+        def done(rows: list[dict[str, Any]]) -> None:
             nonlocal last_table
             tw = time.perf_counter()
-            index[row["case"]] = append_row(f, row)
+            starts = append_rows(f, rows)  # (durable before any of them counts as done)
             stats["t_write"] += time.perf_counter() - tw
-            counts[row["status"]] += 1
-            stats["finished"] += 1
-            bar.update(1)
-            if counts["failed"]:
-                bar.set_postfix(failed=counts["failed"], refresh=False)
-            if on_result is not None:
-                on_result(stats["finished"], row)
+            for row, start in zip(rows, starts, strict=True):  # (all in the table, even
+                index[row["case"]] = start  # when a callback below interrupts)
+            for row in rows:
+                counts[row["status"]] += 1
+                stats["finished"] += 1
+                bar.update(1)
+                if counts["failed"]:
+                    bar.set_postfix(failed=counts["failed"], refresh=False)
+                if on_result is not None:
+                    on_result(stats["finished"], row)
             if time.perf_counter() - last_table > TABLE_EVERY:  # readable meanwhile
                 write_results(spec, out, cases, index)
                 last_table = time.perf_counter()
 
+        per_task = CASES_PER_TASK if loop is not None else 1
+        blocks = iter(lambda: list(islice(todo, per_task)), [])
         shared = (Path(ssp).read_bytes(), Path(loop).read_bytes() if loop else None)
-        run_batches(workers, scheduler, run_case,
-                    ((f"case-{k}", (k, cases[k], spec)) for k in todo), shared, done)
+        run_batches(workers, scheduler, run_cases,
+                    ((f"cases-{b[0]}", ([(k, cases[k]) for k in b], spec)) for b in blocks),
+                    shared, done)
 
 
 def default_out(build_dir: Path | None) -> Path:

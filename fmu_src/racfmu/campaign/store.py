@@ -271,16 +271,22 @@ def read_rows(out: Path, spec: CampaignSpec, cases: CaseTable, *, repair: bool =
             yield row
 
 
-def append_row(f: Any, row: dict[str, Any]) -> int:
-    """Append one row to cases.jsonl (open for binary append) and sync it to the disk.
+def append_rows(f: Any, rows: list[dict[str, Any]]) -> list[int]:
+    """Append rows to cases.jsonl (open for binary append) and sync them to the disk (one
+    fsync for the rows of a block: each is durable before the caller counts it as done).
 
-    Returns the byte offset where the row starts (for the index of :func:`write_results`).
+    Returns the byte offset where each row starts (for the index of :func:`write_results`).
     """
     start = f.seek(0, os.SEEK_END)
-    f.write((json.dumps(row) + "\n").encode())
+    starts = []
+    for row in rows:
+        line = (json.dumps(row) + "\n").encode()
+        f.write(line)
+        starts.append(int(start))
+        start += len(line)
     f.flush()
     os.fsync(f.fileno())
-    return int(start)
+    return starts
 
 
 def _replace(dest: Path, write: Any) -> None:

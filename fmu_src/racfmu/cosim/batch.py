@@ -48,6 +48,14 @@ CONNECT_TIMEOUT = 10.0
 WINDOW_PER_WORKER = 8
 #: Runs between two clearings of dask's key cache (:func:`run_batch`).
 KEY_CACHE_EVERY = 10_000
+#: glibc's trim threshold, which dask's nanny sets to 64 KiB in its workers
+#: (``distributed.nanny.pre-spawn-environ``): setting it turns off glibc's dynamic mmap
+#: threshold, so every array above 128 KiB (a run's record, 10 MB; each temporary of its
+#: metrics) is a fresh mmap, page-faulted in and unmapped again. Measured: a campaign
+#: case's metrics 0.012 s in-process, 0.033 s with it (``make bench``). Our workers run with
+#: glibc's default unless the user's environment sets it.
+MALLOC_TRIM = "MALLOC_TRIM_THRESHOLD_"
+_TRIM_AT_START = os.environ.get(MALLOC_TRIM)  # (the user's; dask's nanny writes os.environ)
 
 
 class BatchError(RacfmuError):
@@ -243,10 +251,11 @@ def local_cluster(workers: int, scratch: Path | None = None) -> Any:
     batch (one line, no worker tracebacks), from the first instant, the cluster's start
     included. With ``scratch``, the workers' temporary folder (``TMPDIR``) is that folder:
     what they leave there (a worker killed on a slow retirement runs no teardown) the driver
-    removes with it.
+    removes with it. The workers keep glibc's own malloc settings (:data:`MALLOC_TRIM`).
     """
     import multiprocessing.spawn
 
+    import dask
     from dask.distributed import LocalCluster
 
     if os.name == "posix":
@@ -254,20 +263,23 @@ def local_cluster(workers: int, scratch: Path | None = None) -> Any:
     # the worker processes configure their logging when they import distributed, from the
     # environment they inherit: INFO lines of theirs only with --verbose
     env_key = "DASK_LOGGING__DISTRIBUTED"
-    env_old, tmp_old = os.environ.get(env_key), os.environ.get("TMPDIR")
+    saved = {k: os.environ.get(k) for k in (env_key, "TMPDIR", MALLOC_TRIM)}
     if not logger.isEnabledFor(logging.INFO):
         os.environ[env_key] = "warning"
     if scratch is not None:
         os.environ["TMPDIR"] = str(scratch)
+    if _TRIM_AT_START is None:  # (an earlier cluster's nanny left dask's value here)
+        os.environ.pop(MALLOC_TRIM, None)
+    trim = {f"distributed.nanny.pre-spawn-environ.{MALLOC_TRIM}": _TRIM_AT_START}
     try:
-        with deferred_interrupt() as got:
+        with deferred_interrupt() as got, dask.config.set(trim):
             # (no dashboard; the scheduler's own HTTP routes on a free port: on its default,
             # 8787, another dask on the machine made it warn on the user's terminal)
             cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                                    dashboard_address=None, silence_logs=logging.WARNING,
                                    scheduler_kwargs={"dashboard_address": ":0"})
     finally:
-        for k, v in ((env_key, env_old), ("TMPDIR", tmp_old)):
+        for k, v in saved.items():
             if v is None:
                 os.environ.pop(k, None)
             else:

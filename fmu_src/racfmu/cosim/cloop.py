@@ -23,6 +23,7 @@ import numpy as np
 from racfmu.battery.host import extract_fmu
 from racfmu.cosim.master import (
     COUPLINGS,
+    Columns,
     CosimError,
     CosimResult,
     check_record,
@@ -37,6 +38,8 @@ from racfmu.ssp import SSPArchive
 #: The loop's source: ``loop.c`` and ``loop.h`` in ``c/loop/`` (:data:`racfmu.files.C_SRC`).
 LOOP_SRC = C_SRC / "loop"
 KINDS = {"Real": 0, "Integer": 1, "Boolean": 2}
+#: The record's layouts (:meth:`CSession.run`).
+LAYOUTS = ("rows", "columns")
 
 
 def _bind(lib: ctypes.CDLL) -> ctypes.CDLL:
@@ -135,18 +138,23 @@ class CSession:
             stop_time: float | None = None, step_size: float | None = None,
             overrides: dict[str, dict[str, Any]] | None = None,
             round_trip: bool = False, record: list[str] | None = None,
-            coupling: str = "gauss-seidel") -> CosimResult:
+            coupling: str = "gauss-seidel", layout: str = "rows") -> CosimResult:
         """One co-simulation (the parameters of :func:`racfmu.cosim.run_ssp`).
 
         ``record``: the columns to record (``component.variable``; default all of
         :func:`racfmu.cosim.record_plan`): fewer columns, a faster run. ``coupling``:
         ``"gauss-seidel"`` (the connections in order: the controller's u at t_k reflects
         x(t_k)) or ``"jacobi"`` (every output read before any input is set, as libcosim
-        and Ecos exchange: u at t_k reflects x(t_{k-1})).
+        and Ecos exchange: u at t_k reflects x(t_{k-1})). ``layout``: ``"rows"`` (the
+        result's data a structured array, a row per point, as :class:`racfmu.cosim.Session`
+        returns) or ``"columns"`` (a :class:`racfmu.cosim.master.Columns`, each signal
+        contiguous: the campaign's metrics read whole signals).
         """
         if coupling not in COUPLINGS:
             raise CosimError(f"coupling: expected one of {', '.join(COUPLINGS)}, got "
                              f"{coupling!r}")
+        if layout not in LAYOUTS:
+            raise CosimError(f"layout: expected one of {', '.join(LAYOUTS)}, got {layout!r}")
         ssd = self.arch.ssd
         params = run_parameters(self.arch, scenario, mode, overrides, self.vars)
         h, N = run_grid(self.arch, stop_time, step_size)
@@ -171,20 +179,25 @@ class CSession:
             rfmu = (ctypes.c_int * len(pick))(*[self.rfmu[i] for i in pick])
             rvr = (ctypes.c_uint * len(pick))(*[self.rvr[i] for i in pick])
         check_record(N, len(columns))
-        out = np.empty((N + 1, len(columns)))
+        by_column = layout == "columns"
+        out = np.empty((len(columns), N + 1) if by_column else (N + 1, len(columns)))
         div = ctypes.c_double(0.0)
         err = ctypes.create_string_buffer(2048)
         rows = self.lib.racloop_run(
             self.handle, ssd.start_time, h, N, self.nc, self.conns, n, (ctypes.c_int * n)(*pf),
             (ctypes.c_uint * n)(*pv), (ctypes.c_int * n)(*pk), (ctypes.c_double * n)(*pval),
             len(rvr), rfmu, rvr, out.ctypes.data_as(ctypes.POINTER(ctypes.c_double)),
-            int(round_trip) | (2 if coupling == "jacobi" else 0), ctypes.byref(div), err,
+            int(round_trip) | (2 if coupling == "jacobi" else 0) | (4 if by_column else 0),
+            ctypes.byref(div), err,
             len(err))
         if rows < 0:
             raise CosimError(err.value.decode(errors="replace"))
-        # the rows as records without a copy (every field a float64, a row per point)
-        data = out[:rows].view(np.dtype([(c, "f8") for c in columns])).reshape(rows).view(
-            np.recarray)
+        data: np.ndarray | Columns
+        if by_column:  # (the points written; each column keeps its N + 1 places)
+            data = Columns(out.T[:rows], columns)
+        else:  # the rows as records without a copy (every field a float64, a row per point)
+            data = out[:rows].view(np.dtype([(c, "f8") for c in columns])).reshape(
+                rows).view(np.recarray)
         mode_code = params["controller"].get("mode", 2)
         said = ctypes.create_string_buffer(4096)
         self.lib.racloop_warnings(self.handle, said, len(said))

@@ -109,11 +109,40 @@ class _Slave:
         self.call(f"set{v.type}({name})", lambda: setter([v.valueReference], [value]))
 
 
+class Columns:
+    """A co-simulation record held column by column (what the C loop writes with
+    ``layout="columns"``): every signal one contiguous array, so that a reader of whole
+    signals (the metrics) streams each once instead of striding over every row.
+
+    ``record["plant.theta"]`` is a column, ``len(record)`` the number of points and
+    ``table`` the (points, columns) array whose every column is contiguous; ``names`` the
+    columns, time first.
+    """
+
+    def __init__(self, table: np.ndarray, names: list[str] | tuple[str, ...]) -> None:
+        if table.ndim != 2 or table.shape[1] != len(names) or \
+                table.strides[0] != table.itemsize:
+            raise ValueError(f"Columns: expected a (points, {len(names)}) array of "
+                             f"contiguous columns, got shape {table.shape}, strides "
+                             f"{table.strides}")
+        self.table = table
+        self.names = tuple(names)
+        self._at = {n: i for i, n in enumerate(self.names)}
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return self.table[:, self._at[name]]
+
+    def __len__(self) -> int:
+        return self.table.shape[0]
+
+
 @dataclass(frozen=True)
 class CosimResult:
-    """Recorded signals (structured array, time first) and run metadata."""
+    """Recorded signals (structured array, time first; or :class:`Columns`) and run
+    metadata.
+    """
 
-    data: np.ndarray
+    data: np.ndarray | Columns
     scenario: str | None
     mode: str
     step_size: float

@@ -8,9 +8,12 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from racfmu.cosim.master import Columns
 
 #: Cutoff of the high-frequency fraction [rad/s]. It sits above the 10 rad/s
 #: component of the disturbance d_p (eq. 34): a controller that rejects that
@@ -150,19 +153,25 @@ METRIC_COLUMNS = ("plant.alpha", "plant.theta", "plant.q", "controller.xe",
                   *(f"controller.lambda_hat[{i}]" for i in range(1, 5)), "controller.u")
 
 
-def cosim_metrics(data: np.ndarray, ym: np.ndarray | None = None) -> dict[str, float]:
+def cosim_metrics(data: np.ndarray | Columns, ym: np.ndarray | None = None
+                  ) -> dict[str, float]:
     """:func:`run_metrics` from a :func:`racfmu.cosim.run_ssp` record (every theta_hat
-    column it has: the paper's two or the design's RBFs).
+    column it has: the paper's two or the design's RBFs), a structured array or the C
+    loop's :class:`racfmu.cosim.master.Columns`.
 
     The record is read in place: a record of float64 fields (what both masters return) is
     viewed as a 2-D array and each group of consecutive columns (x, x_m, lambda_hat,
     theta_hat) is a strided view, not a copy.
     """
     c = "controller."
-    names = list(data.dtype.names)
-    packed = all(data.dtype[k] == np.float64 for k in names) and \
-        data.dtype.itemsize == 8 * len(names) and data.flags.c_contiguous
-    table = data.view(np.float64).reshape(len(data), len(names)) if packed else None
+    table: np.ndarray | None
+    if not isinstance(data, np.ndarray):  # Columns: each column contiguous (the C loop's)
+        names, table = list(data.names), data.table
+    else:
+        names = list(data.dtype.names)
+        packed = all(data.dtype[k] == np.float64 for k in names) and \
+            data.dtype.itemsize == 8 * len(names) and data.flags.c_contiguous
+        table = data.view(np.float64).reshape(len(data), len(names)) if packed else None
 
     def block(cols: list[str]) -> np.ndarray:
         idx = [names.index(k) for k in cols]
