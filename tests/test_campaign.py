@@ -349,6 +349,37 @@ def test_no_scheduler_at_the_address(reference, tmp_path, built):
     assert len(res.stderr.strip().splitlines()) <= 2
 
 
+def test_the_table_rewrites_take_a_bounded_share_of_the_driver(reference, tmp_path,
+                                                                native_ssp, native_loop,
+                                                                monkeypatch):
+    """The rewrite of results.parquet reads every row so far: the wait before the next is
+    at least 1 / TABLE_SHARE times the last one's duration (here a rewrite made to take
+    0.4 s, TABLE_EVERY 0, TABLE_SHARE 0.5: at most one rewrite in any 0.8 s while the cases
+    run), and the table at the end is whole."""
+    import racfmu.campaign.runner as campaign
+
+    spec, out, _ = reference
+    real, ends = campaign.write_results, []
+
+    def slow(*args, **kw):
+        time.sleep(0.4)
+        res = real(*args, **kw)
+        ends.append(time.perf_counter())
+        return res
+
+    monkeypatch.setattr(campaign, "TABLE_EVERY", 0.0)
+    monkeypatch.setattr(campaign, "TABLE_SHARE", 0.5)
+    monkeypatch.setattr(campaign, "write_results", slow)
+    run_campaign(spec, tmp_path / "t", ssp=native_ssp, loop=native_loop, workers=2,
+                 progress=False)
+    during = ends[:-1]  # (the last: the table at the end)
+    assert during, "no rewrite while the campaign ran"
+    # (20 short cases in 5 tasks: a rewrite after each task without the share, 5)
+    assert len(during) <= 2, np.diff(during)
+    assert (np.diff(during) >= 0.8 + 0.4 - 0.05).all(), np.diff(during)
+    _same_table(load_results(tmp_path / "t"), load_results(out))
+
+
 def test_an_interrupted_campaign_keeps_a_table_of_what_finished(reference, tmp_path,
                                                                  native_ssp, native_loop,
                                                                  monkeypatch):

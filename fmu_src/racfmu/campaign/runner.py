@@ -74,8 +74,11 @@ logger = logging.getLogger(__name__)
 
 ENGINES = ("native", "python")
 #: Seconds between two writes of results.parquet while a campaign runs (cases.jsonl gets
-#: every case at once).
+#: every case at once), at least: the rewrite reads every row so far (2.5 s for 10^4 cases),
+#: so the wait is also at least 1 / TABLE_SHARE times the last rewrite's duration (the
+#: driver spends at most that share of its time rewriting, at any number of cases).
 TABLE_EVERY = 60.0
+TABLE_SHARE = 0.1
 #: Cases per dask task under the C loop (one case each under the Python master, which takes
 #: seconds a case): dask's scheduler and client cost the driver about 4.6 ms of CPU a task,
 #: taken from the workers' two cores (measured: 4.6 ms a task of one case, 1.8 ms a case in
@@ -288,10 +291,10 @@ def _collect(spec: CampaignSpec, out: Path, cases: Any, index: np.ndarray,
     C loop, and append each block's rows as it ends.
     """
     with (out / "cases.jsonl").open("ab") as f:
-        last_table = time.perf_counter()
+        last_table, wait = time.perf_counter(), TABLE_EVERY
 
         def done(rows: list[dict[str, Any]]) -> None:
-            nonlocal last_table
+            nonlocal last_table, wait
             tw = time.perf_counter()
             starts = append_rows(f, rows)  # (durable before any of them counts as done)
             stats["t_write"] += time.perf_counter() - tw
@@ -305,9 +308,11 @@ def _collect(spec: CampaignSpec, out: Path, cases: Any, index: np.ndarray,
                     bar.set_postfix(failed=counts["failed"], refresh=False)
                 if on_result is not None:
                     on_result(stats["finished"], row)
-            if time.perf_counter() - last_table > TABLE_EVERY:  # readable meanwhile
+            if time.perf_counter() - last_table > wait:  # readable meanwhile
+                t_table = time.perf_counter()
                 write_results(spec, out, cases, index)
                 last_table = time.perf_counter()
+                wait = max(TABLE_EVERY, (last_table - t_table) / TABLE_SHARE)
 
         per_task = CASES_PER_TASK if loop is not None else 1
         blocks = iter(lambda: list(islice(todo, per_task)), [])
