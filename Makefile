@@ -41,7 +41,7 @@ tools:
 test: tools venv fmus check
 	$(BIN)/ruff check fmu_src tests
 	$(BIN)/mypy
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q --durations=15
 	@$(ELAPSED)
 
 lint: venv

@@ -151,59 +151,92 @@ def l1_config(fmu: FmuDesign, l1_omega: float | None = None) -> ControllerConfig
                     fmu.l1_omega if l1_omega is None else l1_omega, fmu.l1_As)
 
 
+def l1_controller_columns(cfg: ControllerConfig, h: float, order: str = "gauss-seidel"
+                          ) -> tuple[np.ndarray, np.ndarray]:
+    """L1's controller over one step h, the part of :func:`l1_sampled_loop` that depends
+    neither on Lambda nor on a delay: for each unit state of [x_p, x_e, x_m, x_hat, u_f]
+    (+ x_p(t_k-1) with Jacobi), then for the zero state (the last column), the u it sends
+    to the plant (a row) and its next x_e, x_m, x_hat, u_f (the columns of a matrix).
+
+    :func:`racfmu.runtime.core.control` and :func:`racfmu.runtime.core.step` applied to
+    those states (the FMUs' functions); computed once for every Lambda of a step's check.
+
+    Raises
+    ------
+    ValueError
+        Not a mode 4 configuration, an unknown order or h <= 0.
+    """
+    if cfg.mode != core.L1 or cfg.l1 is None:
+        raise ValueError(f"cfg: expected a mode 4 (L1) configuration, got mode {cfg.mode}")
+    if order not in ORDERS or not h > 0:
+        raise ValueError(f"order, h: expected one of {ORDERS} and h > 0, got {order}, {h}")
+    n, n_p = cfg.n, cfg.n - 1
+    i = cfg.l1_offset
+    keep = [*range(0, 1 + n), *range(i, i + n + 1)]  # x_e, x_m, x_hat, u_f
+    base = list(core.initial_state(cfg))
+    base[-1] = 1.0  # the predictor started
+    jac = order == "jacobi"
+    dim = n_p + len(keep) + (n_p if jac else 0)
+    sent, nxt_cols = [], []
+    for w in [*np.eye(dim), np.zeros(dim)]:
+        xp = tuple(float(a) for a in w[:n_p])
+        st = list(base)
+        for j, k in enumerate(keep):
+            st[k] = float(w[n_p + j])
+        old = tuple(float(a) for a in w[n_p + len(keep):]) if jac else xp
+        sent.append(core.control(cfg, tuple(st), old).u)
+        nxt = core.step(cfg, tuple(st), 0.0, xp, h, u=core.control(cfg, tuple(st), xp).u)
+        nxt_cols.append([nxt[k] for k in keep])
+    return np.array(sent), np.array(nxt_cols).T
+
+
 def l1_sampled_loop(cfg: ControllerConfig, Lambda: float, h: float,
-                    order: str = "gauss-seidel", delay: int = 0) -> np.ndarray:
+                    order: str = "gauss-seidel", delay: int = 0,
+                    controller: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
     """The matrix of L1's sampled-data loop over one step h (mode 4 is linear in its own
     states when the plant is: its estimates are a linear function of the prediction error).
 
     Not a second copy of the law: the columns are :func:`racfmu.runtime.core.control` and
-    :func:`racfmu.runtime.core.step` (the FMUs' functions) applied to unit states, with
-    the nominal plant A_p, Lambda B_p stepped exactly under zero-order hold. State
-    [x_p, x_e, x_m, x_hat, u_f] (+ x_p(t_k-1) with Jacobi, + the last ``delay`` commands
-    when the plant acts on u(t_k-delay)). The controller steps with its inputs of t_k and
-    its own u of them, as the FMU does; the plant gets the u that the coupling sends.
+    :func:`racfmu.runtime.core.step` (the FMUs' functions) applied to unit states
+    (:func:`l1_controller_columns`; pass them as ``controller`` to reuse them for another
+    Lambda or delay at the same h and order), with the nominal plant A_p, Lambda B_p
+    stepped exactly under zero-order hold. State [x_p, x_e, x_m, x_hat, u_f] (+ x_p(t_k-1)
+    with Jacobi, + the last ``delay`` commands when the plant acts on u(t_k-delay)). The
+    controller steps with its inputs of t_k and its own u of them, as the FMU does; the
+    plant gets the u that the coupling sends.
 
     Raises
     ------
     ValueError
         Not a mode 4 configuration, an unknown order, h <= 0 or delay < 0.
     """
-    if cfg.mode != core.L1 or cfg.l1 is None:
-        raise ValueError(f"cfg: expected a mode 4 (L1) configuration, got mode {cfg.mode}")
-    if order not in ORDERS or not h > 0 or delay < 0:
-        raise ValueError(f"order, h, delay: expected one of {ORDERS}, h > 0 and delay >= 0, "
-                         f"got {order}, {h}, {delay}")
-    n, n_p = cfg.n, cfg.n - 1
-    i = cfg.l1_offset
-    keep = [*range(0, 1 + n), *range(i, i + n + 1)]  # x_e, x_m, x_hat, u_f
-    base = list(core.initial_state(cfg))
-    base[-1] = 1.0  # the predictor started
+    if delay < 0:
+        raise ValueError(f"delay: expected >= 0, got {delay}")
+    sent, nxt = l1_controller_columns(cfg, h, order) if controller is None else controller
+    n_p = cfg.n - 1
     aug = np.zeros((n_p + 1, n_p + 1))
     aug[:n_p, :n_p] = np.array(cfg.l1.Ap)
     aug[:n_p, n_p] = np.array(cfg.B[:n_p]) * Lambda
     E = expm(aug * h)
     Phi, Gam = E[:n_p, :n_p], E[:n_p, n_p]
     jac = order == "jacobi"
-    dim = n_p + len(keep) + (n_p if jac else 0) + delay
+    own = len(sent) - 1  # the states of the loop without the delay line
+    dim = own + delay
 
-    def one_step(w: np.ndarray) -> np.ndarray:
-        xp = tuple(float(a) for a in w[:n_p])
-        st = list(base)
-        for j, k in enumerate(keep):
-            st[k] = float(w[n_p + j])
-        old = tuple(float(a) for a in w[n_p + len(keep) : n_p + len(keep) + n_p]) if jac else xp
-        u_sent = core.control(cfg, tuple(st), old).u
-        nxt = core.step(cfg, tuple(st), 0.0, xp, h, u=core.control(cfg, tuple(st), xp).u)
-        line = list(w[dim - delay :])
-        u_plant = line[0] if delay else u_sent
-        out = [*(Phi @ w[:n_p] + Gam * u_plant), *(nxt[k] for k in keep)]
+    def column(j: int) -> np.ndarray:  # (the loop's response to unit state j)
+        w = np.zeros(dim)
+        w[j] = 1.0
+        c = j if j < own else own  # (a command in the line: the controller's states zero)
+        line = list(w[dim - delay:])
+        u_plant = line[0] if delay else sent[c]
+        out = [*(Phi @ w[:n_p] + Gam * u_plant), *nxt[:, c]]
         if jac:
-            out += list(xp)
+            out += list(w[:n_p])
         if delay:
-            out += [*line[1:], u_sent]
+            out += [*line[1:], sent[c]]
         return np.array(out)
 
-    return np.column_stack([one_step(col) for col in np.eye(dim)])
+    return np.column_stack([column(j) for j in range(dim)])
 
 
 def spectral_radius(loop: FrozenLoop | ControllerConfig, Lambda: float, h: float,
@@ -222,8 +255,10 @@ def l1_delay_margin(cfg: ControllerConfig, Lambda: float, h: float = 1e-3,
     sampled loop (:func:`l1_sampled_loop`) stays stable: doubling, then bisection on the
     number of steps; ``max_delay`` when every delay up to it is stable, 0 when none is.
     """
+    controller = l1_controller_columns(cfg, h)  # (the same for every delay)
+
     def stable(m: int) -> bool:
-        T = l1_sampled_loop(cfg, Lambda, h, delay=m)
+        T = l1_sampled_loop(cfg, Lambda, h, delay=m, controller=controller)
         return bool(np.max(np.abs(np.linalg.eigvals(T))) < 1.0)
 
     top = int(round(max_delay / h))
@@ -253,7 +288,11 @@ def max_stable_step(loop: FrozenLoop | ControllerConfig, Lambda_range: tuple[flo
     lams = np.linspace(Lambda_range[0], Lambda_range[1], n_lambda)
 
     def stable(h: float) -> bool:
-        return all(spectral_radius(loop, lam, h, order) < 1.0 for lam in lams)
+        if isinstance(loop, FrozenLoop):
+            return all(spectral_radius(loop, lam, h, order) < 1.0 for lam in lams)
+        ctl = l1_controller_columns(loop, h, order)  # (L1's controller: once per step)
+        return all(float(np.max(np.abs(np.linalg.eigvals(
+            l1_sampled_loop(loop, lam, h, order, controller=ctl))))) < 1.0 for lam in lams)
 
     if not stable(h_lo):
         return 0.0
