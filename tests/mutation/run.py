@@ -9,16 +9,20 @@ It then prints ``killed K of N mutants``, the survivors explained as equivalent 
 Incremental by default (``make mutation``): ``tests/mutation/baseline.json`` records, per part
 and per mutated file, mutmut's own per-file results (each mutant's exit code and a hash of
 each function's source). They are put back before ``mutmut run``, so mutmut reruns only the
-mutants of functions whose source changed since the baseline (and new ones); when a part's
-test files changed, its survivors are rerun as well (a new test may kill them). A killed
-mutant stays killed until its function changes, so a test that got weaker is found by the
-full run, ``--full`` (``make mutation-full``), which ignores the baseline. Every run records
-the new baseline; commit it with the change.
+mutants of functions whose source changed since the baseline (and new ones). When a part's
+test files changed, its survivors are kept as recorded (a survivor is never counted killed
+that was not), and ``--rerun-survivors`` reruns them against the new tests (a new test may
+kill them: the part's every test runs for each survivor, minutes for the design part). A
+killed mutant stays killed until its function changes, so a test that got weaker is found by
+the full run, ``--full`` (``make mutation-full``), which ignores the baseline. Every run
+records the new baseline; commit it with the change (tests/test_mutation_baseline.py fails
+on a baseline that lags the code).
 
 A timeout counts as killed (the mutant made a test hang: a CI run would fail on it).
 ``--part NAME`` runs one part and keeps the other's recorded results (and counts them).
 
-Usage: ``python tests/mutation/run.py [--full] [--part NAME] [--max-children N] [--keep]``
+Usage: ``python tests/mutation/run.py [--full] [--rerun-survivors] [--record-only] [--part NAME]
+[--max-children N] [--keep]``
 """
 
 from __future__ import annotations
@@ -81,7 +85,11 @@ PARTS: dict[str, tuple[list[str], list[str]]] = {
              "test_derivatives_refuse_mode_4", "test_l1_sampled_loop_is_the_independent_one",
              "test_l1_step_details"))]),
     "design and study": (
-        ["src/racfmu/design/*", "src/racfmu/study/metrics.py", "src/racfmu/study/claims.py"],
+        # (the design's equations: not document.py, the design JSON's reader, whose
+        # refusals test_design_document.py pins one by one, nor summary.py, the text)
+        [*(f"src/racfmu/design/{m}.py" for m in ("__init__", "certificate", "frozen_loop",
+                                                  "hinf", "l1", "lqr", "norms", "pipeline")),
+         "src/racfmu/study/metrics.py", "src/racfmu/study/claims.py"],
         ["tests/test_design.py", "tests/test_metrics.py", "tests/test_verdicts.py",
          # the margins' predictions (the co-simulated ones need FMUs: not here)
          *(f"tests/test_margins.py::{t}" for t in (
@@ -108,11 +116,17 @@ also_copy = ["models", "tests"]
 pytest_add_cli_args_test_selection = {tests}
 pytest_add_cli_args = ["-p", "no:cacheprovider", "-q", "-m", "not slow"]
 mutate_only_covered_lines = true
+timeout_multiplier = {timeout_multiplier}
 do_not_mutate_patterns = {patterns}
 
 [tool.pytest.ini_options]
 pythonpath = ["tests"]
 """
+
+#: mutmut stops a mutant's tests after (t + 1) x multiplier x 2 CPU-seconds, t their time on
+#: the unmutated code: its default 15 gave a design mutant that loops 315 s (the design
+#: tests take 9.5 s); 3 gives 63 s, still 6x their time. A timeout counts as killed.
+TIMEOUT_MULTIPLIER = 3.0
 
 log = logging.getLogger("mutation")
 
@@ -133,8 +147,9 @@ def stage(where: Path, mutate: list[str], tests: list[str], keep: bool) -> None:
                  where / "tests" / "_mutation_fastfirst.py")
     with (where / "tests" / "conftest.py").open("a") as fh:  # the staged copy only
         fh.write("\nfrom _mutation_fastfirst import pytest_collection_modifyitems  # noqa\n")
-    (where / "pyproject.toml").write_text(CONFIG.format(mutate=mutate, tests=tests,
-                                                        patterns=_toml_list(NOT_EQUATIONS)))
+    (where / "pyproject.toml").write_text(CONFIG.format(
+        mutate=mutate, tests=tests, patterns=_toml_list(NOT_EQUATIONS),
+        timeout_multiplier=TIMEOUT_MULTIPLIER))
 
 
 def run_part(where: Path, max_children: int, env: dict[str, str]
@@ -146,6 +161,14 @@ def run_part(where: Path, max_children: int, env: dict[str, str]
     if run.returncode != 0:
         log.error("mutmut run failed in %s (exit %d)", where, run.returncode)
         return None
+    return part_results(where, env)
+
+
+def part_results(where: Path, env: dict[str, str]
+                 ) -> tuple[dict[str, str], dict[str, tuple[str, list[str]]]]:
+    """The results of a staged part as mutmut recorded them (after each mutant: an
+    interrupted run keeps the mutants it finished): each mutant's status and mutated lines."""
+    mutmut = [sys.executable, "-m", "mutmut"]
     res = subprocess.run([*mutmut, "results", "--all", "true"], cwd=where, env=env,
                          capture_output=True, text=True, check=True)
     status: dict[str, str] = {}
@@ -168,21 +191,27 @@ def tests_digest(tests: list[str]) -> str:
     return h.hexdigest()
 
 
-def restore_baseline(where: Path, recorded: dict, digest: str) -> int:
+def restore_baseline(where: Path, recorded: dict, digest: str, rerun_survivors: bool
+                     ) -> tuple[int, int]:
     """Put a part's recorded mutmut results back under ``where/mutants``; returns how many
-    mutant results were restored. Survivors are dropped (rerun) when the tests changed."""
-    n = 0
+    mutant results were restored, and how many of them are survivors kept though the
+    part's tests changed (with ``rerun_survivors`` those are dropped instead: rerun against
+    the new tests, which may kill them)."""
+    n = kept = 0
+    changed = recorded.get("tests") != digest
     for rel, meta in recorded.get("files", {}).items():
         codes = dict(meta["exit_code_by_key"])
-        if recorded.get("tests") != digest:
+        if changed and rerun_survivors:
             codes = {k: (None if v == 0 else v) for k, v in codes.items()}
+        elif changed:
+            kept += sum(v == 0 for v in codes.values())
         path = where / "mutants" / f"{rel}.meta"
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(json.dumps({  # the keys mutmut's SourceFileMutationData.load reads
             "exit_code_by_key": codes, "hash_by_function_name": meta["hash_by_function_name"],
             "durations_by_key": {}, "estimated_durations_by_key": {}}))
         n += sum(v is not None for v in codes.values())
-    return n
+    return n, kept
 
 
 def record_baseline(where: Path, digest: str) -> dict:
@@ -253,6 +282,8 @@ def stale(baseline: dict) -> list[str]:
 
 #: mutmut's statuses that count as killed: a failing test, or a test that hung.
 KILLED = ("killed", "timeout")
+#: mutmut's status of a mutant it has not run yet (an interrupted run).
+NOT_RUN = "not checked"
 
 
 def recorded_status(recorded: dict) -> dict[str, str]:
@@ -311,6 +342,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--keep", action="store_true", help="reuse build/mutation (mutmut's cache)")
     ap.add_argument("--full", action="store_true",
                     help="every mutant again, ignoring tests/mutation/baseline.json")
+    ap.add_argument("--rerun-survivors", action="store_true",
+                    help="rerun the recorded survivors of a part whose tests changed")
+    ap.add_argument("--record-only", action="store_true",
+                    help="record the baseline from build/mutation as an interrupted run left "
+                         "it (every mutant mutmut finished), without running mutmut")
     ap.add_argument("--part", choices=list(PARTS), default=None,
                     help="run this part only; the other's recorded results are kept")
     args = ap.parse_args(argv)
@@ -334,29 +370,49 @@ def main(argv: list[str] | None = None) -> int:
                     diffs.update(mutated_lines(staged))
             continue
         where = STAGE / f"part{i + 1}"
-        stage(where, mutate, tests, args.keep)
         digest = tests_digest(tests)
-        reused = restore_baseline(where, baseline.get(part, {}), digest)
+        before = baseline.get(part, {})
+        if args.record_only:  # (the survivors were not rerun unless the tests are the same)
+            got = part_results(where, env)
+            status.update(got[0])
+            diffs.update(got[1])
+            recorded[part] = record_baseline(where, before.get("tests", digest))
+            continue
+        stage(where, mutate, tests, args.keep)
+        reused, kept = restore_baseline(where, before, digest, args.rerun_survivors)
         log.info("make mutation, part %d: %s (%d results reused from %s)", i + 1, part, reused,
                  BASELINE.name if reused else "no baseline")
+        if kept:
+            log.info("  %d survivors kept as recorded though the part's tests changed "
+                     "(--rerun-survivors runs them against the new tests)", kept)
         got = run_part(where, args.max_children, env)
         if got is None:
             return 2
         status.update(got[0])
         diffs.update(got[1])
-        recorded[part] = record_baseline(where, digest)
+        # (the tests' digest the survivors were last run against)
+        recorded[part] = record_baseline(where, before["tests"] if kept else digest)
     BASELINE.write_text(json.dumps(recorded, indent=1, sort_keys=True) + "\n")
     classes = tomllib.loads(EQUIVALENT.read_text()).get("equivalent", [])
     killed = [n for n, st in status.items() if st in KILLED]
+    not_run = [n for n, st in status.items() if st == NOT_RUN]
     explained, unexplained = [], []
-    for name in sorted(n for n, st in status.items() if st not in KILLED):
+    for name in sorted(n for n, st in status.items() if st not in (*KILLED, NOT_RUN)):
         func, added = diffs.get(name, ("?", []))
         why = explain(func, added, classes)
         (explained if why else unexplained).append((name, status[name], added, why))
-    n = len(status)
+    n = len(status) - len(not_run)
     log.info("")
     log.info("killed %d of %d mutants (%.1f %%) in %.0f s", len(killed), n,
              100.0 * len(killed) / max(n, 1), time.monotonic() - t0)
+    if not_run:
+        by_func: dict[str, int] = {}
+        for name in not_run:
+            func = diffs.get(name, ("?", []))[0]
+            by_func[func] = by_func.get(func, 0) + 1
+        log.info("not run yet (an interrupted run; make mutation runs them next): %d (%s)",
+                 len(not_run), ", ".join(f"{f} {c}" for f, c in sorted(
+                     by_func.items(), key=lambda fc: -fc[1])))
     log.info("equivalent (%s): %d", EQUIVALENT.relative_to(ROOT), len(explained))
     for name, st, added, why in explained:
         log.info("  %s [%s] %s (%s)", name, st, " | ".join(added)[:80], why[:50])
@@ -365,7 +421,7 @@ def main(argv: list[str] | None = None) -> int:
         log.info("  %s [%s]", name, st)
         for ln in added:
             log.info("      + %s", ln[:120])
-    return 1 if unexplained else 0
+    return 1 if unexplained or not_run else 0
 
 
 if __name__ == "__main__":
