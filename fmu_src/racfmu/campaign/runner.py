@@ -105,9 +105,10 @@ def run_case(case: int, params: dict[str, Any], spec: CampaignSpec,
         t0 = time.perf_counter()
         kw: dict[str, Any] = {}
         if hasattr(session, "columns"):  # the C loop: record only what the metrics read,
-            kw["record"] = [*METRIC_COLUMNS, *(c for c in session.columns  # column by
+            # column by column (the metrics read whole signals)
+            kw["record"] = [*METRIC_COLUMNS, *(c for c in session.columns
                                                if c.startswith("controller.theta_hat["))]
-            kw["layout"] = "columns"  # column (the metrics read whole signals)
+            kw["layout"] = "columns"
         res = session.run(scenario=spec.scenario, stop_time=spec.stop_time,
                           step_size=spec.step_size, overrides=overrides_of(params), **kw)
         t_cosim = time.perf_counter() - t0

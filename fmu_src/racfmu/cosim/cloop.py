@@ -40,6 +40,8 @@ LOOP_SRC = C_SRC / "loop"
 KINDS = {"Real": 0, "Integer": 1, "Boolean": 2}
 #: The record's layouts (:meth:`CSession.run`).
 LAYOUTS = ("rows", "columns")
+#: racloop_run's flags (loop.h: RACLOOP_ROUND_TRIP, RACLOOP_JACOBI, RACLOOP_COLUMNS).
+ROUND_TRIP, JACOBI, BY_COLUMN = 1, 2, 4
 
 
 def _bind(lib: ctypes.CDLL) -> ctypes.CDLL:
@@ -187,9 +189,8 @@ class CSession:
             self.handle, ssd.start_time, h, N, self.nc, self.conns, n, (ctypes.c_int * n)(*pf),
             (ctypes.c_uint * n)(*pv), (ctypes.c_int * n)(*pk), (ctypes.c_double * n)(*pval),
             len(rvr), rfmu, rvr, out.ctypes.data_as(ctypes.POINTER(ctypes.c_double)),
-            int(round_trip) | (2 if coupling == "jacobi" else 0) | (4 if by_column else 0),
-            ctypes.byref(div), err,
-            len(err))
+            (ROUND_TRIP if round_trip else 0) | (JACOBI if coupling == "jacobi" else 0)
+            | (BY_COLUMN if by_column else 0), ctypes.byref(div), err, len(err))
         if rows < 0:
             raise CosimError(err.value.decode(errors="replace"))
         data: np.ndarray | Columns
