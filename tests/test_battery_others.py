@@ -30,6 +30,8 @@ GUID = "{0d3f6c41-7c1e-4b7e-9a55-defec7000001}"
 MD = """<?xml version="1.0" encoding="UTF-8"?>
 <fmiModelDescription fmiVersion="2.0" modelName="defective" guid="{guid}"
   numberOfEventIndicators="0">
+  <ModelExchange modelIdentifier="defective" canGetAndSetFMUstate="true"
+    canSerializeFMUstate="true" providesDirectionalDerivative="true"/>
   <CoSimulation modelIdentifier="defective" canGetAndSetFMUstate="true"
     canSerializeFMUstate="true"/>
   <DefaultExperiment startTime="0" stopTime="1" stepSize="0.01"/>
@@ -42,9 +44,13 @@ MD = """<?xml version="1.0" encoding="UTF-8"?>
       <Integer start="1"/></ScalarVariable>
     <ScalarVariable name="p" valueReference="3" causality="parameter" variability="fixed">
       <Real start="1"/></ScalarVariable>
+    <ScalarVariable name="der(x)" valueReference="4" causality="local"
+      variability="continuous" initial="calculated"><Real derivative="1"/></ScalarVariable>
   </ModelVariables>
   <ModelStructure>
     <Outputs><Unknown index="1" dependencies=""/></Outputs>
+    <Derivatives><Unknown index="5" dependencies="2"/></Derivatives>
+    <InitialUnknowns><Unknown index="5" dependencies="2 4"/></InitialUnknowns>
   </ModelStructure>
 </fmiModelDescription>
 """
@@ -66,7 +72,19 @@ DEFECTS = {
     "RESET_NOT_RESET": ("reset", "returned OK, the FMU refused fmi2SetupExperiment"),
     "REFUSED_READ": ("getters", "fmi2GetReal of parameter p (value reference 3) after "
                                 "initialization returned status 3"),
+    # Model Exchange and the partial derivatives
+    "WRONG_JACOBIAN": ("directional", "d der(x) / d u: the directional derivative is 2.0, "
+                                      "central finite differences give 0.99999"),
+    "HISTORY_DERIVATIVES": ("me-derivatives", "the derivatives depend on the call history"),
+    "SET_STATES_ANY_MODE": ("me-sequence", "fmi2SetContinuousStates in event mode"),
 }
+#: The checks that see a defect through the other interface too (the same rule broken in
+#: co-simulation and in Model Exchange); a state restore that restores nothing also fails
+#: the foreign-state continuation, and derivatives that change from call to call the
+#: finite differences of the directional check.
+ALSO = {"HISTORY_DERIVATIVES": {"directional"}, "RESET": {"me-reset"},
+        "RESET_NOT_RESET": {"me-reset"}, "STATE": {"foreign-state", "me-state"},
+        "LEAK": {"me-leak"}, "LOST_INSTANCE": {"me-leak"}}
 
 
 def _build(tmp: Path, defect: str | None, guid: str = GUID) -> Path:
@@ -92,14 +110,31 @@ def _build(tmp: Path, defect: str | None, guid: str = GUID) -> Path:
 @pytest.mark.parametrize("fmu", reference_fmus(),
                          ids=lambda p: f"{p.parent.name}-{p.stem}" if p else "none")
 def test_reference_fmus_have_no_error(fmu):
-    """No error and no battery failure on the standard's own FMUs (warnings are advice:
-    a NaN input passed through, a NaN step size that loops, a fixed parameter set after
-    initialization; Clocks has no co-simulation interface: not checked, a warning)."""
-    found = findings_of(run_battery(fmu))
-    bad = [f.line() for f in found if f.level != "warning"]
+    """No error and no battery failure on the standard's own FMUs, co-simulation and Model
+    Exchange (warnings are advice: a NaN input passed through, a NaN step size that loops, a
+    fixed parameter set after initialization; Clocks has neither interface: not checked, a
+    warning), but for the one defect the battery finds in them (:data:`REFERENCE_DEFECTS`)."""
+    results = run_battery(fmu)
+    found = findings_of(results)
+    known = REFERENCE_DEFECTS.get((fmu.parent.name, fmu.stem))
+    bad = [f.line() for f in found if f.level != "warning"
+           and not (known and f.check == known[0] and known[1] in f.message)]
     assert bad == []
+    if known:  # (and it is there: the battery sees it)
+        assert any(f.check == known[0] and known[1] in f.message for f in found)
     if fmu.stem == "Clocks":
         assert [f.check for f in found] == ["read"]
+    else:
+        ifaces = {r.interface for r in results}
+        assert ifaces == {"co-simulation", "model exchange"}, ifaces
+
+
+#: What the battery finds in the Reference FMUs, checked by hand. Roberts (FMI 3.0) computes
+#: y3 = 1 - y1 - y2 from its two states, but its directional derivatives hold y3 fixed
+#: (d der(y1) / d y1 = -0.04 where y1' = -0.04 y1 + 1e4 y2 y3 gives -0.04 - 1e4 y2, -0.404 at
+#: the battery's point, as the finite differences of its own derivatives), and its output y3
+#: declares no dependency on y1, y2.
+REFERENCE_DEFECTS = {("fmi3", "Roberts"): ("directional", "")}
 
 
 def test_reference_fmus_through_the_cli_exit_0(tmp_path):
@@ -137,8 +172,7 @@ def test_each_defect_is_an_error_of_the_check_that_covers_it(tmp_path, defect):
     assert any(f.check == check and words in f.message and f.rule for f in errors), \
         [f.line() for f in found]
     # the defect is named by its check, and no check accuses the FMU of anything else
-    # (a state restore that restores nothing also fails the foreign-state continuation)
-    allowed = {check, "foreign-state"} if defect == "STATE" else {check}
+    allowed = {check} | ALSO.get(defect, set())
     assert {f.check for f in errors} <= allowed, [f.line() for f in errors]
 
 
@@ -152,8 +186,11 @@ def test_garbage_state_accepted_is_a_warning(tmp_path):
 def test_wrong_guid_quotes_the_fmus_own_message(tmp_path):
     fmu = _build(tmp_path, None, guid="{00000000-0000-0000-0000-000000000000}")
     found = findings_of(run_battery(fmu))
-    assert len(found) == 1 and found[0].level == "error" and found[0].check == "instantiate"
-    assert "defective: wrong GUID {00000000-0000-0000-0000-000000000000}" in found[0].message
+    # (one error per interface: co-simulation and Model Exchange each instantiate first)
+    assert [(f.level, f.check) for f in found] == [("error", "instantiate"),
+                                                   ("error", "me-instantiate")]
+    assert all("defective: wrong GUID {00000000-0000-0000-0000-000000000000}" in f.message
+               for f in found)
 
 
 def test_stdout_while_unloading_does_not_garble_the_results(tmp_path):
@@ -264,3 +301,30 @@ def test_junit_and_json_carry_the_levels(tmp_path):
                               str(fmu), "--checks", "foreign-state", *strict],
                              capture_output=True, text=True, timeout=300)
         assert res.returncode == rc and ": warning: " in res.stdout, res.stdout
+
+
+def test_the_reports_say_which_interfaces_were_checked(tmp_path, clean):
+    """Text, JUnit and JSON say, for each FMU, which interface each check used: the strict
+    FMU has co-simulation and Model Exchange; the directional derivatives are checked in
+    Model Exchange."""
+    import json
+
+    res = subprocess.run([sys.executable, "-m", "racfmu.cli", "check", "--battery", str(clean),
+                          "--checks", "references,me-sequence,directional", "--junit",
+                          str(tmp_path / "j.xml"), "--json", str(tmp_path / "j.json")],
+                         capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert "defective.fmu: checked co-simulation (1 check), model exchange (2 checks)" in \
+        res.stdout, res.stdout
+    root = ET.parse(tmp_path / "j.xml").getroot()
+    suite = root.find("testsuite")
+    assert [p.get("value") for p in suite.find("properties")] == ["co-simulation",
+                                                                  "model exchange"]
+    per_case = {c.get("name"): c.find("properties/property[@name='interface']").get("value")
+                for c in suite.iter("testcase")}
+    assert per_case == {"references": "co-simulation", "me-sequence": "model exchange",
+                        "directional": "model exchange"}
+    data = json.loads((tmp_path / "j.json").read_text())
+    assert {r["check"]: r["interface"] for r in data} == per_case
+    pairs = next(r for r in data if r["check"] == "directional")["measured"]["pairs_checked"]
+    assert pairs == 1  # (d der(x) / d u: x's output is the state itself)

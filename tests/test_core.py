@@ -144,6 +144,40 @@ def test_plant_linear_part_closed_form(model):
     np.testing.assert_allclose(x, exact, atol=1e-12)
 
 
+@pytest.mark.parametrize("opts", [
+    {}, {"tau_act": 0.05, "theta_sin": 0.3, "Lambda": 0.7},
+    {"Lambda": 0.3, "theta_p": [1.5, -2.0]}],
+    ids=["paper", "actuator and sin term", "other Lambda and theta_p"])
+def test_plant_jacobian_is_the_derivative_of_eq32(model, opts):
+    """plant.jacobian (the Model Exchange plant's directional derivatives) against central
+    differences of plant.derivatives (eq. 32 itself), relative 1e-7, and the closed form
+    at x = 0 without the sin term: A_p (+ B_p Lambda in the actuator column), B_p Lambda."""
+    p = model.plant
+    kw = {"Ap": p.Ap, "Bp": p.Bp, "Lambda": 1.0, "theta_p": p.theta_p,
+          "regressor": p.regressor,
+          "disturbance": tuple((d.kind, d.amplitude, d.omega) for d in p.disturbance)}
+    cfg = plant.make_plant(**{**kw, **opts})
+    n = 4 if cfg.tau_act > 0 else 3
+    x = np.array([0.21, -0.13, 0.37, 0.05][:n])
+    u, t, h = 0.07, 1.3, 1e-6
+    dfdx, dfdu = plant.jacobian(cfg, tuple(x))
+    for j in range(n):
+        e = np.zeros(n)
+        e[j] = h
+        fd = (np.array(plant.derivatives(cfg, t, tuple(x + e), u))
+              - np.array(plant.derivatives(cfg, t, tuple(x - e), u))) / (2 * h)
+        np.testing.assert_allclose([r[j] for r in dfdx], fd, rtol=1e-7, atol=1e-9)
+    fd = (np.array(plant.derivatives(cfg, t, tuple(x), u + h))
+          - np.array(plant.derivatives(cfg, t, tuple(x), u - h))) / (2 * h)
+    np.testing.assert_allclose(dfdu, fd, rtol=1e-7, atol=1e-9)
+    if not cfg.theta_sin:
+        A0, B0 = plant.jacobian(cfg, (0.0,) * n)
+        lam = opts.get("Lambda", 1.0)
+        assert np.array_equal(np.array(A0)[:3, :3], p.Ap)
+        if n == 3:
+            assert np.array_equal(B0, np.asarray(p.Bp) * lam)
+
+
 def test_plant_disturbance_eq34(model):
     cfg = plant.plant_from_model(model.plant)
     t = 0.37

@@ -545,3 +545,23 @@ def test_l1_smallest_bandwidth_is_where_the_condition_turns(model, design):
     assert not l1.l1_condition(Am, aug.B, 0.99 * w, d["lipschitz"], lam).holds
     assert not l1.l1_condition(Am, aug.B, 1e-3, d["lipschitz"], lam).holds
     assert d["condition_at"]["1"] > d["condition_at"]["10"] > d["condition_at"]["100"]
+
+
+def test_lqr_gain_takes_a_full_weight_matrix():
+    """eq. 7's LQR with a full (non-diagonal) state weight Q against scipy's Riccati solver
+    written here: K = -R^-1 B^T P; a diagonal Q given as a vector is the same as its matrix."""
+    import scipy.linalg as sla
+
+    # (not a companion form with B = e_2: there x1 x2 = d(x1^2 / 2)/dt, and Q's cross term
+    # adds a constant to the cost, leaving the gain as it is)
+    A = np.array([[-1.0, 2.0], [0.5, -0.3]])
+    B = np.array([[1.0], [0.3]])
+    Q = np.array([[2.0, 0.5], [0.5, 1.0]])
+    P = sla.solve_continuous_are(A, B, Q, np.array([[0.7]]))
+    want = -(B.T @ P).ravel() / 0.7
+    got = np.ravel(lqr_gain(A, B, Q, 0.7))
+    assert np.allclose(got, want, rtol=1e-9) or np.allclose(got, -want, rtol=1e-9)
+    assert np.allclose(np.ravel(lqr_gain(A, B, np.array([2.0, 1.0]), 0.7)),
+                       np.ravel(lqr_gain(A, B, np.diag([2.0, 1.0]), 0.7)), rtol=1e-12)
+    assert not np.allclose(np.ravel(lqr_gain(A, B, Q, 0.7)),
+                           np.ravel(lqr_gain(A, B, np.diag(np.diag(Q)), 0.7)), rtol=1e-3)

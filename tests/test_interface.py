@@ -28,7 +28,8 @@ def _table(built: Path, name: str) -> interface.Interface:
         design = (FmuDesign.from_json(json.loads(z.read("resources/design.json")),
                                       model_on_disk=False)
                   if name == "RobustAdaptiveController" else None)
-    return interface.of_model(name, load_model(), design)
+    # (the Python FMUs: without the native plant's Model Exchange rows)
+    return interface.of_model(name, load_model(), design).for_family("python")
 
 
 @pytest.mark.parametrize("name", FMU_NAMES)
@@ -245,8 +246,10 @@ def test_outputs_after_initialization_are_what_the_description_promises(built, n
     for n in moved:
         assert declared[n].initial == "calculated", n
     initial_unknowns = {u.variable.name for u in md.initialUnknowns}
+    # (and the native plant's continuous states and their derivatives: FMI 2.0 2.2.8)
+    states = {n for u in md.derivatives for n in (u.variable.name, u.variable.derivative.name)}
     assert initial_unknowns == {n for n, v in declared.items() if v.causality == "output"
-                                and v.initial in ("calculated", "approx")}
+                                and v.initial in ("calculated", "approx")} | states
 
 
 @pytest.mark.parametrize("family", ["python", "native2", "native3"])

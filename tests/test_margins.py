@@ -343,3 +343,11 @@ def test_a_u_delay_refusal_says_the_same_in_both_families(built):
             inst.fmu.doStep(0.0, 0.001)
         assert any(m.endswith(words) for _, m in inst.log), (fmu, inst.log)
         inst.fmu.freeInstance()
+
+
+def test_the_step_search_stops_at_its_upper_end(model, loops):
+    """max_stable_step returns h_hi itself when every step up to it is stable (its
+    contract): half the limit as the upper end gives exactly that, not the limit beyond."""
+    lam = tuple(model.design.Lambda_range)
+    h = dm.max_stable_step(loops["robust"], lam)
+    assert dm.max_stable_step(loops["robust"], lam, h_hi=0.5 * h) == 0.5 * h

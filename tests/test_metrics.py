@@ -107,3 +107,39 @@ def test_hf_fraction_lowest_bin_counts_as_low_frequency():
     w1 = 2 * np.pi / (n * dt)  # the first bin
     assert hf_fraction(np.cos(w1 * t), dt) == pytest.approx(0.0, abs=1e-12)
     assert hf_fraction(np.cos(400 * w1 * t), dt) == pytest.approx(1.0)
+
+
+def test_run_metrics_reads_the_step_from_the_time_axis_wherever_it_starts():
+    """docs/design.md section 5: the sample time is the grid's step, whatever the start (a
+    run from t = 5 s) and read from the first two points: u at 30 rad/s lies above the
+    20 rad/s cutoff (hf_fraction near 1), and a step read as twice (or as t0 + t1) would put
+    it below."""
+    from racfmu.study.metrics import run_metrics
+
+    dt = 0.001
+    t = 5.0 + np.arange(4000) * dt
+    zeros4, zeros2 = np.zeros((t.size, 4)), np.zeros((t.size, 2))
+    u = np.cos(30.0 * t)
+    m = run_metrics(t, np.zeros(t.size), u, zeros4, zeros4, zeros4, zeros2)
+    assert m["hf_fraction"] == hf_fraction(u, dt) and m["hf_fraction"] > 0.99
+
+
+def test_hf_fraction_counts_strictly_above_the_cutoff():
+    """A cutoff exactly on a frequency bin: the power in that bin is not above it (the
+    definition: the power over w > cutoff)."""
+    dt, n = 0.001, 4000
+    t = np.arange(n) * dt
+    w, _ = power_spectrum(np.cos(t), dt)
+    k = 40  # (the bin at 2 pi 40 / (n dt) = 62.8 rad/s, taken from the same grid)
+    assert hf_fraction(np.cos(w[k] * t), dt, cutoff=float(w[k])) == pytest.approx(0.0,
+                                                                                   abs=1e-9)
+    assert hf_fraction(np.cos(w[k] * t), dt, cutoff=float(w[k - 1])) == pytest.approx(1.0)
+
+
+def test_the_largest_adaptive_norm_of_no_parameters_is_zero():
+    """max |theta_hat| of a controller without a regressor (no columns) is 0, not an error
+    and not 1 (the norm of an empty vector)."""
+    from racfmu.study.metrics import _max_norm
+
+    assert _max_norm(np.zeros((7, 0))) == 0.0
+    assert _max_norm(np.array([[3.0, 4.0], [0.0, 1.0]])) == 5.0

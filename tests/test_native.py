@@ -38,7 +38,9 @@ import pytest
 from chost import compile_loop_host, loop_command
 from fmpy import read_model_description
 from racfmu.cosim import run_ssp
+from racfmu.fmi import interface
 from racfmu.fmi.interface import FMU_NAMES
+from racfmu.model import load_model
 from racfmu.ssp import SSPArchive
 
 TOL = 1e-9  # the twins' agreement required; measured: 0.0
@@ -69,15 +71,22 @@ def test_model_description_is_the_python_fmus(built, native, name, version):
     py = read_model_description(str(built / f"{name}.fmu"))
     nat = read_model_description(str(native / f"fmi{version}" / f"{name}.fmu"))
     a, b = _attrs(py), _attrs(nat)
-    assert list(a) == list(b)
+    # the native plant's Model Exchange rows (its states and their derivatives) come after
+    # the rows both families declare
+    rows = interface.of_model(name, load_model()).variables \
+        if name == "AircraftShortPeriod" else ()
+    only_native = [v.name for v in rows if v.family == "native"]
+    assert list(b) == [*a, *only_native]
     for key in a:
         pa, na = a[key], b[key]
         # FMI 3.0 spells the starts of Booleans true/false, FMI 2.0 true/false too
         assert pa == na, (key, pa, na)
     deps = {u.variable.name: sorted(d.name for d in (u.dependencies or []))
             for u in py.outputs}
-    ndeps = {u.variable.name: sorted(d.name for d in (u.dependencies or []))
-             for u in nat.outputs}
+    # (Model Exchange's knowns: the native outputs depend on the states too)
+    states = {v.derivative for v in rows if v.derivative}
+    ndeps = {u.variable.name: sorted(d.name for d in (u.dependencies or [])
+                                     if d.name not in states) for u in nat.outputs}
     assert deps == ndeps
     assert nat.coSimulation.canGetAndSetFMUstate and nat.coSimulation.canSerializeFMUstate
 

@@ -62,7 +62,10 @@ def test_reproduce_writes_the_report(built, tmp_path, design):
     page = (out / "index.html").read_text()
     assert "The paper's claims" in page and "Theorem 1 as printed" in page
     assert 'id="l1-sweep"' in page and "the filter sets the trade-off" in page
-    assert page.count("<img") == 20  # (19 and the delay margin against rho)
+    # (19, the delay margin against rho, the plant by Model Exchange against co-simulation)
+    assert page.count("<img") == 21
+    assert (out / "me_vs_cs.png").stat().st_size > 5000 and "me_vs_cs.png" in page
+    assert "the native plant as Model Exchange (fmpy&#39;s CVode, rtol 1e-08)" in page
     assert "Beyond the paper: failure, sensor noise, a saturating actuator" in page
     assert set(beyond["robustness"]) == {"failure", "noise", "saturation"}
     assert len(beyond["robustness"]["saturation"]) == 9  # (with L1)

@@ -231,8 +231,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="instead: the reliability battery on these FMI 2.0 or 3.0 "
                    "co-simulation FMUs (anybody's; the checks: see --checks)")
     p.add_argument("--checks", default=None,
-                   help="with --battery: comma-separated subset of the checks: reuse, reset, "
-                   "state, sequence, time, nonfinite, references, getters, foreign-state, leak")
+                   help="with --battery: a comma-separated subset of the checks (default: "
+                   "all; docs/battery.md names them, an unknown one is refused listing them)")
     p.add_argument("--leak-limit", type=_positive, default=None, metavar="BYTES",
                    help="with --battery: heap growth allowed per instantiate/free (64)")
     p.add_argument("--call-timeout", type=_positive, default=None, metavar="SECONDS",

@@ -39,6 +39,9 @@ class Component:
     source: str
     connectors: dict[str, str]  # name -> kind
     bindings: tuple[str, ...]
+    #: SSP 1.0's ``implementation``: which interface of the FMU the master uses
+    #: (``any``: co-simulation, as our masters choose)
+    implementation: str = "any"
 
 
 @dataclass(frozen=True)
@@ -51,6 +54,10 @@ class SystemDescription:
     start_time: float
     stop_time: float | None
     step_size: float | None
+
+
+#: The values of a component's ``implementation`` attribute (SSP 1.0).
+IMPLEMENTATIONS = ("any", "CoSimulation", "ModelExchange", "ScheduledExecution")
 
 
 def _number(text: str | None, kind: type, where: str) -> Any:
@@ -89,7 +96,11 @@ def read_ssd(text: bytes) -> SystemDescription:
                          for b in c.findall("ssd:ParameterBindings/ssd:ParameterBinding", NS))
         source = member_path(c.get("source"), f"SystemStructure.ssd: {name}: source",
                              "the SSP", SSPError)
-        comps[name] = Component(name, source, connectors, bindings)
+        impl = c.get("implementation", "any")
+        if impl not in IMPLEMENTATIONS:
+            raise SSPError(f"SystemStructure.ssd: {name}: implementation: expected one of "
+                           f"{', '.join(IMPLEMENTATIONS)}, got {impl!r}")
+        comps[name] = Component(name, source, connectors, bindings, impl)
     conns = tuple(
         (k.get("startElement"), k.get("startConnector"), k.get("endElement"), k.get("endConnector"))
         for k in system.findall("ssd:Connections/ssd:Connection", NS)

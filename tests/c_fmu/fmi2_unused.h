@@ -17,6 +17,7 @@ STATUS(fmi2GetIntegerStatus, fmi2Integer)
 STATUS(fmi2GetBooleanStatus, fmi2Boolean)
 STATUS(fmi2GetStringStatus, fmi2String)
 
+#ifndef HAS_DIRECTIONAL_DERIVATIVE
 fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2ValueReference a[], size_t b,
                                         const fmi2ValueReference d[], size_t e, const fmi2Real f[],
                                         fmi2Real g[])
@@ -24,6 +25,7 @@ fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2ValueReferenc
     (void)c, (void)a, (void)b, (void)d, (void)e, (void)f, (void)g;
     return fmi2Error;
 }
+#endif
 fmi2Status fmi2SetRealInputDerivatives(fmi2Component c, const fmi2ValueReference a[], size_t b,
                                        const fmi2Integer d[], const fmi2Real e[])
 {

@@ -96,6 +96,7 @@ PARTS: dict[str, tuple[list[str], list[str]]] = {
              "test_the_sampled_loop_is_the_scheme", "test_h_max_is_where_the_radius_crosses_one",
              "test_the_delay_margin_by_the_eigenvalues_of_the_delayed_loop",
              "test_mrac_and_crm_have_the_baseline_margins",
+             "test_the_step_search_stops_at_its_upper_end",
              "test_the_design_carries_the_delay_margins")),
          # the design's JSON edge, in process
          *(f"tests/test_design_document.py::{t}" for t in (
@@ -180,10 +181,11 @@ def part_results(where: Path, env: dict[str, str]
 
 
 def tests_digest(tests: list[str]) -> str:
-    """SHA-256 of the test files a part runs (``file.py::test`` counts as ``file.py``) and of
-    the test helpers and plugin beside them."""
+    """SHA-256 of the tests a part selects (a test added to the selection changes it), the
+    files they are in (``file.py::test`` reads ``file.py``) and the test helpers and plugin
+    beside them."""
     files = sorted({t.split("::")[0] for t in tests} | {"tests/conftest.py"})
-    h = hashlib.sha256()
+    h = hashlib.sha256("\n".join(sorted(tests)).encode())
     for f in files:
         h.update(f.encode())
         h.update((ROOT / f).read_bytes())

@@ -1,6 +1,7 @@
 /*
- * fmi2.c: the FMI 2.0 co-simulation API of a racfmu native FMU, over fmu_common.c.
- * Compiled with one model file; exports the fmi2 functions (no prefix).
+ * fmi2.c: the FMI 2.0 API of a racfmu native FMU, over fmu_common.c: co-simulation, and
+ * Model Exchange for a model that defines MODEL_ME (the plant). Compiled with one model
+ * file; exports the fmi2 functions (no prefix).
  */
 #include "fmu_common.h"
 
@@ -49,15 +50,24 @@ fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String guid, f
     snprintf(tmp.name, sizeof tmp.name, "%s", name ? name : MODEL_NAME);
     const char *why = NULL;
     char buf[256];
-    if (name == NULL || name[0] == '\0')
-        why = "instanceName: expected a non-empty string";
+    if (name == NULL || name[0] == '\0') why = "instanceName: expected a non-empty string";
+#ifdef MODEL_ME
+    else if (type != fmi2CoSimulation && type != fmi2ModelExchange) {
+        snprintf(buf, sizeof buf,
+                 "fmuType: expected fmi2ModelExchange (0) or fmi2CoSimulation (1), got %d",
+                 (int)type);
+        why = buf;
+    }
+#else
     else if (type != fmi2CoSimulation) {
         snprintf(buf, sizeof buf,
                  "fmuType: expected fmi2CoSimulation (1), got %d (%s supports "
                  "co-simulation only)",
                  (int)type, MODEL_NAME);
         why = buf;
-    } else if (guid == NULL || strcmp(guid, MODEL_GUID) != 0) {
+    }
+#endif
+    else if (guid == NULL || strcmp(guid, MODEL_GUID) != 0) {
         snprintf(buf, sizeof buf, "fmuGUID: expected %s, got %.64s", MODEL_GUID,
                  guid ? guid : "NULL");
         why = buf;
@@ -71,7 +81,7 @@ fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String guid, f
     Front *f = (Front *)malloc(sizeof *f);
     if (f == NULL) return NULL;
     *f = tmp;
-    Instance *c = fmu_new(name, 2, sink, f, loggingOn != fmi2False);
+    Instance *c = fmu_new(name, 2, type == fmi2ModelExchange, sink, f, loggingOn != fmi2False);
     if (c == NULL) free(f);
     return c;
 }
@@ -122,7 +132,7 @@ fmi2Status fmi2ExitInitializationMode(fmi2Component comp)
 
 fmi2Status fmi2Terminate(fmi2Component comp)
 {
-    ENTER(comp, "fmi2Terminate", M(M_STEP) | M(M_FAILED))
+    ENTER(comp, "fmi2Terminate", M_RUNNING | M(M_FAILED))
     c->s.mode = M_TERMINATED;
     return fmi2OK;
 }
@@ -147,12 +157,22 @@ static int check_refs(Instance *c, const char *call, const fmi2ValueReference vr
     return 1;
 }
 
+/* a local variable (a state, a derivative) among vr: computed on demand */
+static int needs_locals(const fmi2ValueReference vr[], size_t n)
+{
+    for (size_t i = 0; i < n; i++)
+        if (VARS[vr[i]].causality == C_LOCAL) return 1;
+    return 0;
+}
+
 #define GETTER(T, TY, TAG, CONV)                                                                   \
     fmi2Status fmi2Get##T(fmi2Component comp, const fmi2ValueReference vr[], size_t n, TY value[]) \
     {                                                                                              \
         ENTER(comp, "fmi2Get" #T, M_ANY)                                                           \
         if (!check_refs(c, "fmi2Get" #T, vr, n, value, TAG)) return fmi2Error;                     \
         Status st = fmu_refresh(c, "fmi2Get" #T);                                                  \
+        if (st == ST_OK && needs_locals(vr, n)) st = fmu_refresh_locals(c, "fmi2Get" #T);          \
+        if (st != ST_OK) return (fmi2Status)st;                                                    \
         for (size_t i = 0; i < n; i++) value[i] = CONV(c->s.v[vr[i]]);                             \
         return (fmi2Status)st;                                                                     \
     }
@@ -168,12 +188,12 @@ GETTER(Boolean, fmi2Boolean, T_BOOLEAN, AS_BOOL)
     fmi2Status fmi2Set##T(fmi2Component comp, const fmi2ValueReference vr[], size_t n,           \
                           const TY value[])                                                      \
     {                                                                                            \
-        ENTER(comp, "fmi2Set" #T, M(M_INSTANTIATED) | M(M_INIT) | M(M_STEP) | M(M_FAILED))       \
+        ENTER(comp, "fmi2Set" #T, M(M_INSTANTIATED) | M(M_INIT) | M_RUNNING | M(M_FAILED))       \
         if (!check_refs(c, "fmi2Set" #T, vr, n, value, TAG)) return fmi2Error;                   \
         for (size_t i = 0; i < n; i++) /* all or nothing */                                      \
             if (!fmu_check_set(c, "fmi2Set" #T, vr[i], TAG, (double)value[i])) return fmi2Error; \
         for (size_t i = 0; i < n; i++) c->s.v[vr[i]] = (double)value[i];                         \
-        if (n > 0) c->s.stale = 1;                                                               \
+        if (n > 0) c->s.stale = c->s.locals_stale = 1;                                           \
         return fmi2OK;                                                                           \
     }
 
@@ -279,9 +299,9 @@ fmi2Status fmi2GetDirectionalDerivative(fmi2Component comp, const fmi2ValueRefer
                                         const fmi2Real dv[], fmi2Real dz[])
 {
     ENTER(comp, "fmi2GetDirectionalDerivative", M_ANY)
-    (void)u, (void)nu, (void)z, (void)nz, (void)dv, (void)dz;
-    return (fmi2Status)fmu_error(c, "fmi2GetDirectionalDerivative: "
-                                    "providesDirectionalDerivative is false");
+    /* (FMI 2.0: vUnknown_ref, nUnknown, vKnown_ref, nKnown, dvKnown, dvUnknown) */
+    return (fmi2Status)fmu_directional(c, "fmi2GetDirectionalDerivative", u, nu, z, nz, dv, nz, dz,
+                                       nu, 0);
 }
 
 /* ---------------------------------------------------------------- FMU states */
@@ -382,3 +402,103 @@ fmi2Status fmi2DeSerializeFMUstate(fmi2Component comp, const fmi2Byte bytes[], s
     free(snap);
     return (fmi2Status)st;
 }
+
+/* ---------------------------------------------------------------- Model Exchange */
+#ifdef MODEL_ME
+#define ME_ENTER(comp, call, mask)                                                        \
+    ENTER(comp, call, mask)                                                               \
+    if (!c->me)                                                                           \
+        return (fmi2Status)fmu_error(c,                                                   \
+                                     "%s: the instance is co-simulation (instantiate it " \
+                                     "as fmi2ModelExchange)",                             \
+                                     call);
+
+fmi2Status fmi2EnterEventMode(fmi2Component comp)
+{
+    ME_ENTER(comp, "fmi2EnterEventMode", M(M_EVENT) | M(M_CONT))
+    c->s.mode = M_EVENT;
+    return fmi2OK;
+}
+
+fmi2Status fmi2NewDiscreteStates(fmi2Component comp, fmi2EventInfo *info)
+{
+    ME_ENTER(comp, "fmi2NewDiscreteStates", M(M_EVENT))
+    if (info == NULL) return (fmi2Status)fmu_error(c, "fmi2NewDiscreteStates: eventInfo is NULL");
+    int changed, defined, term;
+    double next;
+    Status st = fmu_me_update(c, "fmi2NewDiscreteStates", &changed, &defined, &next, &term);
+    info->newDiscreteStatesNeeded = fmi2False;
+    info->terminateSimulation = term ? fmi2True : fmi2False;
+    info->nominalsOfContinuousStatesChanged = fmi2False;
+    info->valuesOfContinuousStatesChanged = fmi2False; /* (the failure changes Lambda only) */
+    info->nextEventTimeDefined = defined ? fmi2True : fmi2False;
+    info->nextEventTime = next;
+    return (fmi2Status)st;
+}
+
+fmi2Status fmi2EnterContinuousTimeMode(fmi2Component comp)
+{
+    ME_ENTER(comp, "fmi2EnterContinuousTimeMode", M(M_EVENT))
+    c->s.mode = M_CONT;
+    return fmi2OK;
+}
+
+fmi2Status fmi2CompletedIntegratorStep(fmi2Component comp,
+                                       fmi2Boolean noSetFMUStatePriorToCurrentPoint,
+                                       fmi2Boolean *enterEventMode,
+                                       fmi2Boolean *terminateSimulation)
+{
+    ME_ENTER(comp, "fmi2CompletedIntegratorStep", M(M_CONT))
+    (void)noSetFMUStatePriorToCurrentPoint;
+    if (enterEventMode == NULL || terminateSimulation == NULL)
+        return (fmi2Status)fmu_error(c, "fmi2CompletedIntegratorStep: a result pointer is NULL");
+    int term;
+    Status st = fmu_me_completed_step(c, "fmi2CompletedIntegratorStep", &term);
+    *enterEventMode = fmi2False; /* (no state events; the time event is announced) */
+    *terminateSimulation = term ? fmi2True : fmi2False;
+    return (fmi2Status)st;
+}
+
+fmi2Status fmi2SetTime(fmi2Component comp, fmi2Real time)
+{
+    ME_ENTER(comp, "fmi2SetTime", M(M_EVENT) | M(M_CONT))
+    return (fmi2Status)fmu_me_set_time(c, "fmi2SetTime", time);
+}
+
+fmi2Status fmi2SetContinuousStates(fmi2Component comp, const fmi2Real x[], size_t nx)
+{
+    ME_ENTER(comp, "fmi2SetContinuousStates", M(M_CONT))
+    return (fmi2Status)fmu_me_set_x(c, "fmi2SetContinuousStates", x, nx);
+}
+
+fmi2Status fmi2GetDerivatives(fmi2Component comp, fmi2Real dx[], size_t nx)
+{
+    ME_ENTER(comp, "fmi2GetDerivatives", M(M_INIT) | M_RUNNING | M(M_FAILED) | M(M_TERMINATED))
+    if (!c->s.configured)
+        return (fmi2Status)fmu_error(c, "fmi2GetDerivatives: the derivatives exist after "
+                                        "fmi2ExitInitializationMode");
+    return (fmi2Status)fmu_me_get_dx(c, "fmi2GetDerivatives", dx, nx);
+}
+
+fmi2Status fmi2GetEventIndicators(fmi2Component comp, fmi2Real z[], size_t ni)
+{
+    ME_ENTER(comp, "fmi2GetEventIndicators", M(M_INIT) | M_RUNNING | M(M_FAILED) | M(M_TERMINATED))
+    (void)z;
+    return (fmi2Status)fmu_me_event_indicators(c, "fmi2GetEventIndicators", ni);
+}
+
+fmi2Status fmi2GetContinuousStates(fmi2Component comp, fmi2Real x[], size_t nx)
+{
+    ME_ENTER(comp, "fmi2GetContinuousStates", M(M_INIT) | M_RUNNING | M(M_FAILED) | M(M_TERMINATED))
+    if (!c->s.configured)
+        return (fmi2Status)fmu_error(c, "fmi2GetContinuousStates: the states exist after "
+                                        "fmi2ExitInitializationMode");
+    return (fmi2Status)fmu_me_get_x(c, "fmi2GetContinuousStates", x, nx);
+}
+
+fmi2Status fmi2GetNominalsOfContinuousStates(fmi2Component comp, fmi2Real x[], size_t nx)
+{
+    ME_ENTER(comp, "fmi2GetNominalsOfContinuousStates", M_ANY)
+    return (fmi2Status)fmu_me_nominals(c, "fmi2GetNominalsOfContinuousStates", x, nx);
+}
+#endif

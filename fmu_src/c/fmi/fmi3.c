@@ -1,8 +1,9 @@
 /*
- * fmi3.c: the FMI 3.0 co-simulation API of a racfmu native FMU, over fmu_common.c (the same
- * model code and semantics as fmi2.c). Compiled with one model file; exports the fmi3
- * functions (no prefix). Co-simulation only, without event mode, clocks or intermediate
- * updates: the other interfaces' functions exist and return fmi3Error, naming why.
+ * fmi3.c: the FMI 3.0 API of a racfmu native FMU, over fmu_common.c (the same model code and
+ * semantics as fmi2.c): co-simulation without event mode, clocks or intermediate updates,
+ * and Model Exchange for a model that defines MODEL_ME (the plant). Compiled with one model
+ * file; exports the fmi3 functions (no prefix). The functions of what an FMU does not
+ * support exist and return fmi3Error, naming why.
  */
 #include "fmu_common.h"
 
@@ -81,7 +82,7 @@ fmi3Instance fmi3InstantiateCoSimulation(fmi3String name, fmi3String token, fmi3
     Front *f = (Front *)malloc(sizeof *f);
     if (f == NULL) return NULL;
     *f = tmp;
-    Instance *c = fmu_new(name, 3, sink, f, loggingOn);
+    Instance *c = fmu_new(name, 3, 0, sink, f, loggingOn);
     if (c == NULL) free(f);
     return c;
 }
@@ -91,11 +92,35 @@ fmi3Instance fmi3InstantiateModelExchange(fmi3String name, fmi3String token,
                                           fmi3Boolean loggingOn, fmi3InstanceEnvironment env,
                                           fmi3LogMessageCallback logMessage)
 {
-    (void)name, (void)token, (void)resourcePath, (void)visible, (void)loggingOn;
+    (void)resourcePath, (void)visible;
+#ifdef MODEL_ME
+    Front tmp = {env, logMessage};
+    char msg[320];
+    msg[0] = '\0';
+    if (name == NULL || name[0] == '\0')
+        snprintf(msg, sizeof msg,
+                 "fmi3InstantiateModelExchange: instanceName: expected a non-empty string");
+    else if (token == NULL || strcmp(token, MODEL_GUID) != 0)
+        snprintf(msg, sizeof msg,
+                 "fmi3InstantiateModelExchange: instantiationToken: expected %s, got %.64s",
+                 MODEL_GUID, token ? token : "NULL");
+    if (msg[0]) {
+        sink(&tmp, fmi3Error, "logStatusError", msg);
+        return NULL;
+    }
+    Front *f = (Front *)malloc(sizeof *f);
+    if (f == NULL) return NULL;
+    *f = tmp;
+    Instance *c = fmu_new(name, 3, 1, sink, f, loggingOn);
+    if (c == NULL) free(f);
+    return c;
+#else
+    (void)name, (void)token, (void)loggingOn;
     if (logMessage != NULL)
         logMessage(env, fmi3Error, "logStatusError",
                    "fmi3InstantiateModelExchange: " MODEL_NAME " supports co-simulation only");
     return NULL;
+#endif
 }
 
 fmi3Instance fmi3InstantiateScheduledExecution(fmi3String name, fmi3String token,
@@ -154,12 +179,29 @@ fmi3Status fmi3ExitInitializationMode(fmi3Instance inst)
     return (fmi3Status)fmu_exit_init(c, "fmi3ExitInitializationMode");
 }
 
+#ifdef MODEL_ME
+#define ME_ENTER(inst, call, mask)                                                           \
+    ENTER(inst, call, mask)                                                                  \
+    if (!c->me)                                                                              \
+        return (fmi3Status)fmu_error(c,                                                      \
+                                     "%s: the instance is co-simulation without event mode " \
+                                     "(instantiate it with fmi3InstantiateModelExchange)",   \
+                                     call);
+
+fmi3Status fmi3EnterEventMode(fmi3Instance inst)
+{
+    ME_ENTER(inst, "fmi3EnterEventMode", M(M_EVENT) | M(M_CONT))
+    c->s.mode = M_EVENT;
+    return fmi3OK;
+}
+#else
 fmi3Status fmi3EnterEventMode(fmi3Instance inst){
     UNSUPPORTED(inst, "fmi3EnterEventMode", "the FMU has no event mode (hasEventMode false)")}
+#endif
 
 fmi3Status fmi3Terminate(fmi3Instance inst)
 {
-    ENTER(inst, "fmi3Terminate", M(M_STEP) | M(M_FAILED))
+    ENTER(inst, "fmi3Terminate", M_RUNNING | M(M_FAILED))
     c->s.mode = M_TERMINATED;
     return fmi3OK;
 }
@@ -219,6 +261,10 @@ fmi3Status fmi3GetFloat64(fmi3Instance inst, const fmi3ValueReference vr[], size
     ENTER(inst, "fmi3GetFloat64", M_ANY)
     if (!check_refs(c, "fmi3GetFloat64", vr, n, values, nValues, T_REAL, 1)) return fmi3Error;
     Status st = fmu_refresh(c, "fmi3GetFloat64");
+    for (size_t i = 0; st == ST_OK && i < n; i++)
+        if (vr[i] != VR_TIME && VARS[vr[i]].causality == C_LOCAL)
+            st = fmu_refresh_locals(c, "fmi3GetFloat64");
+    if (st != ST_OK) return (fmi3Status)st;
     for (size_t i = 0; i < n; i++) values[i] = vr[i] == VR_TIME ? c->s.time : c->s.v[vr[i]];
     return (fmi3Status)st;
 }
@@ -241,13 +287,13 @@ static int refuse_time(Instance *c, const char *call, const fmi3ValueReference v
     fmi3Status fmi3Set##T(fmi3Instance inst, const fmi3ValueReference vr[], size_t n,             \
                           const TY values[], size_t nValues)                                      \
     {                                                                                             \
-        ENTER(inst, "fmi3Set" #T, M(M_INSTANTIATED) | M(M_INIT) | M(M_STEP) | M(M_FAILED))        \
+        ENTER(inst, "fmi3Set" #T, M(M_INSTANTIATED) | M(M_INIT) | M_RUNNING | M(M_FAILED))        \
         if (refuse_time(c, "fmi3Set" #T, vr, n)) return fmi3Error;                                \
         if (!check_refs(c, "fmi3Set" #T, vr, n, values, nValues, TAG, 0)) return fmi3Error;       \
         for (size_t i = 0; i < n; i++) /* all or nothing */                                       \
             if (!fmu_check_set(c, "fmi3Set" #T, vr[i], TAG, (double)values[i])) return fmi3Error; \
         for (size_t i = 0; i < n; i++) c->s.v[vr[i]] = (double)values[i];                         \
-        if (n > 0) c->s.stale = 1;                                                                \
+        if (n > 0) c->s.stale = c->s.locals_stale = 1;                                            \
         return fmi3OK;                                                                            \
     }
 
@@ -422,22 +468,24 @@ fmi3Status fmi3DeserializeFMUState(fmi3Instance inst, const fmi3Byte bytes[], si
     return (fmi3Status)st;
 }
 
-/* ---------------------------------------------------------------- not provided */
+/* ---------------------------------------------------------------- partial derivatives */
 fmi3Status fmi3GetDirectionalDerivative(fmi3Instance inst, const fmi3ValueReference u[], size_t nu,
                                         const fmi3ValueReference k[], size_t nk,
                                         const fmi3Float64 s[], size_t ns, fmi3Float64 d[],
                                         size_t nd)
 {
-    (void)u, (void)nu, (void)k, (void)nk, (void)s, (void)ns, (void)d, (void)nd;
-    UNSUPPORTED(inst, "fmi3GetDirectionalDerivative", "providesDirectionalDerivatives is false")
+    ENTER(inst, "fmi3GetDirectionalDerivative", M_ANY)
+    return (fmi3Status)fmu_directional(c, "fmi3GetDirectionalDerivative", u, nu, k, nk, s, ns, d,
+                                       nd, 0);
 }
 
 fmi3Status fmi3GetAdjointDerivative(fmi3Instance inst, const fmi3ValueReference u[], size_t nu,
                                     const fmi3ValueReference k[], size_t nk, const fmi3Float64 s[],
                                     size_t ns, fmi3Float64 d[], size_t nd)
 {
-    (void)u, (void)nu, (void)k, (void)nk, (void)s, (void)ns, (void)d, (void)nd;
-    UNSUPPORTED(inst, "fmi3GetAdjointDerivative", "providesAdjointDerivatives is false")
+    ENTER(inst, "fmi3GetAdjointDerivative", M_ANY)
+    return (fmi3Status)fmu_directional(c, "fmi3GetAdjointDerivative", u, nu, k, nk, s, ns, d, nd,
+                                       1);
 }
 
 fmi3Status fmi3EnterConfigurationMode(fmi3Instance inst){
@@ -507,6 +555,108 @@ fmi3Status fmi3SetShiftFraction(fmi3Instance inst, const fmi3ValueReference vr[]
 fmi3Status fmi3EvaluateDiscreteStates(fmi3Instance inst){
     UNSUPPORTED(inst, "fmi3EvaluateDiscreteStates", "the FMU has no event mode")}
 
+#ifdef MODEL_ME
+fmi3Status fmi3UpdateDiscreteStates(fmi3Instance inst, fmi3Boolean *discreteStatesNeedUpdate,
+                                    fmi3Boolean *terminateSimulation,
+                                    fmi3Boolean *nominalsOfContinuousStatesChanged,
+                                    fmi3Boolean *valuesOfContinuousStatesChanged,
+                                    fmi3Boolean *nextEventTimeDefined, fmi3Float64 *nextEventTime)
+{
+    ME_ENTER(inst, "fmi3UpdateDiscreteStates", M(M_EVENT))
+    int changed, defined, term;
+    double next;
+    Status st = fmu_me_update(c, "fmi3UpdateDiscreteStates", &changed, &defined, &next, &term);
+    if (discreteStatesNeedUpdate) *discreteStatesNeedUpdate = fmi3False;
+    if (terminateSimulation) *terminateSimulation = term ? fmi3True : fmi3False;
+    if (nominalsOfContinuousStatesChanged) *nominalsOfContinuousStatesChanged = fmi3False;
+    /* (the failure changes Lambda and theta_p, not the states) */
+    if (valuesOfContinuousStatesChanged) *valuesOfContinuousStatesChanged = fmi3False;
+    if (nextEventTimeDefined) *nextEventTimeDefined = defined ? fmi3True : fmi3False;
+    if (nextEventTime) *nextEventTime = next;
+    return (fmi3Status)st;
+}
+
+fmi3Status fmi3EnterContinuousTimeMode(fmi3Instance inst)
+{
+    ME_ENTER(inst, "fmi3EnterContinuousTimeMode", M(M_EVENT))
+    c->s.mode = M_CONT;
+    return fmi3OK;
+}
+
+fmi3Status fmi3CompletedIntegratorStep(fmi3Instance inst, fmi3Boolean noSet, fmi3Boolean *enter,
+                                       fmi3Boolean *term)
+{
+    ME_ENTER(inst, "fmi3CompletedIntegratorStep", M(M_CONT))
+    (void)noSet;
+    if (enter == NULL || term == NULL)
+        return (fmi3Status)fmu_error(c, "fmi3CompletedIntegratorStep: a result pointer is NULL");
+    int t;
+    Status st = fmu_me_completed_step(c, "fmi3CompletedIntegratorStep", &t);
+    *enter = fmi3False; /* (no state events; the time event is announced) */
+    *term = t ? fmi3True : fmi3False;
+    return (fmi3Status)st;
+}
+
+fmi3Status fmi3SetTime(fmi3Instance inst, fmi3Float64 time)
+{
+    ME_ENTER(inst, "fmi3SetTime", M(M_EVENT) | M(M_CONT))
+    return (fmi3Status)fmu_me_set_time(c, "fmi3SetTime", time);
+}
+
+fmi3Status fmi3SetContinuousStates(fmi3Instance inst, const fmi3Float64 x[], size_t n)
+{
+    ME_ENTER(inst, "fmi3SetContinuousStates", M(M_CONT))
+    return (fmi3Status)fmu_me_set_x(c, "fmi3SetContinuousStates", x, n);
+}
+
+#define ME_READ (M(M_INIT) | M_RUNNING | M(M_FAILED) | M(M_TERMINATED))
+fmi3Status fmi3GetContinuousStateDerivatives(fmi3Instance inst, fmi3Float64 d[], size_t n)
+{
+    ME_ENTER(inst, "fmi3GetContinuousStateDerivatives", ME_READ)
+    if (!c->s.configured)
+        return (fmi3Status)fmu_error(c, "fmi3GetContinuousStateDerivatives: the derivatives "
+                                        "exist after fmi3ExitInitializationMode");
+    return (fmi3Status)fmu_me_get_dx(c, "fmi3GetContinuousStateDerivatives", d, n);
+}
+
+fmi3Status fmi3GetEventIndicators(fmi3Instance inst, fmi3Float64 z[], size_t n)
+{
+    ME_ENTER(inst, "fmi3GetEventIndicators", ME_READ)
+    (void)z;
+    return (fmi3Status)fmu_me_event_indicators(c, "fmi3GetEventIndicators", n);
+}
+
+fmi3Status fmi3GetContinuousStates(fmi3Instance inst, fmi3Float64 x[], size_t n)
+{
+    ME_ENTER(inst, "fmi3GetContinuousStates", ME_READ)
+    if (!c->s.configured)
+        return (fmi3Status)fmu_error(c, "fmi3GetContinuousStates: the states exist after "
+                                        "fmi3ExitInitializationMode");
+    return (fmi3Status)fmu_me_get_x(c, "fmi3GetContinuousStates", x, n);
+}
+
+fmi3Status fmi3GetNominalsOfContinuousStates(fmi3Instance inst, fmi3Float64 x[], size_t n)
+{
+    ME_ENTER(inst, "fmi3GetNominalsOfContinuousStates", M_ANY)
+    return (fmi3Status)fmu_me_nominals(c, "fmi3GetNominalsOfContinuousStates", x, n);
+}
+
+fmi3Status fmi3GetNumberOfEventIndicators(fmi3Instance inst, size_t *n)
+{
+    ME_ENTER(inst, "fmi3GetNumberOfEventIndicators", M_ANY)
+    if (n == NULL) return (fmi3Status)fmu_error(c, "fmi3GetNumberOfEventIndicators: n is NULL");
+    *n = 0;
+    return fmi3OK;
+}
+
+fmi3Status fmi3GetNumberOfContinuousStates(fmi3Instance inst, size_t *n)
+{
+    ME_ENTER(inst, "fmi3GetNumberOfContinuousStates", M_ANY)
+    if (n == NULL) return (fmi3Status)fmu_error(c, "fmi3GetNumberOfContinuousStates: n is NULL");
+    *n = N_X;
+    return fmi3OK;
+}
+#else
 fmi3Status fmi3UpdateDiscreteStates(fmi3Instance inst, fmi3Boolean *a, fmi3Boolean *b,
                                     fmi3Boolean *d, fmi3Boolean *e, fmi3Boolean *f, fmi3Float64 *g)
 {
@@ -572,6 +722,8 @@ fmi3Status fmi3GetNumberOfContinuousStates(fmi3Instance inst, size_t *n)
     (void)n;
     UNSUPPORTED(inst, "fmi3GetNumberOfContinuousStates", ME_ONLY)
 }
+
+#endif
 
 fmi3Status fmi3EnterStepMode(fmi3Instance inst){
     UNSUPPORTED(inst, "fmi3EnterStepMode",

@@ -23,7 +23,8 @@
 
 static const char *MODE_NAMES[] = {"Instantiated", "InitializationMode",
                                    "StepMode",     "Discarded (the simulation ended)",
-                                   "Terminated",   "Error"};
+                                   "Terminated",   "Error",
+                                   "EventMode",    "ContinuousTimeMode"};
 
 static void vlog(Instance *c, Status status, const char *fmt, va_list args)
 {
@@ -62,9 +63,11 @@ static void defaults(Snapshot *s)
     for (int i = 0; i < N_VARS; i++) s->v[i] = VARS[i].start;
     s->mode = M_INSTANTIATED;
     s->stale = 1;
+    s->locals_stale = 1;
 }
 
-Instance *fmu_new(const char *name, int fmi_version, LogSink sink, void *front, int logging_on)
+Instance *fmu_new(const char *name, int fmi_version, int me, LogSink sink, void *front,
+                  int logging_on)
 {
     Instance *c = (Instance *)calloc(1, sizeof *c);
     if (c == NULL) return NULL;
@@ -74,6 +77,7 @@ Instance *fmu_new(const char *name, int fmi_version, LogSink sink, void *front, 
     c->front = front;
     c->logging_on = logging_on;
     c->fmi_version = fmi_version;
+    c->me = me;
     defaults(&c->s);
     return c;
 }
@@ -150,8 +154,10 @@ int fmu_check_set(Instance *c, const char *call, unsigned vr, VarType type, doub
     Mode m = c->s.mode;
     /* outputs (initial exact): their start may be set before initialization ends; it is
        replaced by the computed value at exitInitializationMode */
-    int ok = v->causality == C_INPUT ? (m == M_INSTANTIATED || m == M_INIT || m == M_STEP)
-                                     : (m == M_INSTANTIATED || m == M_INIT);
+    int ok = v->causality == C_INPUT   ? (m == M_INSTANTIATED || m == M_INIT || m == M_STEP ||
+                                          m == M_EVENT || m == M_CONT)
+             : v->causality == C_LOCAL ? 0
+                                       : (m == M_INSTANTIATED || m == M_INIT);
     if (!ok) {
         fmu_error(
             c, "%s: %s %s", call, v->name,
@@ -159,6 +165,9 @@ int fmu_check_set(Instance *c, const char *call, unsigned vr, VarType type, doub
                 ? "is a fixed parameter: set it before exitInitializationMode (or after reset)"
             : v->causality == C_INPUT ? "is an input: settable from instantiation until "
                                         "the simulation ends"
+            : v->causality == C_LOCAL ? "is a local variable (a continuous state or its "
+                                        "derivative): not settable (Model Exchange sets the "
+                                        "states with SetContinuousStates)"
                                       : "is an output: its start can be set only before "
                                         "exitInitializationMode");
         return 0;
@@ -257,15 +266,24 @@ Status fmu_exit_init(Instance *c, const char *call)
         s->mode = M_ERROR;
         return ST_ERROR;
     }
+#ifdef MODEL_ME
+    if (c->me && model_me_configure(c) != 0) {
+        snprintf(s->error, sizeof s->error, "%s failed", call);
+        s->mode = M_ERROR;
+        return ST_ERROR;
+    }
+#endif
     s->configured = 1;
     s->stale = 1;
+    s->locals_stale = 1;
     if (fmu_refresh(c, call) != ST_OK) {
         snprintf(s->error, sizeof s->error, "%s: the outputs are not finite", call);
         s->configured = 0;
         s->mode = M_ERROR;
         return ST_ERROR;
     }
-    s->mode = M_STEP;
+    /* Model Exchange: initialization ends in event mode (FMI 2.0 3.2.2, FMI 3.0 3.2.3) */
+    s->mode = c->me ? M_EVENT : M_STEP;
     return ST_OK;
 }
 
@@ -301,6 +319,7 @@ Status fmu_do_step(Instance *c, const char *call, double t, double h)
         s->time = t + h;
         s->steps++;
         s->stale = 1;
+        s->locals_stale = 1;
     } else if (st == ST_DISCARD) {
         s->mode = M_FAILED;
         s->terminated = 1;
@@ -344,10 +363,13 @@ void fmu_free_state(Instance *c, FmuState *st)
 /* What makes a snapshot one that the life cycle cannot reach (NULL: none): a state is
    restored only if its mode, its flags, its time and its step count agree (a state with a
    recomputed checksum is still checked). */
-static const char *state_inconsistency(const Snapshot *s)
+static const char *state_inconsistency(const Snapshot *s, int me)
 {
-    const int stepping = s->mode == M_STEP || s->mode == M_FAILED || s->mode == M_TERMINATED;
-    if ((s->configured | s->stale | s->terminated | s->time_known) & ~1)
+    /* me: the instance is Model Exchange (no steps; the time is the master's) */
+    const int stepping = s->mode == M_STEP || s->mode == M_FAILED || s->mode == M_TERMINATED ||
+                         s->mode == M_EVENT || s->mode == M_CONT;
+    if ((s->configured | s->stale | s->locals_stale | s->terminated | s->time_known | s->me_event) &
+        ~1)
         return "a flag that is neither 0 nor 1";
     if (stepping && !(s->configured && s->time_known)) return "stepping but not initialized";
     if ((s->mode == M_INSTANTIATED || s->mode == M_INIT) && (s->configured || s->steps != 0))
@@ -359,7 +381,10 @@ static const char *state_inconsistency(const Snapshot *s)
         return "an initialization error outside the error state";
     if (memchr(s->error, '\0', ERROR_LEN) == NULL) return "an unterminated error message";
     if (s->steps < 0 || !isfinite(s->start_time)) return "a negative step count";
-    if (s->steps == 0 && s->time != s->start_time) return "time != start time before any step";
+    if (me && s->steps != 0) return "steps counted in Model Exchange";
+    if (me && !(s->time >= s->start_time)) return "a time before the start time";
+    if (!me && s->steps == 0 && s->time != s->start_time)
+        return "time != start time before any step";
     if (s->steps > 0 && !(s->time > s->start_time)) return "stepped but time <= start time";
     return NULL;
 }
@@ -368,9 +393,15 @@ static const char *state_inconsistency(const Snapshot *s)
    configuration made again from its parameters, its model state checked. */
 Status fmu_set_state(Instance *c, const char *call, const Snapshot *s)
 {
-    if ((unsigned)s->mode > M_ERROR)
+    if ((unsigned)s->mode > M_CONT)
         return fmu_error(c, "%s: FMU state: mode %d is not a state of the life cycle", call,
                          (int)s->mode);
+    if (c->me ? s->mode == M_STEP : (s->mode == M_EVENT || s->mode == M_CONT))
+        return fmu_error(c,
+                         "%s: FMU state: a state of %s (mode %s), this instance is %s: "
+                         "refused",
+                         call, c->me ? "co-simulation" : "Model Exchange", MODE_NAMES[s->mode],
+                         c->me ? "Model Exchange" : "co-simulation");
     for (int i = 0; i < N_VARS; i++) {
         const VarInfo *v = &VARS[i];
         double x = s->v[i];
@@ -385,7 +416,7 @@ Status fmu_set_state(Instance *c, const char *call, const Snapshot *s)
     }
     if (!isfinite(s->time))
         return fmu_error(c, "%s: FMU state: time: expected a finite number, got %g", call, s->time);
-    const char *bad = state_inconsistency(s);
+    const char *bad = state_inconsistency(s, c->me);
     if (bad != NULL)
         return fmu_error(c, "%s: FMU state: not a state this FMU can be in (%s): refused", call,
                          bad);
@@ -397,7 +428,11 @@ Status fmu_set_state(Instance *c, const char *call, const Snapshot *s)
     if (s->configured) {
         /* the configuration from the state's parameters, then the state's own model state */
         ModelState saved = s->m.st;
-        if (model_configure(tmp) != 0) {
+        int refused = model_configure(tmp) != 0;
+#ifdef MODEL_ME
+        refused = refused || (c->me && model_me_configure(tmp) != 0);
+#endif
+        if (refused) {
             free(tmp);
             return fmu_error(c, "%s: FMU state: its parameters are refused (see above)", call);
         }
@@ -465,4 +500,224 @@ Status fmu_deserialize(Instance *c, const char *call, const unsigned char *b, si
                          call, (unsigned long)size, (unsigned long)fmu_serialized_size());
     memcpy(out, b + SER_HEAD, sizeof *out);
     return ST_OK;
+}
+
+/* ---------------------------------------------------------------- Model Exchange */
+#ifdef MODEL_ME
+/* the derivatives of the current time, state and inputs, checked finite */
+static Status me_derivatives(Instance *c, const char *call, double dx[N_X])
+{
+    model_me_derivatives(c, dx);
+    for (int i = 0; i < N_X; i++)
+        if (!isfinite(dx[i]))
+            return fmu_error(c, "%s: %s: %s: expected finite, got %g at t = %.16g", c->name, call,
+                             VARS[VR_DERIVATIVES + i].name, dx[i], c->s.time);
+    return ST_OK;
+}
+
+Status fmu_refresh_locals(Instance *c, const char *call)
+{
+    Snapshot *s = &c->s;
+    if (!s->locals_stale || !s->configured) return ST_OK;
+    double x[N_X], dx[N_X];
+    model_me_get_x(c, x);
+    Status st = me_derivatives(c, call, dx);
+    if (st != ST_OK) return st;
+    for (int i = 0; i < N_X; i++) {
+        s->v[VR_STATES + i] = x[i];
+        s->v[VR_DERIVATIVES + i] = dx[i];
+    }
+    s->locals_stale = 0;
+    return ST_OK;
+}
+
+static void touched(Instance *c)
+{
+    c->s.stale = 1;
+    c->s.locals_stale = 1;
+}
+
+Status fmu_me_set_time(Instance *c, const char *call, double t)
+{
+    if (!isfinite(t) || t < c->s.start_time)
+        return fmu_error(c, "%s: time: expected a finite number >= the start time %.16g, got %g",
+                         call, c->s.start_time, t);
+    if (t != c->s.time) c->s.me_event = 0;
+    c->s.time = t;
+    model_me_set_time(c, t);
+    touched(c);
+    return ST_OK;
+}
+
+static Status me_count(Instance *c, const char *call, const void *p, size_t n, size_t want,
+                       const char *what)
+{
+    if (n != want)
+        return fmu_error(c, "%s: nx: expected %lu (the number of %s), got %lu", call,
+                         (unsigned long)want, what, (unsigned long)n);
+    if (n > 0 && p == NULL) return fmu_error(c, "%s: the array is NULL", call);
+    return ST_OK;
+}
+
+Status fmu_me_set_x(Instance *c, const char *call, const double x[], size_t n)
+{
+    if (me_count(c, call, x, n, N_X, "continuous states") != ST_OK) return ST_ERROR;
+    for (size_t i = 0; i < n; i++)
+        if (!isfinite(x[i]))
+            return fmu_error(c, "%s: %s: expected a finite number, got %g (state unchanged)", call,
+                             VARS[VR_STATES + i].name, x[i]);
+    model_me_set_x(c, x);
+    touched(c);
+    return ST_OK;
+}
+
+Status fmu_me_get_x(Instance *c, const char *call, double x[], size_t n)
+{
+    if (me_count(c, call, x, n, N_X, "continuous states") != ST_OK) return ST_ERROR;
+    model_me_get_x(c, x);
+    return ST_OK;
+}
+
+Status fmu_me_get_dx(Instance *c, const char *call, double dx[], size_t n)
+{
+    if (me_count(c, call, dx, n, N_X, "continuous states") != ST_OK) return ST_ERROR;
+    return me_derivatives(c, call, dx);
+}
+
+Status fmu_me_nominals(Instance *c, const char *call, double x[], size_t n)
+{
+    if (me_count(c, call, x, n, N_X, "continuous states") != ST_OK) return ST_ERROR;
+    for (size_t i = 0; i < n; i++) x[i] = 1.0; /* (rad, rad/s: the states' natural scale) */
+    return ST_OK;
+}
+
+Status fmu_me_event_indicators(Instance *c, const char *call, size_t n)
+{
+    /* the model has time events only (numberOfEventIndicators 0) */
+    return me_count(c, call, (const void *)c, n, 0, "event indicators");
+}
+
+Status fmu_me_update(Instance *c, const char *call, int *values_changed, int *next_defined,
+                     double *next_time, int *terminate)
+{
+    (void)call;
+    int changed = 0;
+    if (!c->s.me_event) { /* once per event instant: the iteration then converges */
+        changed = model_me_event(c);
+        c->s.me_event = 1;
+    }
+    if (changed) touched(c);
+    double next = model_me_next_event(c);
+    if (values_changed) *values_changed = changed;
+    if (next_defined) *next_defined = isfinite(next);
+    if (next_time) *next_time = isfinite(next) ? next : 0.0;
+    if (terminate) *terminate = c->s.terminated;
+    return ST_OK;
+}
+
+Status fmu_me_completed_step(Instance *c, const char *call, int *terminate)
+{
+    (void)call;
+    if (model_me_diverged(c)) {
+        c->s.terminated = 1;
+        c->s.mode = M_FAILED;
+    }
+    if (terminate) *terminate = c->s.terminated;
+    return ST_OK;
+}
+#else
+Status fmu_refresh_locals(Instance *c, const char *call)
+{
+    (void)c, (void)call;
+    return ST_OK;
+}
+#endif
+
+/* ---------------------------------------------------------------- directional derivatives */
+#ifdef MODEL_ME
+/* the row of an unknown (a state derivative, an output) in the model's Jacobian, or -1 */
+static int unknown_row(unsigned vr)
+{
+    if (vr >= VR_DERIVATIVES && vr < VR_DERIVATIVES + N_X) return (int)(vr - VR_DERIVATIVES);
+    for (int i = 0; i < N_OUTPUTS; i++)
+        if (OUTPUT_VRS[i] == vr) return N_X + i;
+    return -1;
+}
+
+/* the column of a known (a state, an input), or -1 */
+static int known_col(unsigned vr)
+{
+    if (vr >= VR_STATES && vr < VR_STATES + N_X) return (int)(vr - VR_STATES);
+    for (int i = 0; i < N_INPUTS; i++)
+        if (INPUT_VRS[i] == vr) return N_X + i;
+    return -1;
+}
+#endif
+
+Status fmu_directional(Instance *c, const char *call, const unsigned unknowns[], size_t nu,
+                       const unsigned knowns[], size_t nk, const double seed[], size_t ns,
+                       double sens[], size_t nsens, int adjoint)
+{
+#ifdef MODEL_ME
+    if ((nu > 0 && unknowns == NULL) || (nk > 0 && knowns == NULL) || (ns > 0 && seed == NULL) ||
+        (nsens > 0 && sens == NULL))
+        return fmu_error(c, "%s: NULL value reference, seed or sensitivity array", call);
+    if (ns != (adjoint ? nu : nk) || nsens != (adjoint ? nk : nu))
+        return fmu_error(c,
+                         "%s: nSeed, nSensitivity: expected %lu and %lu (the %s and the %s), "
+                         "got %lu and %lu",
+                         call, (unsigned long)(adjoint ? nu : nk),
+                         (unsigned long)(adjoint ? nk : nu), adjoint ? "unknowns" : "knowns",
+                         adjoint ? "knowns" : "unknowns", (unsigned long)ns, (unsigned long)nsens);
+    if (!c->s.configured)
+        return fmu_error(c, "%s: the partial derivatives exist after exitInitializationMode", call);
+    for (size_t i = 0; i < nu; i++)
+        if (unknown_row(unknowns[i]) < 0)
+            return fmu_error(c,
+                             "%s: unknown %u%s%s%s: expected the value reference of a state "
+                             "derivative or an output",
+                             call, unknowns[i], fmu_var(unknowns[i]) ? " (" : "",
+                             fmu_var(unknowns[i]) ? fmu_var(unknowns[i])->name : "",
+                             fmu_var(unknowns[i]) ? ")" : "");
+    for (size_t j = 0; j < nk; j++)
+        if (known_col(knowns[j]) < 0)
+            return fmu_error(c,
+                             "%s: known %u%s%s%s: expected the value reference of a state or "
+                             "an input",
+                             call, knowns[j], fmu_var(knowns[j]) ? " (" : "",
+                             fmu_var(knowns[j]) ? fmu_var(knowns[j])->name : "",
+                             fmu_var(knowns[j]) ? ")" : "");
+    for (size_t j = 0; j < ns; j++)
+        if (!isfinite(seed[j]))
+            return fmu_error(c, "%s: seed[%lu]: expected a finite number, got %g", call,
+                             (unsigned long)j, seed[j]);
+    double J[N_X + N_OUTPUTS][N_X + N_INPUTS];
+    model_me_jacobian(c, J);
+    if (!adjoint) {
+        for (size_t i = 0; i < nu; i++) {
+            const int r = unknown_row(unknowns[i]);
+            double acc = 0.0;
+            for (size_t j = 0; j < nk; j++) acc += J[r][known_col(knowns[j])] * seed[j];
+            sens[i] = acc;
+        }
+    } else {
+        for (size_t j = 0; j < nk; j++) {
+            const int k = known_col(knowns[j]);
+            double acc = 0.0;
+            for (size_t i = 0; i < nu; i++) acc += J[unknown_row(unknowns[i])][k] * seed[i];
+            sens[j] = acc;
+        }
+    }
+    for (size_t i = 0; i < nsens; i++)
+        if (!isfinite(sens[i]))
+            return fmu_error(c, "%s: sensitivity[%lu]: expected finite, got %g at t = %.16g", call,
+                             (unsigned long)i, sens[i], c->s.time);
+    return ST_OK;
+#else
+    (void)unknowns, (void)nu, (void)knowns, (void)nk, (void)seed, (void)ns, (void)sens;
+    (void)nsens, (void)adjoint;
+    return fmu_error(c, "%s: %s has no partial derivatives (%s is false)", call, MODEL_NAME,
+                     c->fmi_version == 2 ? "providesDirectionalDerivative"
+                                         : "providesDirectionalDerivatives");
+#endif
 }

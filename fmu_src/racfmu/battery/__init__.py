@@ -1,4 +1,5 @@
-"""Reliability battery for any FMI 2.0 or 3.0 co-simulation FMU (``racfmu check --battery``).
+"""Reliability battery for any FMI 2.0 or 3.0 FMU, co-simulation and Model Exchange
+(``racfmu check --battery``).
 
 The checks need nothing beyond the FMU's modelDescription.xml: re-use from fresh extraction
 folders (earlier ones deleted), reset, FMU state round trips, the call sequence,
@@ -32,7 +33,8 @@ The room stands alone: it imports nothing of racfmu but itself and :mod:`racfmu.
 - one module per check: :mod:`~racfmu.battery.reset` (re-use, reset),
   :mod:`~racfmu.battery.state`, :mod:`~racfmu.battery.sequence`,
   :mod:`~racfmu.battery.timeline` (communication points), :mod:`~racfmu.battery.values`,
-  :mod:`~racfmu.battery.leak`;
+  :mod:`~racfmu.battery.leak`, :mod:`~racfmu.battery.model_exchange` (the Model Exchange
+  checks and the directional derivatives);
 - :mod:`~racfmu.battery.harness`: a child process per check (``python -m racfmu.battery``),
   time limits, the output cap;
 - :mod:`~racfmu.battery.report`: the formats (text, JUnit, JSON).

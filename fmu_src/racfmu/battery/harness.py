@@ -14,8 +14,13 @@ from dataclasses import asdict
 from pathlib import Path
 
 from racfmu.battery.host import fmu_members
-from racfmu.battery.instance import RULES, BatteryError, CheckResult, Context, Finding
+from racfmu.battery.instance import RULES, BatteryError, CheckResult, Context, Finding, Instance
 from racfmu.battery.leak import check_leak
+from racfmu.battery.model_exchange import (
+    check_directional,
+    check_me_derivatives,
+    check_me_sequence,
+)
 from racfmu.battery.reset import check_reset, check_reuse
 from racfmu.battery.sequence import check_sequence
 from racfmu.battery.state import check_foreign_state, check_state
@@ -37,6 +42,29 @@ CHECKS: dict[str, Callable[[Context], None]] = {
     "foreign-state": check_foreign_state,
     "leak": check_leak,
 }
+#: The Model Exchange checks (on an FMU with a ModelExchange interface), the leak check in
+#: Model Exchange, and the directional derivatives (in Model Exchange where the FMU has it,
+#: else in co-simulation; on an FMU that declares them).
+ME_CHECKS: dict[str, Callable[[Context], None]] = {
+    "me-sequence": check_me_sequence, "me-derivatives": check_me_derivatives,
+    "me-state": check_state, "me-reset": check_reset, "me-leak": check_leak,
+}
+PARTIALS: dict[str, Callable[[Context], None]] = {"directional": check_directional}
+#: Every check, by name.
+ALL_CHECKS = {**CHECKS, **ME_CHECKS, **PARTIALS}
+#: The interfaces' names as the reports write them.
+CS, ME = "co-simulation", "model exchange"
+
+
+def _in_me(name: str, fmu: Path) -> bool:
+    """Whether check ``name`` uses the FMU's Model Exchange interface."""
+    if name in ME_CHECKS or name == "me-instantiate":
+        return True
+    if name in PARTIALS:
+        from fmpy import read_model_description
+
+        return read_model_description(str(fmu)).modelExchange is not None
+    return False
 
 
 # ---------------------------------------------------------------- the harness
@@ -47,9 +75,9 @@ def _child(name: str, fmu: Path, result: Path, where: Path, work: Path) -> None:
     import time
 
     t0 = time.perf_counter()
-    ctx = Context(fmu, work, name, where)
+    ctx = Context(fmu, work, name, where, me=_in_me(name, fmu))
     try:
-        CHECKS[name](ctx)
+        ALL_CHECKS[name](ctx)
     except BatteryError as exc:
         ctx.result.findings.append(Finding(fmu.name, name, "battery", str(exc)))
     except Exception as exc:  # noqa: BLE001 - the battery's own failure, not the FMU's
@@ -62,11 +90,19 @@ def _child(name: str, fmu: Path, result: Path, where: Path, work: Path) -> None:
         os._exit(0)
 
 
-def _instantiate_once(fmu: Path, work: Path, where: Path | None = None) -> str | None:
-    """None if the FMU instantiates and initializes with its defaults, else why not."""
-    ctx = Context(fmu, work, "instantiate", where)
+def _instantiate_once(fmu: Path, work: Path, where: Path | None = None, me: bool = False
+                      ) -> str | None:
+    """None if the FMU instantiates and initializes with its defaults (in Model Exchange
+    with ``me``: and enters continuous-time mode), else why not.
+    """
+    ctx = Context(fmu, work, "me-instantiate" if me else "instantiate", where, me=me)
     try:
-        x = ctx.fresh("battery")
+        if me:
+            x = Instance(ctx, "battery")
+            x.instantiate()
+            x.me_init()
+        else:
+            x = ctx.fresh("battery")
     except BatteryError as exc:
         return str(exc)
     x.terminate()
@@ -106,6 +142,7 @@ def run_check(fmu: Path, name: str, timeout: float = CHECK_TIMEOUT,
 
     if call_timeout is None:
         call_timeout = float(os.environ.get("RACFMU_CALL_TIMEOUT", CALL_TIMEOUT))
+    iface = ME if _in_me(name, fmu) else CS
     with tempfile.TemporaryDirectory(prefix="racfmu_battery_run_") as tmp:
         result, where = Path(tmp) / "result.json", Path(tmp) / "where"
         work, log = Path(tmp) / "work", Path(tmp) / "output.log"
@@ -132,13 +169,13 @@ def run_check(fmu: Path, name: str, timeout: float = CHECK_TIMEOUT,
                     break
         output = _tail(log)
         if hang == "battery":
-            out = CheckResult(fmu.name, name, output=output)
+            out = CheckResult(fmu.name, name, output=output, interface=iface)
             out.findings.append(Finding(fmu.name, name, "battery",
                                         f"no answer within {timeout:g} s (in "
                                         f"{_last_call(where)})"))
             return out
         if hang:
-            out = CheckResult(fmu.name, name, output=output)
+            out = CheckResult(fmu.name, name, output=output, interface=iface)
             out.findings.append(Finding(fmu.name, name, "error", f"{hang}: the FMU hangs",
                                         "a call must return a status"))
             return out
@@ -152,7 +189,7 @@ def run_check(fmu: Path, name: str, timeout: float = CHECK_TIMEOUT,
                                             f"crashed the host while unloading: signal "
                                             f"{-code}", RULES[2]["instance"]))
             return out
-        out = CheckResult(fmu.name, name, output=output)
+        out = CheckResult(fmu.name, name, output=output, interface=iface)
         call = _last_call(where)
         if code < 0:
             out.findings.append(Finding(fmu.name, name, "error",
@@ -201,15 +238,26 @@ def run_battery(fmu: Path, checks: list[str] | None = None,
         return [CheckResult(fmu.name, "read", [Finding(
             fmu.name, "read", "error", str(exc), "FMI 2.0 and 3.0, FMU Distribution (a zip "
             "archive whose members lie inside the FMU's folder)")])]
-    if md.coSimulation is None:
+    interfaces = [i for i, have in ((CS, md.coSimulation), (ME, md.modelExchange)) if have]
+    if not interfaces:
         return [CheckResult(fmu.name, "read", [Finding(
-            fmu.name, "read", "warning", "no co-simulation interface: not checked (the "
-            "battery checks co-simulation)")])]
-    first = run_check(fmu, "instantiate", timeout)
-    if first.findings:
-        return [first]
-    return [run_check(fmu, name, timeout) for name in (checks or list(CHECKS))]
-
+            fmu.name, "read", "warning", "neither co-simulation nor Model Exchange: not "
+            "checked (the battery checks those two interfaces)")])]
+    wanted = checks or list(ALL_CHECKS)
+    out: list[CheckResult] = []
+    for iface in interfaces:
+        names = [n for n in wanted if n in (CHECKS if iface == CS else ME_CHECKS)]
+        # (the directional derivatives once: in Model Exchange where the FMU has it)
+        if iface == interfaces[-1]:
+            names += [n for n in wanted if n in PARTIALS]
+        if not names:
+            continue
+        first = run_check(fmu, "instantiate" if iface == CS else "me-instantiate", timeout)
+        if first.findings:
+            out.append(first)
+            continue
+        out += [run_check(fmu, name, timeout) for name in names]
+    return out
 
 
 def child_main(argv: list[str]) -> None:
@@ -217,11 +265,12 @@ def child_main(argv: list[str]) -> None:
     WHERE WORK``): one check, its result written to RESULT.
     """
     name, fmu, result, where, work = argv[0], *map(Path, argv[1:5])
-    if name == "instantiate":
-        why = _instantiate_once(fmu, work, where)
-        res = CheckResult(fmu.name, "instantiate")
+    if name in ("instantiate", "me-instantiate"):
+        me = name == "me-instantiate"
+        why = _instantiate_once(fmu, work, where, me=me)
+        res = CheckResult(fmu.name, name, interface=ME if me else CS)
         if why is not None:
-            res.findings.append(Finding(res.fmu, "instantiate", "error", why,
+            res.findings.append(Finding(res.fmu, name, "error", why,
                                         "the FMU must instantiate and initialize with "
                                         "the defaults of its modelDescription.xml"))
         result.write_text(json.dumps(asdict(res)))
@@ -249,11 +298,11 @@ def battery_command(fmus: list[str], checks: str | None = None, *,
     """
     from racfmu.battery.report import failed, text_lines, write_json, write_junit
 
-    names = checks.split(",") if checks else list(CHECKS)
-    unknown = [n for n in names if n not in CHECKS]
+    names = checks.split(",") if checks else list(ALL_CHECKS)
+    unknown = [n for n in names if n not in ALL_CHECKS]
     if unknown:
         raise RacfmuError(f"--checks: unknown check {unknown[0]}: expected some of "
-                          f"{', '.join(CHECKS)}")
+                          f"{', '.join(ALL_CHECKS)}")
     for f in fmus:
         if not Path(f).is_file():
             raise RacfmuError(f"{f}: FMU file not found")
@@ -269,5 +318,5 @@ def battery_command(fmus: list[str], checks: str | None = None, *,
         write_junit(results, Path(junit))
     if json_file:
         write_json(results, Path(json_file))
-    return (text_lines(results, len(fmus), len(names), verbose),
+    return (text_lines(results, len(fmus), verbose),
             1 if failed(results, strict) else 0)

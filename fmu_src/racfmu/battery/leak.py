@@ -72,11 +72,17 @@ def steady_step(deltas: list[int]) -> tuple[int, int] | None:
 
 def instance_cycle(ctx: Context, x: Instance) -> None:
     """One cycle of the leak check on the loaded binary of ``x``: instantiate, initialize,
-    one step, terminate, free (not fmpy's freeInstance, which would also unload it).
+    one step (in Model Exchange: the event iteration, continuous-time mode, the derivatives
+    at t0 + h), terminate, free (not fmpy's freeInstance, which would also unload it).
     """
     x.instantiate()
-    x.init()
-    x.step(ctx.t0, ctx.h)
+    if ctx.me:
+        x.me_init()
+        x.set_time(ctx.t0 + ctx.h)
+        x.get_dx()
+    else:
+        x.init()
+        x.step(ctx.t0, ctx.h)
     x.terminate()
     x.f("FreeInstance")(x.c)
     x.c = None

@@ -30,10 +30,14 @@ def write_junit(results: list[CheckResult], path: Path) -> None:
         suite = ET.SubElement(suites, "testsuite", name=fmu, tests=str(len(rs)),
                               failures=str(fails), errors=str(errs),
                               time=f"{sum(r.seconds for r in rs):.3f}")
+        sprops = ET.SubElement(suite, "properties")
+        for iface in dict.fromkeys(r.interface for r in rs if r.check != "read"):
+            ET.SubElement(sprops, "property", name="interface", value=iface)
         for r in rs:
             case = ET.SubElement(suite, "testcase", classname=fmu, name=r.check,
                                  time=f"{r.seconds:.3f}")
             props = ET.SubElement(case, "properties")
+            ET.SubElement(props, "property", name="interface", value=r.interface)
             for k, v in r.measured.items():
                 ET.SubElement(props, "property", name=k, value=str(v))
             for f in r.findings:
@@ -57,7 +61,9 @@ def write_junit(results: list[CheckResult], path: Path) -> None:
 
 
 def write_json(results: list[CheckResult], path: Path) -> None:
-    """Every result as JSON (a list of {fmu, check, findings, measured, output, seconds})."""
+    """Every result as JSON (a list of {fmu, check, findings, measured, output, seconds,
+    interface}).
+    """
     path.write_text(json.dumps([asdict(r) for r in results], indent=1) + "\n")
 
 
@@ -68,19 +74,35 @@ def counts(results: list[CheckResult]) -> dict[str, int]:
     return {lv: sum(x.level == lv for x in found) for lv in ("error", "warning", "battery")}
 
 
-def text_lines(results: list[CheckResult], n_fmus: int, n_checks: int,
-               verbose: bool = False) -> list[str]:
-    """The text report: one line per finding, the FMUs' own output with ``verbose``, and a
-    last line with the counts.
+def interfaces_checked(results: list[CheckResult]) -> dict[str, dict[str, int]]:
+    """Per FMU, the interfaces its results checked and how many checks each."""
+    out: dict[str, dict[str, int]] = {}
+    for r in results:
+        if r.check != "read":
+            per = out.setdefault(r.fmu, {})
+            per[r.interface] = per.get(r.interface, 0) + 1
+    return out
+
+
+def interfaces_line(fmu: str, per: dict[str, int]) -> str:
+    """``BouncingBall.fmu: checked co-simulation (10 checks), model exchange (6 checks)``."""
+    return f"{fmu}: checked " + ", ".join(f"{i} ({n} check{'s' if n != 1 else ''})"
+                                          for i, n in per.items())
+
+
+def text_lines(results: list[CheckResult], n_fmus: int, verbose: bool = False) -> list[str]:
+    """The text report: the interfaces checked of each FMU, one line per finding, the FMUs'
+    own output with ``verbose``, and a last line with the counts.
     """
-    lines = [x.line() for x in findings_of(results)]
+    lines = [interfaces_line(f, per) for f, per in interfaces_checked(results).items()]
+    lines += [x.line() for x in findings_of(results)]
     if verbose:
         lines += [f"--- {r.fmu}: {r.check}: the FMU's output\n{r.output}"
                   for r in results if r.output.strip()]
     n = counts(results)
     lines.append(f"racfmu check --battery: {n['error']} error(s), {n['warning']} warning(s), "
-                 f"{n['battery']} check(s) not evaluated in {n_fmus} FMU(s), {n_checks} "
-                 "checks each")
+                 f"{n['battery']} check(s) not evaluated in {n_fmus} FMU(s), "
+                 f"{len(results)} checks")
     return lines
 
 

@@ -28,7 +28,9 @@ def check_reuse(ctx: Context) -> None:
 
 
 def check_reset(ctx: Context) -> None:
-    """fmi*Reset, then the same run again: the same results."""
+    """fmi*Reset, then the same run again: the same results (in Model Exchange: the
+    battery's RK4 run, initialized into continuous-time mode again).
+    """
     x = ctx.fresh("reset")
     first = x.run(STEPS)
     st = x.reset()
@@ -39,7 +41,7 @@ def check_reset(ctx: Context) -> None:
     # after fmi*Reset the FMU is in the state that instantiation leaves (FMI 2.0 section
     # 2.1.6): a call the standard allows there that the FMU refuses is the FMU's error
     try:
-        x.init()
+        x.start()
     except BatteryError as exc:
         calls = (f"{ctx.fn('SetupExperiment')} / {ctx.fn('EnterInitializationMode')}"
                  if ctx.version == 2 else ctx.fn("EnterInitializationMode"))

@@ -6,8 +6,10 @@ from racfmu.battery.instance import Context, continuation
 
 
 def check_state(ctx: Context) -> None:
-    """get/set FMU state and serialize/deserialize round trips give the same continuation."""
-    cs = ctx.md.coSimulation
+    """get/set FMU state and serialize/deserialize round trips give the same continuation
+    (in Model Exchange: of the battery's RK4 run).
+    """
+    cs = ctx.md.modelExchange if ctx.me else ctx.md.coSimulation
     if not cs.canGetAndSetFMUstate:
         ctx.result.measured["skipped"] = "canGetAndSetFMUstate is false"
         return

@@ -84,6 +84,11 @@ class CSession:
             dirs, models, guids = [], [], []
             for name in self.order:
                 c = ssd.components[name]
+                if c.implementation not in ("any", "CoSimulation"):
+                    raise CosimError(f"{self.arch.path}: {name}: implementation "
+                                     f"{c.implementation}: the C loop couples co-simulation "
+                                     "FMUs only (the Python master, engine python, "
+                                     "integrates a Model Exchange one)")
                 fmu = self.work / Path(c.source).name
                 fmu.write_bytes(self.arch.files[c.source])
                 md = read_model_description(str(fmu), validate=False)

@@ -1,4 +1,5 @@
-"""Fixed-step Gauss-Seidel co-simulation master over fmpy (FMI 2.0 co-simulation).
+"""Fixed-step Gauss-Seidel co-simulation master over fmpy (FMI 2.0 co-simulation, and a
+Model Exchange component where the SSD names its implementation so: :class:`_Integrator`).
 
 Reads ClosedLoop.ssp (SystemStructure.ssd, the FMUs in resources/, the
 parameter sets ``resources/<scenario>.<component>.ssv``), instantiates every
@@ -49,9 +50,10 @@ class _Slave:
     (so that an error message quotes this FMU's last message, never another's).
     """
 
-    def __init__(self, name: str, fmu_path: Path, workdir: Path) -> None:
+    def __init__(self, name: str, fmu_path: Path, workdir: Path,
+                 implementation: str = "any") -> None:
         from fmpy import read_model_description
-        from fmpy.fmi2 import FMU2Slave
+        from fmpy.fmi2 import FMU2Model, FMU2Slave
 
         from racfmu.battery.host import extract_fmu
 
@@ -83,8 +85,22 @@ class _Slave:
                 logger.debug("%s: %s", name, text)
 
         self._callbacks = logging_callbacks(on_log)
-        self.fmu = FMU2Slave(guid=md.guid, unzipDirectory=unzip,
-                             modelIdentifier=md.coSimulation.modelIdentifier, instanceName=name)
+        #: Model Exchange (the SSD's implementation="ModelExchange"): the master integrates
+        #: the FMU between communication points (:class:`_Integrator`)
+        self.me: _Integrator | None = None
+        if implementation == "ScheduledExecution":
+            raise CosimError(f"{name}: implementation ScheduledExecution: not supported (the "
+                             "master couples co-simulation and Model Exchange FMUs)")
+        iface = md.modelExchange if implementation == "ModelExchange" else md.coSimulation
+        if iface is None or not md.fmiVersion.startswith("2"):
+            want = "Model Exchange" if implementation == "ModelExchange" else "co-simulation"
+            raise CosimError(f"{name}: {fmu_path.name}: expected an FMI 2.0 FMU with "
+                             f"{want}, got FMI {md.fmiVersion} without it")
+        cls = FMU2Model if implementation == "ModelExchange" else FMU2Slave
+        self.fmu = cls(guid=md.guid, unzipDirectory=unzip,
+                       modelIdentifier=iface.modelIdentifier, instanceName=name)
+        if implementation == "ModelExchange":
+            self.me = _Integrator(self, md)
         self.call("instantiate", lambda: self.fmu.instantiate(callbacks=self._callbacks,
                                                              loggingOn=True))
 
@@ -107,6 +123,110 @@ class _Slave:
         setter = {"Real": self.fmu.setReal, "Integer": self.fmu.setInteger,
                   "Boolean": self.fmu.setBoolean}[v.type]
         self.call(f"set{v.type}({name})", lambda: setter([v.valueReference], [value]))
+
+
+class _Integrator:
+    """A Model Exchange FMU (FMI 2.0) advanced over a communication step as a co-simulation
+    slave is: the inputs held, the states integrated by scipy's ``solve_ivp`` (LSODA, the
+    FMU's exact Jacobian from its directional derivatives where it provides them), time
+    events taken at their time (enter event mode, the event iteration, continuous-time mode
+    again), and every step completed (fmi2CompletedIntegratorStep: a request to terminate
+    ends the run as a co-simulation slave's fmi2Discard does).
+
+    Attributes
+    ----------
+    rtol, atol : float
+        solve_ivp's tolerances (:data:`ME_RTOL`, :data:`ME_ATOL` times the states' nominals).
+    """
+
+    def __init__(self, slave: _Slave, md: Any) -> None:
+        self.slave = slave
+        self.nx = len(md.derivatives)
+        self.der_vrs = [u.variable.valueReference for u in md.derivatives]
+        self.x_vrs = [u.variable.derivative.valueReference for u in md.derivatives]
+        self.jacobian = bool(md.modelExchange.providesDirectionalDerivative)
+        self.rtol, self.atol = ME_RTOL, ME_ATOL
+        self.next_event: float | None = None
+        self.terminated = False
+        self.steps = 0  # (solve_ivp's right-hand-side calls, for the record)
+
+    def start(self) -> None:
+        """After exitInitializationMode: the event iteration, continuous-time mode."""
+        s = self.slave
+        self._events()
+        s.call("enterContinuousTimeMode", s.fmu.enterContinuousTimeMode)
+        self.terminated = False
+
+    def _events(self) -> None:
+        s = self.slave
+        for _ in range(100):
+            need, term, _nom, _val, defined, t_next = s.call("newDiscreteStates",
+                                                             s.fmu.newDiscreteStates)
+            self.terminated = self.terminated or bool(term)
+            if not need or term:
+                break
+        self.next_event = t_next if defined else None
+
+    def _f(self, t: float, x: np.ndarray) -> np.ndarray:
+        from ctypes import c_double
+
+        fmu = self.slave.fmu
+        fmu.setTime(t)
+        fmu.setContinuousStates((c_double * self.nx)(*x), self.nx)
+        dx = (c_double * self.nx)()
+        fmu.getDerivatives(dx, self.nx)
+        self.steps += 1
+        return np.array(dx[:], dtype=float)
+
+    def _jac(self, t: float, x: np.ndarray) -> np.ndarray:
+        fmu = self.slave.fmu
+        fmu.setTime(t)
+        from ctypes import c_double
+
+        fmu.setContinuousStates((c_double * self.nx)(*x), self.nx)
+        return np.array([fmu.getDirectionalDerivative(self.der_vrs, [k], [1.0])
+                         for k in self.x_vrs]).T
+
+    def step(self, t: float, h: float) -> int:
+        """Advance from t to t + h: the status (2 with :attr:`terminated`: the FMU ended
+        the run).
+        """
+        from ctypes import c_double
+
+        from scipy.integrate import solve_ivp
+
+        s, fmu = self.slave, self.slave.fmu
+        t_end = t + h
+        tol = 8 * np.finfo(float).eps * max(abs(t_end), h)
+        while True:
+            ev = self.next_event
+            stop = ev if ev is not None and t < ev < t_end - tol else t_end
+            x0 = (c_double * self.nx)()
+            fmu.getContinuousStates(x0, self.nx)
+            sol = solve_ivp(self._f, (t, stop), np.array(x0[:], dtype=float),
+                            method="LSODA", rtol=self.rtol, atol=self.atol,
+                            jac=self._jac if self.jacobian else None)
+            if not sol.success:
+                raise CosimError(f"{s.name}: solve_ivp from t = {t:.9g} to {stop:.9g}: "
+                                 f"{sol.message}{_last_log(s)}")
+            fmu.setTime(stop)
+            fmu.setContinuousStates((c_double * self.nx)(*sol.y[:, -1]), self.nx)
+            if ev is not None and abs(stop - ev) <= tol:  # (a time event: taken at it)
+                s.call("enterEventMode", fmu.enterEventMode)
+                self._events()
+                s.call("enterContinuousTimeMode", fmu.enterContinuousTimeMode)
+            if stop >= t_end - tol:
+                break
+            t = stop
+        _enter, term = fmu.completedIntegratorStep()
+        self.terminated = self.terminated or bool(term)
+        return 2 if self.terminated else 0
+
+
+#: The Model Exchange integration's tolerances (solve_ivp's rtol, and atol for states of
+#: nominal 1): the closed loop with the ME plant then agrees with the CS plant's (RK4 at
+#: 1 ms, whose own error is below 1e-11) within 1e-7 (tests/test_model_exchange.py).
+ME_RTOL, ME_ATOL = 1e-10, 1e-12
 
 
 class Columns:
@@ -287,7 +407,8 @@ class Session:
                 for c in ssd.components.values():
                     fmu_path = self.work / Path(c.source).name
                     fmu_path.write_bytes(self.arch.files[c.source])
-                    self.slaves[c.name] = _Slave(c.name, fmu_path, self.work)
+                    self.slaves[c.name] = _Slave(c.name, fmu_path, self.work,
+                                                 c.implementation)
             if interrupted:
                 raise KeyboardInterrupt
         except BaseException:
@@ -391,6 +512,8 @@ def _loop(ssd: SystemDescription, slaves: dict[str, _Slave], params: dict[str, d
             s.set_parameter(pname, value)
         s.call("enterInitializationMode", s.fmu.enterInitializationMode)
         s.call("exitInitializationMode", s.fmu.exitInitializationMode)
+        if s.me is not None:
+            s.me.start()
 
     # connections into each component, grouped: (src comp, src var) -> (dst comp, dst var)
     conns = ssd.connections
@@ -439,8 +562,13 @@ def _loop(ssd: SystemDescription, slaves: dict[str, _Slave], params: dict[str, d
     set_c, set_p = fm_c.dll.fmi2SetReal, fm_p.dll.fmi2SetReal
     # the binaries' own doStep (fmpy's wrapper raises on fmi2Discard, which the plant
     # returns when the closed loop diverged)
-    steppers = ((command, fm_k.dll.fmi2DoStep, c_k), (ctrl, fm_c.dll.fmi2DoStep, c_c),
-                (plant, fm_p.dll.fmi2DoStep, c_p))
+    def stepper(s: _Slave) -> tuple[_Slave, Callable[..., int], Any]:
+        if s.me is not None:  # (Model Exchange: the master integrates it)
+            integrate = s.me.step
+            return s, lambda _c, t, h, _flag: integrate(t, h), None
+        return s, s.fmu.dll.fmi2DoStep, s.fmu.component
+
+    steppers = (stepper(command), stepper(ctrl), stepper(plant))
 
     def check(status: int, slave: _Slave, what: str, t: float) -> None:
         if status == 4:  # (fmi2Fatal: no further call to this FMU, fmi2FreeInstance included)
@@ -509,6 +637,8 @@ def _terminated(slave: _Slave) -> bool:
     """fmi2GetBooleanStatus(fmi2Terminated): the slave asked to end the simulation."""
     from ctypes import byref, c_int
 
+    if slave.me is not None:  # (Model Exchange: terminateSimulation of the FMU)
+        return slave.me.terminated
     flag = c_int(0)
     f = slave.fmu.dll.fmi2GetBooleanStatus
     return f(slave.fmu.component, 3, byref(flag)) == 0 and bool(flag.value)  # 3: fmi2Terminated

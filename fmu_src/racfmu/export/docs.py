@@ -90,6 +90,7 @@ def html(iface: Interface, design: FmuDesign | None = None,
     """
     from racfmu.templates import render
 
+    iface = iface.for_family(family)
     rows = []
     for vr, v in enumerate(iface.variables):
         check = "; ".join(c for c in (_range(v), v.check) if c)
@@ -137,9 +138,10 @@ def _groups(variables: Iterable[Var]) -> list[list[Var]]:
 def _group_name(g: list[Var]) -> str:
     if len(g) == 1:
         return g[0].name
-    idx = [v.name[len(v.base) + 1 : -1].split(",") for v in g]
+    idx = [v.name[len(v.base) + 1 :].partition("]")[0].split(",") for v in g]
     dims = [max(int(i[k]) for i in idx) for k in range(len(idx[0]))]
-    return f"{g[0].base}[" + ",".join(f"1..{d}" for d in dims) + "]"
+    tail = g[0].name.partition("]")[2]  # ``)`` of ``der(x[1])``
+    return f"{g[0].base}[" + ",".join(f"1..{d}" for d in dims) + "]" + tail
 
 
 def markdown(ifaces: Iterable[Interface]) -> str:
@@ -151,15 +153,20 @@ def markdown(ifaces: Iterable[Interface]) -> str:
             v = g[0]
             units = sorted({x.unit for x in g})
             unit = units[0] if len(units) == 1 else "per entry"
-            if v.origin:
+            if v.causality == "local":
+                start = "calculated"
+            elif v.origin:
                 start = f"the {v.origin}'s"
             elif len({x.start for x in g}) == 1:
                 start = _fmt(v.start)
             else:
                 start = ", ".join(_fmt(x.start) for x in g)
             check = "; ".join(c for c in (_range(v), v.check) if c)
+            meaning = v.description
+            if v.family:  # (the Model Exchange states: one line says what each entry is)
+                meaning = "; ".join(x.description for x in g) + f" ({v.family} FMUs only)"
             lines.append(f"| `{iface.model}` | `{_group_name(g)}` | {v.causality} | {unit} | "
-                         f"{start} | {check} | {v.description} |")
+                         f"{start} | {check} | {meaning} |")
     return "\n".join(lines)
 
 

@@ -87,20 +87,35 @@ def model_description(iface: Interface, version: int, guid: str, *, family: str,
     if family not in FAMILIES or (family == "python" and version != 2):
         raise RacfmuError(f"model_description: family/version: expected python/2, native/2 "
                           f"or native/3, got {family}/{version}")
+    iface = iface.for_family(family)
+    # Model Exchange beside co-simulation where the table has continuous states (the native
+    # plant), with directional derivatives on both interfaces (FMI 3.0: adjoints too)
+    me = bool(iface.continuous_states)
+    jac = "true" if me else "false"
     tool = f"racfmu {__version__} (native)" if family == "native" else \
         f"racfmu {__version__} (PythonFMU 0.7.0)"
     common = {"modelName": iface.model, "description": iface.description,
               "author": "racfmu", "version": __version__, "generationTool": tool,
               "variableNamingConvention": "structured" if version == 2 else "flat"}
     if version == 2:
-        root = ET.Element("fmiModelDescription", {"fmiVersion": "2.0", "guid": guid, **common})
+        root = ET.Element("fmiModelDescription", {"fmiVersion": "2.0", "guid": guid, **common,
+                                                  **({"numberOfEventIndicators": "0"}
+                                                     if me else {})})
+        if me:
+            mex = ET.SubElement(root, "ModelExchange", {
+                "modelIdentifier": iface.model, "canBeInstantiatedOnlyOncePerProcess": "false",
+                "canNotUseMemoryManagementFunctions": "true", "canGetAndSetFMUstate": "true",
+                "canSerializeFMUstate": "true", "providesDirectionalDerivative": "true"})
+            files = ET.SubElement(mex, "SourceFiles")
+            for f in sources:
+                ET.SubElement(files, "File", name=f)
         cs = ET.SubElement(root, "CoSimulation", {
             "modelIdentifier": iface.model,
             **({"needsExecutionTool": "true"} if family == "python" else {}),
             "canHandleVariableCommunicationStepSize": "true",
             "canInterpolateInputs": "false", "canBeInstantiatedOnlyOncePerProcess": "false",
             "canNotUseMemoryManagementFunctions": "true", "canGetAndSetFMUstate": "true",
-            "canSerializeFMUstate": "true", "providesDirectionalDerivative": "false"})
+            "canSerializeFMUstate": "true", "providesDirectionalDerivative": jac})
         if family == "native":
             files = ET.SubElement(cs, "SourceFiles")
             for f in sources:
@@ -108,11 +123,18 @@ def model_description(iface: Interface, version: int, guid: str, *, family: str,
     else:
         root = ET.Element("fmiModelDescription", {"fmiVersion": "3.0",
                                                   "instantiationToken": guid, **common})
+        if me:
+            ET.SubElement(root, "ModelExchange", {
+                "modelIdentifier": iface.model, "canGetAndSetFMUState": "true",
+                "canSerializeFMUState": "true", "canBeInstantiatedOnlyOncePerProcess": "false",
+                "needsCompletedIntegratorStep": "true", "providesDirectionalDerivatives": "true",
+                "providesAdjointDerivatives": "true"})
         ET.SubElement(root, "CoSimulation", {
             "modelIdentifier": iface.model, "canHandleVariableCommunicationStepSize": "true",
             "canGetAndSetFMUState": "true", "canSerializeFMUState": "true",
             "canBeInstantiatedOnlyOncePerProcess": "false", "hasEventMode": "false",
-            "providesIntermediateUpdate": "false", "providesDirectionalDerivatives": "false"})
+            "providesIntermediateUpdate": "false", "providesDirectionalDerivatives": jac,
+            **({"providesAdjointDerivatives": "true"} if me else {})})
     reals = [v for v in iface.variables if v.type == "Real"]
     root.append(unit_definitions({v.unit for v in reals}))
     cats = ET.SubElement(root, "LogCategories")
@@ -129,16 +151,19 @@ def model_description(iface: Interface, version: int, guid: str, *, family: str,
         ET.SubElement(root, "DefaultExperiment", startTime=repr(start), stopTime=repr(stop),
                       stepSize=repr(step))
     mv = ET.SubElement(root, "ModelVariables")
+    index = {v.name: i for i, v in enumerate(iface.variables)}
     for vr, v in enumerate(iface.variables):
         attrs = {"name": v.name, "valueReference": str(vr), "description": v.description,
                  "causality": v.causality, "variability": v.variability}
-        calculated = v.causality == "output"
+        calculated = v.causality in ("output", "local")
         if calculated:
-            # every output is computed at exitInitializationMode (from the parameters and
-            # the inputs): FMI's initial="calculated", no start, listed among the
-            # InitialUnknowns
+            # every output (and state, and derivative) is computed at exitInitializationMode
+            # (from the parameters and the inputs): FMI's initial="calculated", no start,
+            # listed among the InitialUnknowns
             attrs["initial"] = "calculated"
         tattrs: dict[str, str] = {}
+        if v.derivative:  # FMI 2.0: the state's 1-based index; FMI 3.0: its value reference
+            tattrs["derivative"] = str(index[v.derivative] + (version == 2))
         if v.type == "Real":
             if not calculated:
                 tattrs["start"] = xml_double(float(v.start))
@@ -163,24 +188,35 @@ def model_description(iface: Interface, version: int, guid: str, *, family: str,
                       causality="independent", variability="continuous",
                       description="simulation time", unit="s")
     ms = ET.SubElement(root, "ModelStructure")
-    index = {v.name: i for i, v in enumerate(iface.variables)}
-    outs = ET.SubElement(ms, "Outputs") if version == 2 else ms
-    for vr, v in enumerate(iface.variables):
-        if v.causality != "output":
-            continue
-        deps = list(v.depends or ())
-        # FMI 2.0 refers to variables by their 1-based index, FMI 3.0 by value reference
-        refs = [str(index[d] + 1) if version == 2 else str(index[d]) for d in deps]
-        attrs = {"dependencies": " ".join(refs)}
-        if refs:
-            attrs["dependenciesKind"] = " ".join("dependent" for _ in refs)
-        if version == 2:
-            ET.SubElement(outs, "Unknown", {"index": str(vr + 1), **attrs})
-        else:
-            ET.SubElement(ms, "Output", {"valueReference": str(vr), **attrs})
-    # the outputs again as initial unknowns; no dependencies attribute: each may depend on
-    # every known (parameters and inputs) at initialization
+
+    def unknowns(parent: ET.Element, tag: str, which: list[int]) -> None:
+        for vr in which:
+            v = iface.variables[vr]
+            # the knowns: the inputs with direct feedthrough and the states (in Model
+            # Exchange), in index order; FMI 2.0 refers to variables by their 1-based
+            # index, FMI 3.0 by value reference
+            refs = [str(i + (version == 2)) for i in
+                    sorted(index[d] for d in (*(v.depends or ()), *(v.states if me else ())))]
+            attrs = {"dependencies": " ".join(refs)}
+            if refs:
+                attrs["dependenciesKind"] = " ".join("dependent" for _ in refs)
+            key = {"index": str(vr + 1)} if version == 2 else {"valueReference": str(vr)}
+            ET.SubElement(parent, tag, {**key, **attrs})
+
     outputs = [vr for vr, v in enumerate(iface.variables) if v.causality == "output"]
+    derivatives = [vr for vr, v in enumerate(iface.variables) if v.derivative]
+    if version == 2:
+        unknowns(ET.SubElement(ms, "Outputs"), "Unknown", outputs)
+        if derivatives:
+            unknowns(ET.SubElement(ms, "Derivatives"), "Unknown", derivatives)
+    else:
+        unknowns(ms, "Output", outputs)
+        unknowns(ms, "ContinuousStateDerivative", derivatives)
+    # the outputs, the states and their derivatives again as initial unknowns; no
+    # dependencies attribute: each may depend on every known (parameters and inputs) at
+    # initialization
+    outputs = sorted([*outputs, *(index[v.name] for v in iface.continuous_states),
+                      *derivatives])
     if version == 2:
         inits = ET.SubElement(ms, "InitialUnknowns")
         for vr in outputs:
@@ -265,7 +301,8 @@ def check_against_table(xml_text: bytes, iface: Interface) -> None:
     root = ET.fromstring(xml_text)
     got = [(sv.get("name"), sv.get("causality"), sv.get("variability"), next(iter(sv)).tag)
            for sv in root.find("ModelVariables").findall("ScalarVariable")]
-    want = [(v.name, v.causality, v.variability, v.type) for v in iface.variables]
+    want = [(v.name, v.causality, v.variability, v.type)
+            for v in iface.for_family("python").variables]
     if got != want:
         bad = next((i for i, (g, w) in enumerate(zip(got, want, strict=False)) if g != w),
                    min(len(got), len(want)))

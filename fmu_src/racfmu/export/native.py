@@ -146,6 +146,13 @@ def model_header(iface: Interface, constants: dict[str, str]) -> str:
         if vrs != list(range(vrs[0], vrs[0] + len(vrs))):
             raise RacfmuError(f"{iface.model}: {base}[...] is not contiguous in the table")
         lines.append(f"#define VR_{_ident(base)} {vrs[0]}")
+    states = iface.continuous_states
+    if states:  # Model Exchange: the states and their derivatives, contiguous
+        index = {v.name: i for i, v in enumerate(iface.variables)}
+        ders = [i for i, v in enumerate(iface.variables) if v.derivative]
+        lines += ["#define MODEL_ME 1", f"#define N_X {len(states)}",
+                  f"#define VR_STATES {index[states[0].name]}",
+                  f"#define VR_DERIVATIVES {ders[0]}"]
     lines.append("#endif")
     return "\n".join(lines) + "\n"
 
@@ -159,7 +166,8 @@ def model_data(iface: Interface, guid: str, constants: dict[str, str]) -> str:
              '#include "fmu_common.h"', f"const char MODEL_GUID[] = {_c(guid)};",
              "const VarInfo VARS[N_VARS] = {"]
     types = {"Real": "T_REAL", "Integer": "T_INTEGER", "Boolean": "T_BOOLEAN"}
-    caus = {"parameter": "C_PARAMETER", "input": "C_INPUT", "output": "C_OUTPUT"}
+    caus = {"parameter": "C_PARAMETER", "input": "C_INPUT", "output": "C_OUTPUT",
+            "local": "C_LOCAL"}
     for v in iface.variables:
         lo = "0, " if v.min is None else "1, "
         hi = "0, " if v.max is None else "1, "

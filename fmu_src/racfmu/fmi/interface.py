@@ -20,7 +20,7 @@ Pure data and the standard library only: the FMUs bundle this module, and the na
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 from racfmu.runtime import command as cmd
@@ -92,7 +92,7 @@ class Var:
     ----------
     name : str
         FMI name (structured: ``Kx[1]``, ``Ap[2,3]``).
-    causality : {"parameter", "input", "output"}
+    causality : {"parameter", "input", "output", "local"}
     type : {"Real", "Integer", "Boolean"}
     start : float, int or bool
     unit : str
@@ -109,6 +109,15 @@ class Var:
     origin : str
         Where the start value comes from when it is not fixed here: ``"design"`` (the design
         ``racfmu build`` used) or ``"model"`` (the model folder's plant.toml/design.toml).
+    states : tuple of str
+        Outputs and state derivatives: the continuous states (Model Exchange's knowns beside
+        the inputs) they depend on.
+    derivative : str
+        A state derivative: the name of its state (FMI's ``derivative`` attribute).
+    family : str
+        ``""``: every FMU family declares the variable; ``"native"``: only the native FMUs
+        (the Model Exchange states and their derivatives: pythonfmu 0.7 has no Model
+        Exchange). Such rows come after the others, so the value references agree.
     """
 
     name: str
@@ -122,6 +131,9 @@ class Var:
     check: str = ""
     depends: tuple[str, ...] | None = None
     origin: str = ""
+    states: tuple[str, ...] = ()
+    derivative: str = ""
+    family: str = ""
 
     @property
     def variability(self) -> str:
@@ -159,6 +171,18 @@ class Interface:
     equations: tuple[str, ...]
     variables: tuple[Var, ...]
     notes: tuple[str, ...] = ()
+
+    def for_family(self, family: str) -> Interface:
+        """The table as FMU family ``family`` (``python`` or ``native``) declares it."""
+        keep = tuple(v for v in self.variables if v.family in ("", family))
+        return self if len(keep) == len(self.variables) else replace(self, variables=keep)
+
+    @property
+    def continuous_states(self) -> tuple[Var, ...]:
+        """The Model Exchange states, in order (the variables a derivative names)."""
+        names = [v.derivative for v in self.variables if v.derivative]
+        by_name = {v.name: v for v in self.variables}
+        return tuple(by_name[n] for n in names)
 
     def of(self, causality: str) -> tuple[Var, ...]:
         """The variables of one causality, in order."""
@@ -388,8 +412,9 @@ def plant(states: tuple[str, ...], regressor: tuple[tuple[int, int], ...], Ap: A
     n_p = len(states)
     v: list[Var] = [Var("u", "input", unit="rad", description="elevator command",
                         check=INPUT_CHECK)]
-    v += [Var(s, "output", unit=u, depends=(), description=f"plant state {s}")
-          for s, u in zip(states, _state_units(n_p), strict=True)]
+    v += [Var(s, "output", unit=u, depends=(), states=(f"x[{i + 1}]",),
+              description=f"plant state {s}")
+          for i, (s, u) in enumerate(zip(states, _state_units(n_p), strict=True))]
     v += _plant_matrices(Ap, Bp, "", "model")
     v.append(Var("Lambda", "parameter", start=float(Lambda), unit="1", origin="model",
                  check=f"> 0, {INIT}", description="control effectiveness (eq. 1)"))
@@ -411,7 +436,7 @@ def plant(states: tuple[str, ...], regressor: tuple[tuple[int, int], ...], Ap: A
               f"{plant_rt.MAX_DELAY_STEPS}), the step constant: else fmi2Error at doStep",
               description="transport delay of u: the plant acts on the command received "
               "u_delay earlier, 0 before (not in the paper; racfmu margins)"),
-          Var("delta_e", "output", unit="rad", depends=("u",),
+          Var("delta_e", "output", unit="rad", depends=("u",), states=(f"x[{n_p + 1}]",),
               description="elevator deflection acting on the plant (= u without actuator "
               "or limits)"),
           # beyond the paper: in-flight failure, actuator limits, sensor noise
@@ -437,6 +462,7 @@ def plant(states: tuple[str, ...], regressor: tuple[tuple[int, int], ...], Ap: A
     v.append(Var("theta_sin", "parameter", start=0.0, unit="rad",
                  description="weight of a matched theta_sin sin(alpha) term added to "
                  "theta_p^T Theta(x_p) (outside the paper's span)"))
+    v += _plant_states(states)
     return Interface(
         model="AircraftShortPeriod",
         description="NASA GTM short-period dynamics, Mach 0.8, 30,000 ft, with uncertainties",
@@ -454,6 +480,34 @@ def plant(states: tuple[str, ...], regressor: tuple[tuple[int, int], ...], Ap: A
             "a warning 'diverged at t = ...' (a result, not an error).",
         ),
     )
+
+
+def _plant_states(states: tuple[str, ...]) -> list[Var]:
+    """The native plant's continuous states x = (alpha, theta, q, delta) and their
+    derivatives (Model Exchange; local variables in co-simulation), after the other rows.
+
+    delta, the actuator's deflection, is a state whatever tau_act (a modelDescription
+    declares a fixed number of states): with tau_act = 0 it stays 0 and its derivative is 0.
+    """
+    n_p = len(states)
+    units = [*_state_units(n_p), "rad"]
+    names = [*states, "delta"]
+    xs = matrix_names("x", n_p + 1)
+    # the measured outputs are x[i] plus noise; delta_e is x[4] with the actuator, else u
+    out = [Var(x, "local", unit=u, family="native",
+               description=f"continuous state: {s}" + (
+                   " (the actuator's deflection with tau_act > 0; 0 and constant without)"
+                   if s == "delta" else " (without the sensor noise)"))
+           for x, s, u in zip(xs, names, units, strict=True)]
+    # d alpha/dt, d theta/dt, d q/dt: eq. 32 (every state through A_p and Theta(x_p), and
+    # delta or u); d delta/dt = (u - delta) / tau_act
+    out += [Var(f"der({x})", "local", unit=unit_name(div(unit_dims(u), (0, 1))),
+                family="native", derivative=x, depends=("u",),
+                states=tuple(xs) if i < n_p else (xs[-1],),
+                description=f"derivative of {s}" + (" (eq. 32)" if i < n_p else
+                                                     " (the actuator lag)"))
+            for i, (x, s, u) in enumerate(zip(xs, names, units, strict=True))]
+    return out
 
 
 def command() -> Interface:

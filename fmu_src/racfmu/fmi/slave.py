@@ -230,7 +230,10 @@ class AdapterSlave(Fmi2Slave):
 
     # ------------------------------------------------------------ registration
     def register(self, interface: Interface) -> None:
-        """Register every variable of ``interface``, in its order (value reference = row)."""
+        """Register every variable of ``interface`` the python family declares, in its
+        order (value reference = row).
+        """
+        interface = interface.for_family("python")
         self.interface = interface
         #: value reference of each Real -> (is an output, its index in out_vals, or its name)
         self._real: dict[int, tuple[bool, int | str]] = {}

@@ -292,6 +292,61 @@ def derivatives(cfg: PlantConfig, t: float, xp: Vec, u: float) -> Vec:
     return dx + ((u - delta) / tau,) if tau > 0 else dx
 
 
+def jacobian(cfg: PlantConfig, xp: Vec) -> tuple[tuple[Vec, ...], Vec]:
+    r"""The exact Jacobian of :func:`derivatives` (eq. 32) in x_p and in u.
+
+    .. math:: \frac{\partial f}{\partial x_p} = A_p + B_p \frac{\partial}{\partial x_p}
+              \left(\theta_p^T \Theta(x_p)\right), \qquad
+              \frac{\partial f}{\partial u} = B_p \Lambda
+
+    With an actuator (tau_act > 0) the state carries delta: column 4 is B_p Lambda, row 4
+    is (0, 0, 0, -1 / tau) and d f / d u = (0, 0, 0, 1 / tau). d_p(t) does not depend on
+    x_p or u, so neither does the Jacobian on t. The native plant's ``model_me_jacobian``
+    is the same function (the same operations in the same order: the same bits).
+
+    Parameters
+    ----------
+    cfg : PlantConfig
+        The plant acting (``cfg.failed`` after t_fail).
+    xp : sequence of float
+        The state (3, or 4 with the actuator).
+
+    Returns
+    -------
+    dfdx : tuple of tuple
+        n x n, row i the gradient of x_p[i]'.
+    dfdu : tuple
+        n, the derivative in the deflection u acts with (u after the actuator's limits).
+
+    Examples
+    --------
+    >>> cfg = make_plant(Ap=[[0, 1, 0], [0, 0, 1], [0, 0, 0]], Bp=[0, 0, 1], Lambda=2.0,
+    ...                  theta_p=[3.0], regressor=((0, 2),), disturbance=(("const", 0, 0),) * 3)
+    >>> dfdx, dfdu = jacobian(cfg, (0.5, 0.0, 0.0))
+    >>> dfdx[2], dfdu
+    ((3.0, 0.0, 0.0), (0.0, 0.0, 2.0))
+    """
+    g = [0.0, 0.0, 0.0]  # the gradient of theta_p^T Theta(x_p) (+ theta_sin sin alpha)
+    for c, (i, p) in zip(cfg.theta_p, cfg.regressor, strict=True):
+        if p:  # (a constant basis function has none)
+            g[i] += c * p * power(xp[i], p - 1)
+    if cfg.theta_sin:
+        g[0] += cfg.theta_sin * math.cos(xp[0])
+    tau = cfg.tau_act
+    act = tau > 0
+    rows = []
+    for i in range(N_P):
+        b = cfg.Bp[i]
+        row = [cfg.Ap[i][j] + b * g[j] for j in range(N_P)]
+        if act:
+            row.append(b * cfg.Lambda)
+        rows.append(tuple(row))
+    if not act:
+        return tuple(rows), tuple(b * cfg.Lambda for b in cfg.Bp)
+    rows.append((0.0, 0.0, 0.0, -1.0 / tau))
+    return tuple(rows), (0.0, 0.0, 0.0, 1.0 / tau)
+
+
 def step(cfg: PlantConfig, t: float, xp: Vec, u: float, h: float) -> Vec:
     """Integrate eq. 32 over [t, t + h] with u held (classical RK4, equal substeps of at
     most ``max_step``; d_p is evaluated once per distinct stage time). From t_fail on the

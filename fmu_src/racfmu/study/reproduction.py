@@ -160,6 +160,40 @@ def margins_section(model: Any, design: Design, ssp: Path, engine: str,
     return report_section(mres, lam, nat if cosim else None, fig)
 
 
+def me_plant_key(model: Any, ssp: Path, engine: str) -> str | None:
+    """The key of the Model Exchange comparison (:mod:`racfmu.study.plant_interfaces`): the
+    native SSP's content, the shipped input and the code; None without the native FMUs.
+    """
+    import hashlib
+
+    from racfmu.products import digest, library_versions, source_digest
+    from racfmu.ssp import SSPArchive
+
+    nat, _, _ = _margin_engine(ssp, engine)
+    csv = Path(model.path) / "inputs" / "plant_in.csv"
+    if not (nat.is_file() and csv.is_file()):
+        return None
+    return digest("me-plant", SSPArchive(nat).content_digest(),
+                  hashlib.sha256(csv.read_bytes()).hexdigest(),
+                  source_digest(("study/plant_interfaces.py",)), library_versions(("fmpy",)))
+
+
+def me_plant_section(model: Any, ssp: Path, engine: str, products: Products,
+                     key: str | None) -> dict[str, Any] | None:
+    """The native plant by Model Exchange (fmpy's CVode) and by co-simulation under the
+    shipped input, kept in ``products`` under ``key`` (:func:`me_plant_key`); None without
+    the native FMUs.
+    """
+    from racfmu.study import plant_interfaces as pi
+
+    if key is None:
+        return None
+    nat, _, _ = _margin_engine(ssp, engine)
+    csv = Path(model.path) / "inputs" / "plant_in.csv"
+    return products.get("me-plant", key, lambda: pi.from_ssp(nat, csv), lambda v: v,
+                        pi.checked, "the plant as Model Exchange against co-simulation")
+
+
 #: The source of L1's predicted delay margin and filter condition.
 L1_SOURCES = ("design/frozen_loop.py", "design/l1.py", "runtime/*.py")
 
@@ -293,8 +327,9 @@ def reproduce(ssp: str | Path | None = None, *, out: str | Path | None = None,
     where = scheduler or f"a local cluster of {n_workers} workers"
     keys = study_keys(path, jobs, stop)
     m_key = margins_key(model, design, path, engine) if sweeps else None
+    me_key = me_plant_key(model, path, engine)
     report_key = digest(
-        "report", keys, design_key(model), rbf, m_key,
+        "report", keys, design_key(model), rbf, m_key, me_key,
         [stop, ssd.step_size, where, engine, str(path), str(folder)],
         source_digest(REPORT_SOURCES), library_versions(REPORT_LIBRARIES))
     lines = products.reuse("report", report_key, _kept_report(folder))
@@ -315,13 +350,14 @@ def reproduce(ssp: str | Path | None = None, *, out: str | Path | None = None,
     margin_info = margins_section(model, design, path, engine, folder, products, m_key) \
         if m_key is not None else None
     predicted = l1_predictions(design, products)
+    me_plant = me_plant_section(model, path, engine, products, me_key)
     wall = time.perf_counter() - t0
     omegas = sorted({d.omega for d in plant_disturbance(path) if d.kind != "const"
                      and d.omega > 0})
     info = {"stop_time": stop, "step_size": ssd.step_size, "n_runs": len(jobs), "wall": wall,
             "workers": where, "disturbance_omegas": omegas, "rbf_regressor": rbf,
             "engine": engine, "ssp": str(path), "guids": SSPArchive(path).fmu_guids(),
-            "margins": margin_info}
+            "margins": margin_info, "me_plant": me_plant}
     index, metrics, claims = write_report(folder, results, design, info, predicted)
     summary = summary_table(metrics, claims)
     failed = sorted(k for k, r in results.items() if r.error is not None)

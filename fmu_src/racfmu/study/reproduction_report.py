@@ -683,6 +683,17 @@ def write_report(out: Path, results: dict[str, JobResult], design: Design,
     if any(r.job.group == "robustness" and r.signals is not None for r in results.values()):
         extra.append((robustness_figure(results, out),
                       "beyond the paper: the failure scenario, theta and u for each variant"))
+    me = info.get("me_plant")
+    if me:
+        from racfmu.study.plant_interfaces import figure
+
+        worst = me["max_difference"]
+        extra.append((figure(me, out / "me_vs_cs.png").name,
+                      f"beyond the paper: the native plant as Model Exchange (fmpy's CVode, "
+                      f"rtol {me['rtol']:g}) against co-simulation (RK4), the shipped input "
+                      f"held over each sample, {me['t_end']:g} s: largest difference "
+                      + ", ".join(f"{k} {v * 180 / math.pi:.2g}" for k, v in worst.items())
+                      + " deg (deg/s for q)"))
     claims = judge_claims(metrics, design)
     return write_html(out, metrics, claims, design, figs, extra, info, predicted), metrics, \
         claims

@@ -98,7 +98,7 @@ int model_state_ok(const Instance *c)
     for (int i = 0; i <= N_P; i++) acc += s->x[i];
     for (long i = 0; i < s->fifo_n; i++) acc += s->fifo[(s->fifo_head + i) % MAX_DELAY_STEPS];
     return isfinite(acc) && s->h_prev >= 0 && s->fifo_n >= 0 && s->fifo_n <= MAX_DELAY_STEPS &&
-           s->fifo_head >= 0 && s->fifo_head < MAX_DELAY_STEPS;
+           s->fifo_head >= 0 && s->fifo_head < MAX_DELAY_STEPS && (s->failed & ~1) == 0;
 }
 
 /* racfmu.runtime.plant.DELAY_TOLERANCE */
@@ -303,4 +303,146 @@ Status model_step(Instance *c, double t, double h)
         s->fifo_n++;
     }
     return ST_OK;
+}
+
+/* ---------------------------------------------------------------- Model Exchange
+   The same equations as model_step's (rhs, dist), evaluated where the master's solver asks:
+   x = (alpha, theta, q, delta), delta the actuator's deflection (0 and constant without
+   tau_act). The failure is a time event at t_fail (model_me_event); u acts through the
+   deflection limit u_limit (a saturation). u_delay and u_rate_limit are defined over
+   communication steps and are refused (model_me_configure). */
+
+/* a time at t_fail, to round-off, is after the failure (as model_step's) */
+static int at_or_after_failure(const ModelConfig *k, double t)
+{
+    return isfinite(k->t_fail) && t >= k->t_fail - 1e-9 * fmax(1.0, fabs(k->t_fail));
+}
+
+int model_me_configure(Instance *c)
+{
+    const ModelConfig *k = &c->s.m.cfg;
+    if (k->u_delay != 0.0)
+        return INIT_ERR(c,
+                        "%s: exitInitializationMode: u_delay: expected 0 in Model Exchange (a "
+                        "transport delay of whole communication steps has no meaning when the "
+                        "master's solver integrates; use co-simulation), got %g",
+                        c->name, k->u_delay);
+    if (k->u_rate_limit != INFINITY)
+        return INIT_ERR(c,
+                        "%s: exitInitializationMode: u_rate_limit: expected none (inf) in Model "
+                        "Exchange (the rate limit acts between communication points; use "
+                        "co-simulation), got %g",
+                        c->name, k->u_rate_limit);
+    c->s.m.st.failed = at_or_after_failure(k, c->s.start_time);
+    return 0;
+}
+
+void model_me_get_x(const Instance *c, double x[N_X])
+{
+    for (int i = 0; i < N_X; i++) x[i] = c->s.m.st.x[i];
+}
+
+void model_me_set_x(Instance *c, const double x[N_X])
+{
+    for (int i = 0; i < N_X; i++) c->s.m.st.x[i] = x[i];
+}
+
+void model_me_set_time(Instance *c, double t) { c->s.m.st.t = t; }
+
+/* the deflection the limit lets through, and its derivative in u (1 inside, 0 beyond) */
+static double me_applied(const Instance *c, double *slope)
+{
+    const double u = V(c, VR_u), lim = c->s.m.cfg.u_limit;
+    if (slope) *slope = (u > -lim && u < lim) ? 1.0 : 0.0;
+    return fmu_limit(u, lim, INFINITY, 0, 0.0, 0.0);
+}
+
+static const Effect *me_effect(const Instance *c)
+{
+    return c->s.m.st.failed ? &c->s.m.cfg.failed : &c->s.m.cfg.nominal;
+}
+
+/* racfmu.runtime.plant.derivatives */
+void model_me_derivatives(const Instance *c, double dx[N_X])
+{
+    const ModelConfig *k = &c->s.m.cfg;
+    const ModelState *s = &c->s.m.st;
+    const Effect *f = me_effect(c);
+    const double ua = me_applied(c, NULL), tau = k->tau_act;
+    const double delta = tau > 0 ? s->x[N_P] : ua;
+    double d[N_P];
+    dist(k, s->t, d);
+    rhs(k, f, f->Lambda * delta, s->x, d, dx);
+    dx[N_P] = tau > 0 ? (ua - delta) / tau : 0.0;
+}
+
+/* racfmu.runtime.plant.jacobian (the same operations in the same order), then the outputs:
+   alpha, theta, q are x[1..3] plus noise that depends on t only; delta_e is x[4] with the
+   actuator, else the limited u */
+void model_me_jacobian(const Instance *c, double J[N_X + N_OUTPUTS][N_X + N_INPUTS])
+{
+    const ModelConfig *k = &c->s.m.cfg;
+    const ModelState *s = &c->s.m.st;
+    const Effect *f = me_effect(c);
+    const double tau = k->tau_act;
+    const int act = tau > 0;
+    double slope;
+    me_applied(c, &slope);
+    memset(J, 0, sizeof(double) * (N_X + N_OUTPUTS) * (N_X + N_INPUTS));
+    double g[N_P] = {0.0};
+    for (int i = 0; i < N_THETA_P; i++)
+        if (REGRESSOR[i].a != 0.0)
+            g[REGRESSOR[i].state] += f->theta_p[i] * REGRESSOR[i].a *
+                                     la_power(s->x[REGRESSOR[i].state], REGRESSOR[i].a - 1.0);
+    if (k->theta_sin != 0.0) g[0] += k->theta_sin * cos(s->x[0]);
+    for (int i = 0; i < N_P; i++) {
+        for (int j = 0; j < N_P; j++) J[i][j] = k->Ap[i][j] + k->Bp[i] * g[j];
+        if (act)
+            J[i][N_P] = k->Bp[i] * f->Lambda;
+        else
+            J[i][N_X] = k->Bp[i] * f->Lambda * slope;
+    }
+    if (act) {
+        J[N_P][N_P] = -1.0 / tau;
+        J[N_P][N_X] = 1.0 / tau * slope;
+    }
+    for (int i = 0; i < N_P; i++) J[N_X + i][i] = 1.0;
+    if (act)
+        J[N_X + N_P][N_P] = 1.0;
+    else
+        J[N_X + N_P][N_X] = slope;
+}
+
+int model_me_event(Instance *c)
+{
+    ModelState *s = &c->s.m.st;
+    if (s->failed || !at_or_after_failure(&c->s.m.cfg, s->t)) return 0;
+    s->failed = 1;
+    fmu_log(c, ST_OK,
+            "%s: t = %.16g: the failure (t_fail = %.16g): Lambda and theta_p are "
+            "Lambda_fail and theta_p_fail from now on",
+            c->name, s->t, c->s.m.cfg.t_fail);
+    return 1;
+}
+
+double model_me_next_event(const Instance *c)
+{
+    const ModelConfig *k = &c->s.m.cfg;
+    return c->s.m.st.failed || !isfinite(k->t_fail) ? INFINITY : k->t_fail;
+}
+
+int model_me_diverged(Instance *c)
+{
+    const ModelState *s = &c->s.m.st;
+    double worst = 0.0, acc = 0.0;
+    for (int j = 0; j < N_X; j++) {
+        worst = fmax(worst, fabs(s->x[j]));
+        acc += s->x[j];
+    }
+    if (worst <= DIVERGENCE_BOUND && isfinite(acc)) return 0;
+    fmu_log(c, ST_WARNING,
+            "%s: diverged at t = %.6g s: |x| left %g (alpha = %.3g rad); the simulation ends "
+            "(terminateSimulation)",
+            c->name, s->t, DIVERGENCE_BOUND, s->x[0]);
+    return 1;
 }

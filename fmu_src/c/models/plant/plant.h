@@ -36,6 +36,7 @@ typedef struct {
     double fifo[MAX_DELAY_STEPS];
     long fifo_n, fifo_head;
     double h_delay;
+    int failed; /* Model Exchange: the failure at t_fail has happened (a time event) */
 } ModelState;
 
 #endif
