@@ -253,7 +253,8 @@ def test_verbose_after_the_subcommand(tmp_path, built):
 
 
 @pytest.mark.parametrize("command, words", [
-    ("check", ["reuse", "references", "foreign-state", "leak"]),
+    ("check", ["reuse", "references", "foreign-state", "leak", "me-derivatives",
+               "directional"]),
     ("campaign", ["native", "python"]),
     ("simulate", ["baseline", "crm", "lambda0.8-rho1", "sat3deg-lambda0.8-rho1"]),
 ])

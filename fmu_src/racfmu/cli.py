@@ -75,8 +75,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         default_ssp(args.ssp, "ClosedLoop.ssp"), Path(args.out),
         Path(args.plot) if args.plot else None, scenario=args.scenario, mode=args.mode,
         stop_time=args.stop_time, step_size=args.step_size,
-        overrides=parse_overrides(args.set or []), progress=not args.quiet,
-        say=_say("simulate")))
+        overrides=parse_overrides(args.set or []), progress=not args.quiet, say=_say("simulate")))
 
 
 def cmd_campaign(args: argparse.Namespace) -> int:
@@ -228,11 +227,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="folder with the built FMUs (default: build/, here or the checkout's)")
     p.add_argument("--no-cross-check", action="store_true", help="no build/cross-check/")
     p.add_argument("--battery", nargs="+", metavar="FMU", default=None,
-                   help="instead: the reliability battery on these FMI 2.0 or 3.0 "
-                   "co-simulation FMUs (anybody's; the checks: see --checks)")
-    p.add_argument("--checks", default=None,
-                   help="with --battery: a comma-separated subset of the checks (default: "
-                   "all; docs/battery.md names them, an unknown one is refused listing them)")
+                   help="instead: the reliability battery on these FMI 2.0 or 3.0 FMUs "
+                   "(anybody's, co-simulation and Model Exchange; the checks: see --checks)")
+    p.add_argument("--checks", default=None, help="with --battery: a subset of the checks: "
+                   "reuse, reset, state, sequence, time, nonfinite, references, getters, "
+                   "foreign-state, leak; me-sequence, me-derivatives, me-state, me-reset, "
+                   "me-leak; directional")
     p.add_argument("--leak-limit", type=_positive, default=None, metavar="BYTES",
                    help="with --battery: heap growth allowed per instantiate/free (64)")
     p.add_argument("--call-timeout", type=_positive, default=None, metavar="SECONDS",
