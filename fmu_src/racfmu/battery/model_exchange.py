@@ -32,12 +32,6 @@ CS_TOLERANCE = 0.05
 FD_STEP, FD_RTOL, FD_ATOL = 1e-6, 1e-5, 1e-8
 
 
-def _fresh_me(ctx: Context, name: str) -> tuple[Instance, float | None]:
-    x = Instance(ctx, name)
-    x.instantiate()
-    return x, x.me_init()
-
-
 def check_me_sequence(ctx: Context) -> None:
     """Calls the Model Exchange state machine forbids must not return OK: the continuous
     states set in event mode, an integrator step completed in event mode, the event
@@ -61,11 +55,11 @@ def check_me_sequence(ctx: Context) -> None:
         ctx.error(rule, f"{fn('CompletedIntegratorStep')} in event mode returned OK")
     x.free()
     if ctx.version == 2:  # (FMI 3.0's Reference FMUs take fmi3UpdateDiscreteStates there)
-        x, _ = _fresh_me(ctx, "me-seq3")  # (continuous-time mode)
+        x = ctx.fresh("me-seq3")  # (continuous-time mode)
         if x.event_update()[0] == 0:
             ctx.error(rule, f"{fn('NewDiscreteStates')} in continuous-time mode returned OK")
         x.free()
-    x, _ = _fresh_me(ctx, "me-seq4")
+    x = ctx.fresh("me-seq4")
     st = x.terminate()
     if st > 1:
         ctx.error(rule, f"{fn('Terminate')} in continuous-time mode returned status {st}: "
@@ -87,7 +81,9 @@ def check_me_derivatives(ctx: Context) -> None:
     horizon within :data:`CS_TOLERANCE` of the RK4 of its derivatives (advice).
     """
     rule, fn = "me-functions", ctx.fn
-    x, nxt = _fresh_me(ctx, "me-der")
+    x = Instance(ctx, "me-der")
+    x.instantiate()
+    nxt = x.me_init()
     st, x0 = x.get_x()
     st2, nominal = x.nominals()
     st3, d0 = x.get_dx()
@@ -187,14 +183,12 @@ def check_directional(ctx: Context) -> None:
     if not ctx.scalar_states:
         ctx.result.measured["skipped"] = "array states (the battery checks scalar ones)"
         return
+    x = ctx.fresh("directional", steps=3)
     if ctx.me:
-        x, _ = _fresh_me(ctx, "directional")
-        x.me_run(3)
-        st, nominal = x.nominals()
+        nominal = x.nominals()[1]
         knowns = [*ctx.states, *ctx.inputs]
         unknowns = [*ctx.derivatives, *ctx.outputs]
     else:
-        x = ctx.fresh("directional", steps=3)
         nominal = []
         knowns, unknowns = list(ctx.inputs), list(ctx.outputs)
     if not knowns or not unknowns:

@@ -148,7 +148,6 @@ class _Integrator:
         self.rtol, self.atol = ME_RTOL, ME_ATOL
         self.next_event: float | None = None
         self.terminated = False
-        self.steps = 0  # (solve_ivp's right-hand-side calls, for the record)
 
     def start(self) -> None:
         """After exitInitializationMode: the event iteration, continuous-time mode."""
@@ -167,23 +166,24 @@ class _Integrator:
                 break
         self.next_event = t_next if defined else None
 
+    def _at(self, t: float, x: Any) -> Any:
+        """The FMU at time t with the states x (fmi2SetTime, fmi2SetContinuousStates)."""
+        from ctypes import c_double
+
+        fmu = self.slave.fmu
+        fmu.setTime(t)
+        fmu.setContinuousStates((c_double * self.nx)(*x), self.nx)
+        return fmu
+
     def _f(self, t: float, x: np.ndarray) -> np.ndarray:
         from ctypes import c_double
 
-        fmu = self.slave.fmu
-        fmu.setTime(t)
-        fmu.setContinuousStates((c_double * self.nx)(*x), self.nx)
         dx = (c_double * self.nx)()
-        fmu.getDerivatives(dx, self.nx)
-        self.steps += 1
+        self._at(t, x).getDerivatives(dx, self.nx)
         return np.array(dx[:], dtype=float)
 
     def _jac(self, t: float, x: np.ndarray) -> np.ndarray:
-        fmu = self.slave.fmu
-        fmu.setTime(t)
-        from ctypes import c_double
-
-        fmu.setContinuousStates((c_double * self.nx)(*x), self.nx)
+        fmu = self._at(t, x)
         return np.array([fmu.getDirectionalDerivative(self.der_vrs, [k], [1.0])
                          for k in self.x_vrs]).T
 
@@ -209,8 +209,7 @@ class _Integrator:
             if not sol.success:
                 raise CosimError(f"{s.name}: solve_ivp from t = {t:.9g} to {stop:.9g}: "
                                  f"{sol.message}{_last_log(s)}")
-            fmu.setTime(stop)
-            fmu.setContinuousStates((c_double * self.nx)(*sol.y[:, -1]), self.nx)
+            self._at(stop, sol.y[:, -1])
             if ev is not None and abs(stop - ev) <= tol:  # (a time event: taken at it)
                 s.call("enterEventMode", fmu.enterEventMode)
                 self._events()
