@@ -136,6 +136,15 @@ INIT_CASES = {
                                             "l1_As: expected a Hurwitz matrix"),
     ("AircraftShortPeriod", "u_rate_limit"): ({"u_rate_limit": 0.0},
                                               "u_rate_limit: expected > 0"),
+    # run-time assurance: checked whether the monitor is on or not
+    ("RobustAdaptiveController", "rta_P_s"): ({"rta_P_s[1,2]": 9.0},
+                                              "rta_P_s: expected a symmetric matrix"),
+    ("RobustAdaptiveController", "rta_V_trip"): ({"rta_V_trip": 0.0},
+                                                 "rta_V_trip: expected > 0, got 0"),
+    ("RobustAdaptiveController", "rta_V_back"): ({"rta_V_back": 0.75}, "rta_V_back: expected "
+                                                 "a value in (0, rta_V_trip = 0.5"),
+    ("RobustAdaptiveController", "rta_e_max"): ({"rta_e_max": 0.0, "rta": True},
+                                                "rta_e_max: expected > 0 (inf: none), got 0"),
 }
 
 

@@ -54,6 +54,10 @@ def _bound(text: Any) -> float | None:
         return None
 
 
+#: What the description of a Real with a finite start says when +inf is "none" for it.
+INF_NONE = "(inf: none)"
+
+
 def admits_inf(var: Variable) -> bool:
     """Whether +inf is a value of its own for the Real ``var`` ("none": no failure, no
     limit): where its description says so, by a declared max="INF", or by no max and a
@@ -62,8 +66,9 @@ def admits_inf(var: Variable) -> bool:
     """
     hi = _bound(var.max)
     start = _bound(var.start)
+    said = INF_NONE in (getattr(var, "description", None) or "")
     return var.type in ("Real", "Float64") and (
-        hi == math.inf or (hi is None and start is not None and start >= NONE))
+        hi == math.inf or (hi is None and (said or start is not None and start >= NONE)))
 
 
 def parameter_value(where: str, var: Variable, value: Any) -> bool | int | float:

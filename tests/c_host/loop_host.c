@@ -34,6 +34,7 @@ static int nf, nc, np, nr;
 static char dirs[MAX_FMUS][1024], models[MAX_FMUS][128], guids[MAX_FMUS][128];
 static int conns[4 * MAX_ITEMS], pfmu[MAX_ITEMS], pkind[MAX_ITEMS], rfmu[MAX_ITEMS];
 static unsigned pvr[MAX_ITEMS], rvr[MAX_ITEMS];
+static const int rkind[MAX_ITEMS]; /* every record a Real */
 static double pval[MAX_ITEMS];
 
 static int bad(const char *what, const char *arg)
@@ -109,7 +110,7 @@ int main(int argc, char **argv)
             struct timespec t0, t1;
             clock_gettime(CLOCK_MONOTONIC, &t0);
             rows = racloop_run(L, 0.0, h, n, nc, conns, np, pfmu, pvr, pkind, pval, nr, rfmu, rvr,
-                               out, flags, &diverged, err, sizeof err);
+                               rkind, out, flags, &diverged, err, sizeof err);
             clock_gettime(CLOCK_MONOTONIC, &t1);
             if (rows < 0) {
                 fprintf(stderr, "loop_host: %s\n", err);

@@ -64,6 +64,8 @@ typedef struct {
     fmi2ResetTYPE *Reset;
     fmi2TerminateTYPE *Terminate;
     fmi2GetRealTYPE *GetReal;
+    fmi2GetIntegerTYPE *GetInteger;
+    fmi2GetBooleanTYPE *GetBoolean;
     fmi2SetRealTYPE *SetReal;
     fmi2SetIntegerTYPE *SetInteger;
     fmi2SetBooleanTYPE *SetBoolean;
@@ -137,6 +139,8 @@ static int load(Fmu *f, char *err, size_t errlen)
     SYM(f, Reset, "fmi2Reset");
     SYM(f, Terminate, "fmi2Terminate");
     SYM(f, GetReal, "fmi2GetReal");
+    SYM(f, GetInteger, "fmi2GetInteger");
+    SYM(f, GetBoolean, "fmi2GetBoolean");
     SYM(f, SetReal, "fmi2SetReal");
     SYM(f, SetInteger, "fmi2SetInteger");
     SYM(f, SetBoolean, "fmi2SetBoolean");
@@ -244,8 +248,8 @@ static int round_trip_states(RacLoop *L, double t, char *err, size_t errlen)
 
 long racloop_run(RacLoop *L, double t0, double h, long n, int nc, const int conns[], int np,
                  const int pfmu[], const unsigned pvr[], const int pkind[], const double pval[],
-                 int nr, const int rfmu[], const unsigned rvr[], double out[], int flags,
-                 double *diverged_at, char *err, size_t errlen)
+                 int nr, const int rfmu[], const unsigned rvr[], const int rkind[], double out[],
+                 int flags, double *diverged_at, char *err, size_t errlen)
 {
     const int round_trip = flags & RACLOOP_ROUND_TRIP, jacobi = flags & RACLOOP_JACOBI;
     /* where column j of point k goes: out[k * rs + j * cs] */
@@ -279,14 +283,21 @@ long racloop_run(RacLoop *L, double t0, double h, long n, int nc, const int conn
         }
         CALL(f, f->ExitInit(f->c), "fmi2ExitInitializationMode", t);
     }
-    /* the records grouped per FMU: one fmi2GetReal each per point */
+    /* the Real records grouped per FMU: one fmi2GetReal each per point; the Integer and
+       Boolean ones (rkind 1, 2) read one by one */
     fmi2ValueReference gvr[MAX_FMUS][MAX_RECS];
-    int gcol[MAX_FMUS][MAX_RECS], gn[MAX_FMUS];
+    int gcol[MAX_FMUS][MAX_RECS], gn[MAX_FMUS], dj[MAX_RECS], nd = 0;
     double gval[MAX_RECS];
     memset(gn, 0, sizeof gn);
     for (int j = 0; j < nr; j++) {
         int i = rfmu[j];
         if (i < 0 || i >= L->nf) return fail(err, errlen, "record %d: no FMU %d", j, i);
+        if (rkind[j] < 0 || rkind[j] > 2)
+            return fail(err, errlen, "record %d: kind %d, expected 0, 1 or 2", j, rkind[j]);
+        if (rkind[j] != 0) {
+            dj[nd++] = j;
+            continue;
+        }
         gvr[i][gn[i]] = rvr[j];
         gcol[i][gn[i]++] = j;
     }
@@ -323,6 +334,19 @@ long racloop_run(RacLoop *L, double t0, double h, long n, int nc, const int conn
             Fmu *f = &L->f[i];
             CALL(f, f->GetReal(f->c, gvr[i], (size_t)gn[i], gval), "fmi2GetReal", t);
             for (int j = 0; j < gn[i]; j++) row[(1 + gcol[i][j]) * cs] = gval[j];
+        }
+        for (int d = 0; d < nd; d++) {
+            const int j = dj[d];
+            Fmu *f = &L->f[rfmu[j]];
+            if (rkind[j] == 1) {
+                fmi2Integer v = 0;
+                CALL(f, f->GetInteger(f->c, &rvr[j], 1, &v), "fmi2GetInteger", t);
+                row[(1 + j) * cs] = (double)v;
+            } else {
+                fmi2Boolean v = fmi2False;
+                CALL(f, f->GetBoolean(f->c, &rvr[j], 1, &v), "fmi2GetBoolean", t);
+                row[(1 + j) * cs] = v ? 1.0 : 0.0;
+            }
         }
         if (k == n) break;
         if (round_trip && k == n / 2 && round_trip_states(L, t, err, errlen) != 0) return -1;

@@ -24,7 +24,8 @@ RacLoop *racloop_open(int nf, const char *const dirs[], const char *const models
 /* One run of n steps of size h from t0 (every instance reset first when it ran before).
  *   conns  nc rows of 4 ints: source FMU, source vr, destination FMU, destination vr
  *   params np parameters: FMU, vr, kind (0 Real, 1 Integer, 2 Boolean), value
- *   recs   nr Reals recorded at every point: FMU, vr; out holds (n + 1) rows of 1 + nr
+ *   recs   nr values recorded at every point: FMU, vr, kind (0 Real, read by one fmi2GetReal
+ *          per FMU; 1 Integer, 2 Boolean, each read on its own, as a double); out holds (n + 1) rows of 1 + nr
  *          doubles (time first), or with RACLOOP_COLUMNS the same 1 + nr columns one after
  *          the other, each of n + 1 doubles (column j of point k at out[j * (n + 1) + k])
  *   flags  RACLOOP_ROUND_TRIP: get, serialize, deserialize and set every FMU's state
@@ -40,8 +41,8 @@ RacLoop *racloop_open(int nf, const char *const dirs[], const char *const models
  * error, with the call, the FMU and its last logged message in err. */
 long racloop_run(RacLoop *L, double t0, double h, long n, int nc, const int conns[], int np,
                  const int pfmu[], const unsigned pvr[], const int pkind[], const double pval[],
-                 int nr, const int rfmu[], const unsigned rvr[], double out[], int flags,
-                 double *diverged_at, char *err, size_t errlen);
+                 int nr, const int rfmu[], const unsigned rvr[], const int rkind[], double out[],
+                 int flags, double *diverged_at, char *err, size_t errlen);
 
 #define RACLOOP_ROUND_TRIP 1
 #define RACLOOP_JACOBI     2

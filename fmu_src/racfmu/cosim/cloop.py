@@ -52,7 +52,8 @@ def _bind(lib: ctypes.CDLL) -> ctypes.CDLL:
     lib.racloop_run.argtypes = [P, D, D, ctypes.c_long, I, ctypes.POINTER(I), I,
                                 ctypes.POINTER(I), ctypes.POINTER(U), ctypes.POINTER(I),
                                 ctypes.POINTER(D), I, ctypes.POINTER(I), ctypes.POINTER(U),
-                                ctypes.POINTER(D), I, ctypes.POINTER(D), ctypes.c_char_p,
+                                ctypes.POINTER(I), ctypes.POINTER(D), I, ctypes.POINTER(D),
+                                ctypes.c_char_p,
                                 ctypes.c_size_t]
     lib.racloop_run.restype = ctypes.c_long
     lib.racloop_warnings.argtypes = [P, ctypes.c_char_p, ctypes.c_size_t]
@@ -121,13 +122,15 @@ class CSession:
             flat += [idx[se], self._vr(se, sc), idx[de], self._vr(de, dc)]
         self.conns = (ctypes.c_int * len(flat))(*flat)
         self.nc = len(conns)
-        cmd_out, plant_out, ctrl_in, ctrl_rec, plant_in = record_plan(ssd, self.vars["controller"])
+        cmd_out, plant_out, ctrl_in, ctrl_rec, plant_in, ctrl_disc = record_plan(
+            ssd, self.vars["controller"])
         recs = ([("command", x) for x in cmd_out] + [("plant", x) for x in plant_out]
                 + [("controller", x) for x in ctrl_in] + [("controller", x) for x in ctrl_rec]
-                + [("plant", x) for x in plant_in])
+                + [("plant", x) for x in plant_in] + [("controller", x) for x in ctrl_disc])
         self.columns = ["time"] + [f"{c}.{x}" for c, x in recs]
         self.rfmu = (ctypes.c_int * len(recs))(*[idx[c] for c, _ in recs])
         self.rvr = (ctypes.c_uint * len(recs))(*[self._vr(c, x) for c, x in recs])
+        self.rkind = (ctypes.c_int * len(recs))(*[KINDS[self.vars[c][x].type] for c, x in recs])
 
     def _vr(self, comp: str, name: str) -> int:
         v = self.vars[comp].get(name)
@@ -175,7 +178,7 @@ class CSession:
                 pk.append(KINDS[v.type])
                 pval.append(float(value))
         n = len(pf)
-        columns, rfmu, rvr = self.columns, self.rfmu, self.rvr
+        columns, rfmu, rvr, rkind = self.columns, self.rfmu, self.rvr, self.rkind
         if record is not None:
             unknown = [c for c in record if c not in self.columns]
             if unknown:
@@ -185,6 +188,7 @@ class CSession:
             columns = ["time", *record]
             rfmu = (ctypes.c_int * len(pick))(*[self.rfmu[i] for i in pick])
             rvr = (ctypes.c_uint * len(pick))(*[self.rvr[i] for i in pick])
+            rkind = (ctypes.c_int * len(pick))(*[self.rkind[i] for i in pick])
         check_record(N, len(columns))
         by_column = layout == "columns"
         out = np.empty((len(columns), N + 1) if by_column else (N + 1, len(columns)))
@@ -193,7 +197,7 @@ class CSession:
         rows = self.lib.racloop_run(
             self.handle, ssd.start_time, h, N, self.nc, self.conns, n, (ctypes.c_int * n)(*pf),
             (ctypes.c_uint * n)(*pv), (ctypes.c_int * n)(*pk), (ctypes.c_double * n)(*pval),
-            len(rvr), rfmu, rvr, out.ctypes.data_as(ctypes.POINTER(ctypes.c_double)),
+            len(rvr), rfmu, rvr, rkind, out.ctypes.data_as(ctypes.POINTER(ctypes.c_double)),
             (ROUND_TRIP if round_trip else 0) | (JACOBI if coupling == "jacobi" else 0)
             | (BY_COLUMN if by_column else 0), ctypes.byref(div), err, len(err))
         if rows < 0:

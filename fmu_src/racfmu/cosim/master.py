@@ -481,11 +481,12 @@ class Session:
 
 
 def record_plan(ssd: SystemDescription, ctrl_vars: dict[str, Any]
-                ) -> tuple[list[str], list[str], list[str], list[str], list[str]]:
+                ) -> tuple[list[str], list[str], list[str], list[str], list[str], list[str]]:
     """What a run records, in column order after the time: the command's and the plant's
     output connectors, the controller's inputs, every Real output of the controller (the
-    connected ones first, then its table's order: theta_hat follows the design's regressor)
-    and the plant's inputs (columns ``component.variable``).
+    connected ones first, then its table's order: theta_hat follows the design's regressor),
+    the plant's inputs and the controller's Integer and Boolean outputs (columns
+    ``component.variable``; a discrete value recorded as a float).
     """
     conns = ssd.connections
     ctrl_in = [dc for (_, _, de, dc) in conns if de == "controller"]
@@ -496,7 +497,9 @@ def record_plan(ssd: SystemDescription, ctrl_vars: dict[str, Any]
                 if kind == "output"]
     ctrl_rec = ctrl_out + [k for k, v in ctrl_vars.items() if v.causality == "output"
                            and v.type == "Real" and k not in ctrl_out]
-    return cmd_out, plant_out, ctrl_in, ctrl_rec, plant_in
+    ctrl_disc = [k for k, v in ctrl_vars.items() if v.causality == "output"
+                 and v.type in ("Integer", "Boolean") and k not in ctrl_out]
+    return cmd_out, plant_out, ctrl_in, ctrl_rec, plant_in, ctrl_disc
 
 
 def _loop(ssd: SystemDescription, slaves: dict[str, _Slave], params: dict[str, dict[str, Any]],
@@ -521,10 +524,10 @@ def _loop(ssd: SystemDescription, slaves: dict[str, _Slave], params: dict[str, d
 
     ctrl_src = [(se, sc) for (se, sc, de, _) in conns if de == "controller"]
     plant_src = [(se, sc) for (se, sc, de, _) in conns if de == "plant"]
-    cmd_out, plant_out, ctrl_in, ctrl_rec, plant_in = record_plan(ssd, ctrl.vars)
+    cmd_out, plant_out, ctrl_in, ctrl_rec, plant_in, ctrl_disc = record_plan(ssd, ctrl.vars)
     columns = (["time"] + [f"command.{x}" for x in cmd_out] + [f"plant.{x}" for x in plant_out]
                + [f"controller.{x}" for x in ctrl_in] + [f"controller.{x}" for x in ctrl_rec]
-               + [f"plant.{x}" for x in plant_in])
+               + [f"plant.{x}" for x in plant_in] + [f"controller.{x}" for x in ctrl_disc])
     check_record(N, len(columns))
     out = np.empty((N + 1, len(columns)))
     # one record row; every value buffer of the FMI calls is a view into it, so the FMUs
@@ -543,6 +546,11 @@ def _loop(ssd: SystemDescription, slaves: dict[str, _Slave], params: dict[str, d
     ci_vr, ci_buf, n_ci = io(ctrl, ctrl_in)
     co_vr, co_buf, n_co = io(ctrl, ctrl_rec)
     pi_vr, pi_buf, n_pi = io(plant, plant_in)
+    # the controller's discrete outputs: fmi2GetInteger / fmi2GetBoolean, then into the row
+    from ctypes import c_int
+
+    disc = [(getattr(ctrl.fmu.dll, f"fmi2Get{ctrl.vars[x].type}"), (c_uint * 1)(ctrl.vr(x)),
+             (c_int * 1)(), at[0] + i) for i, x in enumerate(ctrl_disc)]
     # where each connected input reads from: (buffer of the source outputs, index)
     source = {("command", x): (cmd_buf, i) for i, x in enumerate(cmd_out)}
     source.update({("plant", x): (pl_buf, i) for i, x in enumerate(plant_out)})
@@ -597,6 +605,9 @@ def _loop(ssd: SystemDescription, slaves: dict[str, _Slave], params: dict[str, d
             check(set_c(c_c, ci_vr, n_ci, ci_buf), ctrl, stage, t)
             stage = "getReal"  # (recorded after the exchange, as the C loop records)
             check(get_c(c_c, co_vr, n_co, co_buf), ctrl, stage, t)
+            for get_d, d_vr, d_buf, d_at in disc:
+                check(get_d(c_c, d_vr, 1, d_buf), ctrl, "getInteger/getBoolean", t)
+                row[d_at] = d_buf[0]
             if not jac:
                 for i, (buf, j) in enumerate(plant_from):
                     pi_buf[i] = buf[j]

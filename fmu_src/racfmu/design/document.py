@@ -152,6 +152,10 @@ class Design:
     l1 : dict
         The L1 adaptive controller's filter condition
         (:func:`racfmu.design.pipeline.l1_filter_condition`).
+    rta : dict
+        Run-time assurance: the baseline's envelope (P_s, c_max, each slab's level, the LMI's
+        decay and margin) and its check by simulation
+        (:func:`racfmu.design.pipeline.rta_envelope`).
     """
 
     model: str
@@ -177,6 +181,7 @@ class Design:
     timings: dict[str, float] = field(default_factory=dict)
     certified_P: np.ndarray | None = None
     l1: dict[str, Any] = field(default_factory=dict)
+    rta: dict[str, Any] = field(default_factory=dict)
 
     @property
     def am_eigenvalues(self) -> list[tuple[float, float]]:
@@ -246,6 +251,7 @@ class Design:
                 "shipped_pair_certified": self.shipped_pair_certified,
             },
             "l1": self.l1,
+            "rta": self.rta,
             "fmu": self.fmu.to_json(),
             "timings": self.timings,
         }
@@ -289,6 +295,7 @@ class Design:
                               f"numbers or null, got {_short(eq19)}")
         ultimate = r.table("ultimate_bound")
         r.get("ultimate_bound.fmu.valid", lambda v: isinstance(v, bool), "true or false")
+        r.get("rta.check.holds", lambda v: isinstance(v, bool), "true or false")
         timings = r.table("timings")
         if not all(is_number(v) for v in timings.values()):
             raise RacfmuError(f"{where}: timings: expected seconds, got {_short(timings)}")
@@ -318,7 +325,7 @@ class Design:
             max_pole_radius=r.number("synthesis.max_pole_radius"),  # type: ignore[arg-type]
             fmu=fmu, timings={k: float(v) for k, v in timings.items()},
             certified_P=None if cert_P is None else r.array("certified.P", 2),
-            l1=r.table("l1"),
+            l1=r.table("l1"), rta=r.table("rta"),
         )
 
     @classmethod

@@ -124,6 +124,24 @@ def step_limits(plant: PlantData, Kx: np.ndarray, Krc: np.ndarray,
     return out
 
 
+def rta_envelope(plant: PlantData, aug: Any, Kx: np.ndarray, settings: Any,
+                 solver: str | None = None) -> dict[str, Any]:
+    """Run-time assurance: the baseline loop's safe set over the Lambda range
+    (:func:`racfmu.design.envelope.safe_envelope`: P_s by an LMI, c_max in closed form) and
+    its check by simulation from the boundary (:func:`racfmu.design.envelope.check_envelope`),
+    JSON-ready, with the monitor's levels.
+    """
+    from racfmu.design import envelope
+
+    env = envelope.safe_envelope(aug, Kx, settings.Lambda_range, solver or settings.solver,
+                                 settings.solver_options)
+    check = envelope.check_envelope(env, plant, Kx, settings.Lambda_range)
+    return {"P_s": env.P_s.tolist(), "c_max": env.c_max, "V_trip": env.V_trip,
+            "V_back": env.V_back, "limits": env.limits, "levels": env.levels,
+            "decay": env.decay, "lmi_margin": env.lmi_margin,
+            "r_max": envelope.R_MAX, "check": check}
+
+
 def run_design(model: Model, solver: str | None = None) -> Design:
     """Run the whole offline design for a model folder.
 
@@ -206,6 +224,11 @@ def run_design(model: Model, solver: str | None = None) -> Design:
                              f"in [{s.Lambda_range[0]:g}, {s.Lambda_range[1]:g}] (racfmu margins)")
     block["delay_margin"] = delay_margins(p, Kx, Krc_fmu, s.Lambda_range)
     timings["step_limits"] = time.perf_counter() - t_steps
+    t = time.perf_counter()
+    rta = rta_envelope(p, aug, Kx, s, solver)
+    block.update(rta_P_s=rta["P_s"], rta_c_max=rta["c_max"], rta_V_trip=rta["V_trip"],
+                 rta_V_back=rta["V_back"])
+    timings["rta_envelope"] = time.perf_counter() - t
     fmu = FmuDesign.from_json(block, f"design of {p.name}: fmu")
     ultimate["fmu"] = ultimate_bound(P, Am, aug.B, Krc_fmu, **ub_args)
     ultimate["fmu_Krc_with_its_lmi_P"] = ultimate_bound(P_fmu_lmi, Am, aug.B, Krc_fmu, **ub_args)
@@ -226,7 +249,7 @@ def run_design(model: Model, solver: str | None = None) -> Design:
         gamma_we=gamma_we, paper_gamma=paper_gamma, paper_eq19_gamma=eq19, theorem1=t1,
         theorem1_certificate=t1_cert, ultimate=ultimate, Lambda_range=s.Lambda_range,
         w_u=s.w_u, max_pole_radius=s.max_pole_radius, fmu=fmu, timings=timings,
-        certified_P=P_fmu_lmi, l1=l1,
+        certified_P=P_fmu_lmi, l1=l1, rta=rta,
     )
 
 

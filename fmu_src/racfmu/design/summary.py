@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING
 
@@ -84,6 +85,32 @@ def summary_text(d: Design) -> str:
             "    ||H (1 - C)||_L1 L < 1 (C(s) = Lambda w / (s + Lambda w), every Lambda): "
             + (f"for every w >= {l1['min_bandwidth']:.4g} rad/s" if l1["min_bandwidth"]
                else "for no w up to 1e4 rad/s") + f"; the condition is {at}",
+        ]
+    rta = d.rta
+    if rta:
+        ck = rta["check"]
+
+        def worst(kind: str) -> str:
+            w = ck[kind]
+            return (f"max V/c_max {w['V']:.4f}, |alpha| {w['alpha']:.3f}, |theta - r| "
+                    f"{w['theta - r']:.3f}, |u| {w['u']:.3f} of their bounds")
+
+        lim = ", ".join(f"|{k}| <= {math.degrees(v):g} deg" for k, v in rta["limits"].items())
+        P_rows = ["      " + _fmt_vec(row, "{:9.4f}") for row in rta["P_s"]]
+        lines += [
+            "",
+            "  run-time assurance (the baseline's safe set, V = (x - x*(r))^T P_s (x - x*(r))):",
+            f"    P_s (common Lyapunov matrix of mode 0, Lambda in {list(d.Lambda_range)}, "
+            f"decay {rta['decay']:g}/s, LMI margin {rta['lmi_margin']:.2e}):",
+            *P_rows,
+            f"    c_max = {rta['c_max']:.6f}: the ellipsoid inside {lim} (commands up to "
+            f"{math.degrees(rta['r_max']):g} deg)",
+            f"    levels: to the baseline above V_trip = {rta['V_trip']:.6f}, back below "
+            f"V_back = {rta['V_back']:.6f}",
+            f"    check, {ck['points']} boundary points x 2 Lambda, {ck['time']:g} s at "
+            f"{ck['step'] * 1e3:g} ms: " + ("holds" if ck["holds"] else "FAILS"),
+            f"      linear (the guarantee): {worst('linear')}",
+            f"      with the plant's theta_p (not covered): {worst('nonlinear')}",
         ]
     lines.append(f"  design time {d.timings['total'] * 1e3:.0f} ms")
     return "\n".join(lines)

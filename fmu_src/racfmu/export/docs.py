@@ -198,7 +198,8 @@ def interface_table() -> str:
         Kx_source="paper", Krc=m.design.Krc_paper, Krc_source="paper", P=np.eye(n),
         P_source="stand-in", q_P=1.0, regressor=tuple(tuple(b) for b in m.plant.regressor),
         regressor_source="paper", h_max=(1.0,) * len(MODE_NAMES), h_max_source="stand-in",
-        delay_margin=(math.inf,) * len(MODE_NAMES), l1_omega=10.0, l1_As=-np.eye(n))
+        delay_margin=(math.inf,) * len(MODE_NAMES), l1_omega=10.0, l1_As=-np.eye(n),
+        rta_P_s=np.eye(n), rta_c_max=1.0, rta_V_trip=0.5, rta_V_back=0.25)
     return markdown(interface.of_model(name, m, stand_in) for name in
                     ("RobustAdaptiveController", "AircraftShortPeriod", "PitchCommand"))
 

@@ -70,7 +70,8 @@ def model_header(md_xml: bytes, python: tuple[str, str, str, str] | None = None,
         for key in ("min", "max"):
             v = kind.get(key)
             if v is None and key == "max" and admits_inf(SimpleNamespace(
-                    type=kind.tag, max=None, start=kind.get("start"))):
+                    type=kind.tag, max=None, start=kind.get("start"),
+                    description=sv.get("description"))):
                 v = "INF"  # (+inf is "none" there: the master's rule, the shim's table)
             if v is None:
                 bounds.append(("0", "0.0"))

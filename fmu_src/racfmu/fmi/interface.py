@@ -23,8 +23,8 @@ import math
 from dataclasses import dataclass, replace
 from typing import Any
 
+from racfmu.runtime import assurance, common
 from racfmu.runtime import command as cmd
-from racfmu.runtime import common
 from racfmu.runtime import plant as plant_rt
 from racfmu.runtime.fmu_design import FmuDesign
 
@@ -78,6 +78,9 @@ def matrix_names(name: str, rows: int, cols: int | None = None) -> list[str]:
 
 
 # ---------------------------------------------------------------- the table
+#: The run-time assurance monitor's defaults (docs/design.md, "Run-time assurance"): the
+#: bound of |e|, the dwell and the fade-out [s].
+RTA_E_MAX, RTA_DWELL, RTA_FADE = 0.2, 0.5, 0.1
 #: Every Real must be finite: the binary refuses anything else at fmi2SetReal with
 #: fmi2Error, naming the variable and the value. Inputs are checked again at each doStep:
 INPUT_CHECK = "finite at every doStep, else fmi2Error with the state unchanged"
@@ -294,6 +297,18 @@ def controller(states: tuple[str, ...], regressor: tuple[tuple[int, int], ...],
           for name, i, dim in zip(matrix_names("sigma_um_hat", n - 1), others,
                                   [(*STATE_DIMS[:n_p], mul(RAD, (0, 1)))[i] for i in others],
                                   strict=True)]
+    # beyond the paper: run-time assurance (racfmu.runtime.assurance)
+    v += [Var("V", "output", unit="1", depends=("r", *st),
+              description="run-time assurance: V = (x - x*(r))^T rta_P_s (x - x*(r)), x = "
+              "[x_p; xe], x*(r) = -A_m^-1 B_r r (the baseline's safe set is V <= c_max)"),
+          Var("rta_active", "output", "Boolean", start=False, depends=st,
+              description="run-time assurance: true while the baseline (mode 0) flies "
+              "instead of the mode chosen"),
+          Var("rta_reason", "output", "Integer", start=0, depends=st,
+              description="why the baseline flies: " + "; ".join(
+                  f"{k} {t}" for k, t in assurance.REASONS.items())),
+          Var("rta_switches", "output", "Integer", start=0, depends=st,
+              description="run-time assurance: switches to the baseline so far")]
     v.append(Var("mode", "parameter", "Integer", start=2, min=0, max=4,
                   description="0 baseline, 1 MRAC, 2 robust MRAC (the paper's), 3 CRM, 4 L1 "
                   "adaptive control (not in the paper)"))
@@ -372,6 +387,37 @@ def controller(states: tuple[str, ...], regressor: tuple[tuple[int, int], ...],
               description=f"largest stable communication step of mode {i} (the frozen loop's "
               "spectral radius < 1 over the design's Lambda range, racfmu margins)")
           for i, h in enumerate(design.h_max)]
+    v.append(Var("rta", "parameter", "Boolean", start=False,
+                 description="run-time assurance: a monitor switches to the baseline (mode 0) "
+                 "before the state leaves its safe set, and back (off: the paper's runs, bit "
+                 "for bit)"))
+    v += [Var(name, "parameter", start=float(a), unit="1", origin="design",
+              check=f"symmetric positive definite, {INIT}",
+              description="run-time assurance: P_s of V, the baseline's common Lyapunov "
+              "matrix over the design's Lambda range (racfmu design)")
+          for name, a in zip(matrix_names("rta_P_s", n, n), design.rta_P_s.ravel(),
+                             strict=True)]
+    v += [Var("rta_V_trip", "parameter", start=design.rta_V_trip, unit="1", min=0.0,
+              origin="design", check=f"> 0, {INIT}",
+              description="run-time assurance: to the baseline when V rises above it "
+              "(default half of the design's c_max, the largest level of V inside |alpha|, "
+              "|theta| <= 30 deg, |u| <= 30 deg)"),
+          Var("rta_V_back", "parameter", start=design.rta_V_back, unit="1", min=0.0,
+              origin="design", check=f"in (0, rta_V_trip), {INIT}",
+              description="run-time assurance: back to the mode chosen only with V at most "
+              "this (default a quarter of c_max)"),
+          Var("rta_e_max", "parameter", start=RTA_E_MAX, unit="1", min=0.0, max=math.inf,
+              check=f"> 0 (inf: none), {INIT}",
+              description="run-time assurance: to the baseline when |e| (Euclidean, as the "
+              "dead zone's) stays above it for longer than rta_dwell (inf: none)"),
+          Var("rta_dwell", "parameter", start=RTA_DWELL, unit="s", min=0.0,
+              description="run-time assurance: how long |e| > rta_e_max or a limited u may "
+              "last, and the least time on the baseline before the way back"),
+          Var("rta_fade", "parameter", start=RTA_FADE, unit="s", min=0.0,
+              description="run-time assurance: the adaptive and robust parts of u fade out "
+              "linearly over this time on the baseline (0: at once)"),
+          Var("rta_latch", "parameter", "Boolean", start=False,
+              description="run-time assurance: stay on the baseline once switched")]
     return Interface(
         model="RobustAdaptiveController",
         description="Robust adaptive pitch controller: LQR-PI + MRAC + H-inf compensator",

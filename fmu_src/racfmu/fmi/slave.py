@@ -38,7 +38,7 @@ from pythonfmu.variables import Boolean, Integer, Real
 from racfmu import __version__, model  # noqa: F401
 from racfmu.errors import Diverged, ParameterError, RacfmuError
 from racfmu.fmi.interface import Interface, matrix_names  # noqa: F401 (re-exported)
-from racfmu.runtime import command, common, core, linear, plant  # noqa: F401
+from racfmu.runtime import assurance, command, common, core, linear, plant  # noqa: F401
 from racfmu.runtime.fmu_design import FmuDesign
 
 #: The racfmu folder (this file is racfmu/fmi/slave.py).
@@ -49,7 +49,7 @@ PACKAGE_DIR = Path(__file__).resolve().parents[1]
 RUNTIME_MODULES = (
     "__init__.py", "errors.py", "model.py", "runtime/__init__.py", "runtime/common.py",
     "runtime/linear.py", "runtime/core.py", "runtime/plant.py", "runtime/command.py",
-    "runtime/fmu_design.py",
+    "runtime/fmu_design.py", "runtime/assurance.py",
     "fmi/__init__.py", "fmi/interface.py", "fmi/slave.py",
 )
 
@@ -173,6 +173,17 @@ class _OutputGetter:
         return self.slave().output(self.index)
 
 
+class _IntegerGetter(_OutputGetter):
+    """The getter of an Integer output: the value as an int (held as a float among the
+    outputs, as the Booleans are).
+    """
+
+    __slots__ = ()
+
+    def __call__(self) -> int:  # type: ignore[override]
+        return int(self.slave().output(self.index))
+
+
 #: Why the last instantiation of a racfmu slave failed: pythonfmu 0.7.0 drops the
 #: exception, so the FMU's binary (racfmu.export.shim) reads this to tell the host.
 LAST_INIT_ERROR: str | None = None
@@ -250,8 +261,11 @@ class AdapterSlave(Fmi2Slave):
                 self.out_names.append(v.name)
                 self.out_vals.append(float(v.start))
                 # computed at exitInitializationMode: initial="calculated", no setter
-                if v.type == "Boolean":  # (held as 0.0 / 1.0 among the outputs)
-                    self.register_variable(Boolean(
+                if v.type != "Real":  # (held as floats among the outputs)
+                    kind = Boolean if v.type == "Boolean" else Integer
+                    if v.type == "Integer":
+                        getter = _IntegerGetter(self, len(self.out_names) - 1)
+                    self.register_variable(kind(
                         v.name, causality=causality, initial=Fmi2Initial.calculated,
                         description=v.description, variability=Fmi2Variability.discrete,
                         getter=getter))

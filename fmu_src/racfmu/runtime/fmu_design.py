@@ -18,13 +18,13 @@ from typing import Any
 import numpy as np
 
 from racfmu.errors import RacfmuError
-from racfmu.runtime import core
+from racfmu.runtime import assurance, core
 from racfmu.runtime.common import is_number
 
 #: The keys of the JSON form, in the order they are written.
 KEYS = ("model_dir", "Ap", "Bp", "Cp", "Kx", "Kx_source", "Krc", "Krc_source", "P",
         "P_source", "q_P", "regressor", "regressor_source", "h_max", "h_max_source",
-        "delay_margin", "l1_omega", "l1_As")
+        "delay_margin", "l1_omega", "l1_As", "rta_P_s", "rta_c_max", "rta_V_trip", "rta_V_back")
 
 #: The keys that hold a word saying where a value came from.
 _SOURCES = ("Kx_source", "Krc_source", "P_source", "regressor_source", "h_max_source")
@@ -67,6 +67,14 @@ class FmuDesign:
         Mode 4's filter bandwidth [rad/s].
     l1_As : ndarray, shape (n, n)
         Mode 4's predictor matrix (A_m by default).
+    rta_P_s : ndarray, shape (n, n)
+        Run-time assurance: P_s of V(x) = (x - x*(r))^T P_s (x - x*(r)), the baseline loop's
+        common Lyapunov matrix over the Lambda range (:mod:`racfmu.runtime.assurance`).
+    rta_c_max : float
+        The largest level of V inside the envelope.
+    rta_V_trip, rta_V_back : float
+        The monitor's levels: to the baseline above V_trip, back below V_back (fractions of
+        c_max).
     """
 
     model_dir: Path
@@ -87,6 +95,10 @@ class FmuDesign:
     delay_margin: tuple[float, ...]
     l1_omega: float
     l1_As: np.ndarray
+    rta_P_s: np.ndarray
+    rta_c_max: float
+    rta_V_trip: float
+    rta_V_back: float
 
     @classmethod
     def from_json(cls, obj: Any, where: str = "design", model_on_disk: bool = True
@@ -145,6 +157,16 @@ class FmuDesign:
                 is_number(x) and x > 0 for x in d)):
             raise RacfmuError(f"{where}.delay_margin: expected {N_MODES} positive delays in s "
                               f"(modes 0 to {N_MODES - 1}, inf: none), got {d!r}")
+        try:
+            assurance.make_rta(cfg, rta=False, P_s=obj["rta_P_s"], V_trip=obj["rta_V_trip"],
+                               V_back=obj["rta_V_back"], e_max=math.inf, dwell=0.0, fade=0.0,
+                               latch=False)
+        except (RacfmuError, TypeError, ValueError) as exc:
+            raise RacfmuError(f"{where}.{exc}") from None
+        c_max = obj["rta_c_max"]
+        if not (is_number(c_max) and math.isfinite(c_max) and c_max >= obj["rta_V_trip"]):
+            raise RacfmuError(f"{where}.rta_c_max: expected a finite level >= rta_V_trip = "
+                              f"{obj['rta_V_trip']!r}, got {c_max!r}")
         return cls(
             model_dir=Path(obj["model_dir"]), Ap=_frozen(obj["Ap"]), Bp=_frozen(obj["Bp"]),
             Cp=_frozen(obj["Cp"]), Kx=_frozen(obj["Kx"]), Kx_source=obj["Kx_source"],
@@ -153,6 +175,8 @@ class FmuDesign:
             regressor_source=obj["regressor_source"], h_max=tuple(float(x) for x in h),
             h_max_source=obj["h_max_source"], delay_margin=tuple(float(x) for x in d),
             l1_omega=float(obj["l1_omega"]), l1_As=_frozen(obj["l1_As"]),
+            rta_P_s=_frozen(obj["rta_P_s"]), rta_c_max=float(c_max),
+            rta_V_trip=float(obj["rta_V_trip"]), rta_V_back=float(obj["rta_V_back"]),
         )
 
     def to_json(self) -> dict[str, Any]:
@@ -166,4 +190,6 @@ class FmuDesign:
             "regressor_source": self.regressor_source, "h_max": list(self.h_max),
             "h_max_source": self.h_max_source, "delay_margin": list(self.delay_margin),
             "l1_omega": self.l1_omega, "l1_As": self.l1_As.tolist(),
+            "rta_P_s": self.rta_P_s.tolist(), "rta_c_max": self.rta_c_max,
+            "rta_V_trip": self.rta_V_trip, "rta_V_back": self.rta_V_back,
         }

@@ -44,6 +44,67 @@ static int check_positive(Instance *c, unsigned vr, const char *what)
                     VARS[vr].name, what, x);
 }
 
+/* run-time assurance: the monitor's parameters (racfmu.runtime.assurance.make_rta), checked
+   whether it is on or not */
+static int rta_configure(Instance *c, ModelConfig *k)
+{
+    double pmax = 1.0, asym = 0.0;
+    for (int i = 0; i < NX; i++)
+        for (int j = 0; j < NX; j++) {
+            k->rta_P[i][j] = V(c, VR_rta_P_s + i * NX + j);
+            pmax = fmax(pmax, fabs(k->rta_P[i][j]));
+        }
+    for (int i = 0; i < NX; i++)
+        for (int j = 0; j < NX; j++) asym = fmax(asym, fabs(k->rta_P[i][j] - k->rta_P[j][i]));
+    if (asym > 1e-9 * pmax)
+        return INIT_ERR(c,
+                        "%s: exitInitializationMode: rta_P_s: expected a symmetric matrix, got "
+                        "rta_P_s != rta_P_s^T (largest difference %g)",
+                        c->name, asym);
+    double lo = la_min_eig_sym(NX, &k->rta_P[0][0]);
+    if (!(lo > 0))
+        return INIT_ERR(c,
+                        "%s: exitInitializationMode: rta_P_s: expected positive definite, got "
+                        "smallest eigenvalue %g",
+                        c->name, lo);
+    k->V_trip = V(c, VR_rta_V_trip);
+    k->V_back = V(c, VR_rta_V_back);
+    if (!(k->V_trip > 0))
+        return INIT_ERR(c, "%s: exitInitializationMode: rta_V_trip: expected > 0, got %g", c->name,
+                        k->V_trip);
+    if (!(k->V_back > 0 && k->V_back < k->V_trip))
+        return INIT_ERR(c,
+                        "%s: exitInitializationMode: rta_V_back: expected a value in (0, "
+                        "rta_V_trip = %g), got %g",
+                        c->name, k->V_trip, k->V_back);
+    double Am[NX * NX], mBr[NX];
+    for (int i = 0; i < NX; i++) {
+        for (int j = 0; j < NX; j++) Am[i * NX + j] = k->Am[i][j];
+        mBr[i] = -k->Br[i];
+    }
+    if (la_solve(NX, 1, Am, mBr, k->rta_xr) != 0)
+        return INIT_ERR(c,
+                        "%s: exitInitializationMode: Kx: expected an invertible A_m (x*(r) = "
+                        "-A_m^-1 B_r r)",
+                        c->name);
+    if (check_positive(c, VR_rta_e_max, " (inf: none)")) return -1;
+    k->e_max = fmu_none_as_inf(V(c, VR_rta_e_max));
+    k->dwell = V(c, VR_rta_dwell);
+    k->fade = V(c, VR_rta_fade);
+    if (!(k->dwell >= 0) || !(k->fade >= 0))
+        return INIT_ERR(c,
+                        "%s: exitInitializationMode: rta_dwell, rta_fade: expected >= 0, got "
+                        "%g, %g",
+                        c->name, k->dwell, k->fade);
+    k->rta = V(c, VR_rta) != 0.0;
+    k->rta_latch = V(c, VR_rta_latch) != 0.0;
+    double root = sqrt(1.0 + k->projection_eps);
+    k->lambda_bound = k->lambda_hat_max * root;
+    k->theta_bound = k->theta_hat_max * root;
+    c->s.m.st.mon[N_MON - 1] = 1.0; /* the weight: the active mode flies */
+    return 0;
+}
+
 int model_configure(Instance *c)
 {
     ModelConfig *k = &c->s.m.cfg;
@@ -170,7 +231,7 @@ int model_configure(Instance *c)
     k->matched = 0;
     for (int i = 1; i < NX; i++)
         if (fabs(k->B[i]) > fabs(k->B[k->matched])) k->matched = i;
-    return 0;
+    return rta_configure(c, k);
 }
 
 static int state_finite(const ModelState *s)
@@ -180,6 +241,13 @@ static int state_finite(const ModelState *s)
     double acc = s->xe + s->u_prev + s->h_prev + s->uf;
     for (int i = 0; i < NX; i++) acc += s->xm[i] + s->lam[i] + s->xh[i] + s->sig[i];
     for (int i = 0; i < N_THETA; i++) acc += s->th[i];
+    /* the monitor (racfmu.runtime.assurance.check_monitor) */
+    const double *m = s->mon;
+    if (!(m[0] == 0.0 || m[0] == 1.0) || !(m[1] >= 0 && m[1] <= 5 && m[1] == floor(m[1])) ||
+        (m[1] == 0.0) != (m[0] == 0.0) || !(m[2] >= 0 && m[2] == floor(m[2])) ||
+        !(m[3] >= 0 && m[4] >= 0 && m[5] >= 0 && m[6] >= 0 && m[6] <= 1))
+        return 0;
+    for (int i = 0; i < N_MON; i++) acc += m[i];
     return isfinite(acc) && s->h_prev >= 0;
 }
 
@@ -227,6 +295,133 @@ static void measured(const Instance *c, double *xp)
     for (int i = 0; i < N_P; i++) xp[i] = c->s.v[INPUT_VRS[1 + i]]; /* inputs: r, x_p */
 }
 
+/* ---- run-time assurance (racfmu.runtime.assurance) ---- */
+enum { RTA_V_TRIP = 1, RTA_NOT_FINITE = 2, RTA_ESTIMATE = 3, RTA_ERROR = 4, RTA_SATURATED = 5 };
+
+typedef struct {
+    Control out, act; /* the command as sent, the active mode's own */
+    double V, mon[N_MON];
+} Sent;
+
+/* V = (x - x*(r))^T P_s (x - x*(r)) (lyapunov_value) */
+static double lyapunov_value(const ModelConfig *k, const double *x, double r)
+{
+    double d[NX], V = 0.0;
+    for (int i = 0; i < NX; i++) d[i] = x[i] - r * k->rta_xr[i];
+    for (int i = 0; i < NX; i++) {
+        double acc = 0.0;
+        for (int j = 0; j < NX; j++) acc += k->rta_P[i][j] * d[j];
+        V += d[i] * acc;
+    }
+    return V;
+}
+
+static double norm(int n, const double *v)
+{
+    double acc = 0.0;
+    for (int i = 0; i < n; i++) acc += v[i] * v[i];
+    return sqrt(acc);
+}
+
+/* u = u_bl + w u_ad + w u_rc, then the limits (weighted) */
+static void weighted(const ModelConfig *k, const ModelState *s, const double *xp, double w,
+                     Control *o)
+{
+    Control a;
+    control(k, s, xp, &a);
+    double u_ad = w == 0.0 ? 0.0 : w * a.u_ad, u_rc = w == 0.0 ? 0.0 : w * a.u_rc;
+    double u = a.u_bl + u_ad + u_rc;
+    *o = a;
+    o->u_ad = u_ad;
+    o->u_rc = u_rc;
+    o->u_unlimited = u;
+    o->u =
+        k->limited ? fmu_limit(u, k->u_max, k->u_rate_max, s->h_prev > 0, s->u_prev, s->h_prev) : u;
+    o->limited = o->u != u;
+}
+
+/* the command at a point under the monitor's state (command) */
+static void command(const ModelConfig *k, const ModelState *s, const double *xp, double r, Sent *o)
+{
+    double x[NX];
+    control(k, s, xp, &o->act);
+    for (int i = 0; i < N_P; i++) x[i] = xp[i];
+    x[N_P] = s->xe;
+    o->V = lyapunov_value(k, x, r);
+    memcpy(o->mon, s->mon, sizeof o->mon);
+    if (!k->rta || (s->mon[0] == 0.0 && isfinite(o->act.u_unlimited))) {
+        o->out = o->act;
+        return;
+    }
+    if (s->mon[0] == 0.0) { /* a non-finite u: the baseline at once */
+        o->mon[0] = 1.0;
+        o->mon[1] = RTA_NOT_FINITE;
+        o->mon[2] = s->mon[2] + 1.0;
+        o->mon[6] = 0.0;
+        weighted(k, s, xp, 0.0, &o->out);
+        return;
+    }
+    weighted(k, s, xp, s->mon[6], &o->out);
+}
+
+static double faded(const ModelConfig *k, double w, double h)
+{
+    return k->fade > 0 ? fmax(0.0, w - h / k->fade) : 0.0;
+}
+
+/* the active mode again: x_e kept, x_m = x, every estimate 0 (restart) */
+static void restart(ModelState *s, const double *xp)
+{
+    for (int i = 0; i < N_P; i++) s->xm[i] = xp[i];
+    s->xm[N_P] = s->xe;
+    for (int i = 0; i < NX; i++) s->lam[i] = s->xh[i] = s->sig[i] = 0.0;
+    for (int i = 0; i < N_THETA; i++) s->th[i] = 0.0;
+    s->uf = 0.0;
+    s->l1_started = 0.0;
+}
+
+/* the monitor's decision at the step (decide): mon for the next point; s restarted when the
+   active mode takes over again */
+static void decide(const ModelConfig *k, const Sent *o, ModelState *s, const double *xp, double h,
+                   double h_prev, double *mon)
+{
+    memcpy(mon, o->mon, sizeof o->mon);
+    if (!k->rta) return;
+    if (mon[0] == 0.0) {
+        mon[3] = norm(NX, o->act.e) > k->e_max ? mon[3] + h_prev : 0.0;
+        mon[4] = o->act.limited ? mon[4] + h_prev : 0.0;
+        int why = 0;
+        if (o->V > k->V_trip)
+            why = RTA_V_TRIP;
+        else if (k->mode >= MRAC && k->mode <= CRM &&
+                 (norm(NX, s->lam) > k->lambda_bound || norm(N_THETA, s->th) > k->theta_bound))
+            why = RTA_ESTIMATE;
+        else if (mon[3] > k->dwell)
+            why = RTA_ERROR;
+        else if (mon[4] > k->dwell)
+            why = RTA_SATURATED;
+        if (!why) {
+            mon[0] = mon[1] = mon[5] = 0.0;
+            mon[6] = 1.0;
+            return;
+        }
+        mon[0] = 1.0;
+        mon[1] = why;
+        mon[2] = mon[2] + 1.0;
+        mon[5] = h;
+        mon[6] = faded(k, 1.0, h);
+        return;
+    }
+    if (!k->rta_latch && mon[5] >= k->dwell && o->V <= k->V_back && !o->out.limited) {
+        mon[0] = mon[1] = mon[3] = mon[4] = mon[5] = 0.0;
+        mon[6] = 1.0;
+        restart(s, xp);
+        return;
+    }
+    mon[5] = mon[5] + h;
+    mon[6] = faded(k, mon[6], h);
+}
+
 /* x_m_init = 1 before the first doStep: the reference model at the plant's state,
    x_m = x = [x_p; x_e], so e = 0 (racfmu.runtime.core.reference_from_plant) */
 static void reference_from_plant(ModelState *s, const double *xp)
@@ -240,12 +435,13 @@ void model_outputs(Instance *c, double out[])
 {
     ModelState *s = &c->s.m.st;
     double xp[N_P];
-    Control o;
+    Sent sent;
     measured(c, xp);
     reference_from_plant(s, xp);
-    control(&c->s.m.cfg, s, xp, &o);
+    command(&c->s.m.cfg, s, xp, c->s.v[INPUT_VRS[0]], &sent);
+    const Control o = sent.out;
     /* the table's order: u, u_bl, u_ad, u_rc, xe, xm, e, lambda_hat, theta_hat,
-       u_unlimited, limited, sigma_m_hat, sigma_um_hat (mode 4's, else 0) */
+       u_unlimited, limited, sigma_m_hat, sigma_um_hat (mode 4's, else 0), V and the monitor */
     int j = 0;
     out[j++] = o.u;
     out[j++] = o.u_bl;
@@ -259,6 +455,8 @@ void model_outputs(Instance *c, double out[])
     out[j++] = o.u_unlimited;
     out[j++] = o.limited ? 1.0 : 0.0;
     for (int i = 0; i < NX; i++) out[j++] = c->s.m.cfg.mode == L1 ? s->sig[i] : 0.0;
+    out[j++] = sent.V; /* V, rta_active, rta_reason, rta_switches */
+    for (int i = 0; i < 3; i++) out[j++] = sent.mon[i];
 }
 
 /* y = [x_m, x, r, c, I_0, J]: x_m' = (A_m - l I) x_m + l x + B_r r - B v (eq. 5, with the
@@ -503,8 +701,16 @@ Status model_step(Instance *c, double t, double h)
     measured(c, xp);
     reference_from_plant(s, xp);
     s->pending = 0.0;
-    double u_prev = s->u_prev, u = 0.0;
-    if (k->limited || k->mode == L1) {
+    double u_prev = s->u_prev, u = 0.0, mon[N_MON];
+    ModelState s0 = *s; /* the state the step starts from (restarted by the monitor) */
+    memcpy(mon, s->mon, sizeof mon);
+    if (k->rta) { /* the monitor's decision, then the step (racfmu.runtime.assurance.advance) */
+        Sent sent;
+        command(k, s, xp, c->s.v[INPUT_VRS[0]], &sent);
+        decide(k, &sent, &s0, xp, h, s->h_prev, mon);
+        hedge = sent.out.u_unlimited - sent.out.u;
+        u_prev = u = sent.out.u;
+    } else if (k->limited || k->mode == L1) {
         /* the command u sent at t (L1's predictor is driven by it), its limiting, the hedge */
         Control o;
         control(k, s, xp, &o);
@@ -517,7 +723,16 @@ Status model_step(Instance *c, double t, double h)
                          "singular at h = %g s: expected an invertible Phi (a Hurwitz l1_As); "
                          "state unchanged",
                          c->name, t, h);
-    advance(k, s, c->s.v[INPUT_VRS[0]], xp, h, hedge, u, &next);
+    advance(k, &s0, c->s.v[INPUT_VRS[0]], xp, h, hedge, u, &next);
+    if (mon[0] != 0.0) { /* the baseline flies: the estimates frozen (freeze) */
+        memcpy(next.lam, s0.lam, sizeof next.lam);
+        memcpy(next.th, s0.th, sizeof next.th);
+        memcpy(next.xh, s0.xh, sizeof next.xh);
+        memcpy(next.sig, s0.sig, sizeof next.sig);
+        next.uf = s0.uf;
+        next.l1_started = s0.l1_started;
+    }
+    memcpy(next.mon, mon, sizeof mon);
     next.u_prev = u_prev;
     next.h_prev = h;
     if (!state_finite(&next))

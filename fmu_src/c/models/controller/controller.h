@@ -27,7 +27,15 @@ typedef struct {
     /* the active mode's stable-step limit h_max[mode + 1] and whether this run warned */
     double h_max;
     int warned;
+    /* run-time assurance (racfmu.runtime.assurance): on, P_s, x*(1) = -A_m^-1 B_r, the levels,
+       the bound of |e|, the dwell, the fade-out, the latch, the estimates' bounds */
+    int rta, rta_latch;
+    double rta_P[NX][NX], rta_xr[NX], V_trip, V_back, e_max, dwell, fade;
+    double lambda_bound, theta_bound;
 } ModelConfig;
+
+/* the monitor's state: active, reason, switches, t_e, t_sat, t_base, weight */
+#define N_MON 7
 
 typedef struct {
     double xe, xm[NX], lam[NX], th[N_THETA];
@@ -36,6 +44,7 @@ typedef struct {
     /* mode 4 (L1): the predictor, the filter's output, [sigma_m_hat, sigma_um_hat] held over
        the last step, and 1 once the predictor has met the plant */
     double xh[NX], uf, sig[NX], l1_started;
+    double mon[N_MON]; /* run-time assurance: the monitor's state (racfmu.runtime.assurance) */
 } ModelState;
 
 #endif

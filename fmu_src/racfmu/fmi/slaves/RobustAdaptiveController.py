@@ -20,13 +20,16 @@ from racfmu.fmi.slave import (
     check_package,
     matrix_names,
 )
-from racfmu.runtime import core
+from racfmu.runtime import assurance, core
 
 PACKAGE_DIGEST = "@@PACKAGE_DIGEST@@"  # replaced by racfmu build
 
 #: The parameters of core.make_mods (robustness modifications and limits of u).
 MODS = ("projection", "lambda_hat_max", "theta_hat_max", "projection_eps", "sigma_mod",
         "e_mod", "dead_zone", "u_max", "u_rate_max", "anti_windup")
+#: The parameters of assurance.make_rta (run-time assurance), by its keyword.
+RTA = {"rta": "rta", "V_trip": "rta_V_trip", "V_back": "rta_V_back", "e_max": "rta_e_max",
+       "dwell": "rta_dwell", "fade": "rta_fade", "latch": "rta_latch"}
 
 
 class RobustAdaptiveController(AdapterSlave):
@@ -50,6 +53,9 @@ class RobustAdaptiveController(AdapterSlave):
         self.state: tuple[float, ...] = ()
         self.xp_of = itemgetter(*p.states)  # the measured plant state from self.values
         self.co: core.ControlOutput | None = None  # the outputs at the current point
+        self.sent: assurance.Command | None = None  # (the same, with the monitor's view)
+        self.rta: assurance.RtaConfig | None = None
+        self.monitor = assurance.MONITOR_START
         self.u_prev, self.h_prev = 0.0, 0.0  # the last command and the time since (0: none)
         self.pending = False  # x_m_init = 1 before the first doStep: x_m follows x
 
@@ -67,6 +73,9 @@ class RobustAdaptiveController(AdapterSlave):
             mods=core.make_mods(**{k: v[k] for k in MODS}),
             l1_omega=v["l1_omega"], l1_As=self.matrix("l1_As", n, n),
         )
+        self.rta = assurance.make_rta(self.cfg, P_s=self.matrix("rta_P_s", n, n),
+                                      **{k: v[name] for k, name in RTA.items()})
+        self.monitor = assurance.MONITOR_START
         self.state = core.initial_state(self.cfg)
         self.u_prev, self.h_prev = 0.0, 0.0
         self.pending = v["x_m_init"] == 1
@@ -83,6 +92,16 @@ class RobustAdaptiveController(AdapterSlave):
                      "diverge", Fmi2Status.warning)
         if self.pending:  # the first doStep starts from x_m = x (compute_outputs set it)
             self.compute_checked()
+        if self.rta.enabled:  # the monitor's decision, then the step (runtime.assurance)
+            if self.stale or self.sent is None:
+                self.compute_checked()
+            self.u_prev = self.sent.out.u
+            self.state, self.monitor = assurance.advance(
+                self.cfg, self.rta, self.sent, self.state, self.values["r"],
+                self.xp_of(self.values), h, self.h_prev)
+            self.h_prev = h
+            self.pending = False
+            return
         hedge, u = 0.0, None
         if self.cfg.mods.limited or self.cfg.mode == core.L1:
             # the command u sent at t (L1's predictor is driven by it), its limiting, the hedge
@@ -101,25 +120,41 @@ class RobustAdaptiveController(AdapterSlave):
         if self.pending:
             self.state = core.reference_from_plant(self.state, self.xp_of(self.values))
         s, n, i = self.state, self.n, self.cfg.l1_offset
-        self.co = co = core.control(self.cfg, s, self.xp_of(self.values),
-                                    self.u_prev if self.h_prev > 0 else None, self.h_prev)
+        self.sent = sent = assurance.command(
+            self.cfg, self.rta, self.monitor, s, self.values["r"], self.xp_of(self.values),
+            self.u_prev if self.h_prev > 0 else None, self.h_prev)
+        self.co = co = sent.out
         # the table's order: u, u_bl, u_ad, u_rc, xe, xm, e, lambda_hat, theta_hat,
-        # u_unlimited, limited, sigma_m_hat, sigma_um_hat (mode 4's, else 0)
+        # u_unlimited, limited, sigma_m_hat, sigma_um_hat (mode 4's, else 0), V, rta_active,
+        # rta_reason, rta_switches
         sigma = s[i + n + 1 : i + 2 * n + 1] if self.cfg.mode == core.L1 else (0.0,) * n
         return (*co[:4], *s[: 1 + n], *co.e, *s[1 + n : i], co.u_unlimited, float(co.limited),
-                *sigma)
+                *sigma, sent.V, *sent.monitor[:3])
 
     def internal_state(self):
-        """The controller's states, the last u and its age, and the pending x_m start."""
-        return [*self.state, self.u_prev, self.h_prev, float(self.pending)]
+        """The controller's states, the last u and its age, the pending x_m start and the
+        run-time assurance monitor's state.
+        """
+        return [*self.state, self.u_prev, self.h_prev, float(self.pending), *self.monitor]
 
     def restore_internal_state(self, data):
-        """Set what :meth:`internal_state` returned (its size checked against the mode)."""
-        *state, u_prev, h_prev, pending = (float(x) for x in data)
-        if len(state) != self.cfg.state_size:
-            raise ValueError(f"FMU state: expected {self.cfg.state_size} controller states for "
-                             f"mode {self.cfg.mode}, got {len(state)}")
+        """Set what :meth:`internal_state` returned (its size checked against the mode, the
+        monitor's state checked).
+        """
+        values = [float(x) for x in data]
+        k = self.cfg.state_size
+        if len(values) != k + 3 + assurance.MONITOR_SIZE:
+            raise ValueError(f"FMU state: expected {k} controller states for mode "
+                             f"{self.cfg.mode}, the last u, its age, the x_m start and "
+                             f"{assurance.MONITOR_SIZE} numbers of the monitor, got "
+                             f"{len(values)} numbers")
+        monitor = tuple(values[k + 3 :])
+        bad = assurance.check_monitor(monitor)
+        if bad:
+            raise ValueError(f"FMU state: the run-time assurance monitor: {bad}")
+        u_prev, h_prev, pending = values[k : k + 3]
         self.u_prev, self.h_prev = u_prev, h_prev
-        self.state = tuple(state)
+        self.state = tuple(values[:k])
         self.pending = pending != 0.0
-        self.co = None
+        self.monitor = monitor
+        self.co = self.sent = None
