@@ -12,10 +12,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from racfmu.runtime import command as cmd
 from racfmu.runtime import assurance, core, plant
+from racfmu.runtime import command as cmd
 from racfmu.runtime.common import n_steps
-
 
 #: The run-time assurance monitor's signals, recorded when the loop has a monitor.
 RTA_COLUMNS = ("V", "rta_active", "rta_reason", "rta_switches")
