@@ -336,3 +336,107 @@ def test_native_fmu_refuses_bad_rta_values_at_initialization(native, tmp_path):
         assert r.init(**{name: value}) != 0
         assert any(msg in m for _, m in r.log), r.log[-2:]
         r.free()
+
+
+# ------------------------------------------------------------------ the campaign
+SHIPPED_SPEC = "models/gtm_m08_30kft/campaign_rta.toml"
+
+
+@pytest.fixture(scope="module")
+def rta_campaign(built, tmp_path_factory):
+    """The shipped RTA spec (its dispersions, steps, delays and arms) with 40 samples of
+    10 s, run by racfmu campaign on the native engine."""
+    import re
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    tmp = tmp_path_factory.mktemp("rta_campaign")
+    text = Path(SHIPPED_SPEC).read_text()
+    text = re.sub(r"^samples = \d+", "samples = 40", text, flags=re.M)
+    text = re.sub(r"^stop_time = [\d.]+", "stop_time = 10.0", text, flags=re.M)
+    spec_file = tmp / "rta.toml"
+    spec_file.write_text(text)
+    out = tmp / "out"
+    res = subprocess.run([sys.executable, "-m", "racfmu.cli", "campaign", str(spec_file),
+                          "--out", str(out), "--build-dir", str(built), "--workers", "2",
+                          "--quiet"], capture_output=True, text=True, timeout=900)
+    return spec_file, out, res
+
+
+def test_the_rta_campaign_runs_every_arm_on_the_same_draw(rta_campaign):
+    """One campaign per arm (off, on, latched) in a folder each, the same parameters case by
+    case, the step and the delay dispersed (every delay a whole number of every step), and
+    the arms side by side in out/index.html."""
+    from racfmu.campaign import load_results, read_spec
+
+    spec_file, out, res = rta_campaign
+    assert res.returncode == 0, res.stderr
+    spec = read_spec(spec_file)
+    assert [a for a, _ in spec.arms] == ["off", "on", "latched"]
+    tables = {a: load_results(out / a) for a, _ in spec.arms}
+    for name in ("plant.Lambda", "step_size", "plant.u_delay", "controller.mode"):
+        assert np.array_equal(tables["off"][name], tables["on"][name]), name
+    assert set(tables["off"]["step_size"]) <= {0.001, 0.002, 0.005, 0.01, 0.02}
+    assert len(set(tables["off"]["controller.mode"])) == 5
+    assert np.all(np.isnan(tables["off"]["rta_switches"]) | (tables["off"]["rta_switches"] == 0))
+    page = (out / "index.html").read_text()
+    assert 'id="lost"' in page and 'id="trips"' in page and "Clopper-Pearson" in page
+    assert "lost runs, arm off:" in res.stdout and "nuisance trips, arm on:" in res.stdout
+
+
+def test_the_lost_fractions_and_their_intervals(rta_campaign):
+    """The side-by-side numbers recomputed here from each arm's cases.jsonl with the margins'
+    criterion written out (diverged, |alpha| or |theta| > 30 deg, |theta - theta_m| > 10 deg
+    after 1 s) and scipy's exact binomial interval."""
+    import json
+
+    from racfmu.campaign import read_spec
+    from racfmu.campaign.campaign_report import arms_summary
+    from scipy.stats import binomtest
+
+    spec_file, out, _ = rta_campaign
+    spec = read_spec(spec_file)
+    summary = arms_summary(spec, out)
+    rows = {r[1]: r for r in summary["lost"] if r[0] == "all modes"}
+    for arm, _ in spec.arms:
+        cases = [json.loads(x) for x in (out / arm / "cases.jsonl").read_text().splitlines()]
+        lost = sum(c["status"] == "diverged" or (c["status"] == "ok" and (
+            max(c["max_alpha"], c["max_theta"]) > 0.5236  # 30 deg, as docs/design.md states
+            or c["late_tracking"] > 0.1745)) for c in cases)  # 10 deg
+        n = sum(c["status"] != "failed" for c in cases)
+        assert rows[arm][2] == f"{lost} / {n}", arm
+        ci = binomtest(lost, n).proportion_ci(method="exact")
+        assert rows[arm][4] == f"[{ci.low:.4f}, {ci.high:.4f}]"
+    # the monitor turns divergence into something else: no case of the monitored arms diverged
+    assert "diverged" in {c["status"] for c in (json.loads(x) for x in (
+        out / "off" / "cases.jsonl").read_text().splitlines())}
+    for arm in ("on", "latched"):
+        assert all(json.loads(x)["status"] == "ok"
+                   for x in (out / arm / "cases.jsonl").read_text().splitlines())
+
+
+@pytest.mark.parametrize("old, new, want", [
+    ('on = {"controller.rta" = true}\nlatched = {"controller.rta" = true, '
+     '"controller.rta_latch" = true}\n', "", "expected at least two arms"),
+    ('"plant.u_delay" = {discrete = [0.0, 0.02, 0.04]}',
+     '"plant.u_delay" = {discrete = [0.0, 0.01]}', "a whole number"),
+    ("step_size = {discrete = [0.001, 0.002, 0.005, 0.01, 0.02]}",
+     "step_size = {uniform = [0.001, 0.02]}", "expected a discrete distribution of steps"),
+])
+def test_a_bad_rta_spec_is_one_line(tmp_path, built, old, new, want):
+    """Arms, dispersed steps and delays are checked before any case runs: one line, exit 2."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    text = Path(SHIPPED_SPEC).read_text()
+    assert old in text
+    spec = tmp_path / "bad.toml"
+    spec.write_text(text.replace(old, new))
+    res = subprocess.run([sys.executable, "-m", "racfmu.cli", "campaign", str(spec), "--out",
+                          str(tmp_path / "out"), "--build-dir", str(built), "--quiet"],
+                         capture_output=True, text=True, timeout=300)
+    assert res.returncode == 2, res.stderr
+    lines = [x for x in res.stderr.splitlines() if x.strip()]
+    assert len(lines) == 1 and want in lines[0], res.stderr

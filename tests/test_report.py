@@ -62,8 +62,22 @@ def test_reproduce_writes_the_report(built, tmp_path, design):
     page = (out / "index.html").read_text()
     assert "The paper's claims" in page and "Theorem 1 as printed" in page
     assert 'id="l1-sweep"' in page and "the filter sets the trade-off" in page
-    # (19, the delay margin against rho, the plant by Model Exchange against co-simulation)
-    assert page.count("<img") == 21
+    # (19, the delay margin against rho, the plant by Model Exchange against co-simulation,
+    # run-time assurance)
+    assert page.count("<img") == 22
+    # run-time assurance: every case in every arm, the nuisance trips of the paper's runs
+    assert "Beyond the paper: run-time assurance" in page and 'id="rta-cases"' in page
+    assert (out / "rta_delay.png").stat().st_size > 5000
+    from racfmu.study.reproduce import RTA_ARMS, RTA_CASES
+
+    assert set(beyond["rta"]) == set(RTA_CASES)
+    assert all(set(v) == set(RTA_ARMS) for v in beyond["rta"].values())
+    delay = beyond["rta"]["robust MRAC, u_delay 20 ms"]
+    assert delay["off"]["diverged_at"] < 1.0 and delay["on"]["diverged_at"] is None
+    assert delay["on"]["rta_first_switch"] < delay["off"]["diverged_at"]
+    assert sum(len(v) for v in beyond["rta_nominal"].values()) == 10
+    assert "Nuisance trips over the paper's 10 runs with the monitor on: none" in " ".join(
+        page.split())
     assert (out / "me_vs_cs.png").stat().st_size > 5000 and "me_vs_cs.png" in page
     assert "the native plant as Model Exchange (fmpy&#39;s CVode, rtol 1e-08)" in page
     assert "Beyond the paper: failure, sensor noise, a saturating actuator" in page

@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from racfmu.campaign.spec import CampaignSpec, parameter_names
+from racfmu.campaign.spec import STEP, CampaignSpec, parameter_names
 from racfmu.campaign.store import load_results
 from racfmu.study.metrics import METRIC_NAMES
 from racfmu.study.plots import subplots
@@ -89,7 +89,7 @@ def violations(res: dict[str, np.ndarray], spec: CampaignSpec) -> dict[str, np.n
 
 def _mode_groups(res: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     modes = res.get("controller.mode")
-    names = {0: "baseline", 1: "MRAC", 2: "robust MRAC", 3: "CRM"}
+    names = {0: "baseline", 1: "MRAC", 2: "robust MRAC", 3: "CRM", 4: "L1"}
     if modes is None:
         return {"all cases (the SSP's mode)": np.ones(len(res["case"]), bool)}
     return {names.get(int(m), str(m)): modes == m for m in sorted(set(modes.tolist()))}
@@ -220,10 +220,12 @@ def write_report(spec: CampaignSpec, out: Path, ssp: str) -> Path:
     worst = []
     for i in order:
         # (each argument quoted for the shell: theta_p[1] is a glob in zsh)
-        sets = " ".join(f"--set {shlex.quote(f'{nm}={_plain(res[nm][i])}')}" for nm in names)
+        sets = " ".join(f"--set {shlex.quote(f'{nm}={_plain(res[nm][i])}')}" for nm in names
+                        if nm != STEP)
+        h = float(res[STEP][i]) if STEP in res else spec.step_size
         scen = "" if spec.scenario is None else f" --scenario {shlex.quote(spec.scenario)}"
         cmd = (f"racfmu simulate {shlex.quote(ssp)}{scen} --stop-time {spec.stop_time:g} "
-               f"--step-size {spec.step_size:g} {sets} --out case{int(res['case'][i])}.csv")
+               f"--step-size {h:g} {sets} --out case{int(res['case'][i])}.csv")
         if status[i] == "diverged":
             verdict = f"diverged at t = {float(res['diverged_at'][i]):.6g} s"
         else:
@@ -250,3 +252,77 @@ def write_report(spec: CampaignSpec, out: Path, ssp: str) -> Path:
         violation_rows=violation_rows, bound_rows=bound_rows, envelope=envelope,
         scatters=scatters, names=names, worst=worst, failed=errors, cost_rows=cost_rows,
         seconds=meta.get("seconds"))
+
+
+# ---------------------------------------------------------------- arms side by side
+def lost_cases(res: dict[str, np.ndarray]) -> np.ndarray:
+    """Which cases were lost (the margins' criterion, :func:`racfmu.study.metrics.lost_reason`):
+    diverged, |alpha| or |theta| beyond the envelope, or theta off theta_m by more than the
+    tracking bound after the first second. Failed cases are not lost: they are not evaluated.
+    """
+    from racfmu.study.metrics import ENVELOPE, TRACKING_BOUND
+
+    status = res["status"]
+    worst = np.fmax(np.asarray(res["max_alpha"], float), np.asarray(res["max_theta"], float))
+    return (status == "diverged") | ((status == "ok") & (
+        (worst > ENVELOPE) | (np.asarray(res["late_tracking"], float) > TRACKING_BOUND)))
+
+
+def _share(k: int, m: int) -> list[str]:
+    lo, hi = clopper_pearson(k, m)
+    return [f"{k} / {m}", f"{k / m if m else math.nan:.4f}", f"[{lo:.4f}, {hi:.4f}]"]
+
+
+def arms_summary(spec: CampaignSpec, out: Path) -> dict[str, Any]:
+    """Each arm's lost runs per controller mode and in all, with their Clopper-Pearson
+    intervals, and each monitored arm's nuisance trips: cases it switched to the baseline
+    in although the same case was not lost in the first arm without the monitor.
+
+    Returns
+    -------
+    dict
+        ``lost``: rows (mode, arm, cases lost / evaluated, estimate, interval); ``trips``: the
+        same for the nuisance trips; ``counts``: per arm the ok, diverged and failed counts;
+        ``reference``: the arm the trips are judged against (None: no arm without the
+        monitor).
+    """
+    res = {name: load_results(out / name) for name, _ in spec.arms}
+    for name, r in res.items():
+        if not np.array_equal(np.sort(r["case"]), np.arange(spec.samples)):
+            raise ValueError(f"{out / name}: expected the {spec.samples} cases of the spec, "
+                             f"got {len(r['case'])}")
+    by_case = {name: {k: np.asarray(v)[np.argsort(r["case"])] for k, v in r.items()}
+               for name, r in res.items()}
+    ref = next((n for n, a in spec.arms if a.get("controller.rta") is False), None)
+    lost, trips = [], []
+    first = by_case[spec.arms[0][0]]
+    groups = {"all modes": np.ones(spec.samples, bool), **_mode_groups(first)}
+    for label, grp in groups.items():
+        for name, _ in spec.arms:
+            r = by_case[name]
+            ev = grp & (r["status"] != "failed")
+            lost.append([label, name, *_share(int((lost_cases(r) & ev).sum()), int(ev.sum()))])
+        if ref is None:
+            continue
+        ok_ref = ~lost_cases(by_case[ref]) & (by_case[ref]["status"] != "failed")
+        for name, arm in spec.arms:
+            if not arm.get("controller.rta"):
+                continue
+            r = by_case[name]
+            ev = grp & ok_ref & (r["status"] != "failed")
+            tripped = np.asarray(r["rta_switches"], float) > 0
+            trips.append([label, name, *_share(int((tripped & ev).sum()), int(ev.sum()))])
+    counts = {name: {k: int((r["status"] == k).sum()) for k in ("ok", "diverged", "failed")}
+              for name, r in by_case.items()}
+    return {"lost": lost, "trips": trips, "counts": counts, "reference": ref}
+
+
+def write_arms_report(spec: CampaignSpec, out: Path, ssp: str) -> Path:
+    """``out/index.html``: the arms of a campaign side by side (:func:`arms_summary`), each
+    arm's own report linked (``out/<arm>/index.html``).
+    """
+    from racfmu.templates import write_page
+
+    summary = arms_summary(spec, out)
+    return write_page(out, "campaign_arms.html.j2", spec=spec, ssp=ssp, arms=spec.arms,
+                      confidence=f"{CONFIDENCE:.0%}", **summary)

@@ -46,8 +46,10 @@ import numpy as np
 from tqdm import tqdm
 
 from racfmu.campaign.spec import (
+    CASE_EXTRAS,
     METRICS,
     SERIES_DT,
+    STEP,
     CampaignError,
     CampaignSpec,
     case_table,
@@ -92,10 +94,12 @@ def run_case(case: int, params: dict[str, Any], spec: CampaignSpec,
     """One case: the co-simulation, its metrics, the coarse series (never raises: a
     failure is a row with status ``failed`` and the error).
     """
-    from racfmu.study.metrics import cosim_metrics
+    from racfmu.study.metrics import cosim_metrics, late_tracking
 
     row: dict[str, Any] = {"case": case, "status": "ok", "error": "", "diverged_at": math.nan,
                            "worker": f"{socket.gethostname()}:{os.getpid()}"}
+    row.update({k: math.nan for k in CASE_EXTRAS})
+    h = float(params.get(STEP, spec.step_size))
     t_all = time.perf_counter()
     t_start = t_cosim = t_metrics = 0.0
     n = len(series_grid(spec))
@@ -107,14 +111,21 @@ def run_case(case: int, params: dict[str, Any], spec: CampaignSpec,
         if hasattr(session, "columns"):  # the C loop: record only what the metrics read,
             # column by column (the metrics read whole signals)
             kw["record"] = [*METRIC_COLUMNS, *(c for c in session.columns
-                                               if c.startswith("controller.theta_hat["))]
+                                               if c.startswith("controller.theta_hat[")),
+                            *(c for c in ("controller.rta_switches",) if c in session.columns)]
             kw["layout"] = "columns"
         res = session.run(scenario=spec.scenario, stop_time=spec.stop_time,
-                          step_size=spec.step_size, overrides=overrides_of(params), **kw)
+                          step_size=h, overrides=overrides_of(params), **kw)
         t_cosim = time.perf_counter() - t0
         t0 = time.perf_counter()
         data = res.data
-        stride = max(1, round(SERIES_DT / spec.step_size))
+        names = data.names if hasattr(data, "names") else data.dtype.names
+        row.update(max_alpha=float(np.max(np.abs(data["plant.alpha"]))),
+                   max_theta=float(np.max(np.abs(data["plant.theta"]))),
+                   late_tracking=late_tracking(data),
+                   rta_switches=float(data["controller.rta_switches"][-1])
+                   if "controller.rta_switches" in names else math.nan)
+        stride = max(1, round(SERIES_DT / h))
         for into, name in ((theta_s, "plant.theta"), (u_s, "controller.u")):
             coarse = data[name][::stride][:n]
             into[: len(coarse)] = coarse
@@ -368,16 +379,39 @@ def campaign_command(spec_file: str | Path, *, out: Path | None = None,
         say(f"{todo} cases of {ssp} ({before} done before), {spec.stop_time:g} s each, on "
             f"{where}")
 
-    res = run_campaign(spec, out, ssp=ssp, loop=loop, workers=workers, scheduler=scheduler,
-                       resume=resume, progress=progress,
-                       on_start=announce if progress else None)
-    index = write_report(spec, out, str(ssp))
-    c = res.counts
-    lines = [f"{res.ran} cases run ({res.done_before} done before) in {res.seconds:.1f} s: "
-             f"{c.get('ok', 0)} ok, {c.get('diverged', 0)} diverged, {c.get('failed', 0)} "
-             f"failed", f"results: {(out / 'results.parquet').resolve()}",
-             f"report: {index.resolve()}"]
-    if c.get("failed", 0):
-        say(f"{c['failed']} cases failed and were not evaluated (see the report)")
+    arms = [(name, spec.arm(name), out / name) for name, _ in spec.arms] or [
+        ("", spec, out)]
+    lines: list[str] = []
+    failed = 0
+    for name, arm_spec, arm_out in arms:
+        if name and progress:
+            say(f"arm {name}: {', '.join(f'{k} = {v}' for k, v in dict(spec.arms)[name].items())}")
+        res = run_campaign(arm_spec, arm_out, ssp=ssp, loop=loop, workers=workers,
+                           scheduler=scheduler, resume=resume, progress=progress,
+                           on_start=announce if progress else None)
+        index = write_report(arm_spec, arm_out, str(ssp))
+        c = res.counts
+        lines += [f"{name + ': ' if name else ''}{res.ran} cases run ({res.done_before} done "
+                  f"before) in {res.seconds:.1f} s: {c.get('ok', 0)} ok, "
+                  f"{c.get('diverged', 0)} diverged, {c.get('failed', 0)} failed",
+                  f"results: {(arm_out / 'results.parquet').resolve()}",
+                  f"report: {index.resolve()}"]
+        failed += c.get("failed", 0)
+    if spec.arms:
+        from racfmu.campaign.campaign_report import arms_summary, write_arms_report
+
+        index = write_arms_report(spec, out, str(ssp))
+        summary = arms_summary(spec, out)
+        for row in summary["lost"]:
+            if row[0] == "all modes":
+                lines.append(f"lost runs, arm {row[1]}: {row[2]} = {row[3]} "
+                             f"(95 % interval {row[4]})")
+        for row in summary["trips"]:
+            if row[0] == "all modes":
+                lines.append(f"nuisance trips, arm {row[1]}: {row[2]} = {row[3]} "
+                             f"(95 % interval {row[4]})")
+        lines.append(f"arms side by side: {index.resolve()}")
+    if failed:
+        say(f"{failed} cases failed and were not evaluated (see the report)")
         return lines, 1
     return lines, 0

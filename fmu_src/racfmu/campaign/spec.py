@@ -15,8 +15,9 @@ import hashlib
 import json
 import logging
 import math
+import re
 from collections.abc import Iterator, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -37,8 +38,17 @@ METRICS = METRIC_NAMES
 SERIES_DT = 0.5
 #: Largest spec file read [bytes] (a spec is a page of TOML).
 MAX_SPEC_BYTES = 1 << 20
-#: Columns the C loop records for a case (the metrics' and two theta_hat).
-CASE_COLUMNS = len(METRIC_COLUMNS) + 3
+#: Columns the C loop records for a case (the metrics', two theta_hat and the monitor's
+#: switches).
+CASE_COLUMNS = len(METRIC_COLUMNS) + 4
+#: The name of a dispersion of the communication step itself (discrete values in s).
+STEP = "step_size"
+#: What a case records besides the metrics: max |alpha|, max |theta| [rad], max |theta -
+#: theta_m| after the first second [rad] (the lost-run criterion,
+#: :func:`racfmu.study.metrics.lost_reason`) and the monitor's switches to the baseline.
+CASE_EXTRAS = ("max_alpha", "max_theta", "late_tracking", "rta_switches")
+#: An arm's name (a folder of the results): letters, digits, _ and -.
+ARM_NAME = re.compile(r"^[A-Za-z0-9_-]{1,40}$")
 
 
 class CampaignError(RacfmuError):
@@ -86,14 +96,29 @@ class CampaignSpec:
     dispersions: tuple[Dispersion, ...] = ()
     requirements: dict[str, float] = field(default_factory=dict)
     text: str = ""
+    #: the arms: each a name and the parameters it fixes besides ``fixed``; every case is
+    #: flown in every arm (the same draw), each arm a campaign of its own (:meth:`arm`)
+    arms: tuple[tuple[str, dict[str, Any]], ...] = ()
 
     @property
     def digest(self) -> str:
         """SHA-256 of what determines the results (the spec without comments)."""
         key = json.dumps([self.samples, self.seed, self.stop_time, self.step_size, self.sampling,
                           self.scenario, sorted(self.fixed.items()),
-                          [(d.name, d.kind, d.args) for d in self.dispersions]], default=str)
+                          [(d.name, d.kind, d.args) for d in self.dispersions],
+                          [(a, sorted(v.items())) for a, v in self.arms]], default=str)
         return hashlib.sha256(key.encode()).hexdigest()
+
+    @property
+    def steps(self) -> tuple[float, ...]:
+        """The communication steps the cases take: the dispersed ones, else step_size."""
+        d = next((d for d in self.dispersions if d.name == STEP), None)
+        return tuple(sorted(set(d.args))) if d is not None else (self.step_size,)
+
+    def arm(self, name: str) -> CampaignSpec:
+        """The campaign of one arm: ``fixed`` with the arm's parameters, no arms."""
+        values = dict(self.arms)[name]
+        return replace(self, fixed={**self.fixed, **values}, arms=())
 
 
 def _number(where: str, value: Any) -> float:
@@ -143,7 +168,7 @@ def read_spec(path: str | Path) -> CampaignSpec:
     except tomllib.TOMLDecodeError as exc:
         raise CampaignError(f"{p}: not TOML ({exc})") from None
     known = {"samples", "seed", "stop_time", "step_size", "sampling", "scenario", "fixed",
-             "dispersions", "requirements"}
+             "dispersions", "requirements", "arms"}
     extra = sorted(set(raw) - known)
     if extra:
         raise CampaignError(f"{p}: unknown key {extra[0]!r}: expected some of "
@@ -166,16 +191,12 @@ def read_spec(path: str | Path) -> CampaignSpec:
         raise CampaignError(f"{p}: sampling: expected one of {', '.join(SAMPLING)}, got "
                             f"{sampling!r}")
     fixed = dict(raw.get("fixed", {}))
-    for name, value in fixed.items():
-        _component_variable(f"{p}: [fixed] {name!r}", name)
-        if not isinstance(value, (bool, int, float)) or (isinstance(value, float)
-                                                         and math.isnan(value)):
-            raise CampaignError(f"{p}: [fixed] {name!r}: expected a number or a Boolean, got "
-                                f"{value!r}")
+    _check_values(f"{p}: [fixed]", fixed)
     disp = []
     for name, d in raw.get("dispersions", {}).items():
         where = f"{p}: [dispersions] {name!r}"
-        _component_variable(where, name)
+        if name != STEP:
+            _component_variable(where, name)
         if name in fixed:
             raise CampaignError(f"{where}: expected either fixed or dispersed, got both")
         if not isinstance(d, dict) or len(d) != 1:
@@ -197,7 +218,16 @@ def read_spec(path: str | Path) -> CampaignSpec:
             raise CampaignError(f"{where}: {kind}: expected a std > 0, got {vals[1]:g}")
         if kind == "truncnormal" and not vals[2] < vals[3]:
             raise CampaignError(f"{where}: truncnormal: expected lo < hi, got {list(vals[2:])}")
+        if name == STEP:
+            if kind != "discrete":
+                raise CampaignError(f"{where}: expected a discrete distribution of steps, got "
+                                    f"{kind}")
+            for v in vals:
+                if not v > 0:
+                    raise CampaignError(f"{where}: expected steps > 0 s, got {v:g}")
+                check_grid(f"{where}: ", stop, v)
         disp.append(Dispersion(name, kind, vals))
+    arms = _read_arms(p, raw.get("arms", {}), fixed, disp)
     reqs = {}
     for metric, limit in raw.get("requirements", {}).items():
         if metric not in METRICS:
@@ -209,7 +239,42 @@ def read_spec(path: str | Path) -> CampaignSpec:
         raise CampaignError(f"{p}: scenario: expected a scenario id, got {scenario!r}")
     return CampaignSpec(samples=samples, seed=seed, stop_time=stop, step_size=h,
                         sampling=sampling, scenario=scenario, fixed=fixed,
-                        dispersions=tuple(disp), requirements=reqs, text=text)
+                        dispersions=tuple(disp), requirements=reqs, text=text, arms=arms)
+
+
+def _check_values(where: str, values: dict[str, Any]) -> None:
+    """Fixed parameters: component.variable names, numbers or Booleans."""
+    for name, value in values.items():
+        _component_variable(f"{where} {name!r}", name)
+        if not isinstance(value, (bool, int, float)) or (isinstance(value, float)
+                                                         and math.isnan(value)):
+            raise CampaignError(f"{where} {name!r}: expected a number or a Boolean, got "
+                                f"{value!r}")
+
+
+def _read_arms(p: Path, raw: Any, fixed: dict[str, Any], disp: list[Dispersion]
+               ) -> tuple[tuple[str, dict[str, Any]], ...]:
+    """The ``[arms]`` table: each arm a name (a folder) and the parameters it fixes."""
+    if not isinstance(raw, dict) or (raw and len(raw) < 2):
+        raise CampaignError(f"{p}: [arms]: expected at least two arms, e.g. off = "
+                            f"{{\"controller.rta\" = false}}, got {raw!r}")
+    out = []
+    dispersed = {d.name for d in disp}
+    for name, values in raw.items():
+        where = f"{p}: [arms.{name}]"
+        if not ARM_NAME.match(name):
+            raise CampaignError(f"{where}: expected a name of letters, digits, _ and -, got "
+                                f"{name!r}")
+        if not isinstance(values, dict) or not values:
+            raise CampaignError(f"{where}: expected the parameters the arm fixes, got "
+                                f"{values!r}")
+        _check_values(where, values)
+        both = sorted(set(values) & dispersed)
+        if both:
+            raise CampaignError(f"{where} {both[0]!r}: expected either dispersed or fixed by "
+                                "an arm, got both")
+        out.append((name, dict(values)))
+    return tuple(out)
 
 
 class CaseTable(Sequence[dict[str, Any]]):
@@ -311,9 +376,13 @@ def check_grid(where: str, stop: float, h: float, columns: int = CASE_COLUMNS) -
 
 
 def overrides_of(params: dict[str, Any]) -> dict[str, dict[str, Any]]:
-    """{"plant.Lambda": 0.8} -> {"plant": {"Lambda": 0.8}}."""
+    """{"plant.Lambda": 0.8} -> {"plant": {"Lambda": 0.8}} (the step, :data:`STEP`, is not a
+    parameter: the caller takes it).
+    """
     out: dict[str, dict[str, Any]] = {}
     for name, value in params.items():
+        if name == STEP:
+            continue
         comp, var = _component_variable(name, name)
         out.setdefault(comp, {})[var] = value
     return out
@@ -353,7 +422,11 @@ def check_spec(spec: CampaignSpec, ssp: Path) -> dict[str, str]:
         variables[c.name] = {v.name: v for v in md.modelVariables}
         models[c.name] = md.modelName
     types = {}
-    for name in parameter_names(spec):
+    names = [*parameter_names(spec), *(n for _, a in spec.arms for n in a)]
+    for name in dict.fromkeys(names):
+        if name == STEP:
+            types[name] = "Real"
+            continue
         comp, var = _component_variable(name, name)
         if comp not in variables:
             raise CampaignError(f"{name}: expected a component among "
@@ -368,7 +441,8 @@ def check_spec(spec: CampaignSpec, ssp: Path) -> dict[str, str]:
         if v.type in ("Integer", "Boolean") and disp is not None and disp.kind != "discrete":
             raise CampaignError(f"[dispersions] {name!r}: {v.type} parameter: expected a "
                                 f"discrete distribution, got {disp.kind}")
-        given = [spec.fixed[name]] if disp is None else (
+        given = ([spec.fixed[name]] if name in spec.fixed else
+                 [a[name] for _, a in spec.arms if name in a]) if disp is None else (
             list(disp.args) if disp.kind == "discrete" else [])
         where = f"[fixed] {name}" if disp is None else f"[dispersions] {name}"
         for value in given:
@@ -406,8 +480,8 @@ def step_limit_warnings(spec: CampaignSpec, arch: Any, variables: dict[str, dict
     for mode in sorted(set(modes)):
         v = variables[comp].get(f"h_max[{mode + 1}]")
         h_max = float(v.start) if v is not None and v.start is not None else math.inf
-        if spec.step_size > h_max:
-            out.append(f"the step {spec.step_size:g} s is above the controller's h_max = "
+        if spec.steps[-1] > h_max:
+            out.append(f"the step {spec.steps[-1]:g} s is above the controller's h_max = "
                        f"{h_max:.6g} s of mode {mode} (the frozen loop's stability limit, "
                        "racfmu margins): its cases may diverge for that reason")
     return out
@@ -424,13 +498,14 @@ def _check_delays(where: str, spec: CampaignSpec, disp: Dispersion | None,
 
     if disp is not None and disp.kind != "discrete":
         raise CampaignError(f"{where}: a transport delay is a whole number of steps of "
-                            f"{spec.step_size!r} s: expected a discrete distribution of such "
+                            f"{spec.steps[-1]!r} s: expected a discrete distribution of such "
                             f"delays, got {disp.kind}")
     for value in given:
-        try:
-            delay_steps(float(value), spec.step_size, 0.0)
-        except ParameterError as exc:
-            raise CampaignError(f"{where}: {exc}") from None
+        for h in spec.steps:
+            try:
+                delay_steps(float(value), h, 0.0)
+            except ParameterError as exc:
+                raise CampaignError(f"{where}: {exc}") from None
 
 
 def parameter_names(spec: CampaignSpec) -> list[str]:

@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 
 from racfmu.campaign.spec import (
+    CASE_EXTRAS,
     SERIES_DT,
     CampaignError,
     CampaignSpec,
@@ -175,6 +176,10 @@ def _row_error(row: Any, spec: CampaignSpec, cases: CaseTable, n_grid: int) -> s
         if row["status"] == "ok" and not (isinstance(v, (int, float))
                                           and not isinstance(v, bool)):
             return f"{m}: expected a number, got {v!r}"
+    for m in CASE_EXTRAS:
+        v = row.get(m)
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            return f"{m}: expected a number (nan: not measured), got {v!r}"
     if not isinstance(row["error"], str):
         return f"error: expected a string, got {row['error']!r}"
     for key in ("diverged_at", *TIMINGS):
@@ -367,7 +372,7 @@ def write_results(spec: CampaignSpec, out: Path, cases: CaseTable,
                                                         pa.float64())}
         for name in names:
             cols[name] = [r["params"].get(name) for r in rows]
-        for m in METRIC_NAMES:
+        for m in (*METRIC_NAMES, *CASE_EXTRAS):
             cols[m] = pa.array([r.get(m, math.nan) for r in rows], pa.float64())
         for key in TIMINGS:
             cols[key] = pa.array([r[key] for r in rows],

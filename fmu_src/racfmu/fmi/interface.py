@@ -80,7 +80,7 @@ def matrix_names(name: str, rows: int, cols: int | None = None) -> list[str]:
 # ---------------------------------------------------------------- the table
 #: The run-time assurance monitor's defaults (docs/design.md, "Run-time assurance"): the
 #: bound of |e|, the dwell and the fade-out [s].
-RTA_E_MAX, RTA_DWELL, RTA_FADE = 0.2, 0.5, 0.1
+RTA_E_MAX, RTA_DWELL, RTA_FADE = 0.2, 0.5, 0.02
 #: Every Real must be finite: the binary refuses anything else at fmi2SetReal with
 #: fmi2Error, naming the variable and the value. Inputs are checked again at each doStep:
 INPUT_CHECK = "finite at every doStep, else fmi2Error with the state unchanged"

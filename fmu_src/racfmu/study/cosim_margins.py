@@ -31,6 +31,7 @@ from racfmu.design.frozen_loop import (
 )
 from racfmu.runtime.common import is_number
 from racfmu.runtime.fmu_design import FmuDesign
+from racfmu.study.metrics import ENVELOPE, TRACKING_BOUND, late_tracking, lost_reason
 
 logger = logging.getLogger(__name__)
 
@@ -42,14 +43,6 @@ COSIM_STOP = 20.0
 #: more than 20 s to leave the bound (MRAC at rho 0.01: 808 ms held 20 s, 624 ms 60 s,
 #: against the frozen loop's 585 ms).
 COSIM_DELAY_STOP = 60.0
-#: |theta - theta_m| [rad] above which a run that did not diverge still counts as lost
-#: (10 deg: the loop no longer follows its reference model).
-TRACKING_BOUND = 0.1745
-#: |alpha|, |theta| [rad] beyond which the run counts as lost (30 deg: outside the
-#: short-period model's range).
-ENVELOPE = 0.5236
-
-
 @dataclass
 class ModeMargins:
     """The margins of one controller mode.
@@ -95,19 +88,10 @@ def frozen_loop(model: Any, design: FmuDesign, mode: str, crm_gain: float) -> Fr
 
 
 def _verdict(res: Any, bound: float) -> str:
-    """``ok`` or why the run counts as lost: diverged, theta left the reference model's
-    theta_m by more than ``bound`` after the first second, or alpha or theta left
-    :data:`ENVELOPE` (the short-period model's range).
-    """
-    if res.diverged_at is not None:
-        return f"diverged at t = {res.diverged_at:.3g} s"
+    """``ok`` or why the run counts as lost (:func:`racfmu.study.metrics.lost_reason`)."""
     d = res.data
-    late = d["time"] >= 1.0
-    worst = max(float(np.max(np.abs(d["plant.alpha"]))), float(np.max(np.abs(d["plant.theta"]))))
-    if worst > ENVELOPE:
-        return f"|alpha| or |theta| reached {worst:.3g} rad"
-    err = float(np.max(np.abs(d["plant.theta"][late] - d["controller.xm[2]"][late])))
-    return "ok" if err <= bound else f"|theta - theta_m| reached {err:.3g} rad"
+    return lost_reason(res.diverged_at, float(np.max(np.abs(d["plant.alpha"]))),
+                       float(np.max(np.abs(d["plant.theta"]))), late_tracking(d), bound)
 
 
 #: What a margin run records (the verdict's signals).

@@ -186,6 +186,61 @@ def cosim_metrics(data: np.ndarray | Columns, ym: np.ndarray | None = None
     return run_metrics(data["time"], data["plant.theta"], data[c + "u"], x, xm, lam, th, ym)
 
 
+#: |theta - theta_m| [rad] above which a run that did not diverge still counts as lost
+#: (10 deg: the loop no longer follows its reference model).
+TRACKING_BOUND = 0.1745
+#: |alpha|, |theta| [rad] beyond which the run counts as lost (30 deg: outside the
+#: short-period model's range).
+ENVELOPE = 0.5236
+#: The first second is not judged by TRACKING_BOUND (the reference model's start).
+SETTLE = 1.0
+
+
+def lost_reason(diverged_at: float | None, max_alpha: float, max_theta: float,
+                late_tracking: float, bound: float = TRACKING_BOUND) -> str:
+    """``ok`` or why a run counts as lost (the margins' criterion, and the campaign's):
+    diverged, alpha or theta left :data:`ENVELOPE` (the short-period model's range), or
+    theta left the reference model's theta_m by more than ``bound`` after :data:`SETTLE`.
+
+    Examples
+    --------
+    >>> lost_reason(None, 0.1, 0.1, 0.01), lost_reason(None, 0.6, 0.1, 0.01)
+    ('ok', '|alpha| or |theta| reached 0.6 rad')
+    """
+    if diverged_at is not None and not math.isnan(diverged_at):
+        return f"diverged at t = {diverged_at:.3g} s"
+    worst = max(max_alpha, max_theta)
+    if worst > ENVELOPE:
+        return f"|alpha| or |theta| reached {worst:.3g} rad"
+    return "ok" if late_tracking <= bound else f"|theta - theta_m| reached {late_tracking:.3g} rad"
+
+
+def late_tracking(data: np.ndarray | Columns) -> float:
+    """Max |theta - theta_m| after :data:`SETTLE` (0 for a run that ends before)."""
+    late = np.asarray(data["time"]) >= SETTLE
+    if not late.any():
+        return 0.0
+    return float(np.max(np.abs(np.asarray(data["plant.theta"])[late]
+                               - np.asarray(data["controller.xm[2]"])[late])))
+
+
+def rta_metrics(data: np.ndarray | Columns) -> dict[str, float | None]:
+    """What the run-time assurance study reports of a record: max |alpha| [rad], and with the
+    controller's monitor recorded, its switches to the baseline, the time of the first
+    (None: none) and the time on the baseline [s].
+    """
+    names = data.names if not isinstance(data, np.ndarray) else data.dtype.names
+    out: dict[str, float | None] = {"max_alpha": float(np.max(np.abs(data["plant.alpha"])))}
+    if "controller.rta_active" not in names:
+        return out
+    t, on = np.asarray(data["time"]), np.asarray(data["controller.rta_active"]) > 0
+    first = np.flatnonzero(on)
+    out["rta_switches"] = float(data["controller.rta_switches"][-1])
+    out["rta_first_switch"] = float(t[first[0]]) if first.size else None
+    out["rta_time_on_baseline"] = float(np.sum(np.diff(t)[on[:-1]])) if len(t) > 1 else 0.0
+    return out
+
+
 #: What an FMU's warning says when the master's step is above the controller's h_max (the
 #: frozen loop's stable-step limit, ``racfmu margins``): a divergence may be the step's.
 ABOVE_H_MAX = "above h_max"

@@ -30,7 +30,7 @@ import numpy as np
 
 from racfmu.errors import RacfmuError
 from racfmu.files import C_SRC
-from racfmu.study.metrics import cosim_metrics, diverged_text
+from racfmu.study.metrics import cosim_metrics, diverged_text, rta_metrics
 
 if TYPE_CHECKING:
     from racfmu.design import Design
@@ -91,7 +91,7 @@ START_STATE = {"alpha0": 0.0349, "q0": 0.0349}
 KEEP = ("command.r", "plant.alpha", "plant.theta", "plant.q", "controller.u",
         "controller.u_rc", "controller.xm[1]", "controller.xm[2]", "controller.xm[3]",
         "controller.xm[4]", "controller.e[1]", "controller.e[2]", "controller.e[3]",
-        "controller.e[4]")
+        "controller.e[4]", "controller.V", "controller.rta_active")
 
 
 @dataclass(frozen=True)
@@ -180,6 +180,42 @@ def plant_disturbance(ssp: str | Path) -> tuple[Any, ...]:
 REGRESSOR_SCENARIO = "sin-lambda0.8-rho1"
 
 
+#: Run-time assurance (not in the paper): the cases that break the adaptive controller, or
+#: that the issue names, each a scenario, a mode, overrides and a step (None: the SSD's) ...
+RTA_CASES: dict[str, tuple[str, str, dict[str, dict[str, Any]], float | None]] = {
+    "robust MRAC, u_delay 20 ms": ("lambda0.8-rho1", "robust", {"plant": {"u_delay": 0.02}},
+                                   None),
+    "robust MRAC, 20 ms step": ("lambda0.8-rho1", "robust", {}, 0.02),
+    "MRAC, rho 100, u_delay 200 ms": (
+        "lambda0.8-rho1", "mrac", {"controller": {"rho_lambda": 100.0, "rho_theta": 100.0},
+                                   "plant": {"u_delay": 0.2}}, None),
+    "robust MRAC, sensor noise": (ROBUSTNESS_CONDITIONS["noise"], "robust", {}, None),
+    "robust MRAC, elevator failure": (ROBUSTNESS_CONDITIONS["failure"], "robust", {}, None),
+}
+#: ... flown with the monitor off, on, and on and latched (the defaults otherwise).
+RTA_ARMS: dict[str, dict[str, Any]] = {"off": {"rta": False}, "on": {"rta": True},
+                                        "on, latched": {"rta": True, "rta_latch": True}}
+
+
+def rta_jobs() -> list[Job]:
+    """The run-time assurance group: each of :data:`RTA_CASES` in each of :data:`RTA_ARMS`,
+    and the paper's runs (:data:`SCENARIOS`) with the monitor on (its nuisance trips).
+    """
+    jobs = []
+    for case, (sid, mode, over, h) in RTA_CASES.items():
+        for arm, ctl in RTA_ARMS.items():
+            ov = {"controller": {**over.get("controller", {}), **ctl},
+                  "plant": dict(over.get("plant", {}))}
+            jobs.append(Job(f"rta/{case}/{arm}", sid, mode, "rta", ov, step_size=h,
+                            keep=case == "robust MRAC, u_delay 20 ms",
+                            label={"case": case, "arm": arm}))
+    for sid, modes in SCENARIOS.items():
+        for mode in modes:
+            jobs.append(Job(f"rta/nominal/{sid}/{mode}", sid, mode, "rta_nominal",
+                            {"controller": {"rta": True}}, label={"scenario": sid}))
+    return jobs
+
+
 def study_jobs(design: Design | None, scenarios: dict[str, tuple[float, float]],
                sweeps: bool = True, rbf_ssp: str | Path | None = None) -> list[Job]:
     """All runs of the study; ``design`` (:class:`racfmu.design.Design`) is needed only for
@@ -250,6 +286,7 @@ def study_jobs(design: Design | None, scenarios: dict[str, tuple[float, float]],
             jobs.append(Job(f"start/x_m_init{init}/{mode}", START_SCENARIO, mode, "start",
                             {"plant": dict(START_STATE), "controller": {"x_m_init": init}},
                             label={"x_m_init": init}))
+    jobs += rta_jobs()
     if rbf_ssp is not None:
         for reg, path in (("paper", None), ("rbf", str(rbf_ssp))):
             for mode in ("mrac", "robust"):
@@ -282,7 +319,8 @@ def run_job(job: Job, stop_time: float | None, ssp_bytes: dict[str, bytes],
     if job.keep:
         signals = {"time": np.asarray(data["time"])}
         signals.update({k: np.asarray(data[k]) for k in KEEP})
-    metrics = cosim_metrics(data)
+    metrics: dict[str, Any] = cosim_metrics(data)
+    metrics.update(rta_metrics(data))  # (the monitor's switches, max |alpha|)
     # a diverged closed loop is a result: its metrics cover the run up to that time
     metrics["diverged_at"] = res.diverged_at
     metrics["warnings"] = list(res.warnings)  # (the FMUs' own words, e.g. the step limit)

@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from racfmu.study.assurance_report import rta_figure, rta_section
 from racfmu.study.claims import (  # noqa: F401  (HF_PRESENT, NOT_EVALUATED: report API)
     HF_PRESENT,
     NOT_EVALUATED,
@@ -231,7 +232,7 @@ def collect_metrics(results: dict[str, JobResult]) -> dict[str, Any]:
     beyond: dict[str, Any] = {"rho_sweep": {}, "synthesized_krc": {}, "oscillation": {},
                               "hf_cutoff": cutoff_sensitivity(results), "failed": {},
                               "robustness": {}, "regressor": {}, "start": {},
-                              "certified": {}, "l1_sweep": {}}
+                              "certified": {}, "l1_sweep": {}, "rta": {}, "rta_nominal": {}}
     for key, r in results.items():
         j = r.job
         if r.error is not None:
@@ -258,6 +259,10 @@ def collect_metrics(results: dict[str, JobResult]) -> dict[str, Any]:
         elif j.group == "robustness":
             beyond["robustness"].setdefault(j.label["condition"], {})[
                 j.label["variant"]] = r.metrics
+        elif j.group == "rta":
+            beyond["rta"].setdefault(j.label["case"], {})[j.label["arm"]] = r.metrics
+        elif j.group == "rta_nominal":
+            beyond["rta_nominal"].setdefault(j.scenario, {})[j.mode] = r.metrics
         else:
             entry = beyond["oscillation"].setdefault(j.label["factor"], {})
             entry[j.mode] = r.metrics
@@ -386,7 +391,8 @@ def write_html(out: Path, metrics: dict[str, Any], claims: list[Claim], design: 
         robustness_head=ROBUSTNESS_HEAD,
         regressor=regressor_section(metrics["beyond"]["regressor"], info.get("rbf_regressor")),
         syn_rows=syn_rows, extra=extra, figures=[fc for _, fc in sorted(figs.items())],
-        l1=l1_section(metrics, design, predicted), l1_sweep_head=L1_SWEEP_HEAD)
+        l1=l1_section(metrics, design, predicted), l1_sweep_head=L1_SWEEP_HEAD,
+        rta=rta_section(metrics["beyond"], design))
 
 
 def summary_table(metrics: dict[str, Any], claims: list[Claim]) -> str:
@@ -683,6 +689,10 @@ def write_report(out: Path, results: dict[str, JobResult], design: Design,
     if any(r.job.group == "robustness" and r.signals is not None for r in results.values()):
         extra.append((robustness_figure(results, out),
                       "beyond the paper: the failure scenario, theta and u for each variant"))
+    rta_fig = rta_figure(results, out)
+    if rta_fig:
+        extra.append((rta_fig, "beyond the paper: run-time assurance, robust MRAC with a 20 ms "
+                      "transport delay, the monitor off, on and on and latched"))
     me = info.get("me_plant")
     if me:
         from racfmu.study.plant_interfaces import figure
