@@ -225,8 +225,8 @@ def test_the_fade_is_a_straight_line_to_the_baseline(loops, design):
 def test_a_non_finite_u_goes_to_the_baseline_at_once():
     """The core: an active u that is not finite (theta_hat at +-1e308) sends u_bl at the same
     point, rta_reason 2, and the step keeps the count."""
-    from racfmu.model import load_model
     from racfmu.design.pipeline import designed
+    from racfmu.model import load_model
 
     m = load_model()
     f = designed(m).fmu
@@ -282,23 +282,15 @@ def test_the_fmu_state_carries_the_monitor(loops):
 def test_a_forged_monitor_is_refused(native, tmp_path, version):
     """The native controller's serialized state with the monitor's reason forged to 7 (the
     checksum recomputed) is refused at set FMU state, with the reason in the message."""
-    from test_native import Raw, _fnv1a
+    from test_native import Raw, _fnv1a, serialized_state
 
     fmu = native / f"fmi{version}" / "RobustAdaptiveController.fmu"
     a = Raw(fmu, version, tmp_path, "a")
     assert a.init() == 0
     for k in range(5):
         assert a.step(k * 1e-3) == 0
-    S = "FMUstate" if version == 2 else "FMUState"
-    deser = "DeSerializeFMUstate" if version == 2 else "DeserializeFMUState"
-    st = ctypes.c_void_p()
-    assert a.f(f"Get{S}")(a.c, ctypes.byref(st)) == 0
-    n = ctypes.c_size_t()
-    assert a.f(f"Serialized{S}Size")(a.c, st, ctypes.byref(n)) == 0
-    byte = ctypes.c_char if version == 2 else ctypes.c_ubyte
-    buf = (byte * n.value)()
-    assert a.f(f"Serialize{S}")(a.c, st, buf, n) == 0
-    good = bytearray(bytes(buf))
+    data, n, byte, S, deser = serialized_state(a, version)
+    good = bytearray(data)
     # the monitor is the last 7 doubles: active, reason, ...
     at = len(good) - 7 * 8
     assert struct.unpack("<7d", good[at:]) == (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)
@@ -440,3 +432,106 @@ def test_a_bad_rta_spec_is_one_line(tmp_path, built, old, new, want):
     assert res.returncode == 2, res.stderr
     lines = [x for x in res.stderr.splitlines() if x.strip()]
     assert len(lines) == 1 and want in lines[0], res.stderr
+
+
+# ------------------------------------------------------------------ in process (the core alone)
+def _loop(design, model, *, mode=core.ROBUST, rho=1.0, h=1e-3, T=6.0, Lam=0.8, mods=None,
+          **rta_kw):
+    """The in-process loop (racfmu.study.simulate) with the monitor: what the mutation run
+    can exercise (no FMU)."""
+    from racfmu.runtime import command, plant
+    from racfmu.study import simulate
+
+    f = design.fmu
+    cfg = core.make_controller(Ap=f.Ap, Bp=f.Bp, Cp=f.Cp, Kx=f.Kx, Krc=f.Krc, P=f.P,
+                               rho_lambda=rho, rho_theta=rho, mode=mode, regressor=f.regressor,
+                               mods=core.make_mods(**(mods or {})))
+    kw = dict(rta=True, P_s=f.rta_P_s, V_trip=f.rta_V_trip, V_back=f.rta_V_back, e_max=math.inf,
+              dwell=0.5, fade=0.02, latch=False)
+    kw.update(rta_kw)
+    rta = None if kw.pop("off", False) else assurance.make_rta(cfg, **kw)
+    setup = simulate.LoopSetup(cfg, plant.plant_from_model(model.plant, Lambda=Lam),
+                               command.CommandConfig(), rta=rta)
+    return simulate.run(setup, T, h), cfg
+
+
+def _np_V(rec, design, model):
+    aug = augment(model.plant.Ap, model.plant.Bp, model.plant.Cp)
+    xr = -np.linalg.solve(reference_matrix(aug, design.Kx), aug.Br[:, 0])
+    x = np.c_[rec["alpha"], rec["theta"], rec["q"], rec["xe"]] - rec["r"][:, None] * xr
+    return np.einsum("ij,jk,ik->i", x, np.array(design.rta["P_s"]), x)
+
+
+def test_in_process_no_trip_same_bits_and_V(design, model):
+    """The core's monitor on, no trip: the loop's bits are those without it; V is numpy's."""
+    on, _ = _loop(design, model, T=4.0)
+    off, _ = _loop(design, model, T=4.0, off=True)
+    assert on["rta_switches"][-1] == 0
+    for k in off.dtype.names:
+        assert np.array_equal(on[k], off[k]), k
+    assert np.allclose(on["V"], _np_V(on, design, model), rtol=1e-12, atol=1e-15)
+
+
+def test_in_process_V_trip_at_the_level(design, model):
+    """Robust MRAC at a 20 ms step (above its h_max of 9.7 ms): the first point with V above
+    V_trip (numpy's V) is followed by the switch, reason 1, at the next point; the baseline
+    then holds the loop (|alpha| < 30 deg over 20 s)."""
+    rec, _ = _loop(design, model, h=0.02, T=20.0, latch=True)
+    V = _np_V(rec, design, model)
+    k = int(np.argmax(V > design.rta["V_trip"]))
+    assert k > 0 and not rec["rta_active"][: k + 1].any() and rec["rta_active"][k + 1] == 1
+    assert rec["rta_reason"][k + 1] == 1 and rec["rta_switches"][-1] == 1
+    assert np.abs(rec["alpha"]).max() < math.radians(30)
+
+
+def test_in_process_e_dwell_latch_and_way_back(design, model):
+    """|e| > e_max: the switch comes a dwell after |e| first exceeds it (to a step), reason 4;
+    latched it stays; unlatched the mode chosen comes back after the dwell with V <= V_back,
+    from x_m = x (|e| one step's worth) and zero estimates."""
+    e_max, dwell, h = 0.003, 0.3, 1e-3
+    rec, _ = _loop(design, model, e_max=e_max, dwell=dwell, T=8.0)
+    e = np.sqrt(sum(rec[f"e[{i}]"] ** 2 for i in range(1, 5)))
+    k_over = int(np.argmax(e > e_max))
+    k_on = int(np.argmax(rec["rta_active"] > 0))
+    assert rec["rta_reason"][k_on] == 4
+    assert abs(k_on - k_over - round(dwell / h)) <= 1  # (the dwell counted in steps)
+    back = np.flatnonzero(np.diff(rec["rta_active"]) < 0) + 1
+    assert back.size and back[0] - k_on >= round(dwell / h)
+    assert _np_V(rec, design, model)[back[0] - 1] <= design.rta["V_back"]
+    assert e[back[0]] < 1e-4 and 0 < abs(rec["lambda_hat[1]"][back[0]]) < 1e-7
+    lat, _ = _loop(design, model, e_max=e_max, dwell=dwell, T=8.0, latch=True)
+    assert lat["rta_switches"][-1] == 1 and np.all(lat["rta_active"][k_on:] == 1)
+
+
+def test_in_process_fade_and_freeze(design, model):
+    """On the baseline: u_rc = (1 - (j + 1) h / fade) K_rc e at the j-th point, u = u_bl from
+    fade on, and the estimates do not move."""
+    fade, h = 0.01, 1e-3
+    rec, _ = _loop(design, model, e_max=0.003, dwell=0.0, fade=fade, latch=True, T=2.0)
+    k0 = int(np.argmax(rec["rta_active"] > 0))
+    e = np.c_[tuple(rec[f"e[{i}]"] for i in range(1, 5))]
+    for j in range(round(fade / h) - 1):
+        want = (1 - (j + 1) * h / fade) * float(e[k0 + j] @ design.fmu.Krc)
+        assert rec["u_rc"][k0 + j] == pytest.approx(want, rel=1e-9, abs=1e-15), j
+    after = slice(k0 + round(fade / h), None)
+    assert np.all(rec["u"][after] == rec["u_bl"][after])
+    for name in ("lambda_hat[1]", "lambda_hat[4]", "theta_hat[2]"):
+        assert np.all(rec[name][k0 + 1:] == rec[name][k0 + 1]), name
+
+
+def test_in_process_estimate_and_saturation_reasons(design, model):
+    """An estimate beyond v_max sqrt(1 + eps) (reason 3) and u limited for longer than the
+    dwell (reason 5), each at the first point it holds (estimates) or a dwell after u is first
+    limited (saturation)."""
+    rec, cfg = _loop(design, model, mode=core.MRAC, rho=10.0, mods={"lambda_hat_max": 0.01},
+                     T=6.0)
+    lam = np.sqrt(sum(rec[f"lambda_hat[{i}]"] ** 2 for i in range(1, 5)))
+    k = int(np.argmax(lam > 0.01 * math.sqrt(1.1)))
+    assert k > 0 and rec["rta_reason"][k + 1] == 3 and not rec["rta_active"][: k + 1].any()
+    dwell = 0.2
+    rec, _ = _loop(design, model, mods={"u_max": 0.01}, dwell=dwell, T=6.0)
+    lim = np.abs(rec["u"]) >= 0.01 - 1e-15
+    k_lim = int(np.argmax(lim))
+    k_on = int(np.argmax(rec["rta_active"] > 0))
+    assert rec["rta_reason"][k_on] == 5 and lim[k_lim: k_on].all()
+    assert abs(k_on - k_lim - round(dwell / 1e-3)) <= 1

@@ -143,3 +143,51 @@ def test_the_largest_adaptive_norm_of_no_parameters_is_zero():
 
     assert _max_norm(np.zeros((7, 0))) == 0.0
     assert _max_norm(np.array([[3.0, 4.0], [0.0, 1.0]])) == 5.0
+
+
+# ------------------------------------------------------------------ lost runs, the monitor
+def test_lost_reason_on_both_sides_of_each_bound():
+    """The margins' and the campaign's criterion: diverged (a time, not nan), |alpha| or
+    |theta| above 0.5236 rad (30 deg), |theta - theta_m| after 1 s above 0.1745 rad."""
+    from racfmu.study.metrics import lost_reason
+
+    assert lost_reason(None, 0.5236, 0.5236, 0.1745) == "ok"
+    assert lost_reason(math.nan, 0.1, 0.1, 0.0) == "ok"
+    assert lost_reason(2.5, 0.1, 0.1, 0.0) == "diverged at t = 2.5 s"
+    assert lost_reason(None, 0.52361, 0.1, 0.0).startswith("|alpha| or |theta| reached 0.524")
+    assert lost_reason(None, 0.1, 0.52361, 0.0).startswith("|alpha| or |theta|")
+    assert lost_reason(None, 0.1, 0.1, 0.17451) == "|theta - theta_m| reached 0.175 rad"
+    assert lost_reason(None, 0.1, 0.1, 0.05, bound=0.04).startswith("|theta - theta_m|")
+
+
+def test_late_tracking_skips_the_first_second():
+    """max |theta - xm[2]| over t >= 1 s only; 0 for a run that ends before."""
+    from racfmu.study.metrics import late_tracking
+
+    t = np.array([0.0, 0.5, 0.999, 1.0, 1.5, 2.0])
+    theta = np.array([9.0, 9.0, 9.0, 0.3, -0.2, 0.1])
+    rec = np.rec.fromarrays([t, theta, np.zeros(6)],
+                            names=["time", "plant.theta", "controller.xm[2]"])
+    assert late_tracking(rec) == pytest.approx(0.3)
+    assert late_tracking(rec[:3]) == 0.0
+
+
+def test_rta_metrics_of_a_record():
+    """Switches (the last value), the first switch's time, the time on the baseline (the
+    steps that start with rta_active), max |alpha|; without the monitor's columns only the
+    last."""
+    from racfmu.study.metrics import rta_metrics
+
+    t = np.arange(6) * 0.5
+    active = np.array([0, 0, 1, 1, 0, 1.0])
+    rec = np.rec.fromarrays([t, np.array([0.1, -0.4, 0.2, 0, 0, 0]), active,
+                             np.array([0, 0, 1, 1, 1, 2.0])],
+                            names=["time", "plant.alpha", "controller.rta_active",
+                                   "controller.rta_switches"])
+    m = rta_metrics(rec)
+    assert m == {"max_alpha": 0.4, "rta_switches": 2.0, "rta_first_switch": 1.0,
+                 "rta_time_on_baseline": 1.0}
+    assert rta_metrics(rec[["time", "plant.alpha"]]) == {"max_alpha": 0.4}
+    none = rta_metrics(np.rec.fromarrays([t, np.zeros(6), np.zeros(6), np.zeros(6)],
+                                         names=rec.dtype.names))
+    assert none["rta_first_switch"] is None and none["rta_time_on_baseline"] == 0.0

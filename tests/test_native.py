@@ -31,6 +31,7 @@ import sys
 import zipfile
 from ctypes import c_double, c_int32, c_uint32
 from pathlib import Path
+from typing import Any
 
 import chost
 import numpy as np
@@ -733,18 +734,11 @@ def test_communication_point_to_a_few_ulps(native, tmp_path, version):
     a.free()
 
 
-@pytest.mark.parametrize("version", [2, 3])
-def test_a_forged_state_is_refused(native, tmp_path, version):
-    """A serialized state whose checksum was recomputed after an edit is
-    restored only if its life-cycle fields agree (mode vs configured vs steps vs time); a
-    forged one is an error naming why, and doStep does not return OK on it."""
+def serialized_state(a: Raw, version: int) -> tuple[bytes, Any, Any, str, str]:
+    """The instance's FMU state serialized: its bytes, their size (a c_size_t), the byte type
+    of the version's buffers, the state functions' infix and the deserializer's name."""
     from ctypes import byref, c_char, c_size_t, c_ubyte, c_void_p
 
-    fmu = native / f"fmi{version}" / "AircraftShortPeriod.fmu"
-    a = Raw(fmu, version, tmp_path, "a")
-    assert a.init() == 0
-    for k in range(10):
-        assert a.step(k * 1e-3) == 0
     S = "FMUstate" if version == 2 else "FMUState"
     deser = "DeSerializeFMUstate" if version == 2 else "DeserializeFMUState"
     st = c_void_p()
@@ -754,7 +748,22 @@ def test_a_forged_state_is_refused(native, tmp_path, version):
     byte = c_char if version == 2 else c_ubyte
     buf = (byte * n.value)()
     assert a.f(f"Serialize{S}")(a.c, st, buf, n) == 0
-    good = bytes(buf)
+    return bytes(buf), n, byte, S, deser
+
+
+@pytest.mark.parametrize("version", [2, 3])
+def test_a_forged_state_is_refused(native, tmp_path, version):
+    """A serialized state whose checksum was recomputed after an edit is
+    restored only if its life-cycle fields agree (mode vs configured vs steps vs time); a
+    forged one is an error naming why, and doStep does not return OK on it."""
+    from ctypes import byref, c_void_p
+
+    fmu = native / f"fmi{version}" / "AircraftShortPeriod.fmu"
+    a = Raw(fmu, version, tmp_path, "a")
+    assert a.init() == 0
+    for k in range(10):
+        assert a.step(k * 1e-3) == 0
+    good, n, byte, S, deser = serialized_state(a, version)
     head = 88  # tag 8, guid 64, size 8, checksum 8 (fmu_common.c)
 
     def forged(offset: int, value: int) -> bytes:

@@ -136,7 +136,7 @@ static const ShimVar SHIM_VARS[] = {
     {127u, T_REAL, C_PARAMETER, V_FIXED, "rta_P_s[4,4]", 0, 0, 0, 0.0, 0.0},
     {128u, T_REAL, C_PARAMETER, V_FIXED, "rta_V_trip", 0, 1, 0, 0.0, 0.0},
     {129u, T_REAL, C_PARAMETER, V_FIXED, "rta_V_back", 0, 1, 0, 0.0, 0.0},
-    {130u, T_REAL, C_PARAMETER, V_FIXED, "rta_e_max", 0, 1, 0, 0.0, 0.0},
+    {130u, T_REAL, C_PARAMETER, V_FIXED, "rta_e_max", 0, 1, 1, 0.0, INFINITY},
     {131u, T_REAL, C_PARAMETER, V_FIXED, "rta_dwell", 0, 1, 0, 0.0, 0.0},
     {132u, T_REAL, C_PARAMETER, V_FIXED, "rta_fade", 0, 1, 0, 0.0, 0.0},
     {133u, T_BOOLEAN, C_PARAMETER, V_FIXED, "rta_latch", 0, 0, 0, 0.0, 0.0},

@@ -41,11 +41,9 @@ from dataclasses import dataclass
 from operator import mul, sub
 from typing import NamedTuple
 
-import numpy as np
-
 from racfmu.errors import ParameterError
 from racfmu.runtime import core, linear
-from racfmu.runtime.common import Vec, check_array, check_flag, check_limit, check_scalar
+from racfmu.runtime.common import Vec, check_flag, check_limit, check_scalar, check_spd
 
 #: ``rta_reason``: why the baseline flies (0: the active mode flies).
 REASONS = {
@@ -116,14 +114,7 @@ def make_rta(cfg: core.ControllerConfig, *, rta: object, P_s: object, V_trip: fl
         fade < 0, a flag not Boolean.
     """
     n = cfg.n
-    P = check_array("rta_P_s", P_s, (n, n))
-    scale = max(1.0, float(np.abs(P).max()))
-    if float(np.abs(P - P.T).max()) > 1e-9 * scale:
-        raise ParameterError("rta_P_s: expected a symmetric matrix, got rta_P_s != rta_P_s^T")
-    lo = float(np.min(np.linalg.eigvalsh(0.5 * (P + P.T))))
-    if not lo > 0:
-        raise ParameterError(f"rta_P_s: expected positive definite, got smallest eigenvalue "
-                             f"{lo:g}")
+    P = check_spd("rta_P_s", P_s, n)
     trip = check_scalar("rta_V_trip", V_trip)
     back = check_scalar("rta_V_back", V_back)
     if not trip > 0:

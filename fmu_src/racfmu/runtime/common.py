@@ -48,6 +48,22 @@ def check_array(name: str, value: object, shape: tuple[int, ...]) -> np.ndarray:
     return arr
 
 
+def check_spd(name: str, value: object, n: int) -> np.ndarray:
+    """``value`` as an n x n symmetric positive definite matrix, else ParameterError naming
+    it: finite entries, symmetric to 1e-9 of its largest entry (at least 1), the smallest
+    eigenvalue of its symmetric part > 0 (the adaptive law's P, the monitor's P_s; the C
+    twin is ``read_spd``).
+    """
+    P = check_array(name, value, (n, n))
+    if np.max(np.abs(P - P.T)) > 1e-9 * max(1.0, float(np.max(np.abs(P)))):
+        raise ParameterError(f"{name}: expected a symmetric matrix, got {name} != {name}^T")
+    lam_min = float(np.min(np.linalg.eigvalsh(0.5 * (P + P.T))))
+    if lam_min <= 0:
+        raise ParameterError(f"{name}: expected positive definite, got smallest eigenvalue "
+                             f"{lam_min:g}")
+    return P
+
+
 def check_scalar(name: str, value: float, *, lo: float | None = None) -> float:
     """``value`` as a finite float (>= ``lo`` if given), else ParameterError."""
     x = float(value)

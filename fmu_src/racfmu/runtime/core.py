@@ -44,6 +44,7 @@ from racfmu.runtime.common import (  # noqa: F401  (re-exported: the step bookke
     check_limit,
     check_regressor,
     check_scalar,
+    check_spd,
     limit,
     matched_index,
     regressor_values,
@@ -277,14 +278,7 @@ def make_controller(
     if P is None:
         P_ = linear.lyapunov_solve(Am, q)
     else:
-        P_ = check_array("P", P, (n, n))
-        if np.max(np.abs(P_ - P_.T)) > 1e-9 * max(1.0, float(np.max(np.abs(P_)))):
-            raise ParameterError("P: expected a symmetric matrix, got P != P^T")
-        lam_min = float(np.min(np.linalg.eigvalsh(0.5 * (P_ + P_.T))))
-        if lam_min <= 0:
-            raise ParameterError(
-                f"P: expected positive definite, got smallest eigenvalue {lam_min:g}"
-            )
+        P_ = check_spd("P", P, n)
     regressor = check_regressor(regressor, n_p)
     omega = check_scalar("l1_omega", l1_omega)
     if not omega > 0:

@@ -44,29 +44,38 @@ static int check_positive(Instance *c, unsigned vr, const char *what)
                     VARS[vr].name, what, x);
 }
 
-/* run-time assurance: the monitor's parameters (racfmu.runtime.assurance.make_rta), checked
-   whether it is on or not */
-static int rta_configure(Instance *c, ModelConfig *k)
+/* the n x n matrix parameter `name` at vr (row-major) into M, refused unless symmetric (to
+   1e-9 of its largest entry, at least 1) and positive definite (the adaptive law's P, the
+   monitor's P_s; racfmu.runtime.common.check_spd) */
+static int read_spd(Instance *c, unsigned vr, const char *name, double M[NX][NX])
 {
     double pmax = 1.0, asym = 0.0;
     for (int i = 0; i < NX; i++)
         for (int j = 0; j < NX; j++) {
-            k->rta_P[i][j] = V(c, VR_rta_P_s + i * NX + j);
-            pmax = fmax(pmax, fabs(k->rta_P[i][j]));
+            M[i][j] = V(c, vr + i * NX + j);
+            pmax = fmax(pmax, fabs(M[i][j]));
         }
     for (int i = 0; i < NX; i++)
-        for (int j = 0; j < NX; j++) asym = fmax(asym, fabs(k->rta_P[i][j] - k->rta_P[j][i]));
+        for (int j = 0; j < NX; j++) asym = fmax(asym, fabs(M[i][j] - M[j][i]));
     if (asym > 1e-9 * pmax)
         return INIT_ERR(c,
-                        "%s: exitInitializationMode: rta_P_s: expected a symmetric matrix, got "
-                        "rta_P_s != rta_P_s^T (largest difference %g)",
-                        c->name, asym);
-    double lo = la_min_eig_sym(NX, &k->rta_P[0][0]);
+                        "%s: exitInitializationMode: %s: expected a symmetric matrix, got %s != "
+                        "%s^T (largest difference %g)",
+                        c->name, name, name, name, asym);
+    double lo = la_min_eig_sym(NX, &M[0][0]);
     if (!(lo > 0))
         return INIT_ERR(c,
-                        "%s: exitInitializationMode: rta_P_s: expected positive definite, got "
+                        "%s: exitInitializationMode: %s: expected positive definite, got "
                         "smallest eigenvalue %g",
-                        c->name, lo);
+                        c->name, name, lo);
+    return 0;
+}
+
+/* run-time assurance: the monitor's parameters (racfmu.runtime.assurance.make_rta), checked
+   whether it is on or not */
+static int rta_configure(Instance *c, ModelConfig *k)
+{
+    if (read_spd(c, VR_rta_P_s, "rta_P_s", k->rta_P)) return -1;
     k->V_trip = V(c, VR_rta_V_trip);
     k->V_back = V(c, VR_rta_V_back);
     if (!(k->V_trip > 0))
@@ -187,25 +196,7 @@ int model_configure(Instance *c)
                             "A_m^T P + P A_m = -q_P I is singular",
                             c->name);
     } else {
-        double pmax = 1.0, asym = 0.0;
-        for (int i = 0; i < NX; i++)
-            for (int j = 0; j < NX; j++) {
-                k->P[i][j] = V(c, VR_P + i * NX + j);
-                pmax = fmax(pmax, fabs(k->P[i][j]));
-            }
-        for (int i = 0; i < NX; i++)
-            for (int j = 0; j < NX; j++) asym = fmax(asym, fabs(k->P[i][j] - k->P[j][i]));
-        if (asym > 1e-9 * pmax)
-            return INIT_ERR(c,
-                            "%s: exitInitializationMode: P: expected a symmetric matrix, "
-                            "got P != P^T (largest difference %g)",
-                            c->name, asym);
-        double lo = la_min_eig_sym(NX, &k->P[0][0]);
-        if (!(lo > 0))
-            return INIT_ERR(c,
-                            "%s: exitInitializationMode: P: expected positive definite, "
-                            "got smallest eigenvalue %g",
-                            c->name, lo);
+        if (read_spd(c, VR_P, "P", k->P)) return -1;
     }
     for (int i = 0; i < NX; i++) {
         double acc = 0.0;
