@@ -400,7 +400,7 @@ def test_parameter_error_bounds_ideal_closed_form(model):
 
 def test_run_design_passes_the_solver_to_every_sdp(model, monkeypatch):
     """racfmu design --solver reaches each SDP of the design (synthesis, Theorem 1, the two
-    eq. 20 bounds); the SDPs are then solved by the configured solver to keep this fast
+    eq. 20 bounds, run-time assurance's safe set); the SDPs are then solved by the configured solver to keep this fast
     (test_synthesis_with_scs_agrees solves one with SCS)."""
     import racfmu.design as design_mod
     import racfmu.design.hinf as hinf
@@ -417,7 +417,8 @@ def test_run_design_passes_the_solver_to_every_sdp(model, monkeypatch):
     assert [w for w, _ in seen] == ["robust H-inf synthesis of K_rc",
                                     "Theorem 1 (eq. 21) as printed",
                                     "eq. 20 bound for a given K_rc",
-                                    "eq. 20 bound for a given K_rc"]
+                                    "eq. 20 bound for a given K_rc",
+                                    "the baseline's safe set (run-time assurance)"]
     assert all(solver == "SCS" for _, solver in seen), seen
 
 

@@ -22,6 +22,8 @@
     extern fmi2ResetTYPE P##_fmi2Reset;                                     \
     extern fmi2TerminateTYPE P##_fmi2Terminate;                             \
     extern fmi2GetRealTYPE P##_fmi2GetReal;                                 \
+    extern fmi2GetIntegerTYPE P##_fmi2GetInteger;                           \
+    extern fmi2GetBooleanTYPE P##_fmi2GetBoolean;                           \
     extern fmi2SetRealTYPE P##_fmi2SetReal;                                 \
     extern fmi2SetIntegerTYPE P##_fmi2SetInteger;                           \
     extern fmi2SetBooleanTYPE P##_fmi2SetBoolean;                           \
@@ -35,14 +37,15 @@
     extern fmi2DeSerializeFMUstateTYPE P##_fmi2DeSerializeFMUstate;
 
 #define ROW(P, name) {#P, #name, (void *)P##_##name}
-#define ROWS(P)                                                                             \
-    ROW(P, fmi2Instantiate), ROW(P, fmi2FreeInstance), ROW(P, fmi2SetupExperiment),         \
-        ROW(P, fmi2EnterInitializationMode), ROW(P, fmi2ExitInitializationMode),            \
-        ROW(P, fmi2Reset), ROW(P, fmi2Terminate), ROW(P, fmi2GetReal), ROW(P, fmi2SetReal), \
-        ROW(P, fmi2SetInteger), ROW(P, fmi2SetBoolean), ROW(P, fmi2DoStep),                 \
-        ROW(P, fmi2GetBooleanStatus), ROW(P, fmi2GetFMUstate), ROW(P, fmi2SetFMUstate),     \
-        ROW(P, fmi2FreeFMUstate), ROW(P, fmi2SerializedFMUstateSize),                       \
-        ROW(P, fmi2SerializeFMUstate), ROW(P, fmi2DeSerializeFMUstate)
+#define ROWS(P)                                                                                \
+    ROW(P, fmi2Instantiate), ROW(P, fmi2FreeInstance), ROW(P, fmi2SetupExperiment),            \
+        ROW(P, fmi2EnterInitializationMode), ROW(P, fmi2ExitInitializationMode),               \
+        ROW(P, fmi2Reset), ROW(P, fmi2Terminate), ROW(P, fmi2GetReal), ROW(P, fmi2GetInteger), \
+        ROW(P, fmi2GetBoolean), ROW(P, fmi2SetReal), ROW(P, fmi2SetInteger),                   \
+        ROW(P, fmi2SetBoolean), ROW(P, fmi2DoStep), ROW(P, fmi2GetBooleanStatus),              \
+        ROW(P, fmi2GetFMUstate), ROW(P, fmi2SetFMUstate), ROW(P, fmi2FreeFMUstate),            \
+        ROW(P, fmi2SerializedFMUstateSize), ROW(P, fmi2SerializeFMUstate),                     \
+        ROW(P, fmi2DeSerializeFMUstate)
 
 DECLARE(PitchCommand)
 DECLARE(RobustAdaptiveController)

@@ -167,11 +167,15 @@ void racloop_close(RacLoop *L)
 
 long racloop_run(RacLoop *L, double t0, double h, long n, int nc, const int conns[], int np,
                  const int pfmu[], const unsigned pvr[], const int pkind[], const double pval[],
-                 int nr, const int rfmu[], const unsigned rvr[], double out[], int flags,
-                 double *diverged_at, char *err, size_t errlen)
+                 int nr, const int rfmu[], const unsigned rvr[], const int rkind[], double out[],
+                 int flags, double *diverged_at, char *err, size_t errlen)
 {
     if (nr > MAX_RECS)
         return fail(err, errlen, "expected at most %d records, got %d", MAX_RECS, nr);
+    for (int j = 0; j < nr; j++)
+        if (rkind[j] != 0)
+            return fail(err, errlen, "loop3: record %d: kind %d, expected 0 (Reals only)", j,
+                        rkind[j]);
     if (flags & RACLOOP_ROUND_TRIP)
         return fail(err, errlen, "loop3: --state is not implemented (FMI 2.0 only)");
     if (flags & RACLOOP_JACOBI)

@@ -29,7 +29,6 @@ from typing import Any
 
 import numpy as np
 
-from racfmu.errors import RacfmuError
 from racfmu.runtime.linear import Augmented
 
 #: Decay rate a of V [1/s] the LMI asks for: a margin of strictness (the ellipsoid is
@@ -100,16 +99,19 @@ def levels(P_s: np.ndarray, Kx: np.ndarray) -> dict[str, float]:
 
 
 def safe_envelope(aug: Augmented, Kx: np.ndarray, Lambda_range: tuple[float, float],
-                  solver: str = "CLARABEL", options: dict[str, float] | None = None
-                  ) -> Envelope:
-    """P_s and c_max of the baseline loop over the Lambda range (module docstring).
+                  settings: Any, solver: str | None = None) -> Envelope:
+    """P_s and c_max of the baseline loop over the Lambda range (module docstring), the LMI
+    solved as the design's other SDPs are (:func:`racfmu.design.hinf._solve`: design.toml's
+    solver and tolerances, or ``solver``).
 
     Raises
     ------
-    RacfmuError
+    racfmu.errors.DesignInfeasible
         The LMI has no solution (no common Lyapunov function with decay :data:`DECAY`).
     """
     import cvxpy as cp
+
+    from racfmu.design import hinf
 
     A, B, K = np.asarray(aug.A, float), np.ravel(aug.B).astype(float), np.asarray(Kx, float)
     n = len(K)
@@ -121,14 +123,7 @@ def safe_envelope(aug: Augmented, Kx: np.ndarray, Lambda_range: tuple[float, flo
         cons.append(Acl @ Q + Q @ Acl.T + 2 * DECAY * Q << -1e-9 * np.eye(n))
     cons += [f @ Q @ f <= b * b for f, b in _slabs(K).values()]
     prob = cp.Problem(cp.Maximize(cp.log_det(Q)), cons)
-    try:
-        prob.solve(solver=solver, **(options or {}))
-    except cp.SolverError as exc:
-        raise RacfmuError(f"rta envelope: the solver {solver} failed: {exc}") from None
-    if prob.status not in ("optimal", "optimal_inaccurate") or Q.value is None:
-        raise RacfmuError(f"rta envelope: expected a common Lyapunov matrix of the baseline "
-                          f"loop over Lambda in {list(Lambda_range)} with decay {DECAY:g}/s, "
-                          f"got {prob.status}")
+    hinf._solve(prob, settings, "the baseline's safe set (run-time assurance)", solver)
     P = np.linalg.inv(Q.value)
     P = 0.5 * (P + P.T)
     margin = max(float(np.linalg.eigvalsh(

@@ -133,8 +133,7 @@ def rta_envelope(plant: PlantData, aug: Any, Kx: np.ndarray, settings: Any,
     """
     from racfmu.design import envelope
 
-    env = envelope.safe_envelope(aug, Kx, settings.Lambda_range, solver or settings.solver,
-                                 settings.solver_options)
+    env = envelope.safe_envelope(aug, Kx, settings.Lambda_range, settings, solver)
     check = envelope.check_envelope(env, plant, Kx, settings.Lambda_range)
     return {"P_s": env.P_s.tolist(), "c_max": env.c_max, "V_trip": env.V_trip,
             "V_back": env.V_back, "limits": env.limits, "levels": env.levels,

@@ -38,7 +38,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from operator import mul, sub
+from operator import mul
 from typing import NamedTuple
 
 from racfmu.errors import ParameterError
@@ -137,8 +137,8 @@ def make_rta(cfg: core.ControllerConfig, *, rta: object, P_s: object, V_trip: fl
 
 def lyapunov_value(rta: RtaConfig, x: Vec, r: float) -> float:
     """V(x) = (x - x*(r))^T P_s (x - x*(r)), x = [x_p; x_e] (the sums in the C twin's order)."""
-    d = tuple(map(sub, x, (r * a for a in rta.xr)))
-    return sum(map(mul, d, (sum(map(mul, row, d)) for row in rta.P)))
+    d = [a - r * b for a, b in zip(x, rta.xr, strict=True)]
+    return sum([di * sum(map(mul, row, d)) for di, row in zip(d, rta.P, strict=True)])
 
 
 def _norm(v: Vec) -> float:
