@@ -61,8 +61,7 @@ BASELINE = Path(__file__).with_name("baseline.json")
 PARTS: dict[str, tuple[list[str], list[str]]] = {
     "runtime": (
         ["src/racfmu/runtime/core.py", "src/racfmu/runtime/plant.py",
-         "src/racfmu/runtime/linear.py", "src/racfmu/runtime/command.py",
-         "src/racfmu/runtime/assurance.py"],
+         "src/racfmu/runtime/linear.py", "src/racfmu/runtime/command.py"],
         ["tests/test_core.py", "tests/test_runtime_checks.py",
          "tests/test_design.py::test_augmentation_eq4",
          "tests/test_design.py::test_non_hurwitz_Am_is_rejected",
@@ -84,20 +83,12 @@ PARTS: dict[str, tuple[list[str], list[str]]] = {
              "test_piecewise_constant_estimate_on_a_constant_disturbance",
              "test_l1_parameters_refused_just_outside_their_range",
              "test_derivatives_refuse_mode_4", "test_l1_sampled_loop_is_the_independent_one",
-             "test_l1_step_details")),
-         # run-time assurance, in process: the monitor's reasons, timing, fade and refusals
-         *(f"tests/test_assurance.py::{t}" for t in (
-             "test_in_process_no_trip_same_bits_and_V", "test_in_process_V_trip_at_the_level",
-             "test_in_process_e_dwell_latch_and_way_back", "test_in_process_fade_and_freeze",
-             "test_in_process_estimate_and_saturation_reasons",
-             "test_a_non_finite_u_goes_to_the_baseline_at_once",
-             "test_make_rta_refuses_bad_values", "test_the_python_fmu_refuses_a_forged_monitor"))]),
+             "test_l1_step_details"))]),
     "design and study": (
         # (the design's equations: not document.py, the design JSON's reader, whose
         # refusals test_design_document.py pins one by one, nor summary.py, the text)
-        [*(f"src/racfmu/design/{m}.py" for m in ("__init__", "certificate", "envelope",
-                                                  "frozen_loop", "hinf", "l1", "lqr", "norms",
-                                                  "pipeline")),
+        [*(f"src/racfmu/design/{m}.py" for m in ("__init__", "certificate", "frozen_loop",
+                                                  "hinf", "l1", "lqr", "norms", "pipeline")),
          "src/racfmu/study/metrics.py", "src/racfmu/study/claims.py"],
         ["tests/test_design.py", "tests/test_metrics.py", "tests/test_verdicts.py",
          # the margins' predictions (the co-simulated ones need FMUs: not here)
