@@ -400,8 +400,8 @@ def test_parameter_error_bounds_ideal_closed_form(model):
 
 def test_run_design_passes_the_solver_to_every_sdp(model, monkeypatch):
     """racfmu design --solver reaches each SDP of the design (synthesis, Theorem 1, the two
-    eq. 20 bounds, run-time assurance's safe set); the SDPs are then solved by the configured solver to keep this fast
-    (test_synthesis_with_scs_agrees solves one with SCS)."""
+    eq. 20 bounds, run-time assurance's safe set); the SDPs are then solved by the configured
+    solver to keep this fast (test_synthesis_with_scs_agrees solves one with SCS)."""
     import racfmu.design as design_mod
     import racfmu.design.hinf as hinf
 
