@@ -249,6 +249,20 @@ typedef struct {
     int limited;
 } Control;
 
+/* u = u_bl + u_ad + u_rc (eq. 6) with its parts into o, then the limits of u */
+static void sum_and_limit(const ModelConfig *k, const ModelState *s, double u_bl, double u_ad,
+                          double u_rc, Control *o)
+{
+    double u = u_bl + u_ad + u_rc;
+    o->u_bl = u_bl;
+    o->u_ad = u_ad;
+    o->u_rc = u_rc;
+    o->u_unlimited = u;
+    o->u =
+        k->limited ? fmu_limit(u, k->u_max, k->u_rate_max, s->h_prev > 0, s->u_prev, s->h_prev) : u;
+    o->limited = o->u != u;
+}
+
 /* the control law (eq. 6-11), then the limits of u */
 static void control(const ModelConfig *k, const ModelState *s, const double *xp, Control *o)
 {
@@ -271,14 +285,7 @@ static void control(const ModelConfig *k, const ModelState *s, const double *xp,
     }
     if (k->mode == ROBUST)
         for (int i = 0; i < NX; i++) u_rc += k->Krc[i] * o->e[i];
-    double u = u_bl + u_ad + u_rc;
-    o->u_bl = u_bl;
-    o->u_ad = u_ad;
-    o->u_rc = u_rc;
-    o->u_unlimited = u;
-    o->u =
-        k->limited ? fmu_limit(u, k->u_max, k->u_rate_max, s->h_prev > 0, s->u_prev, s->h_prev) : u;
-    o->limited = o->u != u;
+    sum_and_limit(k, s, u_bl, u_ad, u_rc, o);
 }
 
 static void measured(const Instance *c, double *xp)
@@ -320,15 +327,8 @@ static void weighted(const ModelConfig *k, const ModelState *s, const double *xp
 {
     Control a;
     control(k, s, xp, &a);
-    double u_ad = w == 0.0 ? 0.0 : w * a.u_ad, u_rc = w == 0.0 ? 0.0 : w * a.u_rc;
-    double u = a.u_bl + u_ad + u_rc;
     *o = a;
-    o->u_ad = u_ad;
-    o->u_rc = u_rc;
-    o->u_unlimited = u;
-    o->u =
-        k->limited ? fmu_limit(u, k->u_max, k->u_rate_max, s->h_prev > 0, s->u_prev, s->h_prev) : u;
-    o->limited = o->u != u;
+    sum_and_limit(k, s, a.u_bl, w == 0.0 ? 0.0 : w * a.u_ad, w == 0.0 ? 0.0 : w * a.u_rc, o);
 }
 
 /* the command at a point under the monitor's state (command) */
